@@ -1,0 +1,32 @@
+# safelearn: `make demo` and `make test` are the whole set-up.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+
+.PHONY: demo test bench lint urdf clean
+
+$(STAMP): pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[test]'
+	@touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/safelearn demo --out runs/demo
+
+test: $(STAMP)
+	$(PY) -m ruff check safelearn tests
+	$(PY) -m pytest -q
+
+bench: $(STAMP)
+	$(VENV)/bin/safelearn bench all --out reports/
+
+lint: $(STAMP)
+	$(PY) -m ruff check safelearn tests
+
+urdf: $(STAMP)
+	$(VENV)/bin/safelearn urdf --all
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache
