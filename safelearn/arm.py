@@ -1,0 +1,134 @@
+"""The ``Arm`` protocol (what a real driver implements), observations, the simulated arm."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .deformation import Deformation
+from .errors import InvalidMotion, OutsideJointLimits
+from .robot import N_JOINTS, Robot
+
+
+@dataclass(frozen=True, eq=False)
+class Observation:
+    """What the arm reports after one movement.
+
+    ``q`` (6,) rad: the commanded joints; ``position`` (3,) m: tool point in the
+    base frame; ``rotation`` (3, 3): tool orientation in the base frame;
+    ``index``: 0-based movement number of the arm.
+    """
+
+    q: np.ndarray
+    position: np.ndarray
+    rotation: np.ndarray
+    index: int = 0
+
+
+@dataclass(frozen=True)
+class Noise:
+    """Gaussian measurement noise: ``position_mm`` per axis, ``orientation_rad`` per axis
+    of a random rotation vector applied to the measured rotation."""
+
+    position_mm: float = 0.0
+    orientation_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("position_mm", "orientation_rad"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                raise InvalidMotion(f"noise {name} must be finite and >= 0, got {value}")
+
+
+@runtime_checkable
+class Arm(Protocol):
+    """A six-joint arm that can be commanded and observed.
+
+    ``move(q)`` drives the arm to commanded joints ``q`` (6,) rad and returns the
+    measured tool pose; ``movements`` counts every move made; ``robot`` is the
+    nominal description (its hardware limits bound every command).
+    """
+
+    robot: Robot
+
+    @property
+    def movements(self) -> int: ...
+
+    def move(self, q: np.ndarray) -> Observation: ...
+
+
+def check_command(robot: Robot, q: np.ndarray) -> np.ndarray:
+    """Validate a joint command: shape (6,), finite, within the hardware limits."""
+    q = np.asarray(q, dtype=float)
+    if q.shape != (N_JOINTS,):
+        raise InvalidMotion(f"a joint command must have shape (6,), got {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise InvalidMotion(f"a joint command must be finite, got {q.tolist()}")
+    for j in range(N_JOINTS):
+        if not robot.lower[j] <= q[j] <= robot.upper[j]:
+            raise OutsideJointLimits(j, float(q[j]), float(robot.lower[j]), float(robot.upper[j]))
+    return q
+
+
+@dataclass(eq=False)
+class SimulatedArm:
+    """A drifted arm simulated from a nominal robot and a :class:`Deformation`.
+
+    ``rng`` seeds the measurement noise (reproducible runs); the true drift is
+    never exposed to learners, only through observations.
+    """
+
+    robot: Robot
+    deformation: Deformation | None = None
+    noise: Noise | None = None
+    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+    _movements: int = 0
+    _q: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        self._real = self.robot if self.deformation is None else self.deformation.apply(self.robot)
+        self._real.check_spherical_wrist()
+
+    @property
+    def movements(self) -> int:
+        return self._movements
+
+    @property
+    def q(self) -> np.ndarray | None:
+        """Last commanded joints (None before the first move)."""
+        return None if self._q is None else self._q.copy()
+
+    def true_pose(self, q_cmd: np.ndarray) -> np.ndarray:
+        """Noise-free tool pose of the drifted arm (simulation only). (n, 6) -> (n, 4, 4)."""
+        q_cmd = np.asarray(q_cmd, dtype=float).reshape(-1, N_JOINTS)
+        q_real = q_cmd if self.deformation is None else self.deformation.real_joints(q_cmd)
+        return self._real.fk(q_real)
+
+    def true_frames(self, q_cmd: np.ndarray) -> np.ndarray:
+        """DH frames 0..6 of the drifted arm (simulation only). (n, 6) -> (n, 7, 4, 4)."""
+        q_cmd = np.asarray(q_cmd, dtype=float).reshape(-1, N_JOINTS)
+        q_real = q_cmd if self.deformation is None else self.deformation.real_joints(q_cmd)
+        return self._real.frames(q_real)
+
+    def move(self, q: np.ndarray) -> Observation:
+        """Move to commanded joints ``q`` (6,) rad and observe the tool pose."""
+        q = check_command(self.robot, q)
+        T = self.true_pose(q)[0]
+        position, rotation = T[:3, 3].copy(), T[:3, :3].copy()
+        if self.noise is not None:
+            if self.noise.position_mm > 0:
+                position = position + self.rng.normal(0.0, self.noise.position_mm * 1e-3, 3)
+            if self.noise.orientation_rad > 0:
+                rotvec = self.rng.normal(0.0, self.noise.orientation_rad, 3)
+                rotation = Rotation.from_rotvec(rotvec).as_matrix() @ rotation
+        obs = Observation(q=q.copy(), position=position, rotation=rotation, index=self._movements)
+        self._movements += 1
+        self._q = q.copy()
+        return obs
+
+    def move_many(self, Q: np.ndarray) -> list[Observation]:
+        """Visit the rows of ``Q`` (n, 6) in order, one movement each."""
+        return [self.move(q) for q in np.asarray(Q, dtype=float).reshape(-1, N_JOINTS)]

@@ -1,0 +1,150 @@
+"""Drift model of the real arm: encoder offsets, cyclic transmission error, DH deltas, tool.
+
+The real arm at commanded joints ``q_cmd`` has joints
+
+    q_real = q_cmd + joint_offsets + amplitude · sin(q_cmd + phase)
+
+and the standard-DH table of the robot plus ``dh_delta`` (``theta`` deltas act
+like joint offsets); its tool point is ``tool`` (replacing the nominal one).
+Deltas of a4, a5 or d5 are refused: they would break the crossing of the last
+three axes on which the decomposition rests.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .errors import InputError
+from .fileio import Fields, load_yaml_mapping
+from .robot import DEG, MM, N_JOINTS, Robot
+
+#: 0-based (table, joint) entries whose delta would break the spherical wrist
+WRIST_BREAKING = (("a_mm", 3), ("a_mm", 4), ("d_mm", 4))
+
+
+def _zeros() -> np.ndarray:
+    return np.zeros(N_JOINTS)
+
+
+@dataclass(frozen=True, eq=False)
+class Deformation:
+    """A drift of the arm's geometry; all arrays (6,), SI units (rad, m).
+
+    ``tool`` (3,) m replaces the robot's tool point when given.
+    """
+
+    joint_offsets: np.ndarray = field(default_factory=_zeros)
+    amplitude: np.ndarray = field(default_factory=_zeros)
+    phase: np.ndarray = field(default_factory=_zeros)
+    da: np.ndarray = field(default_factory=_zeros)
+    dd: np.ndarray = field(default_factory=_zeros)
+    dalpha: np.ndarray = field(default_factory=_zeros)
+    dtheta: np.ndarray = field(default_factory=_zeros)
+    tool: np.ndarray | None = None
+    source: Path | None = None
+
+    def __post_init__(self) -> None:
+        for table, j in WRIST_BREAKING:
+            value = (self.da if table == "a_mm" else self.dd)[j]
+            if abs(value) > 0.0:
+                raise InputError(
+                    self.source, f"dh_delta.{table}[{j}]",
+                    f"a delta of {table[0]}{j + 1} ({value / MM:.6g} mm) would break the crossing "
+                    "of the last three axes; it must be 0",
+                )
+
+    # -------------------------------------------------------------- effect
+    @property
+    def has_transmission(self) -> bool:
+        return bool(np.any(self.amplitude != 0.0))
+
+    def real_joints(self, q_cmd: np.ndarray) -> np.ndarray:
+        """Joint angles the drifted arm really takes. (n, 6) rad -> (n, 6) rad."""
+        q_cmd = np.asarray(q_cmd, dtype=float)
+        return q_cmd + self.joint_offsets + self.amplitude * np.sin(q_cmd + self.phase)
+
+    def apply(self, robot: Robot) -> Robot:
+        """The robot with the DH deltas and tool applied (joint map not included)."""
+        return robot.replace(
+            a=robot.a + self.da, d=robot.d + self.dd, alpha=robot.alpha + self.dalpha,
+            theta_offset=robot.theta_offset + self.dtheta,
+            tool=robot.tool.copy() if self.tool is None else self.tool.copy(),
+        )
+
+    def fk(self, robot: Robot, q_cmd: np.ndarray) -> np.ndarray:
+        """Tool pose of the drifted arm at commanded joints. (n, 6) -> (n, 4, 4)."""
+        return self.apply(robot).fk(self.real_joints(q_cmd))
+
+    # ------------------------------------------------------------------ io
+    def to_dict(self) -> dict:
+        """The YAML mapping of design.md (mm and deg)."""
+        deg = lambda v: [float(x) for x in np.degrees(v)]  # noqa: E731
+        mm = lambda v: [float(x) for x in np.asarray(v) / MM]  # noqa: E731
+        out = {
+            "joint_offsets_deg": deg(self.joint_offsets),
+            "transmission": {"amplitude_deg": deg(self.amplitude), "phase_deg": deg(self.phase)},
+            "dh_delta": {"a_mm": mm(self.da), "d_mm": mm(self.dd),
+                         "alpha_deg": deg(self.dalpha), "theta_deg": deg(self.dtheta)},
+        }
+        if self.tool is not None:
+            out["tool_mm"] = mm(self.tool)
+        return out
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.write_text(yaml.safe_dump(self.to_dict(), sort_keys=False), encoding="utf-8")
+        return path
+
+
+def load_deformation(path: str | Path) -> Deformation:
+    """Read and validate a deformation YAML file (format in design.md; all keys optional)."""
+    path = Path(path)
+    f = Fields(load_yaml_mapping(path), path)
+    f.check_keys({"joint_offsets_deg", "transmission", "dh_delta", "tool_mm", "description"})
+    zeros = [0.0] * N_JOINTS
+    kw: dict = {"joint_offsets": f.vector("joint_offsets_deg", 6, zeros, low=-30, high=30) * DEG}
+    tr = f.sub("transmission", required=False)
+    if tr is not None:
+        tr.check_keys({"amplitude_deg", "phase_deg"})
+        kw["amplitude"] = tr.vector("amplitude_deg", 6, zeros, low=0, high=10) * DEG
+        kw["phase"] = tr.vector("phase_deg", 6, zeros, low=-360, high=360) * DEG
+    dh = f.sub("dh_delta", required=False)
+    if dh is not None:
+        dh.check_keys({"a_mm", "d_mm", "alpha_deg", "theta_deg"})
+        kw["da"] = dh.vector("a_mm", 6, zeros, low=-100, high=100) * MM
+        kw["dd"] = dh.vector("d_mm", 6, zeros, low=-100, high=100) * MM
+        kw["dalpha"] = dh.vector("alpha_deg", 6, zeros, low=-30, high=30) * DEG
+        kw["dtheta"] = dh.vector("theta_deg", 6, zeros, low=-30, high=30) * DEG
+    if f.has("tool_mm"):
+        kw["tool"] = f.vector("tool_mm", 3, low=-2000, high=2000) * MM
+    return Deformation(source=path, **kw)
+
+
+def sample_deformation(rng: np.random.Generator, scale: float = 1.0, *, transmission: bool = True,
+                       tool: tuple[float, float, float] | np.ndarray | None = (0.0, 0.0, 0.0),
+                       ) -> Deformation:
+    """Draw a realistic drift for Monte-Carlo experiments.
+
+    Standard deviations at ``scale = 1``: encoder offsets 0.5 deg, link lengths
+    (a, d) 2 mm, twists (alpha) 0.3 deg; transmission amplitudes uniform in
+    [0.05, 0.15] deg with uniform phases (when ``transmission``); tool point 2 mm
+    per axis around ``tool`` (3,) m, the tool the arm carries (None: the robot's
+    own tool, unchanged). The entries a4, a5, d5 stay 0 (spherical wrist).
+    """
+    da = rng.normal(0.0, 2.0 * MM * scale, N_JOINTS)
+    dd = rng.normal(0.0, 2.0 * MM * scale, N_JOINTS)
+    da[[3, 4]] = 0.0
+    dd[4] = 0.0
+    amplitude = rng.uniform(0.05, 0.15, N_JOINTS) * DEG * scale if transmission else _zeros()
+    phase = rng.uniform(-np.pi, np.pi, N_JOINTS) if transmission else _zeros()
+    return Deformation(
+        joint_offsets=rng.normal(0.0, 0.5 * DEG * scale, N_JOINTS),
+        amplitude=amplitude, phase=phase, da=da, dd=dd,
+        dalpha=rng.normal(0.0, 0.3 * DEG * scale, N_JOINTS),
+        tool=None if tool is None else np.asarray(tool, dtype=float)
+        + rng.normal(0.0, 2.0 * MM * scale, 3),
+    )

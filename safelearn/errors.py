@@ -1,0 +1,53 @@
+"""The one exception family of safelearn.
+
+Every error a user can act on is a :class:`SafelearnError`; the CLI prints its
+message on one line and exits 2. Anything else escaping the CLI is a bug.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class SafelearnError(Exception):
+    """Base class of all errors a user can act on."""
+
+
+class InputError(SafelearnError):
+    """A file or argument is malformed.
+
+    Attributes name the file (``path``) and the offending ``field`` so that the
+    message can say exactly what to fix.
+    """
+
+    def __init__(self, path: str | Path | None, field: str | None, problem: str) -> None:
+        self.path = None if path is None else str(path)
+        self.field = field
+        self.problem = problem
+        where = self.path or "<input>"
+        if field:
+            where = f"{where}: {field}"
+        super().__init__(f"{where}: {problem}")
+
+
+class NotSphericalWrist(SafelearnError):
+    """The last three joint axes of an arm do not cross at one point."""
+
+
+class OutsideJointLimits(SafelearnError):
+    """A commanded joint vector leaves the hardware limits."""
+
+    def __init__(self, joint: int, value: float, lower: float, upper: float) -> None:
+        self.joint, self.value, self.lower, self.upper = joint, value, lower, upper
+        super().__init__(
+            f"joint {joint + 1} = {value:.6g} rad is outside the hardware limits "
+            f"[{lower:.6g}, {upper:.6g}] rad"
+        )
+
+
+class InvalidMotion(SafelearnError):
+    """A motion command is malformed (wrong shape, NaN, ...)."""
+
+
+class FitError(SafelearnError):
+    """A model cannot be fitted from the data given (e.g. under-determined)."""

@@ -1,0 +1,143 @@
+"""Reading user files with validation at the boundary.
+
+Each reader raises :class:`~safelearn.errors.InputError` naming the file and the
+field; nothing downstream has to re-check types, shapes or finiteness.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from .errors import InputError
+
+MAX_FILE_BYTES = 64 * 1024 * 1024  # refuse absurdly large inputs before parsing
+
+
+def read_text(path: str | Path) -> str:
+    """Return the UTF-8 text of ``path`` or raise InputError."""
+    p = Path(path)
+    if not p.exists():
+        raise InputError(p, None, "file not found")
+    if p.is_dir():
+        raise InputError(p, None, "is a directory, expected a file")
+    size = p.stat().st_size
+    if size > MAX_FILE_BYTES:
+        raise InputError(p, None, f"file is {size} bytes, more than the {MAX_FILE_BYTES} allowed")
+    try:
+        text = p.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(p, None, f"not UTF-8 text (byte {exc.start})") from None
+    except OSError as exc:
+        raise InputError(p, None, f"cannot read: {exc.strerror}") from None
+    if not text.strip():
+        raise InputError(p, None, "file is empty")
+    return text
+
+
+def load_yaml_mapping(path: str | Path) -> dict[str, Any]:
+    """Parse a YAML file whose top level must be a mapping."""
+    text = read_text(path)
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise InputError(path, None, f"invalid YAML{where}") from None
+    if not isinstance(data, dict):
+        raise InputError(path, None, f"top level must be a mapping, got {type(data).__name__}")
+    return data
+
+
+class Fields:
+    """Typed access to a mapping read from ``path``; errors name file and field."""
+
+    def __init__(self, data: dict[str, Any], path: str | Path | None, prefix: str = "") -> None:
+        self.data = data
+        self.path = path
+        self.prefix = prefix
+
+    def _name(self, key: str) -> str:
+        return f"{self.prefix}{key}"
+
+    def error(self, key: str, problem: str) -> InputError:
+        return InputError(self.path, self._name(key), problem)
+
+    def check_keys(self, allowed: set[str]) -> None:
+        """Refuse unknown keys (a typo must not be silently ignored)."""
+        for key in self.data:
+            if key not in allowed:
+                raise InputError(
+                    self.path, self._name(str(key)),
+                    f"unknown key; expected one of {sorted(allowed)}",
+                )
+
+    def has(self, key: str) -> bool:
+        return key in self.data and self.data[key] is not None
+
+    def sub(self, key: str, required: bool = True) -> Fields | None:
+        if not self.has(key):
+            if required:
+                raise self.error(key, "missing")
+            return None
+        value = self.data[key]
+        if not isinstance(value, dict):
+            raise self.error(key, f"must be a mapping, got {type(value).__name__}")
+        return Fields(value, self.path, f"{self._name(key)}.")
+
+    def string(self, key: str, default: str | None = None) -> str:
+        if not self.has(key):
+            if default is None:
+                raise self.error(key, "missing")
+            return default
+        value = self.data[key]
+        if not isinstance(value, str) or not value.strip():
+            raise self.error(key, "must be a non-empty string")
+        return value
+
+    def number(self, key: str, default: float | None = None, *, low: float | None = None,
+               high: float | None = None) -> float:
+        if not self.has(key):
+            if default is None:
+                raise self.error(key, "missing")
+            return default
+        return as_number(self.data[key], self.path, self._name(key), low=low, high=high)
+
+    def vector(self, key: str, length: int, default: Any = None, *, low: float | None = None,
+               high: float | None = None) -> np.ndarray:
+        if not self.has(key):
+            if default is None:
+                raise self.error(key, "missing")
+            return np.array(default, dtype=float)
+        return as_vector(self.data[key], length, self.path, self._name(key), low=low, high=high)
+
+
+def as_number(value: Any, path: str | Path | None, field: str, *, low: float | None = None,
+              high: float | None = None) -> float:
+    """Validate one finite real number (bools are refused)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(path, field, f"must be a number, got {type(value).__name__}")
+    x = float(value)
+    if not math.isfinite(x):
+        raise InputError(path, field, f"must be finite, got {x}")
+    if low is not None and x < low:
+        raise InputError(path, field, f"must be >= {low}, got {x}")
+    if high is not None and x > high:
+        raise InputError(path, field, f"must be <= {high}, got {x}")
+    return x
+
+
+def as_vector(value: Any, length: int, path: str | Path | None, field: str, *,
+              low: float | None = None, high: float | None = None) -> np.ndarray:
+    """Validate a list of ``length`` finite numbers."""
+    if not isinstance(value, (list, tuple)):
+        raise InputError(path, field, f"must be a list of {length} numbers, got "
+                         f"{type(value).__name__}")
+    if len(value) != length:
+        raise InputError(path, field, f"must have {length} entries, got {len(value)}")
+    return np.array([as_number(v, path, f"{field}[{i}]", low=low, high=high)
+                     for i, v in enumerate(value)], dtype=float)
