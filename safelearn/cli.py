@@ -81,6 +81,54 @@ def _cmd_urdf(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_relearn(args: argparse.Namespace) -> int:
+    from .campaign import print_progress
+    from .deformation import load_deformation
+    from .relearn import RelearnOptions, relearn
+    from .robot import load_robot
+
+    if args.scene:
+        raise SafelearnError("--scene: safety-constrained campaigns are not available yet; "
+                             "omit --scene to relearn in free space")
+    robot = load_robot(args.robot)
+    robot.check_spherical_wrist()
+    drift = load_deformation(args.deformation) if args.deformation else None
+    if args.noise_mm < 0 or not np.isfinite(args.noise_mm):
+        raise SafelearnError(f"--noise-mm must be finite and >= 0, got {args.noise_mm}")
+    options = RelearnOptions(method=args.method, basis=args.basis, degree=args.degree,
+                             knots=args.knots, budget=args.budget, residual=args.residual,
+                             orientation=args.orientation, noise_mm=args.noise_mm,
+                             seed=args.seed)
+    summary = relearn(robot, drift, options, args.out, resume=args.resume,
+                      progress=print_progress)
+    chk = summary.get("simulated_check", {})
+    print(f"{summary['method']} ({summary['basis']}) relearned {robot.name} with "
+          f"{summary['movements']} movements ({summary['grid_movements']} grid + "
+          f"{summary['extra_movements']} extra)")
+    if chk:
+        print(f"check on {chk['poses']} simulated poses: position error mean "
+              f"{chk['pos_mean_mm']:.3g} mm, orientation error mean {chk['ori_mean_rad']:.3g} rad,"
+              f" {chk['unreachable']} unreachable")
+    print(f"model, journal and summary in {args.out}/")
+    return 0
+
+
+def _cmd_ik(args: argparse.Namespace) -> int:
+    from .csvio import read_poses, write_solutions
+    from .ik import OK
+    from .model_io import load_model
+    from .robot import load_robot
+
+    robot = load_robot(args.robot) if args.robot else None
+    model = load_model(args.run_dir, robot)
+    T = read_poses(args.poses)
+    sol = model.solve(T)
+    q = np.where((sol.status == OK)[:, None], sol.q, np.nan)
+    write_solutions(args.out, q, list(sol.status))
+    print(f"solved {int(sol.ok.sum())}/{len(T)} poses ok; wrote {args.out}")
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
@@ -115,6 +163,47 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="output URDF (default: beside the YAML)")
     p.add_argument("--all", action="store_true", help="regenerate every robot in robots/")
     p.set_defaults(func=_cmd_urdf)
+
+    p = sub.add_parser("relearn", help="relearn the IK of a (simulated) drifted arm",
+                       formatter_class=_formatter, epilog=UNITS,
+                       description="Plan the learning movements, execute them on the simulated "
+                                   "arm (drifted by --deformation) with a journal, fit the IK "
+                                   "model and write RUN_DIR/{model.json,model.npz,journal.jsonl,"
+                                   "summary.json}. Defaults: the decomposition with the trig "
+                                   "basis of degree 2 on 5 knots per axis (exact for geometric "
+                                   "drift, captures transmission error).")
+    p.add_argument("--robot", default="puma560", help="robot name or YAML path (default puma560)")
+    p.add_argument("--deformation", help="deformation YAML of the simulated arm (default: none)")
+    p.add_argument("--scene", help="scene YAML (safety-constrained campaign)")
+    p.add_argument("--method", default="decomposed", choices=["decomposed", "standard"],
+                   help="decomposed (the paper's cross-point decomposition) or standard (one "
+                        "6-D grid, the paper's control)")
+    p.add_argument("--basis", default="trig", choices=["psom", "trig"],
+                   help="function representation (default trig)")
+    p.add_argument("--degree", type=int, default=2, help="trig degree per axis (default 2)")
+    p.add_argument("--knots", type=int, help="knots per axis of each grid")
+    p.add_argument("--budget", type=int, help="movement budget: the most knots that fit")
+    p.add_argument("--residual", action="store_true",
+                   help="learn only the deviations from the nominal kinematics")
+    p.add_argument("--orientation", default="paper5", choices=["paper5", "matrix9"],
+                   help="rotation elements used by the orientation search (default paper5)")
+    p.add_argument("--noise-mm", type=float, default=0.0,
+                   help="std of the simulated position measurement noise, mm (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--out", required=True, help="RUN_DIR to write")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted RUN_DIR")
+    p.set_defaults(func=_cmd_relearn)
+
+    p = sub.add_parser("ik", help="solve poses with a learned model",
+                       formatter_class=_formatter, epilog=UNITS,
+                       description="Inverse kinematics of the poses in a pose CSV with the model "
+                                   "of RUN_DIR. Rows that cannot be solved within the model's "
+                                   "tolerance get status 'unreachable' and NaN joints.")
+    p.add_argument("run_dir", help="RUN_DIR written by `safelearn relearn`")
+    p.add_argument("--poses", required=True, help="pose CSV (x_m,y_m,z_m,qw,qx,qy,qz)")
+    p.add_argument("--out", required=True, help="solution CSV (q1_rad..q6_rad,status)")
+    p.add_argument("--robot", help="robot the model must belong to (default: by its name)")
+    p.set_defaults(func=_cmd_ik)
 
     p = sub.add_parser("demo", help="run the main job on the shipped default scenario",
                        formatter_class=_formatter, epilog=UNITS)

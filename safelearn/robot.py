@@ -170,6 +170,22 @@ class Robot:
         lo, hi = (self.ws_lower, self.ws_upper) if workspace else (self.lower, self.upper)
         return np.all((q >= lo - tol) & (q <= hi + tol), axis=1)
 
+    def digest(self) -> str:
+        """SHA-256 of the robot's kinematic parameters and limits (identifies it in models,
+        plans and journals; formatting of the YAML does not change it)."""
+        import hashlib
+        import json
+
+        payload = {"name": self.name}
+        for key in ("a", "d", "alpha", "theta_offset", "tool", "lower", "upper", "ws_lower",
+                    "ws_upper"):
+            payload[key] = [float(f"{x:.12g}") for x in getattr(self, key)]
+        payload["shapes"] = [[sh.name, sh.frame, sh.kind, [float(f"{x:.12g}") for x in sh.size],
+                              [float(f"{x:.12g}") for x in sh.pose.ravel()]]
+                             for sh in self.shapes]
+        text = json.dumps(payload, sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()
+
     def replace(self, **changes) -> Robot:
         """A copy with some attributes changed (used to apply a drift)."""
         return dataclasses.replace(self, **changes)

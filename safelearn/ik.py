@@ -1,0 +1,49 @@
+"""IK solutions and how their error is measured (design.md: geodesic angle, tool distance)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .rotation import geodesic
+
+#: status of a solved pose
+OK, UNREACHABLE = "ok", "unreachable"
+
+
+@dataclass(frozen=True, eq=False)
+class IKSolution:
+    """Joint solutions of n target poses.
+
+    ``q`` (n, 6) rad (the best found, also where the status is not ok);
+    ``status`` (n,) str: ``ok`` or ``unreachable`` (residual over tolerance);
+    ``residual_mm`` (n,): distance between the target and the learned model's
+    pose at ``q`` (wrist point for the decomposition, tool point for the direct
+    learner); ``residual_ori`` (n,): norm of the orientation-element residual;
+    ``branch`` (n, 2) int: sign of det dX*/dtheta and of sin(q5), the solution
+    branch (paper, section 2.1).
+    """
+
+    q: np.ndarray
+    status: np.ndarray
+    residual_mm: np.ndarray
+    residual_ori: np.ndarray
+    branch: np.ndarray
+
+    @property
+    def ok(self) -> np.ndarray:
+        return self.status == OK
+
+
+def pose_errors(T_target: np.ndarray, T_reached: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position error (n,) mm and orientation error (n,) rad between pose batches."""
+    pos = np.linalg.norm(T_target[:, :3, 3] - T_reached[:, :3, 3], axis=1) * 1e3
+    return pos, geodesic(T_target[:, :3, :3], T_reached[:, :3, :3])
+
+
+def error_stats(pos_mm: np.ndarray, ori_rad: np.ndarray) -> dict[str, float]:
+    """The paper's table columns."""
+    return {"pos_mean_mm": float(np.mean(pos_mm)), "pos_std_mm": float(np.std(pos_mm)),
+            "ori_mean_rad": float(np.mean(ori_rad)), "ori_std_rad": float(np.std(ori_rad)),
+            "pos_max_mm": float(np.max(pos_mm)), "ori_max_rad": float(np.max(ori_rad))}

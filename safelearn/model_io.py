@@ -1,0 +1,172 @@
+"""Saving and loading learned IK models as ``model.json`` + ``model.npz`` (never pickle).
+
+model.json holds the method, the robot's name and digest, the configuration and
+scalars; model.npz the arrays (read with ``allow_pickle=False``). Loading checks
+every field and refuses a model made for another robot.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .basis import TrigModel
+from .errors import InputError, SafelearnError
+from .fileio import Fields, read_text
+from .learners.decomposed import DecomposedConfig, DecomposedIK
+from .learners.standard import StandardIK
+from .psom import LocalPSOM
+from .robot import Robot, load_robot
+
+FORMAT = "safelearn-model"
+VERSION = 1
+
+
+def _function_arrays(prefix: str, fn: TrigModel | LocalPSOM) -> tuple[dict, dict]:
+    if isinstance(fn, TrigModel):
+        meta = {"kind": "trig", "degree": list(fn.degree), "condition": fn.condition,
+                "n_knots": fn.n_knots}
+        arrays = {"center": fn.center, "coef": fn.coef, "lower": fn.lower, "upper": fn.upper,
+                  "rms_fit": fn.rms_fit, "cov_factor": fn.cov_factor}
+    else:
+        meta = {"kind": "psom", "k": fn.k, "shape": list(fn.shape)}
+        arrays = {"values": fn.values}
+        arrays.update({f"nodes{j}": x for j, x in enumerate(fn.nodes)})
+    return meta, {f"{prefix}_{k}": v for k, v in arrays.items()}
+
+
+def save_model(model: DecomposedIK | StandardIK, run_dir: str | Path) -> tuple[Path, Path]:
+    """Write RUN_DIR/model.json and RUN_DIR/model.npz."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    meta: dict[str, Any] = {"format": FORMAT, "version": VERSION,
+                            "robot": {"name": model.robot.name, "digest": model.robot.digest()}}
+    arrays: dict[str, np.ndarray] = {}
+    if isinstance(model, DecomposedIK):
+        meta["method"] = "decomposed"
+        meta["config"] = asdict(model.config)
+        meta["tolerances"] = list(model.tolerances)
+        for name in ("f", "g"):
+            m, a = _function_arrays(name, getattr(model, f"{name}_learned"))
+            meta[name] = m
+            arrays.update(a)
+        arrays.update(theta0=model.theta0, nu_prime=model.nu_prime, v=model.v,
+                      knots_theta=model.knots_theta, knots_nu=model.knots_nu)
+    else:
+        meta["method"] = "standard"
+        meta["orientation"] = model.orientation
+        meta["tolerance_mm"] = model.tolerance_mm
+        m, a = _function_arrays("p", model.psom)
+        meta["p"] = m
+        arrays.update(a)
+    json_path, npz_path = run_dir / "model.json", run_dir / "model.npz"
+    np.savez(npz_path, **{k: np.asarray(v, dtype=float) for k, v in arrays.items()})
+    json_path.write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
+    return json_path, npz_path
+
+
+def _load_function(f: Fields, name: str, arrays: _Arrays, d: int):  # noqa: ANN202
+    sub = f.sub(name)
+    kind = sub.string("kind")
+    if kind == "trig":
+        degree = tuple(int(x) for x in sub.vector("degree", d, low=0, high=20))
+        p = TrigModel.n_coefficients(degree)
+        coef = arrays.get(f"{name}_coef", (p, None))
+        m = coef.shape[1]
+        return TrigModel(degree=degree, center=arrays.get(f"{name}_center", (d,)), coef=coef,
+                         lower=arrays.get(f"{name}_lower", (d,)),
+                         upper=arrays.get(f"{name}_upper", (d,)),
+                         condition=sub.number("condition", low=1.0),
+                         rms_fit=arrays.get(f"{name}_rms_fit", (m,)),
+                         n_knots=int(sub.number("n_knots", low=1)),
+                         cov_factor=arrays.get(f"{name}_cov_factor", (p, p)))
+    if kind == "psom":
+        shape = tuple(int(x) for x in sub.vector("shape", d, low=2, high=1000))
+        nodes = tuple(arrays.get(f"{name}_nodes{j}", (shape[j],)) for j in range(d))
+        values = arrays.get(f"{name}_values", shape + (None,))
+        try:
+            return LocalPSOM(nodes, values, k=int(sub.number("k", low=2, high=20)))
+        except Exception as exc:  # FitError from the constructor's own checks
+            raise InputError(arrays.path, f"{name}_values", str(exc)) from None
+    raise sub.error("kind", f"unknown function kind {kind!r}; expected 'trig' or 'psom'")
+
+
+class _Arrays:
+    """Typed access to the arrays of model.npz; errors name the file and the array."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        if not path.exists():
+            raise InputError(path, None, "file not found (a model is model.json + model.npz)")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                self.data = {k: z[k] for k in z.files}
+        except Exception as exc:  # zipfile/ValueError on damaged files
+            raise InputError(path, None,
+                             f"not a readable NPZ file ({type(exc).__name__})") from None
+
+    def get(self, key: str, shape: tuple) -> np.ndarray:
+        if key not in self.data:
+            raise InputError(self.path, key, "missing array")
+        a = self.data[key]
+        if a.dtype.kind not in "fi":
+            raise InputError(self.path, key, f"must hold numbers, got dtype {a.dtype}")
+        if len(a.shape) != len(shape) or any(s is not None and s != t
+                                             for s, t in zip(shape, a.shape, strict=True)):
+            raise InputError(self.path, key, f"has shape {a.shape}, expected {shape}")
+        if not np.all(np.isfinite(a)):
+            raise InputError(self.path, key, "must be finite (NaN or inf found)")
+        return a.astype(float)
+
+
+def load_model(run_dir: str | Path, robot: Robot | None = None) -> DecomposedIK | StandardIK:
+    """Read RUN_DIR/model.json + model.npz; ``robot`` defaults to the shipped one by name.
+
+    Refuses a model whose robot digest differs from the robot's.
+    """
+    run_dir = Path(run_dir)
+    json_path = run_dir / "model.json"
+    try:
+        meta = json.loads(read_text(json_path))
+    except json.JSONDecodeError as exc:
+        raise InputError(json_path, None, f"invalid JSON at line {exc.lineno}") from None
+    if not isinstance(meta, dict):
+        raise InputError(json_path, None, "top level must be an object")
+    f = Fields(meta, json_path)
+    if f.string("format") != FORMAT:
+        raise f.error("format", f"expected {FORMAT!r}")
+    if int(f.number("version")) != VERSION:
+        raise f.error("version", f"expected {VERSION}")
+    rf = f.sub("robot")
+    name, digest = rf.string("name"), rf.string("digest")
+    robot = load_robot(name) if robot is None else robot
+    if robot.name != name or robot.digest() != digest:
+        raise InputError(json_path, "robot", f"model was made for robot {name!r} "
+                         f"(digest {digest[:12]}), not for {robot.name!r} "
+                         f"(digest {robot.digest()[:12]})")
+    arrays = _Arrays(run_dir / "model.npz")
+    method = f.string("method")
+    if method == "decomposed":
+        cf = f.sub("config")
+        try:
+            config = DecomposedConfig(**cf.data)
+        except (TypeError, SafelearnError) as exc:
+            raise f.error("config", str(exc)) from None
+        tol = f.vector("tolerances", 2, low=0)
+        return DecomposedIK(robot=robot, config=config, theta0=arrays.get("theta0", (3,)),
+                            nu_prime=arrays.get("nu_prime", (3,)), v=arrays.get("v", (3,)),
+                            f_learned=_load_function(f, "f", arrays, 3),
+                            g_learned=_load_function(f, "g", arrays, 3),
+                            knots_theta=arrays.get("knots_theta", (None, 3)),
+                            knots_nu=arrays.get("knots_nu", (None, 3)),
+                            tolerances=(float(tol[0]), float(tol[1])))
+    if method == "standard":
+        tol = meta.get("tolerance_mm")
+        return StandardIK(robot=robot, psom=_load_function(f, "p", arrays, 6),
+                          orientation=f.string("orientation"),
+                          tolerance_mm=None if tol is None else f.number("tolerance_mm", low=0))
+    raise f.error("method", f"unknown method {method!r}; expected 'decomposed' or 'standard'")

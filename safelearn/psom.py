@@ -1,0 +1,147 @@
+"""Local parametrized self-organizing map (Walter & Ritter), as used by the paper.
+
+A d-dimensional grid of knots (per-axis node positions), each holding an
+m-component reference vector. The manifold w(s) is the tensor product of 1-D
+Lagrange polynomials on a sub-grid of k knots per axis chosen around s (the
+"local" PSOM); the sub-grid is re-chosen wherever w is evaluated, so it follows
+a best-match search as it moves. Inversion (best match) is
+:func:`safelearn.search.best_match` started from the best-matching knots.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import FitError
+from .grid import full_grid, nearest_knots, row_outer
+from .search import MatchResult, best_match
+
+
+def lagrange_basis(nodes: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Lagrange basis on window nodes. nodes (n, k), s (n,) -> values (n, k), derivatives (n, k)."""
+    n, k = nodes.shape
+    diff = s[:, None] - nodes  # (n, k)
+    L = np.ones((n, k))
+    dL = np.zeros((n, k))
+    for i in range(k):
+        for j in range(k):
+            if j == i:
+                continue
+            den = nodes[:, i] - nodes[:, j]
+            # derivative by the product rule, accumulated before L is updated
+            dL[:, i] = dL[:, i] * diff[:, j] / den + L[:, i] / den
+            L[:, i] = L[:, i] * diff[:, j] / den
+    return L, dL
+
+
+@dataclass(frozen=True, eq=False)
+class LocalPSOM:
+    """A Local PSOM on a complete grid.
+
+    ``nodes``: d arrays of increasing node positions (n_j,); ``values``:
+    (n_1, ..., n_d, m) reference vectors; ``k``: sub-grid size per axis
+    (capped at n_j). Outputs are ``m`` components; inputs are grid parameters
+    (joint angles, rad, in safelearn).
+    """
+
+    nodes: tuple[np.ndarray, ...]
+    values: np.ndarray
+    k: int = 4
+
+    def __post_init__(self) -> None:
+        shape = tuple(len(x) for x in self.nodes)
+        if self.values.shape[:-1] != shape:
+            raise FitError(f"PSOM values have shape {self.values.shape}, expected {shape} + (m,)")
+        if self.k < 2:
+            raise FitError(f"PSOM sub-grid size k must be >= 2, got {self.k}")
+        for x in self.nodes:
+            if np.any(np.diff(x) <= 0):
+                raise FitError("PSOM node positions must be strictly increasing")
+        if not np.all(np.isfinite(self.values)):
+            raise FitError("PSOM reference vectors must be finite")
+
+    @property
+    def dim_in(self) -> int:
+        return len(self.nodes)
+
+    @property
+    def dim_out(self) -> int:
+        return self.values.shape[-1]
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return self.values.shape[:-1]
+
+    @property
+    def lower(self) -> np.ndarray:
+        return np.array([x[0] for x in self.nodes])
+
+    @property
+    def upper(self) -> np.ndarray:
+        return np.array([x[-1] for x in self.nodes])
+
+    def knots(self) -> np.ndarray:
+        """All knot positions in C order. -> (N, d)."""
+        return full_grid(self.nodes)
+
+    def _window_starts(self, s: np.ndarray) -> list[np.ndarray]:
+        starts = []
+        for j, x in enumerate(self.nodes):
+            k = min(self.k, len(x))
+            if k % 2 == 0:  # even k: the interval holding s in the middle
+                start = np.searchsorted(x, s[:, j], side="right") - k // 2
+            else:  # odd k: the nearest node in the middle
+                near = np.abs(s[:, j, None] - x[None, :]).argmin(axis=1)
+                start = near - k // 2
+            starts.append(np.clip(start, 0, len(x) - k))
+        return starts
+
+    def value_and_jacobian(self, s: np.ndarray, jacobian: bool = True,
+                           chunk: int = 256) -> tuple[np.ndarray, np.ndarray | None]:
+        """w(s) and dw/ds. s (n, d) -> (n, m), (n, m, d)."""
+        s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
+        if s.shape[0] > chunk:
+            parts = [self.value_and_jacobian(s[i:i + chunk], jacobian, chunk)
+                     for i in range(0, s.shape[0], chunk)]
+            return (np.concatenate([p[0] for p in parts]),
+                    np.concatenate([p[1] for p in parts]) if jacobian else None)
+        n, d = s.shape
+        flat = self.values.reshape(-1, self.dim_out)
+        strides = np.cumprod((self.shape[1:] + (1,))[::-1])[::-1]
+        ks = [min(self.k, len(x)) for x in self.nodes]
+        starts = self._window_starts(s)
+        base = sum(st * strides[j] for j, st in enumerate(starts))  # (n,)
+        offsets = np.array([sum(o[j] * strides[j] for j in range(d))
+                            for o in itertools.product(*[range(k) for k in ks])])
+        W = flat[base[:, None] + offsets[None, :]]  # (n, K, m)
+        Ls, dLs = [], []
+        for j, x in enumerate(self.nodes):
+            win = x[starts[j][:, None] + np.arange(ks[j])[None, :]]
+            L, dL = lagrange_basis(win, s[:, j])
+            Ls.append(L)
+            dLs.append(dL)
+        weights = row_outer(Ls)  # (n, K)
+        value = np.einsum("nK,nKm->nm", weights, W)
+        if not jacobian:
+            return value, None
+        J = np.empty((n, self.dim_out, d))
+        for j in range(d):
+            factors = [dLs[i] if i == j else Ls[i] for i in range(d)]
+            J[:, :, j] = np.einsum("nK,nKm->nm", row_outer(factors), W)
+        return value, J
+
+    def value(self, s: np.ndarray) -> np.ndarray:
+        """w(s). (n, d) -> (n, m)."""
+        return self.value_and_jacobian(s, jacobian=False)[0]
+
+    def best_match(self, target: np.ndarray, components: np.ndarray, weights: np.ndarray,
+                   accept: float, restarts: int = 3, max_iter: int = 60) -> MatchResult:
+        """Inverse search: targets (n, k) on ``components`` from the ``restarts`` best knots."""
+        target = np.asarray(target, dtype=float).reshape(-1, len(components))
+        seeds = nearest_knots(self.values.reshape(-1, self.dim_out)[:, components] * weights,
+                              target * weights, self.knots(), restarts)
+        return best_match(self, target, np.asarray(components), np.asarray(weights, float), seeds,
+                          self.lower, self.upper, accept, max_iter)
