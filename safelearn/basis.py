@@ -28,12 +28,18 @@ MAX_CONDITION = 1e10
 
 def axis_features(u: np.ndarray, degree: int) -> tuple[np.ndarray, np.ndarray]:
     """1-D features and their derivatives. u (n,) rad -> (n, 2D+1), (n, 2D+1)."""
-    cols, dcols = [np.ones_like(u)], [np.zeros_like(u)]
+    n = u.shape[0]
+    F = np.empty((n, 2 * degree + 1))
+    dF = np.empty((n, 2 * degree + 1))
+    F[:, 0], dF[:, 0] = 1.0, 0.0
+    c1, s1 = np.cos(u), np.sin(u)
+    c, s = c1, s1
     for k in range(1, degree + 1):
-        c, s = np.cos(k * u), np.sin(k * u)
-        cols += [c, s]
-        dcols += [-k * s, k * c]
-    return np.stack(cols, axis=1), np.stack(dcols, axis=1)
+        if k > 1:  # angle addition instead of new cos/sin calls
+            c, s = c * c1 - s * s1, s * c1 + c * s1
+        F[:, 2 * k - 1], F[:, 2 * k] = c, s
+        dF[:, 2 * k - 1], dF[:, 2 * k] = -k * s, k * c
+    return F, dF
 
 
 @dataclass(frozen=True, eq=False)
@@ -115,16 +121,40 @@ class TrigModel:
         return cls(degree=deg, center=center, coef=coef, lower=lower, upper=upper,
                    condition=condition, rms_fit=rms, n_knots=len(s), cov_factor=cov)
 
-    def value(self, s: np.ndarray) -> np.ndarray:
-        """(n, d) -> (n, m)."""
+    def value(self, s: np.ndarray, outputs: np.ndarray | None = None) -> np.ndarray:
+        """(n, d) -> (n, m) (or only the ``outputs`` columns)."""
         phi, _ = self.design(s, self.degree, self.center)
-        return phi @ self.coef
+        return phi @ (self.coef if outputs is None else self.coef[:, outputs])
 
-    def value_and_jacobian(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(n, d) -> (n, m), (n, m, d)."""
-        phi, dphi = self.design(s, self.degree, self.center, jacobian=True)
-        J = np.stack([dp @ self.coef for dp in dphi], axis=-1)
-        return phi @ self.coef, J
+    def value_and_jacobian(self, s: np.ndarray, outputs: np.ndarray | None = None,
+                           ) -> tuple[np.ndarray, np.ndarray]:
+        """(n, d) -> (n, m), (n, m, d), optionally only for the ``outputs`` columns.
+
+        The tensor product is contracted one axis at a time (value and the d
+        derivatives share the partial sums) instead of forming the (n, p)
+        design matrix and its d derivatives: about twice as fast.
+        """
+        s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
+        coef = self.coef if outputs is None else self.coef[:, outputs]
+        d, m, n = self.dim_in, coef.shape[1], s.shape[0]
+        sizes = [2 * k + 1 for k in self.degree]
+        F, dF = zip(*(axis_features(s[:, j] - self.center[j], self.degree[j]) for j in range(d)),
+                    strict=True)
+        # coefficients as (m, p_1, ..., p_d): each contraction is then a (batched) product
+        # with the last axis, the fastest layout for numpy's matmul
+        Ct = coef.T.reshape(m, -1, sizes[-1])  # (m, p_1..p_{d-1}, p_d)
+        V = (F[-1] @ Ct.reshape(-1, sizes[-1]).T)  # (n, m * p_1..p_{d-1})
+        D = {d - 1: dF[-1] @ Ct.reshape(-1, sizes[-1]).T}
+
+        def contract(A: np.ndarray, f: np.ndarray) -> np.ndarray:
+            return np.matmul(A.reshape(n, -1, f.shape[1]), f[:, :, None])[..., 0]
+
+        for j in range(d - 2, -1, -1):
+            for k in D:
+                D[k] = contract(D[k], F[j])
+            D[j] = contract(V, dF[j])
+            V = contract(V, F[j])
+        return V, np.stack([D[j] for j in range(d)], axis=-1)
 
     def prediction_std(self, s: np.ndarray, sigma: np.ndarray) -> np.ndarray:
         """Std of the fitted value due to i.i.d. noise of std ``sigma`` (m,) on the knot values.
@@ -136,7 +166,7 @@ class TrigModel:
         return lev[:, None] * np.asarray(sigma)[None, :]
 
     def best_match(self, target: np.ndarray, components: np.ndarray, weights: np.ndarray,
-                   seeds: np.ndarray, accept: float, max_iter: int = 60) -> MatchResult:
+                   seeds: np.ndarray, accept: float, max_iter: int = 25) -> MatchResult:
         """Inverse search from seeds (n, r, d) inside the learned range."""
         return best_match(self, target, np.asarray(components), np.asarray(weights, float), seeds,
                           self.lower, self.upper, accept, max_iter)

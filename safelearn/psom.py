@@ -99,17 +99,30 @@ class LocalPSOM:
             starts.append(np.clip(start, 0, len(x) - k))
         return starts
 
-    def value_and_jacobian(self, s: np.ndarray, jacobian: bool = True,
-                           chunk: int = 256) -> tuple[np.ndarray, np.ndarray | None]:
-        """w(s) and dw/ds. s (n, d) -> (n, m), (n, m, d)."""
+    def value_and_jacobian(self, s: np.ndarray, outputs: np.ndarray | None = None,
+                           jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """w(s) and dw/ds. s (n, d) -> (n, m), (n, m, d); only ``outputs`` when given.
+
+        Queries are processed in chunks so that the gathered sub-grids stay
+        below ~16 MB (a 6-D sub-grid of k = 4 has 4096 knots).
+        """
         s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
+        flat = self.values.reshape(-1, self.dim_out)
+        if outputs is not None:
+            flat = flat[:, outputs]
+        m_out = flat.shape[1]
+        window = int(np.prod([min(self.k, len(x)) for x in self.nodes]))
+        chunk = max(1, 2_000_000 // (window * m_out))
         if s.shape[0] > chunk:
-            parts = [self.value_and_jacobian(s[i:i + chunk], jacobian, chunk)
+            parts = [self._evaluate(s[i:i + chunk], flat, jacobian)
                      for i in range(0, s.shape[0], chunk)]
             return (np.concatenate([p[0] for p in parts]),
                     np.concatenate([p[1] for p in parts]) if jacobian else None)
+        return self._evaluate(s, flat, jacobian)
+
+    def _evaluate(self, s: np.ndarray, flat: np.ndarray,
+                  jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
         n, d = s.shape
-        flat = self.values.reshape(-1, self.dim_out)
         strides = np.cumprod((self.shape[1:] + (1,))[::-1])[::-1]
         ks = [min(self.k, len(x)) for x in self.nodes]
         starts = self._window_starts(s)
@@ -127,18 +140,18 @@ class LocalPSOM:
         value = np.einsum("nK,nKm->nm", weights, W)
         if not jacobian:
             return value, None
-        J = np.empty((n, self.dim_out, d))
+        J = np.empty((n, flat.shape[1], d))
         for j in range(d):
             factors = [dLs[i] if i == j else Ls[i] for i in range(d)]
             J[:, :, j] = np.einsum("nK,nKm->nm", row_outer(factors), W)
         return value, J
 
-    def value(self, s: np.ndarray) -> np.ndarray:
+    def value(self, s: np.ndarray, outputs: np.ndarray | None = None) -> np.ndarray:
         """w(s). (n, d) -> (n, m)."""
-        return self.value_and_jacobian(s, jacobian=False)[0]
+        return self.value_and_jacobian(s, outputs, jacobian=False)[0]
 
     def best_match(self, target: np.ndarray, components: np.ndarray, weights: np.ndarray,
-                   accept: float, restarts: int = 3, max_iter: int = 60) -> MatchResult:
+                   accept: float, restarts: int = 3, max_iter: int = 25) -> MatchResult:
         """Inverse search: targets (n, k) on ``components`` from the ``restarts`` best knots."""
         target = np.asarray(target, dtype=float).reshape(-1, len(components))
         seeds = nearest_knots(self.values.reshape(-1, self.dim_out)[:, components] * weights,

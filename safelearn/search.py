@@ -28,8 +28,9 @@ class KinematicFunction(Protocol):
     def value(self, s: np.ndarray) -> np.ndarray:
         """(n, d) -> (n, m)."""
 
-    def value_and_jacobian(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(n, d) -> (n, m), (n, m, d)."""
+    def value_and_jacobian(self, s: np.ndarray, outputs: np.ndarray | None = None,
+                           ) -> tuple[np.ndarray, np.ndarray]:
+        """(n, d) -> (n, m), (n, m, d); only the ``outputs`` columns when given."""
 
 
 @dataclass(frozen=True)
@@ -49,56 +50,56 @@ class MatchResult:
 
 def levenberg_marquardt(fn: KinematicFunction, target: np.ndarray, components: np.ndarray,
                         weights: np.ndarray, s0: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-                        max_iter: int = 60, tol: float = 1e-14) -> MatchResult:
+                        max_iter: int = 25, xtol: float = 1e-12) -> MatchResult:
     """One LM run per query from ``s0`` (n, d), bounded to [lower, upper] by projection.
 
-    target (n, k) on output ``components`` (k,) with ``weights`` (k,).
-    Converged queries stop being evaluated (the batch shrinks as they finish).
+    target (n, k) on output ``components`` (k,) with ``weights`` (k,). A query
+    stops when its (projected) step is below ``xtol`` or its damping blows up;
+    finished queries leave the batch, so late iterations are cheap.
     """
     s = np.clip(np.array(s0, dtype=float), lower, upper)
     n, d = s.shape
-    lam = np.full(n, 1e-3)
+    lam = np.full(n, 1e-4)
     iters = np.zeros(n, dtype=int)
-    f, J = fn.value_and_jacobian(s)
-    r = (f[:, components] - target) * weights
+    f, J = fn.value_and_jacobian(s, components)  # only the searched outputs
+    r = (f - target) * weights
     cost = np.einsum("nk,nk->n", r, r)
-    active = np.ones(n, dtype=bool)
+    active = np.arange(n)
     eye = np.eye(d)
     for _ in range(max_iter):
-        idx = np.flatnonzero(active)
-        if idx.size == 0:
+        if active.size == 0:
             break
-        Jw = J[idx][:, components, :] * weights[None, :, None]
-        g = np.einsum("nkd,nk->nd", Jw, r[idx])
+        Jw = J[active] * weights[None, :, None]
+        g = np.einsum("nkd,nk->nd", Jw, r[active])
         H = np.einsum("nkd,nke->nde", Jw, Jw)
-        diag = np.einsum("ndd->nd", H)
-        A = H + lam[idx, None, None] * (eye * np.maximum(diag, 1e-12)[:, None, :] + 1e-12 * eye)
+        diag = np.maximum(np.einsum("ndd->nd", H), 1e-12)
+        A = H + lam[active, None, None] * (eye * diag[:, None, :])
         step = -np.linalg.solve(A, g[..., None])[..., 0]
-        s_new = np.clip(s[idx] + step, lower, upper)
-        f_new, J_new = fn.value_and_jacobian(s_new)
-        r_new = (f_new[:, components] - target[idx]) * weights
+        s_new = np.clip(s[active] + step, lower, upper)
+        moved = np.abs(s_new - s[active]).max(axis=1)
+        iters[active] += 1
+        go = moved >= xtol
+        active, s_new = active[go], s_new[go]
+        if active.size == 0:
+            break
+        f_new, J_new = fn.value_and_jacobian(s_new, components)
+        r_new = (f_new - target[active]) * weights
         cost_new = np.einsum("nk,nk->n", r_new, r_new)
-        better = cost_new < cost[idx]
-        acc = idx[better]
-        moved = np.abs(s_new[better] - s[acc]).max(axis=1) if acc.size else np.zeros(0)
-        s[acc], f[acc], J[acc], r[acc], cost[acc] = (s_new[better], f_new[better], J_new[better],
-                                                      r_new[better], cost_new[better])
-        lam[acc] = np.maximum(lam[acc] / 5.0, 1e-9)
-        rej = idx[~better]
+        better = cost_new < cost[active]
+        acc = active[better]
+        s[acc], J[acc], r[acc], cost[acc] = (s_new[better], J_new[better], r_new[better],
+                                             cost_new[better])
+        lam[acc] = np.maximum(lam[acc] / 10.0, 1e-12)
+        rej = active[~better]
         lam[rej] *= 10.0
-        iters[idx] += 1
-        done_acc = np.zeros(n, dtype=bool)
-        done_acc[acc] = (moved < 1e-13) | (cost[acc] < tol * tol)
-        stalled = np.zeros(n, dtype=bool)
-        stalled[rej] = lam[rej] > 1e8
-        active &= ~(done_acc | stalled)
+        active = active[better | (lam[active] <= 1e6)]
     k = max(len(components), 1)
-    return MatchResult(s=s, value=f, residual=np.sqrt(cost / k), iterations=iters)
+    return MatchResult(s=s, value=fn.value(s), residual=np.sqrt(cost / k), iterations=iters)
 
 
 def best_match(fn: KinematicFunction, target: np.ndarray, components: np.ndarray,
                weights: np.ndarray, seeds: np.ndarray, lower: np.ndarray, upper: np.ndarray,
-               accept: float, max_iter: int = 60) -> MatchResult:
+               accept: float, max_iter: int = 25) -> MatchResult:
     """LM from ranked seeds (n, r, d): restart from the next seed while residual > ``accept``.
 
     Returns the best run per query (lowest residual).

@@ -26,8 +26,8 @@ from ..ik import OK, UNREACHABLE, IKSolution
 from ..psom import LocalPSOM
 from ..robot import Robot
 from ..rotation import components, project_so3
-from ..search import best_match
-from .functions import NominalNu, NominalTheta, Sum
+from ..search import best_match, levenberg_marquardt
+from .functions import NominalNu, NominalTheta, Residual
 from .records import Record, Sample, stack
 
 BASES = ("psom", "trig")
@@ -42,13 +42,15 @@ POS_C, POS_W = np.arange(3), np.full(3, 1e3)  # wrist-point components, weighted
 ALL9 = np.arange(9)
 SEED_TABLE_N = 9  # per axis: table of model values that ranks search seeds (no movements)
 SEEDS = 3  # ranked seeds per search (restarts)
+BRANCH_SEEDS = 8  # seeds tried on the other branch of tau when nu has no solution
 
 
 @dataclass(frozen=True)
 class DecomposedConfig:
     """Options of the decomposed learner.
 
-    ``n_theta``/``n_nu``: knots per axis of the theta- and nu-grids; ``basis``:
+    ``n_theta``/``n_nu``: knots per axis of the theta- and nu-grids (one count
+    for all three axes, or one per axis); ``basis``:
     ``psom`` (the paper) or ``trig``; ``degree``: trig degree per axis; ``k``:
     PSOM sub-grid size; ``residual``: learn deviations from the nominal model;
     ``orientation``: ``paper5`` or ``matrix9`` (see rotation.py); ``dx``: ``three``
@@ -58,8 +60,8 @@ class DecomposedConfig:
     PSOM to its estimated interpolation error).
     """
 
-    n_theta: int = 3
-    n_nu: int = 3
+    n_theta: int | tuple[int, int, int] = 3
+    n_nu: int | tuple[int, int, int] = 3
     basis: str = "trig"
     degree: int = 1
     k: int = 4
@@ -70,18 +72,36 @@ class DecomposedConfig:
     tol_position_mm: float | None = None
     tol_orientation: float | None = None
 
+    @property
+    def theta_counts(self) -> tuple[int, int, int]:
+        return _counts(self.n_theta)
+
+    @property
+    def nu_counts(self) -> tuple[int, int, int]:
+        return _counts(self.n_nu)
+
     def __post_init__(self) -> None:
         if self.basis not in BASES:
             raise SafelearnError(f"unknown basis {self.basis!r}; expected one of {BASES}")
         if self.dx not in DX_MODES:
             raise SafelearnError(f"unknown dx mode {self.dx!r}; expected one of {DX_MODES}")
         components(self.orientation)
-        if self.n_theta < 2 or self.n_nu < 2:
+        for name in ("n_theta", "n_nu"):
+            value = getattr(self, name)
+            counts = (value,) * 3 if isinstance(value, int) else tuple(value)
+            if len(counts) != 3 or not all(isinstance(c, int) for c in counts):
+                raise SafelearnError(f"{name} must be an int or three ints, got {value!r}")
+            object.__setattr__(self, name, value if isinstance(value, int) else counts)
+        if min(self.theta_counts + self.nu_counts) < 2:
             raise SafelearnError("each grid needs at least 2 knots per axis")
-        if self.basis == "trig" and min(self.n_theta, self.n_nu) < 2 * self.degree + 1:
+        if self.basis == "trig" and min(self.theta_counts + self.nu_counts) < 2 * self.degree + 1:
             raise FitError(f"a trig basis of degree {self.degree} needs at least "
                            f"{2 * self.degree + 1} knots per axis")
 
+
+
+def _counts(n: int | tuple[int, int, int]) -> tuple[int, int, int]:
+    return (n, n, n) if isinstance(n, int) else tuple(n)
 
 
 def _key(nu: np.ndarray) -> tuple:
@@ -111,13 +131,13 @@ class DecomposedLearner:
     @property
     def theta_nodes(self) -> tuple[np.ndarray, ...]:
         r, c = self.robot, self.config
-        return tuple(grid_nodes(r.ws_lower[j], r.ws_upper[j], c.n_theta, c.spacing)
+        return tuple(grid_nodes(r.ws_lower[j], r.ws_upper[j], c.theta_counts[j], c.spacing)
                      for j in range(3))
 
     @property
     def nu_nodes(self) -> tuple[np.ndarray, ...]:
         r, c = self.robot, self.config
-        return tuple(grid_nodes(r.ws_lower[j], r.ws_upper[j], c.n_nu, c.spacing)
+        return tuple(grid_nodes(r.ws_lower[j], r.ws_upper[j], c.nu_counts[j - 3], c.spacing)
                      for j in range(3, 6))
 
     def dx_wrists(self) -> list[np.ndarray]:
@@ -172,25 +192,18 @@ class DecomposedLearner:
         nominal_F = NominalTheta(self.robot, self.theta0)
         nominal_G = NominalNu(self.robot, self.theta0)
         if cfg.residual:
-            F = F - nominal_F.value(theta)
-            G = G - nominal_G.value(nu)
+            kf, kg = residual_forms(cfg.basis)
+            F = Residual.deviation_values(nominal_F.value(theta), F, kf["rot_start"],
+                                          s=theta if kf["base_turn"] else None)
+            G = Residual.deviation_values(nominal_G.value(nu), G, kg["rot_start"])
         f_model = self._fit_function(theta, np.array([r.knot for r in th_rec]), F,
                                      self.theta_nodes)
         g_model = self._fit_function(nu, np.array([r.knot for r in nu_rec]), G, self.nu_nodes)
-        tol_mm = cfg.tol_position_mm
-        tol_ori = cfg.tol_orientation
-        if cfg.basis == "psom":
-            comps = components(cfg.orientation)
-            e_f = psom_error_scale(f_model, np.arange(3)) * 1e3
-            e_g = psom_error_scale(g_model, comps)
-            tol_mm = max(TOL_FLOOR[0], e_f) if tol_mm is None else tol_mm
-            tol_ori = max(TOL_FLOOR[1], e_g) if tol_ori is None else tol_ori
-        tolerances = (TOL_FLOOR[0] if tol_mm is None else tol_mm,
-                      TOL_FLOOR[1] if tol_ori is None else tol_ori)
-        return DecomposedIK(robot=self.robot, config=cfg, theta0=self.theta0.copy(),
-                            nu_prime=self.nu_prime.copy(), v=v, f_learned=f_model,
-                            g_learned=g_model, knots_theta=theta, knots_nu=nu,
-                            tolerances=tolerances)
+        ik = DecomposedIK(robot=self.robot, config=cfg, theta0=self.theta0.copy(),
+                          nu_prime=self.nu_prime.copy(), v=v, f_learned=f_model,
+                          g_learned=g_model, knots_theta=theta, knots_nu=nu)
+        ik.tolerances = calibrated_tolerances(ik)
+        return ik
 
     def _fit_function(self, s: np.ndarray, knots: np.ndarray, y: np.ndarray,
                       nodes: tuple[np.ndarray, ...]):  # noqa: ANN202
@@ -207,6 +220,41 @@ class DecomposedLearner:
         values = np.empty((n_total, y.shape[1]))
         values[knots] = y
         return LocalPSOM(nodes, values.reshape(shape + (y.shape[1],)), k=cfg.k)
+
+
+def residual_forms(basis: str) -> tuple[dict, dict]:
+    """Form of the learned deviation of F and of G (see functions.Residual).
+
+    trig: plain differences (trig polynomials stay exact); psom: the position
+    deviation in the frame of the first joint and left rotation corrections.
+    """
+    if basis == "trig":
+        return {"rot_start": None, "base_turn": False}, {"rot_start": None, "base_turn": False}
+    return {"rot_start": 3, "base_turn": True}, {"rot_start": 0, "base_turn": False}
+
+
+def calibrated_tolerances(ik: DecomposedIK) -> tuple[float, float]:
+    """Residual tolerances of a fitted model (the configured ones where given).
+
+    Position: TOL_FLOOR, or for a PSOM its estimated interpolation error.
+    Orientation: at least 3x the 99th percentile of the orthonormality defect
+    ||G G^T - I|| of the learned rotations over the nu box (a learned rotation
+    that is not orthonormal cannot match a true one exactly; the defect is of
+    the order of the model's error), and for a PSOM its interpolation error.
+    Both are computed from the model alone, without movements.
+    """
+    cfg = ik.config
+    comps = components(cfg.orientation)
+    lo, hi = ik.nu_box
+    nu = np.random.default_rng(0).uniform(lo, hi, (500, 3))
+    G = ik.g.value(nu).reshape(-1, 3, 3)
+    defect = np.linalg.norm(G @ np.swapaxes(G, 1, 2) - np.eye(3), axis=(1, 2))
+    tol_mm, tol_ori = TOL_FLOOR[0], max(TOL_FLOOR[1], 3 * float(np.percentile(defect, 99)))
+    if cfg.basis == "psom":
+        tol_mm = max(tol_mm, psom_error_scale(ik.f_learned, np.arange(3)) * 1e3)
+        tol_ori = max(tol_ori, psom_error_scale(ik.g_learned, comps))
+    return (tol_mm if cfg.tol_position_mm is None else cfg.tol_position_mm,
+            tol_ori if cfg.tol_orientation is None else cfg.tol_orientation)
 
 
 def psom_error_scale(model: LocalPSOM, comps: np.ndarray, n: int = 500) -> float:
@@ -268,12 +316,16 @@ class DecomposedIK:
     @cached_property
     def f(self):  # noqa: ANN201
         """theta -> [X* (3) m, Omega0 (9)]: learned, or nominal + learned deviation."""
-        return Sum(self.nominal_f, self.f_learned) if self.config.residual else self.f_learned
+        if self.config.residual:
+            return Residual(self.nominal_f, self.f_learned, **residual_forms(self.config.basis)[0])
+        return self.f_learned
 
     @cached_property
     def g(self):  # noqa: ANN201
         """nu -> Omega(theta0, nu) (9)."""
-        return Sum(self.nominal_g, self.g_learned) if self.config.residual else self.g_learned
+        if self.config.residual:
+            return Residual(self.nominal_g, self.g_learned, **residual_forms(self.config.basis)[1])
+        return self.g_learned
 
     @property
     def theta_box(self) -> tuple[np.ndarray, np.ndarray]:
@@ -330,8 +382,9 @@ class DecomposedIK:
         """IK of target tool poses T (n, 4, 4) m -> :class:`IKSolution`.
 
         theta by (1)-(2) from ranked seeds; then nu by (4)-(5). Where nu has no
-        solution in the learned range for that theta (another solution branch
-        of tau, section 2.1), the other theta seeds are tried in turn.
+        solution in the learned range for that theta, tau is tried on its other
+        solution branch (section 2.1: the sign of det dX*/dtheta), seeded from
+        the nearest table entries of that branch.
         """
         T = np.asarray(T, dtype=float).reshape(-1, 4, 4)
         xstar = T[:, :3, 3] - T[:, :3, :3] @ self.v                         # (1)
@@ -340,17 +393,34 @@ class DecomposedIK:
                             self.theta_box, accept)
         th = best_match(self.f, xstar, POS_C, POS_W, seeds, *self.theta_box, accept)
         sol = self._solve_nu(T, th)
-        for j in range(1, seeds.shape[1]):
-            todo = np.flatnonzero(~sol.ok)
-            if todo.size == 0:
-                break
-            alt = best_match(self.f, xstar[todo], POS_C, POS_W, seeds[todo, j:j + 1],
-                             *self.theta_box, accept)
-            retry = self._solve_nu(T[todo], alt)
-            take = todo[retry.ok]
-            for name in ("q", "status", "residual_mm", "residual_ori", "branch"):
-                getattr(sol, name)[take] = getattr(retry, name)[retry.ok]
+        s_tab, v_tab, sign_tab = self._branch_table
+        for sign in (-1, 1):
+            todo = np.flatnonzero(~sol.ok & (sol.branch[:, 0] == sign))
+            other = sign_tab == -sign
+            if todo.size == 0 or not other.any():
+                continue
+            seeds = nearest_knots(v_tab[other] * POS_W, xstar[todo] * POS_W, s_tab[other],
+                                  BRANCH_SEEDS)
+            for j in range(seeds.shape[1]):  # one LM run per seed: every run reaches X*,
+                if todo.size == 0:           # but only one on the other branch may fit nu
+                    break
+                alt = levenberg_marquardt(self.f, xstar[todo], POS_C, POS_W, seeds[:, j],
+                                          *self.theta_box)
+                retry = self._solve_nu(T[todo], alt)
+                take = todo[retry.ok]
+                for name in ("q", "status", "residual_mm", "residual_ori", "branch"):
+                    getattr(sol, name)[take] = getattr(retry, name)[retry.ok]
+                seeds, todo = seeds[~retry.ok], todo[~retry.ok]
         return sol
+
+    @cached_property
+    def _branch_table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Table of (theta, X*(theta), sign of det dX*/dtheta) over the learned range."""
+        nodes = tuple(np.linspace(lo, hi, SEED_TABLE_N) for lo, hi in zip(*self.theta_box,
+                                                                           strict=True))
+        s = full_grid(nodes)
+        v, J = self.f.value_and_jacobian(s, POS_C)
+        return s, v, np.sign(np.linalg.det(J)).astype(int)
 
     def _solve_nu(self, T: np.ndarray, th) -> IKSolution:  # noqa: ANN001
         """nu for the theta found (equations 4 and 5), and the status of the whole pose."""
@@ -367,7 +437,7 @@ class DecomposedIK:
         res_mm = th.residual * np.sqrt(3)
         res_ori = nu.residual * np.sqrt(len(comps))
         ok = (res_mm <= tol_mm) & (res_ori <= tol_ori)
-        _, J = self.f.value_and_jacobian(th.s)
+        _, J = self.f.value_and_jacobian(th.s, POS_C)
         branch = np.stack([np.sign(np.linalg.det(J[:, :3, :])), np.sign(np.sin(nu.s[:, 1]))],
                           axis=1).astype(int)
         return IKSolution(q=np.concatenate([th.s, nu.s], axis=1),

@@ -46,7 +46,12 @@ class NominalTheta:
         return self.robot.frames(_q(self.theta0[None], None, 1, self.theta0, np.zeros(3)))[0, 3,
                                                                                          :3, :3]
 
-    def value_and_jacobian(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def value_and_jacobian(self, theta: np.ndarray, outputs: np.ndarray | None = None,
+                           ) -> tuple[np.ndarray, np.ndarray]:
+        v, J = self._value_and_jacobian(theta)
+        return (v, J) if outputs is None else (v[:, outputs], J[:, outputs])
+
+    def _value_and_jacobian(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         theta = np.asarray(theta, dtype=float).reshape(-1, 3)
         n = theta.shape[0]
         T = self.robot.frames(_q(theta, None, n, self.theta0, np.zeros(3)))
@@ -62,8 +67,8 @@ class NominalTheta:
             J[:, 3:, i] = -(omega0 @ skew(z)).reshape(n, 9)
         return value, J
 
-    def value(self, theta: np.ndarray) -> np.ndarray:
-        return self.value_and_jacobian(theta)[0]
+    def value(self, theta: np.ndarray, outputs: np.ndarray | None = None) -> np.ndarray:
+        return self.value_and_jacobian(theta, outputs)[0]
 
 
 @dataclass(frozen=True, eq=False)
@@ -75,7 +80,12 @@ class NominalNu:
     dim_in: int = 3
     dim_out: int = 9
 
-    def value_and_jacobian(self, nu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def value_and_jacobian(self, nu: np.ndarray, outputs: np.ndarray | None = None,
+                           ) -> tuple[np.ndarray, np.ndarray]:
+        v, J = self._value_and_jacobian(nu)
+        return (v, J) if outputs is None else (v[:, outputs], J[:, outputs])
+
+    def _value_and_jacobian(self, nu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         nu = np.asarray(nu, dtype=float).reshape(-1, 3)
         n = nu.shape[0]
         T = self.robot.frames(_q(None, nu, n, self.theta0, nu))
@@ -85,16 +95,34 @@ class NominalNu:
             J[:, :, i] = (skew(T[:, 3 + i, :3, 2]) @ R).reshape(n, 9)
         return R.reshape(n, 9), J
 
-    def value(self, nu: np.ndarray) -> np.ndarray:
-        return self.value_and_jacobian(nu)[0]
+    def value(self, nu: np.ndarray, outputs: np.ndarray | None = None) -> np.ndarray:
+        return self.value_and_jacobian(nu, outputs)[0]
 
 
 @dataclass(frozen=True, eq=False)
-class Sum:
-    """nominal + learned deviation (residual relearning)."""
+class Residual:
+    """Nominal model corrected by a learned deviation (residual relearning).
+
+    Without ``rot_start`` every output is nominal + deviation (the form for the
+    trig basis: a sum of trigonometric polynomials of degree 1 stays one, so a
+    geometric drift is still learned exactly). The structured form below suits
+    polynomial patches (the PSOM), for which it is much smoother.
+
+    Outputs before ``rot_start`` (positions) are nominal + deviation; with
+    ``base_turn`` the position deviation is expressed in the frame turned by
+    Rz(s_1) about the base axis (the nominal first joint), where a geometric
+    drift does not depend on s_1 at all: X = X_nom + Rz(s_1) d(s). The nine
+    outputs from ``rot_start`` are a rotation, corrected on the left:
+    R = (I + D(s)) · R_nominal(s), where D = R_observed · R_nominal^T - I is what
+    is learned. A left correction makes an encoder offset of the first joint of
+    the chain a constant D (an additive one is not), so D is much smoother to
+    interpolate than the difference of the matrices.
+    """
 
     nominal: object
     deviation: object
+    rot_start: int | None = None
+    base_turn: bool = False
 
     @property
     def dim_in(self) -> int:
@@ -104,10 +132,52 @@ class Sum:
     def dim_out(self) -> int:
         return self.nominal.dim_out
 
-    def value_and_jacobian(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    @staticmethod
+    def deviation_values(nominal: np.ndarray, observed: np.ndarray, rot_start: int | None,
+                         s: np.ndarray | None = None) -> np.ndarray:
+        """What the deviation model learns at knots ``s`` (N, d) (needed with base_turn).
+
+        (N, m), (N, m) -> (N, m).
+        """
+        out = observed - nominal
+        if s is not None:
+            c, sn = np.cos(s[:, 0]), np.sin(s[:, 0])
+            dx, dy = out[:, 0].copy(), out[:, 1].copy()
+            out[:, 0], out[:, 1] = c * dx + sn * dy, -sn * dx + c * dy  # Rz(s1)^T d
+        if rot_start is None:
+            return out
+        r = slice(rot_start, rot_start + 9)
+        Rn, Ro = nominal[:, r].reshape(-1, 3, 3), observed[:, r].reshape(-1, 3, 3)
+        out[:, r] = (Ro @ np.swapaxes(Rn, 1, 2) - np.eye(3)).reshape(-1, 9)
+        return out
+
+    def value_and_jacobian(self, s: np.ndarray, outputs: np.ndarray | None = None,
+                           ) -> tuple[np.ndarray, np.ndarray]:
         v0, J0 = self.nominal.value_and_jacobian(s)
         v1, J1 = self.deviation.value_and_jacobian(s)
-        return v0 + v1, J0 + J1
+        v, J = v0 + v1, J0 + J1
+        if self.base_turn:  # X = X_nom + Rz(s1) d, dX/ds_j = dX_nom + Rz dd + [s_j == s1] Rz' d
+            s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
+            c, sn = np.cos(s[:, 0]), np.sin(s[:, 0])
+            dx, dy = v1[:, 0], v1[:, 1]
+            v[:, 0] = v0[:, 0] + c * dx - sn * dy
+            v[:, 1] = v0[:, 1] + sn * dx + c * dy
+            jx, jy = J1[:, 0, :], J1[:, 1, :]
+            J[:, 0, :] = J0[:, 0, :] + c[:, None] * jx - sn[:, None] * jy
+            J[:, 1, :] = J0[:, 1, :] + sn[:, None] * jx + c[:, None] * jy
+            J[:, 0, 0] += -sn * dx - c * dy
+            J[:, 1, 0] += c * dx - sn * dy
+        if self.rot_start is None:
+            return (v, J) if outputs is None else (v[:, outputs], J[:, outputs])
+        r = slice(self.rot_start, self.rot_start + 9)
+        n, d = v0.shape[0], J0.shape[2]
+        N, dN = v0[:, r].reshape(n, 3, 3), J0[:, r].reshape(n, 3, 3, d)
+        L = v1[:, r].reshape(n, 3, 3) + np.eye(3)
+        dL = J1[:, r].reshape(n, 3, 3, d)
+        v[:, r] = (L @ N).reshape(n, 9)
+        J[:, r] = (np.einsum("nijd,njk->nikd", dL, N)
+                   + np.einsum("nij,njkd->nikd", L, dN)).reshape(n, 9, d)
+        return (v, J) if outputs is None else (v[:, outputs], J[:, outputs])
 
-    def value(self, s: np.ndarray) -> np.ndarray:
-        return self.nominal.value(s) + self.deviation.value(s)
+    def value(self, s: np.ndarray, outputs: np.ndarray | None = None) -> np.ndarray:
+        return self.value_and_jacobian(s, outputs)[0]
