@@ -129,6 +129,21 @@ def _cmd_ik(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from .bench import paper
+
+    names = {"paper": paper.run}
+    todo = list(names) if args.name == "all" else [args.name]
+    for name in todo:
+        if name not in names:
+            raise SafelearnError(f"unknown benchmark {name!r}; expected one of "
+                                 f"{sorted(names) + ['all']}")
+        print(f"bench {name}:")
+        names[name](Path(args.out), say=print, quick=args.quick)
+    print(f"reports in {args.out}")
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
@@ -204,6 +219,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="solution CSV (q1_rad..q6_rad,status)")
     p.add_argument("--robot", help="robot the model must belong to (default: by its name)")
     p.set_defaults(func=_cmd_ik)
+
+    p = sub.add_parser("bench", help="reproduce the paper's tables and compare learners",
+                       formatter_class=_formatter, epilog=UNITS,
+                       description="Benchmarks that write JSON, Markdown and figures under "
+                                   "--out. paper: the paper's Tables 1 and 2, relearning tables "
+                                   "and the targets on fresh drifts (a few minutes).")
+    p.add_argument("name", help="paper, or all")
+    p.add_argument("--out", default="reports", help="output folder (default reports/)")
+    p.add_argument("--quick", action="store_true", help="a reduced run (for tests)")
+    p.set_defaults(func=_cmd_bench)
 
     p = sub.add_parser("demo", help="run the main job on the shipped default scenario",
                        formatter_class=_formatter, epilog=UNITS)

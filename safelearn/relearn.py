@@ -116,11 +116,17 @@ def simulated_check(model, arm: SimulatedArm, n: int, seed: int) -> dict:  # noq
     (simulation only: uses the true drift, makes no movements)."""
     robot = arm.robot
     q = np.random.default_rng(seed + 1).uniform(robot.ws_lower, robot.ws_upper, (n, 6))
-    T = arm.true_pose(q)
+    return evaluate(model, arm, q)
+
+
+def evaluate(model, arm: SimulatedArm, q_test: np.ndarray) -> dict:  # noqa: ANN001
+    """Solve the true poses of commanded joints ``q_test`` (n, 6) and measure the error of
+    the pose the arm really reaches at the solution (every query counts, ok or not)."""
+    T = arm.true_pose(q_test)
     t = time.perf_counter()
     sol = model.solve(T)
     dt = time.perf_counter() - t
     pos, ori = pose_errors(T, arm.true_pose(sol.q))
     out = error_stats(pos, ori)
-    out.update(poses=n, unreachable=int((~sol.ok).sum()), queries_per_s=n / dt)
+    out.update(poses=len(q_test), unreachable=int((~sol.ok).sum()), queries_per_s=len(q_test) / dt)
     return out

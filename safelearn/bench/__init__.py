@@ -1,0 +1,1 @@
+"""Benchmarks: ``safelearn bench NAME --out reports/`` (JSON + Markdown + figures)."""

@@ -1,0 +1,139 @@
+"""relearn, ik and bench on the command line; the journal; bad model files."""
+
+import json
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+from safelearn.campaign import read_journal
+from safelearn.cli import main
+from safelearn.csvio import read_joints, write_joints, write_poses
+from safelearn.deformation import load_deformation
+from safelearn.robot import load_robot
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    assert main(["relearn", "--robot", "puma560", "--deformation",
+                 str(ROOT / "robots" / "puma560_drift_transmission.yaml"),
+                 "--out", str(out / "r")]) == 0
+    return out / "r"
+
+
+def test_relearn_writes_run_dir(run_dir):
+    for name in ("model.json", "model.npz", "journal.jsonl", "summary.json"):
+        assert (run_dir / name).exists()
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["movements"] == 253 and summary["method"] == "decomposed"
+    assert summary["knots_per_axis"] == 5 and summary["basis"] == "trig"
+    assert summary["simulated_check"]["pos_mean_mm"] < 1e-3
+    header, records, torn = read_journal(run_dir / "journal.jsonl", load_robot("puma560"))
+    assert len(records) == 253 and not torn and header["samples"] == 253
+
+
+def test_ik_solves_drifted_poses(run_dir, tmp_path):
+    robot = load_robot("puma560")
+    drift = load_deformation(ROOT / "robots" / "puma560_drift_transmission.yaml")
+    q = np.random.default_rng(1).uniform(robot.ws_lower, robot.ws_upper, (50, 6))
+    write_poses(tmp_path / "p.csv", drift.fk(robot, q))
+    far = drift.fk(robot, q[:2])
+    far[:, :3, 3] *= 4
+    write_poses(tmp_path / "far.csv", far)
+    assert main(["ik", str(run_dir), "--poses", str(tmp_path / "p.csv"),
+                 "--out", str(tmp_path / "sol.csv")]) == 0
+    lines = (tmp_path / "sol.csv").read_text().splitlines()
+    assert lines[0] == "q1_rad,q2_rad,q3_rad,q4_rad,q5_rad,q6_rad,status"
+    assert all(line.endswith(",ok") for line in lines[1:])
+    qs = np.array([[float(x) for x in line.split(",")[:6]] for line in lines[1:]])
+    T = drift.fk(robot, qs)
+    assert np.abs(T[:, :3, 3] - drift.fk(robot, q)[:, :3, 3]).max() < 1e-5  # 0.01 mm
+    assert main(["ik", str(run_dir), "--poses", str(tmp_path / "far.csv"),
+                 "--out", str(tmp_path / "far_sol.csv")]) == 0
+    rows = (tmp_path / "far_sol.csv").read_text().splitlines()[1:]
+    assert all(r.endswith(",unreachable") and r.startswith("nan,") for r in rows)
+
+
+def test_ik_refuses_model_of_other_robot(run_dir, tmp_path, capsys):
+    write_poses(tmp_path / "p.csv", np.eye(4)[None])
+    code = main(["ik", str(run_dir), "--robot", "station_arm", "--poses",
+                 str(tmp_path / "p.csv"), "--out", str(tmp_path / "s.csv")])
+    assert code == 2 and "made for robot 'puma560'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("damage", ["json_garbage", "missing_npz", "nan_array", "bad_basis"])
+def test_damaged_model_refused(run_dir, tmp_path, capsys, damage):
+    import shutil
+
+    bad = tmp_path / "bad"
+    shutil.copytree(run_dir, bad)
+    if damage == "json_garbage":
+        (bad / "model.json").write_text("{not json")
+    elif damage == "missing_npz":
+        (bad / "model.npz").unlink()
+    elif damage == "nan_array":
+        with np.load(bad / "model.npz") as z:
+            arrays = {k: z[k] for k in z.files}
+        arrays["v"] = np.array([np.nan, 0, 0])
+        np.savez(bad / "model.npz", **arrays)
+    else:
+        meta = json.loads((bad / "model.json").read_text())
+        meta["config"]["basis"] = "neural"
+        (bad / "model.json").write_text(json.dumps(meta))
+    write_poses(tmp_path / "p.csv", np.eye(4)[None])
+    code = main(["ik", str(bad), "--poses", str(tmp_path / "p.csv"),
+                 "--out", str(tmp_path / "s.csv")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "model." in err
+
+
+def test_relearn_refuses_existing_run_without_resume(run_dir, capsys):
+    assert main(["relearn", "--out", str(run_dir)]) == 2
+    assert "--resume" in capsys.readouterr().err
+
+
+def test_relearn_resume_completes_a_truncated_journal(tmp_path):
+    out = tmp_path / "r"
+    assert main(["relearn", "--basis", "trig", "--degree", "1", "--out", str(out)]) == 0
+    full = (out / "journal.jsonl").read_text()
+    lines = full.splitlines(keepends=True)
+    (out / "journal.jsonl").write_text("".join(lines[:20]) + lines[20][:15])  # torn line
+    assert main(["relearn", "--basis", "trig", "--degree", "1", "--out", str(out),
+                 "--resume"]) == 0
+    assert (out / "journal.jsonl").read_text() == full
+
+
+def test_relearn_budget_and_standard(tmp_path):
+    assert main(["relearn", "--basis", "psom", "--budget", "140", "--out",
+                 str(tmp_path / "a")]) == 0
+    assert json.loads((tmp_path / "a" / "summary.json").read_text())["movements"] == 131
+    assert main(["relearn", "--method", "standard", "--knots", "2", "--out",
+                 str(tmp_path / "b")]) == 0
+    assert json.loads((tmp_path / "b" / "summary.json").read_text())["movements"] == 64
+    assert main(["relearn", "--budget", "20", "--out", str(tmp_path / "c")]) == 2
+
+
+def test_bench_paper_quick(tmp_path):
+    assert main(["bench", "paper", "--quick", "--out", str(tmp_path)]) == 0
+    tables = json.loads((tmp_path / "paper_tables.json").read_text())
+    for method in ("standard", "decomposed"):
+        for row in tables[method]:
+            assert set(row) >= {"movements", "pos_mean_mm", "pos_std_mm", "ori_mean_rad",
+                                "ori_std_rad"}
+    assert [r["movements"] for r in tables["decomposed"]] == [54, 128]
+    md = (tmp_path / "paper_tables.md").read_text()
+    assert f"{tables['decomposed'][0]['pos_mean_mm']:.3g} (57.7)" in md
+    assert (tmp_path / "precision_vs_movements.png").stat().st_size > 10_000
+
+
+def test_fk_and_ik_round_trip_via_files(run_dir, tmp_path):
+    robot = load_robot("puma560")
+    q = np.random.default_rng(5).uniform(robot.ws_lower, robot.ws_upper, (20, 6))
+    write_joints(tmp_path / "q.csv", q)
+    assert main(["fk", "--robot", "puma560", "--deformation",
+                 str(ROOT / "robots" / "puma560_drift_transmission.yaml"), "--joints",
+                 str(tmp_path / "q.csv"), "--out", str(tmp_path / "p.csv")]) == 0
+    assert main(["ik", str(run_dir), "--poses", str(tmp_path / "p.csv"),
+                 "--out", str(tmp_path / "s.csv")]) == 0
+    assert read_joints(tmp_path / "q.csv").shape == (20, 6)
