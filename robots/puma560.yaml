@@ -22,11 +22,11 @@ home_deg: [-80, -160, 20, 30, 40, 0]
 # Collision primitives, each attached to a DH frame (0 = base, i = link i), sizes
 # and placements in mm/deg in that frame; capsules and cylinders lie along local z.
 collision:
-  - {name: pedestal, link: 0, shape: cylinder, radius_mm: 110, length_mm: 540, xyz_mm: [0, 0, -400]}
+  - {name: pedestal, link: 0, shape: cylinder, radius_mm: 80, length_mm: 470, xyz_mm: [0, 0, -435]}
   - {name: shoulder, link: 1, shape: capsule, radius_mm: 100, length_mm: 150, rpy_deg: [-90, 0, 0]}
   - {name: upper_arm, link: 2, shape: capsule, radius_mm: 75, length_mm: 431.8,
      xyz_mm: [-215.9, 0, 0], rpy_deg: [0, 90, 0]}
-  - {name: forearm, link: 3, shape: capsule, radius_mm: 55, length_mm: 280, xyz_mm: [0, 0, 170]}
+  - {name: forearm, link: 3, shape: capsule, radius_mm: 50, length_mm: 240, xyz_mm: [0, 0, 150]}
   - {name: wrist, link: 4, shape: sphere, radius_mm: 45}
   - {name: wrist_flange, link: 5, shape: cylinder, radius_mm: 30, length_mm: 50, xyz_mm: [0, 0, 25]}
   - {name: flange, link: 6, shape: cylinder, radius_mm: 40, length_mm: 12, xyz_mm: [0, 0, -6]}

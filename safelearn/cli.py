@@ -86,10 +86,8 @@ def _cmd_relearn(args: argparse.Namespace) -> int:
     from .deformation import load_deformation
     from .relearn import RelearnOptions, relearn
     from .robot import load_robot
+    from .safety.scene import load_scene
 
-    if args.scene:
-        raise SafelearnError("--scene: safety-constrained campaigns are not available yet; "
-                             "omit --scene to relearn in free space")
     robot = load_robot(args.robot)
     robot.check_spherical_wrist()
     drift = load_deformation(args.deformation) if args.deformation else None
@@ -99,17 +97,48 @@ def _cmd_relearn(args: argparse.Namespace) -> int:
                              knots=args.knots, budget=args.budget, residual=args.residual,
                              orientation=args.orientation, noise_mm=args.noise_mm,
                              seed=args.seed)
-    summary = relearn(robot, drift, options, args.out, resume=args.resume,
-                      progress=print_progress)
+    scene = load_scene(args.scene or "open")
+    summary = relearn(robot, drift, options, args.out, scene=scene, plan_path=args.plan,
+                      resume=args.resume, progress=print_progress)
     chk = summary.get("simulated_check", {})
-    print(f"{summary['method']} ({summary['basis']}) relearned {robot.name} with "
-          f"{summary['movements']} movements ({summary['grid_movements']} grid + "
-          f"{summary['extra_movements']} extra)")
+    plan = summary["plan"]
+    print(f"{summary['method']} ({summary['basis']}) relearned {robot.name} in scene "
+          f"{scene.name} with {summary['movements']} movements ({summary['observations']} "
+          f"observations, {summary['via_points']} via points, {plan['detours']} detours, "
+          f"{plan['knots_unsafe']} of {plan['knots_total']} knots unsafe)")
+    for zone, r in summary.get("risk_zones_true_arm", {}).items():
+        print(f"risk zone {zone}: the drifted arm stayed {r['min_distance_m'] * 1e3:.1f} mm away "
+              f"(margin {r['margin_m'] * 1e3:.0f} mm, {r['violations']} violations)")
     if chk:
         print(f"check on {chk['poses']} simulated poses: position error mean "
               f"{chk['pos_mean_mm']:.3g} mm, orientation error mean {chk['ori_mean_rad']:.3g} rad,"
               f" {chk['unreachable']} unreachable")
     print(f"model, journal and summary in {args.out}/")
+    return 0
+
+
+def _cmd_plan(args: argparse.Namespace) -> int:
+    from .campaign import print_progress
+    from .planning import make_plan
+    from .relearn import RelearnOptions, decomposed_config
+    from .robot import load_robot
+    from .safety.scene import load_scene
+
+    robot = load_robot(args.robot)
+    robot.check_spherical_wrist()
+    scene = load_scene(args.scene)
+    options = RelearnOptions(basis=args.basis, degree=args.degree, knots=args.knots,
+                             residual=args.residual, seed=args.seed)
+    plan, _ = make_plan(robot, scene, decomposed_config(options), args.seed,
+                        progress=print_progress, auto_knots=args.knots is None)
+    plan.save(args.out)
+    s = plan.summary
+    print(f"plan for {robot.name} in {scene.name}: {s['knots_total']} knots, "
+          f"{s['knots_unsafe']} unsafe, {s['wrist_changes']} wrist changes, {s['detours']} "
+          f"detours, {s['commands']} commands, min clearance {s['min_clearance_m'] * 1e3:.1f} mm, "
+          f"joint travel {s['joint_travel_rad']:.1f} rad (serpentine "
+          f"{s['joint_travel_serpentine_rad']:.1f}), planned in {s['planning_s']:.1f} s")
+    print(f"wrote {args.out}")
     return 0
 
 
@@ -189,7 +218,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "drift, captures transmission error).")
     p.add_argument("--robot", default="puma560", help="robot name or YAML path (default puma560)")
     p.add_argument("--deformation", help="deformation YAML of the simulated arm (default: none)")
-    p.add_argument("--scene", help="scene YAML (safety-constrained campaign)")
+    p.add_argument("--scene", help="scene name or YAML (default: open, the arm on its deck)")
+    p.add_argument("--plan", help="execute this plan (made earlier by `safelearn plan`)")
     p.add_argument("--method", default="decomposed", choices=["decomposed", "standard"],
                    help="decomposed (the paper's cross-point decomposition) or standard (one "
                         "6-D grid, the paper's control)")
@@ -208,6 +238,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="RUN_DIR to write")
     p.add_argument("--resume", action="store_true", help="continue an interrupted RUN_DIR")
     p.set_defaults(func=_cmd_relearn)
+
+    p = sub.add_parser("plan", help="plan a safe relearning campaign in a scene",
+                       formatter_class=_formatter, epilog=UNITS,
+                       description="Choose the learning knots that are free with the margin "
+                                   "(theta0 and one wrist pose per theta knot), order them and "
+                                   "certify every joint-space motion, with OMPL detours where a "
+                                   "straight motion is not free. Writes PLAN.json (deterministic "
+                                   "for a seed in a fresh process).")
+    p.add_argument("--robot", default="puma560", help="robot name or YAML path (default puma560)")
+    p.add_argument("--scene", required=True, help="scene name or YAML path")
+    p.add_argument("--knots", type=int, help="knots per axis of each grid (default: from "
+                   "2*degree+1 up, until the trig fit on the safe knots is well determined)")
+    p.add_argument("--basis", default="trig", choices=["psom", "trig"])
+    p.add_argument("--degree", type=int, default=2, help="trig degree (default 2)")
+    p.add_argument("--residual", action="store_true", help="learn deviations from nominal")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--out", required=True, help="PLAN.json to write")
+    p.set_defaults(func=_cmd_plan)
 
     p = sub.add_parser("ik", help="solve poses with a learned model",
                        formatter_class=_formatter, epilog=UNITS,

@@ -44,7 +44,8 @@ def save_model(model: DecomposedIK | StandardIK, run_dir: str | Path) -> tuple[P
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     meta: dict[str, Any] = {"format": FORMAT, "version": VERSION,
-                            "robot": {"name": model.robot.name, "digest": model.robot.digest()}}
+                            "robot": {"name": model.robot.name, "digest": model.robot.digest(),
+                                      "tool_m": [float(x) for x in model.robot.tool]}}
     arrays: dict[str, np.ndarray] = {}
     if isinstance(model, DecomposedIK):
         meta["method"] = "decomposed"
@@ -55,7 +56,12 @@ def save_model(model: DecomposedIK | StandardIK, run_dir: str | Path) -> tuple[P
             meta[name] = m
             arrays.update(a)
         arrays.update(theta0=model.theta0, nu_prime=model.nu_prime, v=model.v,
-                      knots_theta=model.knots_theta, knots_nu=model.knots_nu)
+                      knots_theta=model.knots_theta, knots_nu=model.knots_nu,
+                      missing_theta=model.missing_theta, missing_nu=model.missing_nu)
+        meta["missing_knots"] = {"theta": [int(x) for x in model.missing_theta],
+                                 "nu": [int(x) for x in model.missing_nu],
+                                 "treatment": "left out of the fit" if model.config.basis
+                                 == "trig" else "filled by extrapolation"}
     else:
         meta["method"] = "standard"
         meta["orientation"] = model.orientation
@@ -144,6 +150,8 @@ def load_model(run_dir: str | Path, robot: Robot | None = None) -> DecomposedIK 
     rf = f.sub("robot")
     name, digest = rf.string("name"), rf.string("digest")
     robot = load_robot(name) if robot is None else robot
+    if rf.has("tool_m"):  # the mission's tool (the scene's tool point) is part of the model
+        robot = robot.replace(tool=rf.vector("tool_m", 3, low=-2, high=2))
     if robot.name != name or robot.digest() != digest:
         raise InputError(json_path, "robot", f"model was made for robot {name!r} "
                          f"(digest {digest[:12]}), not for {robot.name!r} "
@@ -163,7 +171,9 @@ def load_model(run_dir: str | Path, robot: Robot | None = None) -> DecomposedIK 
                             g_learned=_load_function(f, "g", arrays, 3),
                             knots_theta=arrays.get("knots_theta", (None, 3)),
                             knots_nu=arrays.get("knots_nu", (None, 3)),
-                            tolerances=(float(tol[0]), float(tol[1])))
+                            tolerances=(float(tol[0]), float(tol[1])),
+                            missing_theta=arrays.get("missing_theta", (None,)).astype(int),
+                            missing_nu=arrays.get("missing_nu", (None,)).astype(int))
     if method == "standard":
         tol = meta.get("tolerance_mm")
         return StandardIK(robot=robot, psom=_load_function(f, "p", arrays, 6),

@@ -13,14 +13,14 @@ from pathlib import Path
 import numpy as np
 
 from .arm import Noise, SimulatedArm
-from .campaign import run_campaign
+from .campaign import read_journal
 from .deformation import Deformation
 from .errors import SafelearnError
 from .ik import error_stats, pose_errors
-from .learners.decomposed import DecomposedConfig, DecomposedLearner
-from .learners.standard import StandardLearner
+from .learners.decomposed import DecomposedConfig
 from .model_io import save_model
 from .robot import Robot
+from .safety.scene import Scene
 
 
 @dataclass(frozen=True)
@@ -61,54 +61,104 @@ def knots_for(options: RelearnOptions) -> int:
     return n
 
 
-def make_learner(robot: Robot, options: RelearnOptions):  # noqa: ANN201
-    n = knots_for(options)
-    if options.method == "standard":
-        return StandardLearner(robot, n=n, orientation=options.orientation)
-    if options.method != "decomposed":
-        raise SafelearnError(f"unknown method {options.method!r}; expected decomposed or standard")
-    cfg = DecomposedConfig(n_theta=n, n_nu=n, basis=options.basis, degree=options.degree,
-                           residual=options.residual, orientation=options.orientation,
-                           dx="grid" if options.noise_mm > 0 else "three")
-    return DecomposedLearner(robot, cfg)
-
-
 def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptions,
-            run_dir: str | Path, resume: bool = False, progress=None,  # noqa: ANN001
-            n_check: int = 400) -> dict:
-    """Relearn the IK of a simulated drifted arm in free space; returns the summary."""
+            run_dir: str | Path, scene: Scene | None = None, plan_path: str | Path | None = None,
+            resume: bool = False, progress=None, n_check: int = 400) -> dict:  # noqa: ANN001
+    """A relearning campaign on the simulated drifted arm: plan (or load a plan), execute it
+    with the journal, fit, save RUN_DIR, and check the result in simulation."""
+    from .campaign import execute_plan
+    from .planning import learner_for, make_plan, mission_robot
+    from .safety.audit import risk_zone_distances
+    from .safety.scene import load_scene
+    from .safety.traversal import load_plan
+
     run_dir = Path(run_dir)
-    learner = make_learner(robot, options)
-    samples = learner.samples()
-    arm = SimulatedArm(robot, deformation, Noise(position_mm=options.noise_mm),
-                       rng=np.random.default_rng(options.seed))
+    scene = load_scene("open") if scene is None else scene
+    mrobot = mission_robot(robot, scene)
     t0 = time.perf_counter()
-    records = run_campaign(arm, samples, run_dir, resume=resume, progress=progress)
+    own_plan = run_dir / "plan.json"
+    if plan_path is not None:
+        plan = load_plan(plan_path)
+    elif resume and own_plan.exists():
+        plan = load_plan(own_plan)
+    else:
+        if options.method != "decomposed":
+            raise SafelearnError("a campaign plan is made for the decomposition; the direct "
+                                 "(standard) method is a benchmark: `safelearn bench paper`")
+        if (run_dir / "journal.jsonl").exists():
+            raise SafelearnError(f"{run_dir / 'journal.jsonl'} exists: use --resume to continue "
+                                 "it, or another --out")
+        plan, _ = make_plan(robot, scene, decomposed_config(options), options.seed,
+                            auto_knots=options.knots is None and options.budget is None)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        plan.save(own_plan)
+    if plan.scene_digest != scene.digest:
+        raise SafelearnError(f"the plan was made for another scene than {scene.name!r} "
+                             "(digest mismatch)")
     t1 = time.perf_counter()
-    model = learner.fit(records)
+    arm = SimulatedArm(mrobot, deformation, Noise(position_mm=options.noise_mm),
+                       rng=np.random.default_rng(options.seed))
+    records = execute_plan(arm, plan, run_dir, resume=resume, progress=progress)
     t2 = time.perf_counter()
+    learner = learner_for(plan, robot, scene)
+    model = learner.fit(records)
+    t3 = time.perf_counter()
     save_model(model, run_dir)
+    cfg = learner.config
     summary = {
-        "robot": robot.name, "method": options.method, "basis": options.basis,
-        "degree": options.degree, "residual": options.residual,
-        "orientation": options.orientation, "knots_per_axis": knots_for(options),
-        "movements": arm.movements, "planned_movements": len(samples),
-        "grid_movements": sum(s.role in ("theta", "nu", "direct") for s in samples),
-        "extra_movements": sum(s.role in ("omega0", "dx") for s in samples),
-        "noise_mm": options.noise_mm, "seed": options.seed,
-        "execute_s": t1 - t0, "fit_s": t2 - t1,
+        "robot": robot.name, "scene": scene.name, "method": "decomposed", "basis": cfg.basis,
+        "degree": cfg.degree, "residual": cfg.residual, "orientation": cfg.orientation,
+        "knots_per_axis": {"theta": list(cfg.theta_counts), "nu": list(cfg.nu_counts)},
+        "movements": len(plan.commands), "observations": len(records),
+        "via_points": int(np.sum(plan.sample_of < 0)),
+        "movements_this_run": arm.movements,
+        "knots_left_out_or_filled": {"theta": len(model.missing_theta),
+                                     "nu": len(model.missing_nu)},
+        "plan": plan.summary, "noise_mm": options.noise_mm, "seed": options.seed,
+        "plan_s": t1 - t0, "execute_s": t2 - t1, "fit_s": t3 - t2,
+        "f_condition": getattr(model.f_learned, "condition", None),
+        "g_condition": getattr(model.g_learned, "condition", None),
+        "tolerances": {"position_mm": model.tolerances[0], "orientation": model.tolerances[1]},
     }
-    if hasattr(model, "f_learned"):
-        for name in ("f", "g"):
-            fn = getattr(model, f"{name}_learned")
-            if hasattr(fn, "condition"):
-                summary[f"{name}_condition"] = fn.condition
-        summary["tolerances"] = {"position_mm": model.tolerances[0],
-                                 "orientation": model.tolerances[1]}
+    if scene.risk_zones:  # what the journal proves (simulation: the true drift is known here)
+        _, _, last, _ = read_journal(run_dir / "journal.jsonl")
+        summary["risk_zones_true_arm"] = risk_zone_distances(mrobot, scene, deformation,
+                                                             plan.commands[:last + 1])
     if n_check:
-        summary["simulated_check"] = simulated_check(model, arm, n_check, options.seed)
+        summary["simulated_check"] = scene_check(model, arm, scene, n_check, options.seed)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return summary
+
+
+def decomposed_config(options: RelearnOptions) -> DecomposedConfig:
+    n = knots_for(options)
+    return DecomposedConfig(n_theta=n, n_nu=n, basis=options.basis, degree=options.degree,
+                            residual=options.residual, orientation=options.orientation)
+
+
+def scene_check(model, arm: SimulatedArm, scene: Scene, n: int, seed: int) -> dict:  # noqa: ANN001
+    """IK error on ``n`` random collision-free workspace poses of the true arm, and on those of
+    them near the risk zones (within 0.15 m)."""
+    from .safety.collision import CollisionModel
+
+    robot = arm.robot
+    cm = CollisionModel(robot, scene)
+    rng = np.random.default_rng(seed + 1)
+    keep = np.zeros((0, 6))
+    while len(keep) < n:
+        q = rng.uniform(robot.ws_lower, robot.ws_upper, (4 * n, 6))
+        keep = np.vstack([keep, q[cm.clearance(q) > 0.0]])
+    q = keep[:n]
+    out = evaluate(model, arm, q)
+    names = tuple(o for z in scene.risk_zones for o in z.obstacles)
+    if names:
+        near = cm.near_obstacle(q, names) < 0.15
+        if near.any():
+            out["near_risk_zones"] = {"poses": int(near.sum()),
+                                      **{k: v for k, v in evaluate(model, arm, q[near]).items()
+                                         if k.endswith(("mean_mm", "mean_rad", "max_mm",
+                                                        "max_rad"))}}
+    return out
 
 
 def simulated_check(model, arm: SimulatedArm, n: int, seed: int) -> dict:  # noqa: ANN001

@@ -23,14 +23,17 @@ def run_dir(tmp_path_factory):
 
 
 def test_relearn_writes_run_dir(run_dir):
-    for name in ("model.json", "model.npz", "journal.jsonl", "summary.json"):
+    for name in ("model.json", "model.npz", "journal.jsonl", "summary.json", "plan.json"):
         assert (run_dir / name).exists()
     summary = json.loads((run_dir / "summary.json").read_text())
-    assert summary["movements"] == 253 and summary["method"] == "decomposed"
-    assert summary["knots_per_axis"] == 5 and summary["basis"] == "trig"
+    assert summary["method"] == "decomposed" and summary["basis"] == "trig"
+    assert summary["scene"] == "open"  # the default scene: the arm on its deck
     assert summary["simulated_check"]["pos_mean_mm"] < 1e-3
-    header, records, torn = read_journal(run_dir / "journal.jsonl", load_robot("puma560"))
-    assert len(records) == 253 and not torn and header["samples"] == 253
+    header, records, last, torn = read_journal(run_dir / "journal.jsonl")
+    # every command journaled once; one observation per sample
+    assert last + 1 == summary["movements"] == header["commands"] and not torn
+    assert len(records) == summary["observations"] == header["samples"]
+    assert summary["movements"] == summary["observations"] + summary["via_points"]
 
 
 def test_ik_solves_drifted_poses(run_dir, tmp_path):
@@ -104,13 +107,15 @@ def test_relearn_resume_completes_a_truncated_journal(tmp_path):
     assert (out / "journal.jsonl").read_text() == full
 
 
-def test_relearn_budget_and_standard(tmp_path):
-    assert main(["relearn", "--basis", "psom", "--budget", "140", "--out",
+def test_relearn_budget_and_standard(tmp_path, capsys):
+    assert main(["relearn", "--basis", "psom", "--residual", "--budget", "140", "--out",
                  str(tmp_path / "a")]) == 0
-    assert json.loads((tmp_path / "a" / "summary.json").read_text())["movements"] == 131
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert summary["knots_per_axis"] == {"theta": [4, 4, 4], "nu": [4, 4, 4]}
+    assert summary["observations"] <= 2 * 64
     assert main(["relearn", "--method", "standard", "--knots", "2", "--out",
-                 str(tmp_path / "b")]) == 0
-    assert json.loads((tmp_path / "b" / "summary.json").read_text())["movements"] == 64
+                 str(tmp_path / "b")]) == 2
+    assert "bench paper" in capsys.readouterr().err
     assert main(["relearn", "--budget", "20", "--out", str(tmp_path / "c")]) == 2
 
 

@@ -57,7 +57,9 @@ class DecomposedConfig:
     (the paper's three observations) or ``grid`` (also every nu-grid observation,
     which shares theta0); ``spacing``: ``equidistant`` or ``chebyshev`` nodes;
     tolerances in mm and orientation-element norm (None: TOL_FLOOR, raised for a
-    PSOM to its estimated interpolation error).
+    PSOM to its estimated interpolation error); ``fill_missing``: a PSOM grid with
+    knots that were not visited (unsafe) is completed by extrapolation from the
+    neighbours (a trig fit simply leaves them out).
     """
 
     n_theta: int | tuple[int, int, int] = 3
@@ -71,6 +73,7 @@ class DecomposedConfig:
     spacing: str = "equidistant"
     tol_position_mm: float | None = None
     tol_orientation: float | None = None
+    fill_missing: bool = False
 
     @property
     def theta_counts(self) -> tuple[int, int, int]:
@@ -196,12 +199,15 @@ class DecomposedLearner:
             F = Residual.deviation_values(nominal_F.value(theta), F, kf["rot_start"],
                                           s=theta if kf["base_turn"] else None)
             G = Residual.deviation_values(nominal_G.value(nu), G, kg["rot_start"])
-        f_model = self._fit_function(theta, np.array([r.knot for r in th_rec]), F,
-                                     self.theta_nodes)
-        g_model = self._fit_function(nu, np.array([r.knot for r in nu_rec]), G, self.nu_nodes)
+        th_knots = np.array([r.knot for r in th_rec])
+        nu_knots = np.array([r.knot for r in nu_rec])
+        f_model = self._fit_function(theta, th_knots, F, self.theta_nodes)
+        g_model = self._fit_function(nu, nu_knots, G, self.nu_nodes)
         ik = DecomposedIK(robot=self.robot, config=cfg, theta0=self.theta0.copy(),
                           nu_prime=self.nu_prime.copy(), v=v, f_learned=f_model,
-                          g_learned=g_model, knots_theta=theta, knots_nu=nu)
+                          g_learned=g_model, knots_theta=theta, knots_nu=nu,
+                          missing_theta=_missing(th_knots, self.theta_nodes),
+                          missing_nu=_missing(nu_knots, self.nu_nodes))
         ik.tolerances = calibrated_tolerances(ik)
         return ik
 
@@ -214,12 +220,58 @@ class DecomposedLearner:
             return TrigModel.fit(s, y, cfg.degree, lower, upper)
         shape = tuple(len(x) for x in nodes)
         n_total = int(np.prod(shape))
-        if len(np.unique(knots)) != n_total or len(knots) != n_total:
+        if len(np.unique(knots)) != len(knots):
+            raise FitError("a knot of a Local PSOM grid was observed twice")
+        if len(knots) != n_total and not cfg.fill_missing:
             raise FitError(f"a Local PSOM needs every knot of its {shape} grid exactly once, "
                            f"got {len(np.unique(knots))} distinct of {n_total}")
-        values = np.empty((n_total, y.shape[1]))
+        values = np.full((n_total, y.shape[1]), np.nan)
         values[knots] = y
+        if len(knots) != n_total:
+            present = np.zeros(n_total, dtype=bool)
+            present[knots] = True
+            values = fill_by_extrapolation(nodes, values, present)
         return LocalPSOM(nodes, values.reshape(shape + (y.shape[1],)), k=cfg.k)
+
+
+def _missing(knots: np.ndarray, nodes: tuple[np.ndarray, ...]) -> np.ndarray:
+    """Indices of the grid knots that were not observed."""
+    n_total = int(np.prod([len(x) for x in nodes]))
+    return np.setdiff1d(np.arange(n_total), knots)
+
+
+def fill_by_extrapolation(nodes: tuple[np.ndarray, ...], values: np.ndarray,
+                          present: np.ndarray) -> np.ndarray:
+    """Complete a grid's missing knot values from their neighbours.
+
+    Knots are filled in order of how many observed (or already filled) knots lie
+    within two grid steps; each gets the value at it of a least-squares quadratic
+    (or, with fewer than 15 neighbours, affine) polynomial through those
+    neighbours. values (N, m) with NaN rows where ``present`` (N,) is False.
+    """
+    shape = tuple(len(x) for x in nodes)
+    idx = np.array(np.unravel_index(np.arange(len(values)), shape)).T  # (N, d)
+    X = full_grid(nodes)
+    scale = np.array([x[-1] - x[0] for x in nodes])
+    out, have = values.copy(), present.copy()
+    while not have.all():
+        todo = np.flatnonzero(~have)
+        near = [np.flatnonzero(have & (np.abs(idx - idx[t]).max(axis=1) <= 2)) for t in todo]
+        counts = np.array([len(n) for n in near])
+        if counts.max() < 4:
+            raise FitError("unsafe knots leave a part of the grid without neighbours to fill "
+                           "it from; use the trig basis or more knots")
+        pick = int(np.argmax(counts))
+        t, nb = todo[pick], near[pick]
+        u = (X[nb] - X[t]) / scale
+        cols = [np.ones(len(nb))] + [u[:, j] for j in range(u.shape[1])]
+        if len(nb) >= 15:
+            cols += [u[:, a] * u[:, b] for a in range(u.shape[1]) for b in range(a, u.shape[1])]
+        A = np.stack(cols, axis=1)
+        coef, *_ = np.linalg.lstsq(A, out[nb], rcond=None)
+        out[t] = coef[0]  # the polynomial at u = 0, the missing knot
+        have[t] = True
+    return out
 
 
 def residual_forms(basis: str) -> tuple[dict, dict]:
@@ -304,6 +356,8 @@ class DecomposedIK:
     knots_theta: np.ndarray
     knots_nu: np.ndarray
     tolerances: tuple[float, float] = TOL_FLOOR
+    missing_theta: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    missing_nu: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
 
     @cached_property
     def nominal_f(self) -> NominalTheta:

@@ -1,0 +1,1 @@
+"""Safety: the scene, the collision model, safe sample selection and traversal plans."""

@@ -1,0 +1,325 @@
+"""Collision model of the arm, its tool and card, and the scene (python-fcl).
+
+Clearances are *surpluses*: distance minus the clearance a pair requires, where
+the requirement is the scene margin (or the larger margin of a risk zone) plus
+the drift bound of the robot body (see :func:`drift_bound`). A configuration is
+free when every surplus is >= 0. Distances beyond ``CAP`` are not computed
+exactly (bounding spheres prove them larger).
+
+Drift bound (the rule that turns the deformation prior into metres): a point of
+a body on link f, at lever L_j from the axis of joint j (bounded by the link
+lengths sqrt(a_i^2 + d_i^2) from joint j to link f-1, plus the exact distance of
+the body's centre from the origin of frame f-1, plus its bounding radius), moves
+by at most
+
+    b = k * sqrt( sum_j (enc^2 + twist^2) L_j^2 + 2 f len^2 [+ tool^2] ) + trans * sum_j L_j
+
+from where the nominal model puts it: encoder offsets and twist errors (k sigma,
+added in quadrature over the joints), length errors of a and d on each link,
+the tool point error for tool bodies, and the cyclic transmission error added
+linearly (it is a bounded amplitude, not a random sigma). For self-collision the
+bound of the outer body counts only the joints between the two links.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..robot import N_JOINTS, Robot
+from .scene import DriftPrior, Scene, Shape
+
+CAP = 0.25  # m: surpluses above this are reported as CAP (not computed exactly)
+
+
+def _fcl_geometry(kind: str, size: tuple[float, ...]):  # noqa: ANN202
+    import fcl
+
+    if kind == "box":
+        return fcl.Box(*size)
+    if kind == "sphere":
+        return fcl.Sphere(size[0])
+    if kind == "cylinder":
+        return fcl.Cylinder(size[0], size[1])
+    if kind == "capsule":
+        return fcl.Capsule(size[0], size[1])
+    raise ValueError(kind)
+
+
+def bounding_radius(kind: str, size: tuple[float, ...]) -> float:
+    """Radius of a sphere about the shape's origin that contains it."""
+    if kind == "box":
+        return float(np.linalg.norm(size) / 2)
+    if kind == "sphere":
+        return float(size[0])
+    if kind == "cylinder":
+        return float(np.hypot(size[0], size[1] / 2))
+    return float(size[0] + size[1] / 2)  # capsule
+
+
+@dataclass(frozen=True, eq=False)
+class Body:
+    """A robot collision body: ``frame`` 0..6 (tool bodies are on frame 6), ``pose`` in
+    that frame, bounding ``radius`` (m), ``bound`` drift bound against the scene (m)."""
+
+    name: str
+    frame: int
+    kind: str
+    size: tuple[float, ...]
+    pose: np.ndarray
+    radius: float
+    bound: float
+    tool: bool
+
+
+def body_reach(robot: Robot, frame: int, center: np.ndarray) -> float:
+    """Distance of a point fixed in DH frame ``frame`` (at ``center`` (3,) there) from the
+    origin of frame ``frame`` - 1: |Tz(d) Tx(a) Rx(alpha) c|, whatever the joint angle."""
+    if frame == 0:
+        return float(np.linalg.norm(center))
+    A = robot.link_transforms(np.zeros((1, N_JOINTS)))[0, frame - 1]
+    return float(np.linalg.norm(A[:3, :3] @ center + A[:3, 3]))
+
+
+def levers(robot: Robot, frame: int, center: np.ndarray, radius: float,
+           start: int = 0) -> np.ndarray:
+    """Upper bounds of the distance from the axes of joints start+1..frame (1-based) to
+    the points of a body on ``frame`` (bounding sphere ``center`` (3,), ``radius``).
+
+    -> (frame - start,). The axis of joint j passes through the origin of frame j-1.
+    """
+    link = np.hypot(robot.a, robot.d)  # |o_i - o_{i-1}| for link i = index + 1
+    reach = body_reach(robot, frame, center) + radius
+    return np.array([link[j:frame - 1].sum() + reach for j in range(start, frame)])
+
+
+def drift_bound(robot: Robot, prior: DriftPrior, frame: int, center: np.ndarray, radius: float,
+                tool: bool, start: int = 0) -> float:
+    """The rule of the module docstring, for joints start+1..frame. Metres."""
+    if frame <= start:
+        return 0.0
+    L = levers(robot, frame, center, radius, start)
+    var = (prior.encoder**2 + prior.twist**2) * np.sum(L**2)
+    var += 2 * (frame - start) * prior.length**2 + (prior.tool**2 if tool else 0.0)
+    return float(prior.sigmas * np.sqrt(var) + prior.transmission * L.sum())
+
+
+class CollisionModel:
+    """Robot (+ tool and card) against the scene, and against itself.
+
+    All queries are batched: ``q`` (n, 6) rad in the robot's joint space.
+    """
+
+    def __init__(self, robot: Robot, scene: Scene) -> None:
+        import fcl
+
+        self.robot, self.scene = robot, scene
+        self._fcl = fcl
+        bodies = []
+        for sh in robot.shapes:
+            bodies.append((sh.name, sh.frame, sh.kind, sh.size, sh.pose, False))
+        for sh in scene.tool_shapes:
+            bodies.append((f"tool_{sh.name}", N_JOINTS, sh.kind, sh.size, sh.pose, True))
+        self.bodies: list[Body] = []
+        for name, frame, kind, size, pose, tool in bodies:
+            r = bounding_radius(kind, size)
+            self.bodies.append(Body(name, frame, kind, size, pose, r,
+                                    drift_bound(robot, scene.prior, frame, pose[:3, 3], r, tool),
+                                    tool))
+        self._objects = [fcl.CollisionObject(_fcl_geometry(b.kind, b.size), fcl.Transform())
+                         for b in self.bodies]
+        inv_base = np.linalg.inv(scene.base)
+        self.obstacles: list[Shape] = list(scene.obstacles)
+        self._obs_pose = [inv_base @ o.pose for o in self.obstacles]  # in the robot base frame
+        self._obs_objects = [fcl.CollisionObject(_fcl_geometry(o.kind, o.size),
+                                                 fcl.Transform(P[:3, :3], P[:3, 3]))
+                             for o, P in zip(self.obstacles, self._obs_pose, strict=True)]
+        self._obs_center = np.array([P[:3, 3] for P in self._obs_pose]).reshape(-1, 3)
+        self._obs_radius = np.array([bounding_radius(o.kind, o.size) for o in self.obstacles])
+        self._obs_half = [self._half_extent(o, P) for o, P in zip(self.obstacles, self._obs_pose,
+                                                                     strict=True)]
+        # pairs: (body, obstacle, required) and (body, body, required)
+        # (the base, frame 0, stands on the scene: it is not checked against it)
+        self.obstacle_pairs = [(i, k, scene.margin_of(o.name) + b.bound)
+                               for i, b in enumerate(self.bodies) if b.frame > 0
+                               for k, o in enumerate(self.obstacles)]
+        ignore = {tuple(sorted(p)) for p in robot.self_collision_ignore}
+        self.self_pairs = []
+        for i, bi in enumerate(self.bodies):
+            for j, bj in enumerate(self.bodies):
+                if j <= i:
+                    continue
+                lo, hi = sorted((bi.frame, bj.frame))
+                if hi - lo < 2 or (lo, hi) in ignore:
+                    continue
+                outer = bi if bi.frame > bj.frame else bj
+                req = scene.margin + drift_bound(robot, scene.prior, outer.frame,
+                                                 outer.pose[:3, 3], outer.radius, outer.tool,
+                                                 start=lo)
+                self.self_pairs.append((i, j, req))
+        self.max_lever = self._max_levers()
+        self._radii = np.array([b.radius for b in self.bodies])
+        self._obs_half = np.array(self._obs_half).reshape(-1, 3)
+        self._obs_arrays = tuple(np.array(x) for x in zip(*self.obstacle_pairs, strict=True))
+        self._self_arrays = (tuple(np.array(x) for x in zip(*self.self_pairs, strict=True))
+                             if self.self_pairs else (np.zeros(0, int), np.zeros(0, int),
+                                                      np.zeros(0)))
+
+    @staticmethod
+    def _half_extent(o: Shape, P: np.ndarray) -> np.ndarray:
+        """Half extents of the axis-aligned box around an obstacle (for culling)."""
+        if o.kind == "box":
+            return np.abs(P[:3, :3]) @ (np.array(o.size) / 2)
+        r = bounding_radius(o.kind, o.size)
+        return np.full(3, r)
+
+    def _max_levers(self) -> np.ndarray:
+        """R_j (6,): upper bound of the distance of any body point from the axis of joint j."""
+        out = np.zeros(N_JOINTS)
+        for b in self.bodies:
+            L = levers(self.robot, b.frame, b.pose[:3, 3], b.radius)
+            out[:len(L)] = np.maximum(out[:len(L)], L)
+        return out
+
+    # ------------------------------------------------------------ poses
+    def body_poses(self, q: np.ndarray) -> np.ndarray:
+        """World (robot base frame) poses of the bodies. (n, 6) -> (n, B, 4, 4)."""
+        F = self.robot.frames(np.asarray(q, dtype=float).reshape(-1, N_JOINTS))
+        frames = np.array([b.frame for b in self.bodies])
+        local = np.array([b.pose for b in self.bodies])
+        return F[:, frames] @ local[None]
+
+    # ------------------------------------------------------------ queries
+    def surplus(self, q: np.ndarray, extra: float = 0.0, bodies: np.ndarray | None = None,
+                ) -> np.ndarray:
+        """Smallest (distance - required - ``extra``) over all pairs, capped at CAP.
+
+        (n, 6) -> (n,) m; >= 0 means free. ``bodies`` restricts the pairs to those
+        involving these body indices (the rest is assumed checked elsewhere).
+        """
+        return self._evaluate(q, extra, bodies)[0]
+
+    def clearance(self, q: np.ndarray) -> np.ndarray:
+        """Smallest distance between the robot (tool, card) and the scene or itself,
+        capped at CAP. (n, 6) -> (n,) m."""
+        return self._evaluate(q, 0.0, None)[1]
+
+    def is_free(self, q: np.ndarray, extra: float = 0.0) -> np.ndarray:
+        """(n, 6) -> (n,) bool: every pair at least its required clearance (+ ``extra``)."""
+        return self.surplus(q, extra) >= 0.0
+
+    def _evaluate(self, q: np.ndarray, extra: float, bodies: np.ndarray | None,
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """Branch and bound per configuration: pairs in increasing order of a cheap lower
+        bound of their distance (bounding sphere against the obstacle's box, or two
+        spheres), exact fcl distances only while the bound can still beat the minimum."""
+        P = self.body_poses(q)
+        n = P.shape[0]
+        centers = P[:, :, :3, 3]
+        oi, ok, oreq = self._obs_arrays
+        d = np.abs(centers[:, oi] - self._obs_center[ok]) - self._obs_half[ok]
+        lower_o = np.linalg.norm(np.maximum(d, 0.0), axis=2) - self._radii[oi]  # (n, Po)
+        si, sj, sreq = self._self_arrays
+        lower_s = (np.linalg.norm(centers[:, si] - centers[:, sj], axis=2)
+                   - self._radii[si] - self._radii[sj])  # (n, Ps)
+        lower = np.concatenate([lower_o, lower_s], axis=1)
+        req = np.concatenate([oreq, sreq]) + extra
+        bound = lower - req  # lower bound of each pair's surplus
+        if bodies is not None:
+            use = np.zeros(len(self.bodies), dtype=bool)
+            use[np.asarray(bodies)] = True
+            keep = np.concatenate([use[oi], use[si] | use[sj]])
+            bound[:, ~keep] = np.inf
+        surplus = np.full(n, CAP)
+        clearance = np.full(n, CAP)
+        n_obs = len(oi)
+        req_fcl = self._fcl.DistanceRequest()
+        rows, cols = np.nonzero(bound < CAP)
+        if rows.size == 0:
+            return surplus, clearance
+        order = np.lexsort((bound[rows, cols], rows))
+        rows, cols = rows[order], cols[order]
+        for m, c in zip(rows.tolist(), cols.tolist(), strict=True):
+            if bound[m, c] >= surplus[m]:
+                continue  # cannot lower this configuration's minimum any more
+            if c < n_obs:
+                dist = self._distance(self._objects[oi[c]], P[m, oi[c]],
+                                      self._obs_objects[ok[c]], req_fcl)
+            else:
+                a, b = si[c - n_obs], sj[c - n_obs]
+                self._place(self._objects[b], P[m, b])
+                dist = self._distance(self._objects[a], P[m, a], self._objects[b], req_fcl)
+            surplus[m] = min(surplus[m], dist - req[c])
+            clearance[m] = min(clearance[m], dist)
+        return surplus, clearance
+
+    def _place(self, obj, T: np.ndarray) -> None:  # noqa: ANN001
+        obj.setTransform(self._fcl.Transform(T[:3, :3], T[:3, 3]))
+
+    def _distance(self, obj, T: np.ndarray, other, req) -> float:  # noqa: ANN001
+        fcl = self._fcl
+        self._place(obj, T)
+        d = fcl.distance(obj, other, req, fcl.DistanceResult())
+        return max(float(d), 0.0) if d >= 0 else 0.0
+
+    def near_obstacle(self, q: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
+        """Smallest distance (capped) from the robot bodies to the named obstacles. (n,)"""
+        fcl = self._fcl
+        P = self.body_poses(q)
+        out = np.full(P.shape[0], CAP)
+        req = fcl.DistanceRequest()
+        ks = [k for k, o in enumerate(self.obstacles) if o.name in names]
+        for m in range(P.shape[0]):
+            for i in range(len(self.bodies)):
+                for k in ks:
+                    out[m] = min(out[m], self._distance(self._objects[i], P[m, i],
+                                                        self._obs_objects[k], req))
+        return out
+
+    # ------------------------------------------------------------ motion
+    def validate_segment(self, qa: np.ndarray, qb: np.ndarray, extra: float = 0.0,
+                         max_checks: int = 5000) -> SegmentCheck:
+        """Certify the straight joint-space motion qa -> qb by conservative advancement.
+
+        At a check with surplus s, no body point can move more than 2 D dt for a
+        step dt of the segment parameter (D = sum_j |qb_j - qa_j| R_j), so the
+        next check is placed at dt = s / (2 D): every point of the continuous
+        motion is covered, not only the checked ones.
+        """
+        qa, qb = np.asarray(qa, float), np.asarray(qb, float)
+        D = float(np.sum(np.abs(qb - qa) * self.max_lever))
+        t, checks, worst, max_step, closest = 0.0, 0, CAP, 0.0, CAP
+        while True:
+            q = qa + t * (qb - qa)
+            sur, clr = self._evaluate(q[None], extra, None)
+            s = float(sur[0])
+            checks += 1
+            worst, closest = min(worst, s), min(closest, float(clr[0]))
+            if s < 0.0:
+                return SegmentCheck(False, worst, checks, t, max_step, closest)
+            if t >= 1.0:
+                return SegmentCheck(True, worst, checks, 1.0, max_step, closest)
+            if checks >= max_checks:
+                return SegmentCheck(False, worst, checks, t, max_step, closest)
+            dt = 1.0 if D == 0 else max(s / (2.0 * D), 1e-9)
+            step = min(dt, 1.0 - t)
+            max_step = max(max_step, float(np.abs(qb - qa).max() * step))
+            t = min(1.0, t + step)
+            if s / (2.0 * D if D else 1.0) < 1e-6:  # crawling along the margin: refuse
+                return SegmentCheck(False, worst, checks, t, max_step, closest)
+
+
+@dataclass(frozen=True)
+class SegmentCheck:
+    """Result of validating one straight segment: ``free``; ``min_surplus`` (m) over the
+    checks; ``checks`` made; ``reached`` the segment parameter certified (1 = whole);
+    ``max_step`` the largest joint step between two checks (rad); ``min_clearance``
+    the smallest distance seen (m, capped)."""
+
+    free: bool
+    min_surplus: float
+    checks: int
+    reached: float
+    max_step: float
+    min_clearance: float = CAP

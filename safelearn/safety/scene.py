@@ -1,0 +1,256 @@
+"""Scene files: the module around the arm, the card rack, the tool, risk zones.
+
+Everything is in the module frame (m, rad inside; mm/deg in the file). The
+robot's DH frame 0 sits at ``base`` in the module. The rack is described by
+parameters and expanded into boxes (back panel, side walls, top and bottom
+plates, one guide plate between neighbouring slots), named ``rack_*``; its card
+slots give the insert/extract tasks.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..fileio import Fields, load_yaml_mapping
+from ..robot import DEG, MM, rpy_matrix
+
+SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
+OBSTACLE_SHAPES = ("box", "cylinder", "capsule", "sphere")
+
+
+@dataclass(frozen=True, eq=False)
+class Shape:
+    """A primitive: ``kind`` box (size = x, y, z) | cylinder/capsule (radius, length along
+    local z) | sphere (radius); ``pose`` (4, 4) in its parent frame; metres."""
+
+    name: str
+    kind: str
+    size: tuple[float, ...]
+    pose: np.ndarray = field(repr=False)
+
+
+@dataclass(frozen=True)
+class RiskZone:
+    """Obstacles (by name) that need ``margin`` (m) instead of the global one."""
+
+    name: str
+    obstacles: tuple[str, ...]
+    margin: float
+
+
+@dataclass(frozen=True)
+class DriftPrior:
+    """What the deformation prior allows (1 sigma unless stated), for the drift bound."""
+
+    encoder: float = 0.5 * DEG
+    twist: float = 0.3 * DEG
+    length: float = 2.0 * MM
+    transmission: float = 0.15 * DEG  # maximum amplitude, not a sigma
+    tool: float = 2.0 * MM
+    sigmas: float = 3.0
+
+
+@dataclass(frozen=True, eq=False)
+class Rack:
+    """A card rack: slots side by side along the module x axis, openings facing -y.
+
+    ``front`` (3,) m: centre of the front face; slot k is centred at
+    front + (x_k, 0, 0); cards (``card``: thickness, depth, height) slide in along
+    +y. ``clearance``: free play on each side of a card in its slot.
+    """
+
+    front: np.ndarray
+    slots: int
+    pitch: float
+    card: tuple[float, float, float]
+    clearance: float
+    depth: float
+    height: float
+    wall: float
+
+    @property
+    def slot_width(self) -> float:
+        return self.card[0] + 2 * self.clearance
+
+    def slot_x(self) -> np.ndarray:
+        """x offsets of the slot centres from the rack centre. (slots,)"""
+        return (np.arange(self.slots) - (self.slots - 1) / 2) * self.pitch
+
+    def boxes(self) -> list[Shape]:
+        """The rack as boxes in the module frame."""
+        f, w, dpt, h = self.front, self.wall, self.depth, self.height
+        width = self.slots * self.pitch
+        out = []
+
+        def box(name: str, size: tuple, center: np.ndarray) -> None:
+            pose = np.eye(4)
+            pose[:3, 3] = center
+            out.append(Shape(name, "box", tuple(float(s) for s in size), pose))
+
+        box("rack_back", (width + 2 * w, w, h + 2 * w), f + [0, dpt + w / 2, 0])
+        box("rack_top", (width + 2 * w, dpt, w), f + [0, dpt / 2, h / 2 + w / 2])
+        box("rack_bottom", (width + 2 * w, dpt, w), f + [0, dpt / 2, -h / 2 - w / 2])
+        for side, sx in (("left", -1), ("right", 1)):
+            box(f"rack_side_{side}", (w, dpt, h + 2 * w),
+                f + [sx * (width / 2 + w / 2), dpt / 2, 0])
+        xs = self.slot_x()
+        guide = self.pitch - self.slot_width
+        for k in range(self.slots + 1):  # guides between and outside the slots
+            x = (xs[0] - self.pitch / 2) + k * self.pitch
+            lo = max(x - guide / 2, -width / 2)
+            hi = min(x + guide / 2, width / 2)
+            if hi - lo > 1e-6:
+                box(f"rack_guide_{k}", (hi - lo, dpt, h), f + [(lo + hi) / 2, dpt / 2, 0])
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class Scene:
+    """A validated scene. Obstacles are in the module frame; ``base`` (4, 4) is the pose
+    of the robot's DH frame 0 in it; tool shapes are in DH frame 6; ``tcp`` (3,) m is
+    the tool point in DH frame 6 (the nominal tool of the mission); ``home`` (6,) rad
+    the rest pose campaigns start and end at (None: the robot's own)."""
+
+    name: str
+    base: np.ndarray
+    margin: float
+    obstacles: tuple[Shape, ...]
+    tool_shapes: tuple[Shape, ...]
+    tcp: np.ndarray
+    risk_zones: tuple[RiskZone, ...]
+    prior: DriftPrior
+    rack: Rack | None
+    home: np.ndarray | None = None
+    source: Path | None = None
+    digest: str = ""
+
+    def margin_of(self, obstacle: str) -> float:
+        """Required clearance to an obstacle: the global margin or its risk zone's."""
+        m = self.margin
+        for z in self.risk_zones:
+            if obstacle in z.obstacles:
+                m = max(m, z.margin)
+        return m
+
+
+def resolve_scene_path(name_or_path: str | Path) -> Path:
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        return p
+    candidate = SCENES_DIR / f"{name_or_path}.yaml"
+    if candidate.exists():
+        return candidate
+    known = sorted(f.stem for f in SCENES_DIR.glob("*.yaml"))
+    raise InputError(name_or_path, None, f"no such scene file or name; known scenes: {known}")
+
+
+def _shape(item: object, path: Path, where: str) -> Shape:
+    if not isinstance(item, dict):
+        raise InputError(path, where, "must be a mapping")
+    s = Fields(item, path, f"{where}.")
+    kind = s.string("shape")
+    if kind not in OBSTACLE_SHAPES:
+        raise s.error("shape", f"unknown shape {kind!r}; expected one of {list(OBSTACLE_SHAPES)}")
+    keys = {"box": {"size_mm"}, "sphere": {"radius_mm"}}.get(kind, {"radius_mm", "length_mm"})
+    s.check_keys({"name", "shape", "xyz_mm", "rpy_deg"} | keys)
+    if kind == "box":
+        size = tuple(s.vector("size_mm", 3, low=0.1, high=1e5) * MM)
+    elif kind == "sphere":
+        size = (s.number("radius_mm", low=0.1, high=1e5) * MM,)
+    else:
+        size = (s.number("radius_mm", low=0.1, high=1e5) * MM,
+                s.number("length_mm", low=0.0, high=1e5) * MM)
+    pose = np.eye(4)
+    pose[:3, :3] = rpy_matrix(s.vector("rpy_deg", 3, [0, 0, 0], low=-360, high=360) * DEG)
+    pose[:3, 3] = s.vector("xyz_mm", 3, [0, 0, 0], low=-1e5, high=1e5) * MM
+    return Shape(s.string("name"), kind, size, pose)
+
+
+def load_scene(name_or_path: str | Path) -> Scene:
+    """Read and validate a scene YAML (see scenes/station_rack.yaml for the format)."""
+    path = resolve_scene_path(name_or_path)
+    data = load_yaml_mapping(path)
+    f = Fields(data, path)
+    f.check_keys({"name", "description", "base", "margin_mm", "drift_prior", "tool",
+                  "obstacles", "rack", "risk_zones", "home_deg"})
+    home = f.vector("home_deg", 6, low=-720, high=720) * DEG if f.has("home_deg") else None
+    base = np.eye(4)
+    b = f.sub("base", required=False)
+    if b is not None:
+        b.check_keys({"xyz_mm", "rpy_deg"})
+        base[:3, :3] = rpy_matrix(b.vector("rpy_deg", 3, [0, 0, 0], low=-360, high=360) * DEG)
+        base[:3, 3] = b.vector("xyz_mm", 3, [0, 0, 0], low=-1e5, high=1e5) * MM
+    margin = f.number("margin_mm", 10.0, low=0.0, high=1000.0) * MM
+    prior = DriftPrior()
+    p = f.sub("drift_prior", required=False)
+    if p is not None:
+        p.check_keys({"encoder_deg", "twist_deg", "length_mm", "transmission_deg", "tool_mm",
+                      "sigmas"})
+        prior = DriftPrior(encoder=p.number("encoder_deg", 0.5, low=0, high=10) * DEG,
+                           twist=p.number("twist_deg", 0.3, low=0, high=10) * DEG,
+                           length=p.number("length_mm", 2.0, low=0, high=100) * MM,
+                           transmission=p.number("transmission_deg", 0.15, low=0, high=10) * DEG,
+                           tool=p.number("tool_mm", 2.0, low=0, high=100) * MM,
+                           sigmas=p.number("sigmas", 3.0, low=0, high=10))
+    t = f.sub("tool")
+    t.check_keys({"tcp_mm", "shapes"})
+    tcp = t.vector("tcp_mm", 3, low=-2000, high=2000) * MM
+    tool_raw = t.data.get("shapes") or []
+    if not isinstance(tool_raw, list):
+        raise t.error("shapes", "must be a list of shapes")
+    tool_shapes = tuple(_shape(x, path, f"tool.shapes[{i}]") for i, x in enumerate(tool_raw))
+    raw = f.data.get("obstacles") or []
+    if not isinstance(raw, list):
+        raise f.error("obstacles", "must be a list of shapes")
+    obstacles = [_shape(x, path, f"obstacles[{i}]") for i, x in enumerate(raw)]
+    rack = None
+    r = f.sub("rack", required=False)
+    if r is not None:
+        r.check_keys({"front_mm", "slots", "pitch_mm", "card_mm", "clearance_mm", "depth_mm",
+                      "height_mm", "wall_mm"})
+        slots = r.number("slots", low=1, high=64)
+        if slots != int(slots):
+            raise r.error("slots", "must be an integer")
+        card = tuple(r.vector("card_mm", 3, low=0.1, high=2000) * MM)
+        rack = Rack(front=r.vector("front_mm", 3, low=-1e5, high=1e5) * MM, slots=int(slots),
+                    pitch=r.number("pitch_mm", low=0.1, high=1000) * MM, card=card,
+                    clearance=r.number("clearance_mm", low=0.0, high=100) * MM,
+                    depth=r.number("depth_mm", low=1, high=2000) * MM,
+                    height=r.number("height_mm", low=1, high=2000) * MM,
+                    wall=r.number("wall_mm", 10, low=0.5, high=200) * MM)
+        if rack.slot_width >= rack.pitch:
+            raise r.error("pitch_mm", "slot pitch must exceed the slot width (card + 2 clearance)")
+        if card[1] > rack.depth or card[2] > rack.height:
+            raise r.error("card_mm", "the card must fit the rack's depth and height")
+        obstacles += rack.boxes()
+    names = [o.name for o in obstacles]
+    dup = {n for n in names if names.count(n) > 1}
+    if dup:
+        raise f.error("obstacles", f"duplicate obstacle names {sorted(dup)}")
+    zones = []
+    for i, z in enumerate(f.data.get("risk_zones") or []):
+        if not isinstance(z, dict):
+            raise f.error(f"risk_zones[{i}]", "must be a mapping")
+        zf = Fields(z, path, f"risk_zones[{i}].")
+        zf.check_keys({"name", "obstacles", "margin_mm"})
+        members = zf.data.get("obstacles")
+        if not isinstance(members, list) or not all(isinstance(m, str) for m in members):
+            raise zf.error("obstacles", "must be a list of obstacle names (a trailing * matches "
+                           "a prefix)")
+        chosen = []
+        for m in members:
+            hits = [n for n in names if (n.startswith(m[:-1]) if m.endswith("*") else n == m)]
+            if not hits:
+                raise zf.error("obstacles", f"{m!r} matches no obstacle")
+            chosen += hits
+        zones.append(RiskZone(zf.string("name"), tuple(chosen),
+                              zf.number("margin_mm", low=0.0, high=1000.0) * MM))
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    return Scene(name=f.string("name"), base=base, margin=margin, obstacles=tuple(obstacles),
+                 tool_shapes=tool_shapes, tcp=tcp, risk_zones=tuple(zones), prior=prior,
+                 rack=rack, home=home, source=path, digest=digest)

@@ -1,0 +1,344 @@
+"""Collision-free traversal of the learning knots (a :class:`TraversalPlan`).
+
+The knots are ordered (nearest neighbour, then 2-opt, on the joint travel
+weighted by how far each joint moves the bodies), every straight joint-space
+segment between consecutive commands is certified free with the margin
+(CollisionModel.validate_segment), and where one is not, a detour is planned
+with OMPL RRTConnect in the 6-D joint space bounded by the hardware limits,
+simplified, and certified again segment by segment. The plan starts and ends
+at the home pose. It is JSON, deterministic for a seed, and carries a digest
+over its commands and the robot and scene it was made for.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError, SafelearnError
+from ..fileio import Fields, read_text
+from ..learners.records import ROLES, Sample
+from .collision import CollisionModel, SegmentCheck
+
+FORMAT = "safelearn-plan"
+VERSION = 1
+_OMPL_SEEDED: list[int] = []  # OMPL's generator takes a seed once per process, before use
+
+
+class PlanningFailed(SafelearnError):
+    """No certified path was found between two commands."""
+
+
+# ------------------------------------------------------------------ ordering
+def _cost(model: CollisionModel, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Weighted joint travel sum_j |b_j - a_j| R_j (m of body motion, an upper bound)."""
+    return np.abs(b - a) @ model.max_lever
+
+
+def order_knots(model: CollisionModel, start: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """Visiting order of Q (n, 6) from ``start``: nearest neighbour, improved by 2-opt."""
+    n = len(Q)
+    if n <= 2:
+        return np.arange(n)
+    todo = list(range(n))
+    order = []
+    cur = start
+    while todo:
+        d = _cost(model, cur[None], Q[todo])
+        k = todo.pop(int(np.argmin(d)))
+        order.append(k)
+        cur = Q[k]
+    pts = np.vstack([start[None], Q[order]])
+    D = np.abs(pts[:, None, :] - pts[None, :, :]) @ model.max_lever  # (n+1, n+1)
+    r = np.arange(n + 1)  # open path from the start (position 0 stays first)
+    for _ in range(50):  # 2-opt passes: reverse r[i..j] when that shortens the path
+        improved = False
+        for i in range(1, n):
+            j = np.arange(i + 1, n + 1)
+            after = np.append(r[j[:-1] + 1], -1)  # r[j+1], or none at the end
+            has = after >= 0
+            new = D[r[i - 1], r[j]] + np.where(has, D[r[i], after], 0.0)
+            old = D[r[i - 1], r[i]] + np.where(has, D[r[j], after], 0.0)
+            gain = old - new
+            k = int(np.argmax(gain))
+            if gain[k] > 1e-12:
+                r[i:j[k] + 1] = r[i:j[k] + 1][::-1].copy()
+                improved = True
+        if not improved:
+            break
+    return np.array(order)[r[1:] - 1]
+
+
+def serpentine(n_per_axis: tuple[int, ...]) -> np.ndarray:
+    """Boustrophedon (snake) order of the knots of a C-ordered grid: consecutive knots are
+    grid neighbours. -> flat knot indices."""
+    def snake(shape: tuple[int, ...]) -> list[tuple[int, ...]]:
+        if len(shape) == 1:
+            return [(i,) for i in range(shape[0])]
+        sub = snake(shape[1:])
+        out = []
+        for i in range(shape[0]):
+            out += [(i, *t) for t in (sub if i % 2 == 0 else sub[::-1])]
+        return out
+
+    return np.array([np.ravel_multi_index(t, n_per_axis) for t in snake(tuple(n_per_axis))])
+
+
+def serpentine_samples(samples: list[Sample], shapes: dict[str, tuple]) -> list[np.ndarray]:
+    """The samples' joint vectors in the plain order: the nu-grid then the theta-grid, each
+    in boustrophedon order of its knot indices (``shapes``: grid shape per role)."""
+    out = []
+    for role in ("nu", "theta"):
+        group = {s.knot: s for s in samples if s.role == role}
+        if not group:
+            continue
+        shape = shapes.get(role)
+        order = serpentine(shape) if shape else np.array(sorted(group))
+        out += [group[k].q for k in order if k in group]
+    return out
+
+
+def travel(Q: np.ndarray) -> float:
+    """Joint travel sum of |dq| (rad) along a command sequence (n, 6)."""
+    return float(np.abs(np.diff(Q, axis=0)).sum())
+
+
+# ------------------------------------------------------------------ detours
+def plan_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed: int,
+                time_s: float = 5.0, extra: float = 0.004) -> list[np.ndarray]:
+    """Joint-space waypoints qa, ..., qb (RRTConnect + simplification) whose straight pieces
+    are certified free; raises PlanningFailed. ``extra`` (m) is added to the clearance
+    OMPL must keep, so that the continuous certification afterwards succeeds."""
+    from ompl import base as ob
+    from ompl import geometric as og
+    from ompl import util as ou
+
+    robot = model.robot
+    ou.setLogLevel(ou.LogLevel.LOG_NONE)
+    ends = float(model.surplus(np.array([qa, qb])).min())
+    if ends < 0:
+        raise PlanningFailed("a detour must start and end at free configurations")
+    if not _OMPL_SEEDED:  # deterministic for a seed in a fresh process (see the README)
+        ou.RNG.setSeed(int(seed) + 1)
+        _OMPL_SEEDED.append(int(seed))
+    for pad in (min(p, ends / 2) for p in (extra, 2 * extra, 4 * extra)):
+        space = ob.RealVectorStateSpace(6)
+        bounds = ob.RealVectorBounds(6)
+        for j in range(6):
+            bounds.setLow(j, float(robot.lower[j]))
+            bounds.setHigh(j, float(robot.upper[j]))
+        space.setBounds(bounds)
+        ss = og.SimpleSetup(space)
+
+        def valid(state, pad=pad) -> bool:  # noqa: ANN001
+            q = np.array([state[j] for j in range(6)])
+            return bool(model.surplus(q[None], pad)[0] >= 0.0)
+
+        ss.setStateValidityChecker(valid)
+        si = ss.getSpaceInformation()
+        si.setStateValidityCheckingResolution(0.002)
+        start, goal = space.allocState(), space.allocState()
+        start[0:6] = [float(x) for x in qa]
+        goal[0:6] = [float(x) for x in qb]
+        ss.setStartAndGoalStates(start, goal)
+        ss.setPlanner(og.RRTConnect(si))
+        if not ss.solve(time_s) or not ss.haveExactSolutionPath():
+            continue
+        ss.simplifySolution()  # no time limit: the same result however fast the machine
+        path = og.PathGeometric(ss.getSolutionPath())
+        pts = [np.array(list(s[0:6])) for s in path.getStates()]
+        pts[0], pts[-1] = np.array(qa, float), np.array(qb, float)
+        if all(model.validate_segment(a, b).free for a, b in zip(pts[:-1], pts[1:], strict=True)):
+            return pts
+    raise PlanningFailed(f"no certified detour found between {np.round(qa, 3).tolist()} and "
+                         f"{np.round(qb, 3).tolist()}")
+
+
+# ------------------------------------------------------------------ the plan
+@dataclass(frozen=True, eq=False)
+class PlanSegment:
+    """One straight motion between commands ``start`` and ``end`` (indices into the plan's
+    commands), its certification and whether it belongs to a detour."""
+
+    start: int
+    end: int
+    detour: bool
+    check: SegmentCheck
+
+
+@dataclass(eq=False)
+class TraversalPlan:
+    """An ordered, certified command sequence for a campaign.
+
+    ``commands`` (k, 6) rad: every joint vector sent to the arm, home first and
+    last; ``sample_of`` (k,) int: index into ``samples`` of the learning sample a
+    command observes, -1 for via points; ``segments``: the certification of
+    each consecutive pair.
+    """
+
+    robot_name: str
+    robot_digest: str
+    scene_name: str
+    scene_digest: str
+    seed: int
+    samples: list[Sample]
+    commands: np.ndarray
+    sample_of: np.ndarray
+    segments: list[PlanSegment]
+    summary: dict = field(default_factory=dict)
+    meta: dict = field(default_factory=dict)
+
+    def digest(self) -> str:
+        """SHA-256 over the commands, the samples and the robot and scene digests."""
+        h = hashlib.sha256()
+        h.update(f"{self.robot_digest}:{self.scene_digest}:".encode())
+        h.update(np.ascontiguousarray(self.commands, dtype="<f8").tobytes())
+        h.update(np.ascontiguousarray(self.sample_of, dtype="<i8").tobytes())
+        for s in self.samples:
+            h.update(f"{s.role}:{s.knot}:".encode())
+            h.update(np.asarray(s.q, dtype="<f8").tobytes())
+        return h.hexdigest()
+
+    def to_json(self) -> dict:
+        return {
+            "format": FORMAT, "version": VERSION,
+            "robot": {"name": self.robot_name, "digest": self.robot_digest},
+            "scene": {"name": self.scene_name, "digest": self.scene_digest},
+            "seed": self.seed, "meta": self.meta, "summary": self.summary,
+            "samples": [{"role": s.role, "knot": s.knot, "q": [float(x) for x in s.q]}
+                        for s in self.samples],
+            "commands": [[float(x) for x in q] for q in self.commands],
+            "sample_of": [int(x) for x in self.sample_of],
+            "segments": [{"start": g.start, "end": g.end, "detour": g.detour,
+                          "free": g.check.free, "min_surplus_m": g.check.min_surplus,
+                          "checks": g.check.checks, "max_step_rad": g.check.max_step}
+                         for g in self.segments],
+            "digest": self.digest(),
+        }
+
+    def save(self, path: str | Path) -> Path:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(self.to_json(), indent=1) + "\n", encoding="utf-8")
+        return path
+
+
+def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, seed: int,
+               scene_name: str, scene_digest: str, meta: dict | None = None,
+               progress=None, grid_shapes: dict | None = None) -> TraversalPlan:  # noqa: ANN001
+    """Order the samples (nu-grid first, then theta-grid), certify every motion, detour
+    where needed, from and back to ``home``."""
+    t0 = time.perf_counter()
+    robot = model.robot
+    if not model.is_free(home[None])[0]:
+        raise PlanningFailed("the home pose is not free with the margin")
+    groups = [[i for i, s in enumerate(samples) if s.role != "theta"],
+              [i for i, s in enumerate(samples) if s.role == "theta"]]
+    order, cur = [], home
+    for g in groups:
+        if not g:
+            continue
+        Q = np.array([samples[i].q for i in g])
+        o = order_knots(model, cur, Q)
+        order += [g[k] for k in o]
+        cur = Q[o[-1]]
+    targets = [home] + [samples[i].q for i in order] + [home]
+    tags = [-1] + order + [-1]
+    commands, sample_of, segments = [targets[0]], [-1], []
+    detours = 0
+    for k in range(1, len(targets)):
+        qa, qb = commands[-1], targets[k]
+        check = model.validate_segment(qa, qb)
+        if check.free:
+            commands.append(qb)
+            sample_of.append(tags[k])
+            segments.append(PlanSegment(len(commands) - 2, len(commands) - 1, False, check))
+        else:
+            detours += 1
+            pts = plan_detour(model, qa, qb, seed + k)
+            for j, p in enumerate(pts[1:], start=1):
+                c = model.validate_segment(commands[-1], p)
+                commands.append(p)
+                sample_of.append(tags[k] if j == len(pts) - 1 else -1)
+                segments.append(PlanSegment(len(commands) - 2, len(commands) - 1, True, c))
+        if progress is not None:
+            progress(k, len(targets) - 1)
+    commands = np.array(commands)
+    summary = {
+        "detours": detours, "via_points": int(np.sum(np.array(sample_of) < 0)) - 2,
+        "min_clearance_m": float(min(g.check.min_clearance for g in segments)),
+        "min_surplus_m": float(min(g.check.min_surplus for g in segments)),
+        "margin_m": model.scene.margin,
+        "risk_margins_m": {z.name: z.margin for z in model.scene.risk_zones},
+        "joint_travel_rad": travel(commands),
+        "joint_travel_serpentine_rad": travel(np.vstack([home, *serpentine_samples(
+            samples, grid_shapes or {}), home])),
+        "commands": len(commands), "planning_s": time.perf_counter() - t0,
+        "max_step_rad": float(max(g.check.max_step for g in segments)),
+    }
+    return TraversalPlan(robot_name=robot.name, robot_digest=robot.digest(),
+                         scene_name=scene_name, scene_digest=scene_digest, seed=seed,
+                         samples=list(samples), commands=commands,
+                         sample_of=np.array(sample_of), segments=segments, summary=summary,
+                         meta=meta or {})
+
+
+def load_plan(path: str | Path) -> TraversalPlan:
+    """Read and validate a plan JSON; the digest must match its contents."""
+    path = Path(path)
+    try:
+        data = json.loads(read_text(path))
+    except json.JSONDecodeError as exc:
+        raise InputError(path, None, f"invalid JSON at line {exc.lineno}") from None
+    if not isinstance(data, dict):
+        raise InputError(path, None, "top level must be an object")
+    f = Fields(data, path)
+    if f.string("format") != FORMAT or f.number("version") != VERSION:
+        raise InputError(path, "format", f"not a {FORMAT} version {VERSION} file")
+    rf, sf = f.sub("robot"), f.sub("scene")
+    raw_samples = data.get("samples")
+    if not isinstance(raw_samples, list) or not raw_samples:
+        raise f.error("samples", "must be a non-empty list")
+    samples = []
+    for i, s in enumerate(raw_samples):
+        sf_i = Fields(s if isinstance(s, dict) else {}, path, f"samples[{i}].")
+        role = sf_i.string("role")
+        if role not in ROLES:
+            raise sf_i.error("role", f"unknown role {role!r}")
+        knot = sf_i.number("knot", low=-1, high=1e7)
+        samples.append(Sample(role, int(knot), sf_i.vector("q", 6, low=-20, high=20)))
+    raw_cmd = data.get("commands")
+    if not isinstance(raw_cmd, list) or len(raw_cmd) < 2:
+        raise f.error("commands", "must be a list of at least 2 joint vectors")
+    commands = np.array([Fields({"q": c}, path, f"commands[{i}]").vector("q", 6, low=-20,
+                                                                         high=20)
+                         for i, c in enumerate(raw_cmd)])
+    so = data.get("sample_of")
+    if not isinstance(so, list) or len(so) != len(commands) or not all(
+            isinstance(x, int) and -1 <= x < len(samples) for x in so):
+        raise f.error("sample_of", "must list, per command, a sample index or -1")
+    segs = []
+    for i, g in enumerate(data.get("segments") or []):
+        gf = Fields(g if isinstance(g, dict) else {}, path, f"segments[{i}].")
+        check = SegmentCheck(bool(gf.data.get("free")), gf.number("min_surplus_m"),
+                             int(gf.number("checks", low=0)), 1.0,
+                             gf.number("max_step_rad", low=0))
+        segs.append(PlanSegment(int(gf.number("start", low=0)), int(gf.number("end", low=0)),
+                                bool(gf.data.get("detour")), check))
+    plan = TraversalPlan(robot_name=rf.string("name"), robot_digest=rf.string("digest"),
+                         scene_name=sf.string("name"), scene_digest=sf.string("digest"),
+                         seed=int(f.number("seed")), samples=samples, commands=commands,
+                         sample_of=np.array(so), segments=segs,
+                         summary=data.get("summary") or {}, meta=data.get("meta") or {})
+    if f.string("digest") != plan.digest():
+        raise f.error("digest", "the plan's contents do not match its digest (altered or "
+                      "damaged)")
+    if len(segs) != len(commands) - 1 or any(
+            g.start != k or g.end != k + 1 or not g.check.free for k, g in enumerate(segs)):
+        raise f.error("segments", "every consecutive pair of commands needs a certified segment")
+    return plan
