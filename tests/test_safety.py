@@ -1,0 +1,278 @@
+"""Scenes, the collision model, safe sample plans, certified traversal, the executor."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+from conftest import ROOT
+
+from safelearn.arm import SimulatedArm
+from safelearn.campaign import UnsafePlan, execute_plan
+from safelearn.deformation import load_deformation
+from safelearn.errors import InputError
+from safelearn.learners.decomposed import DecomposedConfig
+from safelearn.learners.records import Sample
+from safelearn.planning import learner_for, make_plan, mission_robot
+from safelearn.robot import load_robot
+from safelearn.safety.audit import executed_path, risk_zone_distances
+from safelearn.safety.collision import CAP, CollisionModel
+from safelearn.safety.scene import load_scene
+from safelearn.safety.traversal import build_plan, load_plan, order_knots, serpentine, travel
+
+STATION = yaml.safe_load((ROOT / "scenes" / "station_rack.yaml").read_text())
+
+
+@pytest.fixture(scope="module")
+def station_model():
+    scene = load_scene("station_rack")
+    robot = mission_robot(load_robot("puma560"), scene)
+    return CollisionModel(robot, scene)
+
+
+@pytest.fixture(scope="module")
+def small_plan():
+    scene = load_scene("station_rack")
+    plan, sp = make_plan(load_robot("puma560"), scene,
+                         DecomposedConfig(n_theta=4, n_nu=4, basis="trig", degree=1), seed=3)
+    return plan, sp, scene
+
+
+def brute_surplus(model, q):
+    """Every pair evaluated, no culling: the reference for the branch and bound."""
+    import fcl
+
+    P = model.body_poses(q[None])[0]
+    req = fcl.DistanceRequest()
+    best = CAP
+    for i, k, r in model.obstacle_pairs:
+        best = min(best, model._distance(model._objects[i], P[i], model._obs_objects[k], req) - r)
+    for i, j, r in model.self_pairs:
+        model._place(model._objects[j], P[j])
+        best = min(best, model._distance(model._objects[i], P[i], model._objects[j], req) - r)
+    return best
+
+
+def test_surplus_equals_brute_force(station_model):
+    rng = np.random.default_rng(0)
+    robot = station_model.robot
+    q = rng.uniform(robot.ws_lower, robot.ws_upper, (60, 6))
+    fast = station_model.surplus(q)
+    slow = np.array([brute_surplus(station_model, x) for x in q])
+    assert np.allclose(fast, np.minimum(slow, CAP), atol=1e-12)
+    assert (fast < 0).any() and (fast >= 0).any()  # both cases exercised
+
+
+def test_drift_bounds_grow_along_the_chain(station_model):
+    bounds = {b.name: b.bound for b in station_model.bodies}
+    assert bounds["pedestal"] == 0.0
+    assert bounds["shoulder"] < bounds["upper_arm"] < bounds["wrist"] < bounds["tool_card"]
+    # the card at ~0.9 m with 0.58 deg (1 sigma) per joint: 3 sigma is tens of mm
+    assert 0.03 < bounds["tool_card"] < 0.12
+
+
+def test_risk_zone_margin_applies_to_the_rack(station_model):
+    scene = station_model.scene
+    assert scene.margin_of("rack_guide_3") == pytest.approx(0.04)
+    assert scene.margin_of("deck") == pytest.approx(0.01)
+    assert len(scene.rack.boxes()) >= 8 + 5
+    assert scene.rack.slot_width == pytest.approx(0.004)  # 2 mm card, 1 mm each side
+
+
+def test_certified_segments_are_free_at_ten_times_the_resolution(station_model):
+    rng = np.random.default_rng(1)
+    robot = station_model.robot
+    q = rng.uniform(robot.ws_lower, robot.ws_upper, (400, 6))
+    free = q[station_model.surplus(q) > 0.005]
+    certified = 0
+    for a, b in zip(free[:-1:2][:40], free[1::2][:40], strict=False):
+        chk = station_model.validate_segment(a, b)
+        if not chk.free:
+            continue
+        certified += 1
+        n = int(np.ceil(np.abs(b - a).max() / (chk.max_step / 10))) + 1
+        t = np.linspace(0, 1, n)[:, None]
+        assert (station_model.surplus(a + t * (b - a)) >= 0).all()
+    assert certified >= 5
+
+
+def test_a_colliding_segment_is_refused(station_model):
+    scene = station_model.scene
+    robot = station_model.robot
+    rng = np.random.default_rng(2)
+    q = rng.uniform(robot.ws_lower, robot.ws_upper, (2000, 6))
+    s = station_model.surplus(q)
+    bad = q[s < -0.05][0]
+    good = q[s > 0.01][:2]
+    assert not station_model.validate_segment(good[0], bad).free
+    assert scene.name == "station_rack"
+
+
+def test_omPL_detour_when_the_straight_segment_collides(tmp_path):
+    """A box between two free poses: the straight motion hits it, the plan goes around."""
+    spec = yaml.safe_load((ROOT / "scenes" / "open.yaml").read_text())
+    robot = load_robot("puma560")
+    scene0 = load_scene(ROOT / "scenes" / "open.yaml")
+    mrobot = mission_robot(robot, scene0)
+    qa = np.radians([-120, -160, 20, 0, 30, 0])
+    qb = np.radians([-40, -160, 20, 0, 30, 0])
+    mid = mrobot.fk(np.radians([-80, -160, 20, 0, 30, 0]))[0, :3, 3]
+    spec["obstacles"].append({"name": "post", "shape": "box", "size_mm": [120, 120, 120],
+                              "xyz_mm": [float(x) for x in mid * 1000]})
+    path = tmp_path / "post.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    scene = load_scene(path)
+    model = CollisionModel(mission_robot(robot, scene), scene)
+    assert model.is_free(np.array([qa, qb])).all()
+    assert not model.validate_segment(qa, qb).free
+    samples = [Sample("nu", 0, qb)]
+    plan = build_plan(model, samples, qa, seed=0, scene_name=scene.name,
+                      scene_digest=scene.digest)
+    assert plan.summary["detours"] >= 1 and len(plan.commands) > 3
+    assert all(g.check.free for g in plan.segments)
+    for a, b in zip(plan.commands[:-1], plan.commands[1:], strict=True):
+        pts = executed_path(np.array([a, b]), step=0.005)
+        assert (model.surplus(pts) >= 0).all()
+
+
+def test_small_station_plan(small_plan, station_model):
+    plan, sp, scene = small_plan
+    s = plan.summary
+    assert s["knots_total"] == 128 and 0 < s["knots_unsafe"] < 64
+    assert s["wrist_changes"] + s["detours"] > 0
+    for key in ("knots_total", "knots_unsafe", "detours", "min_clearance_m", "margin_m",
+                "joint_travel_rad", "planning_s"):
+        assert key in s
+    assert s["joint_travel_rad"] <= s["joint_travel_serpentine_rad"] * 1.05 + 1.0
+    # every motion free again at a ten times finer fixed resolution
+    step = s["max_step_rad"] / 10
+    pts = executed_path(plan.commands, step=step)
+    assert (station_model.surplus(pts) >= 0).all()
+    # unsafe knots are never visited
+    visited = {(x.role, x.knot) for x in plan.samples}
+    for i in np.flatnonzero(~sp.theta_safe):
+        assert ("theta", int(i)) not in visited
+    # every theta knot's wrist is a nu knot observed at theta0
+    nus = {tuple(np.round(x.q[3:], 12)) for x in plan.samples if x.role == "nu"}
+    assert all(tuple(np.round(x.q[3:], 12)) in nus for x in plan.samples if x.role == "theta")
+
+
+def test_plain_grid_at_a_fixed_wrist_would_hit_the_rack(station_model):
+    from safelearn.grid import full_grid
+    from safelearn.learners.decomposed import DecomposedLearner
+
+    scene = station_model.scene
+    learner = DecomposedLearner(station_model.robot, DecomposedConfig(6, 6, "trig", 1))
+    th = full_grid(learner.theta_nodes)
+    Q = np.concatenate([th, np.tile(learner.nu_prime, (len(th), 1))], axis=1)
+    d = station_model.near_obstacle(Q, scene.risk_zones[0].obstacles)
+    assert (d <= 0).any()  # real contact with the rack, not only a margin violation
+
+
+def test_plan_round_trip_and_tampering(small_plan, tmp_path):
+    plan = small_plan[0]
+    path = plan.save(tmp_path / "plan.json")
+    back = load_plan(path)
+    assert back.digest() == plan.digest() and np.array_equal(back.commands, plan.commands)
+    data = json.loads(path.read_text())
+    data["commands"][3][0] += 0.01
+    (tmp_path / "bad.json").write_text(json.dumps(data))
+    with pytest.raises(InputError, match="digest"):
+        load_plan(tmp_path / "bad.json")
+    data = json.loads(path.read_text())
+    data["segments"][2]["free"] = False
+    (tmp_path / "bad2.json").write_text(json.dumps(data))
+    with pytest.raises(InputError, match="certified"):
+        load_plan(tmp_path / "bad2.json")
+
+
+def test_executor_refuses_other_robot_and_uncertified_plans(small_plan, tmp_path):
+    plan = small_plan[0]
+    station = SimulatedArm(load_robot("station_arm"))
+    with pytest.raises(UnsafePlan, match="another robot"):
+        execute_plan(station, plan, tmp_path / "a")
+    assert not (tmp_path / "a" / "journal.jsonl").exists()
+    scene = small_plan[2]
+    arm = SimulatedArm(mission_robot(load_robot("puma560"), scene))
+    broken = load_plan(plan.save(tmp_path / "p.json"))
+    broken.segments[5] = type(broken.segments[5])(5, 6, False, broken.segments[5].check.__class__(
+        False, -0.01, 1, 0.0, 0.0))
+    with pytest.raises(UnsafePlan, match="not certified"):
+        execute_plan(arm, broken, tmp_path / "b")
+    assert arm.movements == 0
+
+
+def test_campaign_in_the_station_learns_and_keeps_away_from_the_rack(small_plan, tmp_path):
+    plan, _, scene = small_plan
+    robot = load_robot("puma560")
+    drift = load_deformation(ROOT / "robots" / "puma560_drift_geometric.yaml")
+    mrobot = mission_robot(robot, scene)
+    arm = SimulatedArm(mrobot, drift)
+    records = execute_plan(arm, plan, tmp_path)
+    assert arm.movements == len(plan.commands) and len(records) == len(plan.samples)
+    model = learner_for(plan, robot, scene).fit(records)
+    assert len(model.missing_theta) == plan.summary["knots_unsafe"]
+    q = np.random.default_rng(4).uniform(robot.ws_lower, robot.ws_upper, (100, 6))
+    T = arm.true_pose(q)
+    sol = model.solve(T)
+    err = np.linalg.norm(arm.true_pose(sol.q)[:, :3, 3] - T[:, :3, 3], axis=1)
+    assert sol.ok.all() and err.max() < 1e-9  # degree 1 is exact for a geometric drift
+    audit = risk_zone_distances(mrobot, scene, drift, plan.commands)
+    assert audit["rack"]["violations"] == 0
+    assert audit["rack"]["min_distance_m"] >= scene.margin_of("rack_back")
+
+
+def test_plan_is_deterministic_for_a_seed(tmp_path):
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"p{k}.json"
+        proc = subprocess.run([sys.executable, "-m", "safelearn.cli", "plan", "--scene",
+                               "station_rack", "--knots", "4", "--degree", "1", "--seed", "5",
+                               "--out", str(out)], capture_output=True, text=True)
+        assert proc.returncode == 0, proc.stderr
+        outs.append(json.loads(out.read_text()))
+    assert outs[0]["digest"] == outs[1]["digest"]
+    assert outs[0]["summary"]["detours"] >= 1  # the deterministic part includes OMPL
+
+
+def test_ordering_beats_serpentine():
+    scene = load_scene("open")
+    model = CollisionModel(mission_robot(load_robot("puma560"), scene), scene)
+    rng = np.random.default_rng(0)
+    Q = rng.uniform(-1, 1, (60, 6))
+    order = order_knots(model, np.zeros(6), Q)
+    assert sorted(order.tolist()) == list(range(60))
+    assert travel(np.vstack([np.zeros(6), Q[order]])) < travel(np.vstack([np.zeros(6), Q]))
+    s = serpentine((3, 4, 2))
+    idx = np.array(np.unravel_index(s, (3, 4, 2))).T
+    assert sorted(s.tolist()) == list(range(24))
+    assert np.abs(np.diff(idx, axis=0)).sum(axis=1).max() == 1
+
+
+SCENE_CASES = [
+    (["margin_mm"], -5, r"margin_mm: must be >= 0"),
+    (["tool", "tcp_mm"], [0, 0], r"tool.tcp_mm: must have 3 entries"),
+    (["obstacles", 0, "shape"], "blob", r"obstacles\[0\].shape: unknown shape"),
+    (["obstacles", 1, "size_mm"], [1, 2, float("nan")], r"obstacles\[1\].size_mm\[2\]: must be "
+                                                          "finite"),
+    (["rack", "pitch_mm"], 3, r"rack.pitch_mm: slot pitch must exceed"),
+    (["rack", "slots"], 2.5, r"rack.slots: must be an integer"),
+    (["risk_zones", 0, "obstacles"], ["tank"], r"risk_zones\[0\].obstacles: 'tank' matches no"),
+    (["home_deg"], [0, 0], r"home_deg: must have 6 entries"),
+    (["rack", "colour"], "red", r"rack.colour: unknown key"),
+]
+
+
+@pytest.mark.parametrize("keys,value,message", SCENE_CASES)
+def test_bad_scene_file(tmp_path, keys, value, message):
+    spec = yaml.safe_load(yaml.safe_dump(STATION))
+    node = spec
+    for k in keys[:-1]:
+        node = node[k]
+    node[keys[-1]] = value
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    with pytest.raises(InputError, match=r"s.yaml: " + message):
+        load_scene(path)
