@@ -159,9 +159,9 @@ def _cmd_ik(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import paper
+    from .bench import campaign, paper
 
-    names = {"paper": paper.run}
+    names = {"paper": paper.run, "campaign": campaign.run}
     todo = list(names) if args.name == "all" else [args.name]
     for name in todo:
         if name not in names:
@@ -272,8 +272,9 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=_formatter, epilog=UNITS,
                        description="Benchmarks that write JSON, Markdown and figures under "
                                    "--out. paper: the paper's Tables 1 and 2, relearning tables "
-                                   "and the targets on fresh drifts (a few minutes).")
-    p.add_argument("name", help="paper, or all")
+                                   "and the targets on fresh drifts (a few minutes). campaign: "
+                                   "relearning inside the station against the open scene.")
+    p.add_argument("name", help="paper, campaign, or all")
     p.add_argument("--out", default="reports", help="output folder (default reports/)")
     p.add_argument("--quick", action="store_true", help="a reduced run (for tests)")
     p.set_defaults(func=_cmd_bench)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from dataclasses import asdict, replace
 
 import numpy as np
@@ -52,6 +53,7 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
     (condition number <= MAX_PLAN_CONDITION); with ``auto_knots`` the knots per
     axis grow until it is, otherwise a plan that is not is refused.
     """
+    t0 = time.perf_counter()
     mrobot = mission_robot(robot, scene)
     mrobot.check_spherical_wrist()
     cfg = campaign_config(config)
@@ -89,7 +91,8 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
     shapes = {"nu": cfg.nu_counts, "theta": cfg.theta_counts}
     plan = build_plan(model, samples, mrobot.home, seed, scene.name, scene.digest, meta,
                       progress=progress, grid_shapes=shapes)
-    plan.summary.update(knots_per_axis=max(cfg.theta_counts + cfg.nu_counts),
+    plan.summary.update(planning_s=time.perf_counter() - t0,  # samples and traversal
+                        knots_per_axis=max(cfg.theta_counts + cfg.nu_counts),
                         fit_condition=fit_cond, knots_total=sp.summary()["knots_total"],
                         knots_unsafe=sp.summary()["knots_unsafe"],
                         wrist_changes=sp.wrist_changes)
