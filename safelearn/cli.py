@@ -97,7 +97,14 @@ def _cmd_relearn(args: argparse.Namespace) -> int:
                              knots=args.knots, budget=args.budget, residual=args.residual,
                              orientation=args.orientation, noise_mm=args.noise_mm,
                              seed=args.seed)
-    scene = load_scene(args.scene or "open")
+    if args.scene:
+        scene = load_scene(args.scene)
+    elif args.plan:  # the scene the plan was made for
+        from .safety.traversal import load_plan
+
+        scene = load_scene(load_plan(args.plan).scene_name)
+    else:
+        scene = load_scene("open")
     summary = relearn(robot, drift, options, args.out, scene=scene, plan_path=args.plan,
                       resume=args.resume, progress=print_progress)
     chk = summary.get("simulated_check", {})

@@ -18,6 +18,22 @@ from .errors import InputError
 MAX_FILE_BYTES = 64 * 1024 * 1024  # refuse absurdly large inputs before parsing
 
 
+def write_atomic(path: str | Path, data: str | bytes) -> Path:
+    """Write a file so that a crash leaves either the old or the new content, never a torn
+    one: write a temporary file beside it, fsync, then rename over it."""
+    import os
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as fh:
+        fh.write(data.encode("utf-8") if isinstance(data, str) else data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    return path
+
+
 def read_text(path: str | Path) -> str:
     """Return the UTF-8 text of ``path`` or raise InputError."""
     p = Path(path)

@@ -7,6 +7,7 @@ every field and refuses a model made for another robot.
 
 from __future__ import annotations
 
+import io
 import json
 from dataclasses import asdict
 from pathlib import Path
@@ -16,7 +17,7 @@ import numpy as np
 
 from .basis import TrigModel
 from .errors import InputError, SafelearnError
-from .fileio import Fields, read_text
+from .fileio import Fields, read_text, write_atomic
 from .learners.decomposed import DecomposedConfig, DecomposedIK
 from .learners.standard import StandardIK
 from .psom import LocalPSOM
@@ -70,8 +71,10 @@ def save_model(model: DecomposedIK | StandardIK, run_dir: str | Path) -> tuple[P
         meta["p"] = m
         arrays.update(a)
     json_path, npz_path = run_dir / "model.json", run_dir / "model.npz"
-    np.savez(npz_path, **{k: np.asarray(v, dtype=float) for k, v in arrays.items()})
-    json_path.write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
+    buf = io.BytesIO()
+    np.savez(buf, **{k: np.asarray(v, dtype=float) for k, v in arrays.items()})
+    write_atomic(npz_path, buf.getvalue())
+    write_atomic(json_path, json.dumps(meta, indent=2) + "\n")
     return json_path, npz_path
 
 

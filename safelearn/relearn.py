@@ -16,6 +16,7 @@ from .arm import Noise, SimulatedArm
 from .campaign import read_journal
 from .deformation import Deformation
 from .errors import SafelearnError
+from .fileio import write_atomic
 from .ik import error_stats, pose_errors
 from .learners.decomposed import DecomposedConfig
 from .model_io import save_model
@@ -126,7 +127,7 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
                                                              plan.commands[:last + 1])
     if n_check:
         summary["simulated_check"] = scene_check(model, arm, scene, n_check, options.seed)
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    write_atomic(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     return summary
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, SafelearnError
-from ..fileio import Fields, read_text
+from ..fileio import Fields, read_text, write_atomic
 from ..learners.records import ROLES, Sample
 from .collision import CollisionModel, SegmentCheck
 
@@ -222,10 +222,7 @@ class TraversalPlan:
         }
 
     def save(self, path: str | Path) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(self.to_json(), indent=1) + "\n", encoding="utf-8")
-        return path
+        return write_atomic(path, json.dumps(self.to_json(), indent=1) + "\n")
 
 
 def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, seed: int,
