@@ -31,7 +31,7 @@ obstacles:
      rpy_deg: [90, 0, 0]}
   - {name: stowage_box, shape: box, size_mm: [350, 300, 300], xyz_mm: [850, -550, -520]}
 rack:                              # expanded into boxes named rack_*
-  front_mm: [0, 690, 0]            # centre of the front face; slots open towards -y (the arm)
+  front_mm: [-300, 690, -200]            # centre of the front face; slots open towards -y (the arm)
   slots: 8
   pitch_mm: 20
   card_mm: [2, 100, 80]            # thickness, depth (insertion), height
