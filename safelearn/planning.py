@@ -10,9 +10,10 @@ import numpy as np
 from .basis import TrigModel
 from .errors import SafelearnError
 from .learners.decomposed import DecomposedConfig, DecomposedLearner
+from .learners.records import Sample
 from .robot import Robot
 from .safety.collision import CollisionModel
-from .safety.sampling import SamplePlan, plan_samples
+from .safety.sampling import KNOT_SLACK, SamplePlan, plan_samples
 from .safety.scene import Scene
 from .safety.traversal import TraversalPlan, build_plan
 
@@ -44,10 +45,25 @@ def trig_condition(sp: SamplePlan, degree: int, lower: np.ndarray, upper: np.nda
     return float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
 
 
+def validation_samples(model: CollisionModel, count: int, seed: int) -> list[Sample]:
+    """``count`` validation movements: random workspace poses free with the margin (and
+    the knots' slack), for the certifier's evidence of the learned model's error."""
+    robot = model.robot
+    rng = np.random.default_rng(seed + 12345)
+    out: list[np.ndarray] = []
+    for _ in range(50):
+        q = rng.uniform(robot.ws_lower, robot.ws_upper, (8 * count, 6))
+        out += list(q[model.surplus(q) >= KNOT_SLACK])
+        if len(out) >= count:
+            break
+    return [Sample("validation", i, x) for i, x in enumerate(out[:count])]
+
+
 def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 0,
               progress=None, auto_knots: bool = False,  # noqa: ANN001
-              max_knots: int = 8) -> tuple[TraversalPlan, SamplePlan]:
-    """Choose safe samples and certify their traversal (robot: the nominal robot).
+              max_knots: int = 8, validation: int = 8) -> tuple[TraversalPlan, SamplePlan]:
+    """Choose safe samples (and ``validation`` validation movements) and certify their
+    traversal (robot: the nominal robot).
 
     With the trig basis the fit must stay well determined on the safe knots alone
     (condition number <= MAX_PLAN_CONDITION); with ``auto_knots`` the knots per
@@ -75,7 +91,7 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
                 f"{cfg.degree} ill-determined (condition numbers theta {conds['theta']:.3g}, "
                 f"nu {conds['nu']:.3g}): use more knots or a lower degree")
         cfg = replace(cfg, n_theta=n + 1, n_nu=n + 1)
-    samples = sp.samples()
+    samples = sp.samples() + validation_samples(model, validation, seed)
     if not any(s.role == "nu" for s in samples) or not any(s.role == "theta" for s in samples):
         raise SafelearnError("no safe knot left in one of the grids: the scene leaves the "
                              "workspace no room to learn")

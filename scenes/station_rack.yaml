@@ -39,5 +39,11 @@ rack:                              # expanded into boxes named rack_*
   depth_mm: 120
   height_mm: 110
   wall_mm: 10
+tasks:                             # insert/extract every slot (see safelearn/tasks.py)
+  depth_mm: 85                     # card front edge this deep in the slot when inserted
+  margin_mm: 2                     # clearance a task keeps from everything but its slot
+  lateral_tol_mm: 0.5              # the default tolerances share the 1 mm play of the slot:
+  angular_tol_deg: 0.318           # 0.5 mm + 0.318 deg x 90 mm (card front lever) = 1 mm
+  card_side: 1
 risk_zones:
   - {name: rack, obstacles: ["rack_*"], margin_mm: 40}

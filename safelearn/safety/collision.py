@@ -111,7 +111,12 @@ class CollisionModel:
     All queries are batched: ``q`` (n, 6) rad in the robot's joint space.
     """
 
-    def __init__(self, robot: Robot, scene: Scene) -> None:
+    def __init__(self, robot: Robot, scene: Scene, tool_bound: float | None = None,
+                 exclude: frozenset[tuple[str, str]] = frozenset()) -> None:
+        """``tool_bound`` (m) replaces the drift bound of the tool bodies (a certified task
+        knows the tool pose from the learned IK to within its error bound); ``exclude``
+        lists (body, obstacle) pairs not to check (a card against its own slot's guides,
+        which the task's tolerances cover)."""
         import fcl
 
         self.robot, self.scene = robot, scene
@@ -124,9 +129,10 @@ class CollisionModel:
         self.bodies: list[Body] = []
         for name, frame, kind, size, pose, tool in bodies:
             r = bounding_radius(kind, size)
-            self.bodies.append(Body(name, frame, kind, size, pose, r,
-                                    drift_bound(robot, scene.prior, frame, pose[:3, 3], r, tool),
-                                    tool))
+            bound = drift_bound(robot, scene.prior, frame, pose[:3, 3], r, tool)
+            if tool and tool_bound is not None:
+                bound = tool_bound
+            self.bodies.append(Body(name, frame, kind, size, pose, r, bound, tool))
         self._objects = [fcl.CollisionObject(_fcl_geometry(b.kind, b.size), fcl.Transform())
                          for b in self.bodies]
         inv_base = np.linalg.inv(scene.base)
@@ -143,7 +149,8 @@ class CollisionModel:
         # (the base, frame 0, stands on the scene: it is not checked against it)
         self.obstacle_pairs = [(i, k, scene.margin_of(o.name) + b.bound)
                                for i, b in enumerate(self.bodies) if b.frame > 0
-                               for k, o in enumerate(self.obstacles)]
+                               for k, o in enumerate(self.obstacles)
+                               if (b.name, o.name) not in exclude]
         ignore = {tuple(sorted(p)) for p in robot.self_collision_ignore}
         self.self_pairs = []
         for i, bi in enumerate(self.bodies):

@@ -109,6 +109,23 @@ class Rack:
         return out
 
 
+@dataclass(frozen=True)
+class TaskSpec:
+    """Card tasks of the rack: full insertion ``depth`` (m, card front edge inside the
+    slot); ``margin`` (m): the clearance a task keeps from everything but its slot;
+    ``lateral_tol`` (m) and ``angular_tol`` (rad); ``card_side``: +1 or -1, which way
+    the card's thickness axis (tool x) points along the module x axis."""
+
+    depth: float
+    margin: float
+    lateral_tol: float
+    angular_tol: float
+    card_side: int = 1
+
+
+NO_TASKS = TaskSpec(0.0, 0.0, 0.0, 0.0)
+
+
 @dataclass(frozen=True, eq=False)
 class Scene:
     """A validated scene. Obstacles are in the module frame; ``base`` (4, 4) is the pose
@@ -126,6 +143,7 @@ class Scene:
     prior: DriftPrior
     rack: Rack | None
     home: np.ndarray | None = None
+    tasks: TaskSpec = NO_TASKS
     source: Path | None = None
     digest: str = ""
 
@@ -177,7 +195,7 @@ def load_scene(name_or_path: str | Path) -> Scene:
     data = load_yaml_mapping(path)
     f = Fields(data, path)
     f.check_keys({"name", "description", "base", "margin_mm", "drift_prior", "tool",
-                  "obstacles", "rack", "risk_zones", "home_deg"})
+                  "obstacles", "rack", "risk_zones", "home_deg", "tasks"})
     home = f.vector("home_deg", 6, low=-720, high=720) * DEG if f.has("home_deg") else None
     base = np.eye(4)
     b = f.sub("base", required=False)
@@ -228,6 +246,29 @@ def load_scene(name_or_path: str | Path) -> Scene:
         if card[1] > rack.depth or card[2] > rack.height:
             raise r.error("card_mm", "the card must fit the rack's depth and height")
         obstacles += rack.boxes()
+    tasks = NO_TASKS
+    tf = f.sub("tasks", required=False)
+    if tf is not None:
+        if rack is None:
+            raise f.error("tasks", "card tasks need a rack")
+        tf.check_keys({"depth_mm", "margin_mm", "lateral_tol_mm", "angular_tol_deg",
+                       "card_side"})
+        card_tool = next((t for t in tool_shapes if t.name == "card"), None)
+        if card_tool is None:
+            raise f.error("tasks", "card tasks need a tool shape named 'card'")
+        lever = float(card_tool.pose[2, 3] + card_tool.size[2] / 2 - tcp[2])
+        lat = tf.number("lateral_tol_mm", rack.clearance / 2 / MM, low=0, high=100) * MM
+        ang = tf.number("angular_tol_deg", np.degrees((rack.clearance - lat) / lever),
+                        low=0, high=10) * DEG
+        if lat + ang * lever > rack.clearance + 1e-12:
+            raise tf.error("lateral_tol_mm", "lateral + angular tolerance at the card's front "
+                           f"edge exceed the slot clearance ({rack.clearance / MM} mm)")
+        side = tf.number("card_side", 1, low=-1, high=1)
+        if side not in (-1, 1):
+            raise tf.error("card_side", "must be 1 or -1")
+        tasks = TaskSpec(depth=tf.number("depth_mm", low=1, high=rack.depth / MM) * MM,
+                         margin=tf.number("margin_mm", 2, low=0, high=100) * MM,
+                         lateral_tol=lat, angular_tol=ang, card_side=int(side))
     names = [o.name for o in obstacles]
     dup = {n for n in names if names.count(n) > 1}
     if dup:
@@ -253,4 +294,4 @@ def load_scene(name_or_path: str | Path) -> Scene:
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
     return Scene(name=f.string("name"), base=base, margin=margin, obstacles=tuple(obstacles),
                  tool_shapes=tool_shapes, tcp=tcp, risk_zones=tuple(zones), prior=prior,
-                 rack=rack, home=home, source=path, digest=digest)
+                 rack=rack, home=home, tasks=tasks, source=path, digest=digest)

@@ -234,8 +234,9 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
     robot = model.robot
     if not model.is_free(home[None])[0]:
         raise PlanningFailed("the home pose is not free with the margin")
-    groups = [[i for i, s in enumerate(samples) if s.role != "theta"],
-              [i for i, s in enumerate(samples) if s.role == "theta"]]
+    groups = [[i for i, s in enumerate(samples) if s.role not in ("theta", "validation")],
+              [i for i, s in enumerate(samples) if s.role == "theta"],
+              [i for i, s in enumerate(samples) if s.role == "validation"]]
     order, cur = [], home
     for g in groups:
         if not g:

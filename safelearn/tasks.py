@@ -1,0 +1,141 @@
+"""Card insert/extract tasks of a scene's rack, and their simulation on the drifted arm.
+
+Each slot has an ``insert`` (from an approach pose in front of the slot, a straight
+insertion to full depth) and an ``extract`` (the reverse), as sequences of tool
+(finger-tip) poses every ``step`` along the slot axis. Tolerances come from the slot
+clearance c: the card may be off by ``lateral`` at the tool point and turned by
+``angular``, with lateral + angular * (card front lever) <= c, so that even its front
+edge stays inside the play of the slot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .deformation import Deformation
+from .errors import SafelearnError
+from .robot import Robot
+from .rotation import geodesic
+from .safety.collision import CollisionModel
+from .safety.scene import NO_TASKS, Scene
+
+APPROACH = 0.020  # m: card front edge this far before the slot face at the approach pose
+STEP = 0.005  # m between waypoints
+
+
+@dataclass(frozen=True, eq=False)
+class CardTask:
+    """``poses`` (k, 4, 4): tool poses in the robot base frame, in order; ``depth`` (k,) m:
+    how far the card's front edge is inside the slot (negative: in front of it);
+    ``lateral_tol`` m and ``angular_tol`` rad; ``lever`` m: card front edge ahead of the
+    tool point; ``guides``: names of the two guides around the slot."""
+
+    name: str
+    slot: int
+    kind: str
+    poses: np.ndarray
+    depth: np.ndarray
+    lateral_tol: float
+    angular_tol: float
+    lever: float
+    guides: tuple[str, str]
+
+
+def card_lever(scene: Scene) -> float:
+    """Distance from the tool point to the card's front edge along the tool z axis (m)."""
+    card = next((s for s in scene.tool_shapes if s.name == "card"), None)
+    if card is None:
+        raise SafelearnError(f"scene {scene.name!r} has no tool shape named 'card'")
+    return float(card.pose[2, 3] + card.size[2] / 2 - scene.tcp[2])
+
+
+def card_tasks(scene: Scene) -> list[CardTask]:
+    """Insert and extract tasks for every slot of the scene's rack."""
+    rack = scene.rack
+    if rack is None or scene.tasks is NO_TASKS:
+        return []
+    spec = scene.tasks
+    lever = card_lever(scene)
+    inv_base = np.linalg.inv(scene.base)
+    sx = spec.card_side
+    R = np.column_stack([[sx, 0, 0], [0, 0, -sx], [0, 1, 0]])  # tool z along +y (into the slot)
+    depths = np.arange(-APPROACH, spec.depth + 1e-9, STEP)
+    out = []
+    for k, x in enumerate(rack.slot_x()):
+        T = np.tile(np.eye(4), (len(depths), 1, 1))
+        T[:, :3, :3] = R
+        T[:, :3, 3] = rack.front + np.array([x, 0.0, 0.0]) + np.outer(depths - lever, [0, 1, 0])
+        T = inv_base @ T
+        guides = (f"rack_guide_{k}", f"rack_guide_{k + 1}")
+        for kind, order in (("insert", slice(None)), ("extract", slice(None, None, -1))):
+            out.append(CardTask(f"{kind}_slot{k}", k, kind, T[order].copy(), depths[order].copy(),
+                                spec.lateral_tol, spec.angular_tol, lever, guides))
+    return out
+
+
+def task_collision_model(robot: Robot, scene: Scene, task: CardTask,
+                         tool_bound: float) -> CollisionModel:
+    """The nominal collision model for a task: the task margin everywhere (the rack is the
+    goal now), the learned bound for the tool bodies, the prior's drift bound for the arm's
+    links, and no check of the card against the guides of its own slot."""
+    tscene = replace(scene, margin=scene.tasks.margin,
+                     risk_zones=tuple(replace(z, margin=scene.tasks.margin)
+                                      for z in scene.risk_zones))
+    exclude = frozenset(("tool_card", g) for g in task.guides)
+    return CollisionModel(robot, tscene, tool_bound=tool_bound, exclude=exclude)
+
+
+def simulate_task(task: CardTask, q: np.ndarray, robot: Robot, scene: Scene,
+                  deformation: Deformation | None, substeps: int = 4) -> dict:
+    """Run joint waypoints ``q`` (k, 6) on the simulated drifted arm.
+
+    Returns the worst lateral (m) and angular (rad) error of the card against the slot
+    axis, the smallest real distance of the card to its slot's guides and of the arm
+    and gripper to everything, and ``success``: no contact anywhere and both errors
+    within the tolerances.
+    """
+    real = robot if deformation is None else deformation.apply(robot)
+    shift = np.zeros(3) if deformation is None or deformation.tool is None else \
+        deformation.tool - scene.tcp  # the real gripper and card sit where the real tool is
+    t = np.linspace(0, 1, substeps + 1)[:-1]
+    path = np.vstack([a + t[:, None] * (b - a) for a, b in zip(q[:-1], q[1:], strict=True)]
+                     + [q[-1:]])
+    q_real = path if deformation is None else deformation.real_joints(path)
+    tool_shapes = tuple(replace(s, pose=_shifted(s.pose, shift)) for s in scene.tool_shapes)
+    exact = replace(scene, margin=0.0, risk_zones=(), tool_shapes=tool_shapes,
+                    prior=replace(scene.prior, encoder=0, twist=0, length=0, transmission=0,
+                                  tool=0))
+    everything = CollisionModel(real, exact, exclude=frozenset(("tool_card", g)
+                                                                for g in task.guides))
+    d_all = everything.clearance(q_real)
+    guides = replace(exact, obstacles=tuple(o for o in scene.obstacles if o.name in task.guides))
+    card_only = CollisionModel(real, guides)
+    card = [i for i, b in enumerate(card_only.bodies) if b.name == "tool_card"]
+    d_card = card_only._evaluate(q_real, 0.0, np.array(card))[1]
+    T_real = real.fk(q_real)  # the real tool point (the deformation's tool)
+    T_goal = np.repeat(task.poses, [substeps] * (len(task.poses) - 1) + [1], axis=0)
+    lateral, angular = lateral_angular(T_goal, T_real, task.lever)
+    success = bool(d_all.min() > 0 and d_card.min() > 0 and lateral.max() <= task.lateral_tol
+                   and angular.max() <= task.angular_tol)
+    return {"task": task.name, "success": success, "lateral_mm": float(lateral.max() * 1e3),
+            "angular_rad": float(angular.max()), "lateral_tol_mm": task.lateral_tol * 1e3,
+            "angular_tol_rad": task.angular_tol,
+            "card_to_guides_min_mm": float(d_card.min() * 1e3),
+            "arm_min_clearance_mm": float(d_all.min() * 1e3)}
+
+
+def lateral_angular(T_goal: np.ndarray, T_real: np.ndarray, lever: float,
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Lateral error (m) of the tool point across the slot (the goal's x axis, the card's
+    thickness direction) and angular error (rad, geodesic). (n, 4, 4) x2 -> (n,), (n,)."""
+    d = T_real[:, :3, 3] - T_goal[:, :3, 3]
+    lateral = np.abs(np.einsum("ni,ni->n", d, T_goal[:, :3, 0]))
+    return lateral, geodesic(T_goal[:, :3, :3], T_real[:, :3, :3])
+
+
+def _shifted(pose: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    out = pose.copy()
+    out[:3, 3] = out[:3, 3] + shift
+    return out
