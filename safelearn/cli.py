@@ -149,6 +149,51 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_certify(args: argparse.Namespace) -> int:
+    import json
+
+    from .fileio import write_atomic
+    from .mission import certify_run
+    from .safety.scene import load_scene
+
+    scene = load_scene(args.scene)
+    doc, certs = certify_run(args.run_dir, scene, args.tasks)
+    write_atomic(args.out, json.dumps(doc, indent=1) + "\n")
+    text = "\n".join(c.text() for c in certs)
+    txt = Path(args.out).with_suffix(".txt")
+    write_atomic(txt, text + "\n")
+    print(text)
+    s = doc["summary"]
+    print(f"learned model: {s['learned_certified']}/{s['tasks']} tasks certified; nominal "
+          f"model: {s['nominal_certified']}/{s['tasks']} ({s['validation_moves']} validation "
+          f"movements); wrote {args.out} and {txt}")
+    return 0
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    import json
+
+    from .deformation import load_deformation
+    from .fileio import write_atomic
+    from .mission import simulate_run
+    from .safety.scene import load_scene
+
+    scene = load_scene(args.scene)
+    drift = load_deformation(args.deformation)
+    doc = simulate_run(args.run_dir, scene, drift, args.task)
+    write_atomic(args.out, json.dumps(doc, indent=1) + "\n")
+    for r in doc["results"]:
+        print(f"{r['task']:<16} {'success' if r['success'] else 'FAILURE':<8} lateral "
+              f"{r['lateral_mm']:.3g} mm (tol {r['lateral_tol_mm']:.3g}), angular "
+              f"{r['angular_rad']:.2g} rad (tol {r['angular_tol_rad']:.2g}), card to guides "
+              f"{r['card_to_guides_min_mm']:.3g} mm, "
+              f"{'certified' if r['certified'] else 'not certified'}")
+    s = doc["summary"]
+    print(f"{s['succeeded']}/{s['tasks']} tasks succeeded on the drifted arm; "
+          f"{s['false_certificates']} false certificates; wrote {args.out}")
+    return 0
+
+
 def _cmd_ik(args: argparse.Namespace) -> int:
     from .csvio import read_poses, write_solutions
     from .ik import OK
@@ -263,6 +308,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--out", required=True, help="PLAN.json to write")
     p.set_defaults(func=_cmd_plan)
+
+    p = sub.add_parser("certify", help="certify a learned model for the card tasks",
+                       formatter_class=_formatter, epilog=UNITS,
+                       description="For every card task of the scene: solve its waypoints, "
+                                   "check limits, singularities, continuity, the error bound "
+                                   "against the tolerances and the clearance with the card "
+                                   "attached; the nominal model is certified the same way. "
+                                   "Writes CERT.json and CERT.txt.")
+    p.add_argument("run_dir", help="RUN_DIR written by `safelearn relearn`")
+    p.add_argument("--scene", required=True, help="scene name or YAML path")
+    p.add_argument("--tasks", nargs="+", help="task names (default: all), e.g. insert_slot3")
+    p.add_argument("--out", required=True, help="CERT.json to write")
+    p.set_defaults(func=_cmd_certify)
+
+    p = sub.add_parser("simulate", help="rehearse card tasks on the simulated drifted arm",
+                       formatter_class=_formatter, epilog=UNITS,
+                       description="Send the learned joints of each task to the simulated "
+                                   "arm with the true drift, check the card and the arm "
+                                   "against the rack with fcl along the path, and compare "
+                                   "lateral and angular errors with the tolerances.")
+    p.add_argument("run_dir", help="RUN_DIR written by `safelearn relearn`")
+    p.add_argument("--scene", required=True, help="scene name or YAML path")
+    p.add_argument("--deformation", required=True, help="deformation YAML of the real arm")
+    p.add_argument("--task", nargs="+", help="task names (default: all)")
+    p.add_argument("--out", required=True, help="SIM.json to write")
+    p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("ik", help="solve poses with a learned model",
                        formatter_class=_formatter, epilog=UNITS,

@@ -25,7 +25,7 @@ from .safety.scene import load_scene
 
 def run_demo(out: Path, seed: int = 0) -> int:
     """Relearn the drifted PUMA in the station and report nominal against relearned error."""
-    from .bench.paper import nominal_ik
+    from .learners.decomposed import nominal_ik
 
     robot = load_robot("puma560")
     scene = load_scene("station_rack")

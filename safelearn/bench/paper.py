@@ -18,7 +18,7 @@ import numpy as np
 
 from ..arm import SimulatedArm
 from ..deformation import Deformation, load_deformation, sample_deformation
-from ..learners.decomposed import DecomposedConfig, DecomposedLearner
+from ..learners.decomposed import DecomposedConfig, DecomposedLearner, nominal_ik
 from ..learners.records import run_samples
 from ..learners.standard import StandardLearner
 from ..relearn import evaluate
@@ -73,12 +73,6 @@ def standard_row(robot: Robot, n: int, q_test: np.ndarray) -> dict:
     fit_s = time.perf_counter() - t
     return _row(evaluate(model, arm, q_test), arm.movements, knots_per_axis=n,
                 total_movements=arm.movements, fit_s=fit_s)
-
-
-def nominal_ik(robot: Robot):  # noqa: ANN201
-    """The nominal model's own IK (trig degree 1 learned exactly on the nominal simulator)."""
-    learner = DecomposedLearner(robot, DecomposedConfig(3, 3, "trig", 1))
-    return learner.fit(run_samples(SimulatedArm(robot), learner.samples()))
 
 
 def relearning_tables(robot: Robot, drift: Deformation, q_test: np.ndarray, say: Say,

@@ -274,6 +274,16 @@ def fill_by_extrapolation(nodes: tuple[np.ndarray, ...], values: np.ndarray,
     return out
 
 
+def nominal_ik(robot: Robot) -> DecomposedIK:
+    """The nominal model's own IK, exact: degree 1 fitted to the nominal kinematics at
+    3 knots per axis (a computation on the model, no movement of any arm)."""
+    from ..arm import SimulatedArm
+    from .records import run_samples
+
+    learner = DecomposedLearner(robot, DecomposedConfig(3, 3, "trig", 1))
+    return learner.fit(run_samples(SimulatedArm(robot), learner.samples()))
+
+
 def residual_forms(basis: str) -> tuple[dict, dict]:
     """Form of the learned deviation of F and of G (see functions.Residual).
 
