@@ -17,8 +17,10 @@ factor 2 covers going from the validation sites to the task sites.
 A task is certified when every waypoint is solved (status ok), inside the joint
 limits and away from singularities, consecutive solutions form a continuous
 joint path on one branch, bound <= tolerances, and the whole joint path with the
-card attached keeps, in the nominal collision model, the task margin plus the
-bound (tool bodies) or the prior's drift bound (arm links).
+card attached keeps, in the collision model, the task margin plus the bound for
+the gripper and card (placed by the model's own forward kinematics, which knows
+the real tool) or the prior's drift bound for the arm's links (placed by the
+nominal model).
 """
 
 from __future__ import annotations
@@ -178,7 +180,8 @@ def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, tas
     surplus = np.nan
     if np.isfinite(bound.position) and np.isfinite(bound.orientation) and not bad.size:
         cm = task_collision_model(robot, scene, task,
-                                  tool_bound=bound.position + bound.orientation * TOOL_EXTENT)
+                                  tool_bound=bound.position + bound.orientation * TOOL_EXTENT,
+                                  tool_pose=lambda x: forward_pose(model, x))
         checks = [cm.validate_segment(a, b) for a, b in zip(q[:-1], q[1:], strict=True)]
         surplus = float(min(c.min_surplus for c in checks))
         if not all(c.free for c in checks):

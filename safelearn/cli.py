@@ -211,16 +211,17 @@ def _cmd_ik(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import campaign, paper
+    from .bench import campaign, certify, paper
 
-    names = {"paper": paper.run, "campaign": campaign.run}
+    names = {"paper": paper.run, "campaign": campaign.run, "certify": certify.run}
     todo = list(names) if args.name == "all" else [args.name]
     for name in todo:
         if name not in names:
             raise SafelearnError(f"unknown benchmark {name!r}; expected one of "
                                  f"{sorted(names) + ['all']}")
         print(f"bench {name}:")
-        names[name](Path(args.out), say=print, quick=args.quick)
+        kwargs = {"trials": args.trials} if name == "certify" and args.trials else {}
+        names[name](Path(args.out), say=print, quick=args.quick, **kwargs)
     print(f"reports in {args.out}")
     return 0
 
@@ -351,8 +352,11 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Benchmarks that write JSON, Markdown and figures under "
                                    "--out. paper: the paper's Tables 1 and 2, relearning tables "
                                    "and the targets on fresh drifts (a few minutes). campaign: "
-                                   "relearning inside the station against the open scene.")
-    p.add_argument("name", help="paper, campaign, or all")
+                                   "relearning inside the station against the open scene. "
+                                   "certify: soundness of the task certificates over random "
+                                   "drifts.")
+    p.add_argument("name", help="paper, campaign, certify, or all")
+    p.add_argument("--trials", type=int, help="certify: number of random drifts (default 100)")
     p.add_argument("--out", default="reports", help="output folder (default reports/)")
     p.add_argument("--quick", action="store_true", help="a reduced run (for tests)")
     p.set_defaults(func=_cmd_bench)

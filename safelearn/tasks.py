@@ -75,16 +75,27 @@ def card_tasks(scene: Scene) -> list[CardTask]:
     return out
 
 
-def task_collision_model(robot: Robot, scene: Scene, task: CardTask,
-                         tool_bound: float) -> CollisionModel:
-    """The nominal collision model for a task: the task margin everywhere (the rack is the
-    goal now), the learned bound for the tool bodies, the prior's drift bound for the arm's
-    links, and no check of the card against the guides of its own slot."""
+def task_collision_model(robot: Robot, scene: Scene, task: CardTask, tool_bound: float,
+                         tool_pose=None) -> CollisionModel:  # noqa: ANN001
+    """The collision model for a task: the task margin everywhere (the rack is the goal
+    now); the arm's links where the nominal model puts them, with the prior's drift
+    bound; the gripper and card where ``tool_pose`` (n, 6) -> (n, 4, 4) (the learned
+    model's tool-point pose) puts them, with ``tool_bound``; and no check of the card
+    against the guides of its own slot."""
     tscene = replace(scene, margin=scene.tasks.margin,
                      risk_zones=tuple(replace(z, margin=scene.tasks.margin)
                                       for z in scene.risk_zones))
     exclude = frozenset(("tool_card", g) for g in task.guides)
-    return CollisionModel(robot, tscene, tool_bound=tool_bound, exclude=exclude)
+    frame6 = None
+    if tool_pose is not None:
+        to_flange = np.eye(4)
+        to_flange[:3, 3] = -scene.tcp
+
+        def frame6(q: np.ndarray) -> np.ndarray:
+            return tool_pose(q) @ to_flange
+
+    return CollisionModel(robot, tscene, tool_bound=tool_bound, exclude=exclude,
+                          tool_frame=frame6)
 
 
 def simulate_task(task: CardTask, q: np.ndarray, robot: Robot, scene: Scene,

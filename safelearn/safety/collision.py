@@ -112,11 +112,14 @@ class CollisionModel:
     """
 
     def __init__(self, robot: Robot, scene: Scene, tool_bound: float | None = None,
-                 exclude: frozenset[tuple[str, str]] = frozenset()) -> None:
-        """``tool_bound`` (m) replaces the drift bound of the tool bodies (a certified task
-        knows the tool pose from the learned IK to within its error bound); ``exclude``
-        lists (body, obstacle) pairs not to check (a card against its own slot's guides,
-        which the task's tolerances cover)."""
+                 exclude: frozenset[tuple[str, str]] = frozenset(),
+                 tool_frame=None) -> None:  # noqa: ANN001
+        """``tool_bound`` (m) replaces the drift bound of the tool bodies and ``tool_frame``
+        (a function (n, 6) -> (n, 4, 4)) where they are: a certified task knows the real
+        flange pose from the learned model to within its error bound, better than the
+        nominal model does. ``exclude`` lists (body, obstacle) pairs not to check (a card
+        against its own slot's guides, which the task's tolerances cover)."""
+        self.tool_frame = tool_frame
         import fcl
 
         self.robot, self.scene = robot, scene
@@ -192,10 +195,15 @@ class CollisionModel:
     # ------------------------------------------------------------ poses
     def body_poses(self, q: np.ndarray) -> np.ndarray:
         """World (robot base frame) poses of the bodies. (n, 6) -> (n, B, 4, 4)."""
-        F = self.robot.frames(np.asarray(q, dtype=float).reshape(-1, N_JOINTS))
+        q = np.asarray(q, dtype=float).reshape(-1, N_JOINTS)
+        F = self.robot.frames(q)
         frames = np.array([b.frame for b in self.bodies])
         local = np.array([b.pose for b in self.bodies])
-        return F[:, frames] @ local[None]
+        P = F[:, frames] @ local[None]
+        if self.tool_frame is not None:
+            tool = np.array([b.tool for b in self.bodies])
+            P[:, tool] = self.tool_frame(q)[:, None] @ local[tool][None]
+        return P
 
     # ------------------------------------------------------------ queries
     def surplus(self, q: np.ndarray, extra: float = 0.0, bodies: np.ndarray | None = None,
