@@ -226,6 +226,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_report(args: argparse.Namespace) -> int:
+    from .report.render import write_report
+
+    page = write_report(args.run_dir, args.out)
+    print(f"wrote {page} (and report.md, report.json, figures) in {args.out}")
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_demo
 
@@ -346,6 +354,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="solution CSV (q1_rad..q6_rad,status)")
     p.add_argument("--robot", help="robot the model must belong to (default: by its name)")
     p.set_defaults(func=_cmd_ik)
+
+    p = sub.add_parser("report", help="write the HTML and Markdown report of a run",
+                       formatter_class=_formatter, epilog=UNITS,
+                       description="A self-contained report.html (figures embedded as PNG), "
+                                   "report.md and report.json: the scene with the learning "
+                                   "knots and task poses, error against movements, the "
+                                   "certificate table, the campaign's figures, nominal against "
+                                   "relearned error, and the task simulation when "
+                                   "RUN_DIR/sim.json exists.")
+    p.add_argument("run_dir", help="RUN_DIR written by `safelearn relearn --scene ...`")
+    p.add_argument("--out", required=True, help="REPORT_DIR to write")
+    p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("bench", help="reproduce the paper's tables and compare learners",
                        formatter_class=_formatter, epilog=UNITS,

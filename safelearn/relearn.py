@@ -126,7 +126,11 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         summary["risk_zones_true_arm"] = risk_zone_distances(mrobot, scene, deformation,
                                                              plan.commands[:last + 1])
     if n_check:
+        from .learners.decomposed import nominal_ik
+
         summary["simulated_check"] = scene_check(model, arm, scene, n_check, options.seed)
+        summary["nominal_check"] = scene_check(nominal_ik(mrobot), arm, scene, n_check,
+                                               options.seed)
     write_atomic(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     return summary
 

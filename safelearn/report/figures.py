@@ -1,0 +1,103 @@
+"""Figures of a report (matplotlib, Agg), returned as PNG bytes."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+
+from ..robot import Robot
+from ..safety.scene import Scene
+
+
+def _png(fig) -> bytes:  # noqa: ANN001
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def _box_edges(size: np.ndarray, pose: np.ndarray) -> list[np.ndarray]:
+    h = np.asarray(size) / 2
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * h
+    world = corners @ pose[:3, :3].T + pose[:3, 3]
+    edges = []
+    for i in range(8):
+        for j in range(i + 1, 8):
+            if np.sum(np.abs(corners[i] - corners[j]) > 1e-12) == 1:
+                edges.append(world[[i, j]])
+    return edges
+
+
+def scene_figure(robot: Robot, scene: Scene, knots: np.ndarray, task_q: np.ndarray) -> bytes:
+    """The scene (boxes as wire frames, the rack in red), the arm as a stick figure at a
+    subset of its learning knots (grey) and at the task poses (blue)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(9, 7))
+    ax = fig.add_subplot(projection="3d")
+    zone = {o for z in scene.risk_zones for o in z.obstacles}
+    inv = np.linalg.inv(scene.base)
+    for o in scene.obstacles:
+        if o.kind != "box" or o.name.startswith(("wall", "ceiling")):
+            continue  # the module's walls would hide the arm
+        colour = "tab:red" if o.name in zone else "0.6"
+        for e in _box_edges(np.array(o.size), inv @ o.pose):
+            ax.plot(*e.T, color=colour, lw=0.6 if colour == "0.6" else 0.9)
+
+    ax.plot([0, 0], [0, 0], [-0.67, 0], color="k", lw=3)  # the pedestal
+
+    def sticks(q: np.ndarray, colour: str, alpha: float, lw: float) -> None:
+        F = robot.frames(q)
+        T = robot.fk(q)
+        for k in range(len(q)):
+            pts = np.vstack([F[k, [0, 2, 3, 4, 6], :3, 3], T[k, :3, 3]])
+            ax.plot(*pts.T, color=colour, alpha=alpha, lw=lw)
+
+    if len(knots):
+        pick = np.random.default_rng(0).choice(len(knots), min(40, len(knots)), replace=False)
+        sticks(knots[pick], "0.45", 0.35, 0.8)
+    if len(task_q):
+        sticks(task_q, "tab:blue", 0.9, 1.6)
+    ax.set_xlim(-0.9, 0.9)
+    ax.set_ylim(-0.7, 1.0)
+    ax.set_zlim(-0.7, 0.9)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.view_init(elev=22, azim=-60)
+    ax.set_title(f"{scene.name}: the arm at 40 learning knots (grey) and at the inserted card "
+                 "tasks (blue); rack red, deck and stowage grey", fontsize=10)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def error_figure(curves: dict[str, list[tuple[int, float]]], run_point: tuple[int, float],
+                 nominal: float) -> bytes:
+    """Mean position error against movements: the benchmark curves, this run, nominal."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for name, pts in curves.items():
+        if pts:
+            mv, err = zip(*pts, strict=True)
+            ax.plot(mv, np.maximum(err, 1e-12), "o-", ms=3, lw=1, label=name)
+    ax.plot([run_point[0]], [max(run_point[1], 1e-12)], "*", ms=16, color="k",
+            label="this run (relearned)")
+    ax.axhline(nominal, color="tab:red", ls="--", lw=1, label="nominal IK on this arm")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("movements")
+    ax.set_ylabel("mean position error (mm)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return _png(fig)

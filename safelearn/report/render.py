@@ -1,0 +1,179 @@
+"""``safelearn report RUN_DIR --out REPORT_DIR``: report.html, report.md and report.json.
+
+Every number shown is taken from report.json, which is assembled from the run's
+summary.json, the certificates (computed here) and, when present, RUN_DIR/sim.json.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..campaign import read_journal
+from ..errors import SafelearnError
+from ..fileio import read_text, write_atomic
+from ..mission import certify_run, load_run
+from ..planning import mission_robot
+from ..robot import load_robot
+from ..safety.scene import load_scene
+from .figures import error_figure, scene_figure
+
+REPORTS_DIR = Path(__file__).resolve().parents[2] / "reports"
+
+
+def gather(run_dir: Path) -> tuple[dict, dict]:
+    """(the report's numbers, the figures as PNG bytes)."""
+    try:
+        summary = json.loads(read_text(run_dir / "summary.json"))
+    except json.JSONDecodeError:
+        raise SafelearnError(f"{run_dir / 'summary.json'}: invalid JSON") from None
+    if "scene" not in summary:
+        raise SafelearnError(f"{run_dir}: not a campaign run (no scene in summary.json)")
+    scene = load_scene(summary["scene"])
+    model, _ = load_run(run_dir, scene)
+    robot = mission_robot(load_robot(model.robot.name), scene)
+    cert_doc, certs = certify_run(run_dir, scene)
+    nominal = summary.get("nominal_check")
+    sim = None
+    if (run_dir / "sim.json").exists():
+        sim = json.loads(read_text(run_dir / "sim.json"))
+    _, records, _, _ = read_journal(run_dir / "journal.jsonl")
+    knots = np.array([r.q for r in records if r.role in ("theta", "nu")])
+    task_q = np.array([c.q[-1] for c in certs if c.model == "learned"
+                       and c.task.startswith("insert")])
+    chk = summary["simulated_check"]
+    numbers = {
+        "run_dir": str(run_dir), "scene": scene.name, "robot": robot.name,
+        "campaign": {"movements": summary["movements"], "observations": summary["observations"],
+                     "via_points": summary["via_points"],
+                     "knots_total": summary["plan"]["knots_total"],
+                     "knots_unsafe": summary["plan"]["knots_unsafe"],
+                     "knots_left_out_or_filled": summary["knots_left_out_or_filled"],
+                     "detours": summary["plan"]["detours"],
+                     "wrist_changes": summary["plan"]["wrist_changes"],
+                     "min_clearance_mm": summary["plan"]["min_clearance_m"] * 1e3,
+                     "planning_s": summary["plan"]["planning_s"]},
+        "risk_zones_true_arm": summary.get("risk_zones_true_arm", {}),
+        "relearned": {k: chk[k] for k in ("pos_mean_mm", "ori_mean_rad", "pos_max_mm",
+                                           "ori_max_rad", "poses", "unreachable")},
+        "nominal": nominal,
+        "certificates": cert_doc["certificates"], "certify_summary": cert_doc["summary"],
+        "simulation": None if sim is None else sim["summary"],
+        "simulation_results": None if sim is None else sim["results"],
+    }
+    curves = {}
+    tables = REPORTS_DIR / "paper_tables.json"
+    if tables.exists():
+        t = json.loads(tables.read_text())
+        for key in ("decomposed", "transmission_psom_residual", "transmission_trig2"):
+            if key in t:
+                curves[key] = [(r.get("total_movements", r["movements"]), r["pos_mean_mm"])
+                               for r in t[key]]
+    figs = {"scene": scene_figure(robot, scene, knots, task_q),
+            "error": error_figure(curves, (summary["movements"], chk["pos_mean_mm"]),
+                                  nominal["pos_mean_mm"] if nominal else float("nan"))}
+    return numbers, figs
+
+
+def markdown(n: dict) -> str:
+    c = n["campaign"]
+    lines = [f"# safelearn report: {n['robot']} in {n['scene']}", "",
+             f"Run: `{n['run_dir']}`", "", "## Campaign", "",
+             "| movements | observations | via points | knots | unsafe knots | left out/filled "
+             "(theta, nu) | detours | wrist changes | min clearance mm | planning s |",
+             "|---|---|---|---|---|---|---|---|---|---|",
+             f"| {c['movements']} | {c['observations']} | {c['via_points']} | "
+             f"{c['knots_total']} | {c['knots_unsafe']} | "
+             f"{c['knots_left_out_or_filled']['theta']}, {c['knots_left_out_or_filled']['nu']} |"
+             f" {c['detours']} | {c['wrist_changes']} | {c['min_clearance_mm']:.1f} | "
+             f"{c['planning_s']:.1f} |", ""]
+    for zone, r in n["risk_zones_true_arm"].items():
+        lines.append(f"Closest the drifted arm came to risk zone **{zone}**: "
+                     f"{r['min_distance_m'] * 1e3:.1f} mm (margin {r['margin_m'] * 1e3:.0f} mm, "
+                     f"{r['violations']} violations over {r['points']} path points).")
+    rl, nm = n["relearned"], n["nominal"]
+    lines += ["", "## Nominal against relearned IK (drifted arm, simulation)", "",
+              "| model | pos mean mm | ori mean rad | poses |", "|---|---|---|---|"]
+    if nm:
+        lines.append(f"| nominal | {nm['pos_mean_mm']:.4g} | {nm['ori_mean_rad']:.4g} | "
+                     f"{nm['poses']} |")
+    lines.append(f"| relearned | {rl['pos_mean_mm']:.4g} | {rl['ori_mean_rad']:.4g} | "
+                 f"{rl['poses']} |")
+    s = n["certify_summary"]
+    lines += ["", "## Certificates", "",
+              f"Learned model: {s['learned_certified']}/{s['tasks']} certified; nominal model: "
+              f"{s['nominal_certified']}/{s['tasks']} ({s['validation_moves']} validation "
+              "movements).", "",
+              "| task | model | status | bound mm | bound rad | tol mm | tol rad | surplus mm | "
+              "reasons |", "|---|---|---|---|---|---|---|---|---|"]
+    for cert in n["certificates"]:
+        f = cert["figures"]
+        lines.append(f"| {cert['task']} | {cert['model']} | {cert['status']} | "
+                     f"{f['bound_pos_mm']:.3g} | {f['bound_ori_rad']:.3g} | "
+                     f"{f['lateral_tol_mm']:.3g} | {f['angular_tol_rad']:.3g} | "
+                     f"{f['min_surplus_mm']:.3g} | {'; '.join(cert['reasons']) or '-'} |")
+    if n["simulation"]:
+        sm = n["simulation"]
+        lines += ["", "## Card tasks on the drifted arm (simulation)", "",
+                  f"{sm['succeeded']}/{sm['tasks']} succeeded, {sm['false_certificates']} false "
+                  "certificates.", "",
+                  "| task | success | lateral mm | angular rad | card to guides mm |",
+                  "|---|---|---|---|---|"]
+        for r in n["simulation_results"]:
+            lines.append(f"| {r['task']} | {'yes' if r['success'] else 'no'} | "
+                         f"{r['lateral_mm']:.3g} | {r['angular_rad']:.3g} | "
+                         f"{r['card_to_guides_min_mm']:.3g} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_report(run_dir: str | Path, out: str | Path) -> Path:
+    run_dir, out = Path(run_dir), Path(out)
+    numbers, figs = gather(run_dir)
+    md = markdown(numbers)
+    out.mkdir(parents=True, exist_ok=True)
+    write_atomic(out / "report.json", json.dumps(numbers, indent=1) + "\n")
+    write_atomic(out / "report.md", md)
+    for name, png in figs.items():
+        write_atomic(out / f"{name}.png", png)
+    imgs = "".join(f'<figure><img alt="{k}" src="data:image/png;base64,'
+                   f'{base64.b64encode(v).decode()}"/></figure>' for k, v in figs.items())
+    body = _md_to_html(md)
+    page = ("<!doctype html><html><head><meta charset='utf-8'><title>safelearn report</title>"
+            "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}"
+            "table{border-collapse:collapse;font-size:12px}td,th{border:1px solid #ccc;"
+            "padding:2px 6px}img{max-width:100%}</style></head><body>"
+            f"{body}{imgs}</body></html>\n")
+    write_atomic(out / "report.html", page)
+    return out / "report.html"
+
+
+def _md_to_html(md: str) -> str:
+    """The small Markdown subset report.md uses: headings, tables, paragraphs."""
+    out, table = [], []
+
+    def flush() -> None:
+        if table:
+            rows = [r for r in table if not set(r.replace("|", "").strip()) <= {"-"}]
+            cells = [[html.escape(c.strip()) for c in r.strip("|").split("|")] for r in rows]
+            head = "".join(f"<th>{c}</th>" for c in cells[0])
+            body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>"
+                           for r in cells[1:])
+            out.append(f"<table><tr>{head}</tr>{body}</table>")
+            table.clear()
+
+    for line in md.splitlines():
+        if line.startswith("|"):
+            table.append(line)
+            continue
+        flush()
+        if line.startswith("#"):
+            level = len(line) - len(line.lstrip("#"))
+            out.append(f"<h{level}>{html.escape(line.lstrip('#').strip())}</h{level}>")
+        elif line.strip():
+            out.append(f"<p>{html.escape(line).replace('**', '')}</p>")
+    flush()
+    return "\n".join(out)
