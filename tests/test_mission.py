@@ -1,0 +1,138 @@
+"""Card tasks, certificates, their simulation, the soundness bench and the report."""
+
+import json
+import re
+
+import numpy as np
+import pytest
+import yaml
+from conftest import ROOT
+
+from safelearn.cli import main
+from safelearn.deformation import load_deformation
+from safelearn.errors import InputError
+from safelearn.learners.decomposed import DecomposedConfig
+from safelearn.planning import make_plan
+from safelearn.relearn import RelearnOptions, relearn
+from safelearn.robot import load_robot
+from safelearn.safety.scene import load_scene
+from safelearn.tasks import card_tasks
+
+GEOMETRIC = ROOT / "robots" / "puma560_drift_geometric.yaml"
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """A small campaign in the station: 4 knots per axis, degree 1 (exact for this drift)."""
+    root = tmp_path_factory.mktemp("mission")
+    scene = load_scene("station_rack")
+    plan, _ = make_plan(load_robot("puma560"), scene, DecomposedConfig(4, 4, "trig", 1), seed=1)
+    plan.save(root / "plan.json")
+    relearn(load_robot("puma560"), load_deformation(GEOMETRIC),
+            RelearnOptions(basis="trig", degree=1, knots=4), root / "run", scene=scene,
+            plan_path=root / "plan.json", n_check=100)
+    return root / "run"
+
+
+def test_tasks_of_the_rack():
+    scene = load_scene("station_rack")
+    tasks = card_tasks(scene)
+    assert len(tasks) == 2 * scene.rack.slots
+    ins = tasks[0]
+    assert ins.name == "insert_slot0" and tasks[1].name == "extract_slot0"
+    step = np.diff(ins.poses[:, :3, 3], axis=0)
+    assert np.allclose(step, [0, 0.005, 0], atol=1e-12)  # straight along the slot axis (+y)
+    assert np.allclose(ins.poses[:, :3, 2], [0, 1, 0])  # tool z into the slot
+    assert ins.depth[0] < 0 < ins.depth[-1] == pytest.approx(0.085)
+    assert np.array_equal(tasks[1].poses, ins.poses[::-1])
+    # the tolerances share the slot's play: lateral + angular x lever <= clearance
+    assert ins.lateral_tol + ins.angular_tol * ins.lever <= scene.rack.clearance + 1e-12
+
+
+def test_certificates_learned_certified_nominal_refused(run, tmp_path, capsys):
+    out = tmp_path / "cert.json"
+    assert main(["certify", str(run), "--scene", "station_rack", "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    s = doc["summary"]
+    assert s["tasks"] == 16 and s["learned_certified"] == 16 and s["nominal_certified"] == 0
+    assert s["validation_moves"] == 8
+    for c in doc["certificates"]:
+        f = c["figures"]
+        if c["model"] == "learned":
+            assert c["status"] == "certified" and not c["reasons"]
+            assert f["bound_pos_mm"] <= f["lateral_tol_mm"] and f["min_surplus_mm"] >= 0
+        else:
+            assert c["status"] == "refused"
+            assert any("exceeds the lateral tolerance" in r for r in c["reasons"])
+    text = (tmp_path / "cert.txt").read_text()
+    assert "insert_slot3" in text and "REFUSED" in text and "CERTIFIED" in text
+
+
+def test_simulation_on_the_drifted_arm(run, tmp_path):
+    out = tmp_path / "sim.json"
+    assert main(["simulate", str(run), "--scene", "station_rack", "--deformation",
+                 str(GEOMETRIC), "--task", "insert_slot2", "extract_slot2", "--out",
+                 str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["summary"] == {"tasks": 2, "succeeded": 2, "certified": 2,
+                              "false_certificates": 0}
+    for r in doc["results"]:
+        assert r["lateral_mm"] <= r["lateral_tol_mm"] and r["card_to_guides_min_mm"] > 0
+
+
+def test_unknown_task_is_a_clear_error(run, tmp_path, capsys):
+    code = main(["simulate", str(run), "--scene", "station_rack", "--deformation",
+                 str(GEOMETRIC), "--task", "insert_slot99", "--out", str(tmp_path / "s.json")])
+    assert code == 2 and "unknown task(s) ['insert_slot99']" in capsys.readouterr().err
+
+
+def test_a_drift_the_model_never_saw_fails_in_simulation_and_is_not_certified(run, tmp_path):
+    """Simulating with another arm than the one that was learned: tasks fail, and the
+    certificates of that run say nothing about this arm (the case a false certificate
+    would be); the check below shows the simulation can fail."""
+    other = ROOT / "robots" / "puma560_drift_transmission.yaml"
+    out = tmp_path / "sim.json"
+    assert main(["simulate", str(run), "--scene", "station_rack", "--deformation", str(other),
+                 "--task", "insert_slot0", "--out", str(out)]) == 0
+    r = json.loads(out.read_text())["results"][0]
+    assert not r["success"] and r["lateral_mm"] > r["lateral_tol_mm"]
+
+
+def test_soundness_bench_quick(tmp_path):
+    assert main(["bench", "certify", "--quick", "--out", str(tmp_path)]) == 0
+    r = json.loads((tmp_path / "certify_soundness.json").read_text())
+    for key in ("trials", "false_certificates", "coverage", "nominal_certified"):
+        assert key in r
+    assert r["trials"] == 2 and r["false_certificates"] == 0 and r["nominal_certified"] == 0
+    assert "| 2 | 32 |" in (tmp_path / "certify_soundness.md").read_text()
+
+
+def test_report_numbers_equal_the_json(run, tmp_path):
+    out = tmp_path / "report"
+    assert main(["report", str(run), "--out", str(out)]) == 0
+    numbers = json.loads((out / "report.json").read_text())
+    summary = json.loads((run / "summary.json").read_text())
+    md = (out / "report.md").read_text()
+    c = numbers["campaign"]
+    assert c["movements"] == summary["movements"] and c["detours"] == summary["plan"]["detours"]
+    row = re.search(r"^\| (\d+) \| (\d+) \| (\d+) \| (\d+) \| (\d+) \|", md, re.M)
+    assert [int(x) for x in row.groups()] == [c["movements"], c["observations"],
+                                              c["via_points"], c["knots_total"],
+                                              c["knots_unsafe"]]
+    rl = numbers["relearned"]
+    assert f"| relearned | {rl['pos_mean_mm']:.4g} | {rl['ori_mean_rad']:.4g} |" in md
+    assert rl["pos_mean_mm"] == summary["simulated_check"]["pos_mean_mm"]
+    for cert in numbers["certificates"]:
+        assert f"| {cert['task']} | {cert['model']} | {cert['status']} | " \
+               f"{cert['figures']['bound_pos_mm']:.3g} |" in md
+    page = (out / "report.html").read_text()
+    assert page.count("data:image/png;base64,") == 2 and "<table>" in page
+
+
+def test_bad_tasks_section_refused(tmp_path):
+    spec = yaml.safe_load((ROOT / "scenes" / "station_rack.yaml").read_text())
+    spec["tasks"]["lateral_tol_mm"] = 0.9  # 0.9 mm + 0.318 deg x 90 mm > 1 mm of play
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    with pytest.raises(InputError, match=r"tasks.lateral_tol_mm: .*exceed the slot clearance"):
+        load_scene(path)
