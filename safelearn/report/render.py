@@ -9,6 +9,7 @@ from __future__ import annotations
 import base64
 import html
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -174,6 +175,8 @@ def _md_to_html(md: str) -> str:
             level = len(line) - len(line.lstrip("#"))
             out.append(f"<h{level}>{html.escape(line.lstrip('#').strip())}</h{level}>")
         elif line.strip():
-            out.append(f"<p>{html.escape(line).replace('**', '')}</p>")
+            text = re.sub(r"`([^`]*)`", r"<code>\1</code>", html.escape(line))
+            text = re.sub(r"[*][*]([^*]*)[*][*]", r"<b>\1</b>", text)
+            out.append(f"<p>{text}</p>")
     flush()
     return "\n".join(out)
