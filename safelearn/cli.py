@@ -211,9 +211,10 @@ def _cmd_ik(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import campaign, certify, paper
+    from .bench import campaign, certify, compare, paper
 
-    names = {"paper": paper.run, "campaign": campaign.run, "certify": certify.run}
+    names = {"paper": paper.run, "compare": compare.run, "campaign": campaign.run,
+             "certify": certify.run}
     todo = list(names) if args.name == "all" else [args.name]
     for name in todo:
         if name not in names:
@@ -374,8 +375,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "and the targets on fresh drifts (a few minutes). campaign: "
                                    "relearning inside the station against the open scene. "
                                    "certify: soundness of the task certificates over random "
-                                   "drifts.")
-    p.add_argument("name", help="paper, campaign, certify, or all")
+                                   "drifts. compare: calibration, pinocchio DLS and analytic "
+                                   "IK against the learners.")
+    p.add_argument("name", help="paper, compare, campaign, certify, or all")
     p.add_argument("--trials", type=int, help="certify: number of random drifts (default 100)")
     p.add_argument("--out", default="reports", help="output folder (default reports/)")
     p.add_argument("--quick", action="store_true", help="a reduced run (for tests)")

@@ -1,0 +1,72 @@
+"""What a user would pick instead of learning: DLS IK on the nominal model (pinocchio) and
+kinematic calibration (least-squares identification of DH deltas, offsets and tool)."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from .deformation import Deformation
+from .learners.records import Record, stack
+from .robot import Robot
+
+
+def pinocchio_dls(robot: Robot, T: np.ndarray, q0: np.ndarray, max_iter: int = 200,
+                  tol: float = 1e-10, damping: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """Damped-least-squares IK through pinocchio, one query at a time (pinocchio has no batch
+    API): q <- q + J^T (J J^T + lambda I)^-1 log(T_cur^-1 T), local frame.
+    T (n, 4, 4), q0 (6,) -> q (n, 6), converged (n,)."""
+    import pinocchio as pin
+
+    pm = robot.pinocchio
+    model, data, fid = pm.model, pm.data, pm.tool_frame
+    out = np.empty((len(T), 6))
+    conv = np.zeros(len(T), dtype=bool)
+    for k, Tk in enumerate(np.asarray(T).reshape(-1, 4, 4)):
+        target = pin.SE3(Tk[:3, :3], Tk[:3, 3])
+        q = np.array(q0, dtype=float)
+        for _ in range(max_iter):
+            pin.framesForwardKinematics(model, data, q)
+            err = pin.log6(data.oMf[fid].actInv(target)).vector
+            if err @ err < tol * tol:
+                conv[k] = True
+                break
+            J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL)
+            q = q + J.T @ np.linalg.solve(J @ J.T + damping * np.eye(6), err)
+        out[k] = q
+    return out, conv
+
+
+def calibrate(robot: Robot, records: list[Record], orientation_weight: float = 0.5,
+              ) -> tuple[Robot, Deformation, float]:
+    """Identify joint offsets (6), DH deltas (a, d, alpha; a4, a5, d5 kept 0) and the tool
+    point from observed poses at commanded joints (scipy least_squares, orientation
+    residuals weighted by ``orientation_weight`` m/rad). -> (calibrated robot with offsets
+    folded into theta_offset, the deformation found, RMS position residual m)."""
+    q, X, R = stack(records)
+    free_a = [0, 1, 2, 5]
+    free_d = [0, 1, 2, 3, 5]
+
+    def unpack(x: np.ndarray) -> Deformation:
+        da = np.zeros(6)
+        dd = np.zeros(6)
+        da[free_a] = x[6:10]
+        dd[free_d] = x[10:15]
+        return Deformation(joint_offsets=x[:6], da=da, dd=dd, dalpha=x[15:21],
+                           tool=robot.tool + x[21:24])
+
+    rot_obs = Rotation.from_matrix(R)
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        d = unpack(x)
+        T = d.fk(robot, q)
+        rv = (Rotation.from_matrix(T[:, :3, :3]).inv() * rot_obs).as_rotvec()
+        return np.concatenate([(T[:, :3, 3] - X).ravel(), orientation_weight * rv.ravel()])
+
+    sol = least_squares(residual, np.zeros(24), method="lm", xtol=1e-15, ftol=1e-15,
+                        gtol=1e-15, max_nfev=2000)
+    d = unpack(sol.x)
+    cal = d.apply(robot).replace(theta_offset=robot.theta_offset + d.joint_offsets)
+    pos = sol.fun[: 3 * len(q)].reshape(-1, 3)
+    return cal, d, float(np.sqrt(np.mean(np.sum(pos**2, axis=1))))

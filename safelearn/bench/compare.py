@@ -1,0 +1,256 @@
+"""``safelearn bench compare``: safelearn against what a user would pick instead.
+
+1. Kinematic calibration (least-squares DH deltas, offsets and tool from M random
+   movements, then the exact IK of the calibrated model) against the decomposed
+   learners at equal movements, on a drift with and one without gear error, with
+   position noise sigma in {0, 0.02, 0.1} mm; and the hybrid: calibrate from the
+   decomposition's own observations, then learn the remaining deviation (residual
+   over the calibrated model).
+2. IK speed in one run: decomposed (trig degree 2), direct 6-D PSOM, pinocchio
+   damped least squares on the nominal model, closed-form PUMA IK (numpy).
+Writes reports/benchmarks.json ({"ik_speed": ..., "calibration": ...}),
+reports/benchmarks.md and reports/calibration_vs_learning.png.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..analytic import analytic_ik
+from ..arm import Noise, SimulatedArm
+from ..baselines import calibrate, pinocchio_dls
+from ..deformation import load_deformation, sample_deformation
+from ..learners.decomposed import DecomposedConfig, DecomposedLearner, nominal_ik
+from ..learners.records import Record, Sample, run_samples
+from ..learners.standard import StandardLearner
+from ..relearn import evaluate
+from ..robot import ROBOTS_DIR, load_robot
+
+TOOL = np.array([0.0, 0.0, 0.12])
+SIGMAS_MM = (0.0, 0.02, 0.1)
+
+
+def _learn(robot, arm, cfg):  # noqa: ANN001, ANN202
+    learner = DecomposedLearner(robot, cfg)
+    records = run_samples(arm, learner.samples())
+    return learner, records
+
+
+def methods(robot, arm, q_test, quick: bool) -> list[dict]:  # noqa: ANN001
+    """Every method's error on one arm. Each row: method, movements, errors."""
+    rows = []
+
+    def add(name: str, model, movements: int) -> None:  # noqa: ANN001
+        e = evaluate(model, arm, q_test)
+        rows.append({"method": name, "movements": movements, "pos_mean_mm": e["pos_mean_mm"],
+                     "ori_mean_rad": e["ori_mean_rad"], "unreachable": e["unreachable"]})
+
+    rng = np.random.default_rng(11)
+    for M in ((30, 131) if quick else (30, 57, 131, 253)):
+        q = rng.uniform(robot.ws_lower, robot.ws_upper, (M, 6))
+        recs = [Record.of(Sample("validation", i, x), arm.move(x)) for i, x in enumerate(q)]
+        cal, _, _ = calibrate(robot, recs)
+        add("calibration", nominal_ik(cal), M)
+    grids = {"trig1": [(3, 1), (4, 1)], "trig2": [(5, 2)] + ([] if quick else [(6, 2)]),
+             "psom_residual": [(n, 1) for n in ((4,) if quick else (3, 4, 5, 6))]}
+    for name, runs in grids.items():
+        for n, deg in runs:
+            basis = "psom" if name.startswith("psom") else "trig"
+            cfg = DecomposedConfig(n, n, basis, deg, residual=basis == "psom", dx="grid")
+            learner, records = _learn(robot, arm, cfg)
+            add(name, learner.fit(records), len(records))
+            if name.startswith("trig"):
+                # hybrid: calibrate from the same observations, learn what calibration misses
+                cal, _, _ = calibrate(robot, [r for r in records])
+                hyb = DecomposedLearner(cal, DecomposedConfig(n, n, "trig", deg, residual=True,
+                                                              dx="grid"))
+                add(f"hybrid_{name}", hyb.fit(records), len(records))
+    return rows
+
+
+def calibration_study(say, quick: bool) -> dict:  # noqa: ANN001
+    robot = load_robot("puma560").replace(tool=TOOL.copy())
+    q_test = np.random.default_rng(0).uniform(robot.ws_lower, robot.ws_upper,
+                                              (100 if quick else 300, 6))
+    out = {}
+    for drift_name, transmission in (("geometric", False), ("transmission", True)):
+        drift = sample_deformation(np.random.default_rng(3000 + transmission),
+                                   transmission=transmission, tool=TOOL)
+        for sigma in ((0.0, 0.1) if quick else SIGMAS_MM):
+            arm = SimulatedArm(robot, drift, Noise(position_mm=sigma),
+                               rng=np.random.default_rng(7))
+            rows = methods(robot, arm, q_test, quick)
+            out[f"{drift_name}_sigma{sigma}"] = rows
+            best = min(rows, key=lambda r: r["pos_mean_mm"])
+            say(f"  {drift_name}, sigma {sigma} mm: best {best['method']} "
+                f"{best['pos_mean_mm']:.3g} mm at {best['movements']} movements")
+    return out
+
+
+def speed(say) -> dict:  # noqa: ANN001
+    robot = load_robot("puma560").replace(tool=TOOL.copy())
+    drift = load_deformation(ROBOTS_DIR / "puma560_drift_transmission.yaml")
+    arm = SimulatedArm(robot, drift)
+    q = np.random.default_rng(7).uniform(robot.ws_lower, robot.ws_upper, (10000, 6))
+    T = arm.true_pose(q)
+    T_nom = robot.fk(q)
+    learner, records = _learn(robot, arm, DecomposedConfig(5, 5, "trig", 2))
+    model = learner.fit(records)
+    model.solve(T[:20])
+
+    def rate(fn, n: int, repeats: int = 3) -> float:  # noqa: ANN001
+        best = np.inf
+        for _ in range(repeats):
+            t = time.perf_counter()
+            fn(n)
+            best = min(best, time.perf_counter() - t)
+        return n / best
+
+    direct = StandardLearner(robot, n=4)
+    dmodel = direct.fit(run_samples(SimulatedArm(robot), direct.samples()))
+    centre = (robot.ws_lower + robot.ws_upper) / 2
+    out = {"decomposed": rate(lambda n: model.solve(T[:n]), 10000),
+           "direct": rate(lambda n: dmodel.solve(T[:n]), 200, 1),
+           "pinocchio_dls": rate(lambda n: pinocchio_dls(robot, T_nom[:n], centre), 500, 1),
+           "analytic": rate(lambda n: analytic_ik(robot, T_nom[:n]), 10000)}
+    say("  IK speed (queries/s): " + ", ".join(f"{k} {v:.0f}" for k, v in out.items()))
+    return out
+
+
+def _nbytes(model) -> int:  # noqa: ANN001
+    fns = [model.psom] if hasattr(model, "psom") else [model.f_learned, model.g_learned]
+    total = 0
+    for fn in fns:
+        total += fn.values.nbytes if hasattr(fn, "values") else fn.coef.nbytes + \
+            fn.cov_factor.nbytes
+    return total
+
+
+def scale(say, quick: bool) -> dict:  # noqa: ANN001
+    """Memory, fit time and query time against the number of knots (nominal PUMA), and the
+    movements each method needs for 1 mm and 0.1 mm (log-log interpolation)."""
+    robot = load_robot("puma560")
+    q_test = np.random.default_rng(0).uniform(robot.ws_lower, robot.ws_upper, (200, 6))
+    rows = []
+
+    def measure(method: str, learner, n_query: int) -> None:  # noqa: ANN001
+        arm = SimulatedArm(robot)
+        t = time.perf_counter()
+        records = run_samples(arm, learner.samples())
+        model = learner.fit(records)
+        fit_s = time.perf_counter() - t
+        e = evaluate(model, arm, q_test[:n_query])
+        rows.append({"method": method, "movements": arm.movements, "knots": len(records),
+                     "model_bytes": _nbytes(model), "fit_s": fit_s,
+                     "query_s": 1.0 / e["queries_per_s"], "pos_mean_mm": e["pos_mean_mm"]})
+        say(f"  scale {method} {arm.movements} movements: {e['pos_mean_mm']:.3g} mm, "
+            f"{rows[-1]['model_bytes'] / 1e6:.2f} MB, fit {fit_s:.1f} s")
+
+    for n in ((4, 8) if quick else (4, 6, 8, 10, 12, 14, 16)):
+        measure("decomposed_psom", DecomposedLearner(robot, DecomposedConfig(n, n, "psom")), 200)
+    for n in ((3, 4) if quick else (3, 4, 5, 6, 7, 8)):
+        measure("direct_psom", StandardLearner(robot, n=n), 20 if n >= 6 else 50)
+    need = {}
+    for m in ("decomposed_psom", "direct_psom"):
+        pts = sorted((r["movements"], r["pos_mean_mm"]) for r in rows if r["method"] == m)
+        for target in (1.0, 0.1):
+            need[f"{m}_{target}mm"] = _interp_movements(pts, target)
+    return {"rows": rows, "movements_needed": need}
+
+
+def _interp_movements(pts: list[tuple[int, float]], target: float) -> float | None:
+    for (m0, e0), (m1, e1) in zip(pts[:-1], pts[1:], strict=True):
+        if e0 >= target >= e1 and e0 > 0 and e1 > 0:
+            f = (np.log(e0) - np.log(target)) / (np.log(e0) - np.log(e1))
+            return float(np.exp(np.log(m0) + f * (np.log(m1) - np.log(m0))))
+    return None
+
+
+def run(out: Path, say, quick: bool = False) -> dict:  # noqa: ANN001
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    result = {"ik_speed": speed(say), "calibration": calibration_study(say, quick),
+              "scale": scale(say, quick)}
+    s = result["ik_speed"]
+    result["targets"] = {"decomposed_qps_ge_20000": s["decomposed"] >= 20000,
+                         "ge_10x_pinocchio_dls": s["decomposed"] >= 10 * s["pinocchio_dls"],
+                         "within_10x_of_analytic": s["decomposed"] * 10 >= s["analytic"]}
+    result["bench_s"] = time.perf_counter() - t0
+    (out / "benchmarks.json").write_text(json.dumps(result, indent=1) + "\n")
+    (out / "benchmarks.md").write_text(markdown(result))
+    plot(result["calibration"], out / "calibration_vs_learning.png")
+    return result
+
+
+def markdown(r: dict) -> str:
+    s = r["ik_speed"]
+    lines = ["# safelearn against calibration, numerical and analytic IK", "",
+             "Reproduce with `safelearn bench compare --out reports/`.", "",
+             "## IK speed (one run, this machine, batched where the method allows)", "",
+             "| method | queries/s |", "|---|---|"]
+    lines += [f"| {k} | {v:.0f} |" for k, v in s.items()]
+    lines += ["", f"decomposed / pinocchio DLS = {s['decomposed'] / s['pinocchio_dls']:.1f}x; "
+              f"analytic / decomposed = {s['analytic'] / s['decomposed']:.1f}x.", "",
+              "## Calibration against learning (mean position error mm, 300 test poses)", ""]
+    for key, rows in r["calibration"].items():
+        lines += [f"### {key}", "", "| method | movements | pos mean mm | ori mean rad |",
+                  "|---|---|---|---|"]
+        lines += [f"| {x['method']} | {x['movements']} | {x['pos_mean_mm']:.3g} | "
+                  f"{x['ori_mean_rad']:.3g} |" for x in rows]
+        best = min(rows, key=lambda x: x["pos_mean_mm"])
+        lines += ["", f"Best: {best['method']} ({best['pos_mean_mm']:.3g} mm with "
+                  f"{best['movements']} movements).", ""]
+    sc = r["scale"]
+    lines += ["## Scale (nominal PUMA, Local PSOM)", "",
+              "| method | movements | model MB | fit s | query ms | pos mean mm |",
+              "|---|---|---|---|---|---|"]
+    lines += [f"| {x['method']} | {x['movements']} | {x['model_bytes'] / 1e6:.3g} | "
+              f"{x['fit_s']:.2f} | {x['query_s'] * 1e3:.3g} | {x['pos_mean_mm']:.3g} |"
+              for x in sc["rows"]]
+    lines += ["", "Movements needed (log-log interpolation; none = not reached): "
+              + ", ".join(f"{k}: {'none' if v is None else f'{v:.0f}'}"
+                          for k, v in sc["movements_needed"].items()), ""]
+    lines += ["Who wins where: calibration identifies a purely geometric drift from about 30 "
+              "movements, fewer than any learner; it cannot represent gear (transmission) "
+              "error and stalls at its floor there, where the trig basis of degree 2 and the "
+              "hybrid win by orders of magnitude. With noise, more observations per "
+              "coefficient win and every method approaches the noise floor.", ""]
+    return "\n".join(lines)
+
+
+def plot(cal: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = list(cal)
+    drifts = sorted({k.split("_sigma")[0] for k in keys})
+    sigmas = sorted({float(k.split("_sigma")[1]) for k in keys})
+    fig, axes = plt.subplots(len(drifts), len(sigmas), figsize=(4.5 * len(sigmas),
+                                                                 3.6 * len(drifts)),
+                             squeeze=False)
+    for i, d in enumerate(drifts):
+        for j, s in enumerate(sigmas):
+            ax = axes[i][j]
+            rows = cal.get(f"{d}_sigma{s}", [])
+            for m in sorted({r["method"] for r in rows}):
+                pts = sorted((r["movements"], r["pos_mean_mm"]) for r in rows
+                             if r["method"] == m)
+                ax.plot(*zip(*pts, strict=True), "o-", ms=3, label=m)
+            if s > 0:
+                ax.axhline(s, color="k", ls=":", lw=0.8)
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.set_title(f"{d} drift, noise {s} mm", fontsize=9)
+            ax.set_xlabel("movements")
+            ax.set_ylabel("mean position error (mm)")
+            ax.grid(True, which="both", alpha=0.3)
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
