@@ -91,7 +91,8 @@ def serpentine(n_per_axis: tuple[int, ...]) -> np.ndarray:
 
 def serpentine_samples(samples: list[Sample], shapes: dict[str, tuple]) -> list[np.ndarray]:
     """The samples' joint vectors in the plain order: the nu-grid then the theta-grid, each
-    in boustrophedon order of its knot indices (``shapes``: grid shape per role)."""
+    in boustrophedon order of its knot indices (``shapes``: grid shape per role), then the
+    other samples (validation) as given."""
     out = []
     for role in ("nu", "theta"):
         group = {s.knot: s for s in samples if s.role == role}
@@ -100,6 +101,7 @@ def serpentine_samples(samples: list[Sample], shapes: dict[str, tuple]) -> list[
         shape = shapes.get(role)
         order = serpentine(shape) if shape else np.array(sorted(group))
         out += [group[k].q for k in order if k in group]
+    out += [s.q for s in samples if s.role not in ("nu", "theta")]  # e.g. validation
     return out
 
 
