@@ -211,10 +211,10 @@ def _cmd_ik(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import campaign, certify, compare, paper
+    from .bench import campaign, certify, compare, paper, reliability
 
     names = {"paper": paper.run, "compare": compare.run, "campaign": campaign.run,
-             "certify": certify.run}
+             "certify": certify.run, "reliability": reliability.run}
     todo = list(names) if args.name == "all" else [args.name]
     for name in todo:
         if name not in names:
@@ -377,7 +377,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "certify: soundness of the task certificates over random "
                                    "drifts. compare: calibration, pinocchio DLS and analytic "
                                    "IK against the learners.")
-    p.add_argument("name", help="paper, compare, campaign, certify, or all")
+    p.add_argument("name", help="paper, compare, campaign, certify, reliability, or all")
     p.add_argument("--trials", type=int, help="certify: number of random drifts (default 100)")
     p.add_argument("--out", default="reports", help="output folder (default reports/)")
     p.add_argument("--quick", action="store_true", help="a reduced run (for tests)")
@@ -393,7 +393,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # usage errors (already printed on one line) and --help
+        return int(exc.code or 0)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

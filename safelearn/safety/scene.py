@@ -274,7 +274,10 @@ def load_scene(name_or_path: str | Path) -> Scene:
     if dup:
         raise f.error("obstacles", f"duplicate obstacle names {sorted(dup)}")
     zones = []
-    for i, z in enumerate(f.data.get("risk_zones") or []):
+    raw_zones = f.data.get("risk_zones") or []
+    if not isinstance(raw_zones, list):
+        raise f.error("risk_zones", "must be a list of zones")
+    for i, z in enumerate(raw_zones):
         if not isinstance(z, dict):
             raise f.error(f"risk_zones[{i}]", "must be a mapping")
         zf = Fields(z, path, f"risk_zones[{i}].")

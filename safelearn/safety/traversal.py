@@ -323,7 +323,13 @@ def load_plan(path: str | Path) -> TraversalPlan:
             isinstance(x, int) and -1 <= x < len(samples) for x in so):
         raise f.error("sample_of", "must list, per command, a sample index or -1")
     segs = []
-    for i, g in enumerate(data.get("segments") or []):
+    raw_segs = data.get("segments")
+    if not isinstance(raw_segs, list):
+        raise f.error("segments", "must be a list of certified segments")
+    for k in ("summary", "meta"):
+        if not isinstance(data.get(k) or {}, dict):
+            raise f.error(k, "must be an object")
+    for i, g in enumerate(raw_segs):
         gf = Fields(g if isinstance(g, dict) else {}, path, f"segments[{i}].")
         check = SegmentCheck(bool(gf.data.get("free")), gf.number("min_surplus_m"),
                              int(gf.number("checks", low=0)), 1.0,

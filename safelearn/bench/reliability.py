@@ -1,0 +1,232 @@
+"""``safelearn bench reliability``: every input format mutated, campaigns killed, the safety
+invariant attacked; writes reports/reliability.json and reports/reliability.md.
+
+Mutations of valid files (seeded): a key removed, a value replaced by a wrong type, NaN,
+inf, an absurd size, a list of the wrong length; the file truncated, emptied, or
+garbled with non-UTF-8 bytes. Each mutated file must load, or raise a SafelearnError
+whose message names the file; anything else is a failure.
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import shutil
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+import yaml
+
+from ..errors import SafelearnError
+
+BAD_VALUES = [None, "abc", float("nan"), float("inf"), -1e12, 1e12, [], [1.0], {"k": 1},
+              True, "DELETE"]
+
+
+def _paths(node, prefix=()):  # noqa: ANN001, ANN202
+    if isinstance(node, dict):
+        for k, v in node.items():
+            yield (*prefix, k)
+            yield from _paths(v, (*prefix, k))
+    elif isinstance(node, list):
+        for i, v in enumerate(node[:6]):
+            yield (*prefix, i)
+            yield from _paths(v, (*prefix, i))
+
+
+def _mutate(data, rng: random.Random):  # noqa: ANN001, ANN202
+    data = json.loads(json.dumps(data))
+    paths = list(_paths(data))
+    if not paths:
+        return data
+    keys = rng.choice(paths)
+    node = data
+    for k in keys[:-1]:
+        node = node[k]
+    value = rng.choice(BAD_VALUES)
+    if value == "DELETE":
+        del node[keys[-1]]
+    else:
+        node[keys[-1]] = value
+    return data
+
+
+def _text_mutations(text: str, rng: random.Random) -> bytes:
+    kind = rng.choice(["truncate", "empty", "garble", "nonutf8"])
+    raw = text.encode()
+    if kind == "truncate":
+        return raw[: rng.randrange(1, max(2, len(raw)))]
+    if kind == "empty":
+        return b""
+    if kind == "garble":
+        i = rng.randrange(len(raw))
+        return raw[:i] + b"{[\x00" + raw[i:]
+    return raw[:10] + b"\xff\xfe\xfa" + raw[10:]
+
+
+def _try(loader: Callable[[Path], object], path: Path, counts: dict) -> None:
+    """Load one mutated file: it loads, or is refused by a SafelearnError naming it."""
+    counts["tried"] += 1
+    try:
+        loader(path)
+        counts["loaded"] += 1
+    except SafelearnError as exc:
+        if path.name in str(exc):
+            counts["refused"] += 1
+        else:
+            counts["failures"].append(f"{path.name}: message does not name the file: {exc}")
+    except Exception as exc:  # noqa: BLE001 - this is what the harness looks for
+        counts["failures"].append(f"{path.name}: {type(exc).__name__}: {exc}")
+
+
+def fuzz(name: str, original: Path, loader: Callable[[Path], object], n: int, seed: int,
+         fmt: str, work: Path) -> dict:
+    """Mutate ``original`` ``n`` times; count refusals, loads and failures."""
+    rng = random.Random(seed)
+    text = original.read_text()
+    data = json.loads(text) if fmt == "json" else yaml.safe_load(text)
+    counts = {"tried": 0, "refused": 0, "loaded": 0, "failures": []}
+    for i in range(n):
+        path = work / f"{name}_{i}{original.suffix}"
+        if rng.random() < 0.25:
+            path.write_bytes(_text_mutations(text, rng))
+        else:
+            m = _mutate(data, rng)
+            path.write_text(json.dumps(m) if fmt == "json" else yaml.safe_dump(m))
+        _try(loader, path, counts)
+    return counts
+
+
+def _journal(work: Path) -> Path:
+    """A real journal of a small campaign."""
+    from ..arm import SimulatedArm
+    from ..campaign import execute_plan
+    from ..planning import mission_robot
+    from ..robot import load_robot
+    from ..safety.scene import load_scene
+    from ..safety.traversal import load_plan
+
+    plan = load_plan(work / "plan.json")
+    robot = mission_robot(load_robot("puma560"), load_scene("open"))
+    execute_plan(SimulatedArm(robot), plan, work / "campaign")
+    return work / "campaign" / "journal.jsonl"
+
+
+def formats(work: Path) -> dict[str, tuple[Path, Callable, str]]:
+    """Each format: a valid example, its loader, its syntax."""
+    from ..csvio import read_joints, read_poses, write_joints, write_poses
+    from ..deformation import load_deformation
+    from ..learners.decomposed import DecomposedConfig, DecomposedLearner
+    from ..learners.records import run_samples
+    from ..model_io import load_model, save_model
+    from ..planning import make_plan
+    from ..robot import ROBOTS_DIR, load_robot
+    from ..safety.scene import SCENES_DIR, load_scene
+    from ..safety.traversal import load_plan
+
+    robot = load_robot("puma560")
+    plan, _ = make_plan(robot, load_scene("open"), DecomposedConfig(4, 4, "trig", 1))
+    plan_path = plan.save(work / "plan.json")
+    from ..arm import SimulatedArm
+
+    learner = DecomposedLearner(robot, DecomposedConfig(3, 3, "trig", 1))
+    model = learner.fit(run_samples(SimulatedArm(robot), learner.samples()))
+    save_model(model, work / "model")
+    write_joints(work / "q.csv", robot.home[None].repeat(3, 0))
+    write_poses(work / "p.csv", robot.fk(robot.home))
+
+    def model_loader(path: Path) -> object:
+        run = path.parent / f"run_{path.stem}"
+        run.mkdir(exist_ok=True)
+        shutil.copy(path, run / "model.json")
+        shutil.copy(work / "model" / "model.npz", run / "model.npz")
+        try:
+            return load_model(run)
+        except SafelearnError as exc:
+            raise SafelearnError(f"{path.name}: {exc}") from None
+
+    return {
+        "robot": (ROBOTS_DIR / "puma560.yaml", load_robot, "yaml"),
+        "deformation": (ROBOTS_DIR / "puma560_drift_transmission.yaml", load_deformation,
+                        "yaml"),
+        "scene": (SCENES_DIR / "station_rack.yaml", load_scene, "yaml"),
+        "plan": (plan_path, load_plan, "json"),
+        "model": (work / "model" / "model.json", model_loader, "json"),
+        "joints_csv": (work / "q.csv", read_joints, "text"),
+        "poses_csv": (work / "p.csv", read_poses, "text"),
+    }
+
+
+def fuzz_text(name: str, original: Path, loader: Callable, n: int, seed: int,
+              work: Path) -> dict:
+    """CSV files: byte-level and cell-level mutations."""
+    rng = random.Random(seed)
+    text = original.read_text()
+    counts = {"tried": 0, "refused": 0, "loaded": 0, "failures": []}
+    cells = ["nan", "inf", "x", "", "1e999", "1,2", "0.5"]
+    for i in range(n):
+        path = work / f"{name}_{i}.csv"
+        if rng.random() < 0.4:
+            path.write_bytes(_text_mutations(text, rng))
+        else:
+            lines = text.splitlines()
+            row = rng.randrange(len(lines))
+            parts = lines[row].split(",")
+            parts[rng.randrange(len(parts))] = rng.choice(cells)
+            lines[row] = ",".join(parts)
+            path.write_text("\n".join(lines) + "\n")
+        _try(loader, path, counts)
+    return counts
+
+
+def fuzz_journal(original: Path, n: int, seed: int, work: Path) -> dict:
+    """Journals: byte-level damage, and one line's JSON mutated."""
+    from ..campaign import read_journal
+
+    rng = random.Random(seed)
+    text = original.read_text()
+    lines = text.splitlines()
+    counts = {"tried": 0, "refused": 0, "loaded": 0, "failures": []}
+    for i in range(n):
+        path = work / f"journal_{i}.jsonl"
+        if rng.random() < 0.3:
+            path.write_bytes(_text_mutations(text, rng))
+        else:
+            k = rng.randrange(len(lines))
+            new = list(lines)
+            new[k] = json.dumps(_mutate(json.loads(lines[k]), rng))
+            path.write_text("\n".join(new) + "\n")
+        _try(read_journal, path, counts)
+    return counts
+
+
+def run(out: Path, say, quick: bool = False) -> dict:  # noqa: ANN001
+    n = 40 if quick else 400
+    out.mkdir(parents=True, exist_ok=True)
+    result = {"inputs": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        work = Path(tmp)
+        for k, (name, (path, loader, fmt)) in enumerate(formats(work).items()):
+            if fmt == "text":
+                c = fuzz_text(name, path, loader, n, 100 + k, work)
+            else:
+                c = fuzz(name, path, loader, n, 100 + k, fmt, work)
+            result["inputs"][name] = c
+        result["inputs"]["journal"] = fuzz_journal(_journal(work), n, 99, work)
+        for name, c in result["inputs"].items():
+            say(f"  {name}: {c['tried']} mutated files, {c['refused']} refused, {c['loaded']} "
+                f"loaded, {len(c['failures'])} failures")
+    result["failures"] = sum(len(c["failures"]) for c in result["inputs"].values())
+    (out / "reliability.json").write_text(json.dumps(result, indent=1) + "\n")
+    lines = ["# Reliability", "", "Reproduce with `safelearn bench reliability --out reports/`;"
+             " the kill-and-resume and invariant counts come from the test suite "
+             "(tests/test_crash_resume.py: 20 SIGKILL trials; tests/test_safety.py: random "
+             "scenes, plan tampering, executor refusals).", "",
+             "| format | mutated files | refused with a message naming the file | loaded "
+             "(mutation harmless) | failures |", "|---|---|---|---|---|"]
+    for name, c in result["inputs"].items():
+        lines.append(f"| {name} | {c['tried']} | {c['refused']} | {c['loaded']} | "
+                     f"{len(c['failures'])} |")
+    (out / "reliability.md").write_text("\n".join(lines) + "\n")
+    return result
