@@ -55,6 +55,32 @@ def read_text(path: str | Path) -> str:
     return text
 
 
+def load_json_object(path: str | Path) -> dict[str, Any]:
+    """Parse a JSON file whose top level must be an object."""
+    import json
+
+    try:
+        data = json.loads(read_text(path))
+    except json.JSONDecodeError as exc:
+        raise InputError(path, None, f"invalid JSON at line {exc.lineno}") from None
+    if not isinstance(data, dict):
+        raise InputError(path, None, "top level must be an object")
+    return data
+
+
+def resolve_named(name_or_path: str | Path, folder: Path, kind: str,
+                  known_filter=lambda stem: True) -> Path:  # noqa: ANN001
+    """``NAME`` -> folder/NAME.yaml; an existing path (or a .yaml name) is used as is."""
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        return p
+    candidate = folder / f"{name_or_path}.yaml"
+    if candidate.exists():
+        return candidate
+    known = sorted(f.stem for f in folder.glob("*.yaml") if known_filter(f.stem))
+    raise InputError(name_or_path, None, f"no such {kind} file or name; known {kind}s: {known}")
+
+
 def load_yaml_mapping(path: str | Path) -> dict[str, Any]:
     """Parse a YAML file whose top level must be a mapping."""
     text = read_text(path)

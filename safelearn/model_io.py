@@ -17,7 +17,7 @@ import numpy as np
 
 from .basis import TrigModel
 from .errors import InputError, SafelearnError
-from .fileio import Fields, read_text, write_atomic
+from .fileio import Fields, load_json_object, write_atomic
 from .learners.decomposed import DecomposedConfig, DecomposedIK
 from .learners.standard import StandardIK
 from .psom import LocalPSOM
@@ -139,12 +139,7 @@ def load_model(run_dir: str | Path, robot: Robot | None = None) -> DecomposedIK 
     """
     run_dir = Path(run_dir)
     json_path = run_dir / "model.json"
-    try:
-        meta = json.loads(read_text(json_path))
-    except json.JSONDecodeError as exc:
-        raise InputError(json_path, None, f"invalid JSON at line {exc.lineno}") from None
-    if not isinstance(meta, dict):
-        raise InputError(json_path, None, "top level must be an object")
+    meta = load_json_object(json_path)
     f = Fields(meta, json_path)
     if f.string("format") != FORMAT:
         raise f.error("format", f"expected {FORMAT!r}")

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError, NotSphericalWrist
-from .fileio import Fields, as_vector, load_yaml_mapping
+from .errors import NotSphericalWrist
+from .fileio import Fields, as_vector, load_yaml_mapping, resolve_named
 
 MM = 1e-3
 DEG = np.pi / 180.0
@@ -198,14 +198,7 @@ class Robot:
 # ------------------------------------------------------------------ loading
 def resolve_robot_path(name_or_path: str | Path) -> Path:
     """``puma560`` -> robots/puma560.yaml; an existing path is used as is."""
-    p = Path(name_or_path)
-    if p.suffix in (".yaml", ".yml") or p.exists():
-        return p
-    candidate = ROBOTS_DIR / f"{name_or_path}.yaml"
-    if candidate.exists():
-        return candidate
-    known = sorted(f.stem for f in ROBOTS_DIR.glob("*.yaml") if not f.stem.count("_drift"))
-    raise InputError(name_or_path, None, f"no such robot file or name; known robots: {known}")
+    return resolve_named(name_or_path, ROBOTS_DIR, "robot", lambda stem: "_drift" not in stem)
 
 
 def load_robot(name_or_path: str | Path) -> Robot:

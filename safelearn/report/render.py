@@ -16,7 +16,7 @@ import numpy as np
 
 from ..campaign import read_journal
 from ..errors import SafelearnError
-from ..fileio import read_text, write_atomic
+from ..fileio import load_json_object, write_atomic
 from ..mission import certify_run, load_run
 from ..planning import mission_robot
 from ..robot import load_robot
@@ -28,10 +28,7 @@ REPORTS_DIR = Path(__file__).resolve().parents[2] / "reports"
 
 def gather(run_dir: Path) -> tuple[dict, dict]:
     """(the report's numbers, the figures as PNG bytes)."""
-    try:
-        summary = json.loads(read_text(run_dir / "summary.json"))
-    except json.JSONDecodeError:
-        raise SafelearnError(f"{run_dir / 'summary.json'}: invalid JSON") from None
+    summary = load_json_object(run_dir / "summary.json")
     if "scene" not in summary:
         raise SafelearnError(f"{run_dir}: not a campaign run (no scene in summary.json)")
     scene = load_scene(summary["scene"])
@@ -41,7 +38,7 @@ def gather(run_dir: Path) -> tuple[dict, dict]:
     nominal = summary.get("nominal_check")
     sim = None
     if (run_dir / "sim.json").exists():
-        sim = json.loads(read_text(run_dir / "sim.json"))
+        sim = load_json_object(run_dir / "sim.json")
     _, records, _, _ = read_journal(run_dir / "journal.jsonl")
     knots = np.array([r.q for r in records if r.role in ("theta", "nu")])
     task_q = np.array([c.q[-1] for c in certs if c.model == "learned"

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..fileio import Fields, load_yaml_mapping
+from ..fileio import Fields, load_yaml_mapping, resolve_named
 from ..robot import DEG, MM, rpy_matrix
 
 SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
@@ -157,14 +157,8 @@ class Scene:
 
 
 def resolve_scene_path(name_or_path: str | Path) -> Path:
-    p = Path(name_or_path)
-    if p.suffix in (".yaml", ".yml") or p.exists():
-        return p
-    candidate = SCENES_DIR / f"{name_or_path}.yaml"
-    if candidate.exists():
-        return candidate
-    known = sorted(f.stem for f in SCENES_DIR.glob("*.yaml"))
-    raise InputError(name_or_path, None, f"no such scene file or name; known scenes: {known}")
+    """``station_rack`` -> scenes/station_rack.yaml; an existing path is used as is."""
+    return resolve_named(name_or_path, SCENES_DIR, "scene")
 
 
 def _shape(item: object, path: Path, where: str) -> Shape:

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, SafelearnError
-from ..fileio import Fields, read_text, write_atomic
+from ..fileio import Fields, load_json_object, write_atomic
 from ..learners.records import ROLES, Sample
 from .collision import CollisionModel, SegmentCheck
 
@@ -291,12 +291,7 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
 def load_plan(path: str | Path) -> TraversalPlan:
     """Read and validate a plan JSON; the digest must match its contents."""
     path = Path(path)
-    try:
-        data = json.loads(read_text(path))
-    except json.JSONDecodeError as exc:
-        raise InputError(path, None, f"invalid JSON at line {exc.lineno}") from None
-    if not isinstance(data, dict):
-        raise InputError(path, None, "top level must be an object")
+    data = load_json_object(path)
     f = Fields(data, path)
     if f.string("format") != FORMAT or f.number("version") != VERSION:
         raise InputError(path, "format", f"not a {FORMAT} version {VERSION} file")
