@@ -1,12 +1,14 @@
 """Saving and loading learned IK models as ``model.json`` + ``model.npz`` (never pickle).
 
-model.json holds the method, the robot's name and digest, the configuration and
-scalars; model.npz the arrays (read with ``allow_pickle=False``). Loading checks
-every field and refuses a model made for another robot.
+model.json holds the method, the robot's name and digest, the configuration,
+scalars and the SHA-256 of model.npz; model.npz the arrays (read with
+``allow_pickle=False``). Loading checks every field and refuses a model made for
+another robot, or whose arrays were altered.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 from dataclasses import asdict
@@ -73,6 +75,7 @@ def save_model(model: DecomposedIK | StandardIK, run_dir: str | Path) -> tuple[P
     json_path, npz_path = run_dir / "model.json", run_dir / "model.npz"
     buf = io.BytesIO()
     np.savez(buf, **{k: np.asarray(v, dtype=float) for k, v in arrays.items()})
+    meta["npz_sha256"] = hashlib.sha256(buf.getvalue()).hexdigest()
     write_atomic(npz_path, buf.getvalue())
     write_atomic(json_path, json.dumps(meta, indent=2) + "\n")
     return json_path, npz_path
@@ -154,7 +157,14 @@ def load_model(run_dir: str | Path, robot: Robot | None = None) -> DecomposedIK 
         raise InputError(json_path, "robot", f"model was made for robot {name!r} "
                          f"(digest {digest[:12]}), not for {robot.name!r} "
                          f"(digest {robot.digest()[:12]})")
-    arrays = _Arrays(run_dir / "model.npz")
+    npz = run_dir / "model.npz"
+    if npz.exists() and f.has("npz_sha256") and \
+            hashlib.sha256(npz.read_bytes()).hexdigest() != f.string("npz_sha256"):
+        raise InputError(npz, None, "does not match the digest in model.json (altered, damaged "
+                         "or from another run)")
+    if not f.has("npz_sha256"):
+        raise f.error("npz_sha256", "missing (the digest of model.npz)")
+    arrays = _Arrays(npz)
     method = f.string("method")
     if method == "decomposed":
         cf = f.sub("config")

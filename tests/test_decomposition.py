@@ -182,7 +182,7 @@ def test_model_round_trip_and_refusals(tmp_path, puma, station):
     (tmp_path / "run" / "model.npz").write_bytes(b"PK\x03\x04 truncated")
     meta["robot"]["digest"] = puma.digest()
     (tmp_path / "run" / "model.json").write_text(json.dumps(meta))
-    with pytest.raises(InputError, match="model.npz: not a readable NPZ"):
+    with pytest.raises(InputError, match="model.npz: (not a readable NPZ|does not match)"):
         load_model(tmp_path / "run")
 
 
@@ -218,3 +218,14 @@ def test_psom_needs_complete_grid(puma):
 def test_station_and_puma_models_differ(puma, station):
     assert puma.digest() != station.digest()
     assert load_robot("puma560").digest() == puma.digest()
+
+
+def test_altered_model_arrays_are_refused(tmp_path, puma):
+    _, ik, _ = learn(puma, None, n_theta=3, n_nu=3, basis="trig", degree=1)
+    save_model(ik, tmp_path)
+    with np.load(tmp_path / "model.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["v"] = arrays["v"] + 1e-4  # a 0.1 mm change of the tool offset
+    np.savez(tmp_path / "model.npz", **arrays)
+    with pytest.raises(InputError, match="model.npz: does not match the digest"):
+        load_model(tmp_path)
