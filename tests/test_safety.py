@@ -305,36 +305,10 @@ def test_nan_observation_stops_the_campaign_with_intact_journal(small_plan, tmp_
     assert len(records) == int(np.sum(plan.sample_of[:k] >= 0))
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_random_scenes_never_let_an_executed_point_within_the_margin(seed, tmp_path):
+def test_random_scenes_never_let_an_executed_point_within_the_margin(tmp_path):
     """Random boxes around the arm; plan between random free poses; check every point."""
-    rng = np.random.default_rng(seed)
-    base = yaml.safe_load((ROOT / "scenes" / "open.yaml").read_text())
-    added = 0
-    for attempt in range(40):  # boxes that leave the home pose free
-        spec = yaml.safe_load(yaml.safe_dump(base))
-        centre = rng.uniform([-0.8, -0.2, -0.5], [0.8, 0.9, 0.6])
-        spec["obstacles"].append({"name": f"box{added}", "shape": "box",
-                                  "size_mm": rng.uniform(80, 300, 3).round(1).tolist(),
-                                  "xyz_mm": (centre * 1000).round(1).tolist()})
-        path = tmp_path / f"random{attempt}.yaml"
-        path.write_text(yaml.safe_dump(spec))
-        scene = load_scene(path)
-        robot = mission_robot(load_robot("puma560"), scene)
-        model = CollisionModel(robot, scene)
-        if model.is_free(robot.home[None])[0]:
-            base, added = spec, added + 1
-        if added == 3:
-            break
-    assert added == 3
-    q = rng.uniform(robot.ws_lower, robot.ws_upper, (600, 6))
-    free = q[model.surplus(q) > 0.01][:4]
-    assert len(free) == 4
-    samples = [Sample("nu", i, x) for i, x in enumerate(free)]
-    try:
-        plan = build_plan(model, samples, robot.home, seed, scene.name, scene.digest)
-    except Exception as exc:  # noqa: BLE001 - a refused plan sends nothing: also safe
-        assert "detour" in str(exc)
-        return
-    pts = executed_path(plan.commands, step=0.004)
-    assert (model.surplus(pts) >= 0).all()
+    from safelearn.bench.reliability import random_scene_invariant
+
+    r = random_scene_invariant(4, 0, tmp_path)
+    assert r["cases"] == 4 and r["planned"] >= 2 and r["points_checked"] > 1000
+    assert r["violations"] == 0

@@ -201,6 +201,114 @@ def fuzz_journal(original: Path, n: int, seed: int, work: Path) -> dict:
     return counts
 
 
+def _lines(path: Path) -> int:
+    try:
+        return path.read_bytes().count(b"\n")
+    except FileNotFoundError:
+        return 0
+
+
+def kill_and_resume(trials: int, seed: int, work: Path) -> dict:
+    """Campaigns in a subprocess killed with SIGKILL when their journal reaches a random
+    length (seeded), then resumed; each final journal must equal the uninterrupted one
+    and the resumed run must move exactly what the journal did not hold."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import numpy as np
+
+    cli = [sys.executable, "-m", "safelearn.cli"]
+    plan = work / "kill_plan.json"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    subprocess.run(cli + ["plan", "--scene", "open", "--knots", "4", "--degree", "1", "--out",
+                          str(plan)], check=True, capture_output=True, env=env)
+    ref = work / "kill_ref"
+    subprocess.run(cli + ["relearn", "--plan", str(plan), "--out", str(ref)], check=True,
+                   capture_output=True, env=env)
+    reference = (ref / "journal.jsonl").read_text()
+    n_lines = reference.count("\n")
+    rng = np.random.default_rng(seed)
+    out = {"trials": trials, "killed_mid_campaign": 0, "identical_journals": 0,
+           "exact_remaining_moves": 0, "failures": []}
+    for t in range(trials):
+        run_dir = work / f"kill_{t}"
+        journal = run_dir / "journal.jsonl"
+        target = int(rng.integers(1, n_lines))
+        proc = subprocess.Popen(cli + ["relearn", "--plan", str(plan), "--out", str(run_dir)],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+        deadline = time.monotonic() + 60
+        while proc.poll() is None and _lines(journal) < target and time.monotonic() < deadline:
+            time.sleep(0.0005)
+        time.sleep(float(rng.uniform(0, 0.003)))  # sometimes in the middle of a write
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGKILL)
+            out["killed_mid_campaign"] += _lines(journal) < n_lines
+        proc.wait()
+        journaled = max(_lines(journal) - 1, 0)
+        done = subprocess.run(cli + ["relearn", "--plan", str(plan), "--out", str(run_dir),
+                                     "--resume"], capture_output=True, text=True, env=env)
+        if done.returncode != 0:
+            out["failures"].append(f"trial {t}: resume failed: {done.stderr.strip()}")
+            continue
+        out["identical_journals"] += journal.read_text() == reference
+        summary = json.loads((run_dir / "summary.json").read_text())
+        out["exact_remaining_moves"] += summary["movements_this_run"] == (n_lines - 1) - journaled
+    return out
+
+
+def random_scene_invariant(cases: int, seed: int, work: Path) -> dict:
+    """Random boxes around the arm; plans between random free poses; every point of every
+    executed motion (at 0.004 rad) must keep its margin. Refused plans send nothing."""
+    import numpy as np
+
+    from ..learners.records import Sample
+    from ..planning import mission_robot
+    from ..robot import load_robot
+    from ..safety.audit import executed_path
+    from ..safety.collision import CollisionModel
+    from ..safety.scene import SCENES_DIR, load_scene
+    from ..safety.traversal import PlanningFailed, build_plan
+
+    out = {"cases": 0, "planned": 0, "refused": 0, "points_checked": 0, "violations": 0}
+    base_spec = yaml.safe_load((SCENES_DIR / "open.yaml").read_text())
+    robot0 = load_robot("puma560")
+    for case in range(cases):
+        rng = np.random.default_rng(seed + case)
+        spec, added = json.loads(json.dumps(base_spec)), 0
+        for attempt in range(40):
+            trial = json.loads(json.dumps(spec))
+            centre = rng.uniform([-0.8, -0.2, -0.5], [0.8, 0.9, 0.6])
+            trial["obstacles"].append({"name": f"box{added}", "shape": "box",
+                                       "size_mm": rng.uniform(80, 300, 3).round(1).tolist(),
+                                       "xyz_mm": (centre * 1000).round(1).tolist()})
+            path = work / f"scene_{case}_{attempt}.yaml"
+            path.write_text(yaml.safe_dump(trial))
+            scene = load_scene(path)
+            robot = mission_robot(robot0, scene)
+            model = CollisionModel(robot, scene)
+            if model.is_free(robot.home[None])[0]:
+                spec, added = trial, added + 1
+            if added == 3:
+                break
+        q = rng.uniform(robot.ws_lower, robot.ws_upper, (600, 6))
+        free = q[model.surplus(q) > 0.01][:4]
+        samples = [Sample("nu", i, x) for i, x in enumerate(free)]
+        out["cases"] += 1
+        try:
+            plan = build_plan(model, samples, robot.home, seed + case, scene.name, scene.digest)
+        except PlanningFailed:
+            out["refused"] += 1
+            continue
+        out["planned"] += 1
+        pts = executed_path(plan.commands, step=0.004)
+        out["points_checked"] += len(pts)
+        out["violations"] += int(np.sum(model.surplus(pts) < 0))
+    return out
+
+
 def run(out: Path, say, quick: bool = False) -> dict:  # noqa: ANN001
     n = 40 if quick else 400
     out.mkdir(parents=True, exist_ok=True)
@@ -217,12 +325,28 @@ def run(out: Path, say, quick: bool = False) -> dict:  # noqa: ANN001
         for name, c in result["inputs"].items():
             say(f"  {name}: {c['tried']} mutated files, {c['refused']} refused, {c['loaded']} "
                 f"loaded, {len(c['failures'])} failures")
-    result["failures"] = sum(len(c["failures"]) for c in result["inputs"].values())
+        result["kills"] = kill_and_resume(4 if quick else 20, 2024, work)
+        k = result["kills"]
+        say(f"  kill and resume: {k['trials']} trials, {k['killed_mid_campaign']} killed "
+            f"mid-campaign, {k['identical_journals']} identical journals")
+        result["invariant"] = random_scene_invariant(2 if quick else 20, 77, work)
+        v = result["invariant"]
+        say(f"  invariant: {v['cases']} random scenes, {v['points_checked']} executed points, "
+            f"{v['violations']} within the margin")
+    result["failures"] = (sum(len(c["failures"]) for c in result["inputs"].values())
+                          + len(result["kills"]["failures"]) + result["invariant"]["violations"])
     (out / "reliability.json").write_text(json.dumps(result, indent=1) + "\n")
-    lines = ["# Reliability", "", "Reproduce with `safelearn bench reliability --out reports/`;"
-             " the kill-and-resume and invariant counts come from the test suite "
-             "(tests/test_crash_resume.py: 20 SIGKILL trials; tests/test_safety.py: random "
-             "scenes, plan tampering, executor refusals).", "",
+    k, v = result["kills"], result["invariant"]
+    lines = ["# Reliability", "", "Reproduce with `safelearn bench reliability --out reports/`.",
+             "", f"- Kills survived: {k['trials']} campaigns killed with SIGKILL at random "
+             f"moments ({k['killed_mid_campaign']} in the middle of the campaign), resumed: "
+             f"{k['identical_journals']} final journals identical to the uninterrupted one, "
+             f"{k['exact_remaining_moves']} resumed runs moved exactly what the journal did not "
+             f"hold; {len(k['failures'])} failures.",
+             f"- Safety invariant: {v['cases']} random scenes (3 random boxes each), "
+             f"{v['planned']} plans made, {v['refused']} refused (nothing sent), "
+             f"{v['points_checked']} executed path points checked, {v['violations']} within "
+             "the margin.", "",
              "| format | mutated files | refused with a message naming the file | loaded "
              "(mutation harmless) | failures |", "|---|---|---|---|---|"]
     for name, c in result["inputs"].items():
