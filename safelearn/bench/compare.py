@@ -91,6 +91,25 @@ def calibration_study(say, quick: bool) -> dict:  # noqa: ANN001
     return out
 
 
+def tool_estimate_study(say) -> dict:  # noqa: ANN001
+    """Delta-X from the paper's three observations against a fit over every observation at
+    theta0 (the whole nu-grid), under noise: trig degree 2 on 5 knots per axis."""
+    robot = load_robot("puma560").replace(tool=TOOL.copy())
+    drift = sample_deformation(np.random.default_rng(3001), transmission=True, tool=TOOL)
+    q_test = np.random.default_rng(0).uniform(robot.ws_lower, robot.ws_upper, (300, 6))
+    rows = []
+    for sigma in (0.02, 0.1):
+        for dx in ("three", "grid"):
+            arm = SimulatedArm(robot, drift, Noise(position_mm=sigma),
+                               rng=np.random.default_rng(7))
+            learner, records = _learn(robot, arm, DecomposedConfig(5, 5, "trig", 2, dx=dx))
+            e = evaluate(learner.fit(records), arm, q_test)
+            rows.append({"sigma_mm": sigma, "dx": dx, "movements": len(records),
+                         "pos_mean_mm": e["pos_mean_mm"], "ori_mean_rad": e["ori_mean_rad"]})
+            say(f"  Delta-X {dx}, sigma {sigma} mm: {e['pos_mean_mm']:.3g} mm")
+    return {"rows": rows}
+
+
 def speed(say) -> dict:  # noqa: ANN001
     robot = load_robot("puma560").replace(tool=TOOL.copy())
     drift = load_deformation(ROBOTS_DIR / "puma560_drift_transmission.yaml")
@@ -174,7 +193,7 @@ def run(out: Path, say, quick: bool = False) -> dict:  # noqa: ANN001
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     result = {"ik_speed": speed(say), "calibration": calibration_study(say, quick),
-              "scale": scale(say, quick)}
+              "tool_estimate": tool_estimate_study(say), "scale": scale(say, quick)}
     s = result["ik_speed"]
     result["targets"] = {"decomposed_qps_ge_20000": s["decomposed"] >= 20000,
                          "ge_10x_pinocchio_dls": s["decomposed"] >= 10 * s["pinocchio_dls"],
@@ -204,6 +223,13 @@ def markdown(r: dict) -> str:
         best = min(rows, key=lambda x: x["pos_mean_mm"])
         lines += ["", f"Best: {best['method']} ({best['pos_mean_mm']:.3g} mm with "
                   f"{best['movements']} movements).", ""]
+    lines += ["## The tool estimate under noise (trig degree 2, 5 knots per axis, gear error)", "",
+              "| sigma mm | Delta-X from | movements | pos mean mm | in sigmas |",
+              "|---|---|---|---|---|"]
+    lines += [f"| {x['sigma_mm']} | {x['dx']} | {x['movements']} | {x['pos_mean_mm']:.3g} | "
+              f"{x['pos_mean_mm'] / x['sigma_mm']:.2f} |" for x in r["tool_estimate"]["rows"]]
+    lines += ["", "`three`: the paper's three observations; `grid`: every observation at theta0 "
+              "(the nu-grid), no extra movement. The default of a campaign is `grid`.", ""]
     sc = r["scale"]
     lines += ["## Scale (nominal PUMA, Local PSOM)", "",
               "| method | movements | model MB | fit s | query ms | pos mean mm |",
