@@ -20,7 +20,6 @@ import numpy as np
 
 from .errors import FitError
 from .grid import row_outer
-from .search import MatchResult, best_match
 
 #: refuse fits whose design matrix is this badly conditioned (numerically rank deficient)
 MAX_CONDITION = 1e10
@@ -164,9 +163,3 @@ class TrigModel:
         phi, _ = self.design(s, self.degree, self.center)
         lev = np.sqrt(np.einsum("np,pq,nq->n", phi, self.cov_factor, phi))
         return lev[:, None] * np.asarray(sigma)[None, :]
-
-    def best_match(self, target: np.ndarray, components: np.ndarray, weights: np.ndarray,
-                   seeds: np.ndarray, accept: float, max_iter: int = 25) -> MatchResult:
-        """Inverse search from seeds (n, r, d) inside the learned range."""
-        return best_match(self, target, np.asarray(components), np.asarray(weights, float), seeds,
-                          self.lower, self.upper, accept, max_iter)
