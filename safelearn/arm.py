@@ -107,62 +107,6 @@ class SimulatedArm:
         q_real = q_cmd if self.deformation is None else self.deformation.real_joints(q_cmd)
         return self._real.fk(q_real)
 
-    def move(self, q: np.ndarray) -> Observation: ...
-
-
-def check_command(robot: Robot, q: np.ndarray) -> np.ndarray:
-    """Validate a joint command: shape (6,), finite, within the hardware limits."""
-    q = np.asarray(q, dtype=float)
-    if q.shape != (N_JOINTS,):
-        raise InvalidMotion(f"a joint command must have shape (6,), got {q.shape}")
-    if not np.all(np.isfinite(q)):
-        raise InvalidMotion(f"a joint command must be finite, got {q.tolist()}")
-    for j in range(N_JOINTS):
-        if not robot.lower[j] <= q[j] <= robot.upper[j]:
-            raise OutsideJointLimits(j, float(q[j]), float(robot.lower[j]), float(robot.upper[j]))
-    return q
-
-
-@dataclass(eq=False)
-class SimulatedArm:
-    """A drifted arm simulated from a nominal robot and a :class:`Deformation`.
-
-    ``rng`` seeds the measurement noise (reproducible runs); the true drift is
-    never exposed to learners, only through observations.
-    """
-
-    robot: Robot
-    deformation: Deformation | None = None
-    noise: Noise | None = None
-    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
-    _movements: int = 0
-    _q: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        self._real = self.robot if self.deformation is None else self.deformation.apply(self.robot)
-        self._real.check_spherical_wrist()
-
-    @property
-    def movements(self) -> int:
-        return self._movements
-
-    @property
-    def q(self) -> np.ndarray | None:
-        """Last commanded joints (None before the first move)."""
-        return None if self._q is None else self._q.copy()
-
-    def true_pose(self, q_cmd: np.ndarray) -> np.ndarray:
-        """Noise-free tool pose of the drifted arm (simulation only). (n, 6) -> (n, 4, 4)."""
-        q_cmd = np.asarray(q_cmd, dtype=float).reshape(-1, N_JOINTS)
-        q_real = q_cmd if self.deformation is None else self.deformation.real_joints(q_cmd)
-        return self._real.fk(q_real)
-
-    def true_frames(self, q_cmd: np.ndarray) -> np.ndarray:
-        """DH frames 0..6 of the drifted arm (simulation only). (n, 6) -> (n, 7, 4, 4)."""
-        q_cmd = np.asarray(q_cmd, dtype=float).reshape(-1, N_JOINTS)
-        q_real = q_cmd if self.deformation is None else self.deformation.real_joints(q_cmd)
-        return self._real.frames(q_real)
-
     def move(self, q: np.ndarray) -> Observation:
         """Move to commanded joints ``q`` (6,) rad and observe the tool pose."""
         q = check_command(self.robot, q)
