@@ -229,3 +229,13 @@ def test_altered_model_arrays_are_refused(tmp_path, puma):
     np.savez(tmp_path / "model.npz", **arrays)
     with pytest.raises(InputError, match="model.npz: does not match the digest"):
         load_model(tmp_path)
+
+
+def test_direct_learner_flags_poses_beyond_reach(puma):
+    arm = SimulatedArm(puma)
+    learner = StandardLearner(puma, n=3)
+    ik = learner.fit(run_samples(arm, learner.samples()))
+    _, T = workspace_poses(puma, arm, n=40)
+    far = T.copy()
+    far[:, :3, 3] *= 3.0
+    assert ik.solve(T).ok.mean() > 0.9 and ik.solve(far).ok.mean() < 0.5

@@ -58,17 +58,36 @@ class StandardLearner:
         _, X, R = stack(rec)
         values = np.concatenate([X, R.reshape(-1, 9)], axis=1)
         psom = LocalPSOM(self.nodes, values.reshape((self.n,) * 6 + (12,)), k=self.k)
-        return StandardIK(robot=self.robot, psom=psom, orientation=self.orientation)
+        ik = StandardIK(robot=self.robot, psom=psom, orientation=self.orientation)
+        ik.tolerance_mm = max(TOL_FLOOR_MM, ik.error_scale_mm())
+        return ik
 
 
 @dataclass(eq=False)
 class StandardIK:
-    """Learned direct IK; ``tolerance_mm`` on the weighted residual (mm-equivalent)."""
+    """Learned direct IK; ``tolerance_mm`` on the weighted residual (mm-equivalent), set at
+    fit time to the PSOM's estimated interpolation error (a query whose residual exceeds it
+    is ``unreachable``)."""
 
     robot: Robot
     psom: LocalPSOM
     orientation: str = "paper5"
     tolerance_mm: float | None = None
+
+    def error_scale_mm(self, n: int = 300) -> float:
+        """Estimated interpolation error of the PSOM in the weighted search components
+        (mm-equivalent): 95th percentile of the difference to the same grid with k - 1
+        knots per axis at fixed pseudo-random points (no movements). With k = 2 (no coarser
+        grid) half the largest change between neighbouring knots."""
+        k_eff = min(self.psom.k, min(self.psom.shape))
+        if k_eff <= 2:
+            v = self.psom.values[..., self.components] * self.weights
+            steps = [np.linalg.norm(np.diff(v, axis=a), axis=-1).max() for a in range(6)]
+            return 0.5 * float(max(steps))
+        coarse = LocalPSOM(self.psom.nodes, self.psom.values, k=k_eff - 1)
+        s = np.random.default_rng(0).uniform(self.psom.lower, self.psom.upper, (n, 6))
+        d = (self.psom.value(s, self.components) - coarse.value(s, self.components)) * self.weights
+        return float(np.percentile(np.linalg.norm(d, axis=1), 95))
 
     @property
     def components(self) -> np.ndarray:
