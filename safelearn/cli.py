@@ -221,7 +221,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             raise SafelearnError(f"unknown benchmark {name!r}; expected one of "
                                  f"{sorted(names) + ['all']}")
         print(f"bench {name}:")
-        kwargs = {"trials": args.trials} if name == "certify" and args.trials else {}
+        kwargs = {}
+        if name == "certify":
+            kwargs = {"trials": args.trials, "noise_mm": args.noise_mm}
         names[name](Path(args.out), say=print, quick=args.quick, **kwargs)
     print(f"reports in {args.out}")
     return 0
@@ -379,6 +381,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "IK against the learners.")
     p.add_argument("name", help="paper, compare, campaign, certify, reliability, or all")
     p.add_argument("--trials", type=int, help="certify: number of random drifts (default 100)")
+    p.add_argument("--noise-mm", type=float, default=0.0,
+                   help="certify: position measurement noise of the arm, mm (default 0)")
     p.add_argument("--out", default="reports", help="output folder (default reports/)")
     p.add_argument("--quick", action="store_true", help="a reduced run (for tests)")
     p.set_defaults(func=_cmd_bench)

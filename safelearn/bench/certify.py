@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..arm import SimulatedArm
+from ..arm import Noise, SimulatedArm
 from ..campaign import execute_plan
 from ..certify import certify_task
 from ..deformation import sample_deformation
@@ -30,7 +30,8 @@ from ..safety.scene import load_scene
 from ..tasks import card_tasks, simulate_task
 
 
-def run(out: Path, say, quick: bool = False, trials: int | None = None) -> dict:  # noqa: ANN001
+def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa: ANN001
+        noise_mm: float = 0.0) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     K = trials if trials is not None else (2 if quick else 100)
     robot = load_robot("puma560")
@@ -46,7 +47,8 @@ def run(out: Path, say, quick: bool = False, trials: int | None = None) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(K):
             drift = sample_deformation(np.random.default_rng(5000 + i), tool=scene.tcp)
-            arm = SimulatedArm(mrobot, drift)
+            arm = SimulatedArm(mrobot, drift, Noise(position_mm=noise_mm),
+                               rng=np.random.default_rng(9000 + i))
             records = execute_plan(arm, plan, Path(tmp) / f"trial{i}")
             model = learner_for(plan, robot, scene).fit(records)
             validation = [r for r in records if r.role == "validation"]
@@ -70,7 +72,7 @@ def run(out: Path, say, quick: bool = False, trials: int | None = None) -> dict:
                 f"{row['succeeded']} succeeded, {row['false_certificates']} false, nominal "
                 f"{row['nominal_certified']}")
     succeeded = sum(r["succeeded"] for r in rows)
-    result = {"trials": K, "tasks_per_trial": len(tasks),
+    result = {"trials": K, "tasks_per_trial": len(tasks), "noise_mm": noise_mm,
               "false_certificates": sum(r["false_certificates"] for r in rows),
               "coverage": (sum(r["certified_and_succeeded"] for r in rows) / succeeded
                            if succeeded else None),
@@ -78,8 +80,9 @@ def run(out: Path, say, quick: bool = False, trials: int | None = None) -> dict:
               "certified": sum(r["certified"] for r in rows), "succeeded": succeeded,
               "plan_movements": len(plan.commands), "bench_s": time.perf_counter() - t0,
               "rows": rows}
-    (out / "certify_soundness.json").write_text(json.dumps(result, indent=1) + "\n")
-    (out / "certify_soundness.md").write_text(markdown(result))
+    stem = "certify_soundness" if not noise_mm else f"certify_soundness_noise{noise_mm:g}mm"
+    (out / f"{stem}.json").write_text(json.dumps(result, indent=1) + "\n")
+    (out / f"{stem}.md").write_text(markdown(result))
     return result
 
 
@@ -87,8 +90,11 @@ def markdown(r: dict) -> str:
     cov = "n/a" if r["coverage"] is None else f"{r['coverage']:.3f}"
     return "\n".join([
         "# Soundness of the task certificates", "",
-        f"Reproduce with `safelearn bench certify --trials {r['trials']} --out reports/`. "
-        f"{r['trials']} random drifts from the deformation prior; each relearns in "
+        f"Reproduce with `safelearn bench certify --trials {r['trials']}"
+        + (f" --noise-mm {r['noise_mm']:g}" if r.get("noise_mm") else "") + " --out reports/`. "
+        f"{r['trials']} random drifts from the deformation prior"
+        + (f", position measurement noise {r['noise_mm']:g} mm" if r.get("noise_mm") else "")
+        + "; each relearns in "
         f"scenes/station_rack.yaml ({r['plan_movements']} movements), then certifies and "
         f"simulates the {r['tasks_per_trial']} card tasks.", "",
         "| trials | tasks | certified | succeeded in simulation | false certificates | "
