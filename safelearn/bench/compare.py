@@ -250,6 +250,7 @@ def markdown(r: dict) -> str:
 
 def plot(cal: dict, path: Path) -> None:
     import matplotlib
+    import matplotlib.ticker
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -272,7 +273,10 @@ def plot(cal: dict, path: Path) -> None:
                 ax.axhline(s, color="k", ls=":", lw=0.8)
             ax.set_xscale("log")
             ax.set_yscale("log")
-            ax.set_title(f"{d} drift, noise {s} mm", fontsize=9)
+            ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+            ax.set_xticks([30, 100, 300])
+            ax.set_xticklabels(["30", "100", "300"])
+            ax.set_title(f"{d} drift, noise {s} mm (dotted: the noise)", fontsize=9)
             ax.set_xlabel("movements")
             ax.set_ylabel("mean position error (mm)")
             ax.grid(True, which="both", alpha=0.3)
