@@ -81,21 +81,47 @@ def _try(loader: Callable[[Path], object], path: Path, counts: dict) -> None:
 
 
 def fuzz(name: str, original: Path, loader: Callable[[Path], object], n: int, seed: int,
-         fmt: str, work: Path) -> dict:
-    """Mutate ``original`` ``n`` times; count refusals, loads and failures."""
+         work: Path, structural: Callable[[str, random.Random], str],
+         byte_share: float = 0.25) -> dict:
+    """Mutate ``original`` ``n`` times (a share of byte-level damage, the rest by
+    ``structural``); count refusals, loads and failures."""
     rng = random.Random(seed)
     text = original.read_text()
-    data = json.loads(text) if fmt == "json" else yaml.safe_load(text)
     counts = {"tried": 0, "refused": 0, "loaded": 0, "failures": []}
     for i in range(n):
         path = work / f"{name}_{i}{original.suffix}"
-        if rng.random() < 0.25:
+        if rng.random() < byte_share:
             path.write_bytes(_text_mutations(text, rng))
         else:
-            m = _mutate(data, rng)
-            path.write_text(json.dumps(m) if fmt == "json" else yaml.safe_dump(m))
+            path.write_text(structural(text, rng))
         _try(loader, path, counts)
     return counts
+
+
+def mutate_json(text: str, rng: random.Random) -> str:
+    return json.dumps(_mutate(json.loads(text), rng))
+
+
+def mutate_yaml(text: str, rng: random.Random) -> str:
+    return yaml.safe_dump(_mutate(yaml.safe_load(text), rng))
+
+
+def mutate_csv(text: str, rng: random.Random) -> str:
+    """One cell replaced by a bad value."""
+    lines = text.splitlines()
+    row = rng.randrange(len(lines))
+    parts = lines[row].split(",")
+    parts[rng.randrange(len(parts))] = rng.choice(["nan", "inf", "x", "", "1e999", "1,2", "0.5"])
+    lines[row] = ",".join(parts)
+    return "\n".join(lines) + "\n"
+
+
+def mutate_jsonl(text: str, rng: random.Random) -> str:
+    """One line's JSON mutated."""
+    lines = text.splitlines()
+    k = rng.randrange(len(lines))
+    lines[k] = json.dumps(_mutate(json.loads(lines[k]), rng))
+    return "\n".join(lines) + "\n"
 
 
 def _journal(work: Path) -> Path:
@@ -113,8 +139,9 @@ def _journal(work: Path) -> Path:
     return work / "campaign" / "journal.jsonl"
 
 
-def formats(work: Path) -> dict[str, tuple[Path, Callable, str]]:
-    """Each format: a valid example, its loader, its syntax."""
+def formats(work: Path) -> dict[str, tuple[Path, Callable, Callable]]:
+    """Each format: a valid example, its loader, its structural mutation."""
+    from ..campaign import read_journal
     from ..csvio import read_joints, read_poses, write_joints, write_poses
     from ..deformation import load_deformation
     from ..learners.decomposed import DecomposedConfig, DecomposedLearner
@@ -147,58 +174,16 @@ def formats(work: Path) -> dict[str, tuple[Path, Callable, str]]:
             raise SafelearnError(f"{path.name}: {exc}") from None
 
     return {
-        "robot": (ROBOTS_DIR / "puma560.yaml", load_robot, "yaml"),
+        "robot": (ROBOTS_DIR / "puma560.yaml", load_robot, mutate_yaml),
         "deformation": (ROBOTS_DIR / "puma560_drift_transmission.yaml", load_deformation,
-                        "yaml"),
-        "scene": (SCENES_DIR / "station_rack.yaml", load_scene, "yaml"),
-        "plan": (plan_path, load_plan, "json"),
-        "model": (work / "model" / "model.json", model_loader, "json"),
-        "joints_csv": (work / "q.csv", read_joints, "text"),
-        "poses_csv": (work / "p.csv", read_poses, "text"),
+                        mutate_yaml),
+        "scene": (SCENES_DIR / "station_rack.yaml", load_scene, mutate_yaml),
+        "plan": (plan_path, load_plan, mutate_json),
+        "model": (work / "model" / "model.json", model_loader, mutate_json),
+        "joints_csv": (work / "q.csv", read_joints, mutate_csv),
+        "poses_csv": (work / "p.csv", read_poses, mutate_csv),
+        "journal": (_journal(work), read_journal, mutate_jsonl),
     }
-
-
-def fuzz_text(name: str, original: Path, loader: Callable, n: int, seed: int,
-              work: Path) -> dict:
-    """CSV files: byte-level and cell-level mutations."""
-    rng = random.Random(seed)
-    text = original.read_text()
-    counts = {"tried": 0, "refused": 0, "loaded": 0, "failures": []}
-    cells = ["nan", "inf", "x", "", "1e999", "1,2", "0.5"]
-    for i in range(n):
-        path = work / f"{name}_{i}.csv"
-        if rng.random() < 0.4:
-            path.write_bytes(_text_mutations(text, rng))
-        else:
-            lines = text.splitlines()
-            row = rng.randrange(len(lines))
-            parts = lines[row].split(",")
-            parts[rng.randrange(len(parts))] = rng.choice(cells)
-            lines[row] = ",".join(parts)
-            path.write_text("\n".join(lines) + "\n")
-        _try(loader, path, counts)
-    return counts
-
-
-def fuzz_journal(original: Path, n: int, seed: int, work: Path) -> dict:
-    """Journals: byte-level damage, and one line's JSON mutated."""
-    from ..campaign import read_journal
-
-    rng = random.Random(seed)
-    text = original.read_text()
-    lines = text.splitlines()
-    counts = {"tried": 0, "refused": 0, "loaded": 0, "failures": []}
-    for i in range(n):
-        path = work / f"journal_{i}.jsonl"
-        if rng.random() < 0.3:
-            path.write_bytes(_text_mutations(text, rng))
-        else:
-            k = rng.randrange(len(lines))
-            new = list(lines)
-            new[k] = json.dumps(_mutate(json.loads(lines[k]), rng))
-            path.write_text("\n".join(new) + "\n")
-        _try(read_journal, path, counts)
-    return counts
 
 
 def _lines(path: Path) -> int:
@@ -315,13 +300,10 @@ def run(out: Path, say, quick: bool = False) -> dict:  # noqa: ANN001
     result = {"inputs": {}}
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        for k, (name, (path, loader, fmt)) in enumerate(formats(work).items()):
-            if fmt == "text":
-                c = fuzz_text(name, path, loader, n, 100 + k, work)
-            else:
-                c = fuzz(name, path, loader, n, 100 + k, fmt, work)
-            result["inputs"][name] = c
-        result["inputs"]["journal"] = fuzz_journal(_journal(work), n, 99, work)
+        for k, (name, (path, loader, structural)) in enumerate(formats(work).items()):
+            share = 0.4 if structural is mutate_csv else 0.25
+            result["inputs"][name] = fuzz(name, path, loader, n, 100 + k, work, structural,
+                                          share)
         for name, c in result["inputs"].items():
             say(f"  {name}: {c['tried']} mutated files, {c['refused']} refused, {c['loaded']} "
                 f"loaded, {len(c['failures'])} failures")
