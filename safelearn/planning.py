@@ -22,8 +22,12 @@ MAX_PLAN_CONDITION = 1e8  # a fit this ill-conditioned would amplify noise 1e8-f
 
 def mission_robot(robot: Robot, scene: Scene) -> Robot:
     """The nominal robot as the mission uses it: the scene's tool point and home pose."""
-    home = robot.home if scene.home is None else scene.home
-    return robot.replace(tool=scene.tcp.copy(), home=np.asarray(home, float))
+    home = scene.home_for(robot.name)
+    home = robot.home if home is None else np.asarray(home, float)
+    if not robot.within_limits(home)[0]:
+        raise SafelearnError(f"scene {scene.name!r}: the home pose of {robot.name!r} is outside "
+                             "its hardware limits")
+    return robot.replace(tool=scene.tcp.copy(), home=home)
 
 
 def campaign_config(config: DecomposedConfig) -> DecomposedConfig:

@@ -3,7 +3,8 @@
 name: open
 description: the arm on its deck, no rack and no module walls
 base: {xyz_mm: [0, 0, 0], rpy_deg: [0, 0, 0]}
-home_deg: [-40, -150, -30, -20, 10, -10]   # rest pose, folded away from the rack
+home_deg:                          # rest pose per robot (others use their robot file's home)
+  puma560: [-40, -150, -30, -20, 10, -10]   # folded away from the rack
 margin_mm: 10
 drift_prior: {encoder_deg: 0.5, twist_deg: 0.3, length_mm: 2.0, transmission_deg: 0.15,
               tool_mm: 2.0, sigmas: 3}

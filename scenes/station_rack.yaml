@@ -4,7 +4,8 @@
 name: station_rack
 description: station module with an 8-slot card rack facing the arm
 base: {xyz_mm: [0, 0, 0], rpy_deg: [0, 0, 0]}
-home_deg: [-40, -150, -30, -20, 10, -10]   # rest pose, folded away from the rack
+home_deg:                          # rest pose per robot (others use their robot file's home)
+  puma560: [-40, -150, -30, -20, 10, -10]   # folded away from the rack
 margin_mm: 10                      # global clearance margin
 drift_prior:                       # the deformation prior the margins must cover
   encoder_deg: 0.5                 # 1 sigma encoder offset per joint

@@ -260,7 +260,8 @@ SCENE_CASES = [
     (["rack", "pitch_mm"], 3, r"rack.pitch_mm: slot pitch must exceed"),
     (["rack", "slots"], 2.5, r"rack.slots: must be an integer"),
     (["risk_zones", 0, "obstacles"], ["tank"], r"risk_zones\[0\].obstacles: 'tank' matches no"),
-    (["home_deg"], [0, 0], r"home_deg: must have 6 entries"),
+    (["home_deg", "puma560"], [0, 0], r"home_deg.puma560: must have 6 entries"),
+    (["home_deg"], [0, 0], r"home_deg: must be a mapping"),
     (["rack", "colour"], "red", r"rack.colour: unknown key"),
 ]
 
@@ -312,3 +313,13 @@ def test_random_scenes_never_let_an_executed_point_within_the_margin(tmp_path):
     r = random_scene_invariant(4, 0, tmp_path)
     assert r["cases"] == 4 and r["planned"] >= 2 and r["points_checked"] > 1000
     assert r["violations"] == 0
+
+
+def test_another_robot_plans_in_the_open_scene_with_its_own_home():
+    scene = load_scene("open")
+    station = load_robot("station_arm")
+    assert scene.home_for("station_arm") is None and scene.home_for("puma560") is not None
+    plan, _ = make_plan(station, scene, DecomposedConfig(3, 3, "trig", 1))
+    assert np.allclose(plan.commands[0], station.home) and np.allclose(plan.commands[-1],
+                                                                        station.home)
+    assert plan.robot_name == "station_arm" and all(g.check.free for g in plan.segments)

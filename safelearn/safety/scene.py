@@ -130,8 +130,9 @@ NO_TASKS = TaskSpec(0.0, 0.0, 0.0, 0.0)
 class Scene:
     """A validated scene. Obstacles are in the module frame; ``base`` (4, 4) is the pose
     of the robot's DH frame 0 in it; tool shapes are in DH frame 6; ``tcp`` (3,) m is
-    the tool point in DH frame 6 (the nominal tool of the mission); ``home`` (6,) rad
-    the rest pose campaigns start and end at (None: the robot's own)."""
+    the tool point in DH frame 6 (the nominal tool of the mission); ``homes`` robot name
+    -> (6,) rad: the rest pose campaigns start and end at, per robot (a robot not listed
+    uses its own)."""
 
     name: str
     base: np.ndarray
@@ -142,10 +143,14 @@ class Scene:
     risk_zones: tuple[RiskZone, ...]
     prior: DriftPrior
     rack: Rack | None
-    home: np.ndarray | None = None
+    homes: dict = field(default_factory=dict)
     tasks: TaskSpec = NO_TASKS
     source: Path | None = None
     digest: str = ""
+
+    def home_for(self, robot_name: str) -> np.ndarray | None:
+        """The scene's rest pose for this robot, or None (use the robot's own)."""
+        return self.homes.get(robot_name)
 
     def margin_of(self, obstacle: str) -> float:
         """Required clearance to an obstacle: the global margin or its risk zone's."""
@@ -190,7 +195,11 @@ def load_scene(name_or_path: str | Path) -> Scene:
     f = Fields(data, path)
     f.check_keys({"name", "description", "base", "margin_mm", "drift_prior", "tool",
                   "obstacles", "rack", "risk_zones", "home_deg", "tasks"})
-    home = f.vector("home_deg", 6, low=-720, high=720) * DEG if f.has("home_deg") else None
+    homes = {}
+    hf = f.sub("home_deg", required=False)
+    if hf is not None:  # robot name -> joint vector in deg
+        for name in hf.data:
+            homes[str(name)] = hf.vector(str(name), 6, low=-720, high=720) * DEG
     base = np.eye(4)
     b = f.sub("base", required=False)
     if b is not None:
@@ -291,4 +300,4 @@ def load_scene(name_or_path: str | Path) -> Scene:
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
     return Scene(name=f.string("name"), base=base, margin=margin, obstacles=tuple(obstacles),
                  tool_shapes=tool_shapes, tcp=tcp, risk_zones=tuple(zones), prior=prior,
-                 rack=rack, home=home, tasks=tasks, source=path, digest=digest)
+                 rack=rack, homes=homes, tasks=tasks, source=path, digest=digest)
