@@ -3,16 +3,17 @@
 Error bound of a model at a task (built from what the arm can really gather, never
 from the simulator's true drift):
 
-    bound = 2 * (largest misfit on the validation movements)       evidence
+    bound = 2 * (largest misfit at the validation poses)           evidence
           + 3 * sigma_fit(q) (trig: measurement noise through the fit's covariance,
                               sigma from the fit residual when over-determined)
           + e_interp (PSOM: its estimated interpolation error, doubled where the
                       task's sub-grid holds knots that were filled, not visited)
 
 for the tool point (m) and the orientation (rad). The misfit is the distance
-between the observed pose and the model's forward prediction at the commanded
-joints (an IK answer is wrong exactly by the forward error at its joints). The
-factor 2 covers going from the validation sites to the task sites.
+between the observed pose (the mean of the repeated readings at a validation
+pose) and the model's forward prediction at the commanded joints (an IK answer
+is wrong exactly by the forward error at its joints). The factor 2 covers going
+from the validation sites to the task sites.
 
 A task is certified when every waypoint is solved (status ok), inside the joint
 limits and away from singularities, consecutive solutions form a continuous
@@ -69,13 +70,19 @@ class ErrorBound:
 
 
 def validation_misfit(model: DecomposedIK, validation: list[Record]) -> tuple[float, float]:
-    """Largest position (m) and orientation (rad) misfit on the validation movements."""
+    """Largest position (m) and orientation (rad) misfit over the validation poses, each
+    the mean of its repeated readings (rotations averaged and projected on SO(3))."""
     if not validation:
         return np.inf, np.inf
-    q = np.array([r.q for r in validation])
+    groups: dict[int, list[Record]] = {}
+    for r in validation:
+        groups.setdefault(r.knot, []).append(r)
+    q = np.array([g[0].q for g in groups.values()])
+    X = np.array([np.mean([r.position for r in g], axis=0) for g in groups.values()])
+    R = project_so3(np.array([np.mean([r.rotation for r in g], axis=0) for g in groups.values()]))
     T = forward_pose(model, q)
-    pos = np.linalg.norm(np.array([r.position for r in validation]) - T[:, :3, 3], axis=1)
-    ori = geodesic(np.array([r.rotation for r in validation]), T[:, :3, :3])
+    pos = np.linalg.norm(X - T[:, :3, 3], axis=1)
+    ori = geodesic(R, T[:, :3, :3])
     return float(pos.max()), float(ori.max())
 
 
@@ -90,7 +97,8 @@ def error_bound(model: DecomposedIK, validation: list[Record], q: np.ndarray) ->
     """The bound of the module docstring at joint vectors ``q`` (k, 6) of one task."""
     e_pos, e_ori = validation_misfit(model, validation)
     terms = {"validation_pos_m": e_pos, "validation_ori_rad": e_ori,
-             "validation_moves": len(validation)}
+             "validation_moves": len(validation),
+             "validation_poses": len({r.knot for r in validation})}
     pos, ori = 2 * e_pos, 2 * e_ori
     f, g = model.f_learned, model.g_learned
     if isinstance(f, TrigModel):

@@ -17,6 +17,7 @@ from .safety.sampling import KNOT_SLACK, SamplePlan, plan_samples
 from .safety.scene import Scene
 from .safety.traversal import TraversalPlan, build_plan
 
+VALIDATION_REPEATS = 3  # readings per validation pose (noise of their mean: sigma / sqrt(3))
 MAX_PLAN_CONDITION = 1e8  # a fit this ill-conditioned would amplify noise 1e8-fold
 
 
@@ -49,9 +50,11 @@ def trig_condition(sp: SamplePlan, degree: int, lower: np.ndarray, upper: np.nda
     return float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
 
 
-def validation_samples(model: CollisionModel, count: int, seed: int) -> list[Sample]:
-    """``count`` validation movements: random workspace poses free with the margin (and
-    the knots' slack), for the certifier's evidence of the learned model's error."""
+def validation_samples(model: CollisionModel, count: int, seed: int,
+                       repeats: int = VALIDATION_REPEATS) -> list[Sample]:
+    """``count`` validation poses, each visited ``repeats`` times in a row (a movement
+    each, so that the certifier can average the readings): random workspace poses free
+    with the margin (and the knots' slack), evidence of the learned model's error."""
     robot = model.robot
     rng = np.random.default_rng(seed + 12345)
     out: list[np.ndarray] = []
@@ -60,7 +63,7 @@ def validation_samples(model: CollisionModel, count: int, seed: int) -> list[Sam
         out += list(q[model.surplus(q) >= KNOT_SLACK])
         if len(out) >= count:
             break
-    return [Sample("validation", i, x) for i, x in enumerate(out[:count])]
+    return [Sample("validation", i, x) for i, x in enumerate(out[:count]) for _ in range(repeats)]
 
 
 def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 0,

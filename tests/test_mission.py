@@ -55,7 +55,7 @@ def test_certificates_learned_certified_nominal_refused(run, tmp_path, capsys):
     doc = json.loads(out.read_text())
     s = doc["summary"]
     assert s["tasks"] == 16 and s["learned_certified"] == 16 and s["nominal_certified"] == 0
-    assert s["validation_moves"] == 8
+    assert s["validation_moves"] == 24  # 8 poses, 3 readings each
     for c in doc["certificates"]:
         f = c["figures"]
         if c["model"] == "learned":
