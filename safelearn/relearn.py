@@ -89,8 +89,9 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         if (run_dir / "journal.jsonl").exists():
             raise SafelearnError(f"{run_dir / 'journal.jsonl'} exists: use --resume to continue "
                                  "it, or another --out")
-        plan, _ = make_plan(robot, scene, decomposed_config(options), options.seed,
-                            auto_knots=options.knots is None and options.budget is None)
+        plan = budget_plan(robot, scene, options) if options.budget is not None else \
+            make_plan(robot, scene, decomposed_config(options), options.seed,
+                      auto_knots=options.knots is None)[0]
         run_dir.mkdir(parents=True, exist_ok=True)
         plan.save(own_plan)
     if plan.scene_digest != scene.digest:
@@ -133,6 +134,32 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
                                                options.seed)
     write_atomic(run_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def budget_plan(robot: Robot, scene: Scene, options: RelearnOptions):  # noqa: ANN201
+    """The plan with the most knots per axis whose movements (observations, validation
+    movements, via points, home) fit ``options.budget``."""
+    from dataclasses import replace
+
+    from .planning import make_plan
+
+    n = knots_for(options)
+    minimum = 2 * options.degree + 1 if options.basis == "trig" else 2
+    while n >= minimum:
+        try:
+            plan, _ = make_plan(robot, scene, decomposed_config(replace(options, knots=n,
+                                                                        budget=None)),
+                                options.seed)
+        except SafelearnError:
+            plan = None  # e.g. too few safe knots for the fit: fewer knots will not help
+            break
+        if len(plan.commands) <= options.budget:
+            return plan
+        n -= 1
+    raise SafelearnError(f"no plan fits a budget of {options.budget} movements in scene "
+                         f"{scene.name!r}" + ("" if plan is None else
+                                               f" (with {n + 1} knots per axis it needs "
+                                               f"{len(plan.commands)})"))
 
 
 def decomposed_config(options: RelearnOptions) -> DecomposedConfig:

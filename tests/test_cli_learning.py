@@ -112,7 +112,7 @@ def test_relearn_budget_and_standard(tmp_path, capsys):
                  str(tmp_path / "a")]) == 0
     summary = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert summary["knots_per_axis"] == {"theta": [4, 4, 4], "nu": [4, 4, 4]}
-    assert summary["observations"] <= 2 * 64
+    assert summary["movements"] <= 140  # everything the arm did fits the budget
     assert main(["relearn", "--method", "standard", "--knots", "2", "--out",
                  str(tmp_path / "b")]) == 2
     assert "bench paper" in capsys.readouterr().err
