@@ -124,7 +124,7 @@ def simulate_task(task: CardTask, q: np.ndarray, robot: Robot, scene: Scene,
     guides = replace(exact, obstacles=tuple(o for o in scene.obstacles if o.name in task.guides))
     card_only = CollisionModel(real, guides)
     card = [i for i, b in enumerate(card_only.bodies) if b.name == "tool_card"]
-    d_card = card_only._evaluate(q_real, 0.0, np.array(card))[1]
+    d_card = card_only.clearance(q_real, np.array(card))
     T_real = real.fk(q_real)  # the real tool point (the deformation's tool)
     T_goal = np.repeat(task.poses, [substeps] * (len(task.poses) - 1) + [1], axis=0)
     lateral, angular = lateral_angular(T_goal, T_real, task.lever)

@@ -215,10 +215,10 @@ class CollisionModel:
         """
         return self._evaluate(q, extra, bodies)[0]
 
-    def clearance(self, q: np.ndarray) -> np.ndarray:
+    def clearance(self, q: np.ndarray, bodies: np.ndarray | None = None) -> np.ndarray:
         """Smallest distance between the robot (tool, card) and the scene or itself,
-        capped at CAP. (n, 6) -> (n,) m."""
-        return self._evaluate(q, 0.0, None)[1]
+        capped at CAP (only pairs involving ``bodies`` when given). (n, 6) -> (n,) m."""
+        return self._evaluate(q, 0.0, bodies)[1]
 
     def is_free(self, q: np.ndarray, extra: float = 0.0) -> np.ndarray:
         """(n, 6) -> (n,) bool: every pair at least its required clearance (+ ``extra``)."""
