@@ -40,25 +40,21 @@ class RelearnOptions:
 
 
 def knots_for(options: RelearnOptions) -> int:
-    """Knots per axis: given, or the most the budget allows, or the fewest the basis needs."""
+    """Knots per axis of the decomposition: given, or the most the budget allows at 2 n^3 + 3
+    movements (budget_plan then checks the real plan), or the fewest the basis needs."""
     if options.knots is not None and options.budget is not None:
         raise SafelearnError("give --knots or --budget, not both")
     minimum = 2 * options.degree + 1 if options.basis == "trig" else 2
-    if options.method == "standard":
-        minimum = 2
     if options.knots is not None:
         return options.knots
     if options.budget is None:
         return max(minimum, 3)
-    extra = 0 if options.method == "standard" else 3
-    power = 6 if options.method == "standard" else 3
-    factor = 1 if options.method == "standard" else 2
     n = minimum
-    while factor * (n + 1) ** power + extra <= options.budget:
+    while 2 * (n + 1) ** 3 + 3 <= options.budget:
         n += 1
-    if factor * n**power + extra > options.budget:
+    if 2 * n**3 + 3 > options.budget:
         raise SafelearnError(f"a budget of {options.budget} movements is too small: this method "
-                             f"needs at least {factor * minimum**power + extra}")
+                             f"needs at least {2 * minimum**3 + 3}")
     return n
 
 

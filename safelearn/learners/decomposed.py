@@ -399,9 +399,14 @@ class DecomposedIK:
     def nu_box(self) -> tuple[np.ndarray, np.ndarray]:
         return self.g_learned.lower, self.g_learned.upper
 
+    @staticmethod
+    def _box_grid(box: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        """SEED_TABLE_N knots per axis over a learned box. -> (N, 3)."""
+        return full_grid(tuple(np.linspace(lo, hi, SEED_TABLE_N)
+                               for lo, hi in zip(*box, strict=True)))
+
     def _table(self, fn, box, comps) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
-        nodes = tuple(np.linspace(lo, hi, SEED_TABLE_N) for lo, hi in zip(*box, strict=True))
-        s = full_grid(nodes)
+        s = self._box_grid(box)
         return s, fn.value(s)[:, comps]
 
     @cached_property
@@ -480,9 +485,7 @@ class DecomposedIK:
     @cached_property
     def _branch_table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Table of (theta, X*(theta), sign of det dX*/dtheta) over the learned range."""
-        nodes = tuple(np.linspace(lo, hi, SEED_TABLE_N) for lo, hi in zip(*self.theta_box,
-                                                                           strict=True))
-        s = full_grid(nodes)
+        s = self._box_grid(self.theta_box)
         v, J = self.f.value_and_jacobian(s, POS_C)
         return s, v, np.sign(np.linalg.det(J)).astype(int)
 
