@@ -8,18 +8,20 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from .deformation import Deformation
-from .learners.records import Record, stack
+from .pinocchio_model import PinocchioModel
+from .records import Record, stack
 from .robot import Robot
 
 
-def pinocchio_dls(robot: Robot, T: np.ndarray, q0: np.ndarray, max_iter: int = 200,
+def pinocchio_dls(robot: Robot | PinocchioModel, T: np.ndarray, q0: np.ndarray, max_iter: int = 200,
                   tol: float = 1e-10, damping: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
     """Damped-least-squares IK through pinocchio, one query at a time (pinocchio has no batch
     API): q <- q + J^T (J J^T + lambda I)^-1 log(T_cur^-1 T), local frame.
-    T (n, 4, 4), q0 (6,) -> q (n, 6), converged (n,)."""
+    T (n, 4, 4), q0 (6,) -> q (n, 6), converged (n,). Pass a :class:`PinocchioModel` to
+    reuse one (building it from the URDF is not part of a query)."""
     import pinocchio as pin
 
-    pm = robot.pinocchio
+    pm = robot if isinstance(robot, PinocchioModel) else PinocchioModel(robot)
     model, data, fid = pm.model, pm.data, pm.tool_frame
     out = np.empty((len(T), 6))
     conv = np.zeros(len(T), dtype=bool)

@@ -15,10 +15,12 @@ no complete grid is needed.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from .errors import FitError
+from .fileio import Fields, NpzArrays
 from .grid import row_outer
 
 #: refuse fits whose design matrix is this badly conditioned (numerically rank deficient)
@@ -50,8 +52,12 @@ class TrigModel:
     ``condition``: 2-norm condition number of the design matrix; ``rms_fit``
     (m,): RMS of the fit residual at the knots (0 for an interpolating fit);
     ``cov_factor`` (p, p): (Phi^T Phi)^-1, for propagating measurement noise.
+
+    Implements :class:`safelearn.representation.Representation`.
     """
 
+    kind: ClassVar[str] = "trig"
+    error_label: ClassVar[str] = "fit"  # names its term in a certificate
     degree: tuple[int, ...]
     center: np.ndarray
     coef: np.ndarray
@@ -163,3 +169,60 @@ class TrigModel:
         phi, _ = self.design(s, self.degree, self.center)
         lev = np.sqrt(np.einsum("np,pq,nq->n", phi, self.cov_factor, phi))
         return lev[:, None] * np.asarray(sigma)[None, :]
+
+    # ------------------------------------------------- the representation protocol
+    def fit_sigma(self, outputs: np.ndarray) -> float:
+        """Measurement-noise std estimated from the fit residual on ``outputs`` (unbiased:
+        RMS x sqrt(N / (N - p))); 0 for an interpolating fit (N <= p)."""
+        extra = self.n_knots - self.coef.shape[0]
+        if extra <= 0:
+            return 0.0
+        return float(np.sqrt(np.mean(self.rms_fit[outputs] ** 2) * self.n_knots / extra))
+
+    def error_estimate(self, s: np.ndarray, outputs: np.ndarray) -> np.ndarray:
+        """Own error bound at ``s`` (n, d) on ``outputs``: 3 sigma of the measurement noise
+        propagated through the fit (norm over the outputs, sigma from the fit residual).
+        -> (n,). A rigid arm's functions are represented exactly, so without noise the
+        estimate is 0 and the evidence (validation) carries the bound."""
+        outputs = np.asarray(outputs)
+        sigma = self.fit_sigma(outputs)
+        s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
+        if sigma == 0.0:
+            return np.zeros(len(s))
+        std = self.prediction_std(s, np.full(len(outputs), sigma))
+        return 3 * np.linalg.norm(std, axis=1)
+
+    def touches(self, s: np.ndarray, knots: np.ndarray) -> np.ndarray:
+        """A least-squares fit has no local support, and knots left out of it contribute
+        nothing: no query depends on a knot that was not observed. -> (n,) False."""
+        return np.zeros(len(np.asarray(s).reshape(-1, self.dim_in)), dtype=bool)
+
+    def diagnostics(self) -> dict:
+        """Figures a summary shows: degree, knots fitted, condition number."""
+        return {"degree": list(self.degree), "n_knots": self.n_knots,
+                "condition": self.condition}
+
+    def to_arrays(self) -> tuple[dict, dict[str, np.ndarray]]:
+        """(JSON metadata, named arrays) of the model file."""
+        meta = {"kind": self.kind, "degree": list(self.degree), "condition": self.condition,
+                "n_knots": self.n_knots}
+        arrays = {"center": self.center, "coef": self.coef, "lower": self.lower,
+                  "upper": self.upper, "rms_fit": self.rms_fit, "cov_factor": self.cov_factor}
+        return meta, arrays
+
+    @classmethod
+    def from_arrays(cls, meta: Fields, arrays: NpzArrays, prefix: str, dim_in: int,
+                    filled: np.ndarray | None = None) -> TrigModel:
+        """Inverse of :meth:`to_arrays` (arrays named ``{prefix}_{name}``), validated.
+        ``filled`` is ignored: a least-squares fit leaves unobserved knots out."""
+        degree = tuple(int(x) for x in meta.vector("degree", dim_in, low=0, high=20))
+        p = cls.n_coefficients(degree)
+        coef = arrays.get(f"{prefix}_coef", (p, None))
+        m = coef.shape[1]
+        return cls(degree=degree, center=arrays.get(f"{prefix}_center", (dim_in,)), coef=coef,
+                   lower=arrays.get(f"{prefix}_lower", (dim_in,)),
+                   upper=arrays.get(f"{prefix}_upper", (dim_in,)),
+                   condition=meta.number("condition", low=1.0), rms_fit=arrays.get(
+                       f"{prefix}_rms_fit", (m,)),
+                   n_knots=int(meta.number("n_knots", low=1)),
+                   cov_factor=arrays.get(f"{prefix}_cov_factor", (p, p)))

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError, SafelearnError
-from .learners.records import ROLES, Record
+from .records import ROLES, Record
 from .safety.traversal import TraversalPlan
 
 JOURNAL = "journal.jsonl"

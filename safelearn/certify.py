@@ -4,10 +4,12 @@ Error bound of a model at a task (built from what the arm can really gather, nev
 from the simulator's true drift):
 
     bound = 2 * (largest misfit at the validation poses)           evidence
-          + 3 * sigma_fit(q) (trig: measurement noise through the fit's covariance,
-                              sigma from the fit residual when over-determined)
-          + e_interp (PSOM: its estimated interpolation error, doubled where the
-                      task's sub-grid holds knots that were filled, not visited)
+          + e_own(q)   the model's own error estimate at the task's joints (see
+                       representation.py): trig, 3 sigma of the measurement noise
+                       through the fit's covariance (sigma from the fit residual when
+                       over-determined); PSOM, its estimated interpolation error,
+                       doubled where the sub-grid holds knots that were filled, not
+                       visited
 
 for the tool point (m) and the orientation (rad). The misfit is the distance
 between the observed pose (the mean of the repeated readings at a validation
@@ -26,14 +28,15 @@ nominal model).
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
-from .basis import TrigModel
-from .learners.decomposed import DecomposedIK, psom_error_scale
-from .learners.records import Record
-from .psom import LocalPSOM
+from .fileio import Fields, JsonResult, load_json_object, write_atomic
+from .learners import DecomposedIK
+from .records import Record
 from .robot import Robot
 from .rotation import geodesic, project_so3
 from .safety.scene import Scene
@@ -86,55 +89,34 @@ def validation_misfit(model: DecomposedIK, validation: list[Record]) -> tuple[fl
     return float(pos.max()), float(ori.max())
 
 
-def _fit_sigma(fn: TrigModel, comps: slice) -> float:
-    extra = fn.n_knots - fn.coef.shape[0]
-    if extra <= 0:
-        return 0.0
-    return float(np.sqrt(np.mean(fn.rms_fit[comps] ** 2) * fn.n_knots / extra))
+POS, ALL9 = np.arange(3), np.arange(9)
 
 
 def error_bound(model: DecomposedIK, validation: list[Record], q: np.ndarray) -> ErrorBound:
-    """The bound of the module docstring at joint vectors ``q`` (k, 6) of one task."""
+    """The bound of the module docstring at joint vectors ``q`` (k, 6) of one task.
+
+    The model's own error terms come from its representations (representation.py):
+    ``error_estimate`` of F on the wrist point and of G on the nine rotation
+    elements, the latter turned into an angle (a rotation error of angle a moves the
+    matrix by sqrt(2) a in Frobenius norm, to first order).
+    """
     e_pos, e_ori = validation_misfit(model, validation)
     terms = {"validation_pos_m": e_pos, "validation_ori_rad": e_ori,
              "validation_moves": len(validation),
              "validation_poses": len({r.knot for r in validation})}
-    pos, ori = 2 * e_pos, 2 * e_ori
     f, g = model.f_learned, model.g_learned
-    if isinstance(f, TrigModel):
-        sp = _fit_sigma(f, slice(0, 3))
-        so = _fit_sigma(g, slice(0, 9))
-        fit_p = 3 * float(np.max(np.linalg.norm(f.prediction_std(q[:, :3], np.full(12, sp))[:, :3],
-                                                axis=1))) if sp else 0.0
-        fit_o = 3 * float(np.max(np.linalg.norm(g.prediction_std(q[:, 3:], np.full(9, so)),
-                                                axis=1)) / np.sqrt(2)) if so else 0.0
-        terms.update(fit_sigma_pos_m=sp, fit_sigma_ori=so, fit_pos_m=fit_p, fit_ori_rad=fit_o)
-        pos, ori = pos + fit_p, ori + fit_o
-    if isinstance(f, LocalPSOM):
-        near_filled = _touches(model.missing_theta, f, q[:, :3]) or _touches(
-            model.missing_nu, g, q[:, 3:])
-        ip = psom_error_scale(f, np.arange(3)) * (2 if near_filled else 1)
-        io = psom_error_scale(g, np.arange(9)) * (2 if near_filled else 1)
-        terms.update(interp_pos_m=ip, interp_ori_rad=io, filled_knots_nearby=near_filled)
-        pos, ori = pos + ip, ori + io
-    return ErrorBound(pos, ori, terms)
-
-
-def _touches(missing: np.ndarray, psom: LocalPSOM, s: np.ndarray) -> bool:
-    """Whether a sub-grid used at ``s`` holds one of the ``missing`` (filled) knots."""
-    if len(missing) == 0:
-        return False
-    idx = np.array(np.unravel_index(missing, psom.shape)).T
-    starts = np.array(psom._window_starts(s)).T  # (n, d)
-    k = np.array([min(psom.k, n) for n in psom.shape])
-    inside = (idx[None] >= starts[:, None]) & (idx[None] < starts[:, None] + k)
-    return bool(np.any(np.all(inside, axis=2)))
+    own_p = float(np.max(f.error_estimate(q[:, :3], POS), initial=0.0))
+    own_o = float(np.max(g.error_estimate(q[:, 3:], ALL9), initial=0.0)) / np.sqrt(2)
+    terms.update({f"{f.error_label}_pos_m": own_p, f"{g.error_label}_ori_rad": own_o,
+                  "filled_knots_nearby": bool(f.touches(q[:, :3], model.missing_theta).any()
+                                              or g.touches(q[:, 3:], model.missing_nu).any())})
+    return ErrorBound(2 * e_pos + own_p, 2 * e_ori + own_o, terms)
 
 
 @dataclass(frozen=True, eq=False)
 class Certificate:
     """``certified`` or ``refused`` for one task and one model, with the reasons and the
-    figures; ``q`` (k, 6) the joint path that was checked."""
+    figures; ``q`` (k, 6) rad the joint path that was checked (written as ``q_rad``)."""
 
     task: str
     model: str
@@ -143,9 +125,14 @@ class Certificate:
     figures: dict
     q: np.ndarray
 
+    @property
+    def certified(self) -> bool:
+        return self.status == "certified"
+
     def to_json(self) -> dict:
         return {"task": self.task, "model": self.model, "status": self.status,
-                "reasons": list(self.reasons), "figures": self.figures}
+                "reasons": list(self.reasons), "figures": self.figures,
+                "q_rad": np.asarray(self.q, float).tolist()}
 
     def text(self) -> str:
         f = self.figures
@@ -153,6 +140,95 @@ class Certificate:
                 f"{f['bound_pos_mm']:.3g} mm / {f['bound_ori_rad']:.2g} rad (tol "
                 f"{f['lateral_tol_mm']:.3g} mm / {f['angular_tol_rad']:.2g} rad)")
         return head + "".join(f"\n    - {r}" for r in self.reasons)
+
+
+#: the figures of a certificate that a reader of CERT.json can rely on
+FIGURES = ("bound_pos_mm", "bound_ori_rad", "lateral_tol_mm", "angular_tol_rad",
+           "min_surplus_mm")
+
+
+@dataclass(frozen=True)
+class CertifySummary(JsonResult):
+    """Counts of a certification: tasks, validation movements, certified per model."""
+
+    tasks: int
+    validation_moves: int
+    learned_certified: int
+    nominal_certified: int
+
+
+@dataclass(frozen=True, eq=False)
+class CertificationResult(JsonResult):
+    """What ``safelearn certify`` writes (CERT.json and CERT.txt): the certificates of the
+    learned and of the nominal model for the tasks."""
+
+    run_dir: str
+    scene: str
+    robot: str
+    summary: CertifySummary
+    certificates: tuple[Certificate, ...]
+
+    @classmethod
+    def of(cls, run_dir: str, scene: str, robot: str, validation_moves: int,
+           certificates: list[Certificate]) -> CertificationResult:
+        tasks = len({c.task for c in certificates})
+        count = {n: sum(c.certified for c in certificates if c.model == n)
+                 for n in ("learned", "nominal")}
+        return cls(run_dir, scene, robot,
+                   CertifySummary(tasks, validation_moves, count["learned"], count["nominal"]),
+                   tuple(certificates))
+
+    def of_model(self, name: str) -> list[Certificate]:
+        return [c for c in self.certificates if c.model == name]
+
+    def text(self) -> str:
+        s = self.summary
+        return "\n".join([c.text() for c in self.certificates] + [
+            f"learned model: {s.learned_certified}/{s.tasks} tasks certified; nominal model: "
+            f"{s.nominal_certified}/{s.tasks} ({s.validation_moves} validation movements)"])
+
+    def save(self, path: str | Path) -> tuple[Path, Path]:
+        """Write CERT.json and, beside it, CERT.txt (the text)."""
+        path = Path(path)
+        write_atomic(path, json.dumps(self.to_json(), indent=1) + "\n")
+        txt = path.with_suffix(".txt")
+        write_atomic(txt, "\n".join(c.text() for c in self.certificates) + "\n")
+        return path, txt
+
+    @classmethod
+    def load(cls, path: str | Path) -> CertificationResult:
+        """Read and validate a CERT.json."""
+        f = Fields(load_json_object(path), path)
+        raw = f.data.get("certificates")
+        if not isinstance(raw, list):
+            raise f.error("certificates", "must be a list of certificates")
+        certs = []
+        for i, c in enumerate(raw):
+            if not isinstance(c, dict):
+                raise f.error(f"certificates[{i}]", "must be an object")
+            cf = Fields(c, path, f"certificates[{i}].")
+            status = cf.string("status")
+            if status not in ("certified", "refused"):
+                raise cf.error("status", "must be 'certified' or 'refused'")
+            reasons = c.get("reasons")
+            if not isinstance(reasons, list) or not all(isinstance(r, str) for r in reasons):
+                raise cf.error("reasons", "must be a list of strings")
+            ff = cf.sub("figures")
+            for k in FIGURES:
+                if not (isinstance(ff.data.get(k), float) and np.isnan(ff.data[k])):
+                    ff.number(k)
+            q = c.get("q_rad")
+            if not isinstance(q, list) or not q:
+                raise cf.error("q_rad", "must be a list of joint vectors")
+            Q = np.array([Fields({"q": x}, path, f"certificates[{i}].q_rad[{j}]").vector(
+                "q", 6, low=-20, high=20) for j, x in enumerate(q)])
+            certs.append(Certificate(cf.string("task"), cf.string("model"), status,
+                                     tuple(reasons), dict(ff.data), Q))
+        sf = f.sub("summary")
+        return cls(f.string("run_dir"), f.string("scene"), f.string("robot"),
+                   CertifySummary(*(int(sf.number(k, low=0)) for k in (
+                       "tasks", "validation_moves", "learned_certified", "nominal_certified"))),
+                   tuple(certs))
 
 
 def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, task: CardTask,
@@ -202,3 +278,12 @@ def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, tas
                "bound_terms": bound.terms}
     return Certificate(task.name, name, "refused" if reasons else "certified", tuple(reasons),
                        figures, q)
+
+
+def certify_models(models: dict[str, DecomposedIK], robot: Robot, scene: Scene,
+                   tasks: list[CardTask], validation: list[Record],
+                   run_dir: str = "") -> CertificationResult:
+    """Certificates of each named model (``learned``, ``nominal``) for every task."""
+    certs = [certify_task(m, name, robot, scene, t, validation)
+             for name, m in models.items() for t in tasks]
+    return CertificationResult.of(run_dir, scene.name, robot.name, len(validation), certs)

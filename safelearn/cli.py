@@ -28,11 +28,18 @@ exit status: 0 ok, 2 bad input (one line on stderr), 1 internal error (a bug)
 """
 
 
+#: options that were taken out, and what to use instead
+REMOVED = {"--method": "relearn always learns with the cross-point decomposition; the paper's "
+                       "direct 6-D control is a benchmark: `safelearn bench paper`"}
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse that reports a usage error on one line and exits 2."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        sys.stderr.write(f"{self.prog}: error: {message} (see --help)\n")
+        hints = [h for opt, h in REMOVED.items() if "unrecognized" in message and opt in message]
+        extra = f" ({hints[0]})" if hints else ""
+        sys.stderr.write(f"{self.prog}: error: {message}{extra} (see --help)\n")
         raise SystemExit(2)
 
 
@@ -82,52 +89,38 @@ def _cmd_urdf(args: argparse.Namespace) -> int:
 
 
 def _cmd_relearn(args: argparse.Namespace) -> int:
+    from . import app
     from .campaign import print_progress
     from .deformation import load_deformation
-    from .relearn import RelearnOptions, relearn
+    from .planning import RelearnOptions
     from .robot import load_robot
     from .safety.scene import load_scene
+    from .safety.traversal import load_plan
 
     robot = load_robot(args.robot)
     robot.check_spherical_wrist()
     drift = load_deformation(args.deformation) if args.deformation else None
-    if args.noise_mm < 0 or not np.isfinite(args.noise_mm):
-        raise SafelearnError(f"--noise-mm must be finite and >= 0, got {args.noise_mm}")
-    options = RelearnOptions(method=args.method, basis=args.basis, degree=args.degree,
-                             knots=args.knots, budget=args.budget, residual=args.residual,
+    options = RelearnOptions(basis=args.basis, degree=args.degree, knots=args.knots,
+                             budget=args.budget, residual=args.residual,
                              orientation=args.orientation, noise_mm=args.noise_mm,
                              seed=args.seed)
     if args.scene:
         scene = load_scene(args.scene)
     elif args.plan:  # the scene the plan was made for
-        from .safety.traversal import load_plan
-
         scene = load_scene(load_plan(args.plan).scene_name)
     else:
-        scene = load_scene("open")
-    summary = relearn(robot, drift, options, args.out, scene=scene, plan_path=args.plan,
-                      resume=args.resume, progress=print_progress)
-    chk = summary.get("simulated_check", {})
-    plan = summary["plan"]
-    print(f"{summary['method']} ({summary['basis']}) relearned {robot.name} in scene "
-          f"{scene.name} with {summary['movements']} movements ({summary['observations']} "
-          f"observations, {summary['via_points']} via points, {plan['detours']} detours, "
-          f"{plan['knots_unsafe']} of {plan['knots_total']} knots unsafe)")
-    for zone, r in summary.get("risk_zones_true_arm", {}).items():
-        print(f"risk zone {zone}: the drifted arm stayed {r['min_distance_m'] * 1e3:.1f} mm away "
-              f"(margin {r['margin_m'] * 1e3:.0f} mm, {r['violations']} violations)")
-    if chk:
-        print(f"check on {chk['poses']} simulated poses: position error mean "
-              f"{chk['pos_mean_mm']:.3g} mm, orientation error mean {chk['ori_mean_rad']:.3g} rad,"
-              f" {chk['unreachable']} unreachable")
+        scene = load_scene(app.DEFAULT_SCENE)
+    summary = app.relearn(robot, drift, options, args.out, scene=scene, plan_path=args.plan,
+                          resume=args.resume, progress=print_progress)
+    print(summary.text())
     print(f"model, journal and summary in {args.out}/")
     return 0
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
+    from . import app
     from .campaign import print_progress
-    from .planning import make_plan
-    from .relearn import RelearnOptions, decomposed_config
+    from .planning import RelearnOptions
     from .robot import load_robot
     from .safety.scene import load_scene
 
@@ -136,61 +129,34 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     scene = load_scene(args.scene)
     options = RelearnOptions(basis=args.basis, degree=args.degree, knots=args.knots,
                              residual=args.residual, seed=args.seed)
-    plan, _ = make_plan(robot, scene, decomposed_config(options), args.seed,
-                        progress=print_progress, auto_knots=args.knots is None)
+    plan = app.plan(robot, scene, options, progress=print_progress)
     plan.save(args.out)
-    s = plan.summary
-    print(f"plan for {robot.name} in {scene.name}: {s['knots_total']} knots, "
-          f"{s['knots_unsafe']} unsafe, {s['wrist_changes']} wrist changes, {s['detours']} "
-          f"detours, {s['commands']} commands, min clearance {s['min_clearance_m'] * 1e3:.1f} mm, "
-          f"joint travel {s['joint_travel_rad']:.1f} rad (serpentine "
-          f"{s['joint_travel_serpentine_rad']:.1f}), planned in {s['planning_s']:.1f} s")
+    print(f"plan for {robot.name} in {scene.name}: {plan.summary.text()}")
     print(f"wrote {args.out}")
     return 0
 
 
 def _cmd_certify(args: argparse.Namespace) -> int:
-    import json
-
-    from .fileio import write_atomic
-    from .mission import certify_run
+    from . import app
     from .safety.scene import load_scene
 
-    scene = load_scene(args.scene)
-    doc, certs = certify_run(args.run_dir, scene, args.tasks)
-    write_atomic(args.out, json.dumps(doc, indent=1) + "\n")
-    text = "\n".join(c.text() for c in certs)
-    txt = Path(args.out).with_suffix(".txt")
-    write_atomic(txt, text + "\n")
-    print(text)
-    s = doc["summary"]
-    print(f"learned model: {s['learned_certified']}/{s['tasks']} tasks certified; nominal "
-          f"model: {s['nominal_certified']}/{s['tasks']} ({s['validation_moves']} validation "
-          f"movements); wrote {args.out} and {txt}")
+    result = app.certify(args.run_dir, load_scene(args.scene), args.tasks)
+    json_path, txt = result.save(args.out)
+    print(result.text())
+    print(f"wrote {json_path} and {txt}")
     return 0
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    import json
-
+    from . import app
     from .deformation import load_deformation
-    from .fileio import write_atomic
-    from .mission import simulate_run
     from .safety.scene import load_scene
 
-    scene = load_scene(args.scene)
-    drift = load_deformation(args.deformation)
-    doc = simulate_run(args.run_dir, scene, drift, args.task)
-    write_atomic(args.out, json.dumps(doc, indent=1) + "\n")
-    for r in doc["results"]:
-        print(f"{r['task']:<16} {'success' if r['success'] else 'FAILURE':<8} lateral "
-              f"{r['lateral_mm']:.3g} mm (tol {r['lateral_tol_mm']:.3g}), angular "
-              f"{r['angular_rad']:.2g} rad (tol {r['angular_tol_rad']:.2g}), card to guides "
-              f"{r['card_to_guides_min_mm']:.3g} mm, "
-              f"{'certified' if r['certified'] else 'not certified'}")
-    s = doc["summary"]
-    print(f"{s['succeeded']}/{s['tasks']} tasks succeeded on the drifted arm; "
-          f"{s['false_certificates']} false certificates; wrote {args.out}")
+    result = app.simulate(args.run_dir, load_scene(args.scene),
+                          load_deformation(args.deformation), args.task)
+    result.save(args.out)
+    print(result.text())
+    print(f"wrote {args.out}")
     return 0
 
 
@@ -230,17 +196,18 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from .report.render import write_report
+    from . import app
 
-    page = write_report(args.run_dir, args.out)
+    page = app.report(args.run_dir, args.out)
     print(f"wrote {page} (and report.md, report.json, figures) in {args.out}")
     return 0
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from .demo import run_demo
+    from . import app
 
-    return run_demo(Path(args.out), seed=args.seed)
+    app.demo(Path(args.out), seed=args.seed, say=print)
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -284,9 +251,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--deformation", help="deformation YAML of the simulated arm (default: none)")
     p.add_argument("--scene", help="scene name or YAML (default: open, the arm on its deck)")
     p.add_argument("--plan", help="execute this plan (made earlier by `safelearn plan`)")
-    p.add_argument("--method", default="decomposed", choices=["decomposed", "standard"],
-                   help="decomposed (the paper's cross-point decomposition) or standard (one "
-                        "6-D grid, the paper's control)")
     p.add_argument("--basis", default="trig", choices=["psom", "trig"],
                    help="function representation (default trig)")
     p.add_argument("--degree", type=int, default=2, help="trig degree per axis (default 2)")

@@ -6,6 +6,7 @@ field; nothing downstream has to re-check types, shapes or finiteness.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 from typing import Any
@@ -16,6 +17,37 @@ import yaml
 from .errors import InputError
 
 MAX_FILE_BYTES = 64 * 1024 * 1024  # refuse absurdly large inputs before parsing
+
+
+def plain(value: Any) -> Any:
+    """A JSON-ready copy of a result value: dataclasses through their ``to_json``, numpy
+    arrays and scalars as lists and numbers, tuples as lists, mappings recursively."""
+    if hasattr(value, "to_json") and dataclasses.is_dataclass(value):
+        return value.to_json()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): plain(v) for k, v in value.items()}
+    return value
+
+
+class JsonResult:
+    """Mixin of the frozen result dataclasses: ``to_json()`` is the mapping of the fields in
+    their order (nested results, arrays and tuples made plain); a field declared with
+    ``metadata={"omit_none": True}`` is left out while it is None."""
+
+    def to_json(self) -> dict[str, Any]:
+        out = {}
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            if value is None and f.metadata.get("omit_none"):
+                continue
+            out[f.metadata.get("key", f.name)] = plain(value)
+        return out
 
 
 def write_atomic(path: str | Path, data: str | bytes) -> Path:
@@ -183,3 +215,33 @@ def as_vector(value: Any, length: int, path: str | Path | None, field: str, *,
         raise InputError(path, field, f"must have {length} entries, got {len(value)}")
     return np.array([as_number(v, path, f"{field}[{i}]", low=low, high=high)
                      for i, v in enumerate(value)], dtype=float)
+
+
+class NpzArrays:
+    """Typed access to the arrays of an NPZ file (read with ``allow_pickle=False``); errors
+    name the file and the array. ``get(key, shape)`` checks the dtype, the shape (None:
+    any length on that axis) and finiteness."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        if not path.exists():
+            raise InputError(path, None, "file not found (a model is model.json + model.npz)")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                self.data = {k: z[k] for k in z.files}
+        except Exception as exc:  # zipfile/ValueError on damaged files
+            raise InputError(path, None,
+                             f"not a readable NPZ file ({type(exc).__name__})") from None
+
+    def get(self, key: str, shape: tuple) -> np.ndarray:
+        if key not in self.data:
+            raise InputError(self.path, key, "missing array")
+        a = self.data[key]
+        if a.dtype.kind not in "fi":
+            raise InputError(self.path, key, f"must hold numbers, got dtype {a.dtype}")
+        if len(a.shape) != len(shape) or any(s is not None and s != t
+                                             for s, t in zip(shape, a.shape, strict=True)):
+            raise InputError(self.path, key, f"has shape {a.shape}, expected {shape}")
+        if not np.all(np.isfinite(a)):
+            raise InputError(self.path, key, "must be finite (NaN or inf found)")
+        return a.astype(float)

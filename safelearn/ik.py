@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .fileio import JsonResult
 from .rotation import geodesic
 
 #: status of a solved pose
@@ -42,8 +43,21 @@ def pose_errors(T_target: np.ndarray, T_reached: np.ndarray) -> tuple[np.ndarray
     return pos, geodesic(T_target[:, :3, :3], T_reached[:, :3, :3])
 
 
-def error_stats(pos_mm: np.ndarray, ori_rad: np.ndarray) -> dict[str, float]:
-    """The paper's table columns."""
-    return {"pos_mean_mm": float(np.mean(pos_mm)), "pos_std_mm": float(np.std(pos_mm)),
-            "ori_mean_rad": float(np.mean(ori_rad)), "ori_std_rad": float(np.std(ori_rad)),
-            "pos_max_mm": float(np.max(pos_mm)), "ori_max_rad": float(np.max(ori_rad))}
+@dataclass(frozen=True)
+class ErrorStats(JsonResult):
+    """The paper's table columns over a set of queries, with the worst case beside each
+    mean: position error (mm) and orientation error (rad)."""
+
+    pos_mean_mm: float
+    pos_std_mm: float
+    ori_mean_rad: float
+    ori_std_rad: float
+    pos_max_mm: float
+    ori_max_rad: float
+
+    @classmethod
+    def of(cls, pos_mm: np.ndarray, ori_rad: np.ndarray) -> ErrorStats:
+        """From position errors (n,) mm and orientation errors (n,) rad."""
+        return cls(pos_mean_mm=float(np.mean(pos_mm)), pos_std_mm=float(np.std(pos_mm)),
+                   ori_mean_rad=float(np.mean(ori_rad)), ori_std_rad=float(np.std(ori_rad)),
+                   pos_max_mm=float(np.max(pos_mm)), ori_max_rad=float(np.max(ori_rad)))

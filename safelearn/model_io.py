@@ -17,29 +17,15 @@ from typing import Any
 
 import numpy as np
 
-from .basis import TrigModel
 from .errors import InputError, SafelearnError
-from .fileio import Fields, load_json_object, write_atomic
-from .learners.decomposed import DecomposedConfig, DecomposedIK
+from .fileio import Fields, NpzArrays, load_json_object, write_atomic
+from .learners import DecomposedConfig, DecomposedIK
 from .learners.standard import StandardIK
-from .psom import LocalPSOM
+from .representation import function_from_file, function_to_file
 from .robot import Robot, load_robot
 
 FORMAT = "safelearn-model"
 VERSION = 1
-
-
-def _function_arrays(prefix: str, fn: TrigModel | LocalPSOM) -> tuple[dict, dict]:
-    if isinstance(fn, TrigModel):
-        meta = {"kind": "trig", "degree": list(fn.degree), "condition": fn.condition,
-                "n_knots": fn.n_knots}
-        arrays = {"center": fn.center, "coef": fn.coef, "lower": fn.lower, "upper": fn.upper,
-                  "rms_fit": fn.rms_fit, "cov_factor": fn.cov_factor}
-    else:
-        meta = {"kind": "psom", "k": fn.k, "shape": list(fn.shape)}
-        arrays = {"values": fn.values}
-        arrays.update({f"nodes{j}": x for j, x in enumerate(fn.nodes)})
-    return meta, {f"{prefix}_{k}": v for k, v in arrays.items()}
 
 
 def save_model(model: DecomposedIK | StandardIK, run_dir: str | Path) -> tuple[Path, Path]:
@@ -50,12 +36,12 @@ def save_model(model: DecomposedIK | StandardIK, run_dir: str | Path) -> tuple[P
                             "robot": {"name": model.robot.name, "digest": model.robot.digest(),
                                       "tool_m": [float(x) for x in model.robot.tool]}}
     arrays: dict[str, np.ndarray] = {}
-    if isinstance(model, DecomposedIK):
-        meta["method"] = "decomposed"
+    meta["method"] = model.method
+    if model.method == "decomposed":
         meta["config"] = asdict(model.config)
         meta["tolerances"] = list(model.tolerances)
         for name in ("f", "g"):
-            m, a = _function_arrays(name, getattr(model, f"{name}_learned"))
+            m, a = function_to_file(name, getattr(model, f"{name}_learned"))
             meta[name] = m
             arrays.update(a)
         arrays.update(theta0=model.theta0, nu_prime=model.nu_prime, v=model.v,
@@ -66,10 +52,9 @@ def save_model(model: DecomposedIK | StandardIK, run_dir: str | Path) -> tuple[P
                                  "treatment": "left out of the fit" if model.config.basis
                                  == "trig" else "filled by extrapolation"}
     else:
-        meta["method"] = "standard"
         meta["orientation"] = model.orientation
         meta["tolerance_mm"] = model.tolerance_mm
-        m, a = _function_arrays("p", model.psom)
+        m, a = function_to_file("p", model.psom)
         meta["p"] = m
         arrays.update(a)
     json_path, npz_path = run_dir / "model.json", run_dir / "model.npz"
@@ -79,60 +64,6 @@ def save_model(model: DecomposedIK | StandardIK, run_dir: str | Path) -> tuple[P
     write_atomic(npz_path, buf.getvalue())
     write_atomic(json_path, json.dumps(meta, indent=2) + "\n")
     return json_path, npz_path
-
-
-def _load_function(f: Fields, name: str, arrays: _Arrays, d: int):  # noqa: ANN202
-    sub = f.sub(name)
-    kind = sub.string("kind")
-    if kind == "trig":
-        degree = tuple(int(x) for x in sub.vector("degree", d, low=0, high=20))
-        p = TrigModel.n_coefficients(degree)
-        coef = arrays.get(f"{name}_coef", (p, None))
-        m = coef.shape[1]
-        return TrigModel(degree=degree, center=arrays.get(f"{name}_center", (d,)), coef=coef,
-                         lower=arrays.get(f"{name}_lower", (d,)),
-                         upper=arrays.get(f"{name}_upper", (d,)),
-                         condition=sub.number("condition", low=1.0),
-                         rms_fit=arrays.get(f"{name}_rms_fit", (m,)),
-                         n_knots=int(sub.number("n_knots", low=1)),
-                         cov_factor=arrays.get(f"{name}_cov_factor", (p, p)))
-    if kind == "psom":
-        shape = tuple(int(x) for x in sub.vector("shape", d, low=2, high=1000))
-        nodes = tuple(arrays.get(f"{name}_nodes{j}", (shape[j],)) for j in range(d))
-        values = arrays.get(f"{name}_values", shape + (None,))
-        try:
-            return LocalPSOM(nodes, values, k=int(sub.number("k", low=2, high=20)))
-        except Exception as exc:  # FitError from the constructor's own checks
-            raise InputError(arrays.path, f"{name}_values", str(exc)) from None
-    raise sub.error("kind", f"unknown function kind {kind!r}; expected 'trig' or 'psom'")
-
-
-class _Arrays:
-    """Typed access to the arrays of model.npz; errors name the file and the array."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        if not path.exists():
-            raise InputError(path, None, "file not found (a model is model.json + model.npz)")
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                self.data = {k: z[k] for k in z.files}
-        except Exception as exc:  # zipfile/ValueError on damaged files
-            raise InputError(path, None,
-                             f"not a readable NPZ file ({type(exc).__name__})") from None
-
-    def get(self, key: str, shape: tuple) -> np.ndarray:
-        if key not in self.data:
-            raise InputError(self.path, key, "missing array")
-        a = self.data[key]
-        if a.dtype.kind not in "fi":
-            raise InputError(self.path, key, f"must hold numbers, got dtype {a.dtype}")
-        if len(a.shape) != len(shape) or any(s is not None and s != t
-                                             for s, t in zip(shape, a.shape, strict=True)):
-            raise InputError(self.path, key, f"has shape {a.shape}, expected {shape}")
-        if not np.all(np.isfinite(a)):
-            raise InputError(self.path, key, "must be finite (NaN or inf found)")
-        return a.astype(float)
 
 
 def load_model(run_dir: str | Path, robot: Robot | None = None) -> DecomposedIK | StandardIK:
@@ -164,7 +95,7 @@ def load_model(run_dir: str | Path, robot: Robot | None = None) -> DecomposedIK 
                          "or from another run)")
     if not f.has("npz_sha256"):
         raise f.error("npz_sha256", "missing (the digest of model.npz)")
-    arrays = _Arrays(npz)
+    arrays = NpzArrays(npz)
     method = f.string("method")
     if method == "decomposed":
         cf = f.sub("config")
@@ -173,18 +104,21 @@ def load_model(run_dir: str | Path, robot: Robot | None = None) -> DecomposedIK 
         except (TypeError, SafelearnError) as exc:
             raise f.error("config", str(exc)) from None
         tol = f.vector("tolerances", 2, low=0)
+        missing_theta = arrays.get("missing_theta", (None,)).astype(int)
+        missing_nu = arrays.get("missing_nu", (None,)).astype(int)
         return DecomposedIK(robot=robot, config=config, theta0=arrays.get("theta0", (3,)),
                             nu_prime=arrays.get("nu_prime", (3,)), v=arrays.get("v", (3,)),
-                            f_learned=_load_function(f, "f", arrays, 3),
-                            g_learned=_load_function(f, "g", arrays, 3),
+                            f_learned=function_from_file(f.sub("f"), arrays, "f", 3,
+                                                         missing_theta),
+                            g_learned=function_from_file(f.sub("g"), arrays, "g", 3,
+                                                         missing_nu),
                             knots_theta=arrays.get("knots_theta", (None, 3)),
                             knots_nu=arrays.get("knots_nu", (None, 3)),
                             tolerances=(float(tol[0]), float(tol[1])),
-                            missing_theta=arrays.get("missing_theta", (None,)).astype(int),
-                            missing_nu=arrays.get("missing_nu", (None,)).astype(int))
+                            missing_theta=missing_theta, missing_nu=missing_nu)
     if method == "standard":
         tol = meta.get("tolerance_mm")
-        return StandardIK(robot=robot, psom=_load_function(f, "p", arrays, 6),
+        return StandardIK(robot=robot, psom=function_from_file(f.sub("p"), arrays, "p", 6),
                           orientation=f.string("orientation"),
                           tolerance_mm=None if tol is None else f.number("tolerance_mm", low=0))
     raise f.error("method", f"unknown method {method!r}; expected 'decomposed' or 'standard'")

@@ -1,34 +1,89 @@
-"""From a robot, a scene and a learner configuration to a certified campaign plan."""
+"""From a robot, a scene and the options of a campaign to a certified campaign plan.
+
+:class:`RelearnOptions` are what ``safelearn relearn`` / ``plan`` are asked for;
+:func:`campaign_plan` turns them into the learner configuration (knots given, the
+most a movement budget allows, or the fewest the basis needs) and a plan;
+:func:`make_plan` chooses the safe samples for a configuration and certifies their
+traversal; :func:`learner_for` is the learner that fits a plan's records.
+"""
 
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
 from .basis import TrigModel
 from .errors import SafelearnError
-from .learners.decomposed import DecomposedConfig, DecomposedLearner
-from .learners.records import Sample
+from .learners import DecomposedConfig, DecomposedLearner
+from .records import Sample
 from .robot import Robot
 from .safety.collision import CollisionModel
 from .safety.sampling import KNOT_SLACK, SamplePlan, plan_samples
 from .safety.scene import Scene
 from .safety.traversal import TraversalPlan, build_plan
 
+METHODS = ("decomposed",)  # what a campaign can learn (the 6-D direct grid: bench paper)
+
+
+@dataclass(frozen=True)
+class RelearnOptions:
+    """What a relearning campaign is asked for (see ``safelearn relearn --help``):
+    ``basis`` psom | trig, trig ``degree``, ``knots`` per axis or a movement ``budget``
+    (neither: the fewest the basis needs), ``residual`` learning, the ``orientation``
+    elements, the simulated arm's position ``noise_mm`` and the ``seed``."""
+
+    method: str = "decomposed"
+    basis: str = "trig"
+    degree: int = 2
+    knots: int | None = None
+    budget: int | None = None
+    residual: bool = False
+    orientation: str = "paper5"
+    noise_mm: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise SafelearnError(f"a campaign learns with the decomposition (method "
+                                 f"{self.method!r} is not one of {list(METHODS)}; the direct "
+                                 "6-D grid is the paper's control: `safelearn bench paper`)")
+        if not np.isfinite(self.noise_mm) or self.noise_mm < 0:
+            raise SafelearnError(f"--noise-mm must be finite and >= 0, got {self.noise_mm}")
+        if self.knots is not None and self.budget is not None:
+            raise SafelearnError("give --knots or --budget, not both")
+
+    @property
+    def min_knots(self) -> int:
+        """The fewest knots per axis the basis can fit (trig: 2 * degree + 1)."""
+        return 2 * self.degree + 1 if self.basis == "trig" else 2
+
+    def knots_per_axis(self) -> int:
+        """Knots per axis: given, or the most the budget allows at 2 n^3 + 3 movements
+        (budget_plan then checks the real plan), or the fewest the basis needs."""
+        minimum = self.min_knots
+        if self.knots is not None:
+            return self.knots
+        if self.budget is None:
+            return max(minimum, 3)
+        n = minimum
+        while 2 * (n + 1) ** 3 + 3 <= self.budget:
+            n += 1
+        if 2 * n**3 + 3 > self.budget:
+            raise SafelearnError(f"a budget of {self.budget} movements is too small: this "
+                                 f"method needs at least {2 * minimum**3 + 3}")
+        return n
+
+    def learner_config(self, knots: int | None = None) -> DecomposedConfig:
+        """The decomposed learner's configuration (``knots`` per axis overrides)."""
+        n = self.knots_per_axis() if knots is None else knots
+        return DecomposedConfig(n_theta=n, n_nu=n, basis=self.basis, degree=self.degree,
+                                residual=self.residual, orientation=self.orientation)
+
+
 VALIDATION_REPEATS = 3  # readings per validation pose (noise of their mean: sigma / sqrt(3))
 MAX_PLAN_CONDITION = 1e8  # a fit this ill-conditioned would amplify noise 1e8-fold
-
-
-def mission_robot(robot: Robot, scene: Scene) -> Robot:
-    """The nominal robot as the mission uses it: the scene's tool point and home pose."""
-    home = scene.home_for(robot.name)
-    home = robot.home if home is None else np.asarray(home, float)
-    if not robot.within_limits(home)[0]:
-        raise SafelearnError(f"scene {scene.name!r}: the home pose of {robot.name!r} is outside "
-                             "its hardware limits")
-    return robot.replace(tool=scene.tcp.copy(), home=home)
 
 
 def campaign_config(config: DecomposedConfig) -> DecomposedConfig:
@@ -77,13 +132,13 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
     axis grow until it is, otherwise a plan that is not is refused.
     """
     t0 = time.perf_counter()
-    mrobot = mission_robot(robot, scene)
+    mrobot = scene.mission_robot(robot)
     mrobot.check_spherical_wrist()
     cfg = campaign_config(config)
     model = CollisionModel(mrobot, scene)
     while True:
         learner = DecomposedLearner(mrobot, cfg)
-        sp = plan_samples(learner, model)
+        sp = plan_samples(learner.theta_nodes, learner.nu_nodes, model)
         if cfg.basis != "trig":
             break
         lo, hi = mrobot.ws_lower, mrobot.ws_upper
@@ -114,11 +169,11 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
     shapes = {"nu": cfg.nu_counts, "theta": cfg.theta_counts}
     plan = build_plan(model, samples, mrobot.home, seed, scene.name, scene.digest, meta,
                       progress=progress, grid_shapes=shapes)
-    plan.summary.update(planning_s=time.perf_counter() - t0,  # samples and traversal
-                        knots_per_axis=max(cfg.theta_counts + cfg.nu_counts),
-                        fit_condition=fit_cond, knots_total=sp.summary()["knots_total"],
-                        knots_unsafe=sp.summary()["knots_unsafe"],
-                        wrist_changes=sp.wrist_changes)
+    plan.summary = replace(plan.summary, planning_s=time.perf_counter() - t0,  # both parts
+                           knots_per_axis=max(cfg.theta_counts + cfg.nu_counts),
+                           fit_condition=fit_cond, knots_total=sp.summary()["knots_total"],
+                           knots_unsafe=sp.summary()["knots_unsafe"],
+                           wrist_changes=sp.wrist_changes)
     return plan, sp
 
 
@@ -132,5 +187,36 @@ def learner_for(plan: TraversalPlan, robot: Robot, scene: Scene) -> DecomposedLe
         cfg = DecomposedConfig(**raw)
     except TypeError as exc:
         raise SafelearnError(f"the plan's learner configuration is not valid: {exc}") from None
-    return DecomposedLearner(mission_robot(robot, scene), cfg,
+    return DecomposedLearner(scene.mission_robot(robot), cfg,
                              theta0=np.array(plan.meta["theta0"], float))
+
+
+def campaign_plan(robot: Robot, scene: Scene, options: RelearnOptions,
+                  progress=None) -> TraversalPlan:  # noqa: ANN001
+    """The plan of a campaign: with a budget, the most knots whose plan fits it; with
+    knots, exactly those; otherwise from the fewest the basis needs up, until the trig fit
+    on the safe knots is well determined."""
+    if options.budget is not None:
+        return budget_plan(robot, scene, options)
+    return make_plan(robot, scene, options.learner_config(), options.seed, progress=progress,
+                     auto_knots=options.knots is None)[0]
+
+
+def budget_plan(robot: Robot, scene: Scene, options: RelearnOptions) -> TraversalPlan:
+    """The plan with the most knots per axis whose movements (observations, validation
+    movements, via points, home) fit ``options.budget``."""
+    n = options.knots_per_axis()
+    plan = None
+    while n >= options.min_knots:
+        try:
+            plan, _ = make_plan(robot, scene, options.learner_config(n), options.seed)
+        except SafelearnError:
+            plan = None  # e.g. too few safe knots for the fit: fewer knots will not help
+            break
+        if len(plan.commands) <= options.budget:
+            return plan
+        n -= 1
+    raise SafelearnError(f"no plan fits a budget of {options.budget} movements in scene "
+                         f"{scene.name!r}" + ("" if plan is None else
+                                               f" (with {n + 1} knots per axis it needs "
+                                               f"{len(plan.commands)})"))

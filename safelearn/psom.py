@@ -11,11 +11,13 @@ a best-match search as it moves. Inversion (best match) is
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
-from .errors import FitError
+from .errors import FitError, InputError
+from .fileio import Fields, NpzArrays
 from .grid import full_grid, nearest_knots, row_outer
 from .search import MatchResult, best_match
 
@@ -44,12 +46,18 @@ class LocalPSOM:
     ``nodes``: d arrays of increasing node positions (n_j,); ``values``:
     (n_1, ..., n_d, m) reference vectors; ``k``: sub-grid size per axis
     (capped at n_j). Outputs are ``m`` components; inputs are grid parameters
-    (joint angles, rad, in safelearn).
+    (joint angles, rad, in safelearn). ``filled`` (f,) int: flat (C-order) indices of
+    knots whose values were filled in (extrapolated), not observed.
+
+    Implements :class:`safelearn.representation.Representation`.
     """
 
+    kind: ClassVar[str] = "psom"
+    error_label: ClassVar[str] = "interp"  # names its term in a certificate
     nodes: tuple[np.ndarray, ...]
     values: np.ndarray
     k: int = 4
+    filled: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
 
     def __post_init__(self) -> None:
         shape = tuple(len(x) for x in self.nodes)
@@ -86,6 +94,10 @@ class LocalPSOM:
     def knots(self) -> np.ndarray:
         """All knot positions in C order. -> (N, d)."""
         return full_grid(self.nodes)
+
+    def window_starts(self, s: np.ndarray) -> list[np.ndarray]:
+        """First node index, per axis, of the sub-grid used at each query. (n, d) -> d x (n,)."""
+        return self._window_starts(np.asarray(s, dtype=float).reshape(-1, self.dim_in))
 
     def _window_starts(self, s: np.ndarray) -> list[np.ndarray]:
         starts = []
@@ -158,3 +170,66 @@ class LocalPSOM:
                               target * weights, self.knots(), restarts)
         return best_match(self, target, np.asarray(components), np.asarray(weights, float), seeds,
                           self.lower, self.upper, accept, max_iter)
+
+    # ------------------------------------------------- the representation protocol
+    def interpolation_error(self, outputs: np.ndarray, n: int = 500) -> float:
+        """Estimated interpolation error on output components ``outputs``.
+
+        The 95th percentile, over fixed pseudo-random points of its box, of the norm
+        of the difference to the same grid interpolated with k - 1 knots per axis: a
+        conservative (larger) proxy of its own error, computed without movements
+        (0 when k <= 2: no coarser sub-grid to compare with).
+        """
+        k_eff = min(self.k, min(self.shape))
+        if k_eff <= 2:
+            return 0.0
+        coarse = LocalPSOM(self.nodes, self.values, k=k_eff - 1)
+        s = np.random.default_rng(0).uniform(self.lower, self.upper, (n, self.dim_in))
+        diff = (self.value(s) - coarse.value(s))[:, outputs]
+        return float(np.percentile(np.linalg.norm(diff, axis=1), 95))
+
+    def error_estimate(self, s: np.ndarray, outputs: np.ndarray) -> np.ndarray:
+        """Own error bound at ``s`` (n, d) on ``outputs``: the interpolation error estimate,
+        doubled where the sub-grid holds a filled (not observed) knot. -> (n,)."""
+        s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
+        base = self.interpolation_error(outputs)
+        return np.where(self.touches(s, self.filled), 2 * base, base)
+
+    def touches(self, s: np.ndarray, knots: np.ndarray) -> np.ndarray:
+        """Whether the value at each query ``s`` (n, d) depends on one of the grid ``knots``
+        (flat C-order indices): the knot lies in the query's sub-grid. -> (n,) bool."""
+        s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
+        knots = np.asarray(knots, dtype=int).reshape(-1)
+        if knots.size == 0:
+            return np.zeros(len(s), dtype=bool)
+        idx = np.array(np.unravel_index(knots, self.shape)).T  # (f, d)
+        starts = np.array(self._window_starts(s)).T  # (n, d)
+        k = np.array([min(self.k, n) for n in self.shape])
+        inside = (idx[None] >= starts[:, None]) & (idx[None] < starts[:, None] + k)
+        return np.any(np.all(inside, axis=2), axis=1)
+
+    def diagnostics(self) -> dict:
+        """Figures a summary shows: sub-grid size, grid shape, filled knots."""
+        return {"k": self.k, "shape": list(self.shape), "filled_knots": int(len(self.filled))}
+
+    def to_arrays(self) -> tuple[dict, dict[str, np.ndarray]]:
+        """(JSON metadata, named arrays) of the model file (filled knots are stored by the
+        model that owns the grid)."""
+        arrays = {"values": self.values}
+        arrays.update({f"nodes{j}": x for j, x in enumerate(self.nodes)})
+        return {"kind": self.kind, "k": self.k, "shape": list(self.shape)}, arrays
+
+    @classmethod
+    def from_arrays(cls, meta: Fields, arrays: NpzArrays, prefix: str, dim_in: int,
+                    filled: np.ndarray | None = None) -> LocalPSOM:
+        """Inverse of :meth:`to_arrays` (arrays named ``{prefix}_{name}``), validated."""
+        shape = tuple(int(x) for x in meta.vector("shape", dim_in, low=2, high=1000))
+        nodes = tuple(arrays.get(f"{prefix}_nodes{j}", (shape[j],)) for j in range(dim_in))
+        values = arrays.get(f"{prefix}_values", shape + (None,))
+        try:
+            filled = np.zeros(0, dtype=int) if filled is None else np.asarray(filled, int)
+            if filled.size and (filled.min() < 0 or filled.max() >= np.prod(shape)):
+                raise FitError(f"filled knot index outside the {shape} grid")
+            return cls(nodes, values, k=int(meta.number("k", low=2, high=20)), filled=filled)
+        except FitError as exc:  # the constructor's own checks
+            raise InputError(arrays.path, f"{prefix}_values", str(exc)) from None

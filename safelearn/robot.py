@@ -13,20 +13,20 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
 from .errors import NotSphericalWrist
 from .fileio import Fields, as_vector, load_yaml_mapping, resolve_named
+from .resources import data_dir
 
 MM = 1e-3
 DEG = np.pi / 180.0
 N_JOINTS = 6
 
-#: Folder of the shipped robot files (``--robot NAME`` looks here).
-ROBOTS_DIR = Path(__file__).resolve().parent.parent / "robots"
+#: Folder of the shipped robot and deformation files (``--robot NAME`` looks here).
+ROBOTS_DIR = data_dir("robots")
 
 SHAPE_KINDS = {"capsule": ("radius_mm", "length_mm"), "cylinder": ("radius_mm", "length_mm"),
                "box": ("size_mm",), "sphere": ("radius_mm",)}
@@ -130,16 +130,6 @@ class Robot:
         it depends on q1..q3 only.
         """
         return self.frames(q)[:, 4, :3, 3]
-
-    def fk_pinocchio(self, q: np.ndarray) -> np.ndarray:
-        """Tool pose through pinocchio on this robot's URDF. q : (n, 6) -> (n, 4, 4)."""
-        return self.pinocchio.fk(q)
-
-    @cached_property
-    def pinocchio(self):  # noqa: ANN201 - lazy heavy import
-        from .pinocchio_model import PinocchioModel
-
-        return PinocchioModel(self)
 
     # -------------------------------------------------------------- checks
     def check_spherical_wrist(self, tol: float = 1e-9) -> None:

@@ -10,12 +10,15 @@ edge stays inside the play of the slot.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import json
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
 from .deformation import Deformation
 from .errors import SafelearnError
+from .fileio import Fields, JsonResult, load_json_object, write_atomic
 from .robot import Robot
 from .rotation import geodesic
 from .safety.collision import CollisionModel
@@ -49,6 +52,118 @@ def card_lever(scene: Scene) -> float:
     if card is None:
         raise SafelearnError(f"scene {scene.name!r} has no tool shape named 'card'")
     return float(card.pose[2, 3] + card.size[2] / 2 - scene.tcp[2])
+
+
+@dataclass(frozen=True)
+class TaskRun(JsonResult):
+    """A task's joints run on the simulated drifted arm: worst ``lateral_mm`` and
+    ``angular_rad`` error of the card against the slot axis beside their tolerances, the
+    smallest real distance of the card to its slot's guides and of the arm and gripper to
+    everything (mm), ``success`` (no contact anywhere and both errors within the
+    tolerances) and, when known, whether the task had been ``certified``."""
+
+    task: str
+    success: bool
+    lateral_mm: float
+    angular_rad: float
+    lateral_tol_mm: float
+    angular_tol_rad: float
+    card_to_guides_min_mm: float
+    arm_min_clearance_mm: float
+    certified: bool | None = field(default=None, metadata={"omit_none": True})
+
+    def text(self) -> str:
+        cert = "" if self.certified is None else (", certified" if self.certified
+                                                  else ", not certified")
+        return (f"{self.task:<16} {'success' if self.success else 'FAILURE':<8} lateral "
+                f"{self.lateral_mm:.3g} mm (tol {self.lateral_tol_mm:.3g}), angular "
+                f"{self.angular_rad:.2g} rad (tol {self.angular_tol_rad:.2g}), card to guides "
+                f"{self.card_to_guides_min_mm:.3g} mm{cert}")
+
+
+@dataclass(frozen=True)
+class SimulationSummary(JsonResult):
+    """Counts over the simulated tasks: a false certificate is certified but failed."""
+
+    tasks: int
+    succeeded: int
+    certified: int
+    false_certificates: int
+
+
+@dataclass(frozen=True)
+class SimulationResult(JsonResult):
+    """What ``safelearn simulate`` writes (SIM.json): the run, the scene, the deformation
+    file of the simulated arm, the counts and one :class:`TaskRun` per task."""
+
+    run_dir: str
+    scene: str
+    deformation: str | None
+    summary: SimulationSummary
+    results: tuple[TaskRun, ...]
+
+    @classmethod
+    def of(cls, run_dir: str, scene: str, deformation: str | None,
+           results: list[TaskRun]) -> SimulationResult:
+        summary = SimulationSummary(
+            tasks=len(results), succeeded=sum(r.success for r in results),
+            certified=sum(bool(r.certified) for r in results),
+            false_certificates=sum(bool(r.certified) and not r.success for r in results))
+        return cls(run_dir, scene, deformation, summary, tuple(results))
+
+    def text(self) -> str:
+        s = self.summary
+        worst = max((r.lateral_mm for r in self.results), default=float("nan"))
+        return "\n".join([r.text() for r in self.results] + [
+            f"{s.succeeded}/{s.tasks} tasks succeeded on the drifted arm (worst lateral error "
+            f"{worst:.3g} mm); {s.false_certificates} false certificates"])
+
+    def save(self, path: str | Path) -> Path:
+        return write_atomic(path, json.dumps(self.to_json(), indent=1) + "\n")
+
+    @classmethod
+    def load(cls, path: str | Path) -> SimulationResult:
+        """Read and validate a SIM.json."""
+        f = Fields(load_json_object(path), path)
+        raw = f.data.get("results")
+        if not isinstance(raw, list):
+            raise f.error("results", "must be a list of task results")
+        results = []
+        for i, r in enumerate(raw):
+            if not isinstance(r, dict):
+                raise f.error(f"results[{i}]", "must be an object")
+            rf = Fields(r, path, f"results[{i}].")
+            nums = {k: rf.number(k) for k in ("lateral_mm", "angular_rad", "lateral_tol_mm",
+                                              "angular_tol_rad", "card_to_guides_min_mm",
+                                              "arm_min_clearance_mm")}
+            results.append(TaskRun(task=rf.string("task"), success=_flag(rf, "success"),
+                                   certified=_flag(rf, "certified") if rf.has("certified")
+                                   else None, **nums))
+        deformation = f.data.get("deformation")
+        if deformation is not None and not isinstance(deformation, str):
+            raise f.error("deformation", "must be a path or null")
+        return cls.of(f.string("run_dir"), f.string("scene"), deformation, results)
+
+
+def _flag(f: Fields, key: str) -> bool:
+    value = f.data.get(key)
+    if not isinstance(value, bool):
+        raise f.error(key, "must be true or false")
+    return value
+
+
+def select_tasks(scene: Scene, names: list[str] | None) -> list[CardTask]:
+    """The scene's card tasks, or those named (refusing unknown names)."""
+    tasks = card_tasks(scene)
+    if not tasks:
+        raise SafelearnError(f"scene {scene.name!r} defines no card tasks (no rack/tasks)")
+    if not names:
+        return tasks
+    known = {t.name: t for t in tasks}
+    missing = [n for n in names if n not in known]
+    if missing:
+        raise SafelearnError(f"unknown task(s) {missing}; the scene has {sorted(known)}")
+    return [known[n] for n in names]
 
 
 def card_tasks(scene: Scene) -> list[CardTask]:
@@ -99,13 +214,13 @@ def task_collision_model(robot: Robot, scene: Scene, task: CardTask, tool_bound:
 
 
 def simulate_task(task: CardTask, q: np.ndarray, robot: Robot, scene: Scene,
-                  deformation: Deformation | None, substeps: int = 4) -> dict:
+                  deformation: Deformation | None, substeps: int = 4) -> TaskRun:
     """Run joint waypoints ``q`` (k, 6) on the simulated drifted arm.
 
-    Returns the worst lateral (m) and angular (rad) error of the card against the slot
-    axis, the smallest real distance of the card to its slot's guides and of the arm
-    and gripper to everything, and ``success``: no contact anywhere and both errors
-    within the tolerances.
+    Returns the worst lateral and angular error of the card against the slot axis,
+    the smallest real distance of the card to its slot's guides and of the arm and
+    gripper to everything, and ``success``: no contact anywhere and both errors within
+    the tolerances (a :class:`TaskRun`).
     """
     real = robot if deformation is None else deformation.apply(robot)
     shift = np.zeros(3) if deformation is None or deformation.tool is None else \
@@ -130,11 +245,11 @@ def simulate_task(task: CardTask, q: np.ndarray, robot: Robot, scene: Scene,
     lateral, angular = lateral_angular(T_goal, T_real, task.lever)
     success = bool(d_all.min() > 0 and d_card.min() > 0 and lateral.max() <= task.lateral_tol
                    and angular.max() <= task.angular_tol)
-    return {"task": task.name, "success": success, "lateral_mm": float(lateral.max() * 1e3),
-            "angular_rad": float(angular.max()), "lateral_tol_mm": task.lateral_tol * 1e3,
-            "angular_tol_rad": task.angular_tol,
-            "card_to_guides_min_mm": float(d_card.min() * 1e3),
-            "arm_min_clearance_mm": float(d_all.min() * 1e3)}
+    return TaskRun(task=task.name, success=success, lateral_mm=float(lateral.max() * 1e3),
+                   angular_rad=float(angular.max()), lateral_tol_mm=task.lateral_tol * 1e3,
+                   angular_tol_rad=task.angular_tol,
+                   card_to_guides_min_mm=float(d_card.min() * 1e3),
+                   arm_min_clearance_mm=float(d_all.min() * 1e3))
 
 
 def lateral_angular(T_goal: np.ndarray, T_real: np.ndarray, lever: float,

@@ -8,7 +8,7 @@ from safelearn.arm import SimulatedArm
 from safelearn.baselines import calibrate, pinocchio_dls
 from safelearn.deformation import sample_deformation
 from safelearn.errors import SafelearnError
-from safelearn.learners.records import Record, Sample
+from safelearn.records import Record, Sample
 from safelearn.robot import load_robot
 
 TOOL = np.array([0.01, -0.02, 0.12])

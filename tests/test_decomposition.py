@@ -10,11 +10,11 @@ from safelearn.arm import SimulatedArm
 from safelearn.deformation import load_deformation, sample_deformation
 from safelearn.errors import FitError, InputError
 from safelearn.ik import pose_errors
-from safelearn.learners.decomposed import DecomposedConfig, DecomposedLearner, estimate_tool_offset
+from safelearn.learners import DecomposedConfig, DecomposedLearner, estimate_tool_offset
 from safelearn.learners.functions import NominalNu, NominalTheta
-from safelearn.learners.records import run_samples
 from safelearn.learners.standard import StandardLearner
 from safelearn.model_io import load_model, save_model
+from safelearn.records import run_samples
 from safelearn.robot import load_robot
 
 

@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 from safelearn.cli import main
 from safelearn.csvio import read_poses, write_joints
 from safelearn.errors import NotSphericalWrist
+from safelearn.pinocchio_model import PinocchioModel
 from safelearn.robot import load_robot
 from safelearn.urdf import robot_to_urdf
 
@@ -93,7 +94,7 @@ def test_cli_fk_matches_independent_dh(tmp_path, robot_name, deformation):
 def test_numpy_and_pinocchio_fk_agree(name):
     robot = load_robot(name)
     q = np.random.default_rng(3).uniform(robot.lower, robot.upper, (300, 6))
-    assert np.abs(robot.fk(q) - robot.fk_pinocchio(q)).max() < 1e-9
+    assert np.abs(robot.fk(q) - PinocchioModel(robot).fk(q)).max() < 1e-9
 
 
 @pytest.mark.parametrize("name", ["puma560", "station_arm"])
@@ -106,12 +107,12 @@ def test_committed_urdf_matches_yaml(name):
 def test_pinocchio_loads_collision_geometry(puma):
     # 7 shapes; capsules become a cylinder and two spheres -> 7 + 2*2 = 11... count them
     n_caps = sum(s.kind == "capsule" for s in puma.shapes)
-    assert puma.pinocchio.collision_model.ngeoms == len(puma.shapes) + 2 * n_caps
+    assert PinocchioModel(puma).collision_model.ngeoms == len(puma.shapes) + 2 * n_caps
 
 
 def test_pinocchio_jacobian_matches_finite_differences(puma, rng):
     q = rng.uniform(puma.ws_lower, puma.ws_upper, (5, 6))
-    J = puma.pinocchio.jacobian(q)
+    J = PinocchioModel(puma).jacobian(q)
     eps = 1e-6
     for k in range(5):
         for j in range(6):

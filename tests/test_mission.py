@@ -11,9 +11,10 @@ from conftest import ROOT
 from safelearn.cli import main
 from safelearn.deformation import load_deformation
 from safelearn.errors import InputError
-from safelearn.learners.decomposed import DecomposedConfig
+from safelearn.learners import DecomposedConfig
 from safelearn.planning import make_plan
-from safelearn.relearn import RelearnOptions, relearn
+from safelearn.app import relearn
+from safelearn.planning import RelearnOptions
 from safelearn.robot import load_robot
 from safelearn.safety.scene import load_scene
 from safelearn.tasks import card_tasks
@@ -108,6 +109,8 @@ def test_soundness_bench_quick(tmp_path):
 
 
 def test_report_numbers_equal_the_json(run, tmp_path):
+    assert main(["certify", str(run), "--scene", "station_rack", "--out",
+                 str(run / "cert.json")]) == 0  # the report shows the run's certificates
     out = tmp_path / "report"
     assert main(["report", str(run), "--out", str(out)]) == 0
     numbers = json.loads((out / "report.json").read_text())

@@ -13,9 +13,9 @@ from safelearn.arm import SimulatedArm
 from safelearn.campaign import UnsafePlan, execute_plan
 from safelearn.deformation import load_deformation
 from safelearn.errors import InputError
-from safelearn.learners.decomposed import DecomposedConfig
-from safelearn.learners.records import Sample
-from safelearn.planning import learner_for, make_plan, mission_robot
+from safelearn.learners import DecomposedConfig
+from safelearn.planning import learner_for, make_plan
+from safelearn.records import Sample
 from safelearn.robot import load_robot
 from safelearn.safety.audit import executed_path, risk_zone_distances
 from safelearn.safety.collision import CAP, CollisionModel
@@ -28,7 +28,7 @@ STATION = yaml.safe_load((ROOT / "scenes" / "station_rack.yaml").read_text())
 @pytest.fixture(scope="module")
 def station_model():
     scene = load_scene("station_rack")
-    robot = mission_robot(load_robot("puma560"), scene)
+    robot = scene.mission_robot(load_robot("puma560"))
     return CollisionModel(robot, scene)
 
 
@@ -115,7 +115,7 @@ def test_omPL_detour_when_the_straight_segment_collides(tmp_path):
     spec = yaml.safe_load((ROOT / "scenes" / "open.yaml").read_text())
     robot = load_robot("puma560")
     scene0 = load_scene(ROOT / "scenes" / "open.yaml")
-    mrobot = mission_robot(robot, scene0)
+    mrobot = scene0.mission_robot(robot)
     qa = np.radians([-120, -160, 20, 0, 30, 0])
     qb = np.radians([-40, -160, 20, 0, 30, 0])
     mid = mrobot.fk(np.radians([-80, -160, 20, 0, 30, 0]))[0, :3, 3]
@@ -124,13 +124,13 @@ def test_omPL_detour_when_the_straight_segment_collides(tmp_path):
     path = tmp_path / "post.yaml"
     path.write_text(yaml.safe_dump(spec))
     scene = load_scene(path)
-    model = CollisionModel(mission_robot(robot, scene), scene)
+    model = CollisionModel(scene.mission_robot(robot), scene)
     assert model.is_free(np.array([qa, qb])).all()
     assert not model.validate_segment(qa, qb).free
     samples = [Sample("nu", 0, qb)]
     plan = build_plan(model, samples, qa, seed=0, scene_name=scene.name,
                       scene_digest=scene.digest)
-    assert plan.summary["detours"] >= 1 and len(plan.commands) > 3
+    assert plan.summary.detours >= 1 and len(plan.commands) > 3
     assert all(g.check.free for g in plan.segments)
     for a, b in zip(plan.commands[:-1], plan.commands[1:], strict=True):
         pts = executed_path(np.array([a, b]), step=0.005)
@@ -139,7 +139,7 @@ def test_omPL_detour_when_the_straight_segment_collides(tmp_path):
 
 def test_small_station_plan(small_plan, station_model):
     plan, sp, scene = small_plan
-    s = plan.summary
+    s = plan.summary.to_json()
     assert s["knots_total"] == 128 and 0 < s["knots_unsafe"] < 64
     assert s["wrist_changes"] + s["detours"] > 0
     for key in ("knots_total", "knots_unsafe", "detours", "min_clearance_m", "margin_m",
@@ -161,7 +161,7 @@ def test_small_station_plan(small_plan, station_model):
 
 def test_plain_grid_at_a_fixed_wrist_would_hit_the_rack(station_model):
     from safelearn.grid import full_grid
-    from safelearn.learners.decomposed import DecomposedLearner
+    from safelearn.learners import DecomposedLearner
 
     scene = station_model.scene
     learner = DecomposedLearner(station_model.robot, DecomposedConfig(6, 6, "trig", 1))
@@ -195,7 +195,7 @@ def test_executor_refuses_other_robot_and_uncertified_plans(small_plan, tmp_path
         execute_plan(station, plan, tmp_path / "a")
     assert not (tmp_path / "a" / "journal.jsonl").exists()
     scene = small_plan[2]
-    arm = SimulatedArm(mission_robot(load_robot("puma560"), scene))
+    arm = SimulatedArm(scene.mission_robot(load_robot("puma560")))
     broken = load_plan(plan.save(tmp_path / "p.json"))
     broken.segments[5] = type(broken.segments[5])(5, 6, False, broken.segments[5].check.__class__(
         False, -0.01, 1, 0.0, 0.0))
@@ -208,20 +208,20 @@ def test_campaign_in_the_station_learns_and_keeps_away_from_the_rack(small_plan,
     plan, _, scene = small_plan
     robot = load_robot("puma560")
     drift = load_deformation(ROOT / "robots" / "puma560_drift_geometric.yaml")
-    mrobot = mission_robot(robot, scene)
+    mrobot = scene.mission_robot(robot)
     arm = SimulatedArm(mrobot, drift)
     records = execute_plan(arm, plan, tmp_path)
     assert arm.movements == len(plan.commands) and len(records) == len(plan.samples)
     model = learner_for(plan, robot, scene).fit(records)
-    assert len(model.missing_theta) == plan.summary["knots_unsafe"]
+    assert len(model.missing_theta) == plan.summary.knots_unsafe
     q = np.random.default_rng(4).uniform(robot.ws_lower, robot.ws_upper, (100, 6))
     T = arm.true_pose(q)
     sol = model.solve(T)
     err = np.linalg.norm(arm.true_pose(sol.q)[:, :3, 3] - T[:, :3, 3], axis=1)
     assert sol.ok.all() and err.max() < 1e-9  # degree 1 is exact for a geometric drift
     audit = risk_zone_distances(mrobot, scene, drift, plan.commands)
-    assert audit["rack"]["violations"] == 0
-    assert audit["rack"]["min_distance_m"] >= scene.margin_of("rack_back")
+    assert audit["rack"].violations == 0
+    assert audit["rack"].min_distance_m >= scene.margin_of("rack_back")
 
 
 def test_plan_is_deterministic_for_a_seed(tmp_path):
@@ -239,7 +239,7 @@ def test_plan_is_deterministic_for_a_seed(tmp_path):
 
 def test_ordering_beats_serpentine():
     scene = load_scene("open")
-    model = CollisionModel(mission_robot(load_robot("puma560"), scene), scene)
+    model = CollisionModel(scene.mission_robot(load_robot("puma560")), scene)
     rng = np.random.default_rng(0)
     Q = rng.uniform(-1, 1, (60, 6))
     order = order_knots(model, np.zeros(6), Q)
@@ -296,7 +296,7 @@ def test_nan_observation_stops_the_campaign_with_intact_journal(small_plan, tmp_
     from safelearn.errors import SafelearnError
 
     plan, _, scene = small_plan
-    arm = NaNArm(mission_robot(load_robot("puma560"), scene))
+    arm = NaNArm(scene.mission_robot(load_robot("puma560")))
     k = next(i for i, s in enumerate(plan.sample_of) if s >= 0 and i > 10)
     arm.fail_at = k
     with pytest.raises(SafelearnError, match=f"non-finite observation at command {k}"):

@@ -13,18 +13,62 @@ from __future__ import annotations
 import json
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from .. import app
 from ..deformation import load_deformation
-from ..learners.decomposed import DecomposedConfig
-from ..planning import make_plan, mission_robot
-from ..relearn import RelearnOptions, relearn
+from ..fileio import JsonResult
+from ..learners import DecomposedConfig
+from ..planning import RelearnOptions, make_plan
 from ..robot import ROBOTS_DIR, load_robot
 from ..safety.audit import executed_path
 from ..safety.collision import CollisionModel
 from ..safety.scene import load_scene
+
+
+@dataclass(frozen=True)
+class CampaignRow(JsonResult):
+    """One campaign of the bench: scene, method, its movements and plan figures, the
+    learned IK's error on the drifted arm (mean and worst, near the rack too) and how
+    close the real arm came to the rack."""
+
+    scene: str
+    method: str
+    movements: int
+    observations: int
+    via_points: int
+    knots_per_axis: dict
+    knots_unsafe: int
+    detours: int
+    wrist_changes: int
+    planning_s: float
+    total_s: float
+    pos_mean_mm: float
+    ori_mean_rad: float
+    pos_max_mm: float
+    unreachable: int
+    near_risk_zones: dict | None
+    risk_zones_true_arm: dict | None
+    min_clearance_m: float
+
+    @classmethod
+    def of(cls, scene: str, method: str, s: app.RelearnSummary, total_s: float) -> CampaignRow:
+        c, p = s.simulated_check, s.plan
+        return cls(scene=scene, method=method, movements=s.movements,
+                   observations=s.observations, via_points=s.via_points,
+                   knots_per_axis=s.knots_per_axis, knots_unsafe=p.knots_unsafe,
+                   detours=p.detours, wrist_changes=p.wrist_changes, planning_s=p.planning_s,
+                   total_s=total_s, pos_mean_mm=c.pos_mean_mm, ori_mean_rad=c.ori_mean_rad,
+                   pos_max_mm=c.pos_max_mm, unreachable=c.unreachable,
+                   near_risk_zones=None if c.near_risk_zones is None
+                   else c.near_risk_zones.to_json(),
+                   risk_zones_true_arm=None if s.risk_zones_true_arm is None else
+                   {k: v.to_json() for k, v in s.risk_zones_true_arm.items()},
+                   min_clearance_m=p.min_clearance_m)
+
 
 METHODS = {"trig2": RelearnOptions(basis="trig", degree=2),
            "psom_residual_n6": RelearnOptions(basis="psom", residual=True, knots=6)}
@@ -34,12 +78,12 @@ def plan_check(robot, say) -> dict:  # noqa: ANN001
     """The issue's plan: 6 knots per axis in both grids in the station."""
     scene = load_scene("station_rack")
     plan, _ = make_plan(robot, scene, DecomposedConfig(6, 6, "trig", 1), seed=0)
-    model = CollisionModel(mission_robot(robot, scene), scene)
-    step = plan.summary["max_step_rad"] / 10
+    model = CollisionModel(scene.mission_robot(robot), scene)
+    step = plan.summary.max_step_rad / 10
     pts = executed_path(plan.commands, step)
     t = time.perf_counter()
     bad = int(np.sum(model.surplus(pts) < 0))
-    out = dict(plan.summary, recheck_points=len(pts), recheck_step_rad=step,
+    out = dict(plan.summary.to_json(), recheck_points=len(pts), recheck_step_rad=step,
                recheck_violations=bad, recheck_s=time.perf_counter() - t)
     say(f"  plan n=6: {out['planning_s']:.1f} s, {out['knots_unsafe']} unsafe, "
         f"{out['wrist_changes']} wrist changes, {out['detours']} detours; re-check at 10x: "
@@ -59,24 +103,12 @@ def run(out: Path, say, quick: bool = False) -> dict:  # noqa: ANN001
                 if quick and name != "trig2":
                     continue
                 t = time.perf_counter()
-                s = relearn(robot, drift, opts, Path(tmp) / f"{scene_name}_{name}", scene=scene,
-                            n_check=100 if quick else 400)
-                c = s["simulated_check"]
-                row = {"scene": scene_name, "method": name, "movements": s["movements"],
-                       "observations": s["observations"], "via_points": s["via_points"],
-                       "knots_per_axis": s["knots_per_axis"],
-                       "knots_unsafe": s["plan"]["knots_unsafe"],
-                       "detours": s["plan"]["detours"],
-                       "wrist_changes": s["plan"]["wrist_changes"],
-                       "planning_s": s["plan"]["planning_s"], "total_s": time.perf_counter() - t,
-                       "pos_mean_mm": c["pos_mean_mm"], "ori_mean_rad": c["ori_mean_rad"],
-                       "pos_max_mm": c["pos_max_mm"], "unreachable": c["unreachable"],
-                       "near_risk_zones": c.get("near_risk_zones"),
-                       "risk_zones_true_arm": s.get("risk_zones_true_arm"),
-                       "min_clearance_m": s["plan"]["min_clearance_m"]}
-                rows.append(row)
-                say(f"  {scene_name} {name}: {row['movements']} movements, "
-                    f"{row['pos_mean_mm']:.3g} mm, {row['ori_mean_rad']:.3g} rad")
+                s = app.relearn(robot, drift, opts, Path(tmp) / f"{scene_name}_{name}",
+                                scene=scene, n_check=100 if quick else 400)
+                row = CampaignRow.of(scene_name, name, s, time.perf_counter() - t)
+                rows.append(row.to_json())
+                say(f"  {scene_name} {name}: {row.movements} movements, {row.pos_mean_mm:.3g} "
+                    f"mm (worst {row.pos_max_mm:.3g}), {row.ori_mean_rad:.3g} rad")
     result = {"drift": "robots/puma560_drift_transmission.yaml", "rows": rows}
     if not quick:
         result["plan_n6"] = plan_check(robot, say)

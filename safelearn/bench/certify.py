@@ -15,19 +15,71 @@ from __future__ import annotations
 import json
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from .. import app
 from ..arm import Noise, SimulatedArm
 from ..campaign import execute_plan
-from ..certify import certify_task
 from ..deformation import sample_deformation
-from ..learners.decomposed import DecomposedConfig, nominal_ik
-from ..planning import learner_for, make_plan, mission_robot
+from ..fileio import JsonResult
+from ..learners import DecomposedConfig
+from ..model_io import save_model
+from ..planning import learner_for, make_plan
 from ..robot import load_robot
 from ..safety.scene import load_scene
-from ..tasks import card_tasks, simulate_task
+
+
+@dataclass(frozen=True)
+class SoundnessTrial(JsonResult):
+    """One random drift: its seed, the movements of its campaign, and over the tasks how
+    many were certified, succeeded in simulation, were certified but failed (false
+    certificates), certified and succeeded, certified for the nominal IK; the worst
+    lateral error (simulation) and the largest certified-or-not bound (mm)."""
+
+    trial: int
+    seed: int
+    movements: int
+    certified: int
+    succeeded: int
+    false_certificates: int
+    certified_and_succeeded: int
+    nominal_certified: int
+    max_lateral_mm: float
+    max_bound_mm: float
+
+    def text(self, trials: int, tasks: int) -> str:
+        return (f"  trial {self.trial + 1}/{trials}: {self.certified}/{tasks} certified, "
+                f"{self.succeeded} succeeded, {self.false_certificates} false, nominal "
+                f"{self.nominal_certified}")
+
+
+def trial(i: int, plan, scene, noise_mm: float, work: Path) -> SoundnessTrial:  # noqa: ANN001
+    """Relearn one random drift with ``plan``, then certify and simulate every card task
+    through the same use cases as ``safelearn certify`` and ``safelearn simulate``."""
+    robot = load_robot("puma560")
+    mrobot = scene.mission_robot(robot)
+    drift = sample_deformation(np.random.default_rng(5000 + i), tool=scene.tcp)
+    arm = SimulatedArm(mrobot, drift, Noise(position_mm=noise_mm),
+                       rng=np.random.default_rng(9000 + i))
+    run_dir = work / f"trial{i}"
+    records = execute_plan(arm, plan, run_dir)
+    save_model(learner_for(plan, robot, scene).fit(records), run_dir)
+    cert = app.certify(run_dir, scene)
+    sim = app.simulate(run_dir, scene, drift, certification=cert)
+    learned = {c.task: c for c in cert.of_model("learned")}
+    ok = [learned[r.task].certified for r in sim.results]
+    good = [r.success for r in sim.results]
+    return SoundnessTrial(
+        trial=i, seed=5000 + i, movements=arm.movements, certified=sum(ok),
+        succeeded=sum(good), false_certificates=sum(o and not g for o, g in zip(ok, good,
+                                                                               strict=True)),
+        certified_and_succeeded=sum(o and g for o, g in zip(ok, good, strict=True)),
+        nominal_certified=cert.summary.nominal_certified,
+        max_lateral_mm=max(0.0, *(r.lateral_mm for r in sim.results)),
+        max_bound_mm=max(0.0, *(c.figures["bound_pos_mm"] for c in learned.values())))
 
 
 def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa: ANN001
@@ -36,50 +88,25 @@ def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa:
     K = trials if trials is not None else (2 if quick else 100)
     robot = load_robot("puma560")
     scene = load_scene("station_rack")
-    mrobot = mission_robot(robot, scene)
     t0 = time.perf_counter()
     # quick: degree 1 on 4 knots (a coarser model, larger bounds: still no false certificate)
     cfg = DecomposedConfig(4, 4, "trig", 1) if quick else DecomposedConfig(5, 5, "trig", 2)
     plan, _ = make_plan(robot, scene, cfg, seed=0, auto_knots=not quick)
-    tasks = card_tasks(scene)
-    nominal = nominal_ik(mrobot)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(K):
-            drift = sample_deformation(np.random.default_rng(5000 + i), tool=scene.tcp)
-            arm = SimulatedArm(mrobot, drift, Noise(position_mm=noise_mm),
-                               rng=np.random.default_rng(9000 + i))
-            records = execute_plan(arm, plan, Path(tmp) / f"trial{i}")
-            model = learner_for(plan, robot, scene).fit(records)
-            validation = [r for r in records if r.role == "validation"]
-            row = {"trial": i, "seed": 5000 + i, "movements": arm.movements, "certified": 0,
-                   "succeeded": 0, "false_certificates": 0, "certified_and_succeeded": 0,
-                   "nominal_certified": 0, "max_lateral_mm": 0.0, "max_bound_mm": 0.0}
-            for task in tasks:
-                cert = certify_task(model, "learned", mrobot, scene, task, validation)
-                sim = simulate_task(task, cert.q, mrobot, scene, drift)
-                ok, good = cert.status == "certified", sim["success"]
-                row["certified"] += ok
-                row["succeeded"] += good
-                row["false_certificates"] += ok and not good
-                row["certified_and_succeeded"] += ok and good
-                row["max_lateral_mm"] = max(row["max_lateral_mm"], sim["lateral_mm"])
-                row["max_bound_mm"] = max(row["max_bound_mm"], cert.figures["bound_pos_mm"])
-                nom = certify_task(nominal, "nominal", mrobot, scene, task, validation)
-                row["nominal_certified"] += nom.status == "certified"
+            row = trial(i, plan, scene, noise_mm, Path(tmp))
             rows.append(row)
-            say(f"  trial {i + 1}/{K}: {row['certified']}/{len(tasks)} certified, "
-                f"{row['succeeded']} succeeded, {row['false_certificates']} false, nominal "
-                f"{row['nominal_certified']}")
-    succeeded = sum(r["succeeded"] for r in rows)
-    result = {"trials": K, "tasks_per_trial": len(tasks), "noise_mm": noise_mm,
-              "false_certificates": sum(r["false_certificates"] for r in rows),
-              "coverage": (sum(r["certified_and_succeeded"] for r in rows) / succeeded
+            say(row.text(K, 2 * scene.rack.slots))
+    succeeded = sum(r.succeeded for r in rows)
+    result = {"trials": K, "tasks_per_trial": 2 * scene.rack.slots, "noise_mm": noise_mm,
+              "false_certificates": sum(r.false_certificates for r in rows),
+              "coverage": (sum(r.certified_and_succeeded for r in rows) / succeeded
                            if succeeded else None),
-              "nominal_certified": sum(r["nominal_certified"] for r in rows),
-              "certified": sum(r["certified"] for r in rows), "succeeded": succeeded,
+              "nominal_certified": sum(r.nominal_certified for r in rows),
+              "certified": sum(r.certified for r in rows), "succeeded": succeeded,
               "plan_movements": len(plan.commands), "bench_s": time.perf_counter() - t0,
-              "rows": rows}
+              "rows": [r.to_json() for r in rows]}
     stem = "certify_soundness" if not noise_mm else f"certify_soundness_noise{noise_mm:g}mm"
     (out / f"{stem}.json").write_text(json.dumps(result, indent=1) + "\n")
     (out / f"{stem}.md").write_text(markdown(result))

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -24,10 +25,12 @@ from ..analytic import analytic_ik
 from ..arm import Noise, SimulatedArm
 from ..baselines import calibrate, pinocchio_dls
 from ..deformation import load_deformation, sample_deformation
-from ..learners.decomposed import DecomposedConfig, DecomposedLearner, nominal_ik
-from ..learners.records import Record, Sample, run_samples
+from ..evaluation import evaluate
+from ..fileio import JsonResult
+from ..learners import DecomposedConfig, DecomposedLearner, nominal_ik
 from ..learners.standard import StandardLearner
-from ..relearn import evaluate
+from ..pinocchio_model import PinocchioModel
+from ..records import Record, Sample, run_samples
 from ..robot import ROBOTS_DIR, load_robot
 
 TOOL = np.array([0.0, 0.0, 0.12])
@@ -40,14 +43,55 @@ def _learn(robot, arm, cfg):  # noqa: ANN001, ANN202
     return learner, records
 
 
+@dataclass(frozen=True)
+class MethodRow(JsonResult):
+    """One method on one arm: movements it used, its IK's error (mean and worst) on the
+    test poses and the unsolved queries."""
+
+    method: str
+    movements: int
+    pos_mean_mm: float
+    ori_mean_rad: float
+    unreachable: int
+    pos_max_mm: float
+    ori_max_rad: float
+
+
+@dataclass(frozen=True)
+class ToolEstimateRow(JsonResult):
+    """Delta-X estimated with ``dx`` (three observations or the whole nu-grid) under
+    position noise ``sigma_mm``: the resulting IK error (mean and worst)."""
+
+    sigma_mm: float
+    dx: str
+    movements: int
+    pos_mean_mm: float
+    ori_mean_rad: float
+    pos_max_mm: float
+
+
+@dataclass(frozen=True)
+class ScaleRow(JsonResult):
+    """Size, fit time and query time of a model against its movements (nominal PUMA)."""
+
+    method: str
+    movements: int
+    knots: int
+    model_bytes: int
+    fit_s: float
+    query_s: float
+    pos_mean_mm: float
+    pos_max_mm: float
+
+
 def methods(robot, arm, q_test, quick: bool) -> list[dict]:  # noqa: ANN001
-    """Every method's error on one arm. Each row: method, movements, errors."""
+    """Every method's error on one arm (rows of :class:`MethodRow`)."""
     rows = []
 
     def add(name: str, model, movements: int) -> None:  # noqa: ANN001
         e = evaluate(model, arm, q_test)
-        rows.append({"method": name, "movements": movements, "pos_mean_mm": e["pos_mean_mm"],
-                     "ori_mean_rad": e["ori_mean_rad"], "unreachable": e["unreachable"]})
+        rows.append(MethodRow(name, movements, e.pos_mean_mm, e.ori_mean_rad, e.unreachable,
+                              e.pos_max_mm, e.ori_max_rad).to_json())
 
     rng = np.random.default_rng(11)
     for M in ((30, 131) if quick else (30, 57, 131, 253)):
@@ -104,9 +148,10 @@ def tool_estimate_study(say) -> dict:  # noqa: ANN001
                                rng=np.random.default_rng(7))
             learner, records = _learn(robot, arm, DecomposedConfig(5, 5, "trig", 2, dx=dx))
             e = evaluate(learner.fit(records), arm, q_test)
-            rows.append({"sigma_mm": sigma, "dx": dx, "movements": len(records),
-                         "pos_mean_mm": e["pos_mean_mm"], "ori_mean_rad": e["ori_mean_rad"]})
-            say(f"  Delta-X {dx}, sigma {sigma} mm: {e['pos_mean_mm']:.3g} mm")
+            rows.append(ToolEstimateRow(sigma, dx, len(records), e.pos_mean_mm, e.ori_mean_rad,
+                                        e.pos_max_mm).to_json())
+            say(f"  Delta-X {dx}, sigma {sigma} mm: {e.pos_mean_mm:.3g} mm (worst "
+                f"{e.pos_max_mm:.3g})")
     return {"rows": rows}
 
 
@@ -132,21 +177,19 @@ def speed(say) -> dict:  # noqa: ANN001
     direct = StandardLearner(robot, n=4)
     dmodel = direct.fit(run_samples(SimulatedArm(robot), direct.samples()))
     centre = (robot.ws_lower + robot.ws_upper) / 2
+    pm = PinocchioModel(robot)  # built once, outside the timed queries
     out = {"decomposed": rate(lambda n: model.solve(T[:n]), 10000),
            "direct": rate(lambda n: dmodel.solve(T[:n]), 200, 1),
-           "pinocchio_dls": rate(lambda n: pinocchio_dls(robot, T_nom[:n], centre), 500, 1),
+           "pinocchio_dls": rate(lambda n: pinocchio_dls(pm, T_nom[:n], centre), 500, 1),
            "analytic": rate(lambda n: analytic_ik(robot, T_nom[:n]), 10000)}
     say("  IK speed (queries/s): " + ", ".join(f"{k} {v:.0f}" for k, v in out.items()))
     return out
 
 
 def _nbytes(model) -> int:  # noqa: ANN001
-    fns = [model.psom] if hasattr(model, "psom") else [model.f_learned, model.g_learned]
-    total = 0
-    for fn in fns:
-        total += fn.values.nbytes if hasattr(fn, "values") else fn.coef.nbytes + \
-            fn.cov_factor.nbytes
-    return total
+    """Bytes of a model's arrays (what its model.npz holds)."""
+    fns = [model.psom] if model.method == "standard" else [model.f_learned, model.g_learned]
+    return int(sum(a.nbytes for fn in fns for a in fn.to_arrays()[1].values()))
 
 
 def scale(say, quick: bool) -> dict:  # noqa: ANN001
@@ -163,11 +206,10 @@ def scale(say, quick: bool) -> dict:  # noqa: ANN001
         model = learner.fit(records)
         fit_s = time.perf_counter() - t
         e = evaluate(model, arm, q_test[:n_query])
-        rows.append({"method": method, "movements": arm.movements, "knots": len(records),
-                     "model_bytes": _nbytes(model), "fit_s": fit_s,
-                     "query_s": 1.0 / e["queries_per_s"], "pos_mean_mm": e["pos_mean_mm"]})
-        say(f"  scale {method} {arm.movements} movements: {e['pos_mean_mm']:.3g} mm, "
-            f"{rows[-1]['model_bytes'] / 1e6:.2f} MB, fit {fit_s:.1f} s")
+        rows.append(ScaleRow(method, arm.movements, len(records), _nbytes(model), fit_s,
+                             1.0 / e.queries_per_s, e.pos_mean_mm, e.pos_max_mm).to_json())
+        say(f"  scale {method} {arm.movements} movements: {e.pos_mean_mm:.3g} mm (worst "
+            f"{e.pos_max_mm:.3g}), {rows[-1]['model_bytes'] / 1e6:.2f} MB, fit {fit_s:.1f} s")
 
     for n in ((4, 8) if quick else (4, 6, 8, 10, 12, 14, 16)):
         measure("decomposed_psom", DecomposedLearner(robot, DecomposedConfig(n, n, "psom")), 200)

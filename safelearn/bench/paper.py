@@ -12,16 +12,18 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..arm import SimulatedArm
 from ..deformation import Deformation, load_deformation, sample_deformation
-from ..learners.decomposed import DecomposedConfig, DecomposedLearner, nominal_ik
-from ..learners.records import run_samples
+from ..evaluation import ErrorCheck, evaluate
+from ..fileio import JsonResult
+from ..learners import DecomposedConfig, DecomposedLearner, nominal_ik
 from ..learners.standard import StandardLearner
-from ..relearn import evaluate
+from ..records import run_samples
 from ..robot import ROBOTS_DIR, Robot, load_robot
 
 #: the paper's Table 1 (standard) and Table 2 (decomposed): movements, pos mean/std mm,
@@ -44,12 +46,35 @@ PSOM_RESIDUAL_256 = {"n_theta": (4, 5, 5), "n_nu": (6, 5, 5), "basis": "psom", "
 Say = Callable[[str], None]
 
 
-def _row(stats: dict, movements: int, **extra) -> dict:
-    row = {"movements": movements, **{k: stats[k] for k in ("pos_mean_mm", "pos_std_mm",
-                                                            "ori_mean_rad", "ori_std_rad")}}
-    row.update(pos_max_mm=stats["pos_max_mm"], ori_max_rad=stats["ori_max_rad"],
-               unreachable=stats["unreachable"], queries_per_s=stats["queries_per_s"], **extra)
-    return row
+@dataclass(frozen=True)
+class TableRow(JsonResult):
+    """A row of paper_tables.json (design format plus the worst case): ``movements`` as
+    the paper counts them (grid movements), the error statistics on the test poses,
+    the unsolved queries and the speed; ``total_movements`` with the extra Delta-X /
+    Omega^0 movements, the fit time and the row's knots per axis or drift seed."""
+
+    movements: int
+    pos_mean_mm: float
+    pos_std_mm: float
+    ori_mean_rad: float
+    ori_std_rad: float
+    pos_max_mm: float
+    ori_max_rad: float
+    unreachable: int
+    queries_per_s: float
+    extra_movements: int | None = field(default=None, metadata={"omit_none": True})
+    knots_per_axis: int | None = field(default=None, metadata={"omit_none": True})
+    total_movements: int | None = field(default=None, metadata={"omit_none": True})
+    fit_s: float | None = field(default=None, metadata={"omit_none": True})
+    seed: int | None = field(default=None, metadata={"omit_none": True})
+
+    @classmethod
+    def of(cls, check: ErrorCheck, movements: int, **extra) -> TableRow:
+        e = check
+        return cls(movements=movements, pos_mean_mm=e.pos_mean_mm, pos_std_mm=e.pos_std_mm,
+                   ori_mean_rad=e.ori_mean_rad, ori_std_rad=e.ori_std_rad,
+                   pos_max_mm=e.pos_max_mm, ori_max_rad=e.ori_max_rad,
+                   unreachable=e.unreachable, queries_per_s=e.queries_per_s, **extra)
 
 
 def decomposed_row(robot: Robot, drift: Deformation | None, cfg: DecomposedConfig,
@@ -60,9 +85,9 @@ def decomposed_row(robot: Robot, drift: Deformation | None, cfg: DecomposedConfi
     model = learner.fit(run_samples(arm, learner.samples()))
     fit_s = time.perf_counter() - t
     grid = sum(s.role in ("theta", "nu") for s in learner.samples())
-    row = _row(evaluate(model, arm, q_test), grid, extra_movements=arm.movements - grid,
-               total_movements=arm.movements, fit_s=fit_s, **extra)
-    return row, model
+    row = TableRow.of(evaluate(model, arm, q_test), grid, extra_movements=arm.movements - grid,
+                      total_movements=arm.movements, fit_s=fit_s, **extra)
+    return row.to_json(), model
 
 
 def standard_row(robot: Robot, n: int, q_test: np.ndarray) -> dict:
@@ -71,15 +96,15 @@ def standard_row(robot: Robot, n: int, q_test: np.ndarray) -> dict:
     t = time.perf_counter()
     model = learner.fit(run_samples(arm, learner.samples()))
     fit_s = time.perf_counter() - t
-    return _row(evaluate(model, arm, q_test), arm.movements, knots_per_axis=n,
-                total_movements=arm.movements, fit_s=fit_s)
+    return TableRow.of(evaluate(model, arm, q_test), arm.movements, knots_per_axis=n,
+                       total_movements=arm.movements, fit_s=fit_s).to_json()
 
 
 def relearning_tables(robot: Robot, drift: Deformation, q_test: np.ndarray, say: Say,
                       label: str) -> dict[str, list[dict]]:
     arm = SimulatedArm(robot, drift)
     nominal = evaluate(nominal_ik(robot), arm, q_test)
-    tables: dict[str, list[dict]] = {f"{label}_nominal": [_row(nominal, 0)]}
+    tables: dict[str, list[dict]] = {f"{label}_nominal": [TableRow.of(nominal, 0).to_json()]}
     variants = {"psom": dict(basis="psom"), "psom_residual": dict(basis="psom", residual=True),
                 "trig1": dict(basis="trig", degree=1), "trig2": dict(basis="trig", degree=2)}
     for name, kw in variants.items():

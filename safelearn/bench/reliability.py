@@ -128,13 +128,12 @@ def _journal(work: Path) -> Path:
     """A real journal of a small campaign."""
     from ..arm import SimulatedArm
     from ..campaign import execute_plan
-    from ..planning import mission_robot
     from ..robot import load_robot
     from ..safety.scene import load_scene
     from ..safety.traversal import load_plan
 
     plan = load_plan(work / "plan.json")
-    robot = mission_robot(load_robot("puma560"), load_scene("open"))
+    robot = load_scene("open").mission_robot(load_robot("puma560"))
     execute_plan(SimulatedArm(robot), plan, work / "campaign")
     return work / "campaign" / "journal.jsonl"
 
@@ -144,10 +143,10 @@ def formats(work: Path) -> dict[str, tuple[Path, Callable, Callable]]:
     from ..campaign import read_journal
     from ..csvio import read_joints, read_poses, write_joints, write_poses
     from ..deformation import load_deformation
-    from ..learners.decomposed import DecomposedConfig, DecomposedLearner
-    from ..learners.records import run_samples
+    from ..learners import DecomposedConfig, DecomposedLearner
     from ..model_io import load_model, save_model
     from ..planning import make_plan
+    from ..records import run_samples
     from ..robot import ROBOTS_DIR, load_robot
     from ..safety.scene import SCENES_DIR, load_scene
     from ..safety.traversal import load_plan
@@ -249,8 +248,7 @@ def random_scene_invariant(cases: int, seed: int, work: Path) -> dict:
     executed motion (at 0.004 rad) must keep its margin. Refused plans send nothing."""
     import numpy as np
 
-    from ..learners.records import Sample
-    from ..planning import mission_robot
+    from ..records import Sample
     from ..robot import load_robot
     from ..safety.audit import executed_path
     from ..safety.collision import CollisionModel
@@ -272,7 +270,7 @@ def random_scene_invariant(cases: int, seed: int, work: Path) -> dict:
             path = work / f"scene_{case}_{attempt}.yaml"
             path.write_text(yaml.safe_dump(trial))
             scene = load_scene(path)
-            robot = mission_robot(robot0, scene)
+            robot = scene.mission_robot(robot0)
             model = CollisionModel(robot, scene)
             if model.is_free(robot.home[None])[0]:
                 spec, added = trial, added + 1

@@ -1,1 +1,9 @@
-"""IK learners: the paper's direct ("standard") control and the cross-point decomposition."""
+"""IK learners: the cross-point decomposition (config, fitting, solving, the nominal
+functions) and the paper's direct ("standard") control (standard.py)."""
+
+from .config import DecomposedConfig
+from .fitting import DecomposedLearner, estimate_tool_offset, fill_by_extrapolation
+from .solving import DecomposedIK, nominal_ik
+
+__all__ = ["DecomposedConfig", "DecomposedIK", "DecomposedLearner", "estimate_tool_offset",
+           "fill_by_extrapolation", "nominal_ik"]

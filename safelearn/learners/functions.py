@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import ClassVar
 
 import numpy as np
 
@@ -32,14 +33,39 @@ def _q(theta: np.ndarray | None, nu: np.ndarray | None, n: int, theta0: np.ndarr
     return q
 
 
-@dataclass(frozen=True, eq=False)
-class NominalTheta:
-    """F(theta) of the nominal robot with analytic Jacobian."""
+class _Exact:
+    """The representation protocol's error terms for an exact function: no error, no knots."""
 
+    error_label: ClassVar[str] = "exact"
+
+    def error_estimate(self, s: np.ndarray, outputs: np.ndarray) -> np.ndarray:
+        return np.zeros(len(np.asarray(s).reshape(-1, 3)))
+
+    def touches(self, s: np.ndarray, knots: np.ndarray) -> np.ndarray:
+        return np.zeros(len(np.asarray(s).reshape(-1, 3)), dtype=bool)
+
+    def diagnostics(self) -> dict:
+        return {"exact": True}
+
+
+@dataclass(frozen=True, eq=False)
+class NominalTheta(_Exact):
+    """F(theta) of the nominal robot with analytic Jacobian, over the theta box of the
+    robot's workspace (``lower``/``upper``)."""
+
+    kind: ClassVar[str] = "nominal"
     robot: Robot
     theta0: np.ndarray
     dim_in: int = 3
     dim_out: int = 12
+
+    @property
+    def lower(self) -> np.ndarray:
+        return self.robot.ws_lower[:3].copy()
+
+    @property
+    def upper(self) -> np.ndarray:
+        return self.robot.ws_upper[:3].copy()
 
     @cached_property
     def _r03_theta0(self) -> np.ndarray:
@@ -72,13 +98,23 @@ class NominalTheta:
 
 
 @dataclass(frozen=True, eq=False)
-class NominalNu:
-    """G(nu) = Omega(theta0, nu) of the nominal robot with analytic Jacobian."""
+class NominalNu(_Exact):
+    """G(nu) = Omega(theta0, nu) of the nominal robot with analytic Jacobian, over the nu
+    box of the robot's workspace."""
 
+    kind: ClassVar[str] = "nominal"
     robot: Robot
     theta0: np.ndarray
     dim_in: int = 3
     dim_out: int = 9
+
+    @property
+    def lower(self) -> np.ndarray:
+        return self.robot.ws_lower[3:].copy()
+
+    @property
+    def upper(self) -> np.ndarray:
+        return self.robot.ws_upper[3:].copy()
 
     def value_and_jacobian(self, nu: np.ndarray, outputs: np.ndarray | None = None,
                            ) -> tuple[np.ndarray, np.ndarray]:
@@ -181,3 +217,14 @@ class Residual:
 
     def value(self, s: np.ndarray, outputs: np.ndarray | None = None) -> np.ndarray:
         return self.value_and_jacobian(s, outputs)[0]
+
+
+def residual_forms(basis: str) -> tuple[dict, dict]:
+    """Form of the learned deviation of F and of G (see functions.Residual).
+
+    trig: plain differences (trig polynomials stay exact); psom: the position
+    deviation in the frame of the first joint and left rotation corrections.
+    """
+    if basis == "trig":
+        return {"rot_start": None, "base_turn": False}, {"rot_start": None, "base_turn": False}
+    return {"rot_start": 3, "base_turn": True}, {"rot_start": 0, "base_turn": False}

@@ -9,6 +9,7 @@ position and the orientation elements, weighted to millimetres
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
@@ -16,10 +17,10 @@ from ..errors import FitError
 from ..grid import full_grid, grid_nodes, nearest_knots
 from ..ik import OK, UNREACHABLE, IKSolution
 from ..psom import LocalPSOM
+from ..records import Record, Sample, stack
 from ..robot import Robot
 from ..rotation import components
 from ..search import best_match
-from .records import Record, Sample, stack
 
 TOL_FLOOR_MM = 1e-3
 #: mm per unit of a rotation-matrix element in the direct best match. The paper does not
@@ -69,6 +70,7 @@ class StandardIK:
     fit time to the PSOM's estimated interpolation error (a query whose residual exceeds it
     is ``unreachable``)."""
 
+    method: ClassVar[str] = "standard"
     robot: Robot
     psom: LocalPSOM
     orientation: str = "paper5"

@@ -1,7 +1,9 @@
 """``safelearn report RUN_DIR --out REPORT_DIR``: report.html, report.md and report.json.
 
-Every number shown is taken from report.json, which is assembled from the run's
-summary.json, the certificates (computed here) and, when present, RUN_DIR/sim.json.
+Every number shown is taken from report.json, which is assembled from the run's own
+files: summary.json, the journal, the certificates (RUN_DIR/cert.json, written by
+``safelearn certify RUN_DIR --scene S --out RUN_DIR/cert.json``) and, when present,
+the task simulation (RUN_DIR/sim.json). Nothing is certified or simulated here.
 """
 
 from __future__ import annotations
@@ -14,55 +16,75 @@ from pathlib import Path
 
 import numpy as np
 
-from ..campaign import read_journal
-from ..errors import SafelearnError
-from ..fileio import load_json_object, write_atomic
-from ..mission import certify_run, load_run
-from ..planning import mission_robot
+from ..campaign import JOURNAL, read_journal
+from ..certify import CertificationResult
+from ..errors import InputError, SafelearnError
+from ..fileio import Fields, load_json_object, write_atomic
+from ..model_io import load_model
 from ..robot import load_robot
 from ..safety.scene import load_scene
+from ..tasks import SimulationResult
 from .figures import error_figure, scene_figure
 
-REPORTS_DIR = Path(__file__).resolve().parents[2] / "reports"
+REPORTS_DIR = Path(__file__).resolve().parents[2] / "reports"  # the source tree's benchmarks
+CERT, SIM = "cert.json", "sim.json"
+
+
+def _campaign(f: Fields) -> dict:
+    p = f.sub("plan")
+    left = f.sub("knots_left_out_or_filled")
+    return {"movements": int(f.number("movements")), "observations": int(f.number(
+        "observations")), "via_points": int(f.number("via_points")),
+        "knots_total": int(p.number("knots_total")), "knots_unsafe": int(p.number(
+            "knots_unsafe")),
+        "knots_left_out_or_filled": {"theta": int(left.number("theta")),
+                                     "nu": int(left.number("nu"))},
+        "detours": int(p.number("detours")), "wrist_changes": int(p.number("wrist_changes")),
+        "min_clearance_mm": p.number("min_clearance_m") * 1e3,
+        "planning_s": p.number("planning_s")}
 
 
 def gather(run_dir: Path) -> tuple[dict, dict]:
     """(the report's numbers, the figures as PNG bytes)."""
-    summary = load_json_object(run_dir / "summary.json")
+    path = run_dir / "summary.json"
+    summary = load_json_object(path)
+    f = Fields(summary, path)
     if "scene" not in summary:
         raise SafelearnError(f"{run_dir}: not a campaign run (no scene in summary.json)")
-    scene = load_scene(summary["scene"])
-    model, _ = load_run(run_dir, scene)
-    robot = mission_robot(load_robot(model.robot.name), scene)
-    cert_doc, certs = certify_run(run_dir, scene)
-    nominal = summary.get("nominal_check")
-    sim = None
-    if (run_dir / "sim.json").exists():
-        sim = load_json_object(run_dir / "sim.json")
-    _, records, _, _ = read_journal(run_dir / "journal.jsonl")
+    scene = load_scene(f.string("scene"))
+    model = load_model(run_dir)
+    robot = scene.mission_robot(load_robot(model.robot.name))
+    cert = None
+    if (run_dir / CERT).exists():
+        cert = CertificationResult.load(run_dir / CERT)
+        if cert.scene != scene.name or cert.robot != robot.name:
+            raise InputError(run_dir / CERT, "scene", f"certifies {cert.robot!r} in scene "
+                             f"{cert.scene!r}, but the run is {robot.name!r} in {scene.name!r}")
+    sim = SimulationResult.load(run_dir / SIM) if (run_dir / SIM).exists() else None
+    _, records, _, _ = read_journal(run_dir / JOURNAL)
     knots = np.array([r.q for r in records if r.role in ("theta", "nu")])
-    task_q = np.array([c.q[-1] for c in certs if c.model == "learned"
-                       and c.task.startswith("insert")])
-    chk = summary["simulated_check"]
+    task_q = np.array([c.q[-1] for c in (cert.of_model("learned") if cert else [])
+                       if c.task.startswith("insert")]).reshape(-1, 6)
+    check = f.sub("simulated_check")
+    chk = {k: check.number(k) for k in ("pos_mean_mm", "ori_mean_rad", "pos_max_mm",
+                                         "ori_max_rad", "poses", "unreachable")}
+    nominal = summary.get("nominal_check")
+    if nominal is not None:
+        nf = f.sub("nominal_check")
+        for k in ("pos_mean_mm", "ori_mean_rad", "poses"):
+            nf.number(k)
     numbers = {
         "run_dir": str(run_dir), "scene": scene.name, "robot": robot.name,
-        "campaign": {"movements": summary["movements"], "observations": summary["observations"],
-                     "via_points": summary["via_points"],
-                     "knots_total": summary["plan"]["knots_total"],
-                     "knots_unsafe": summary["plan"]["knots_unsafe"],
-                     "knots_left_out_or_filled": summary["knots_left_out_or_filled"],
-                     "detours": summary["plan"]["detours"],
-                     "wrist_changes": summary["plan"]["wrist_changes"],
-                     "min_clearance_mm": summary["plan"]["min_clearance_m"] * 1e3,
-                     "planning_s": summary["plan"]["planning_s"]},
+        "campaign": _campaign(f),
         "risk_zones_true_arm": summary.get("risk_zones_true_arm", {}),
-        "relearned": {k: chk[k] for k in ("pos_mean_mm", "ori_mean_rad", "pos_max_mm",
-                                           "ori_max_rad", "poses", "unreachable")},
-        "nominal": nominal,
-        "certificates": cert_doc["certificates"], "certify_summary": cert_doc["summary"],
-        "simulation": None if sim is None else sim["summary"],
-        "simulation_results": None if sim is None else sim["results"],
+        "relearned": chk, "nominal": nominal,
+        "certificates": [] if cert is None else [c.to_json() for c in cert.certificates],
+        "certify_summary": None if cert is None else cert.summary.to_json(),
+        "simulation": None if sim is None else sim.summary.to_json(),
+        "simulation_results": None if sim is None else [r.to_json() for r in sim.results],
     }
+    for c in numbers["certificates"]:
+        c.pop("q_rad")  # the joints are drawn, not tabled
     curves = {}
     tables = REPORTS_DIR / "paper_tables.json"
     if tables.exists():
@@ -72,7 +94,8 @@ def gather(run_dir: Path) -> tuple[dict, dict]:
                 curves[key] = [(r.get("total_movements", r["movements"]), r["pos_mean_mm"])
                                for r in t[key]]
     figs = {"scene": scene_figure(robot, scene, knots, task_q),
-            "error": error_figure(curves, (summary["movements"], chk["pos_mean_mm"]),
+            "error": error_figure(curves, (numbers["campaign"]["movements"],
+                                           chk["pos_mean_mm"]),
                                   nominal["pos_mean_mm"] if nominal else float("nan"))}
     return numbers, figs
 
@@ -102,6 +125,11 @@ def markdown(n: dict) -> str:
     lines.append(f"| relearned | {rl['pos_mean_mm']:.4g} | {rl['ori_mean_rad']:.4g} | "
                  f"{rl['poses']} |")
     s = n["certify_summary"]
+    if s is None:
+        lines += ["", "## Certificates", "",
+                  f"Not certified yet: `safelearn certify {n['run_dir']} --scene {n['scene']} "
+                  f"--out {n['run_dir']}/{CERT}` writes the certificates this report shows."]
+        return _simulation_md(n, lines)
     lines += ["", "## Certificates", "",
               f"Learned model: {s['learned_certified']}/{s['tasks']} certified; nominal model: "
               f"{s['nominal_certified']}/{s['tasks']} ({s['validation_moves']} validation "
@@ -114,6 +142,10 @@ def markdown(n: dict) -> str:
                      f"{f['bound_pos_mm']:.3g} | {f['bound_ori_rad']:.3g} | "
                      f"{f['lateral_tol_mm']:.3g} | {f['angular_tol_rad']:.3g} | "
                      f"{f['min_surplus_mm']:.3g} | {'; '.join(cert['reasons']) or '-'} |")
+    return _simulation_md(n, lines)
+
+
+def _simulation_md(n: dict, lines: list[str]) -> str:
     if n["simulation"]:
         sm = n["simulation"]
         lines += ["", "## Card tasks on the drifted arm (simulation)", "",

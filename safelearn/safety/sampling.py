@@ -15,8 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..grid import full_grid
-from ..learners.decomposed import DecomposedLearner
-from ..learners.records import Sample
+from ..records import Sample
 from .collision import CollisionModel
 
 KNOT_SLACK = 0.002  # m beyond the required clearance for a knot to count as safe
@@ -55,11 +54,18 @@ class SamplePlan:
                 "theta0_rad": [float(x) for x in self.theta0]}
 
 
-def plan_samples(learner: DecomposedLearner, model: CollisionModel) -> SamplePlan:
-    """Choose theta0 and the per-knot wrist poses (see the module docstring)."""
-    theta = full_grid(learner.theta_nodes)
-    nu = full_grid(learner.nu_nodes)
-    centre = (learner.robot.ws_lower[:3] + learner.robot.ws_upper[:3]) / 2
+def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray, ...],
+                 model: CollisionModel) -> SamplePlan:
+    """Choose theta0 and the per-knot wrist poses (see the module docstring).
+
+    ``theta_nodes`` / ``nu_nodes``: the node positions (rad) of each axis of the
+    theta- and nu-grids a learner asks for; ``model``: the collision model of the
+    mission robot (its workspace centre is a candidate theta0).
+    """
+    robot = model.robot
+    theta = full_grid(theta_nodes)
+    nu = full_grid(nu_nodes)
+    centre = (robot.ws_lower[:3] + robot.ws_upper[:3]) / 2
     rows = np.vstack([theta, centre[None]])
     Q = np.concatenate([np.repeat(rows, len(nu), axis=0), np.tile(nu, (len(rows), 1))], axis=1)
     S = model.surplus(Q).reshape(len(rows), len(nu))  # surplus of (theta row, nu knot)
@@ -74,8 +80,8 @@ def plan_samples(learner: DecomposedLearner, model: CollisionModel) -> SamplePla
     surplus = S_theta[np.arange(len(theta)), best]
     safe = surplus >= KNOT_SLACK
     wrist = np.where(safe[:, None], nu[best], np.nan)
-    default = int(np.argmin(np.abs(nu - (learner.robot.ws_lower[3:]
-                                         + learner.robot.ws_upper[3:]) / 2).sum(axis=1)))
+    default = int(np.argmin(np.abs(nu - (robot.ws_lower[3:] + robot.ws_upper[3:]) / 2)
+                            .sum(axis=1)))
     changes = int(np.sum(safe & (best != default)))
     return SamplePlan(theta0=theta0, theta_knots=theta, theta_wrist=wrist, theta_safe=safe,
                       theta_surplus=surplus, nu_knots=nu, nu_safe=nu_safe,

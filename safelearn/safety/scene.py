@@ -17,9 +17,11 @@ import numpy as np
 
 from ..errors import InputError
 from ..fileio import Fields, load_yaml_mapping, resolve_named
-from ..robot import DEG, MM, rpy_matrix
+from ..resources import data_dir
+from ..robot import DEG, MM, Robot, rpy_matrix
 
-SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
+#: Folder of the shipped scene files (``--scene NAME`` looks here).
+SCENES_DIR = data_dir("scenes")
 OBSTACLE_SHAPES = ("box", "cylinder", "capsule", "sphere")
 
 
@@ -151,6 +153,16 @@ class Scene:
     def home_for(self, robot_name: str) -> np.ndarray | None:
         """The scene's rest pose for this robot, or None (use the robot's own)."""
         return self.homes.get(robot_name)
+
+    def mission_robot(self, robot: Robot) -> Robot:
+        """The nominal robot as this scene's mission uses it: the scene's tool point and
+        its home pose for that robot (the robot's own where the scene lists none)."""
+        home = self.home_for(robot.name)
+        home = robot.home if home is None else np.asarray(home, float)
+        if not robot.within_limits(home)[0]:
+            raise InputError(self.source or self.name, "home_deg",
+                             f"the home pose of {robot.name!r} is outside its hardware limits")
+        return robot.replace(tool=self.tcp.copy(), home=home)
 
     def margin_of(self, obstacle: str) -> float:
         """Required clearance to an obstacle: the global margin or its risk zone's."""

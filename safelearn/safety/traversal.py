@@ -17,12 +17,13 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
 from ..errors import InputError, SafelearnError
-from ..fileio import Fields, load_json_object, write_atomic
-from ..learners.records import ROLES, Sample
+from ..fileio import Fields, JsonResult, load_json_object, write_atomic
+from ..records import ROLES, Sample
 from .collision import CollisionModel, SegmentCheck
 
 FORMAT = "safelearn-plan"
@@ -32,6 +33,82 @@ _OMPL_SEEDED: list[int] = []  # OMPL's generator takes a seed once per process, 
 
 class PlanningFailed(SafelearnError):
     """No certified path was found between two commands."""
+
+
+@dataclass(frozen=True)
+class PlanSummary(JsonResult):
+    """The figures of a plan (the ``summary`` of PLAN.json; m, rad, s).
+
+    Traversal: ``detours`` (OMPL detours), ``via_points`` (commands that observe
+    nothing, home excluded), ``min_clearance_m`` / ``min_surplus_m`` over every
+    certified motion, the global ``margin_m`` and ``risk_margins_m`` per zone, the
+    ``joint_travel_rad`` of the plan against the plain serpentine, ``commands``,
+    ``planning_s``, ``max_step_rad`` between two checks. Grid plans (made by
+    ``safelearn plan``) add ``knots_per_axis``, ``fit_condition`` (trig: per grid,
+    None for a PSOM), ``knots_total``, ``knots_unsafe`` and ``wrist_changes``.
+    """
+
+    detours: int
+    via_points: int
+    min_clearance_m: float
+    min_surplus_m: float
+    margin_m: float
+    risk_margins_m: dict
+    joint_travel_rad: float
+    joint_travel_serpentine_rad: float
+    commands: int
+    planning_s: float
+    max_step_rad: float
+    knots_per_axis: int | None = None
+    fit_condition: dict | None = None
+    knots_total: int | None = None
+    knots_unsafe: int | None = None
+    wrist_changes: int | None = None
+
+    GRID_KEYS: ClassVar[tuple[str, ...]] = ("knots_per_axis", "fit_condition", "knots_total",
+                                            "knots_unsafe", "wrist_changes")
+
+    def to_json(self) -> dict:
+        out = super().to_json()
+        if self.knots_per_axis is None:  # a traversal of given samples, not a grid plan
+            out = {k: v for k, v in out.items() if k not in self.GRID_KEYS}
+        return out
+
+    def text(self) -> str:
+        """One line for the CLI."""
+        knots = ("" if self.knots_total is None else
+                 f"{self.knots_total} knots, {self.knots_unsafe} unsafe, {self.wrist_changes} "
+                 "wrist changes, ")
+        return (f"{knots}{self.detours} detours, {self.commands} commands, min clearance "
+                f"{self.min_clearance_m * 1e3:.1f} mm, joint travel {self.joint_travel_rad:.1f} "
+                f"rad (serpentine {self.joint_travel_serpentine_rad:.1f}), planned in "
+                f"{self.planning_s:.1f} s")
+
+    @classmethod
+    def from_json(cls, f: Fields) -> PlanSummary:
+        """Validated from the ``summary`` object of a plan file."""
+        def num(key: str, low: float | None = None) -> float:
+            return f.number(key, low=low)
+
+        risk = f.sub("risk_margins_m")
+        grid = {}
+        if f.has("knots_per_axis"):
+            fc = f.data.get("fit_condition")
+            if fc is not None:
+                fc_f = f.sub("fit_condition")
+                fc = {k: fc_f.number(k, low=0) for k in fc_f.data}
+            grid = {"knots_per_axis": int(num("knots_per_axis", 2)), "fit_condition": fc,
+                    "knots_total": int(num("knots_total", 0)),
+                    "knots_unsafe": int(num("knots_unsafe", 0)),
+                    "wrist_changes": int(num("wrist_changes", 0))}
+        return cls(detours=int(num("detours", 0)), via_points=int(num("via_points", 0)),
+                   min_clearance_m=num("min_clearance_m"), min_surplus_m=num("min_surplus_m"),
+                   margin_m=num("margin_m", 0),
+                   risk_margins_m={k: risk.number(k, low=0) for k in risk.data},
+                   joint_travel_rad=num("joint_travel_rad", 0),
+                   joint_travel_serpentine_rad=num("joint_travel_serpentine_rad", 0),
+                   commands=int(num("commands", 2)), planning_s=num("planning_s", 0),
+                   max_step_rad=num("max_step_rad", 0), **grid)
 
 
 # ------------------------------------------------------------------ ordering
@@ -192,7 +269,7 @@ class TraversalPlan:
     commands: np.ndarray
     sample_of: np.ndarray
     segments: list[PlanSegment]
-    summary: dict = field(default_factory=dict)
+    summary: PlanSummary
     meta: dict = field(default_factory=dict)
 
     def digest(self) -> str:
@@ -211,7 +288,7 @@ class TraversalPlan:
             "format": FORMAT, "version": VERSION,
             "robot": {"name": self.robot_name, "digest": self.robot_digest},
             "scene": {"name": self.scene_name, "digest": self.scene_digest},
-            "seed": self.seed, "meta": self.meta, "summary": self.summary,
+            "seed": self.seed, "meta": self.meta, "summary": self.summary.to_json(),
             "samples": [{"role": s.role, "knot": s.knot, "q": [float(x) for x in s.q]}
                         for s in self.samples],
             "commands": [[float(x) for x in q] for q in self.commands],
@@ -269,18 +346,17 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
         if progress is not None:
             progress(k, len(targets) - 1)
     commands = np.array(commands)
-    summary = {
-        "detours": detours, "via_points": int(np.sum(np.array(sample_of) < 0)) - 2,
-        "min_clearance_m": float(min(g.check.min_clearance for g in segments)),
-        "min_surplus_m": float(min(g.check.min_surplus for g in segments)),
-        "margin_m": model.scene.margin,
-        "risk_margins_m": {z.name: z.margin for z in model.scene.risk_zones},
-        "joint_travel_rad": travel(commands),
-        "joint_travel_serpentine_rad": travel(np.vstack([home, *serpentine_samples(
+    summary = PlanSummary(
+        detours=detours, via_points=int(np.sum(np.array(sample_of) < 0)) - 2,
+        min_clearance_m=float(min(g.check.min_clearance for g in segments)),
+        min_surplus_m=float(min(g.check.min_surplus for g in segments)),
+        margin_m=model.scene.margin,
+        risk_margins_m={z.name: z.margin for z in model.scene.risk_zones},
+        joint_travel_rad=travel(commands),
+        joint_travel_serpentine_rad=travel(np.vstack([home, *serpentine_samples(
             samples, grid_shapes or {}), home])),
-        "commands": len(commands), "planning_s": time.perf_counter() - t0,
-        "max_step_rad": float(max(g.check.max_step for g in segments)),
-    }
+        commands=len(commands), planning_s=time.perf_counter() - t0,
+        max_step_rad=float(max(g.check.max_step for g in segments)))
     return TraversalPlan(robot_name=robot.name, robot_digest=robot.digest(),
                          scene_name=scene_name, scene_digest=scene_digest, seed=seed,
                          samples=list(samples), commands=commands,
@@ -321,9 +397,9 @@ def load_plan(path: str | Path) -> TraversalPlan:
     raw_segs = data.get("segments")
     if not isinstance(raw_segs, list):
         raise f.error("segments", "must be a list of certified segments")
-    for k in ("summary", "meta"):
-        if not isinstance(data.get(k) or {}, dict):
-            raise f.error(k, "must be an object")
+    if not isinstance(data.get("meta") or {}, dict):
+        raise f.error("meta", "must be an object")
+    summary = PlanSummary.from_json(f.sub("summary"))
     for i, g in enumerate(raw_segs):
         gf = Fields(g if isinstance(g, dict) else {}, path, f"segments[{i}].")
         check = SegmentCheck(bool(gf.data.get("free")), gf.number("min_surplus_m"),
@@ -335,7 +411,7 @@ def load_plan(path: str | Path) -> TraversalPlan:
                          scene_name=sf.string("name"), scene_digest=sf.string("digest"),
                          seed=int(f.number("seed")), samples=samples, commands=commands,
                          sample_of=np.array(so), segments=segs,
-                         summary=data.get("summary") or {}, meta=data.get("meta") or {})
+                         summary=summary, meta=data.get("meta") or {})
     if f.string("digest") != plan.digest():
         raise f.error("digest", "the plan's contents do not match its digest (altered or "
                       "damaged)")

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..arm import Observation
+from .arm import Observation
 
 #: roles of a learning movement
 ROLES = ("theta", "nu", "omega0", "dx", "direct", "validation")

@@ -1,0 +1,308 @@
+"""The use cases of safelearn: what the command line, the demo and the benchmarks call.
+
+    relearn    plan (or load a plan), execute it on the simulated drifted arm with the
+               journal, fit, save RUN_DIR, check the result in simulation
+    plan       a certified campaign plan for a robot in a scene
+    certify    task certificates of a run's model and of the nominal model
+    simulate   the certified joints of the tasks on the simulated drifted arm
+    report     report.html / .md / .json of a run, from its files
+    demo       all of it on the shipped default scenario
+
+Each returns a typed result (a frozen dataclass with ``to_json()`` and ``text()``);
+the files they write are those results' JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .arm import Noise, SimulatedArm
+from .campaign import JOURNAL, execute_plan, print_progress, read_journal
+from .certify import CertificationResult, certify_models
+from .deformation import Deformation, load_deformation
+from .errors import SafelearnError
+from .evaluation import ErrorCheck, scene_check
+from .fileio import JsonResult, write_atomic
+from .learners import DecomposedIK, nominal_ik
+from .model_io import load_model, save_model
+from .planning import RelearnOptions, campaign_plan, learner_for, make_plan
+from .records import Record
+from .report.render import write_report
+from .resources import data_path
+from .robot import Robot, load_robot
+from .safety.audit import ZoneDistance, risk_zone_distances
+from .safety.scene import Scene, load_scene
+from .safety.traversal import PlanSummary, TraversalPlan, load_plan
+from .tasks import SimulationResult, TaskRun, select_tasks, simulate_task
+
+Say = Callable[[str], None]
+DEFAULT_SCENE = "open"  # the arm on its deck
+
+
+@dataclass(frozen=True)
+class RelearnSummary(JsonResult):
+    """What a relearning run did and how good its model is (RUN_DIR/summary.json).
+
+    Movements: ``movements`` commands in the plan (``observations`` learning samples +
+    ``via_points``), ``movements_this_run`` sent by this process (less after a resume);
+    knots per axis of each grid and those left out (trig) or filled (PSOM); the plan's
+    figures; timings (s); the fitted functions' condition numbers (trig) and the IK's
+    residual tolerances. Simulation only: ``risk_zones_true_arm`` (how close the real
+    arm came, per zone), ``simulated_check`` and ``nominal_check`` (the learned and the
+    nominal IK on random free poses of the drifted arm).
+    """
+
+    robot: str
+    scene: str
+    method: str
+    basis: str
+    degree: int
+    residual: bool
+    orientation: str
+    knots_per_axis: dict
+    movements: int
+    observations: int
+    via_points: int
+    movements_this_run: int
+    knots_left_out_or_filled: dict
+    plan: PlanSummary
+    noise_mm: float
+    seed: int
+    plan_s: float
+    execute_s: float
+    fit_s: float
+    f_condition: float | None
+    g_condition: float | None
+    tolerances: dict
+    risk_zones_true_arm: dict[str, ZoneDistance] | None = field(
+        default=None, metadata={"omit_none": True})
+    simulated_check: ErrorCheck | None = field(default=None, metadata={"omit_none": True})
+    nominal_check: ErrorCheck | None = field(default=None, metadata={"omit_none": True})
+
+    def text(self) -> str:
+        p = self.plan
+        unsafe = "" if p.knots_total is None else \
+            f", {p.knots_unsafe} of {p.knots_total} knots unsafe"
+        lines = [f"{self.method} ({self.basis}) relearned {self.robot} in scene {self.scene} "
+                 f"with {self.movements} movements ({self.observations} observations, "
+                 f"{self.via_points} via points, {p.detours} detours{unsafe})"]
+        lines += [z.text(name) for name, z in (self.risk_zones_true_arm or {}).items()]
+        if self.simulated_check is not None:
+            lines.append(f"check on {self.simulated_check.poses} simulated poses: "
+                         f"{self.simulated_check.text()}")
+        if self.nominal_check is not None:
+            lines.append(f"the nominal IK on the same poses: {self.nominal_check.text()}")
+        return "\n".join(lines)
+
+
+# ------------------------------------------------------------------ relearn
+def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptions,
+            run_dir: str | Path, scene: Scene | None = None, plan_path: str | Path | None = None,
+            resume: bool = False, progress: Callable[[int, int], None] | None = None,
+            n_check: int = 400) -> RelearnSummary:
+    """A relearning campaign on the simulated drifted arm: plan (or load ``plan_path``, or
+    with ``resume`` RUN_DIR/plan.json), execute it with the journal, fit, save RUN_DIR
+    (model.json + model.npz, plan.json, journal.jsonl, summary.json), and check the
+    model on ``n_check`` random free poses of the drifted arm (0: no check).
+
+    ``robot``: the nominal robot; ``scene`` (default ``open``) gives the tool and the
+    obstacles; ``progress(done, total)`` is called after every command.
+    """
+    run_dir = Path(run_dir)
+    scene = load_scene(DEFAULT_SCENE) if scene is None else scene
+    mrobot = scene.mission_robot(robot)
+    t0 = time.perf_counter()
+    own_plan = run_dir / "plan.json"
+    if plan_path is not None:
+        plan = load_plan(plan_path)
+    elif resume and own_plan.exists():
+        plan = load_plan(own_plan)
+    else:
+        if (run_dir / JOURNAL).exists():
+            raise SafelearnError(f"{run_dir / JOURNAL} exists: use --resume to continue it, or "
+                                 "another --out")
+        plan = campaign_plan(robot, scene, options)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        plan.save(own_plan)
+    if plan.scene_digest != scene.digest:
+        raise SafelearnError(f"the plan was made for another scene than {scene.name!r} "
+                             "(digest mismatch)")
+    t1 = time.perf_counter()
+    arm = SimulatedArm(mrobot, deformation, Noise(position_mm=options.noise_mm),
+                       rng=np.random.default_rng(options.seed))
+    records = execute_plan(arm, plan, run_dir, resume=resume, progress=progress)
+    t2 = time.perf_counter()
+    learner = learner_for(plan, robot, scene)
+    model = learner.fit(records)
+    t3 = time.perf_counter()
+    save_model(model, run_dir)
+    cfg = learner.config
+    zones = None
+    if scene.risk_zones:  # what the journal proves (simulation: the true drift is known here)
+        _, _, last, _ = read_journal(run_dir / JOURNAL)
+        zones = risk_zone_distances(mrobot, scene, deformation, plan.commands[:last + 1])
+    checks = {}
+    if n_check:
+        checks = {"simulated_check": scene_check(model, arm, scene, n_check, options.seed),
+                  "nominal_check": scene_check(nominal_ik(mrobot), arm, scene, n_check,
+                                               options.seed)}
+    summary = RelearnSummary(
+        robot=robot.name, scene=scene.name, method="decomposed", basis=cfg.basis,
+        degree=cfg.degree, residual=cfg.residual, orientation=cfg.orientation,
+        knots_per_axis={"theta": list(cfg.theta_counts), "nu": list(cfg.nu_counts)},
+        movements=len(plan.commands), observations=len(records),
+        via_points=int(np.sum(plan.sample_of < 0)), movements_this_run=arm.movements,
+        knots_left_out_or_filled={"theta": len(model.missing_theta),
+                                  "nu": len(model.missing_nu)},
+        plan=plan.summary, noise_mm=options.noise_mm, seed=options.seed,
+        plan_s=t1 - t0, execute_s=t2 - t1, fit_s=t3 - t2,
+        f_condition=model.f_learned.diagnostics().get("condition"),
+        g_condition=model.g_learned.diagnostics().get("condition"),
+        tolerances={"position_mm": model.tolerances[0], "orientation": model.tolerances[1]},
+        risk_zones_true_arm=zones, **checks)
+    write_atomic(run_dir / "summary.json", json.dumps(summary.to_json(), indent=2) + "\n")
+    return summary
+
+
+# ------------------------------------------------------------------ plan
+def plan(robot: Robot, scene: Scene, options: RelearnOptions | None = None,
+         progress: Callable[[int, int], None] | None = None) -> TraversalPlan:
+    """A certified campaign plan (save it with ``.save(PATH)``; its figures are
+    ``.summary``, a :class:`PlanSummary`). Without ``options.knots``, the knots per axis
+    grow from the fewest the basis needs until the trig fit on the safe knots is well
+    determined."""
+    options = RelearnOptions() if options is None else options
+    return make_plan(robot, scene, options.learner_config(), options.seed, progress=progress,
+                     auto_knots=options.knots is None)[0]
+
+
+# ------------------------------------------------------------------ certify / simulate
+def load_run(run_dir: str | Path, scene: Scene) -> tuple[DecomposedIK, list[Record]]:
+    """The learned model of RUN_DIR (checked to carry the scene's tool) and its validation
+    records from the journal."""
+    model = load_model(run_dir)
+    if model.method != "decomposed":
+        raise SafelearnError("certification needs a decomposed model")
+    if model.robot.tool is not None and abs(model.robot.tool - scene.tcp).max() > 1e-9:
+        raise SafelearnError(f"the model was learned with another tool than scene "
+                             f"{scene.name!r}'s")
+    _, records, _, _ = read_journal(Path(run_dir) / JOURNAL)
+    return model, [r for r in records if r.role == "validation"]
+
+
+def certify(run_dir: str | Path, scene: Scene, tasks: list[str] | None = None,
+            ) -> CertificationResult:
+    """Certificates of the run's learned model and of the nominal model for the scene's card
+    tasks (all, or those named); ``.save(CERT.json)`` writes CERT.json and CERT.txt."""
+    model, validation = load_run(run_dir, scene)
+    robot = scene.mission_robot(load_robot(model.robot.name))
+    chosen = select_tasks(scene, tasks)
+    return certify_models({"learned": model, "nominal": nominal_ik(robot)}, robot, scene,
+                          chosen, validation, run_dir=str(run_dir))
+
+
+def simulate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
+             tasks: list[str] | None = None,
+             certification: CertificationResult | None = None) -> SimulationResult:
+    """Run the learned joints of each task on the simulated drifted arm. The joints are
+    those of ``certification`` (its learned certificates) where it has the task, else the
+    run's model is certified for it first."""
+    model, validation = load_run(run_dir, scene)
+    robot = scene.mission_robot(load_robot(model.robot.name))
+    chosen = select_tasks(scene, tasks)
+    by_task = {c.task: c for c in (certification.of_model("learned") if certification else [])}
+    missing = [t for t in chosen if t.name not in by_task]
+    if missing:
+        fresh = certify_models({"learned": model}, robot, scene, missing, validation)
+        by_task.update({c.task: c for c in fresh.certificates})
+    results: list[TaskRun] = []
+    for t in chosen:
+        cert = by_task[t.name]
+        run = simulate_task(t, cert.q, robot, scene, deformation)
+        results.append(replace(run, certified=cert.certified))
+    source = None if deformation is None or deformation.source is None else \
+        str(deformation.source)
+    return SimulationResult.of(str(run_dir), scene.name, source, results)
+
+
+# ------------------------------------------------------------------ report
+def report(run_dir: str | Path, out: str | Path) -> Path:
+    """report.html (figures embedded), report.md and report.json of a run in ``out``, from
+    RUN_DIR's summary.json, journal, cert.json and (when present) sim.json."""
+    return write_report(run_dir, out)
+
+
+# ------------------------------------------------------------------ demo
+@dataclass(frozen=True)
+class DemoResult(JsonResult):
+    """The demo's results: the relearning summary, the certificates, the simulation of the
+    certified tasks (None when none was certified) and the report page."""
+
+    relearn: RelearnSummary
+    certification: CertificationResult
+    simulation: SimulationResult | None
+    report: str
+
+
+def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
+         progress: Callable[[int, int], None] | None = print_progress) -> DemoResult:
+    """The whole mission on the shipped default scenario.
+
+    A drifted PUMA 560 (robots/puma560_drift_transmission.yaml: encoder offsets, gear
+    error, DH deltas, its gripper 2 mm off) relearns its IK inside the station module of
+    scenes/station_rack.yaml without going near the card rack; the learned IK (and the
+    nominal one) is certified for the card tasks; the certified tasks insert and extract
+    a card in every slot of the simulated arm; the report is written. ``say`` receives
+    the lines to show.
+    """
+    out = Path(out)
+    robot = load_robot("puma560")
+    scene = load_scene("station_rack")
+    drift = load_deformation(data_path("robots", "puma560_drift_transmission.yaml"))
+    if out.exists():
+        shutil.rmtree(out)
+    say(f"1/4 relearning {robot.name} drifted by {drift.source.name} in scene {scene.name} "
+        "(safe knots, certified motions) ...")
+    summary = relearn(robot, drift, RelearnOptions(seed=seed), out, scene=scene,
+                      progress=progress)
+    p = summary.plan
+    say(f"    {summary.movements} movements ({summary.observations} observations, "
+        f"{summary.via_points} via points); {p.knots_unsafe} of {p.knots_total} knots unsafe, "
+        f"{p.detours} OMPL detours, planned in {p.planning_s:.0f} s")
+    for zone, r in (summary.risk_zones_true_arm or {}).items():
+        say(f"    closest the drifted arm came to the {zone}: {r.min_distance_m * 1e3:.1f} mm "
+            f"(margin {r.margin_m * 1e3:.0f} mm, {r.violations} violations)")
+    nominal, learned = summary.nominal_check, summary.simulated_check
+    say(f"    nominal IK on the drifted arm:   position error mean {nominal.pos_mean_mm:.3f} "
+        f"mm (max {nominal.pos_max_mm:.3f}), orientation {nominal.ori_mean_rad:.2e} rad")
+    say(f"    relearned IK on the drifted arm: position error mean {learned.pos_mean_mm:.2e} "
+        f"mm (max {learned.pos_max_mm:.2e}), orientation {learned.ori_mean_rad:.2e} rad "
+        f"(max {learned.ori_max_rad:.2e}), {learned.unreachable} unreachable")
+    say("2/4 certifying the card tasks ...")
+    cert = certify(out, scene)
+    cert.save(out / "cert.json")
+    s = cert.summary
+    say(f"    learned IK: {s.learned_certified}/{s.tasks} tasks certified; nominal IK: "
+        f"{s.nominal_certified}/{s.tasks}")
+    say("3/4 inserting and extracting a card in every slot of the simulated drifted arm ...")
+    done = [c.task for c in cert.of_model("learned") if c.certified]
+    sim = simulate(out, scene, drift, done, cert) if done else None
+    if sim:
+        sim.save(out / "sim.json")
+        m = sim.summary
+        worst = max(r.lateral_mm for r in sim.results)
+        say(f"    {m.succeeded}/{m.tasks} certified tasks succeeded (worst lateral error "
+            f"{worst:.3g} mm), {m.false_certificates} false certificates")
+    else:
+        say("    no task certified: nothing is sent near the rack")
+    say("4/4 writing the report ...")
+    page = report(out, out / "report")
+    say(f"results in {out}/ (model, plan, journal, summary, cert, sim); report: {page}")
+    return DemoResult(summary, cert, sim, str(page))

@@ -1,0 +1,86 @@
+"""Options of the decomposed learner (what ``relearn --basis/--degree/--knots`` set)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import FitError, SafelearnError
+from ..grid import grid_nodes
+from ..robot import Robot
+from ..rotation import components
+
+BASES = ("psom", "trig")
+DX_MODES = ("three", "grid")
+
+
+@dataclass(frozen=True)
+class DecomposedConfig:
+    """Options of the decomposed learner.
+
+    ``n_theta``/``n_nu``: knots per axis of the theta- and nu-grids (one count
+    for all three axes, or one per axis); ``basis``:
+    ``psom`` (the paper) or ``trig``; ``degree``: trig degree per axis; ``k``:
+    PSOM sub-grid size; ``residual``: learn deviations from the nominal model;
+    ``orientation``: ``paper5`` or ``matrix9`` (see rotation.py); ``dx``: ``three``
+    (the paper's three observations) or ``grid`` (also every nu-grid observation,
+    which shares theta0); ``spacing``: ``equidistant`` or ``chebyshev`` nodes;
+    tolerances in mm and orientation-element norm (None: TOL_FLOOR, raised for a
+    PSOM to its estimated interpolation error); ``fill_missing``: a PSOM grid with
+    knots that were not visited (unsafe) is completed by extrapolation from the
+    neighbours (a trig fit simply leaves them out).
+    """
+
+    n_theta: int | tuple[int, int, int] = 3
+    n_nu: int | tuple[int, int, int] = 3
+    basis: str = "trig"
+    degree: int = 1
+    k: int = 4
+    residual: bool = False
+    orientation: str = "paper5"
+    dx: str = "three"
+    spacing: str = "equidistant"
+    tol_position_mm: float | None = None
+    tol_orientation: float | None = None
+    fill_missing: bool = False
+
+    @property
+    def theta_counts(self) -> tuple[int, int, int]:
+        return _counts(self.n_theta)
+
+    @property
+    def nu_counts(self) -> tuple[int, int, int]:
+        return _counts(self.n_nu)
+
+    def __post_init__(self) -> None:
+        if self.basis not in BASES:
+            raise SafelearnError(f"unknown basis {self.basis!r}; expected one of {BASES}")
+        if self.dx not in DX_MODES:
+            raise SafelearnError(f"unknown dx mode {self.dx!r}; expected one of {DX_MODES}")
+        components(self.orientation)
+        for name in ("n_theta", "n_nu"):
+            value = getattr(self, name)
+            counts = (value,) * 3 if isinstance(value, int) else tuple(value)
+            if len(counts) != 3 or not all(isinstance(c, int) for c in counts):
+                raise SafelearnError(f"{name} must be an int or three ints, got {value!r}")
+            object.__setattr__(self, name, value if isinstance(value, int) else counts)
+        if min(self.theta_counts + self.nu_counts) < 2:
+            raise SafelearnError("each grid needs at least 2 knots per axis")
+        if self.basis == "trig" and min(self.theta_counts + self.nu_counts) < 2 * self.degree + 1:
+            raise FitError(f"a trig basis of degree {self.degree} needs at least "
+                           f"{2 * self.degree + 1} knots per axis")
+
+    def theta_nodes(self, robot: Robot) -> tuple[np.ndarray, ...]:
+        """Node positions (rad) of each axis of the theta-grid over the robot's workspace."""
+        return tuple(grid_nodes(robot.ws_lower[j], robot.ws_upper[j], self.theta_counts[j],
+                                self.spacing) for j in range(3))
+
+    def nu_nodes(self, robot: Robot) -> tuple[np.ndarray, ...]:
+        """Node positions (rad) of each axis of the nu-grid over the robot's workspace."""
+        return tuple(grid_nodes(robot.ws_lower[j], robot.ws_upper[j], self.nu_counts[j - 3],
+                                self.spacing) for j in range(3, 6))
+
+
+def _counts(n: int | tuple[int, int, int]) -> tuple[int, int, int]:
+    return (n, n, n) if isinstance(n, int) else tuple(n)

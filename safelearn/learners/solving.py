@@ -1,0 +1,223 @@
+"""Solving with the decomposition (section 2 of the paper): tau, then phi0.
+
+    X* = X - DeltaX(Omega) = X - Omega v          (1)
+    theta = tau(X*)                               (2)   best match on F = [X*, Omega0]
+    nu = phi0(Omega0(theta) Omega)                (4)-(5) best match on G = Omega(theta0, .)
+
+:class:`DecomposedIK` holds the fitted (or nominal) F and G as representations
+(see representation.py) and solves batches of poses; :func:`nominal_ik` is the
+nominal robot's own IK, built from its exact functions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import ClassVar
+
+import numpy as np
+
+from ..grid import full_grid, nearest_knots
+from ..ik import OK, UNREACHABLE, IKSolution
+from ..representation import Representation
+from ..robot import Robot
+from ..rotation import components, project_so3
+from ..search import best_match, levenberg_marquardt
+from .config import DecomposedConfig
+from .functions import NominalNu, NominalTheta, Residual, residual_forms
+
+#: floors of the residual tolerances (mm, orientation-element norm): an IK whose model
+#: residual exceeds its tolerance is ``unreachable``. A PSOM's tolerance is raised to
+#: its estimated interpolation error (LocalPSOM.interpolation_error): its patches interpolate
+#: rotations that are not exactly orthonormal, so even a reachable pose leaves a residual
+#: of the order of that error.
+TOL_FLOOR = (1e-3, 1e-5)
+POS_C, POS_W = np.arange(3), np.full(3, 1e3)  # wrist-point components, weighted to mm
+ALL9 = np.arange(9)
+SEED_TABLE_N = 9  # per axis: table of model values that ranks search seeds (no movements)
+SEEDS = 3  # ranked seeds per search (restarts)
+BRANCH_SEEDS = 8  # seeds tried on the other branch of tau when nu has no solution
+
+
+@dataclass(eq=False)
+class DecomposedIK:
+    """A learned IK by the decomposition; ``solve`` applies equations (1), (2), (5).
+
+    ``f_learned`` / ``g_learned``: the theta- and nu-functions (representations; with
+    ``config.residual`` the learned deviations); ``v`` (3,) m the tool point in the
+    wrist frame (Delta-X); ``knots_theta`` / ``knots_nu`` the knots observed;
+    ``missing_*`` the grid knots left out (trig) or filled (PSOM).
+    """
+
+    method: ClassVar[str] = "decomposed"
+    robot: Robot
+    config: DecomposedConfig
+    theta0: np.ndarray
+    nu_prime: np.ndarray
+    v: np.ndarray
+    f_learned: Representation
+    g_learned: Representation
+    knots_theta: np.ndarray
+    knots_nu: np.ndarray
+    tolerances: tuple[float, float] = TOL_FLOOR
+    missing_theta: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    missing_nu: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+
+    @cached_property
+    def nominal_f(self) -> NominalTheta:
+        return NominalTheta(self.robot, self.theta0)
+
+    @cached_property
+    def nominal_g(self) -> NominalNu:
+        return NominalNu(self.robot, self.theta0)
+
+    @cached_property
+    def f(self):  # noqa: ANN201
+        """theta -> [X* (3) m, Omega0 (9)]: learned, or nominal + learned deviation."""
+        if self.config.residual:
+            return Residual(self.nominal_f, self.f_learned, **residual_forms(self.config.basis)[0])
+        return self.f_learned
+
+    @cached_property
+    def g(self):  # noqa: ANN201
+        """nu -> Omega(theta0, nu) (9)."""
+        if self.config.residual:
+            return Residual(self.nominal_g, self.g_learned, **residual_forms(self.config.basis)[1])
+        return self.g_learned
+
+    @property
+    def theta_box(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.f_learned.lower, self.f_learned.upper
+
+    @property
+    def nu_box(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.g_learned.lower, self.g_learned.upper
+
+    @staticmethod
+    def _box_grid(box: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        """SEED_TABLE_N knots per axis over a learned box. -> (N, 3)."""
+        return full_grid(tuple(np.linspace(lo, hi, SEED_TABLE_N)
+                               for lo, hi in zip(*box, strict=True)))
+
+    def _table(self, fn, box, comps) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
+        s = self._box_grid(box)
+        return s, fn.value(s)[:, comps]
+
+    @cached_property
+    def _theta_seed_table(self) -> tuple[np.ndarray, np.ndarray]:
+        fn = self.nominal_f if self.config.residual else self.f
+        return self._table(fn, self.theta_box, np.arange(3))
+
+    @cached_property
+    def _nu_seed_table(self) -> tuple[np.ndarray, np.ndarray]:
+        fn = self.nominal_g if self.config.residual else self.g
+        return self._table(fn, self.nu_box, ALL9)
+
+    @property
+    def orientation_components(self) -> np.ndarray:
+        return components(self.config.orientation)
+
+    def _seeds(self, fn, table, target, rank_comps, comps, weights, box,  # noqa: ANN001, ANN202
+               accept):
+        """Ranked seeds (n, r, d): nearest PSOM knots (the paper's best match), or nearest
+        entries of a dense table of model values; residual mode starts from the nominal IK.
+
+        ``target`` holds every output that ranks seeds (``rank_comps``: all nine
+        rotation elements for nu, which are known even when the search uses five);
+        ``comps``/``weights`` define the search objective.
+        """
+        sel = np.searchsorted(rank_comps, comps)
+        if self.config.basis == "psom" and not self.config.residual:
+            # the paper's best-matching knots: nearest on the search components only
+            knots = full_grid(fn.nodes)
+            vals = fn.values.reshape(-1, fn.dim_out)[:, comps]
+            return nearest_knots(vals * weights, target[:, sel] * weights, knots, SEEDS)
+        scale = np.ones(len(rank_comps))
+        scale[sel] = weights
+        s_tab, v_tab = table
+        seeds = nearest_knots(v_tab * scale, target * scale, s_tab, SEEDS)
+        if self.config.residual:  # start from the nominal IK
+            first = best_match(fn.nominal, target[:, sel], comps, weights, seeds, *box, accept)
+            seeds = np.concatenate([first.s[:, None, :], seeds], axis=1)
+        return seeds
+
+    def solve(self, T: np.ndarray) -> IKSolution:
+        """IK of target tool poses T (n, 4, 4) m -> :class:`IKSolution`.
+
+        theta by (1)-(2) from ranked seeds; then nu by (4)-(5). Where nu has no
+        solution in the learned range for that theta, tau is tried on its other
+        solution branch (section 2.1: the sign of det dX*/dtheta), seeded from
+        the nearest table entries of that branch.
+        """
+        T = np.asarray(T, dtype=float).reshape(-1, 4, 4)
+        xstar = T[:, :3, 3] - T[:, :3, :3] @ self.v                         # (1)
+        accept = TOL_FLOOR[0] / np.sqrt(3)  # restart while above the floor, not the tolerance
+        seeds = self._seeds(self.f, self._theta_seed_table, xstar, POS_C, POS_C, POS_W,
+                            self.theta_box, accept)
+        th = best_match(self.f, xstar, POS_C, POS_W, seeds, *self.theta_box, accept)
+        sol = self._solve_nu(T, th)
+        s_tab, v_tab, sign_tab = self._branch_table
+        for sign in (-1, 1):
+            todo = np.flatnonzero(~sol.ok & (sol.branch[:, 0] == sign))
+            other = sign_tab == -sign
+            if todo.size == 0 or not other.any():
+                continue
+            seeds = nearest_knots(v_tab[other] * POS_W, xstar[todo] * POS_W, s_tab[other],
+                                  BRANCH_SEEDS)
+            for j in range(seeds.shape[1]):  # one LM run per seed: every run reaches X*,
+                if todo.size == 0:           # but only one on the other branch may fit nu
+                    break
+                alt = levenberg_marquardt(self.f, xstar[todo], POS_C, POS_W, seeds[:, j],
+                                          *self.theta_box)
+                retry = self._solve_nu(T[todo], alt)
+                take = todo[retry.ok]
+                for name in ("q", "status", "residual_mm", "residual_ori", "branch"):
+                    getattr(sol, name)[take] = getattr(retry, name)[retry.ok]
+                seeds, todo = seeds[~retry.ok], todo[~retry.ok]
+        return sol
+
+    @cached_property
+    def _branch_table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Table of (theta, X*(theta), sign of det dX*/dtheta) over the learned range."""
+        s = self._box_grid(self.theta_box)
+        v, J = self.f.value_and_jacobian(s, POS_C)
+        return s, v, np.sign(np.linalg.det(J)).astype(int)
+
+    def _solve_nu(self, T: np.ndarray, th) -> IKSolution:  # noqa: ANN001
+        """nu for the theta found (equations 4 and 5), and the status of the whole pose."""
+        tol_mm, tol_ori = self.tolerances
+        omega0 = project_so3(th.value[:, 3:12].reshape(-1, 3, 3))          # Omega0(theta)
+        target0 = (omega0 @ T[:, :3, :3]).reshape(-1, 9)                    # (4)
+        comps = self.orientation_components
+        ori_w = np.ones(len(comps))
+        tgt = target0[:, comps]
+        accept = TOL_FLOOR[1] / np.sqrt(len(comps))
+        seeds = self._seeds(self.g, self._nu_seed_table, target0, ALL9, comps, ori_w, self.nu_box,
+                            accept)
+        nu = best_match(self.g, tgt, comps, ori_w, seeds, *self.nu_box, accept)   # (5)
+        res_mm = th.residual * np.sqrt(3)
+        res_ori = nu.residual * np.sqrt(len(comps))
+        ok = (res_mm <= tol_mm) & (res_ori <= tol_ori)
+        _, J = self.f.value_and_jacobian(th.s, POS_C)
+        branch = np.stack([np.sign(np.linalg.det(J[:, :3, :])), np.sign(np.sin(nu.s[:, 1]))],
+                          axis=1).astype(int)
+        return IKSolution(q=np.concatenate([th.s, nu.s], axis=1),
+                          status=np.where(ok, OK, UNREACHABLE), residual_mm=res_mm,
+                          residual_ori=res_ori, branch=branch)
+
+    @property
+    def grid_movements(self) -> int:
+        return len(self.knots_theta) + len(self.knots_nu)
+
+
+def nominal_ik(robot: Robot) -> DecomposedIK:
+    """The nominal robot's own IK through the decomposition, built from its exact functions
+    (F and G of the nominal kinematics with analytic Jacobians; v = the robot's tool):
+    no fit, no movement. theta0 and nu' are the centre of the workspace."""
+    mid = (robot.ws_lower + robot.ws_upper) / 2
+    theta0, nu_prime = mid[:3].copy(), mid[3:].copy()
+    return DecomposedIK(robot=robot, config=DecomposedConfig(3, 3, "trig", 1), theta0=theta0,
+                        nu_prime=nu_prime, v=np.asarray(robot.tool, float).copy(),
+                        f_learned=NominalTheta(robot, theta0), g_learned=NominalNu(robot, theta0),
+                        knots_theta=np.zeros((0, 3)), knots_nu=np.zeros((0, 3)),
+                        tolerances=TOL_FLOOR)

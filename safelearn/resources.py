@@ -1,0 +1,34 @@
+"""The files shipped inside the package: robots/ and scenes/ (package data).
+
+They are found through :mod:`importlib.resources`, so an installed wheel finds them
+from any directory. In the source tree, the top-level ``robots`` and ``scenes``
+are links to the same folders.
+"""
+
+from __future__ import annotations
+
+from importlib.resources import files
+from pathlib import Path
+
+KINDS = ("robots", "scenes")
+
+
+def data_dir(kind: str) -> Path:
+    """Folder of the shipped ``robots`` or ``scenes``.
+
+    The package is installed as plain files (pip installs wheels unpacked), so the
+    resource is a real folder; a zipped install is refused with a clear message.
+    """
+    if kind not in KINDS:
+        raise ValueError(f"unknown data kind {kind!r}; expected one of {KINDS}")
+    root = files("safelearn").joinpath("data", kind)
+    path = Path(str(root))
+    if not path.is_dir():  # pragma: no cover - only for a zipped install
+        raise FileNotFoundError(f"the shipped {kind} are not a folder here ({root}); install "
+                                "safelearn unzipped (pip install)")
+    return path
+
+
+def data_path(kind: str, name: str) -> Path:
+    """A shipped file, e.g. ``data_path("robots", "puma560_drift_geometric.yaml")``."""
+    return data_dir(kind) / name
