@@ -34,7 +34,7 @@ _EXPORTS = {
     "RelearnSummary": "app",
     "load_model": "model_io", "save_model": "model_io",
     "IKSolution": "ik",
-    "CertificationResult": "certify", "Certificate": "certify",
+    "CertificationResult": "certificates", "Certificate": "certificates",
     "SimulationResult": "tasks",
     "PlanSummary": "safety.traversal", "TraversalPlan": "safety.traversal",
     "write_report": "report.render",

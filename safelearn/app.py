@@ -25,7 +25,7 @@ import numpy as np
 
 from .arm import Noise, SimulatedArm
 from .campaign import JOURNAL, execute_plan, print_progress, read_journal
-from .certify import CertificationResult, certify_models
+from .certificates import CertificationResult, certify_models
 from .deformation import Deformation, load_deformation
 from .errors import SafelearnError
 from .evaluation import ErrorCheck, scene_check

@@ -171,7 +171,7 @@ class TrigModel:
         return lev[:, None] * np.asarray(sigma)[None, :]
 
     # ------------------------------------------------- the representation protocol
-    def fit_sigma(self, outputs: np.ndarray) -> float:
+    def noise_sigma(self, outputs: np.ndarray) -> float:
         """Measurement-noise std estimated from the fit residual on ``outputs`` (unbiased:
         RMS x sqrt(N / (N - p))); 0 for an interpolating fit (N <= p)."""
         extra = self.n_knots - self.coef.shape[0]
@@ -185,7 +185,7 @@ class TrigModel:
         -> (n,). A rigid arm's functions are represented exactly, so without noise the
         estimate is 0 and the evidence (validation) carries the bound."""
         outputs = np.asarray(outputs)
-        sigma = self.fit_sigma(outputs)
+        sigma = self.noise_sigma(outputs)
         s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
         if sigma == 0.0:
             return np.zeros(len(s))

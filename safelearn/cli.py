@@ -23,7 +23,12 @@ units and formats:
   pose CSV:     x_m,y_m,z_m,qw,qx,qy,qz   (tool point, unit quaternion scalar-first,
                 base frame)
   solution CSV: q1_rad,...,q6_rad,status  (status ok, or a word saying why not)
-  --robot NAME|PATH: NAME is a file stem in robots/ (puma560, station_arm)
+  --robot NAME|PATH: a shipped robot (puma560, station_arm) or a robot YAML
+  --scene NAME|PATH: a shipped scene (open, station_rack) or a scene YAML
+  --deformation NAME|PATH: a shipped drift (puma560_drift_geometric,
+                puma560_drift_transmission) or a deformation YAML; its keys, all
+                optional: joint_offsets_deg, transmission {amplitude_deg, phase_deg},
+                dh_delta {a_mm, d_mm, alpha_deg, theta_deg}, tool_mm
 exit status: 0 ok, 2 bad input (one line on stderr), 1 internal error (a bug)
 """
 
@@ -225,18 +230,18 @@ def build_parser() -> argparse.ArgumentParser:
                                    "--deformation, the poses of the drifted (real) arm at those "
                                    "commanded joints.")
     p.add_argument("--robot", required=True, help="robot name or YAML path")
-    p.add_argument("--deformation", help="deformation YAML (design.md format)")
+    p.add_argument("--deformation", help="deformation NAME or YAML (see below)")
     p.add_argument("--joints", required=True, help="input joint CSV (q1_rad..q6_rad)")
     p.add_argument("--out", required=True, help="output pose CSV (x_m,y_m,z_m,qw,qx,qy,qz)")
     p.set_defaults(func=_cmd_fk)
 
-    p = sub.add_parser("urdf", help="generate robots/*.urdf from the robot YAML files",
+    p = sub.add_parser("urdf", help="generate the URDF of robot YAML files",
                        formatter_class=_formatter, epilog=UNITS,
                        description="Write the URDF of a robot YAML (the YAML is the source of "
                                    "truth; the committed URDFs are checked against it by tests).")
     p.add_argument("--robot", help="robot name or YAML path")
     p.add_argument("--out", help="output URDF (default: beside the YAML)")
-    p.add_argument("--all", action="store_true", help="regenerate every robot in robots/")
+    p.add_argument("--all", action="store_true", help="regenerate the URDF of every shipped robot")
     p.set_defaults(func=_cmd_urdf)
 
     p = sub.add_parser("relearn", help="relearn the IK of a (simulated) drifted arm",
@@ -248,7 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
                                    "basis of degree 2 on 5 knots per axis (exact for geometric "
                                    "drift, captures transmission error).")
     p.add_argument("--robot", default="puma560", help="robot name or YAML path (default puma560)")
-    p.add_argument("--deformation", help="deformation YAML of the simulated arm (default: none)")
+    p.add_argument("--deformation", help="deformation NAME or YAML of the simulated arm "
+                   "(default: none, the nominal arm)")
     p.add_argument("--scene", help="scene name or YAML (default: open, the arm on its deck)")
     p.add_argument("--plan", help="execute this plan (made earlier by `safelearn plan`)")
     p.add_argument("--basis", default="trig", choices=["psom", "trig"],
@@ -306,7 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "lateral and angular errors with the tolerances.")
     p.add_argument("run_dir", help="RUN_DIR written by `safelearn relearn`")
     p.add_argument("--scene", required=True, help="scene name or YAML path")
-    p.add_argument("--deformation", required=True, help="deformation YAML of the real arm")
+    p.add_argument("--deformation", required=True, help="deformation NAME or YAML of the real arm")
     p.add_argument("--task", nargs="+", help="task names (default: all)")
     p.add_argument("--out", required=True, help="SIM.json to write")
     p.set_defaults(func=_cmd_simulate)

@@ -1,4 +1,4 @@
-"""Joint, pose and solution CSV files (formats in design.md), validated on read.
+"""Joint, pose and solution CSV files (formats in docs/architecture.md), validated on read.
 
 Joints: ``q1_rad,...,q6_rad``. Poses: ``x_m,y_m,z_m,qw,qx,qy,qz`` (tool point and
 unit quaternion, scalar first, in the base frame). Solutions: joints plus

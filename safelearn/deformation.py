@@ -81,7 +81,7 @@ class Deformation:
 
     # ------------------------------------------------------------------ io
     def to_dict(self) -> dict:
-        """The YAML mapping of design.md (mm and deg)."""
+        """The YAML mapping of the deformation file format (mm and deg)."""
         deg = lambda v: [float(x) for x in np.degrees(v)]  # noqa: E731
         mm = lambda v: [float(x) for x in np.asarray(v) / MM]  # noqa: E731
         out = {

@@ -163,6 +163,23 @@ class Fields:
             raise self.error(key, f"must be a mapping, got {type(value).__name__}")
         return Fields(value, self.path, f"{self._name(key)}.")
 
+    def mappings(self, key: str, what: str, required: bool = False) -> list[Fields]:
+        """The list of mappings under ``key`` (each as Fields named ``key[i].``); absent
+        is an empty list unless ``required``."""
+        if not self.has(key):
+            if required:
+                raise self.error(key, "missing")
+            return []
+        raw = self.data[key]
+        if not isinstance(raw, list):
+            raise self.error(key, f"must be a list of {what}")
+        out = []
+        for i, item in enumerate(raw):
+            if not isinstance(item, dict):
+                raise self.error(f"{key}[{i}]", "must be a mapping")
+            out.append(Fields(item, self.path, f"{self._name(key)}[{i}]."))
+        return out
+
     def string(self, key: str, default: str | None = None) -> str:
         if not self.has(key):
             if default is None:

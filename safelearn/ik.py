@@ -1,4 +1,4 @@
-"""IK solutions and how their error is measured (design.md: geodesic angle, tool distance)."""
+"""IK solutions and how their error is measured: geodesic angle and tool-point distance."""
 
 from __future__ import annotations
 

@@ -195,6 +195,10 @@ class LocalPSOM:
         base = self.interpolation_error(outputs)
         return np.where(self.touches(s, self.filled), 2 * base, base)
 
+    def noise_sigma(self, outputs: np.ndarray) -> float:
+        """An interpolating grid shows no fit residual to estimate noise from: 0."""
+        return 0.0
+
     def touches(self, s: np.ndarray, knots: np.ndarray) -> np.ndarray:
         """Whether the value at each query ``s`` (n, d) depends on one of the grid ``knots``
         (flat C-order indices): the knot lies in the query's sub-grid. -> (n,) bool."""

@@ -2,7 +2,7 @@
 
 A representation is a function f: R^d -> R^m over a box of joint angles (rad),
 learned from knots. The decomposition (learners/), the model files (model_io.py)
-and the certificates (certify.py) use only this protocol, so a new kind is one
+and the certificates (certificates.py) use only this protocol, so a new kind is one
 module that implements it plus one line in :data:`KINDS`.
 
 Shipped kinds: ``psom`` (:class:`~safelearn.psom.LocalPSOM`, the paper's Local
@@ -30,6 +30,8 @@ class Representation(Protocol):
     - ``error_estimate(s, outputs)``: its own error bound at each query, norm over
       ``outputs``, (n,) (interpolation error for the PSOM, 3 sigma of the propagated
       measurement noise for the trig basis);
+    - ``noise_sigma(outputs)``: the measurement-noise std its fit residual shows (0 for
+      an interpolating representation);
     - ``touches(s, knots)``: whether the value at each query depends on one of the
       given grid knots (flat indices), (n,) bool;
     - ``error_label``: names that term in a certificate (``interp``, ``fit``);
@@ -55,6 +57,8 @@ class Representation(Protocol):
                            ) -> tuple[np.ndarray, np.ndarray]: ...
 
     def error_estimate(self, s: np.ndarray, outputs: np.ndarray) -> np.ndarray: ...
+
+    def noise_sigma(self, outputs: np.ndarray) -> float: ...
 
     def touches(self, s: np.ndarray, knots: np.ndarray) -> np.ndarray: ...
 

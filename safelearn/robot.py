@@ -236,14 +236,8 @@ def _joint_box(f: Fields, key: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _shapes(f: Fields, path: Path) -> tuple[LinkShape, ...]:
-    raw = f.data.get("collision") or []
-    if not isinstance(raw, list):
-        raise f.error("collision", "must be a list of shapes")
     shapes = []
-    for i, item in enumerate(raw):
-        if not isinstance(item, dict):
-            raise f.error(f"collision[{i}]", "must be a mapping")
-        s = Fields(item, path, f"collision[{i}].")
+    for i, s in enumerate(f.mappings("collision", "shapes")):
         kind = s.string("shape")
         if kind not in SHAPE_KINDS:
             raise s.error("shape", f"unknown shape {kind!r}; expected one of {sorted(SHAPE_KINDS)}")

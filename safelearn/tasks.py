@@ -125,14 +125,8 @@ class SimulationResult(JsonResult):
     def load(cls, path: str | Path) -> SimulationResult:
         """Read and validate a SIM.json."""
         f = Fields(load_json_object(path), path)
-        raw = f.data.get("results")
-        if not isinstance(raw, list):
-            raise f.error("results", "must be a list of task results")
         results = []
-        for i, r in enumerate(raw):
-            if not isinstance(r, dict):
-                raise f.error(f"results[{i}]", "must be an object")
-            rf = Fields(r, path, f"results[{i}].")
+        for rf in f.mappings("results", "task results", required=True):
             nums = {k: rf.number(k) for k in ("lateral_mm", "angular_rad", "lateral_tol_mm",
                                               "angular_tol_rad", "card_to_guides_min_mm",
                                               "arm_min_clearance_mm")}

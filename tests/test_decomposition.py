@@ -239,3 +239,26 @@ def test_direct_learner_flags_poses_beyond_reach(puma):
     far = T.copy()
     far[:, :3, 3] *= 3.0
     assert ik.solve(T).ok.mean() > 0.9 and ik.solve(far).ok.mean() < 0.5
+
+
+@pytest.mark.parametrize("name", ["puma560", "station_arm"])
+def test_nominal_ik_is_exact_on_the_nominal_arm(name):
+    """The nominal IK is built from the nominal functions (no fit): where it answers ok, the
+    answer reproduces the nominal pose; it agrees with a fit of the same functions."""
+    from safelearn.learners import nominal_ik
+
+    robot = load_robot(name).replace(tool=np.array([0.01, -0.02, 0.12]))
+    q = np.random.default_rng(8).uniform(robot.ws_lower, robot.ws_upper, (200, 6))
+    T = robot.fk(q)
+    model = nominal_ik(robot)
+    assert model.grid_movements == 0
+    sol = model.solve(T)
+    assert sol.ok.mean() > 0.9
+    pos, ori = pose_errors(T[sol.ok], robot.fk(sol.q[sol.ok]))
+    assert pos.max() < 1e-6 and ori.max() < 1e-8  # mm, rad
+    learner = DecomposedLearner(robot, DecomposedConfig(3, 3, "trig", 1))
+    fitted = learner.fit(run_samples(SimulatedArm(robot), learner.samples()))
+    assert np.allclose(model.v, fitted.v, atol=1e-12)
+    s = np.random.default_rng(9).uniform(robot.ws_lower, robot.ws_upper, (50, 6))
+    assert np.allclose(model.f.value(s[:, :3]), fitted.f.value(s[:, :3]), atol=1e-10)
+    assert np.allclose(model.g.value(s[:, 3:]), fitted.g.value(s[:, 3:]), atol=1e-10)

@@ -8,13 +8,12 @@ import pytest
 import yaml
 from conftest import ROOT
 
+from safelearn.app import relearn
 from safelearn.cli import main
 from safelearn.deformation import load_deformation
 from safelearn.errors import InputError
 from safelearn.learners import DecomposedConfig
-from safelearn.planning import make_plan
-from safelearn.app import relearn
-from safelearn.planning import RelearnOptions
+from safelearn.planning import RelearnOptions, make_plan
 from safelearn.robot import load_robot
 from safelearn.safety.scene import load_scene
 from safelearn.tasks import card_tasks
@@ -139,3 +138,30 @@ def test_bad_tasks_section_refused(tmp_path):
     path.write_text(yaml.safe_dump(spec))
     with pytest.raises(InputError, match=r"tasks.lateral_tol_mm: .*exceed the slot clearance"):
         load_scene(path)
+
+
+@pytest.mark.parametrize("name, damage", [
+    ("cert.json", lambda d: d["certificates"][0].pop("q_rad")),
+    ("cert.json", lambda d: d["certificates"][1]["figures"].update(bound_pos_mm="x")),
+    ("cert.json", lambda d: d.update(scene="open")),
+    ("sim.json", lambda d: d["results"][0].update(success="yes")),
+])
+def test_report_refuses_damaged_certificates_and_simulations(run, tmp_path, capsys, name,
+                                                             damage):
+    """The report reads cert.json and sim.json; a damaged one is one clear line, exit 2."""
+    import shutil
+
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    if not (copy / "cert.json").exists():
+        assert main(["certify", str(copy), "--scene", "station_rack", "--out",
+                     str(copy / "cert.json")]) == 0
+    assert main(["simulate", str(copy), "--scene", "station_rack", "--deformation",
+                 str(GEOMETRIC), "--task", "insert_slot1", "--out", str(copy / "sim.json")]) == 0
+    doc = json.loads((copy / name).read_text())
+    damage(doc)
+    (copy / name).write_text(json.dumps(doc))
+    capsys.readouterr()
+    assert main(["report", str(copy), "--out", str(tmp_path / "rep")]) == 2
+    err = capsys.readouterr().err
+    assert name in err and err.count("\n") == 1

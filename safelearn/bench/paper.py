@@ -1,8 +1,8 @@
 """``safelearn bench paper``: the paper's Tables 1 and 2, then relearning a drifted PUMA.
 
 Test poses: 400 joint vectors drawn uniformly in the paper's workspace (seeded);
-errors as in design.md (tool distance in mm, geodesic angle in rad), every
-query counted. Writes reports/paper_tables.json (design.md format: per method a
+errors as in docs/architecture.md (tool distance in mm, geodesic angle in rad), every
+query counted. Writes reports/paper_tables.json (the design format: per method a
 list of rows), reports/paper_targets.json (the targets on fresh drifts and the
 IK speed), reports/paper_tables.md and reports/precision_vs_movements.png.
 """

@@ -41,6 +41,9 @@ class _Exact:
     def error_estimate(self, s: np.ndarray, outputs: np.ndarray) -> np.ndarray:
         return np.zeros(len(np.asarray(s).reshape(-1, 3)))
 
+    def noise_sigma(self, outputs: np.ndarray) -> float:
+        return 0.0
+
     def touches(self, s: np.ndarray, knots: np.ndarray) -> np.ndarray:
         return np.zeros(len(np.asarray(s).reshape(-1, 3)), dtype=bool)
 

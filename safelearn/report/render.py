@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..campaign import JOURNAL, read_journal
-from ..certify import CertificationResult
+from ..certificates import CertificationResult
 from ..errors import InputError, SafelearnError
 from ..fileio import Fields, load_json_object, write_atomic
 from ..model_io import load_model
@@ -67,7 +67,8 @@ def gather(run_dir: Path) -> tuple[dict, dict]:
                        if c.task.startswith("insert")]).reshape(-1, 6)
     check = f.sub("simulated_check")
     chk = {k: check.number(k) for k in ("pos_mean_mm", "ori_mean_rad", "pos_max_mm",
-                                         "ori_max_rad", "poses", "unreachable")}
+                                         "ori_max_rad")}
+    chk.update({k: int(check.number(k, low=0)) for k in ("poses", "unreachable")})
     nominal = summary.get("nominal_check")
     if nominal is not None:
         nf = f.sub("nominal_check")

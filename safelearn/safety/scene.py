@@ -289,13 +289,7 @@ def load_scene(name_or_path: str | Path) -> Scene:
     if dup:
         raise f.error("obstacles", f"duplicate obstacle names {sorted(dup)}")
     zones = []
-    raw_zones = f.data.get("risk_zones") or []
-    if not isinstance(raw_zones, list):
-        raise f.error("risk_zones", "must be a list of zones")
-    for i, z in enumerate(raw_zones):
-        if not isinstance(z, dict):
-            raise f.error(f"risk_zones[{i}]", "must be a mapping")
-        zf = Fields(z, path, f"risk_zones[{i}].")
+    for zf in f.mappings("risk_zones", "zones"):
         zf.check_keys({"name", "obstacles", "margin_mm"})
         members = zf.data.get("obstacles")
         if not isinstance(members, list) or not all(isinstance(m, str) for m in members):

@@ -107,7 +107,8 @@ def error_bound(model: DecomposedIK, validation: list[Record], q: np.ndarray) ->
     f, g = model.f_learned, model.g_learned
     own_p = float(np.max(f.error_estimate(q[:, :3], POS), initial=0.0))
     own_o = float(np.max(g.error_estimate(q[:, 3:], ALL9), initial=0.0)) / np.sqrt(2)
-    terms.update({f"{f.error_label}_pos_m": own_p, f"{g.error_label}_ori_rad": own_o,
+    terms.update({"fit_sigma_pos_m": f.noise_sigma(POS), "fit_sigma_ori": g.noise_sigma(ALL9),
+                  f"{f.error_label}_pos_m": own_p, f"{g.error_label}_ori_rad": own_o,
                   "filled_knots_nearby": bool(f.touches(q[:, :3], model.missing_theta).any()
                                               or g.touches(q[:, 3:], model.missing_nu).any())})
     return ErrorBound(2 * e_pos + own_p, 2 * e_ori + own_o, terms)
@@ -199,14 +200,9 @@ class CertificationResult(JsonResult):
     def load(cls, path: str | Path) -> CertificationResult:
         """Read and validate a CERT.json."""
         f = Fields(load_json_object(path), path)
-        raw = f.data.get("certificates")
-        if not isinstance(raw, list):
-            raise f.error("certificates", "must be a list of certificates")
         certs = []
-        for i, c in enumerate(raw):
-            if not isinstance(c, dict):
-                raise f.error(f"certificates[{i}]", "must be an object")
-            cf = Fields(c, path, f"certificates[{i}].")
+        for i, cf in enumerate(f.mappings("certificates", "certificates", required=True)):
+            c = cf.data
             status = cf.string("status")
             if status not in ("certified", "refused"):
                 raise cf.error("status", "must be 'certified' or 'refused'")
@@ -214,8 +210,9 @@ class CertificationResult(JsonResult):
             if not isinstance(reasons, list) or not all(isinstance(r, str) for r in reasons):
                 raise cf.error("reasons", "must be a list of strings")
             ff = cf.sub("figures")
-            for k in FIGURES:
-                if not (isinstance(ff.data.get(k), float) and np.isnan(ff.data[k])):
+            for k in FIGURES:  # NaN / inf are legitimate (not computed / no evidence)
+                v = ff.data.get(k)
+                if not (isinstance(v, float) and not np.isfinite(v)):
                     ff.number(k)
             q = c.get("q_rad")
             if not isinstance(q, list) or not q:

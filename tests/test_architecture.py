@@ -1,0 +1,101 @@
+"""The layering that docs/architecture.md states: every import points to the same or a lower
+layer, every module has a layer, and there is no import circle."""
+
+import ast
+import re
+from pathlib import Path
+
+from conftest import ROOT
+
+PACKAGE = ROOT / "safelearn"
+DOC = ROOT / "docs" / "architecture.md"
+
+
+def declared_layers() -> dict[str, int]:
+    """module -> layer number, from the table of docs/architecture.md."""
+    layers = {}
+    for line in DOC.read_text().splitlines():
+        m = re.match(r"^\| (\d+) \| [^|]+ \| (.+) \|$", line)
+        if m:
+            for name in re.findall(r"`([\w.]+)`", m.group(2)):
+                layers[name] = int(m.group(1))
+    return layers
+
+
+def module_name(path: Path) -> str:
+    rel = path.relative_to(PACKAGE).with_suffix("")
+    parts = [p for p in rel.parts if p != "__init__"]
+    return ".".join(parts)
+
+
+def imports_of(path: Path) -> set[str]:
+    """Every safelearn module imported by ``path``, at module level or inside functions."""
+    name = module_name(path)
+    package = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package[:len(package) - node.level + 1]
+                target = ".".join(base + ([node.module] if node.module else []))
+            elif node.module and node.module.startswith("safelearn."):
+                target = node.module[len("safelearn."):]
+            else:
+                continue
+            for alias in node.names:  # "from . import app" names a module
+                sub = f"{target}.{alias.name}" if target else alias.name
+                out.add(sub if (PACKAGE / (sub.replace(".", "/") + ".py")).exists()
+                        or (PACKAGE / sub.replace(".", "/")).is_dir() else target)
+        elif isinstance(node, ast.Import):
+            out |= {a.name[len("safelearn."):] for a in node.names
+                    if a.name.startswith("safelearn.")}
+    return {m for m in out if m}
+
+
+def graph() -> dict[str, set[str]]:
+    return {module_name(p): imports_of(p) for p in PACKAGE.rglob("*.py")
+            if module_name(p)}  # the top package (the public API) imports on first use only
+
+
+def test_every_module_has_a_layer():
+    layers = declared_layers()
+    missing = sorted(set(graph()) - set(layers))
+    assert not missing, f"modules without a layer in docs/architecture.md: {missing}"
+    assert not sorted(set(layers) - set(graph())), "the doc lists modules that do not exist"
+
+
+def test_imports_point_down():
+    layers = declared_layers()
+    bad = [f"{m} (layer {layers[m]}) imports {t} (layer {layers[t]})"
+           for m, targets in graph().items() for t in targets
+           if t in layers and layers[t] > layers[m]]
+    assert not bad, bad
+
+
+def test_no_import_circle():
+    g = graph()
+    state: dict[str, int] = {}
+    cycles = []
+
+    def visit(m: str, stack: list[str]) -> None:
+        state[m] = 1
+        for t in sorted(g.get(m, ())):
+            if t == m or t not in g:
+                continue
+            if state.get(t) == 1:
+                cycles.append(stack[stack.index(t):] + [t])
+            elif t not in state:
+                visit(t, stack + [t])
+        state[m] = 2
+
+    for m in sorted(g):
+        if m not in state:
+            visit(m, [m])
+    assert not cycles, cycles
+
+
+def test_the_walk_sees_imports():
+    """The checks above could pass by reading nothing: the walk finds known edges."""
+    g = graph()
+    assert "robot" in g["deformation"] and "representation" in g["learners.solving"]
+    assert "app" in g["cli"] and "records" in g["safety.sampling"]
