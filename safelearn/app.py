@@ -14,6 +14,7 @@ the files they write are those results' JSON.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 import time
@@ -27,17 +28,18 @@ from .arm import Noise, SimulatedArm
 from .campaign import JOURNAL, execute_plan, print_progress, read_journal
 from .certificates import CertificationResult, certify_models
 from .deformation import Deformation, load_deformation
-from .errors import SafelearnError
+from .errors import ProtectiveStop, SafelearnError, SafetyViolation
 from .evaluation import ErrorCheck, scene_check
 from .fileio import JsonResult, write_atomic
 from .learners import DecomposedIK, nominal_ik
 from .model_io import load_model, save_model
-from .planning import RelearnOptions, campaign_plan, learner_for, make_plan
+from .planning import RelearnOptions, campaign_plan, learner_for
 from .records import Record
 from .report.render import write_report
 from .resources import data_path
 from .robot import Robot, load_robot
-from .safety.audit import ZoneDistance, risk_zone_distances
+from .safety.audit import ZoneDistance, true_distances
+from .safety.monitor import Stop
 from .safety.scene import Scene, load_scene
 from .safety.traversal import PlanSummary, TraversalPlan, load_plan
 from .tasks import SimulationResult, TaskRun, select_tasks, simulate_task
@@ -55,7 +57,8 @@ class RelearnSummary(JsonResult):
     knots per axis of each grid and those left out (trig) or filled (PSOM); the plan's
     figures; timings (s); the fitted functions' condition numbers (trig) and the IK's
     residual tolerances. Simulation only: ``risk_zones_true_arm`` (how close the real
-    arm came, per zone), ``simulated_check`` and ``nominal_check`` (the learned and the
+    arm, its tool and card came, per zone), ``others_true_arm`` (to the other obstacles
+    and to itself), ``simulated_check`` and ``nominal_check`` (the learned and the
     nominal IK on random free poses of the drifted arm).
     """
 
@@ -83,6 +86,8 @@ class RelearnSummary(JsonResult):
     tolerances: dict
     risk_zones_true_arm: dict[str, ZoneDistance] | None = field(
         default=None, metadata={"omit_none": True})
+    others_true_arm: dict[str, ZoneDistance] | None = field(
+        default=None, metadata={"omit_none": True})
     simulated_check: ErrorCheck | None = field(default=None, metadata={"omit_none": True})
     nominal_check: ErrorCheck | None = field(default=None, metadata={"omit_none": True})
 
@@ -94,12 +99,35 @@ class RelearnSummary(JsonResult):
                  f"with {self.movements} movements ({self.observations} observations, "
                  f"{self.via_points} via points, {p.detours} detours{unsafe})"]
         lines += [z.text(name) for name, z in (self.risk_zones_true_arm or {}).items()]
+        lines += [z.text(name) for name, z in (self.others_true_arm or {}).items()
+                  if z.violations]
         if self.simulated_check is not None:
             lines.append(f"check on {self.simulated_check.poses} simulated poses: "
                          f"{self.simulated_check.text()}")
         if self.nominal_check is not None:
             lines.append(f"the nominal IK on the same poses: {self.nominal_check.text()}")
         return "\n".join(lines)
+
+
+@dataclass(frozen=True)
+class StoppedSummary(JsonResult):
+    """RUN_DIR/summary.json of a campaign ended by a protective stop: the plan's
+    ``movements``, those sent by this process, the observations journaled, the
+    ``stopped`` record and (simulation) how close the real arm came to the risk zones."""
+
+    robot: str
+    scene: str
+    movements: int
+    movements_this_run: int
+    observations: int
+    stopped: Stop
+    risk_zones_true_arm: dict[str, ZoneDistance] | None = field(
+        default=None, metadata={"omit_none": True})
+    others_true_arm: dict[str, ZoneDistance] | None = field(
+        default=None, metadata={"omit_none": True})
+
+    def text(self) -> str:
+        return self.stopped.text()
 
 
 # ------------------------------------------------------------------ relearn
@@ -116,15 +144,17 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     obstacles; ``progress(done, total)`` is called after every command.
     """
     run_dir = Path(run_dir)
-    scene = load_scene(DEFAULT_SCENE) if scene is None else scene
-    mrobot = scene.mission_robot(robot)
     t0 = time.perf_counter()
     own_plan = run_dir / "plan.json"
+    plan = None
     if plan_path is not None:
         plan = load_plan(plan_path)
     elif resume and own_plan.exists():
         plan = load_plan(own_plan)
-    else:
+    if scene is None:  # the scene the plan was made for, or the arm on its deck
+        scene = load_scene(DEFAULT_SCENE if plan is None else plan.scene_name)
+    mrobot = scene.mission_robot(robot)
+    if plan is None:
         if (run_dir / JOURNAL).exists():
             raise SafelearnError(f"{run_dir / JOURNAL} exists: use --resume to continue it, or "
                                  "another --out")
@@ -137,17 +167,28 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     t1 = time.perf_counter()
     arm = SimulatedArm(mrobot, deformation, Noise(position_mm=options.noise_mm),
                        rng=np.random.default_rng(options.seed))
-    records = execute_plan(arm, plan, run_dir, resume=resume, progress=progress)
+    try:
+        records = execute_plan(arm, plan, run_dir, resume=resume, progress=progress)
+    except ProtectiveStop as stop:
+        journal = read_journal(run_dir / JOURNAL)
+        zones, others = _true_distances(mrobot, scene, deformation,
+                                        plan.commands[:stop.stop.command + 1])
+        stopped = StoppedSummary(robot=robot.name, scene=scene.name,
+                                 movements=len(plan.commands),
+                                 movements_this_run=arm.movements,
+                                 observations=len(journal.records), stopped=stop.stop,
+                                 risk_zones_true_arm=zones, others_true_arm=others)
+        write_atomic(run_dir / "summary.json", json.dumps(stopped.to_json(), indent=2) + "\n")
+        raise ProtectiveStop(stop.stop, stopped) from None
     t2 = time.perf_counter()
     learner = learner_for(plan, robot, scene)
     model = learner.fit(records)
     t3 = time.perf_counter()
     save_model(model, run_dir)
     cfg = learner.config
-    zones = None
-    if scene.risk_zones:  # what the journal proves (simulation: the true drift is known here)
-        _, _, last, _ = read_journal(run_dir / JOURNAL)
-        zones = risk_zone_distances(mrobot, scene, deformation, plan.commands[:last + 1])
+    # what the journal proves (simulation: the true drift is known here)
+    last = read_journal(run_dir / JOURNAL).last
+    zones, others = _true_distances(mrobot, scene, deformation, plan.commands[:last + 1])
     checks = {}
     if n_check:
         checks = {"simulated_check": scene_check(model, arm, scene, n_check, options.seed),
@@ -166,21 +207,35 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         f_condition=model.f_learned.diagnostics().get("condition"),
         g_condition=model.g_learned.diagnostics().get("condition"),
         tolerances={"position_mm": model.tolerances[0], "orientation": model.tolerances[1]},
-        risk_zones_true_arm=zones, **checks)
+        risk_zones_true_arm=zones, others_true_arm=others, **checks)
     write_atomic(run_dir / "summary.json", json.dumps(summary.to_json(), indent=2) + "\n")
+    bad = {**(zones or {}), **others}
+    worst = [f"{n} ({z.violations} points, closest {z.min_distance_m * 1e3:.1f} mm, margin "
+             f"{z.margin_m * 1e3:.0f} mm)" for n, z in bad.items() if z.violations]
+    if worst:
+        raise SafetyViolation(f"the simulated real arm came within the margin of "
+                              f"{'; '.join(worst)}: the campaign was not safe", summary)
     return summary
+
+
+def _true_distances(robot: Robot, scene: Scene, deformation: Deformation | None,
+                    commands: np.ndarray) -> tuple[dict | None, dict]:
+    """(per risk zone, {other obstacles, self}) real distances along the executed motions."""
+    d = true_distances(robot, scene, deformation, commands)
+    names = {z.name for z in scene.risk_zones}
+    zones = {k: v for k, v in d.items() if k in names}
+    return (zones or None), {k: v for k, v in d.items() if k not in names}
 
 
 # ------------------------------------------------------------------ plan
 def plan(robot: Robot, scene: Scene, options: RelearnOptions | None = None,
          progress: Callable[[int, int], None] | None = None) -> TraversalPlan:
     """A certified campaign plan (save it with ``.save(PATH)``; its figures are
-    ``.summary``, a :class:`PlanSummary`). Without ``options.knots``, the knots per axis
-    grow from the fewest the basis needs until the trig fit on the safe knots is well
-    determined."""
+    ``.summary``, a :class:`PlanSummary`): with ``options.budget`` the most knots that fit
+    it; without ``options.knots`` the knots per axis grow from the fewest the basis needs
+    until the trig fit on the safe knots is well determined."""
     options = RelearnOptions() if options is None else options
-    return make_plan(robot, scene, options.learner_config(), options.seed, progress=progress,
-                     auto_knots=options.knots is None)[0]
+    return campaign_plan(robot, scene, options, progress=progress)
 
 
 # ------------------------------------------------------------------ certify / simulate
@@ -193,30 +248,46 @@ def load_run(run_dir: str | Path, scene: Scene) -> tuple[DecomposedIK, list[Reco
     if model.robot.tool is not None and abs(model.robot.tool - scene.tcp).max() > 1e-9:
         raise SafelearnError(f"the model was learned with another tool than scene "
                              f"{scene.name!r}'s")
-    _, records, _, _ = read_journal(Path(run_dir) / JOURNAL)
+    records = read_journal(Path(run_dir) / JOURNAL).records
     return model, [r for r in records if r.role == "validation"]
+
+
+def run_digests(run_dir: str | Path, scene: Scene, robot: Robot) -> dict[str, str]:
+    """SHA-256 of what certificates are made from: model.json (which holds the digest of
+    model.npz), the journal (the validation readings), the scene file and the robot."""
+    run_dir = Path(run_dir)
+
+    def sha(path: Path) -> str:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+
+    return {"model": sha(run_dir / "model.json"), "journal": sha(run_dir / JOURNAL),
+            "scene": scene.digest, "robot": robot.digest()}
 
 
 def certify(run_dir: str | Path, scene: Scene, tasks: list[str] | None = None,
             ) -> CertificationResult:
     """Certificates of the run's learned model and of the nominal model for the scene's card
-    tasks (all, or those named); ``.save(CERT.json)`` writes CERT.json and CERT.txt."""
+    tasks (all, or those named), with their joint paths and the digests of the files they
+    were made from; ``.save(CERT.json)`` writes CERT.json and CERT.txt."""
     model, validation = load_run(run_dir, scene)
     robot = scene.mission_robot(load_robot(model.robot.name))
     chosen = select_tasks(scene, tasks)
     return certify_models({"learned": model, "nominal": nominal_ik(robot)}, robot, scene,
-                          chosen, validation, run_dir=str(run_dir))
+                          chosen, validation, run_dir=str(run_dir),
+                          digests=run_digests(run_dir, scene, robot))
 
 
 def simulate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
              tasks: list[str] | None = None,
              certification: CertificationResult | None = None) -> SimulationResult:
-    """Run the learned joints of each task on the simulated drifted arm. The joints are
-    those of ``certification`` (its learned certificates) where it has the task, else the
-    run's model is certified for it first."""
+    """Run the learned joints of each task on the simulated drifted arm: exactly the joint
+    paths of ``certification`` (refused when its digests are not those of the run, the
+    scene and the robot given), or, without one, of certificates made now."""
     model, validation = load_run(run_dir, scene)
     robot = scene.mission_robot(load_robot(model.robot.name))
     chosen = select_tasks(scene, tasks)
+    if certification is not None:
+        certification.check_digests(run_digests(run_dir, scene, robot))
     by_task = {c.task: c for c in (certification.of_model("learned") if certification else [])}
     missing = [t for t in chosen if t.name not in by_task]
     if missing:

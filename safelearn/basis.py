@@ -179,23 +179,31 @@ class TrigModel:
             return 0.0
         return float(np.sqrt(np.mean(self.rms_fit[outputs] ** 2) * self.n_knots / extra))
 
-    def error_estimate(self, s: np.ndarray, outputs: np.ndarray) -> np.ndarray:
+    def error_estimate(self, s: np.ndarray, outputs: np.ndarray, rotation: bool = False,
+                       widen: bool = False) -> np.ndarray:
         """Own error bound at ``s`` (n, d) on ``outputs``: 3 sigma of the measurement noise
         propagated through the fit (norm over the outputs, sigma from the fit residual).
-        -> (n,). A rigid arm's functions are represented exactly, so without noise the
-        estimate is 0 and the evidence (validation) carries the bound."""
+        With ``rotation`` (the outputs are a rotation's nine elements) the noise moves the
+        fitted rotation by a small rotation, whose angle is the element norm / sqrt(2).
+        ``widen`` is ignored: a fit has no filled knots. -> (n,). A rigid arm's functions
+        are represented exactly, so without noise the estimate is 0 and the evidence
+        (validation) carries the bound."""
         outputs = np.asarray(outputs)
         sigma = self.noise_sigma(outputs)
         s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
         if sigma == 0.0:
             return np.zeros(len(s))
         std = self.prediction_std(s, np.full(len(outputs), sigma))
-        return 3 * np.linalg.norm(std, axis=1)
+        return 3 * np.linalg.norm(std, axis=1) / (np.sqrt(2) if rotation else 1.0)
 
     def touches(self, s: np.ndarray, knots: np.ndarray) -> np.ndarray:
         """A least-squares fit has no local support, and knots left out of it contribute
         nothing: no query depends on a knot that was not observed. -> (n,) False."""
         return np.zeros(len(np.asarray(s).reshape(-1, self.dim_in)), dtype=bool)
+
+    def seed_points(self) -> None:
+        """No knots to start a search from (a table of model values is used)."""
+        return None
 
     def diagnostics(self) -> dict:
         """Figures a summary shows: degree, knots fitted, condition number."""
@@ -211,10 +219,9 @@ class TrigModel:
         return meta, arrays
 
     @classmethod
-    def from_arrays(cls, meta: Fields, arrays: NpzArrays, prefix: str, dim_in: int,
-                    filled: np.ndarray | None = None) -> TrigModel:
-        """Inverse of :meth:`to_arrays` (arrays named ``{prefix}_{name}``), validated.
-        ``filled`` is ignored: a least-squares fit leaves unobserved knots out."""
+    def from_arrays(cls, meta: Fields, arrays: NpzArrays, prefix: str,
+                    dim_in: int) -> TrigModel:
+        """Inverse of :meth:`to_arrays` (arrays named ``{prefix}_{name}``), validated."""
         degree = tuple(int(x) for x in meta.vector("degree", dim_in, low=0, high=20))
         p = cls.n_coefficients(degree)
         coef = arrays.get(f"{prefix}_coef", (p, None))

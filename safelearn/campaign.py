@@ -18,12 +18,15 @@ import json
 import os
 import sys
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError, SafelearnError
+from .errors import InputError, ProtectiveStop, SafelearnError
+from .fileio import Fields
 from .records import ROLES, Record
+from .safety.monitor import Stop
 from .safety.traversal import TraversalPlan
 
 JOURNAL = "journal.jsonl"
@@ -51,12 +54,22 @@ def _line(m: int, i: int | None, r: Record | None) -> str:
                        "rotation": [float(x) for x in r.rotation.ravel()]}) + "\n"
 
 
-def read_journal(path: str | Path, plan_digest: str | None = None,
-                 ) -> tuple[dict, list[Record], int, bool]:
-    """Validate a journal. -> (header, records, last command index, torn last line dropped).
+@dataclass(frozen=True, eq=False)
+class Journal:
+    """A validated journal: its ``header``, the ``records`` of the observations, the index
+    of the ``last`` command journaled (-1: none), whether a ``torn`` last line (a write
+    that did not finish) was dropped, and the protective ``stop`` that ended it, if any."""
 
-    With ``plan_digest``, refuses a journal written for another plan.
-    """
+    header: dict
+    records: list[Record]
+    last: int
+    torn: bool
+    stop: Stop | None = None
+
+
+def read_journal(path: str | Path, plan_digest: str | None = None) -> Journal:
+    """Validate a journal. With ``plan_digest``, refuses a journal written for another
+    plan. A ``stop`` line (a protective stop) can only be the last line."""
     path = Path(path)
     if not path.exists():
         raise InputError(path, None, "file not found")
@@ -78,10 +91,15 @@ def read_journal(path: str | Path, plan_digest: str | None = None,
     if plan_digest is not None and header.get("plan_digest") != plan_digest:
         raise InputError(path, "plan_digest", "journal was written for another plan")
     records: list[Record] = []
-    last = -1
+    last, stop = -1, None
     for n, line in enumerate(lines[1:], start=2):
         try:
             obj = json.loads(line)
+            if stop is not None:
+                raise ValueError("an entry after the protective stop")
+            if isinstance(obj, dict) and obj.get("type") == "stop":
+                stop = _parse_stop(obj, last)
+                continue
             if not isinstance(obj, dict) or obj.get("type") not in ("move", "obs"):
                 raise ValueError("unknown line type")
             m = obj["m"]
@@ -91,10 +109,20 @@ def read_journal(path: str | Path, plan_digest: str | None = None,
                 if obj.get("i") != len(records):
                     raise ValueError("observation index out of sequence")
                 records.append(_parse_record(obj))
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError, SafelearnError) as exc:
             raise InputError(path, f"line {n}", f"malformed entry ({exc})") from None
         last = m
-    return header, records, last, torn
+    return Journal(header, records, last, torn, stop)
+
+
+def _parse_stop(obj: dict, last: int) -> Stop:
+    f = Fields(obj, None)
+    stop = Stop(command=int(f.number("command")), reason=f.string("reason"),
+                deviation_mm=f.number("deviation_mm"), bound_mm=f.number("bound_mm", low=0),
+                deviation_rad=f.number("deviation_rad"), bound_rad=f.number("bound_rad", low=0))
+    if stop.command != last + 1:
+        raise ValueError(f"the stop is at command {stop.command}, after command {last}")
+    return stop
 
 
 def _parse_record(obj: dict) -> Record:
@@ -114,9 +142,13 @@ def execute_plan(arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = F
                  progress: Callable[[int, int], None] | None = None) -> list[Record]:
     """Send the plan's commands to ``arm`` in order, journaling each; returns the records.
 
-    A fresh campaign needs the arm at the plan's home (or at an unknown position of a
-    freshly started simulator). An observation with non-finite numbers stops the
-    campaign (SafelearnError) with the journal intact up to it.
+    Every reading (via points too) is checked against the plan's envelope before the
+    next command is sent (safety/monitor.py): one outside it is a protective stop, a
+    ``stop`` line closes the journal and :class:`ProtectiveStop` is raised. A fresh
+    campaign needs the arm at the plan's home (or at an unknown position of a freshly
+    started simulator): its first command is home, so the first reading is taken before
+    the arm moves. A non-finite reading stops the campaign (SafelearnError) with the
+    journal intact up to it. A stopped journal is not resumed.
     """
     check_plan(plan, arm.robot.digest())
     run_dir = Path(run_dir)
@@ -126,8 +158,12 @@ def execute_plan(arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = F
     records: list[Record] = []
     start = 0
     if resume and path.exists():
-        _, records, last, torn = read_journal(path, digest)
-        if torn:  # drop the torn line before appending
+        journal = read_journal(path, digest)
+        if journal.stop is not None:
+            raise SafelearnError(f"{path}: the campaign was stopped ({journal.stop.text()}); "
+                                 "it is not resumed: find out why, then start a new run")
+        records, last = journal.records, journal.last
+        if journal.torn:  # drop the torn line before appending
             data = path.read_bytes()
             with open(path, "r+b") as fh:
                 fh.truncate(data.rfind(b"\n") + 1)
@@ -143,27 +179,39 @@ def execute_plan(arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = F
                   "scene": plan.scene_name, "plan_digest": digest,
                   "commands": len(plan.commands), "samples": len(plan.samples)}
         with open(path, "w", encoding="utf-8") as fh:
-            fh.write(json.dumps(header) + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
+            _append(fh, json.dumps(header) + "\n")
     with open(path, "a", encoding="utf-8") as fh:
         for m in range(start, len(plan.commands)):
             obs = arm.move(plan.commands[m])
+            if not (np.all(np.isfinite(obs.position)) and np.all(np.isfinite(obs.rotation))):
+                raise SafelearnError(f"the arm returned a non-finite observation at command "
+                                     f"{m}; campaign stopped, journal intact")
+            deviation = plan.envelope.check(arm.robot, obs)
+            if not deviation.inside:
+                stop = Stop.of(m, deviation)
+                _append(fh, json.dumps({"type": "stop", **stop.to_json(), "q": _floats(obs.q),
+                                        "position": _floats(obs.position),
+                                        "rotation": _floats(obs.rotation.ravel())}) + "\n")
+                raise ProtectiveStop(stop)
             k = int(plan.sample_of[m])
-            rec = None
-            if k >= 0:
-                if not (np.all(np.isfinite(obs.position)) and np.all(np.isfinite(obs.rotation))):
-                    raise SafelearnError(f"the arm returned a non-finite observation at command "
-                                         f"{m}; campaign stopped, journal intact")
-                rec = Record.of(plan.samples[k], obs)
-            fh.write(_line(m, len(records) if rec else None, rec))
-            fh.flush()
-            os.fsync(fh.fileno())
+            rec = Record.of(plan.samples[k], obs) if k >= 0 else None
+            _append(fh, _line(m, len(records) if rec else None, rec))
             if rec is not None:
                 records.append(rec)
             if progress is not None:
                 progress(m + 1, len(plan.commands))
     return records
+
+
+def _floats(a: np.ndarray) -> list[float]:
+    return [float(x) for x in a]
+
+
+def _append(fh, line: str) -> None:  # noqa: ANN001
+    """Write one journal line and make it durable before anything else happens."""
+    fh.write(line)
+    fh.flush()
+    os.fsync(fh.fileno())
 
 
 def print_progress(done: int, total: int) -> None:

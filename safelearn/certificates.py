@@ -34,7 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .fileio import Fields, JsonResult, load_json_object, write_atomic
+from .errors import SafelearnError
+from .fileio import Fields, JsonResult, as_vector, load_json_object, write_atomic
 from .learners import DecomposedIK
 from .records import Record
 from .robot import Robot
@@ -96,21 +97,22 @@ def error_bound(model: DecomposedIK, validation: list[Record], q: np.ndarray) ->
     """The bound of the module docstring at joint vectors ``q`` (k, 6) of one task.
 
     The model's own error terms come from its representations (representation.py):
-    ``error_estimate`` of F on the wrist point and of G on the nine rotation
-    elements, the latter turned into an angle (a rotation error of angle a moves the
-    matrix by sqrt(2) a in Frobenius norm, to first order).
+    ``error_estimate`` of F on the wrist point and of G on the nine rotation elements
+    (as an angle), both widened where the task's sub-grids hold filled knots.
     """
     e_pos, e_ori = validation_misfit(model, validation)
     terms = {"validation_pos_m": e_pos, "validation_ori_rad": e_ori,
              "validation_moves": len(validation),
              "validation_poses": len({r.knot for r in validation})}
     f, g = model.f_learned, model.g_learned
-    own_p = float(np.max(f.error_estimate(q[:, :3], POS), initial=0.0))
-    own_o = float(np.max(g.error_estimate(q[:, 3:], ALL9), initial=0.0)) / np.sqrt(2)
+    near = bool(f.touches(q[:, :3], model.missing_theta).any()
+                or g.touches(q[:, 3:], model.missing_nu).any())
+    own_p = float(np.max(f.error_estimate(q[:, :3], POS, widen=near), initial=0.0))
+    own_o = float(np.max(g.error_estimate(q[:, 3:], ALL9, rotation=True, widen=near),
+                         initial=0.0))
     terms.update({"fit_sigma_pos_m": f.noise_sigma(POS), "fit_sigma_ori": g.noise_sigma(ALL9),
                   f"{f.error_label}_pos_m": own_p, f"{g.error_label}_ori_rad": own_o,
-                  "filled_knots_nearby": bool(f.touches(q[:, :3], model.missing_theta).any()
-                                              or g.touches(q[:, 3:], model.missing_nu).any())})
+                  "filled_knots_nearby": near})
     return ErrorBound(2 * e_pos + own_p, 2 * e_ori + own_o, terms)
 
 
@@ -168,16 +170,28 @@ class CertificationResult(JsonResult):
     robot: str
     summary: CertifySummary
     certificates: tuple[Certificate, ...]
+    digests: dict = field(default_factory=dict)
 
     @classmethod
     def of(cls, run_dir: str, scene: str, robot: str, validation_moves: int,
-           certificates: list[Certificate]) -> CertificationResult:
+           certificates: list[Certificate], digests: dict | None = None,
+           ) -> CertificationResult:
         tasks = len({c.task for c in certificates})
         count = {n: sum(c.certified for c in certificates if c.model == n)
                  for n in ("learned", "nominal")}
         return cls(run_dir, scene, robot,
                    CertifySummary(tasks, validation_moves, count["learned"], count["nominal"]),
-                   tuple(certificates))
+                   tuple(certificates), dict(digests or {}))
+
+    def check_digests(self, current: dict, where: str = "the certificate") -> None:
+        """Refuse to act on certificates made for other files: every digest in ``current``
+        (model, journal, scene, robot: SHA-256) must be the one they were made with."""
+        for key, value in current.items():
+            if self.digests.get(key) != value:
+                have = self.digests.get(key)
+                raise SafelearnError(
+                    f"{where} was made for another {key} than the one given (digest "
+                    f"{(have or 'none')[:12]}, now {value[:12]}): certify again")
 
     def of_model(self, name: str) -> list[Certificate]:
         return [c for c in self.certificates if c.model == name]
@@ -214,18 +228,27 @@ class CertificationResult(JsonResult):
                 v = ff.data.get(k)
                 if not (isinstance(v, float) and not np.isfinite(v)):
                     ff.number(k)
-            q = c.get("q_rad")
-            if not isinstance(q, list) or not q:
+            q = c.get("q_rad")  # absent in certificates written before they carried joints
+            if q is not None and (not isinstance(q, list) or not q):
                 raise cf.error("q_rad", "must be a list of joint vectors")
-            Q = np.array([Fields({"q": x}, path, f"certificates[{i}].q_rad[{j}]").vector(
-                "q", 6, low=-20, high=20) for j, x in enumerate(q)])
+            Q = np.zeros((0, 6)) if q is None else np.array([
+                as_vector(x, 6, path, f"certificates[{i}].q_rad[{j}]", low=-20, high=20)
+                for j, x in enumerate(q)])
             certs.append(Certificate(cf.string("task"), cf.string("model"), status,
                                      tuple(reasons), dict(ff.data), Q))
-        sf = f.sub("summary")
-        return cls(f.string("run_dir"), f.string("scene"), f.string("robot"),
-                   CertifySummary(*(int(sf.number(k, low=0)) for k in (
-                       "tasks", "validation_moves", "learned_certified", "nominal_certified"))),
-                   tuple(certs))
+        moves = f.sub("summary").number("validation_moves", low=0)
+        if moves != int(moves):
+            raise f.error("summary.validation_moves", "must be a whole number")
+        run_dir = f.data.get("run_dir", "")
+        if not isinstance(run_dir, str):
+            raise f.error("run_dir", "must be a string")
+        digests = {}
+        if f.has("digests"):
+            df = f.sub("digests")
+            digests = {k: df.string(k) for k in df.data}
+        # the counts are derived from the certificates, not trusted from the file
+        return cls.of(run_dir, f.string("scene"), f.string("robot"), int(moves), certs,
+                      digests)
 
 
 def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, task: CardTask,
@@ -279,8 +302,10 @@ def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, tas
 
 def certify_models(models: dict[str, DecomposedIK], robot: Robot, scene: Scene,
                    tasks: list[CardTask], validation: list[Record],
-                   run_dir: str = "") -> CertificationResult:
-    """Certificates of each named model (``learned``, ``nominal``) for every task."""
+                   run_dir: str = "", digests: dict | None = None) -> CertificationResult:
+    """Certificates of each named model (``learned``, ``nominal``) for every task;
+    ``digests`` name the files they were made from (model, journal, scene, robot)."""
     certs = [certify_task(m, name, robot, scene, t, validation)
              for name, m in models.items() for t in tasks]
-    return CertificationResult.of(run_dir, scene.name, robot.name, len(validation), certs)
+    return CertificationResult.of(run_dir, scene.name, robot.name, len(validation), certs,
+                                  digests)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import SafelearnError
+from .errors import SafelearnError, SafetyStop
 
 UNITS = """\
 units and formats:
@@ -29,12 +29,13 @@ units and formats:
                 puma560_drift_transmission) or a deformation YAML; its keys, all
                 optional: joint_offsets_deg, transmission {amplitude_deg, phase_deg},
                 dh_delta {a_mm, d_mm, alpha_deg, theta_deg}, tool_mm
-exit status: 0 ok, 2 bad input (one line on stderr), 1 internal error (a bug)
+exit status: 0 ok, 2 bad input (one line on stderr), 3 protective stop (a reading outside
+  what the belief allows: the arm was stopped), 1 internal error (a bug)
 """
 
 
-#: options that were taken out, and what to use instead
-REMOVED = {"--method": "relearn always learns with the cross-point decomposition; the paper's "
+#: usage errors that deserve a pointer to what to use instead
+HINTS = {"'standard'": "relearn always learns with the cross-point decomposition; the paper's "
                        "direct 6-D control is a benchmark: `safelearn bench paper`"}
 
 
@@ -42,7 +43,7 @@ class _Parser(argparse.ArgumentParser):
     """argparse that reports a usage error on one line and exits 2."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        hints = [h for opt, h in REMOVED.items() if "unrecognized" in message and opt in message]
+        hints = [h for key, h in HINTS.items() if key in message]
         extra = f" ({hints[0]})" if hints else ""
         sys.stderr.write(f"{self.prog}: error: {message}{extra} (see --help)\n")
         raise SystemExit(2)
@@ -100,21 +101,15 @@ def _cmd_relearn(args: argparse.Namespace) -> int:
     from .planning import RelearnOptions
     from .robot import load_robot
     from .safety.scene import load_scene
-    from .safety.traversal import load_plan
 
     robot = load_robot(args.robot)
     robot.check_spherical_wrist()
     drift = load_deformation(args.deformation) if args.deformation else None
-    options = RelearnOptions(basis=args.basis, degree=args.degree, knots=args.knots,
-                             budget=args.budget, residual=args.residual,
+    options = RelearnOptions(method=args.method, basis=args.basis, degree=args.degree,
+                             knots=args.knots, budget=args.budget, residual=args.residual,
                              orientation=args.orientation, noise_mm=args.noise_mm,
                              seed=args.seed)
-    if args.scene:
-        scene = load_scene(args.scene)
-    elif args.plan:  # the scene the plan was made for
-        scene = load_scene(load_plan(args.plan).scene_name)
-    else:
-        scene = load_scene(app.DEFAULT_SCENE)
+    scene = load_scene(args.scene) if args.scene else None  # default: the plan's, or open
     summary = app.relearn(robot, drift, options, args.out, scene=scene, plan_path=args.plan,
                           resume=args.resume, progress=print_progress)
     print(summary.text())
@@ -154,11 +149,13 @@ def _cmd_certify(args: argparse.Namespace) -> int:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from . import app
+    from .certificates import CertificationResult
     from .deformation import load_deformation
     from .safety.scene import load_scene
 
+    cert = CertificationResult.load(args.cert) if args.cert else None
     result = app.simulate(args.run_dir, load_scene(args.scene),
-                          load_deformation(args.deformation), args.task)
+                          load_deformation(args.deformation), args.task, certification=cert)
     result.save(args.out)
     print(result.text())
     print(f"wrote {args.out}")
@@ -257,6 +254,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default: none, the nominal arm)")
     p.add_argument("--scene", help="scene name or YAML (default: open, the arm on its deck)")
     p.add_argument("--plan", help="execute this plan (made earlier by `safelearn plan`)")
+    p.add_argument("--method", default="decomposed", choices=["decomposed"],
+                   help="the cross-point decomposition (the only method a campaign learns; "
+                        "the paper's direct 6-D control is `safelearn bench paper`)")
     p.add_argument("--basis", default="trig", choices=["psom", "trig"],
                    help="function representation (default trig)")
     p.add_argument("--degree", type=int, default=2, help="trig degree per axis (default 2)")
@@ -314,6 +314,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scene", required=True, help="scene name or YAML path")
     p.add_argument("--deformation", required=True, help="deformation NAME or YAML of the real arm")
     p.add_argument("--task", nargs="+", help="task names (default: all)")
+    p.add_argument("--cert", help="CERT.json from `safelearn certify`: run exactly its joint "
+                   "paths (refused if its digests are not those of RUN_DIR, the scene and the "
+                   "robot); default: certify now")
     p.add_argument("--out", required=True, help="SIM.json to write")
     p.set_defaults(func=_cmd_simulate)
 
@@ -377,6 +380,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     np.seterr(all="ignore")
     try:
         return int(args.func(args) or 0)
+    except SafetyStop as exc:
+        sys.stderr.write(f"safelearn {args.command}: {' '.join(str(exc).split())}\n")
+        return 3
     except SafelearnError as exc:
         msg = " ".join(str(exc).split())
         sys.stderr.write(f"safelearn {args.command}: error: {msg}\n")

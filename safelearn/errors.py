@@ -51,3 +51,27 @@ class InvalidMotion(SafelearnError):
 
 class FitError(SafelearnError):
     """A model cannot be fitted from the data given (e.g. under-determined)."""
+
+
+class SafetyStop(SafelearnError):
+    """The arm's safety was at stake: the CLI exits 3 (not 2, bad input)."""
+
+
+class SafetyViolation(SafetyStop):
+    """The simulated real arm came within a margin: the run is reported, not trusted.
+    ``summary`` is what the run wrote."""
+
+    def __init__(self, message: str, summary: object = None) -> None:
+        self.summary = summary
+        super().__init__(message)
+
+
+class ProtectiveStop(SafetyStop):
+    """A reading disproved the belief the motions were certified with: the arm was stopped
+    before the next command. ``stop`` (a :class:`~safelearn.safety.monitor.Stop`) says
+    where and by how much; ``summary`` is what the run wrote. The CLI exits 3."""
+
+    def __init__(self, stop: object, summary: object = None) -> None:
+        self.stop = stop
+        self.summary = summary
+        super().__init__(stop.text())

@@ -108,10 +108,8 @@ def load_model(run_dir: str | Path, robot: Robot | None = None) -> DecomposedIK 
         missing_nu = arrays.get("missing_nu", (None,)).astype(int)
         return DecomposedIK(robot=robot, config=config, theta0=arrays.get("theta0", (3,)),
                             nu_prime=arrays.get("nu_prime", (3,)), v=arrays.get("v", (3,)),
-                            f_learned=function_from_file(f.sub("f"), arrays, "f", 3,
-                                                         missing_theta),
-                            g_learned=function_from_file(f.sub("g"), arrays, "g", 3,
-                                                         missing_nu),
+                            f_learned=function_from_file(f.sub("f"), arrays, "f", 3),
+                            g_learned=function_from_file(f.sub("g"), arrays, "g", 3),
                             knots_theta=arrays.get("knots_theta", (None, 3)),
                             knots_nu=arrays.get("knots_nu", (None, 3)),
                             tolerances=(float(tol[0]), float(tol[1])),

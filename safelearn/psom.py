@@ -11,7 +11,7 @@ a best-match search as it moves. Inversion (best match) is
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
@@ -46,8 +46,7 @@ class LocalPSOM:
     ``nodes``: d arrays of increasing node positions (n_j,); ``values``:
     (n_1, ..., n_d, m) reference vectors; ``k``: sub-grid size per axis
     (capped at n_j). Outputs are ``m`` components; inputs are grid parameters
-    (joint angles, rad, in safelearn). ``filled`` (f,) int: flat (C-order) indices of
-    knots whose values were filled in (extrapolated), not observed.
+    (joint angles, rad, in safelearn).
 
     Implements :class:`safelearn.representation.Representation`.
     """
@@ -57,7 +56,6 @@ class LocalPSOM:
     nodes: tuple[np.ndarray, ...]
     values: np.ndarray
     k: int = 4
-    filled: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
 
     def __post_init__(self) -> None:
         shape = tuple(len(x) for x in self.nodes)
@@ -172,7 +170,8 @@ class LocalPSOM:
                           self.lower, self.upper, accept, max_iter)
 
     # ------------------------------------------------- the representation protocol
-    def interpolation_error(self, outputs: np.ndarray, n: int = 500) -> float:
+    def interpolation_error(self, outputs: np.ndarray, n: int = 500,
+                            weights: np.ndarray | None = None) -> float:
         """Estimated interpolation error on output components ``outputs``.
 
         The 95th percentile, over fixed pseudo-random points of its box, of the norm
@@ -186,14 +185,18 @@ class LocalPSOM:
         coarse = LocalPSOM(self.nodes, self.values, k=k_eff - 1)
         s = np.random.default_rng(0).uniform(self.lower, self.upper, (n, self.dim_in))
         diff = (self.value(s) - coarse.value(s))[:, outputs]
+        if weights is not None:
+            diff = diff * weights
         return float(np.percentile(np.linalg.norm(diff, axis=1), 95))
 
-    def error_estimate(self, s: np.ndarray, outputs: np.ndarray) -> np.ndarray:
+    def error_estimate(self, s: np.ndarray, outputs: np.ndarray, rotation: bool = False,
+                       widen: bool = False) -> np.ndarray:
         """Own error bound at ``s`` (n, d) on ``outputs``: the interpolation error estimate,
-        doubled where the sub-grid holds a filled (not observed) knot. -> (n,)."""
+        doubled with ``widen`` (the query depends on knots that were filled, not
+        observed). An interpolation difference need not be a rotation, so with
+        ``rotation`` the element norm is kept as the angle bound (conservative). -> (n,)."""
         s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
-        base = self.interpolation_error(outputs)
-        return np.where(self.touches(s, self.filled), 2 * base, base)
+        return np.full(len(s), self.interpolation_error(outputs) * (2.0 if widen else 1.0))
 
     def noise_sigma(self, outputs: np.ndarray) -> float:
         """An interpolating grid shows no fit residual to estimate noise from: 0."""
@@ -214,7 +217,7 @@ class LocalPSOM:
 
     def diagnostics(self) -> dict:
         """Figures a summary shows: sub-grid size, grid shape, filled knots."""
-        return {"k": self.k, "shape": list(self.shape), "filled_knots": int(len(self.filled))}
+        return {"k": self.k, "shape": list(self.shape)}
 
     def to_arrays(self) -> tuple[dict, dict[str, np.ndarray]]:
         """(JSON metadata, named arrays) of the model file (filled knots are stored by the
@@ -224,16 +227,18 @@ class LocalPSOM:
         return {"kind": self.kind, "k": self.k, "shape": list(self.shape)}, arrays
 
     @classmethod
-    def from_arrays(cls, meta: Fields, arrays: NpzArrays, prefix: str, dim_in: int,
-                    filled: np.ndarray | None = None) -> LocalPSOM:
+    def from_arrays(cls, meta: Fields, arrays: NpzArrays, prefix: str,
+                    dim_in: int) -> LocalPSOM:
         """Inverse of :meth:`to_arrays` (arrays named ``{prefix}_{name}``), validated."""
         shape = tuple(int(x) for x in meta.vector("shape", dim_in, low=2, high=1000))
         nodes = tuple(arrays.get(f"{prefix}_nodes{j}", (shape[j],)) for j in range(dim_in))
         values = arrays.get(f"{prefix}_values", shape + (None,))
         try:
-            filled = np.zeros(0, dtype=int) if filled is None else np.asarray(filled, int)
-            if filled.size and (filled.min() < 0 or filled.max() >= np.prod(shape)):
-                raise FitError(f"filled knot index outside the {shape} grid")
-            return cls(nodes, values, k=int(meta.number("k", low=2, high=20)), filled=filled)
+            return cls(nodes, values, k=int(meta.number("k", low=2, high=20)))
         except FitError as exc:  # the constructor's own checks
             raise InputError(arrays.path, f"{prefix}_values", str(exc)) from None
+
+    def seed_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """The knots (N, d) and their reference vectors (N, m): the paper's best match starts
+        from the best-matching knots."""
+        return self.knots(), self.values.reshape(-1, self.dim_out)

@@ -27,17 +27,20 @@ class Representation(Protocol):
     - ``value(s, outputs)``: (n, d) rad -> (n, m) (or the ``outputs`` columns);
     - ``value_and_jacobian(s, outputs)``: also d value / d s, (n, m, d);
     - ``lower`` / ``upper`` (d,): the box it was learned on (searches stay in it);
-    - ``error_estimate(s, outputs)``: its own error bound at each query, norm over
-      ``outputs``, (n,) (interpolation error for the PSOM, 3 sigma of the propagated
-      measurement noise for the trig basis);
+    - ``error_estimate(s, outputs, rotation, widen)``: its own error bound at each
+      query, norm over ``outputs``, (n,) (interpolation error for the PSOM, doubled with
+      ``widen``; 3 sigma of the propagated measurement noise for the trig basis); with
+      ``rotation`` the outputs are a rotation's nine elements and the bound is an angle;
     - ``noise_sigma(outputs)``: the measurement-noise std its fit residual shows (0 for
       an interpolating representation);
     - ``touches(s, knots)``: whether the value at each query depends on one of the
       given grid knots (flat indices), (n,) bool;
     - ``error_label``: names that term in a certificate (``interp``, ``fit``);
+    - ``seed_points()``: (knots (N, d), values (N, m)) a best match may start from, or
+      None (a table of model values is used);
     - ``diagnostics()``: small JSON figures for summaries;
-    - ``to_arrays()`` / ``from_arrays(meta, arrays, prefix, dim_in, filled)``: the
-      model file (JSON metadata with ``kind``, and named arrays).
+    - ``to_arrays()`` / ``from_arrays(meta, arrays, prefix, dim_in)``: the model file
+      (JSON metadata with ``kind``, and named arrays).
     """
 
     kind: ClassVar[str]
@@ -56,11 +59,14 @@ class Representation(Protocol):
     def value_and_jacobian(self, s: np.ndarray, outputs: np.ndarray | None = None,
                            ) -> tuple[np.ndarray, np.ndarray]: ...
 
-    def error_estimate(self, s: np.ndarray, outputs: np.ndarray) -> np.ndarray: ...
+    def error_estimate(self, s: np.ndarray, outputs: np.ndarray, rotation: bool = False,
+                       widen: bool = False) -> np.ndarray: ...
 
     def noise_sigma(self, outputs: np.ndarray) -> float: ...
 
     def touches(self, s: np.ndarray, knots: np.ndarray) -> np.ndarray: ...
+
+    def seed_points(self) -> tuple[np.ndarray, np.ndarray] | None: ...
 
     def diagnostics(self) -> dict: ...
 
@@ -77,11 +83,11 @@ def function_to_file(prefix: str, fn: Representation) -> tuple[dict, dict[str, n
     return meta, {f"{prefix}_{k}": v for k, v in arrays.items()}
 
 
-def function_from_file(meta: Fields, arrays: NpzArrays, prefix: str, dim_in: int,
-                       filled: np.ndarray | None = None) -> Representation:
+def function_from_file(meta: Fields, arrays: NpzArrays, prefix: str,
+                       dim_in: int) -> Representation:
     """Read the representation whose metadata is ``meta`` (its ``kind`` picks the class)."""
     kind = meta.string("kind")
     if kind not in KINDS:
         raise meta.error("kind", f"unknown function kind {kind!r}; expected one of "
                          f"{sorted(KINDS)}")
-    return KINDS[kind].from_arrays(meta, arrays, prefix, dim_in, filled)
+    return KINDS[kind].from_arrays(meta, arrays, prefix, dim_in)

@@ -21,6 +21,7 @@ from .errors import SafelearnError
 from .fileio import Fields, JsonResult, load_json_object, write_atomic
 from .robot import Robot
 from .rotation import geodesic
+from .safety.audit import real_scene
 from .safety.collision import CollisionModel
 from .safety.scene import NO_TASKS, Scene
 
@@ -127,16 +128,20 @@ class SimulationResult(JsonResult):
         f = Fields(load_json_object(path), path)
         results = []
         for rf in f.mappings("results", "task results", required=True):
-            nums = {k: rf.number(k) for k in ("lateral_mm", "angular_rad", "lateral_tol_mm",
-                                              "angular_tol_rad", "card_to_guides_min_mm",
-                                              "arm_min_clearance_mm")}
+            nums = {k: rf.number(k, low=0) for k in ("lateral_mm", "angular_rad",
+                                                     "lateral_tol_mm", "angular_tol_rad",
+                                                     "card_to_guides_min_mm",
+                                                     "arm_min_clearance_mm")}
             results.append(TaskRun(task=rf.string("task"), success=_flag(rf, "success"),
                                    certified=_flag(rf, "certified") if rf.has("certified")
                                    else None, **nums))
         deformation = f.data.get("deformation")
         if deformation is not None and not isinstance(deformation, str):
             raise f.error("deformation", "must be a path or null")
-        return cls.of(f.string("run_dir"), f.string("scene"), deformation, results)
+        run_dir = f.data.get("run_dir", "")
+        if not isinstance(run_dir, str):
+            raise f.error("run_dir", "must be a string")
+        return cls.of(run_dir, f.string("scene"), deformation, results)
 
 
 def _flag(f: Fields, key: str) -> bool:
@@ -217,16 +222,11 @@ def simulate_task(task: CardTask, q: np.ndarray, robot: Robot, scene: Scene,
     the tolerances (a :class:`TaskRun`).
     """
     real = robot if deformation is None else deformation.apply(robot)
-    shift = np.zeros(3) if deformation is None or deformation.tool is None else \
-        deformation.tool - scene.tcp  # the real gripper and card sit where the real tool is
     t = np.linspace(0, 1, substeps + 1)[:-1]
     path = np.vstack([a + t[:, None] * (b - a) for a, b in zip(q[:-1], q[1:], strict=True)]
                      + [q[-1:]])
     q_real = path if deformation is None else deformation.real_joints(path)
-    tool_shapes = tuple(replace(s, pose=_shifted(s.pose, shift)) for s in scene.tool_shapes)
-    exact = replace(scene, margin=0.0, risk_zones=(), tool_shapes=tool_shapes,
-                    prior=replace(scene.prior, encoder=0, twist=0, length=0, transmission=0,
-                                  tool=0))
+    exact = real_scene(scene, deformation)  # the real gripper and card at the real tool
     everything = CollisionModel(real, exact, exclude=frozenset(("tool_card", g)
                                                                 for g in task.guides))
     d_all = everything.clearance(q_real)
@@ -253,9 +253,3 @@ def lateral_angular(T_goal: np.ndarray, T_real: np.ndarray, lever: float,
     d = T_real[:, :3, 3] - T_goal[:, :3, 3]
     lateral = np.abs(np.einsum("ni,ni->n", d, T_goal[:, :3, 0]))
     return lateral, geodesic(T_goal[:, :3, :3], T_real[:, :3, :3])
-
-
-def _shifted(pose: np.ndarray, shift: np.ndarray) -> np.ndarray:
-    out = pose.copy()
-    out[:3, 3] = out[:3, 3] + shift
-    return out

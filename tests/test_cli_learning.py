@@ -29,7 +29,8 @@ def test_relearn_writes_run_dir(run_dir):
     assert summary["method"] == "decomposed" and summary["basis"] == "trig"
     assert summary["scene"] == "open"  # the default scene: the arm on its deck
     assert summary["simulated_check"]["pos_mean_mm"] < 1e-3
-    header, records, last, torn = read_journal(run_dir / "journal.jsonl")
+    j = read_journal(run_dir / "journal.jsonl")
+    header, records, last, torn = j.header, j.records, j.last, j.torn
     # every command journaled once; one observation per sample
     assert last + 1 == summary["movements"] == header["commands"] and not torn
     assert len(records) == summary["observations"] == header["samples"]

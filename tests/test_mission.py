@@ -141,7 +141,7 @@ def test_bad_tasks_section_refused(tmp_path):
 
 
 @pytest.mark.parametrize("name, damage", [
-    ("cert.json", lambda d: d["certificates"][0].pop("q_rad")),
+    ("cert.json", lambda d: d["certificates"][0]["q_rad"].__setitem__(0, [1.0, 2.0])),
     ("cert.json", lambda d: d["certificates"][1]["figures"].update(bound_pos_mm="x")),
     ("cert.json", lambda d: d.update(scene="open")),
     ("sim.json", lambda d: d["results"][0].update(success="yes")),
@@ -165,3 +165,36 @@ def test_report_refuses_damaged_certificates_and_simulations(run, tmp_path, caps
     assert main(["report", str(copy), "--out", str(tmp_path / "rep")]) == 2
     err = capsys.readouterr().err
     assert name in err and err.count("\n") == 1
+
+
+def test_simulate_runs_the_certified_joints_and_refuses_other_files(run, tmp_path, capsys):
+    """cert.json carries the joint paths and the digests of model, journal, scene and robot;
+    simulate runs exactly those joints, and refuses a certificate made for other files."""
+    import shutil
+
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    cert = tmp_path / "cert.json"
+    assert main(["certify", str(copy), "--scene", "station_rack", "--tasks", "insert_slot4",
+                 "--out", str(cert)]) == 0
+    doc = json.loads(cert.read_text())
+    assert set(doc["digests"]) == {"model", "journal", "scene", "robot"}
+    learned = next(c for c in doc["certificates"] if c["model"] == "learned")
+    assert np.array(learned["q_rad"]).shape == (22, 6)
+    # the joints run are the certificate's: perturb them and the simulated error follows
+    learned["q_rad"][-1][0] += 0.01
+    cert.write_text(json.dumps(doc))
+    out = tmp_path / "sim.json"
+    assert main(["simulate", str(copy), "--scene", "station_rack", "--deformation",
+                 str(GEOMETRIC), "--task", "insert_slot4", "--cert", str(cert), "--out",
+                 str(out)]) == 0
+    r = json.loads(out.read_text())["results"][0]
+    assert r["lateral_mm"] > 1.0 and not r["success"]  # 0.01 rad on joint 1: millimetres
+    model = json.loads((copy / "model.json").read_text())
+    model["tolerances"][0] *= 2  # another model than the one certified
+    (copy / "model.json").write_text(json.dumps(model))
+    capsys.readouterr()
+    assert main(["simulate", str(copy), "--scene", "station_rack", "--deformation",
+                 str(GEOMETRIC), "--task", "insert_slot4", "--cert", str(cert), "--out",
+                 str(out)]) == 2
+    assert "another model" in capsys.readouterr().err

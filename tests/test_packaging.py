@@ -77,7 +77,6 @@ def test_the_installed_command_relearns_from_another_folder(installed):
     assert summary["scene"] == "open" and summary["simulated_check"]["pos_max_mm"] < 1e-6
 
 
-@pytest.mark.slow
 def test_the_installed_demo_runs_from_another_folder(installed):
     py, work = installed
     proc = subprocess.run([str(py.parent / "safelearn"), "demo", "--out", "demo"], cwd=work,

@@ -301,7 +301,8 @@ def test_nan_observation_stops_the_campaign_with_intact_journal(small_plan, tmp_
     arm.fail_at = k
     with pytest.raises(SafelearnError, match=f"non-finite observation at command {k}"):
         execute_plan(arm, plan, tmp_path)
-    _, records, last, torn = read_journal(tmp_path / "journal.jsonl", plan.digest())
+    j = read_journal(tmp_path / "journal.jsonl", plan.digest())
+    records, last, torn = j.records, j.last, j.torn
     assert last == k - 1 and not torn
     assert len(records) == int(np.sum(plan.sample_of[:k] >= 0))
 

@@ -150,8 +150,7 @@ class DecomposedLearner:
             present = np.zeros(n_total, dtype=bool)
             present[knots] = True
             values = fill_by_extrapolation(nodes, values, present)
-        return LocalPSOM(nodes, values.reshape(shape + (y.shape[1],)), k=cfg.k,
-                         filled=_missing(knots, nodes))
+        return LocalPSOM(nodes, values.reshape(shape + (y.shape[1],)), k=cfg.k)
 
 
 def _missing(knots: np.ndarray, nodes: tuple[np.ndarray, ...]) -> np.ndarray:

@@ -15,6 +15,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from ..errors import SafelearnError
 from ..robot import Robot
 
 
@@ -34,11 +35,13 @@ def _q(theta: np.ndarray | None, nu: np.ndarray | None, n: int, theta0: np.ndarr
 
 
 class _Exact:
-    """The representation protocol's error terms for an exact function: no error, no knots."""
+    """The representation protocol's error terms for an exact function: no error, no knots;
+    it is rebuilt from its robot, not saved."""
 
-    error_label: ClassVar[str] = "exact"
+    error_label: ClassVar[str] = "fit"  # the nominal IK's terms, as for a fit (all zero)
 
-    def error_estimate(self, s: np.ndarray, outputs: np.ndarray) -> np.ndarray:
+    def error_estimate(self, s: np.ndarray, outputs: np.ndarray, rotation: bool = False,
+                       widen: bool = False) -> np.ndarray:
         return np.zeros(len(np.asarray(s).reshape(-1, 3)))
 
     def noise_sigma(self, outputs: np.ndarray) -> float:
@@ -47,8 +50,15 @@ class _Exact:
     def touches(self, s: np.ndarray, knots: np.ndarray) -> np.ndarray:
         return np.zeros(len(np.asarray(s).reshape(-1, 3)), dtype=bool)
 
+    def seed_points(self) -> None:
+        return None
+
     def diagnostics(self) -> dict:
         return {"exact": True}
+
+    def to_arrays(self) -> tuple[dict, dict[str, np.ndarray]]:
+        raise SafelearnError("the nominal model's functions are exact: it is rebuilt from "
+                             "its robot (nominal_ik), not saved")
 
 
 @dataclass(frozen=True, eq=False)

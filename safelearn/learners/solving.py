@@ -127,11 +127,12 @@ class DecomposedIK:
         ``comps``/``weights`` define the search objective.
         """
         sel = np.searchsorted(rank_comps, comps)
-        if self.config.basis == "psom" and not self.config.residual:
+        points = None if self.config.residual else fn.seed_points()
+        if points is not None:
             # the paper's best-matching knots: nearest on the search components only
-            knots = full_grid(fn.nodes)
-            vals = fn.values.reshape(-1, fn.dim_out)[:, comps]
-            return nearest_knots(vals * weights, target[:, sel] * weights, knots, SEEDS)
+            knots, vals = points
+            return nearest_knots(vals[:, comps] * weights, target[:, sel] * weights, knots,
+                                 SEEDS)
         scale = np.ones(len(rank_comps))
         scale[sel] = weights
         s_tab, v_tab = table
@@ -216,6 +217,7 @@ def nominal_ik(robot: Robot) -> DecomposedIK:
     theta0 and nu' are the centre of the workspace; v, the tool point in frame 6 seen
     from the wrist centre, R06^T (O6 - O4) + tool, is the same at every pose of a
     spherical wrist."""
+    robot.check_spherical_wrist()
     mid = (robot.ws_lower + robot.ws_upper) / 2
     theta0, nu_prime = mid[:3].copy(), mid[3:].copy()
     F = robot.frames(mid[None])[0]

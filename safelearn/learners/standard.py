@@ -81,15 +81,11 @@ class StandardIK:
         (mm-equivalent): 95th percentile of the difference to the same grid with k - 1
         knots per axis at fixed pseudo-random points (no movements). With k = 2 (no coarser
         grid) half the largest change between neighbouring knots."""
-        k_eff = min(self.psom.k, min(self.psom.shape))
-        if k_eff <= 2:
+        if min(self.psom.k, min(self.psom.shape)) <= 2:
             v = self.psom.values[..., self.components] * self.weights
             steps = [np.linalg.norm(np.diff(v, axis=a), axis=-1).max() for a in range(6)]
             return 0.5 * float(max(steps))
-        coarse = LocalPSOM(self.psom.nodes, self.psom.values, k=k_eff - 1)
-        s = np.random.default_rng(0).uniform(self.psom.lower, self.psom.upper, (n, 6))
-        d = (self.psom.value(s, self.components) - coarse.value(s, self.components)) * self.weights
-        return float(np.percentile(np.linalg.norm(d, axis=1), 95))
+        return self.psom.interpolation_error(self.components, n, self.weights)
 
     @property
     def components(self) -> np.ndarray:

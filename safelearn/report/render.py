@@ -61,10 +61,13 @@ def gather(run_dir: Path) -> tuple[dict, dict]:
             raise InputError(run_dir / CERT, "scene", f"certifies {cert.robot!r} in scene "
                              f"{cert.scene!r}, but the run is {robot.name!r} in {scene.name!r}")
     sim = SimulationResult.load(run_dir / SIM) if (run_dir / SIM).exists() else None
-    _, records, _, _ = read_journal(run_dir / JOURNAL)
+    if sim is not None and sim.scene != scene.name:
+        raise InputError(run_dir / SIM, "scene", f"simulates scene {sim.scene!r}, but the run "
+                         f"is in {scene.name!r}")
+    records = read_journal(run_dir / JOURNAL).records
     knots = np.array([r.q for r in records if r.role in ("theta", "nu")])
     task_q = np.array([c.q[-1] for c in (cert.of_model("learned") if cert else [])
-                       if c.task.startswith("insert")]).reshape(-1, 6)
+                       if c.task.startswith("insert") and len(c.q)]).reshape(-1, 6)
     check = f.sub("simulated_check")
     chk = {k: check.number(k) for k in ("pos_mean_mm", "ori_mean_rad", "pos_max_mm",
                                          "ori_max_rad")}
@@ -72,12 +75,13 @@ def gather(run_dir: Path) -> tuple[dict, dict]:
     nominal = summary.get("nominal_check")
     if nominal is not None:
         nf = f.sub("nominal_check")
-        for k in ("pos_mean_mm", "ori_mean_rad", "poses"):
+        for k in ("pos_mean_mm", "ori_mean_rad", "pos_max_mm", "ori_max_rad", "poses"):
             nf.number(k)
     numbers = {
         "run_dir": str(run_dir), "scene": scene.name, "robot": robot.name,
         "campaign": _campaign(f),
         "risk_zones_true_arm": summary.get("risk_zones_true_arm", {}),
+        "others_true_arm": summary.get("others_true_arm", {}),
         "relearned": chk, "nominal": nominal,
         "certificates": [] if cert is None else [c.to_json() for c in cert.certificates],
         "certify_summary": None if cert is None else cert.summary.to_json(),
@@ -117,14 +121,18 @@ def markdown(n: dict) -> str:
         lines.append(f"Closest the drifted arm came to risk zone **{zone}**: "
                      f"{r['min_distance_m'] * 1e3:.1f} mm (margin {r['margin_m'] * 1e3:.0f} mm, "
                      f"{r['violations']} violations over {r['points']} path points).")
+    for name, r in n["others_true_arm"].items():
+        what = "itself" if name == "self" else f"the {name}"
+        lines.append(f"Closest it came to {what}: {r['min_distance_m'] * 1e3:.1f} mm (margin "
+                     f"{r['margin_m'] * 1e3:.0f} mm, {r['violations']} violations).")
     rl, nm = n["relearned"], n["nominal"]
     lines += ["", "## Nominal against relearned IK (drifted arm, simulation)", "",
-              "| model | pos mean mm | ori mean rad | poses |", "|---|---|---|---|"]
-    if nm:
-        lines.append(f"| nominal | {nm['pos_mean_mm']:.4g} | {nm['ori_mean_rad']:.4g} | "
-                     f"{nm['poses']} |")
-    lines.append(f"| relearned | {rl['pos_mean_mm']:.4g} | {rl['ori_mean_rad']:.4g} | "
-                 f"{rl['poses']} |")
+              "| model | pos mean mm | ori mean rad | pos max mm | ori max rad | poses |",
+              "|---|---|---|---|---|---|"]
+    for name, e in (("nominal", nm), ("relearned", rl)):
+        if e:
+            lines.append(f"| {name} | {e['pos_mean_mm']:.4g} | {e['ori_mean_rad']:.4g} | "
+                         f"{e['pos_max_mm']:.4g} | {e['ori_max_rad']:.4g} | {e['poses']} |")
     s = n["certify_summary"]
     if s is None:
         lines += ["", "## Certificates", "",

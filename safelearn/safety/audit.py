@@ -1,4 +1,4 @@
-"""What the journal proves: how close the real (simulated, drifted) arm came to the risk zones.
+"""What the journal proves: how close the real (simulated, drifted) arm came to everything.
 
 Simulation only: it uses the true drift, which a real campaign does not know.
 """
@@ -15,7 +15,7 @@ from ..robot import Robot
 from .collision import CAP, CollisionModel
 from .scene import DriftPrior, Scene
 
-NO_PRIOR = DriftPrior(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+NO_PRIOR = DriftPrior(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -46,20 +46,53 @@ def executed_path(commands: np.ndarray, step: float = 0.01) -> np.ndarray:
     return np.vstack(pts)
 
 
-def risk_zone_distances(robot: Robot, scene: Scene, deformation: Deformation | None,
-                        commands: np.ndarray, step: float = 0.01) -> dict[str, ZoneDistance]:
-    """Smallest distance (m, capped at CAP) from the real arm, tool and card to each risk
-    zone along the executed motions, beside the zone's margin."""
+def real_scene(scene: Scene, deformation: Deformation | None) -> Scene:
+    """The scene as the real arm meets it: the gripper and card sit where the real tool
+    point is (the deformation's tool, when it has one), no margin, no drift prior."""
+    shift = np.zeros(3) if deformation is None or deformation.tool is None else \
+        np.asarray(deformation.tool, float) - scene.tcp
+    tools = tuple(replace(t, pose=_shifted(t.pose, shift)) for t in scene.tool_shapes)
+    return replace(scene, margin=0.0, risk_zones=(), prior=NO_PRIOR, tool_shapes=tools)
+
+
+def _shifted(pose: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    out = pose.copy()
+    out[:3, 3] = out[:3, 3] + shift
+    return out
+
+
+def true_distances(robot: Robot, scene: Scene, deformation: Deformation | None,
+                   commands: np.ndarray, step: float = 0.01) -> dict[str, ZoneDistance]:
+    """Smallest real distance (m, capped at CAP) along the executed motions, separately:
+    to each risk zone (beside its margin), to ``other obstacles`` (the scene margin) and
+    between the arm's own bodies (``self``, the scene margin). The real arm is the
+    deformed robot with its tool and card at the real tool point."""
     real = robot if deformation is None else deformation.apply(robot)
     path = executed_path(commands, step)
     q_real = path if deformation is None else deformation.real_joints(path)
+    exact = real_scene(scene, deformation)
+    zoned = {o for z in scene.risk_zones for o in z.obstacles}
+    groups = [(z.name, set(z.obstacles), z.margin) for z in scene.risk_zones]
+    groups.append(("other obstacles", {o.name for o in scene.obstacles} - zoned, scene.margin))
     out = {}
-    for zone in scene.risk_zones:
-        only = replace(scene, obstacles=tuple(o for o in scene.obstacles
-                                              if o.name in zone.obstacles),
-                       margin=0.0, risk_zones=(), prior=NO_PRIOR)
-        d = CollisionModel(real, only).clearance(q_real)
-        out[zone.name] = ZoneDistance(min_distance_m=float(d.min()), margin_m=zone.margin,
-                                      violations=int(np.sum(d < zone.margin)),
-                                      points=len(path), capped_at_m=CAP)
+    for name, members, margin in groups:
+        only = replace(exact, obstacles=tuple(o for o in scene.obstacles if o.name in members))
+        d = CollisionModel(real, only, self_collision=False).clearance(q_real)
+        out[name] = _distance(d, margin, len(path))
+    alone = replace(exact, obstacles=())
+    out["self"] = _distance(CollisionModel(real, alone).clearance(q_real), scene.margin,
+                            len(path))
     return out
+
+
+def _distance(d: np.ndarray, margin: float, points: int) -> ZoneDistance:
+    return ZoneDistance(min_distance_m=float(d.min()), margin_m=margin,
+                        violations=int(np.sum(d < margin)), points=points, capped_at_m=CAP)
+
+
+def risk_zone_distances(robot: Robot, scene: Scene, deformation: Deformation | None,
+                        commands: np.ndarray, step: float = 0.01) -> dict[str, ZoneDistance]:
+    """The risk zones' entries of :func:`true_distances`."""
+    names = {z.name for z in scene.risk_zones}
+    return {k: v for k, v in true_distances(robot, scene, deformation, commands, step).items()
+            if k in names}

@@ -113,12 +113,13 @@ class CollisionModel:
 
     def __init__(self, robot: Robot, scene: Scene, tool_bound: float | None = None,
                  exclude: frozenset[tuple[str, str]] = frozenset(),
-                 tool_frame=None) -> None:  # noqa: ANN001
+                 tool_frame=None, self_collision: bool = True) -> None:  # noqa: ANN001
         """``tool_bound`` (m) replaces the drift bound of the tool bodies and ``tool_frame``
         (a function (n, 6) -> (n, 4, 4)) where they are: a certified task knows the real
         flange pose from the learned model to within its error bound, better than the
         nominal model does. ``exclude`` lists (body, obstacle) pairs not to check (a card
-        against its own slot's guides, which the task's tolerances cover)."""
+        against its own slot's guides, which the task's tolerances cover); without
+        ``self_collision`` only the pairs against the scene are checked."""
         self.tool_frame = tool_frame
         import fcl
 
@@ -161,7 +162,7 @@ class CollisionModel:
                 if j <= i:
                     continue
                 lo, hi = sorted((bi.frame, bj.frame))
-                if hi - lo < 2 or (lo, hi) in ignore:
+                if not self_collision or hi - lo < 2 or (lo, hi) in ignore:
                     continue
                 outer = bi if bi.frame > bj.frame else bj
                 req = scene.margin + drift_bound(robot, scene.prior, outer.frame,
@@ -171,7 +172,9 @@ class CollisionModel:
         self.max_lever = self._max_levers()
         self._radii = np.array([b.radius for b in self.bodies])
         self._obs_half = np.array(self._obs_half).reshape(-1, 3)
-        self._obs_arrays = tuple(np.array(x) for x in zip(*self.obstacle_pairs, strict=True))
+        self._obs_arrays = (tuple(np.array(x) for x in zip(*self.obstacle_pairs, strict=True))
+                            if self.obstacle_pairs else (np.zeros(0, int), np.zeros(0, int),
+                                                         np.zeros(0)))
         self._self_arrays = (tuple(np.array(x) for x in zip(*self.self_pairs, strict=True))
                              if self.self_pairs else (np.zeros(0, int), np.zeros(0, int),
                                                       np.zeros(0)))

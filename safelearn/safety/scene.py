@@ -55,6 +55,7 @@ class DriftPrior:
     transmission: float = 0.15 * DEG  # maximum amplitude, not a sigma
     tool: float = 2.0 * MM
     sigmas: float = 3.0
+    measurement: float = 0.1 * MM  # std of a reading's tool point, per axis
 
 
 @dataclass(frozen=True, eq=False)
@@ -223,13 +224,14 @@ def load_scene(name_or_path: str | Path) -> Scene:
     p = f.sub("drift_prior", required=False)
     if p is not None:
         p.check_keys({"encoder_deg", "twist_deg", "length_mm", "transmission_deg", "tool_mm",
-                      "sigmas"})
+                      "sigmas", "measurement_mm"})
         prior = DriftPrior(encoder=p.number("encoder_deg", 0.5, low=0, high=10) * DEG,
                            twist=p.number("twist_deg", 0.3, low=0, high=10) * DEG,
                            length=p.number("length_mm", 2.0, low=0, high=100) * MM,
                            transmission=p.number("transmission_deg", 0.15, low=0, high=10) * DEG,
                            tool=p.number("tool_mm", 2.0, low=0, high=100) * MM,
-                           sigmas=p.number("sigmas", 3.0, low=0, high=10))
+                           sigmas=p.number("sigmas", 3.0, low=0, high=10),
+                           measurement=p.number("measurement_mm", 0.1, low=0, high=100) * MM)
     t = f.sub("tool")
     t.check_keys({"tcp_mm", "shapes"})
     tcp = t.vector("tcp_mm", 3, low=-2000, high=2000) * MM

@@ -22,9 +22,10 @@ from typing import ClassVar
 import numpy as np
 
 from ..errors import InputError, SafelearnError
-from ..fileio import Fields, JsonResult, load_json_object, write_atomic
+from ..fileio import Fields, JsonResult, as_vector, load_json_object, write_atomic
 from ..records import ROLES, Sample
 from .collision import CollisionModel, SegmentCheck
+from .monitor import Envelope
 
 FORMAT = "safelearn-plan"
 VERSION = 1
@@ -270,12 +271,15 @@ class TraversalPlan:
     sample_of: np.ndarray
     segments: list[PlanSegment]
     summary: PlanSummary
+    envelope: Envelope
     meta: dict = field(default_factory=dict)
 
     def digest(self) -> str:
         """SHA-256 over the commands, the samples and the robot and scene digests."""
         h = hashlib.sha256()
         h.update(f"{self.robot_digest}:{self.scene_digest}:".encode())
+        e = self.envelope
+        h.update(f"{e.position_m:.12g}:{e.orientation_rad:.12g}:{e.source}:".encode())
         h.update(np.ascontiguousarray(self.commands, dtype="<f8").tobytes())
         h.update(np.ascontiguousarray(self.sample_of, dtype="<i8").tobytes())
         for s in self.samples:
@@ -289,6 +293,7 @@ class TraversalPlan:
             "robot": {"name": self.robot_name, "digest": self.robot_digest},
             "scene": {"name": self.scene_name, "digest": self.scene_digest},
             "seed": self.seed, "meta": self.meta, "summary": self.summary.to_json(),
+            "envelope": self.envelope.to_json(),
             "samples": [{"role": s.role, "knot": s.knot, "q": [float(x) for x in s.q]}
                         for s in self.samples],
             "commands": [[float(x) for x in q] for q in self.commands],
@@ -361,7 +366,7 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
                          scene_name=scene_name, scene_digest=scene_digest, seed=seed,
                          samples=list(samples), commands=commands,
                          sample_of=np.array(sample_of), segments=segments, summary=summary,
-                         meta=meta or {})
+                         envelope=Envelope.from_prior(robot, model.scene.prior), meta=meta or {})
 
 
 def load_plan(path: str | Path) -> TraversalPlan:
@@ -386,8 +391,7 @@ def load_plan(path: str | Path) -> TraversalPlan:
     raw_cmd = data.get("commands")
     if not isinstance(raw_cmd, list) or len(raw_cmd) < 2:
         raise f.error("commands", "must be a list of at least 2 joint vectors")
-    commands = np.array([Fields({"q": c}, path, f"commands[{i}]").vector("q", 6, low=-20,
-                                                                         high=20)
+    commands = np.array([as_vector(c, 6, path, f"commands[{i}]", low=-20, high=20)
                          for i, c in enumerate(raw_cmd)])
     so = data.get("sample_of")
     if not isinstance(so, list) or len(so) != len(commands) or not all(
@@ -411,7 +415,8 @@ def load_plan(path: str | Path) -> TraversalPlan:
                          scene_name=sf.string("name"), scene_digest=sf.string("digest"),
                          seed=int(f.number("seed")), samples=samples, commands=commands,
                          sample_of=np.array(so), segments=segs,
-                         summary=summary, meta=data.get("meta") or {})
+                         summary=summary, envelope=Envelope.from_json(f.sub("envelope")),
+                         meta=data.get("meta") or {})
     if f.string("digest") != plan.digest():
         raise f.error("digest", "the plan's contents do not match its digest (altered or "
                       "damaged)")

@@ -1,0 +1,155 @@
+"""The envelope monitor and protective stops, attacked with faults: drifts beyond the prior,
+an outlier mid-campaign, absurd noise; honest distances of the true arm."""
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+from conftest import ROOT
+
+from safelearn.arm import Observation, SimulatedArm
+from safelearn.campaign import execute_plan, read_journal
+from safelearn.cli import main
+from safelearn.deformation import load_deformation
+from safelearn.errors import ProtectiveStop
+from safelearn.learners import DecomposedConfig
+from safelearn.planning import make_plan
+from safelearn.robot import load_robot
+from safelearn.safety.audit import real_scene, true_distances
+from safelearn.safety.collision import drift_bound
+from safelearn.safety.monitor import Envelope
+from safelearn.safety.scene import load_scene
+
+
+@pytest.fixture(scope="module")
+def station():
+    scene = load_scene("station_rack")
+    return scene, scene.mission_robot(load_robot("puma560"))
+
+
+@pytest.fixture(scope="module")
+def plan_path(tmp_path_factory, station):
+    scene, _ = station
+    plan, _ = make_plan(load_robot("puma560"), scene, DecomposedConfig(4, 4, "trig", 1), seed=2)
+    return plan.save(tmp_path_factory.mktemp("plan") / "plan.json")
+
+
+def test_envelope_is_the_tool_drift_bound_of_the_prior(station):
+    scene, robot = station
+    env = Envelope.from_prior(robot, scene.prior)
+    p = scene.prior
+    tool = drift_bound(robot, p, 6, robot.tool, 0.0, True)
+    assert env.position_m == pytest.approx(tool + p.sigmas * np.sqrt(3) * p.measurement)
+    assert env.orientation_rad == pytest.approx(
+        p.sigmas * np.sqrt(6 * (p.encoder**2 + p.twist**2)) + 6 * p.transmission)
+    q = robot.home
+    T = robot.fk(q)[0]
+    assert env.check(robot, Observation(q, T[:3, 3], T[:3, :3])).inside
+    for d, inside in ((0.99, True), (1.01, False)):  # just inside, just outside
+        pos = T[:3, 3] + np.array([0.0, 0.0, d * env.position_m])
+        assert env.check(robot, Observation(q, pos, T[:3, :3])).inside is inside
+    a = 1.01 * env.orientation_rad
+    R = T[:3, :3] @ np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    dev = env.check(robot, Observation(q, T[:3, 3], R))
+    assert not dev.inside and dev.orientation_rad == pytest.approx(a) and "turned" in dev.reason
+
+
+def test_every_drift_inside_the_prior_passes_the_envelope(station):
+    """No false stop: random drifts drawn from the prior keep every reading inside."""
+    from safelearn.deformation import sample_deformation
+
+    scene, robot = station
+    env = Envelope.from_prior(robot, scene.prior)
+    q = np.random.default_rng(1).uniform(robot.ws_lower, robot.ws_upper, (200, 6))
+    for i in range(20):
+        arm = SimulatedArm(robot, sample_deformation(np.random.default_rng(5000 + i),
+                                                     tool=scene.tcp))
+        assert all(env.check(robot, o).inside for o in arm.move_many(q))
+
+
+@pytest.mark.parametrize("offsets", [[0, 5, 5, 0, 0, 0], [0, 3, 3, 0, 0, 0],
+                                     [30, 0, 0, 0, 0, 0]])
+def test_beyond_prior_drift_stops_before_the_arm_moves(tmp_path, plan_path, capsys, offsets):
+    drift = tmp_path / "drift.yaml"
+    drift.write_text(yaml.safe_dump({"joint_offsets_deg": offsets,
+                                     "dh_delta": {"a_mm": [10, 10, 10, 0, 0, 0]},
+                                     "tool_mm": [0, 0, 128]}))
+    run = tmp_path / "run"
+    code = main(["relearn", "--plan", str(plan_path), "--deformation", str(drift), "--out",
+                 str(run)])
+    err = capsys.readouterr().err
+    assert code == 3 and err.count("\n") == 1 and "protective stop at command 0" in err
+    s = json.loads((run / "summary.json").read_text())
+    assert s["stopped"]["command"] == 0 and s["movements_this_run"] == 1  # the home reading
+    assert s["stopped"]["deviation_mm"] > s["stopped"]["bound_mm"] or \
+        s["stopped"]["deviation_rad"] > s["stopped"]["bound_rad"]
+    for d in (*s["risk_zones_true_arm"].values(), *s["others_true_arm"].values()):
+        assert d["violations"] == 0
+    j = read_journal(run / "journal.jsonl")
+    assert j.stop is not None and j.last == -1 and not j.records
+    code = main(["relearn", "--plan", str(plan_path), "--deformation", str(drift), "--out",
+                 str(run), "--resume"])
+    assert code == 2 and "was stopped" in capsys.readouterr().err
+
+
+class OutlierArm(SimulatedArm):
+    """A reading off by ``offset`` (m) at command ``at``."""
+
+    at: int = 0
+    offset: np.ndarray = np.zeros(3)
+
+    def move(self, q):  # noqa: ANN001, ANN201
+        obs = super().move(q)
+        if obs.index == self.at:
+            return Observation(obs.q, obs.position + self.offset, obs.rotation, obs.index)
+        return obs
+
+
+def test_an_outlier_mid_campaign_is_a_protective_stop(tmp_path, plan_path, station):
+    from safelearn.safety.traversal import load_plan
+
+    scene, robot = station
+    plan = load_plan(plan_path)
+    arm = OutlierArm(robot, load_deformation(ROOT / "robots" / "puma560_drift_geometric.yaml"))
+    arm.at = int(np.flatnonzero(plan.sample_of >= 0)[20])
+    arm.offset = np.array([0.0, 1.2 * plan.envelope.position_m, 0.0])
+    with pytest.raises(ProtectiveStop) as info:
+        execute_plan(arm, plan, tmp_path)
+    assert info.value.stop.command == arm.at and arm.movements == arm.at + 1  # nothing more
+    j = read_journal(tmp_path / "journal.jsonl", plan.digest())
+    assert j.last == arm.at - 1 and j.stop.command == arm.at
+    assert len(j.records) == int(np.sum(plan.sample_of[:arm.at] >= 0))
+
+
+def test_absurd_noise_is_a_protective_stop(tmp_path, plan_path, capsys):
+    code = main(["relearn", "--plan", str(plan_path), "--noise-mm", "100", "--out",
+                 str(tmp_path / "r")])
+    assert code == 3 and "protective stop" in capsys.readouterr().err
+
+
+def test_distances_are_honest(station, plan_path):
+    """The rack distance is to the rack only (not the arm to itself), the card sits at the
+    real tool point, and the other obstacles and self-collision are reported apart."""
+    from safelearn.safety.traversal import load_plan
+
+    scene, robot = station
+    plan = load_plan(plan_path)
+    d = true_distances(robot, scene, None, plan.commands)
+    assert set(d) == {"rack", "other obstacles", "self"}
+    assert d["rack"].min_distance_m > d["self"].min_distance_m  # self no longer counts
+    drift = load_deformation(ROOT / "robots" / "puma560_drift_transmission.yaml")
+    shift = drift.tool - scene.tcp
+    assert np.abs(shift).max() > 1e-3  # this drift moves the tool point
+    for a, b in zip(real_scene(scene, drift).tool_shapes, scene.tool_shapes, strict=True):
+        assert np.allclose(a.pose[:3, 3], b.pose[:3, 3] + shift)
+    assert real_scene(scene, drift).margin == 0.0
+
+
+def test_a_scene_without_obstacles_plans(tmp_path):
+    spec = yaml.safe_load((ROOT / "scenes" / "open.yaml").read_text())
+    spec["obstacles"] = []
+    path = tmp_path / "empty.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    assert main(["plan", "--scene", str(path), "--knots", "4", "--degree", "1", "--out",
+                 str(tmp_path / "p.json")]) == 0
