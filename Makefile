@@ -21,6 +21,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/safelearn bench all --out reports/
+	$(VENV)/bin/safelearn bench certify --trials 10 --noise-mm 0.05 --out reports/
 
 lint: $(STAMP)
 	$(PY) -m ruff check safelearn tests

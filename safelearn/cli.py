@@ -183,12 +183,22 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
     names = {"paper": paper.run, "compare": compare.run, "campaign": campaign.run,
              "certify": certify.run, "reliability": reliability.run}
-    todo = list(names) if args.name == "all" else [args.name]
+    if args.name == "all":  # each in a fresh process: a report's "Reproduce with" command
+        import subprocess   # gives the same plans (OMPL takes one seed per process)
+
+        for name in names:
+            cmd = [sys.executable, "-m", "safelearn.cli", "bench", name, "--out", args.out]
+            cmd += ["--quick"] if args.quick else []
+            if subprocess.run(cmd).returncode != 0:
+                raise SafelearnError(f"bench {name} failed (its output is above)")
+        print(f"reports in {args.out}")
+        return 0
+    todo = [args.name]
     for name in todo:
         if name not in names:
             raise SafelearnError(f"unknown benchmark {name!r}; expected one of "
                                  f"{sorted(names) + ['all']}")
-        print(f"bench {name}:")
+        print(f"bench {name}:", flush=True)
         kwargs = {}
         if name == "certify":
             kwargs = {"trials": args.trials, "noise_mm": args.noise_mm}
