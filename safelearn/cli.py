@@ -184,7 +184,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     names = {"paper": paper.run, "compare": compare.run, "campaign": campaign.run,
              "certify": certify.run, "reliability": reliability.run}
     if args.name == "all":  # each in a fresh process: a report's "Reproduce with" command
-        import subprocess   # gives the same plans (OMPL takes one seed per process)
+        import subprocess  # gives the same plans (OMPL takes one seed per process)
 
         for name in names:
             cmd = [sys.executable, "-m", "safelearn.cli", "bench", name, "--out", args.out]
