@@ -39,6 +39,7 @@ from .report.render import write_report
 from .resources import data_path
 from .robot import Robot, load_robot
 from .safety.audit import ZoneDistance, true_distances
+from .safety.collision import CollisionModel
 from .safety.monitor import Stop
 from .safety.scene import Scene, load_scene
 from .safety.traversal import PlanSummary, TraversalPlan, load_plan
@@ -134,15 +135,22 @@ class StoppedSummary(JsonResult):
 def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptions,
             run_dir: str | Path, scene: Scene | None = None, plan_path: str | Path | None = None,
             resume: bool = False, progress: Callable[[int, int], None] | None = None,
-            n_check: int = 400) -> RelearnSummary:
+            n_check: int = 400, accept_changes: bool = False,
+            arm_at: str = "journal") -> RelearnSummary:
     """A relearning campaign on the simulated drifted arm: plan (or load ``plan_path``, or
     with ``resume`` RUN_DIR/plan.json), execute it with the journal, fit, save RUN_DIR
     (model.json + model.npz, plan.json, journal.jsonl, summary.json), and check the
     model on ``n_check`` random free poses of the drifted arm (0: no check).
 
-    ``robot``: the nominal robot; ``scene`` (default ``open``) gives the tool and the
-    obstacles; ``progress(done, total)`` is called after every command.
+    ``robot``: the nominal robot; ``scene`` (default: the plan's, or ``open``) gives the
+    tool and the obstacles; ``progress(done, total)`` is called after every command.
+    A resume is refused with another drift, noise or seed than the journal's unless
+    ``accept_changes``; the simulated arm rests where the journal left it (``arm_at``
+    ``journal``) or at ``home`` (it was homed meanwhile), and is brought back onto the
+    plan along a certified motion.
     """
+    if arm_at not in ("journal", "home"):
+        raise SafelearnError(f"arm_at must be 'journal' or 'home', got {arm_at!r}")
     run_dir = Path(run_dir)
     t0 = time.perf_counter()
     own_plan = run_dir / "plan.json"
@@ -165,14 +173,24 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         raise SafelearnError(f"the plan was made for another scene than {scene.name!r} "
                              "(digest mismatch)")
     t1 = time.perf_counter()
+    at = None
+    if resume and (run_dir / JOURNAL).exists():  # the simulated arm rests where it was left
+        last = read_journal(run_dir / JOURNAL).last
+        at = plan.commands[max(last, 0)] if arm_at == "journal" else mrobot.home
     arm = SimulatedArm(mrobot, deformation, Noise(position_mm=options.noise_mm),
-                       rng=np.random.default_rng(options.seed))
+                       rng=np.random.default_rng(options.seed), at=at)
+    if at is not None:
+        arm.skip(last + 1)  # the noise goes on as in the uninterrupted run
+    run_info = {"deformation": None if deformation is None else deformation.digest(),
+                "noise_mm": options.noise_mm, "seed": options.seed}
     try:
-        records = execute_plan(arm, plan, run_dir, resume=resume, progress=progress)
+        records = execute_plan(arm, plan, run_dir, resume=resume, progress=progress,
+                               run_info=run_info, accept_changes=accept_changes,
+                               model=CollisionModel(mrobot, scene))
     except ProtectiveStop as stop:
         journal = read_journal(run_dir / JOURNAL)
         zones, others = _true_distances(mrobot, scene, deformation,
-                                        plan.commands[:stop.stop.command + 1])
+                                        journal.executed(plan.commands))
         stopped = StoppedSummary(robot=robot.name, scene=scene.name,
                                  movements=len(plan.commands),
                                  movements_this_run=arm.movements,
@@ -187,8 +205,8 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     save_model(model, run_dir)
     cfg = learner.config
     # what the journal proves (simulation: the true drift is known here)
-    last = read_journal(run_dir / JOURNAL).last
-    zones, others = _true_distances(mrobot, scene, deformation, plan.commands[:last + 1])
+    executed = read_journal(run_dir / JOURNAL).executed(plan.commands)
+    zones, others = _true_distances(mrobot, scene, deformation, executed)
     checks = {}
     if n_check:
         checks = {"simulated_check": scene_check(model, arm, scene, n_check, options.seed),

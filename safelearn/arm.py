@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -59,6 +61,10 @@ class Arm(Protocol):
 
     def move(self, q: np.ndarray) -> Observation: ...
 
+    def read(self) -> Observation:
+        """Where the arm is now (joints and tool pose), without moving it."""
+        ...
+
 
 def check_command(robot: Robot, q: np.ndarray) -> np.ndarray:
     """Validate a joint command: shape (6,), finite, within the hardware limits."""
@@ -78,17 +84,22 @@ class SimulatedArm:
     """A drifted arm simulated from a nominal robot and a :class:`Deformation`.
 
     ``rng`` seeds the measurement noise (reproducible runs); the true drift is
-    never exposed to learners, only through observations.
+    never exposed to learners, only through observations. ``at`` (6,) rad: where the
+    arm rests before its first command (None: unknown, as after a fresh start).
     """
 
     robot: Robot
     deformation: Deformation | None = None
     noise: Noise | None = None
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+    at: np.ndarray | None = None
     _movements: int = 0
     _q: np.ndarray | None = None
+    _aside: np.random.Generator | None = None
 
     def __post_init__(self) -> None:
+        if self.at is not None:
+            self._q = check_command(self.robot, self.at).copy()
         self._real = self.robot if self.deformation is None else self.deformation.apply(self.robot)
         self._real.check_spherical_wrist()
 
@@ -112,16 +123,45 @@ class SimulatedArm:
         q = check_command(self.robot, q)
         T = self.true_pose(q)[0]
         position, rotation = T[:3, 3].copy(), T[:3, :3].copy()
+        rng = self.rng if self._aside is None else self._aside
         if self.noise is not None:
             if self.noise.position_mm > 0:
-                position = position + self.rng.normal(0.0, self.noise.position_mm * 1e-3, 3)
+                position = position + rng.normal(0.0, self.noise.position_mm * 1e-3, 3)
             if self.noise.orientation_rad > 0:
-                rotvec = self.rng.normal(0.0, self.noise.orientation_rad, 3)
+                rotvec = rng.normal(0.0, self.noise.orientation_rad, 3)
                 rotation = Rotation.from_rotvec(rotvec).as_matrix() @ rotation
         obs = Observation(q=q.copy(), position=position, rotation=rotation, index=self._movements)
         self._movements += 1
         self._q = q.copy()
         return obs
+
+    def read(self) -> Observation:
+        """The pose where the arm rests, without moving it (no movement counted; simulation:
+        without measurement noise, so the noise of the movements stays one stream)."""
+        if self._q is None:
+            raise InvalidMotion("the simulated arm's position is unknown (no command yet)")
+        T = self.true_pose(self._q)[0]
+        return Observation(q=self._q.copy(), position=T[:3, 3].copy(),
+                           rotation=T[:3, :3].copy(), index=self._movements)
+
+    @contextmanager
+    def off_plan(self) -> Iterator[None]:
+        """Movements made inside (a motion back onto a plan) draw their noise from a stream
+        of their own, so the plan's readings keep the noise of an uninterrupted run."""
+        self._aside = self.rng.spawn(1)[0]  # a child stream: the parent is not drawn from
+        try:
+            yield
+        finally:
+            self._aside = None
+
+    def skip(self, n: int) -> None:
+        """Advance the noise stream past ``n`` readings (a resumed campaign continues the
+        uninterrupted run's noise)."""
+        for _ in range(n):
+            if self.noise is not None and self.noise.position_mm > 0:
+                self.rng.normal(0.0, self.noise.position_mm * 1e-3, 3)
+            if self.noise is not None and self.noise.orientation_rad > 0:
+                self.rng.normal(0.0, self.noise.orientation_rad, 3)
 
     def move_many(self, Q: np.ndarray) -> list[Observation]:
         """Visit the rows of ``Q`` (n, 6) in order, one movement each."""

@@ -18,7 +18,8 @@ import json
 import os
 import sys
 from collections.abc import Callable
-from dataclasses import dataclass
+from contextlib import nullcontext
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,7 @@ import numpy as np
 from .errors import InputError, ProtectiveStop, SafelearnError
 from .fileio import Fields
 from .records import ROLES, Record
+from .safety.collision import CollisionModel
 from .safety.monitor import Stop
 from .safety.traversal import TraversalPlan
 
@@ -65,6 +67,28 @@ class Journal:
     last: int
     torn: bool
     stop: Stop | None = None
+    reentries: list[tuple[int, np.ndarray, bool]] = field(default_factory=list)
+    stop_q: np.ndarray | None = None
+
+    def executed(self, commands: np.ndarray) -> list[np.ndarray]:
+        """The motions made, as pieces of joint vectors sent in order, (k, 6) rad each: the
+        plan's ``commands`` up to the last one journaled, the motions back onto the plan
+        (after a resume) where they were made, and the pose of the reading that stopped
+        the campaign. A new piece starts where the arm was read after a restart (how it
+        got there, e.g. homed by hand, was not a motion of the campaign)."""
+        pieces, cur = [], []
+        for m in range(self.last + 1):
+            cur.append(commands[m])
+            for after, q, read in self.reentries:
+                if after == m:
+                    if read:
+                        pieces.append(cur)
+                        cur = []
+                    cur.append(q)
+        if self.stop_q is not None and (not cur or np.abs(cur[-1] - self.stop_q).max() > 0):
+            cur.append(self.stop_q)
+        pieces.append(cur)
+        return [np.array(p).reshape(-1, 6) for p in pieces if p]
 
 
 def read_journal(path: str | Path, plan_digest: str | None = None) -> Journal:
@@ -91,7 +115,8 @@ def read_journal(path: str | Path, plan_digest: str | None = None) -> Journal:
     if plan_digest is not None and header.get("plan_digest") != plan_digest:
         raise InputError(path, "plan_digest", "journal was written for another plan")
     records: list[Record] = []
-    last, stop = -1, None
+    reentries: list[tuple[int, np.ndarray, bool]] = []
+    last, stop, stop_q = -1, None, None
     for n, line in enumerate(lines[1:], start=2):
         try:
             obj = json.loads(line)
@@ -99,6 +124,15 @@ def read_journal(path: str | Path, plan_digest: str | None = None) -> Journal:
                 raise ValueError("an entry after the protective stop")
             if isinstance(obj, dict) and obj.get("type") == "stop":
                 stop = _parse_stop(obj, last)
+                stop_q = np.array(obj.get("q"), dtype=float)
+                if stop_q.shape != (6,) or not np.all(np.isfinite(stop_q)):
+                    raise ValueError("a stop line needs the reading's q (6 finite numbers)")
+                continue
+            if isinstance(obj, dict) and obj.get("type") == "reentry":  # back onto the plan
+                q = np.array(obj.get("q"), dtype=float)
+                if q.shape != (6,) or not np.all(np.isfinite(q)):
+                    raise ValueError("a reentry line needs q (6 finite numbers)")
+                reentries.append((last, q, bool(obj.get("read"))))
                 continue
             if not isinstance(obj, dict) or obj.get("type") not in ("move", "obs"):
                 raise ValueError("unknown line type")
@@ -112,7 +146,7 @@ def read_journal(path: str | Path, plan_digest: str | None = None) -> Journal:
         except (json.JSONDecodeError, KeyError, TypeError, ValueError, SafelearnError) as exc:
             raise InputError(path, f"line {n}", f"malformed entry ({exc})") from None
         last = m
-    return Journal(header, records, last, torn, stop)
+    return Journal(header, records, last, torn, stop, reentries, stop_q)
 
 
 def _parse_stop(obj: dict, last: int) -> Stop:
@@ -139,7 +173,9 @@ def _parse_record(obj: dict) -> Record:
 
 
 def execute_plan(arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = False,  # noqa: ANN001
-                 progress: Callable[[int, int], None] | None = None) -> list[Record]:
+                 progress: Callable[[int, int], None] | None = None,
+                 run_info: dict | None = None, accept_changes: bool = False,
+                 model: CollisionModel | None = None) -> list[Record]:
     """Send the plan's commands to ``arm`` in order, journaling each; returns the records.
 
     Every reading (via points too) is checked against the plan's envelope before the
@@ -149,6 +185,13 @@ def execute_plan(arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = F
     started simulator): its first command is home, so the first reading is taken before
     the arm moves. A non-finite reading stops the campaign (SafelearnError) with the
     journal intact up to it. A stopped journal is not resumed.
+
+    ``run_info`` (JSON, e.g. the simulated drift's digest, noise and seed) is written in
+    the journal's header; a resume with other ``run_info`` is refused unless
+    ``accept_changes``. A resume first reads where the arm is (``arm.read()``, checked
+    against the envelope like any reading); an arm away from the journal's last pose is
+    brought back to it along a motion certified with ``model`` (straight, or an OMPL
+    detour), journaled as ``reentry`` lines, before the plan goes on.
     """
     check_plan(plan, arm.robot.digest())
     run_dir = Path(run_dir)
@@ -163,11 +206,15 @@ def execute_plan(arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = F
             raise SafelearnError(f"{path}: the campaign was stopped ({journal.stop.text()}); "
                                  "it is not resumed: find out why, then start a new run")
         records, last = journal.records, journal.last
+        _check_run(path, journal.header.get("run"), run_info, accept_changes)
         if journal.torn:  # drop the torn line before appending
             data = path.read_bytes()
             with open(path, "r+b") as fh:
                 fh.truncate(data.rfind(b"\n") + 1)
         start = last + 1
+        if last >= 0:
+            with open(path, "a", encoding="utf-8") as fh:
+                _reenter(arm, plan, last, model, fh)
     else:
         if path.exists():
             raise SafelearnError(f"{path} exists: use --resume to continue it, or another --out")
@@ -178,6 +225,8 @@ def execute_plan(arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = F
                   "robot": plan.robot_name, "robot_digest": plan.robot_digest,
                   "scene": plan.scene_name, "plan_digest": digest,
                   "commands": len(plan.commands), "samples": len(plan.samples)}
+        if run_info is not None:
+            header["run"] = run_info
         with open(path, "w", encoding="utf-8") as fh:
             _append(fh, json.dumps(header) + "\n")
     with open(path, "a", encoding="utf-8") as fh:
@@ -188,11 +237,7 @@ def execute_plan(arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = F
                                      f"{m}; campaign stopped, journal intact")
             deviation = plan.envelope.check(arm.robot, obs)
             if not deviation.inside:
-                stop = Stop.of(m, deviation)
-                _append(fh, json.dumps({"type": "stop", **stop.to_json(), "q": _floats(obs.q),
-                                        "position": _floats(obs.position),
-                                        "rotation": _floats(obs.rotation.ravel())}) + "\n")
-                raise ProtectiveStop(stop)
+                _stop(fh, m, deviation, obs)
             k = int(plan.sample_of[m])
             rec = Record.of(plan.samples[k], obs) if k >= 0 else None
             _append(fh, _line(m, len(records) if rec else None, rec))
@@ -201,6 +246,63 @@ def execute_plan(arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = F
             if progress is not None:
                 progress(m + 1, len(plan.commands))
     return records
+
+
+def _check_run(path: Path, was: dict | None, now: dict | None, accept: bool) -> None:
+    """Refuse to resume a journal with another simulated arm, noise or seed than it was
+    written with (unless told to accept the change)."""
+    if accept or was is None or now is None or was == now:
+        return
+    diff = [f"{k} {was.get(k)!r} (now {now.get(k)!r})" for k in sorted(set(was) | set(now))
+            if was.get(k) != now.get(k)]
+    raise InputError(path, "header.run", f"the journal was written with {', '.join(diff)}: "
+                     "resume with the same, or accept the change explicitly")
+
+
+def _reenter(arm, plan: TraversalPlan, last: int, model: CollisionModel | None,  # noqa: ANN001
+             fh) -> None:  # noqa: ANN001
+    """Read where the arm is; bring it back to the journal's last pose (command ``last``)
+    along a certified motion when it is elsewhere. Readings are watched as always."""
+    target = plan.commands[last]
+    obs = arm.read()
+    deviation = plan.envelope.check(arm.robot, obs)
+    if not deviation.inside:
+        _stop(fh, last + 1, deviation, obs)
+    if np.abs(obs.q - target).max() <= 1e-9:
+        return
+    if model is None:
+        raise UnsafePlan("the arm is not where the journal left it, and there is no collision "
+                         "model to certify a motion back")
+    check = model.validate_segment(obs.q, target)
+    path = [obs.q, target] if check.free else _detour(model, obs.q, target, plan.seed)
+    _append(fh, json.dumps({"type": "reentry", "q": _floats(obs.q), "read": True}) + "\n")
+    off_plan = getattr(arm, "off_plan", None)  # a simulated arm keeps its noise stream
+    with off_plan() if off_plan else nullcontext():
+        for q in path[1:]:
+            reading = arm.move(q)
+            _append(fh, json.dumps({"type": "reentry", "q": _floats(q)}) + "\n")
+            deviation = plan.envelope.check(arm.robot, reading)
+            if not deviation.inside:
+                _stop(fh, last + 1, deviation, reading)
+
+
+def _stop(fh, m: int, deviation, obs) -> None:  # noqa: ANN001
+    """Close the journal with the reading that disproved the belief, then stop."""
+    stop = Stop.of(m, deviation)
+    _append(fh, json.dumps({"type": "stop", **stop.to_json(), "q": _floats(obs.q),
+                            "position": _floats(obs.position),
+                            "rotation": _floats(obs.rotation.ravel())}) + "\n")
+    raise ProtectiveStop(stop)
+
+
+def _detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed: int) -> list:
+    from .safety.traversal import plan_detour
+
+    pts = plan_detour(model, qa, qb, seed)
+    if not all(model.validate_segment(a, b).free for a, b in zip(pts[:-1], pts[1:],
+                                                                  strict=True)):
+        raise UnsafePlan("no certified motion back onto the plan was found")
+    return pts
 
 
 def _floats(a: np.ndarray) -> list[float]:

@@ -111,7 +111,8 @@ def _cmd_relearn(args: argparse.Namespace) -> int:
                              seed=args.seed)
     scene = load_scene(args.scene) if args.scene else None  # default: the plan's, or open
     summary = app.relearn(robot, drift, options, args.out, scene=scene, plan_path=args.plan,
-                          resume=args.resume, progress=print_progress)
+                          resume=args.resume, progress=print_progress,
+                          accept_changes=args.accept_changes, arm_at=args.arm_at)
     print(summary.text())
     print(f"model, journal and summary in {args.out}/")
     return 0
@@ -280,7 +281,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="std of the simulated position measurement noise, mm (default 0)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--out", required=True, help="RUN_DIR to write")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted RUN_DIR")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted RUN_DIR: the arm is read first and brought "
+                        "back onto the plan along a certified motion; another drift, noise "
+                        "or seed than the journal's is refused")
+    p.add_argument("--accept-changes", action="store_true",
+                   help="with --resume: accept another drift, noise or seed than the journal's")
+    p.add_argument("--arm-at", default="journal", choices=["journal", "home"],
+                   help="with --resume (simulation): the arm rests where the journal left it "
+                        "(default) or was homed meanwhile")
     p.set_defaults(func=_cmd_relearn)
 
     p = sub.add_parser("plan", help="plan a safe relearning campaign in a scene",

@@ -94,6 +94,13 @@ class Deformation:
             out["tool_mm"] = mm(self.tool)
         return out
 
+    def digest(self) -> str:
+        """SHA-256 of the drift's parameters (identifies the simulated arm of a journal)."""
+        import hashlib
+        import json
+
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
+
     def save(self, path: str | Path) -> Path:
         path = Path(path)
         path.write_text(yaml.safe_dump(self.to_dict(), sort_keys=False), encoding="utf-8")

@@ -153,3 +153,64 @@ def test_a_scene_without_obstacles_plans(tmp_path):
     path.write_text(yaml.safe_dump(spec))
     assert main(["plan", "--scene", str(path), "--knots", "4", "--degree", "1", "--out",
                  str(tmp_path / "p.json")]) == 0
+
+
+def _truncate(journal, keep: int) -> None:
+    lines = journal.read_text().splitlines(keepends=True)
+    journal.write_text("".join(lines[:keep]))
+
+
+@pytest.fixture(scope="module")
+def noisy_run(tmp_path_factory):
+    """A finished campaign with measurement noise, and its journal."""
+    run = tmp_path_factory.mktemp("noisy") / "run"
+    assert main(["relearn", "--scene", "station_rack", "--knots", "4", "--degree", "1",
+                 "--deformation", "puma560_drift_geometric", "--noise-mm", "0.02",
+                 "--out", str(run)]) == 0
+    return run, (run / "journal.jsonl").read_text()
+
+
+def test_resume_refuses_another_drift_noise_or_seed(noisy_run, tmp_path, capsys):
+    import shutil
+
+    run, full = noisy_run
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    _truncate(copy / "journal.jsonl", 40)
+    base = ["relearn", "--out", str(copy), "--resume"]
+    for other in (["--noise-mm", "0.05", "--deformation", "puma560_drift_geometric"],
+                  ["--noise-mm", "0.02", "--deformation", "puma560_drift_transmission"],
+                  ["--noise-mm", "0.02", "--deformation", "puma560_drift_geometric",
+                   "--seed", "1"]):
+        capsys.readouterr()
+        assert main(base + other) == 2
+        assert "header.run: the journal was written with" in capsys.readouterr().err
+    assert (copy / "journal.jsonl").read_text().count("\n") == 40  # nothing was sent
+    assert main(base + ["--noise-mm", "0.05", "--deformation", "puma560_drift_geometric",
+                        "--accept-changes"]) == 0
+
+
+@pytest.mark.parametrize("arm_at", ["journal", "home"])
+def test_resume_brings_the_arm_back_and_continues_the_noise(noisy_run, tmp_path, arm_at):
+    """Killed after 60 commands, resumed with the arm where it was left or homed: the
+    journal ends as the uninterrupted one (same noise on every reading), the motion back
+    onto the plan is certified and journaled, and the real arm kept every margin."""
+    import shutil
+
+    run, full = noisy_run
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    (copy / "summary.json").unlink()
+    _truncate(copy / "journal.jsonl", 61)
+    assert main(["relearn", "--out", str(copy), "--resume", "--noise-mm", "0.02",
+                 "--deformation", "puma560_drift_geometric", "--arm-at", arm_at]) == 0
+    lines = (copy / "journal.jsonl").read_text().splitlines(keepends=True)
+    back = [ln for ln in lines if '"reentry"' in ln]
+    assert "".join(ln for ln in lines if '"reentry"' not in ln) == full
+    assert bool(back) == (arm_at == "home")
+    s = json.loads((copy / "summary.json").read_text())
+    for d in (*s["risk_zones_true_arm"].values(), *s["others_true_arm"].values()):
+        assert d["violations"] == 0
+    j = read_journal(copy / "journal.jsonl")
+    pieces = j.executed(np.zeros((j.last + 1, 6)))
+    assert len(pieces) == (2 if arm_at == "home" else 1)  # the homing was not our motion

@@ -62,13 +62,17 @@ def _shifted(pose: np.ndarray, shift: np.ndarray) -> np.ndarray:
 
 
 def true_distances(robot: Robot, scene: Scene, deformation: Deformation | None,
-                   commands: np.ndarray, step: float = 0.01) -> dict[str, ZoneDistance]:
-    """Smallest real distance (m, capped at CAP) along the executed motions, separately:
-    to each risk zone (beside its margin), to ``other obstacles`` (the scene margin) and
-    between the arm's own bodies (``self``, the scene margin). The real arm is the
-    deformed robot with its tool and card at the real tool point."""
+                   commands: np.ndarray | list[np.ndarray],
+                   step: float = 0.01) -> dict[str, ZoneDistance]:
+    """Smallest real distance (m, capped at CAP) along the executed motions (the straight
+    joint motions between consecutive ``commands`` (k, 6), or within each of a list of
+    such pieces), separately: to each risk zone (beside its margin), to ``other
+    obstacles`` (the scene margin) and between the arm's own bodies (``self``, the scene
+    margin). The real arm is the deformed robot with its tool and card at the real tool
+    point."""
     real = robot if deformation is None else deformation.apply(robot)
-    path = executed_path(commands, step)
+    pieces = [commands] if isinstance(commands, np.ndarray) else list(commands)
+    path = np.vstack([executed_path(p, step) for p in pieces if len(p)])
     q_real = path if deformation is None else deformation.real_joints(path)
     exact = real_scene(scene, deformation)
     zoned = {o for z in scene.risk_zones for o in z.obstacles}
