@@ -14,7 +14,6 @@ the files they write are those results' JSON.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 import time
@@ -25,12 +24,12 @@ from pathlib import Path
 import numpy as np
 
 from .arm import Noise, SimulatedArm
-from .campaign import JOURNAL, execute_plan, print_progress, read_journal
-from .certificates import CertificationResult, certify_models
+from .campaign import JOURNAL, STOPPED, execute_plan, print_progress, read_journal
+from .certificates import CertificationResult, certify_models, run_digests
 from .deformation import Deformation, load_deformation
 from .errors import ProtectiveStop, SafelearnError, SafetyViolation
 from .evaluation import ErrorCheck, scene_check
-from .fileio import JsonResult, write_atomic
+from .fileio import JsonResult, load_json_object, write_atomic
 from .learners import DecomposedIK, nominal_ik
 from .model_io import load_model, save_model
 from .planning import RelearnOptions, campaign_plan, learner_for
@@ -40,7 +39,7 @@ from .resources import data_path
 from .robot import Robot, load_robot
 from .safety.audit import ZoneDistance, true_distances
 from .safety.collision import CollisionModel
-from .safety.monitor import Stop
+from .safety.monitor import Envelope, Stop
 from .safety.scene import Scene, load_scene
 from .safety.traversal import PlanSummary, TraversalPlan, load_plan
 from .tasks import SimulationResult, TaskRun, select_tasks, simulate_task
@@ -172,6 +171,13 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     if plan.scene_digest != scene.digest:
         raise SafelearnError(f"the plan was made for another scene than {scene.name!r} "
                              "(digest mismatch)")
+    prior = Envelope.from_prior(mrobot, scene.prior)
+    if plan.envelope.position_m > prior.position_m * (1 + 1e-9) or \
+            plan.envelope.orientation_rad > prior.orientation_rad * (1 + 1e-9):
+        raise SafelearnError(f"the plan's envelope ({plan.envelope.position_m * 1e3:.1f} mm, "
+                             f"{plan.envelope.orientation_rad:.3g} rad) is wider than the "
+                             f"scene's prior allows ({prior.position_m * 1e3:.1f} mm, "
+                             f"{prior.orientation_rad:.3g} rad)")
     t1 = time.perf_counter()
     at = None
     if resume and (run_dir / JOURNAL).exists():  # the simulated arm rests where it was left
@@ -188,16 +194,20 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
                                run_info=run_info, accept_changes=accept_changes,
                                model=CollisionModel(mrobot, scene))
     except ProtectiveStop as stop:
-        journal = read_journal(run_dir / JOURNAL)
-        zones, others = _true_distances(mrobot, scene, deformation,
-                                        journal.executed(plan.commands))
-        stopped = StoppedSummary(robot=robot.name, scene=scene.name,
-                                 movements=len(plan.commands),
-                                 movements_this_run=arm.movements,
-                                 observations=len(journal.records), stopped=stop.stop,
-                                 risk_zones_true_arm=zones, others_true_arm=others)
-        write_atomic(run_dir / "summary.json", json.dumps(stopped.to_json(), indent=2) + "\n")
-        raise ProtectiveStop(stop.stop, stopped) from None
+        stopped = None
+        try:  # the stop stands whatever goes wrong while reporting it
+            journal = read_journal(run_dir / JOURNAL)
+            zones, others = _true_distances(mrobot, scene, deformation,
+                                            journal.executed(plan.commands))
+            stopped = StoppedSummary(robot=robot.name, scene=scene.name,
+                                     movements=len(plan.commands),
+                                     movements_this_run=arm.movements,
+                                     observations=len(journal.records), stopped=stop.stop,
+                                     risk_zones_true_arm=zones, others_true_arm=others)
+            write_atomic(run_dir / "summary.json",
+                         json.dumps(stopped.to_json(), indent=2) + "\n")
+        finally:
+            raise ProtectiveStop(stop.stop, stopped) from None
     t2 = time.perf_counter()
     learner = learner_for(plan, robot, scene)
     model = learner.fit(records)
@@ -260,6 +270,7 @@ def plan(robot: Robot, scene: Scene, options: RelearnOptions | None = None,
 def load_run(run_dir: str | Path, scene: Scene) -> tuple[DecomposedIK, list[Record]]:
     """The learned model of RUN_DIR (checked to carry the scene's tool) and its validation
     records from the journal."""
+    _check_campaign(Path(run_dir))
     model = load_model(run_dir)
     if model.method != "decomposed":
         raise SafelearnError("certification needs a decomposed model")
@@ -270,16 +281,24 @@ def load_run(run_dir: str | Path, scene: Scene) -> tuple[DecomposedIK, list[Reco
     return model, [r for r in records if r.role == "validation"]
 
 
-def run_digests(run_dir: str | Path, scene: Scene, robot: Robot) -> dict[str, str]:
-    """SHA-256 of what certificates are made from: model.json (which holds the digest of
-    model.npz), the journal (the validation readings), the scene file and the robot."""
-    run_dir = Path(run_dir)
-
-    def sha(path: Path) -> str:
-        return hashlib.sha256(path.read_bytes()).hexdigest()
-
-    return {"model": sha(run_dir / "model.json"), "journal": sha(run_dir / JOURNAL),
-            "scene": scene.digest, "robot": robot.digest()}
+def _check_campaign(run_dir: Path) -> None:
+    """A campaign that was stopped, or whose simulated real arm came inside a margin, is
+    not a basis for certificates."""
+    if (run_dir / STOPPED).exists():
+        raise SafelearnError(f"{run_dir}: the campaign was stopped (see {STOPPED}); its model "
+                             "is not certified")
+    path = run_dir / "summary.json"
+    if not path.exists():
+        return
+    summary = load_json_object(path)
+    if "stopped" in summary:
+        raise SafelearnError(f"{path}: the campaign was stopped; its model is not certified")
+    for group in ("risk_zones_true_arm", "others_true_arm"):
+        for name, d in (summary.get(group) or {}).items():
+            if isinstance(d, dict) and d.get("violations"):
+                raise SafelearnError(f"{path}: the simulated real arm came within the margin "
+                                     f"of {name}; the campaign was not safe, its model is not "
+                                     "certified")
 
 
 def certify(run_dir: str | Path, scene: Scene, tasks: list[str] | None = None,
@@ -306,14 +325,19 @@ def simulate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
     chosen = select_tasks(scene, tasks)
     if certification is not None:
         certification.check_digests(run_digests(run_dir, scene, robot))
-    by_task = {c.task: c for c in (certification.of_model("learned") if certification else [])}
-    missing = [t for t in chosen if t.name not in by_task]
+    if certification is None:
+        certification = certify_models({"learned": model}, robot, scene, chosen, validation)
+    by_task = {c.task: c for c in certification.of_model("learned")}
+    missing = [t.name for t in chosen if t.name not in by_task]
     if missing:
-        fresh = certify_models({"learned": model}, robot, scene, missing, validation)
-        by_task.update({c.task: c for c in fresh.certificates})
+        raise SafelearnError(f"the certificates hold no learned certificate for {missing}: "
+                             "certify those tasks first")
     results: list[TaskRun] = []
     for t in chosen:
         cert = by_task[t.name]
+        if len(cert.q) != len(t.poses):
+            raise SafelearnError(f"the certificate of {t.name} holds {len(cert.q)} joint "
+                                 f"vectors, the task has {len(t.poses)} waypoints")
         run = simulate_task(t, cert.q, robot, scene, deformation)
         results.append(replace(run, certified=cert.certified))
     source = None if deformation is None or deformation.source is None else \

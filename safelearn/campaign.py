@@ -25,13 +25,14 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError, ProtectiveStop, SafelearnError
-from .fileio import Fields
+from .fileio import Fields, write_atomic
 from .records import ROLES, Record
 from .safety.collision import CollisionModel
-from .safety.monitor import Stop
+from .safety.monitor import Deviation, Stop
 from .safety.traversal import TraversalPlan
 
 JOURNAL = "journal.jsonl"
+STOPPED = "STOPPED"  # written (atomically) before the stop line: a stop is never lost
 
 
 class UnsafePlan(SafelearnError):
@@ -103,6 +104,9 @@ def read_journal(path: str | Path, plan_digest: str | None = None) -> Journal:
         raise InputError(path, None, "not UTF-8 text") from None
     lines = text.split("\n")
     torn = lines[-1] != ""  # no final newline: the last write did not finish
+    if torn and lines[-1].startswith('{"type": "stop"'):
+        raise InputError(path, f"line {len(lines)}", "a protective stop was being recorded "
+                         "when the process died: the campaign was stopped; it is not resumed")
     lines = [ln for ln in (lines[:-1] if torn else lines) if ln != ""]
     if not lines:
         raise InputError(path, None, "empty journal (no header)")
@@ -124,9 +128,10 @@ def read_journal(path: str | Path, plan_digest: str | None = None) -> Journal:
                 raise ValueError("an entry after the protective stop")
             if isinstance(obj, dict) and obj.get("type") == "stop":
                 stop = _parse_stop(obj, last)
-                stop_q = np.array(obj.get("q"), dtype=float)
-                if stop_q.shape != (6,) or not np.all(np.isfinite(stop_q)):
-                    raise ValueError("a stop line needs the reading's q (6 finite numbers)")
+                q = obj.get("q")
+                if isinstance(q, list) and len(q) == 6 and all(
+                        isinstance(x, (int, float)) and np.isfinite(x) for x in q):
+                    stop_q = np.array(q, dtype=float)  # where the arm was stopped
                 continue
             if isinstance(obj, dict) and obj.get("type") == "reentry":  # back onto the plan
                 q = np.array(obj.get("q"), dtype=float)
@@ -151,9 +156,13 @@ def read_journal(path: str | Path, plan_digest: str | None = None) -> Journal:
 
 def _parse_stop(obj: dict, last: int) -> Stop:
     f = Fields(obj, None)
+
+    def num(key: str) -> float:  # null: the reading was not a number
+        return float("nan") if obj.get(key, 0) is None else f.number(key)
+
     stop = Stop(command=int(f.number("command")), reason=f.string("reason"),
-                deviation_mm=f.number("deviation_mm"), bound_mm=f.number("bound_mm", low=0),
-                deviation_rad=f.number("deviation_rad"), bound_rad=f.number("bound_rad", low=0))
+                deviation_mm=num("deviation_mm"), bound_mm=f.number("bound_mm", low=0),
+                deviation_rad=num("deviation_rad"), bound_rad=f.number("bound_rad", low=0))
     if stop.command != last + 1:
         raise ValueError(f"the stop is at command {stop.command}, after command {last}")
     return stop
@@ -200,6 +209,9 @@ def execute_plan(arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = F
     digest = plan.digest()
     records: list[Record] = []
     start = 0
+    if (run_dir / STOPPED).exists():
+        raise SafelearnError(f"{run_dir / STOPPED}: the campaign was stopped; it is not "
+                             "resumed: find out why, then start a new run")
     if resume and path.exists():
         journal = read_journal(path, digest)
         if journal.stop is not None:
@@ -232,10 +244,7 @@ def execute_plan(arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = F
     with open(path, "a", encoding="utf-8") as fh:
         for m in range(start, len(plan.commands)):
             obs = arm.move(plan.commands[m])
-            if not (np.all(np.isfinite(obs.position)) and np.all(np.isfinite(obs.rotation))):
-                raise SafelearnError(f"the arm returned a non-finite observation at command "
-                                     f"{m}; campaign stopped, journal intact")
-            deviation = plan.envelope.check(arm.robot, obs)
+            deviation = _watch(plan, arm, obs, plan.commands[m])
             if not deviation.inside:
                 _stop(fh, m, deviation, obs)
             k = int(plan.sample_of[m])
@@ -265,7 +274,7 @@ def _reenter(arm, plan: TraversalPlan, last: int, model: CollisionModel | None, 
     along a certified motion when it is elsewhere. Readings are watched as always."""
     target = plan.commands[last]
     obs = arm.read()
-    deviation = plan.envelope.check(arm.robot, obs)
+    deviation = _watch(plan, arm, obs, obs.q)
     if not deviation.inside:
         _stop(fh, last + 1, deviation, obs)
     if np.abs(obs.q - target).max() <= 1e-9:
@@ -281,18 +290,41 @@ def _reenter(arm, plan: TraversalPlan, last: int, model: CollisionModel | None, 
         for q in path[1:]:
             reading = arm.move(q)
             _append(fh, json.dumps({"type": "reentry", "q": _floats(q)}) + "\n")
-            deviation = plan.envelope.check(arm.robot, reading)
+            deviation = _watch(plan, arm, reading, q)
             if not deviation.inside:
                 _stop(fh, last + 1, deviation, reading)
 
 
-def _stop(fh, m: int, deviation, obs) -> None:  # noqa: ANN001
-    """Close the journal with the reading that disproved the belief, then stop."""
+def _watch(plan: TraversalPlan, arm, obs, commanded: np.ndarray) -> Deviation:  # noqa: ANN001
+    """The reading against the plan's envelope; a check that cannot be made is outside."""
+    try:
+        return plan.envelope.check(arm.robot, obs, commanded)
+    except Exception as exc:  # noqa: BLE001 - any doubt about a reading stops the arm
+        return Deviation(False, np.nan, plan.envelope.position_m, np.nan,
+                         plan.envelope.orientation_rad,
+                         f"the reading could not be checked ({type(exc).__name__})")
+
+
+def _stop(fh, m: int, deviation: Deviation, obs) -> None:  # noqa: ANN001
+    """Record the stop durably (a STOPPED file, then the journal's last line), then stop.
+    The arm receives nothing more whatever happens while recording."""
     stop = Stop.of(m, deviation)
-    _append(fh, json.dumps({"type": "stop", **stop.to_json(), "q": _floats(obs.q),
-                            "position": _floats(obs.position),
-                            "rotation": _floats(obs.rotation.ravel())}) + "\n")
-    raise ProtectiveStop(stop)
+    line = {"type": "stop", **stop.to_json(), "q": _safe_floats(obs.q),
+            "position": _safe_floats(obs.position),
+            "rotation": _safe_floats(np.asarray(obs.rotation).ravel())}
+    try:
+        write_atomic(Path(fh.name).with_name(STOPPED), json.dumps(line) + "\n")
+        _append(fh, json.dumps(line) + "\n")
+    finally:
+        raise ProtectiveStop(stop)
+
+
+def _safe_floats(a: np.ndarray) -> list[float | None]:
+    """Numbers for JSON: a non-finite value (a broken reading) is written as null."""
+    try:
+        return [float(x) if np.isfinite(x) else None for x in np.asarray(a, float).ravel()]
+    except (TypeError, ValueError):
+        return []
 
 
 def _detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed: int) -> list:

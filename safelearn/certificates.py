@@ -28,12 +28,14 @@ nominal model).
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from .campaign import JOURNAL
 from .errors import SafelearnError
 from .fileio import Fields, JsonResult, as_vector, load_json_object, write_atomic
 from .learners import DecomposedIK
@@ -91,6 +93,12 @@ def validation_misfit(model: DecomposedIK, validation: list[Record]) -> tuple[fl
 
 
 POS, ALL9 = np.arange(3), np.arange(9)
+
+
+def _content_digest(doc: dict) -> str:
+    """SHA-256 of a certification document without its own digest (canonical JSON)."""
+    body = {k: v for k, v in doc.items() if k != "digest"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
 
 
 def error_bound(model: DecomposedIK, validation: list[Record], q: np.ndarray) -> ErrorBound:
@@ -202,6 +210,13 @@ class CertificationResult(JsonResult):
             f"learned model: {s.learned_certified}/{s.tasks} tasks certified; nominal model: "
             f"{s.nominal_certified}/{s.tasks} ({s.validation_moves} validation movements)"])
 
+    def to_json(self) -> dict:
+        """The fields, and ``digest``: the SHA-256 over all of them, so that an edited
+        certificate (a status, a joint, a figure) is refused when it is read."""
+        out = super().to_json()
+        out["digest"] = _content_digest(out)
+        return out
+
     def save(self, path: str | Path) -> tuple[Path, Path]:
         """Write CERT.json and, beside it, CERT.txt (the text)."""
         path = Path(path)
@@ -212,8 +227,11 @@ class CertificationResult(JsonResult):
 
     @classmethod
     def load(cls, path: str | Path) -> CertificationResult:
-        """Read and validate a CERT.json."""
+        """Read and validate a CERT.json (refused when it does not match its digest)."""
         f = Fields(load_json_object(path), path)
+        if f.has("digest") and f.string("digest") != _content_digest(f.data):
+            raise f.error("digest", "the certificates do not match their digest (altered or "
+                          "damaged): certify again")
         certs = []
         for i, cf in enumerate(f.mappings("certificates", "certificates", required=True)):
             c = cf.data
@@ -234,8 +252,12 @@ class CertificationResult(JsonResult):
             Q = np.zeros((0, 6)) if q is None else np.array([
                 as_vector(x, 6, path, f"certificates[{i}].q_rad[{j}]", low=-20, high=20)
                 for j, x in enumerate(q)])
-            certs.append(Certificate(cf.string("task"), cf.string("model"), status,
-                                     tuple(reasons), dict(ff.data), Q))
+            cert = Certificate(cf.string("task"), cf.string("model"), status,
+                               tuple(reasons), dict(ff.data), Q)
+            if any(c.task == cert.task and c.model == cert.model for c in certs):
+                raise cf.error("task", f"{cert.task!r} of the {cert.model} model is certified "
+                               "twice")
+            certs.append(cert)
         moves = f.sub("summary").number("validation_moves", low=0)
         if moves != int(moves):
             raise f.error("summary.validation_moves", "must be a whole number")
@@ -309,3 +331,15 @@ def certify_models(models: dict[str, DecomposedIK], robot: Robot, scene: Scene,
              for name, m in models.items() for t in tasks]
     return CertificationResult.of(run_dir, scene.name, robot.name, len(validation), certs,
                                   digests)
+
+
+def run_digests(run_dir: str | Path, scene: Scene, robot: Robot) -> dict[str, str]:
+    """SHA-256 of what certificates are made from: model.json (which holds the digest of
+    model.npz), the journal (the validation readings), the scene file and the robot."""
+    run_dir = Path(run_dir)
+
+    def sha(path: Path) -> str:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+
+    return {"model": sha(run_dir / "model.json"), "journal": sha(run_dir / JOURNAL),
+            "scene": scene.digest, "robot": robot.digest()}

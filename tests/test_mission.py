@@ -181,15 +181,32 @@ def test_simulate_runs_the_certified_joints_and_refuses_other_files(run, tmp_pat
     assert set(doc["digests"]) == {"model", "journal", "scene", "robot"}
     learned = next(c for c in doc["certificates"] if c["model"] == "learned")
     assert np.array(learned["q_rad"]).shape == (22, 6)
-    # the joints run are the certificate's: perturb them and the simulated error follows
-    learned["q_rad"][-1][0] += 0.01
-    cert.write_text(json.dumps(doc))
     out = tmp_path / "sim.json"
     assert main(["simulate", str(copy), "--scene", "station_rack", "--deformation",
                  str(GEOMETRIC), "--task", "insert_slot4", "--cert", str(cert), "--out",
                  str(out)]) == 0
+    # the joints run are the certificate's: the same result as simulating them directly
+    from safelearn.tasks import simulate_task
+
+    scene = load_scene("station_rack")
+    task = next(t for t in card_tasks(scene) if t.name == "insert_slot4")
+    direct = simulate_task(task, np.array(learned["q_rad"]),
+                           scene.mission_robot(load_robot("puma560")), scene,
+                           load_deformation(GEOMETRIC))
     r = json.loads(out.read_text())["results"][0]
-    assert r["lateral_mm"] > 1.0 and not r["success"]  # 0.01 rad on joint 1: millimetres
+    assert r["lateral_mm"] == direct.lateral_mm and r["success"] == direct.success
+    # an edited certificate (one joint moved) is refused, not run
+    learned["q_rad"][-1][0] += 0.01
+    cert.write_text(json.dumps(doc))
+    capsys.readouterr()
+    assert main(["simulate", str(copy), "--scene", "station_rack", "--deformation",
+                 str(GEOMETRIC), "--task", "insert_slot4", "--cert", str(cert), "--out",
+                 str(out)]) == 2
+    assert "do not match their digest" in capsys.readouterr().err
+    doc["certificates"] = [c for c in doc["certificates"] if c["task"] != "insert_slot4"]
+    learned["q_rad"][-1][0] -= 0.01
+    assert main(["certify", str(copy), "--scene", "station_rack", "--tasks", "insert_slot4",
+                 "--out", str(cert)]) == 0
     model = json.loads((copy / "model.json").read_text())
     model["tolerances"][0] *= 2  # another model than the one certified
     (copy / "model.json").write_text(json.dumps(model))

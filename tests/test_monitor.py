@@ -94,14 +94,14 @@ def test_beyond_prior_drift_stops_before_the_arm_moves(tmp_path, plan_path, caps
 
 
 class OutlierArm(SimulatedArm):
-    """A reading off by ``offset`` (m) at command ``at``."""
+    """A reading off by ``offset`` (m) at command ``fault_at``."""
 
-    at: int = 0
+    fault_at: int = 0
     offset: np.ndarray = np.zeros(3)
 
     def move(self, q):  # noqa: ANN001, ANN201
         obs = super().move(q)
-        if obs.index == self.at:
+        if obs.index == self.fault_at:
             return Observation(obs.q, obs.position + self.offset, obs.rotation, obs.index)
         return obs
 
@@ -112,14 +112,15 @@ def test_an_outlier_mid_campaign_is_a_protective_stop(tmp_path, plan_path, stati
     scene, robot = station
     plan = load_plan(plan_path)
     arm = OutlierArm(robot, load_deformation(ROOT / "robots" / "puma560_drift_geometric.yaml"))
-    arm.at = int(np.flatnonzero(plan.sample_of >= 0)[20])
+    arm.fault_at = int(np.flatnonzero(plan.sample_of >= 0)[20])
     arm.offset = np.array([0.0, 1.2 * plan.envelope.position_m, 0.0])
     with pytest.raises(ProtectiveStop) as info:
         execute_plan(arm, plan, tmp_path)
-    assert info.value.stop.command == arm.at and arm.movements == arm.at + 1  # nothing more
+    k = arm.fault_at
+    assert info.value.stop.command == k and arm.movements == k + 1  # nothing more was sent
     j = read_journal(tmp_path / "journal.jsonl", plan.digest())
-    assert j.last == arm.at - 1 and j.stop.command == arm.at
-    assert len(j.records) == int(np.sum(plan.sample_of[:arm.at] >= 0))
+    assert j.last == k - 1 and j.stop.command == k
+    assert len(j.records) == int(np.sum(plan.sample_of[:k] >= 0))
 
 
 def test_absurd_noise_is_a_protective_stop(tmp_path, plan_path, capsys):
@@ -214,3 +215,110 @@ def test_resume_brings_the_arm_back_and_continues_the_noise(noisy_run, tmp_path,
     j = read_journal(copy / "journal.jsonl")
     pieces = j.executed(np.zeros((j.last + 1, 6)))
     assert len(pieces) == (2 if arm_at == "home" else 1)  # the homing was not our motion
+
+
+class BrokenArm(SimulatedArm):
+    """Readings broken at movement ``fault_at``: ``kind`` rotation (a reflection), joints
+    (other joints than commanded), turn (the tool turned beyond the envelope)."""
+
+    fault_at: int = 0
+    kind: str = "rotation"
+
+    def move(self, q):  # noqa: ANN001, ANN201
+        obs = super().move(q)
+        if obs.index != self.fault_at:
+            return obs
+        if self.kind == "rotation":
+            return Observation(obs.q, obs.position, -obs.rotation, obs.index)
+        if self.kind == "joints":
+            return Observation(obs.q + 0.01, obs.position, obs.rotation, obs.index)
+        a = 0.2  # rad, beyond the 0.09 rad envelope; the tool point stays in place
+        R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+        return Observation(obs.q, obs.position, obs.rotation @ R, obs.index)
+
+
+@pytest.mark.parametrize("kind", ["rotation", "joints", "turn"])
+def test_broken_readings_at_a_via_point_stop_the_arm(tmp_path, plan_path, station, kind):
+    from safelearn.safety.traversal import load_plan
+
+    scene, robot = station
+    plan = load_plan(plan_path)
+    arm = BrokenArm(robot)
+    arm.kind = kind
+    arm.fault_at = int(np.flatnonzero(plan.sample_of < 0)[3])  # a via point, not a knot
+    with pytest.raises(ProtectiveStop) as info:
+        execute_plan(arm, plan, tmp_path)
+    assert info.value.stop.command == arm.fault_at and arm.movements == arm.fault_at + 1
+    assert (tmp_path / "STOPPED").exists()
+    assert read_journal(tmp_path / "journal.jsonl").stop.command == arm.fault_at
+
+
+def test_a_stop_whose_line_was_torn_is_still_a_stop(tmp_path, plan_path, station):
+    """The process dies while writing the stop line: the resume refuses all the same."""
+    from safelearn.errors import SafelearnError
+    from safelearn.safety.traversal import load_plan
+
+    scene, robot = station
+    plan = load_plan(plan_path)
+    arm = BrokenArm(robot)
+    arm.fault_at = 12
+    with pytest.raises(ProtectiveStop):
+        execute_plan(arm, plan, tmp_path)
+    journal = tmp_path / "journal.jsonl"
+    journal.write_bytes(journal.read_bytes()[:-30])  # the stop line torn
+    with pytest.raises(SafelearnError, match="stopped"):
+        read_journal(journal)
+    (tmp_path / "STOPPED").unlink()  # even without the marker
+    with pytest.raises(SafelearnError, match="stopped"):
+        execute_plan(SimulatedArm(robot, at=plan.commands[11]), plan, tmp_path, resume=True)
+
+
+def test_a_plan_with_a_widened_envelope_is_refused(tmp_path, plan_path, capsys):
+    import dataclasses
+
+    from safelearn.safety.traversal import load_plan
+
+    plan = load_plan(plan_path)
+    wide = dataclasses.replace(plan, envelope=dataclasses.replace(
+        plan.envelope, position_m=2 * plan.envelope.position_m))
+    wide.save(tmp_path / "wide.json")  # a consistent digest: only the envelope is wrong
+    assert main(["relearn", "--plan", str(tmp_path / "wide.json"), "--out",
+                 str(tmp_path / "r")]) == 2
+    assert "wider than the scene's prior" in capsys.readouterr().err
+
+
+def test_violations_are_counted_and_block_certification(station, tmp_path, capsys):
+    """A pose whose gripper is within the margin of the deck counts as a violation; a run
+    whose summary has one is not certified."""
+    scene, robot = station
+    q = np.radians([[-80, -130, 60, 0, 90, 0]])
+    d = true_distances(robot, scene, None, np.repeat(q, 2, axis=0))
+    if all(v.violations == 0 for v in d.values()):  # find a pose that is inside a margin
+        qs = np.random.default_rng(3).uniform(robot.lower, robot.upper, (400, 6))
+        from safelearn.safety.audit import real_scene
+        from safelearn.safety.collision import CollisionModel
+
+        near = CollisionModel(robot, real_scene(scene, None)).clearance(qs) < 0.005
+        q = qs[near][:1]
+        d = true_distances(robot, scene, None, np.repeat(q, 2, axis=0))
+    assert any(v.violations > 0 for v in d.values())
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "summary.json").write_text(json.dumps(
+        {"others_true_arm": {"self": {"violations": 3}}}))
+    assert main(["certify", str(run), "--scene", "station_rack", "--out",
+                 str(tmp_path / "c.json")]) == 2
+    assert "not safe" in capsys.readouterr().err
+
+
+def test_zone_names_are_unique_and_not_reserved(tmp_path):
+    from safelearn.errors import InputError
+
+    spec = yaml.safe_load((ROOT / "scenes" / "station_rack.yaml").read_text())
+    for name in ("rack", "self", "other obstacles"):
+        bad = json.loads(json.dumps(spec))
+        bad["risk_zones"].append({"name": name, "obstacles": ["deck"], "margin_mm": 1})
+        path = tmp_path / "s.yaml"
+        path.write_text(yaml.safe_dump(bad))
+        with pytest.raises(InputError, match="is taken"):
+            load_scene(path)

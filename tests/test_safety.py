@@ -299,7 +299,8 @@ def test_nan_observation_stops_the_campaign_with_intact_journal(small_plan, tmp_
     arm = NaNArm(scene.mission_robot(load_robot("puma560")))
     k = next(i for i, s in enumerate(plan.sample_of) if s >= 0 and i > 10)
     arm.fail_at = k
-    with pytest.raises(SafelearnError, match=f"non-finite observation at command {k}"):
+    with pytest.raises(SafelearnError, match=f"protective stop at command {k}: the arm "
+                                             "returned a non-finite observation"):
         execute_plan(arm, plan, tmp_path)
     j = read_journal(tmp_path / "journal.jsonl", plan.digest())
     records, last, torn = j.records, j.last, j.torn

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..campaign import JOURNAL, read_journal
-from ..certificates import CertificationResult
+from ..certificates import CertificationResult, run_digests
 from ..errors import InputError, SafelearnError
 from ..fileio import Fields, load_json_object, write_atomic
 from ..model_io import load_model
@@ -57,6 +57,8 @@ def gather(run_dir: Path) -> tuple[dict, dict]:
     cert = None
     if (run_dir / CERT).exists():
         cert = CertificationResult.load(run_dir / CERT)
+        if cert.digests:  # a certificate made for other files is not this run's
+            cert.check_digests(run_digests(run_dir, scene, robot), f"{run_dir / CERT}")
         if cert.scene != scene.name or cert.robot != robot.name:
             raise InputError(run_dir / CERT, "scene", f"certifies {cert.robot!r} in scene "
                              f"{cert.scene!r}, but the run is {robot.name!r} in {scene.name!r}")

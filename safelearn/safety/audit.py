@@ -76,10 +76,14 @@ def true_distances(robot: Robot, scene: Scene, deformation: Deformation | None,
     q_real = path if deformation is None else deformation.real_joints(path)
     exact = real_scene(scene, deformation)
     zoned = {o for z in scene.risk_zones for o in z.obstacles}
-    groups = [(z.name, set(z.obstacles), z.margin) for z in scene.risk_zones]
+    # each obstacle keeps the clearance the plan required of it (its largest margin)
+    groups = [(z.name, set(z.obstacles), max(scene.margin, z.margin))
+              for z in scene.risk_zones]
     groups.append(("other obstacles", {o.name for o in scene.obstacles} - zoned, scene.margin))
     out = {}
     for name, members, margin in groups:
+        if not members:
+            continue  # nothing to be near
         only = replace(exact, obstacles=tuple(o for o in scene.obstacles if o.name in members))
         d = CollisionModel(real, only, self_collision=False).clearance(q_real)
         out[name] = _distance(d, margin, len(path))

@@ -55,23 +55,41 @@ class Envelope(JsonResult):
         return cls(f.number("position_m", low=0.0), f.number("orientation_rad", low=0.0),
                    f.string("source"))
 
-    def check(self, robot: Robot, obs: Observation) -> Deviation:
-        """How far the reading ``obs`` is from the nominal pose of ``robot`` at its
-        commanded joints, against the bounds."""
-        T = robot.fk(obs.q)[0]
+    def check(self, robot: Robot, obs: Observation,
+              commanded: np.ndarray | None = None) -> Deviation:
+        """How far the reading ``obs`` is from the nominal pose of ``robot`` at the
+        ``commanded`` joints (default: the joints the reading reports), against the bounds.
+        A reading that is not finite, whose rotation is not a rotation, or that reports
+        other joints than commanded is outside, whatever its distance."""
+        q = np.asarray(obs.q if commanded is None else commanded, dtype=float)
+        bad = _malformed(obs, q)
+        if bad:
+            return Deviation(False, np.nan, self.position_m, np.nan, self.orientation_rad, bad)
+        T = robot.fk(q)[0]
         dpos = float(np.linalg.norm(obs.position - T[:3, 3]))
         dori = float(geodesic(obs.rotation[None], T[None, :3, :3])[0])
-        if not (np.isfinite(dpos) and np.isfinite(dori)):
-            return Deviation(False, dpos, self.position_m, dori, self.orientation_rad,
-                             "the reading is not finite")
         reason = ""
-        if dpos > self.position_m:
+        if not (dpos <= self.position_m):
             reason = (f"the tool point is {dpos * 1e3:.1f} mm from where the {self.source} "
                       f"allows at most {self.position_m * 1e3:.1f} mm")
-        elif dori > self.orientation_rad:
+        elif not (dori <= self.orientation_rad):
             reason = (f"the tool is turned {dori:.3g} rad from where the {self.source} allows "
                       f"at most {self.orientation_rad:.3g} rad")
         return Deviation(not reason, dpos, self.position_m, dori, self.orientation_rad, reason)
+
+
+def _malformed(obs: Observation, commanded: np.ndarray) -> str:
+    """Why a reading cannot be trusted at all ('' when it can)."""
+    q, X, R = (np.asarray(a, dtype=float) for a in (obs.q, obs.position, obs.rotation))
+    if q.shape != (N_JOINTS,) or X.shape != (3,) or R.shape != (3, 3):
+        return "the reading has the wrong shape"
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(X)) and np.all(np.isfinite(R))):
+        return "the arm returned a non-finite observation"
+    if np.abs(R.T @ R - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+        return "the reading's orientation is not a rotation"
+    if np.abs(q - commanded).max() > 1e-9:
+        return "the arm reports other joints than were commanded"
+    return ""
 
 
 @dataclass(frozen=True)
@@ -103,6 +121,11 @@ class Stop(JsonResult):
     def of(cls, command: int, d: Deviation) -> Stop:
         return cls(command, d.reason, d.position_m * 1e3, d.position_bound_m * 1e3,
                    d.orientation_rad, d.orientation_bound_rad)
+
+    def to_json(self) -> dict:
+        """Non-finite figures (a reading that was not a number) are written as null."""
+        return {k: (None if isinstance(v, float) and not np.isfinite(v) else v)
+                for k, v in super().to_json().items()}
 
     def text(self) -> str:
         return (f"protective stop at command {self.command}: {self.reason}; no further "

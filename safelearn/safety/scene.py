@@ -303,7 +303,11 @@ def load_scene(name_or_path: str | Path) -> Scene:
             if not hits:
                 raise zf.error("obstacles", f"{m!r} matches no obstacle")
             chosen += hits
-        zones.append(RiskZone(zf.string("name"), tuple(chosen),
+        zname = zf.string("name")
+        if zname in {z.name for z in zones} or zname in ("self", "other obstacles"):
+            raise zf.error("name", f"{zname!r} is taken (zone names are unique, and 'self' "
+                           "and 'other obstacles' name the rest of the scene in reports)")
+        zones.append(RiskZone(zname, tuple(chosen),
                               zf.number("margin_mm", low=0.0, high=1000.0) * MM))
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
     return Scene(name=f.string("name"), base=base, margin=margin, obstacles=tuple(obstacles),
