@@ -124,9 +124,9 @@ def markdown(result: dict) -> str:
              "400 random collision-free workspace poses of the drifted arm (simulation); "
              "'near rack' = those within 0.15 m of the rack.", "",
              "| scene | method | knots/axis | movements (observations + via points) | unsafe "
-             "knots | detours | pos mean mm | ori mean rad | near rack pos / ori | closest the "
-             "drifted arm came to the rack (margin) | planning s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "knots | detours | pos mean mm | pos max mm | ori mean rad | near rack pos / ori "
+             "| closest the drifted arm came to the rack (margin) | planning s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         near = r.get("near_risk_zones")
         near_s = f"{near['pos_mean_mm']:.3g} / {near['ori_mean_rad']:.3g}" if near else "-"
@@ -136,7 +136,8 @@ def markdown(result: dict) -> str:
         lines.append(f"| {r['scene']} | {r['method']} | {kn['theta']} / {kn['nu']} | "
                      f"{r['movements']} ({r['observations']} + {r['via_points']}) | "
                      f"{r['knots_unsafe']} | {r['detours']} | {r['pos_mean_mm']:.3g} | "
-                     f"{r['ori_mean_rad']:.3g} | {near_s} | {rz_s} | {r['planning_s']:.1f} |")
+                     f"{r['pos_max_mm']:.3g} | {r['ori_mean_rad']:.3g} | {near_s} | {rz_s} | "
+                     f"{r['planning_s']:.1f} |")
     p = result.get("plan_n6")
     if p:
         lines += ["", "## The plan with 6 knots per axis in both grids (station_rack)", "",

@@ -125,8 +125,12 @@ def markdown(r: dict) -> str:
         f"scenes/station_rack.yaml ({r['plan_movements']} movements), then certifies and "
         f"simulates the {r['tasks_per_trial']} card tasks.", "",
         "| trials | tasks | certified | succeeded in simulation | false certificates | "
-        "coverage | nominal IK certified |", "|---|---|---|---|---|---|---|",
+        "coverage | nominal IK certified | worst lateral error mm | largest bound mm |",
+        "|---|---|---|---|---|---|---|---|---|",
         f"| {r['trials']} | {r['trials'] * r['tasks_per_trial']} | {r['certified']} | "
-        f"{r['succeeded']} | {r['false_certificates']} | {cov} | {r['nominal_certified']} |",
+        f"{r['succeeded']} | {r['false_certificates']} | {cov} | {r['nominal_certified']} | "
+        f"{max(x['max_lateral_mm'] for x in r['rows']):.3g} | "
+        f"{max(x['max_bound_mm'] for x in r['rows']):.3g} |",
         "", "Targets: 0 false certificates, coverage >= 0.9, the nominal IK certified for no "
-        "rack task.", ""])
+        "rack task." + ("" if r["false_certificates"] == 0 and (r["coverage"] or 0) >= 0.9
+                        and r["nominal_certified"] == 0 else " **Missed.**"), ""])

@@ -258,27 +258,29 @@ def markdown(r: dict) -> str:
               f"analytic / decomposed = {s['analytic'] / s['decomposed']:.1f}x.", "",
               "## Calibration against learning (mean position error mm, 300 test poses)", ""]
     for key, rows in r["calibration"].items():
-        lines += [f"### {key}", "", "| method | movements | pos mean mm | ori mean rad |",
-                  "|---|---|---|---|"]
+        lines += [f"### {key}", "", "| method | movements | pos mean mm | ori mean rad | "
+                  "pos max mm | ori max rad |", "|---|---|---|---|---|---|"]
         lines += [f"| {x['method']} | {x['movements']} | {x['pos_mean_mm']:.3g} | "
-                  f"{x['ori_mean_rad']:.3g} |" for x in rows]
+                  f"{x['ori_mean_rad']:.3g} | {_worst(x, 'pos_max_mm')} | "
+                  f"{_worst(x, 'ori_max_rad')} |" for x in rows]
         best = min(rows, key=lambda x: x["pos_mean_mm"])
         lines += ["", f"Best: {best['method']} ({best['pos_mean_mm']:.3g} mm with "
                   f"{best['movements']} movements).", ""]
     lines += ["## The tool estimate under noise (trig degree 2, 5 knots per axis, gear error)", "",
-              "| sigma mm | Delta-X from | movements | pos mean mm | in sigmas |",
-              "|---|---|---|---|---|"]
+              "| sigma mm | Delta-X from | movements | pos mean mm | in sigmas | pos max mm |",
+              "|---|---|---|---|---|---|"]
     lines += [f"| {x['sigma_mm']} | {x['dx']} | {x['movements']} | {x['pos_mean_mm']:.3g} | "
-              f"{x['pos_mean_mm'] / x['sigma_mm']:.2f} |" for x in r["tool_estimate"]["rows"]]
+              f"{x['pos_mean_mm'] / x['sigma_mm']:.2f} | {_worst(x, 'pos_max_mm')} |"
+              for x in r["tool_estimate"]["rows"]]
     lines += ["", "`three`: the paper's three observations; `grid`: every observation at theta0 "
               "(the nu-grid), no extra movement. The default of a campaign is `grid`.", ""]
     sc = r["scale"]
     lines += ["## Scale (nominal PUMA, Local PSOM)", "",
-              "| method | movements | model MB | fit s | query ms | pos mean mm |",
-              "|---|---|---|---|---|---|"]
+              "| method | movements | model MB | fit s | query ms | pos mean mm | pos max mm |",
+              "|---|---|---|---|---|---|---|"]
     lines += [f"| {x['method']} | {x['movements']} | {x['model_bytes'] / 1e6:.3g} | "
-              f"{x['fit_s']:.2f} | {x['query_s'] * 1e3:.3g} | {x['pos_mean_mm']:.3g} |"
-              for x in sc["rows"]]
+              f"{x['fit_s']:.2f} | {x['query_s'] * 1e3:.3g} | {x['pos_mean_mm']:.3g} | "
+              f"{_worst(x, 'pos_max_mm')} |" for x in sc["rows"]]
     lines += ["", "Movements needed (log-log interpolation; none = not reached): "
               + ", ".join(f"{k}: {'none' if v is None else f'{v:.0f}'}"
                           for k, v in sc["movements_needed"].items()), ""]
@@ -288,6 +290,10 @@ def markdown(r: dict) -> str:
               "hybrid win by orders of magnitude. With noise, more observations per "
               "coefficient win and every method approaches the noise floor.", ""]
     return "\n".join(lines)
+
+
+def _worst(row: dict, key: str) -> str:
+    return "-" if row.get(key) is None else f"{row[key]:.3g}"
 
 
 def plot(cal: dict, path: Path) -> None:

@@ -231,8 +231,8 @@ def markdown(tables: dict, extra: dict) -> str:
                           ("decomposed", "Table 2: decomposition (Local PSOM, k = 4)")):
         lines += [f"## {title}", "",
                   "| movements | pos mean mm (paper) | ratio | pos std mm (paper) | ori mean rad "
-                  "(paper) | ratio | ori std rad (paper) | unreachable |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  "(paper) | ratio | ori std rad (paper) | unreachable | pos max mm | "
+                  "ori max rad |", "|---|---|---|---|---|---|---|---|---|---|"]
         paper = {p[0]: p for p in PAPER[method]}
         for r in tables[method]:
             p = paper.get(r["movements"])
@@ -243,24 +243,27 @@ def markdown(tables: dict, extra: dict) -> str:
                              f"{_ratio(r['pos_mean_mm'], p[1])} | {r['pos_std_mm']:.3g} ({p[2]}) |"
                              f" {r['ori_mean_rad']:.3g} ({p[3]}) | "
                              f"{_ratio(r['ori_mean_rad'], p[3])} | {r['ori_std_rad']:.3g} "
-                             f"({p[4]}) | {r['unreachable']} |")
+                             f"({p[4]}) | {r['unreachable']} | {r['pos_max_mm']:.3g} | "
+                             f"{r['ori_max_rad']:.3g} |")
             else:
                 lines.append(f"| {mv} | {r['pos_mean_mm']:.3g} (-) | - | {r['pos_std_mm']:.3g} |"
                              f" {r['ori_mean_rad']:.3g} (-) | - | {r['ori_std_rad']:.3g} | "
-                             f"{r['unreachable']} |")
+                             f"{r['unreachable']} | {r['pos_max_mm']:.3g} | "
+                             f"{r['ori_max_rad']:.3g} |")
         lines.append("")
     lines += ["Movements of the decomposition are the grid movements as the paper counts them; "
               "(+3) are the extra Delta-X/Omega^0 movements the arm also makes.", ""]
     relearn = [k for k in tables if k not in ("standard", "decomposed")]
     if relearn:
         lines += ["## Relearning a drifted PUMA (decomposition, movements in all)", "",
-                  "| drift / method | movements | pos mean mm | ori mean rad | unreachable |",
-                  "|---|---|---|---|---|"]
+                  "| drift / method | movements | pos mean mm | ori mean rad | unreachable | "
+                  "pos max mm | ori max rad |", "|---|---|---|---|---|---|---|"]
         for k in relearn:
             for r in tables[k]:
                 mv = r.get("total_movements", r["movements"])
                 lines.append(f"| {k} | {mv} | {r['pos_mean_mm']:.3g} | {r['ori_mean_rad']:.3g} |"
-                             f" {r['unreachable']} |")
+                             f" {r['unreachable']} | {r['pos_max_mm']:.3g} | "
+                             f"{r['ori_max_rad']:.3g} |")
         lines += ["", "`*_nominal`: the nominal model's own IK on that arm (no relearning).", ""]
     lines += ["## Targets on fresh drifts (sample_deformation seeds 2000+, never tuned on)", "",
               "| experiment | config | drifts | worst pos mean mm | worst ori mean rad | "
