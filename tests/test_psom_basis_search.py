@@ -176,3 +176,38 @@ def test_batched_lm_agrees_with_scipy_least_squares(rng):
                             bounds=(lo, hi), xtol=1e-14, ftol=1e-14, gtol=1e-14)
         assert np.allclose(ours.s[i], ref.x, atol=1e-8)
         assert ours.residual[i] <= np.sqrt(np.mean(ref.fun**2)) + 1e-10
+
+
+def test_every_representation_follows_the_protocol(puma):
+    """LocalPSOM, TrigModel and the nominal functions are Representations; their error
+    terms follow what certificates rely on."""
+    from safelearn.learners.functions import NominalNu, NominalTheta
+    from safelearn.representation import KINDS, Representation
+
+    rng = np.random.default_rng(2)
+    nodes = tuple(grid_nodes(-1.0, 1.0, 5) for _ in range(3))
+    knots = full_grid(nodes)
+    y = np.column_stack([np.sin(knots).sum(axis=1), np.cos(knots[:, 0]) * np.sin(knots[:, 1])])
+    psom = LocalPSOM(nodes, y.reshape(5, 5, 5, 2), k=4)
+    trig = TrigModel.fit(knots, y + rng.normal(0, 1e-3, y.shape), 1)
+    theta0 = np.zeros(3)
+    for fn in (psom, trig, NominalTheta(puma, theta0), NominalNu(puma, theta0)):
+        assert isinstance(fn, Representation), type(fn).__name__
+    assert set(KINDS) == {"psom", "trig"}
+    s = rng.uniform(-1, 1, (7, 3))
+    out = np.arange(2)
+    # PSOM: its interpolation error, doubled when widened; no angle conversion
+    e = psom.interpolation_error(out)
+    assert e > 0 and np.allclose(psom.error_estimate(s, out), e)
+    assert np.allclose(psom.error_estimate(s, out, rotation=True, widen=True), 2 * e)
+    # trig: 3 sigma of the noise through the fit; an angle is the element norm / sqrt(2)
+    sig = trig.noise_sigma(out)
+    assert 5e-4 < sig < 2e-3  # the 1e-3 noise, estimated from the residual
+    std = trig.prediction_std(s, np.full(2, sig))
+    assert np.allclose(trig.error_estimate(s, out), 3 * np.linalg.norm(std, axis=1))
+    assert np.allclose(trig.error_estimate(s, out, rotation=True),
+                       3 * np.linalg.norm(std, axis=1) / np.sqrt(2))
+    # touches: a PSOM query depends on the knots of its sub-grid only
+    corner = np.array([[-1.0, -1.0, -1.0]])
+    assert psom.touches(corner, [0])[0] and not psom.touches(corner, [124])[0]
+    assert not trig.touches(corner, [0])[0]
