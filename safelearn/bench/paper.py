@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +20,7 @@ import numpy as np
 from ..arm import SimulatedArm
 from ..deformation import Deformation, load_deformation, sample_deformation
 from ..evaluation import ErrorCheck, evaluate
-from ..fileio import JsonResult
+from ..ik import ErrorStats
 from ..learners import DecomposedConfig, DecomposedLearner, nominal_ik
 from ..learners.standard import StandardLearner
 from ..records import run_samples
@@ -47,21 +47,15 @@ Say = Callable[[str], None]
 
 
 @dataclass(frozen=True)
-class TableRow(JsonResult):
+class TableRow(ErrorStats):
     """A row of paper_tables.json (design format plus the worst case): ``movements`` as
     the paper counts them (grid movements), the error statistics on the test poses,
     the unsolved queries and the speed; ``total_movements`` with the extra Delta-X /
     Omega^0 movements, the fit time and the row's knots per axis or drift seed."""
 
-    movements: int
-    pos_mean_mm: float
-    pos_std_mm: float
-    ori_mean_rad: float
-    ori_std_rad: float
-    pos_max_mm: float
-    ori_max_rad: float
-    unreachable: int
-    queries_per_s: float
+    movements: int = 0
+    unreachable: int = 0
+    queries_per_s: float = 0.0
     extra_movements: int | None = field(default=None, metadata={"omit_none": True})
     knots_per_axis: int | None = field(default=None, metadata={"omit_none": True})
     total_movements: int | None = field(default=None, metadata={"omit_none": True})
@@ -70,11 +64,13 @@ class TableRow(JsonResult):
 
     @classmethod
     def of(cls, check: ErrorCheck, movements: int, **extra) -> TableRow:
-        e = check
-        return cls(movements=movements, pos_mean_mm=e.pos_mean_mm, pos_std_mm=e.pos_std_mm,
-                   ori_mean_rad=e.ori_mean_rad, ori_std_rad=e.ori_std_rad,
-                   pos_max_mm=e.pos_max_mm, ori_max_rad=e.ori_max_rad,
-                   unreachable=e.unreachable, queries_per_s=e.queries_per_s, **extra)
+        stats = {f.name: getattr(check, f.name) for f in fields(ErrorStats)}
+        return cls(**stats, movements=movements, unreachable=check.unreachable,
+                   queries_per_s=check.queries_per_s, **extra)
+
+    def to_json(self) -> dict:
+        out = super().to_json()
+        return {"movements": out.pop("movements"), **out}  # the design's first column
 
 
 def decomposed_row(robot: Robot, drift: Deformation | None, cfg: DecomposedConfig,
