@@ -27,7 +27,7 @@ from .arm import Noise, SimulatedArm
 from .campaign import JOURNAL, STOPPED, execute_plan, print_progress, read_journal
 from .certificates import CertificationResult, certify_models, run_digests
 from .deformation import Deformation, load_deformation
-from .errors import ProtectiveStop, SafelearnError, SafetyViolation
+from .errors import OutlierReading, ProtectiveStop, SafelearnError, SafetyViolation
 from .evaluation import ErrorCheck, scene_check
 from .fileio import JsonResult, load_json_object, write_atomic
 from .learners import DecomposedIK, nominal_ik
@@ -210,7 +210,24 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
             raise ProtectiveStop(stop.stop, stopped) from None
     t2 = time.perf_counter()
     learner = learner_for(plan, robot, scene)
-    model = learner.fit(records)
+    try:
+        model = learner.fit(records)
+    except OutlierReading as exc:  # nothing is learned from a campaign with a bad reading
+        m = next(k for k, i in enumerate(plan.sample_of) if i >= 0 and plan.samples[i].role
+                 == "theta" and plan.samples[i].knot == exc.knot)
+        stop = Stop(command=m, reason=str(exc), deviation_mm=exc.residual_m * 1e3,
+                    bound_mm=exc.threshold_m * 1e3, deviation_rad=float("nan"),
+                    bound_rad=float("nan"))
+        journal = read_journal(run_dir / JOURNAL)
+        zones, others = _true_distances(mrobot, scene, deformation,
+                                        journal.executed(plan.commands))
+        stopped = StoppedSummary(robot=robot.name, scene=scene.name,
+                                 movements=len(plan.commands),
+                                 movements_this_run=arm.movements,
+                                 observations=len(records), stopped=stop,
+                                 risk_zones_true_arm=zones, others_true_arm=others)
+        write_atomic(run_dir / "summary.json", json.dumps(stopped.to_json(), indent=2) + "\n")
+        raise
     t3 = time.perf_counter()
     save_model(model, run_dir)
     cfg = learner.config

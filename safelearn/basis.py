@@ -196,6 +196,17 @@ class TrigModel:
         std = self.prediction_std(s, np.full(len(outputs), sigma))
         return 3 * np.linalg.norm(std, axis=1) / (np.sqrt(2) if rotation else 1.0)
 
+    def leave_one_out(self, at: np.ndarray, y: np.ndarray, outputs: np.ndarray,
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """For the knots ``at`` (N, d) the fit was made from, with their values ``y`` (N, m):
+        the norm over ``outputs`` of each knot's leave-one-out residual, e_i / (1 - h_i)
+        (what the fit of the other knots predicts there, minus the reading), and the
+        leverages h_i. -> (N,), (N,)."""
+        phi, _ = self.design(at, self.degree, self.center)
+        h = np.einsum("np,pq,nq->n", phi, self.cov_factor, phi)
+        e = phi @ self.coef[:, outputs] - np.asarray(y)[:, outputs]
+        return np.linalg.norm(e, axis=1) / np.maximum(1.0 - h, 1e-12), h
+
     def touches(self, s: np.ndarray, knots: np.ndarray) -> np.ndarray:
         """A least-squares fit has no local support, and knots left out of it contribute
         nothing: no query depends on a knot that was not observed. -> (n,) False."""

@@ -75,3 +75,16 @@ class ProtectiveStop(SafetyStop):
         self.stop = stop
         self.summary = summary
         super().__init__(stop.text())
+
+
+class OutlierReading(SafetyStop):
+    """A reading disagrees with all the others (leave-one-out): nothing is learned from the
+    campaign before it is measured again. ``knot`` (theta-grid index), ``residual_m`` and
+    ``threshold_m`` say which and by how much. The CLI exits 3."""
+
+    def __init__(self, knot: int, residual_m: float, threshold_m: float) -> None:
+        self.knot, self.residual_m, self.threshold_m = knot, residual_m, threshold_m
+        super().__init__(f"the reading of theta knot {knot} disagrees with the others by "
+                         f"{residual_m * 1e3:.3g} mm (leave-one-out), more than the "
+                         f"{threshold_m * 1e3:.3g} mm its noise allows: measure it again "
+                         "before learning from it")

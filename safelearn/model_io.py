@@ -40,6 +40,7 @@ def save_model(model: DecomposedIK | StandardIK, run_dir: str | Path) -> tuple[P
     if model.method == "decomposed":
         meta["config"] = asdict(model.config)
         meta["tolerances"] = list(model.tolerances)
+        meta["reading_sigma_m"] = model.reading_sigma_m
         for name in ("f", "g"):
             m, a = function_to_file(name, getattr(model, f"{name}_learned"))
             meta[name] = m
@@ -113,7 +114,9 @@ def load_model(run_dir: str | Path, robot: Robot | None = None) -> DecomposedIK 
                             knots_theta=arrays.get("knots_theta", (None, 3)),
                             knots_nu=arrays.get("knots_nu", (None, 3)),
                             tolerances=(float(tol[0]), float(tol[1])),
-                            missing_theta=missing_theta, missing_nu=missing_nu)
+                            missing_theta=missing_theta, missing_nu=missing_nu,
+                            reading_sigma_m=(f.number("reading_sigma_m", low=0)
+                                             if f.has("reading_sigma_m") else None))
     if method == "standard":
         tol = meta.get("tolerance_mm")
         return StandardIK(robot=robot, psom=function_from_file(f.sub("p"), arrays, "p", 6),

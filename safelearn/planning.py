@@ -187,6 +187,7 @@ def learner_for(plan: TraversalPlan, robot: Robot, scene: Scene) -> DecomposedLe
         cfg = DecomposedConfig(**raw)
     except TypeError as exc:
         raise SafelearnError(f"the plan's learner configuration is not valid: {exc}") from None
+    cfg = replace(cfg, measurement_m=scene.prior.measurement)  # readings checked together
     return DecomposedLearner(scene.mission_robot(robot), cfg,
                              theta0=np.array(plan.meta["theta0"], float))
 

@@ -322,3 +322,61 @@ def test_zone_names_are_unique_and_not_reserved(tmp_path):
         path.write_text(yaml.safe_dump(bad))
         with pytest.raises(InputError, match="is taken"):
             load_scene(path)
+
+
+def test_a_reading_that_disagrees_with_the_others_is_not_learned_from(plan_path, station,
+                                                                       tmp_path):
+    """A 2.4 mm error in one theta-grid reading (inside the 69 mm envelope) is found by the
+    leave-one-out check: nothing is learned, relearn would exit 3. The same campaign without
+    the bad reading, and with 0.05 mm noise on every reading, learns."""
+    from safelearn.arm import Noise
+    from safelearn.errors import OutlierReading
+    from safelearn.planning import learner_for
+    from safelearn.safety.traversal import load_plan
+
+    scene, robot = station
+    plan = load_plan(plan_path)
+    drift = load_deformation(ROOT / "robots" / "puma560_drift_geometric.yaml")
+    clean = execute_plan(SimulatedArm(robot, drift), plan, tmp_path / "clean")
+    learner = learner_for(plan, load_robot("puma560"), scene)
+    model = learner.fit(clean)
+    assert model.reading_sigma_m == pytest.approx(scene.prior.measurement)  # the floor
+    theta = [r for r in clean if r.role == "theta"]
+    _, h = model.f_learned.leave_one_out(np.array([r.q[:3] for r in theta]),
+                                         np.zeros((len(theta), 12)), np.arange(3))
+    knot = theta[int(np.argsort(h)[len(h) // 2])].knot  # a knot of middling leverage
+    m = next(k for k, i in enumerate(plan.sample_of)
+             if i >= 0 and plan.samples[i].role == "theta" and plan.samples[i].knot == knot)
+    arm = OutlierArm(robot, drift)
+    arm.fault_at, arm.offset = m, np.array([0.0024, 0.0, 0.0])
+    with pytest.raises(OutlierReading) as info:
+        learner.fit(execute_plan(arm, plan, tmp_path / "bad"))
+    assert info.value.knot == knot and info.value.residual_m > info.value.threshold_m
+    for seed in range(3):
+        noisy = SimulatedArm(robot, drift, Noise(position_mm=0.05),
+                             rng=np.random.default_rng(seed))
+        assert learner.fit(execute_plan(noisy, plan, tmp_path / f"n{seed}")).reading_sigma_m
+
+
+def test_relearn_with_a_bad_reading_exits_3_and_says_which(plan_path, station, tmp_path,
+                                                          monkeypatch, capsys):
+    import safelearn.app as app
+    from safelearn.safety.traversal import load_plan
+
+    plan = load_plan(plan_path)
+    m = next(k for k, i in enumerate(plan.sample_of)
+             if i >= 0 and plan.samples[i].role == "theta" and plan.samples[i].knot == 21)
+
+    def faulty(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        arm = OutlierArm(*args, **kwargs)
+        arm.fault_at, arm.offset = m, np.array([0.0, 0.0, 0.003])
+        return arm
+
+    monkeypatch.setattr(app, "SimulatedArm", faulty)
+    run = tmp_path / "run"
+    assert main(["relearn", "--plan", str(plan_path), "--deformation",
+                 "puma560_drift_geometric", "--out", str(run)]) == 3
+    assert "theta knot 21 disagrees with the others" in capsys.readouterr().err
+    s = json.loads((run / "summary.json").read_text())
+    assert s["stopped"]["command"] == m and s["stopped"]["deviation_mm"] > 2.5
+    assert not (run / "model.json").exists()  # nothing was learned

@@ -29,7 +29,9 @@ class DecomposedConfig:
     tolerances in mm and orientation-element norm (None: TOL_FLOOR, raised for a
     PSOM to its estimated interpolation error); ``fill_missing``: a PSOM grid with
     knots that were not visited (unsafe) is completed by extrapolation from the
-    neighbours (a trig fit simply leaves them out).
+    neighbours (a trig fit simply leaves them out); ``measurement_m``: std (m, per axis)
+    of a reading's position: with it, a trig fit checks every theta-grid reading against
+    the others (leave-one-out) and refuses to learn from one that disagrees.
     """
 
     n_theta: int | tuple[int, int, int] = 3
@@ -44,6 +46,7 @@ class DecomposedConfig:
     tol_position_mm: float | None = None
     tol_orientation: float | None = None
     fill_missing: bool = False
+    measurement_m: float | None = None
 
     @property
     def theta_counts(self) -> tuple[int, int, int]:

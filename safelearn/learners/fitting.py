@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..basis import TrigModel
-from ..errors import FitError
+from ..errors import FitError, OutlierReading
 from ..grid import full_grid
 from ..psom import LocalPSOM
 from ..records import Record, Sample, stack
@@ -122,11 +122,15 @@ class DecomposedLearner:
         nu_knots = np.array([r.knot for r in nu_rec])
         f_model = self._fit_function(theta, th_knots, F, self.theta_nodes)
         g_model = self._fit_function(nu, nu_knots, G, self.nu_nodes)
+        sigma = None
+        if cfg.basis == "trig" and cfg.measurement_m is not None:
+            sigma = check_readings(f_model, theta, F, th_knots, cfg.measurement_m)
         ik = DecomposedIK(robot=self.robot, config=cfg, theta0=self.theta0.copy(),
                           nu_prime=self.nu_prime.copy(), v=v, f_learned=f_model,
                           g_learned=g_model, knots_theta=theta, knots_nu=nu,
                           missing_theta=_missing(th_knots, self.theta_nodes),
-                          missing_nu=_missing(nu_knots, self.nu_nodes))
+                          missing_nu=_missing(nu_knots, self.nu_nodes),
+                          reading_sigma_m=sigma)
         ik.tolerances = calibrated_tolerances(ik)
         return ik
 
@@ -151,6 +155,34 @@ class DecomposedLearner:
             present[knots] = True
             values = fill_by_extrapolation(nodes, values, present)
         return LocalPSOM(nodes, values.reshape(shape + (y.shape[1],)), k=cfg.k)
+
+
+#: a leave-one-out residual beyond this many of its sigmas is a bad reading (the norm of
+#: three normal components exceeds 6 sigma with probability ~1e-7)
+OUTLIER_SIGMAS = 6.0
+CHI3_MEDIAN = 1.538  # median of the norm of three standard normal components
+
+
+def reading_sigma(leverage: np.ndarray, loo: np.ndarray, floor: float) -> float:
+    """The position noise the readings show (m): the median of their studentized residuals
+    (robust: one bad reading does not move it), at least the noise model ``floor``."""
+    stud = loo * np.sqrt(np.maximum(1.0 - leverage, 1e-12))
+    return max(floor, float(np.median(stud)) / CHI3_MEDIAN)
+
+
+def check_readings(f_model: TrigModel, theta: np.ndarray, F: np.ndarray, knots: np.ndarray,
+                   floor: float) -> float:
+    """Every theta-grid reading against the fit of the others (leave-one-out, on the wrist
+    point): one beyond OUTLIER_SIGMAS of its own sigma raises OutlierReading. Returns the
+    reading sigma (m). A knot of leverage near 1 cannot be checked this way (the fit
+    passes through it whatever it reads)."""
+    loo, h = f_model.leave_one_out(theta, F, POS_C)
+    sigma = reading_sigma(h, loo, floor)
+    tau = OUTLIER_SIGMAS * sigma / np.sqrt(np.maximum(1.0 - h, 1e-12))
+    worst = int(np.argmax(loo / tau))
+    if loo[worst] > tau[worst]:
+        raise OutlierReading(int(knots[worst]), float(loo[worst]), float(tau[worst]))
+    return sigma
 
 
 def _missing(knots: np.ndarray, nodes: tuple[np.ndarray, ...]) -> np.ndarray:

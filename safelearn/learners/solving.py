@@ -46,7 +46,9 @@ class DecomposedIK:
     ``f_learned`` / ``g_learned``: the theta- and nu-functions (representations; with
     ``config.residual`` the learned deviations); ``v`` (3,) m the tool point in the
     wrist frame (Delta-X); ``knots_theta`` / ``knots_nu`` the knots observed;
-    ``missing_*`` the grid knots left out (trig) or filled (PSOM).
+    ``missing_*`` the grid knots left out (trig) or filled (PSOM); ``reading_sigma_m``
+    the position noise (m) the theta-grid readings showed when they were checked against
+    each other (leave-one-out), None when they were not.
     """
 
     method: ClassVar[str] = "decomposed"
@@ -62,6 +64,7 @@ class DecomposedIK:
     tolerances: tuple[float, float] = TOL_FLOOR
     missing_theta: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     missing_nu: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    reading_sigma_m: float | None = None
 
     @cached_property
     def nominal_f(self) -> NominalTheta:
