@@ -196,16 +196,7 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     except ProtectiveStop as stop:
         stopped = None
         try:  # the stop stands whatever goes wrong while reporting it
-            journal = read_journal(run_dir / JOURNAL)
-            zones, others = _true_distances(mrobot, scene, deformation,
-                                            journal.executed(plan.commands))
-            stopped = StoppedSummary(robot=robot.name, scene=scene.name,
-                                     movements=len(plan.commands),
-                                     movements_this_run=arm.movements,
-                                     observations=len(journal.records), stopped=stop.stop,
-                                     risk_zones_true_arm=zones, others_true_arm=others)
-            write_atomic(run_dir / "summary.json",
-                         json.dumps(stopped.to_json(), indent=2) + "\n")
+            stopped = _stopped(run_dir, robot, mrobot, scene, deformation, plan, arm, stop.stop)
         finally:
             raise ProtectiveStop(stop.stop, stopped) from None
     t2 = time.perf_counter()
@@ -215,18 +206,10 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     except OutlierReading as exc:  # nothing is learned from a campaign with a bad reading
         m = next(k for k, i in enumerate(plan.sample_of) if i >= 0 and plan.samples[i].role
                  == "theta" and plan.samples[i].knot == exc.knot)
-        stop = Stop(command=m, reason=str(exc), deviation_mm=exc.residual_m * 1e3,
-                    bound_mm=exc.threshold_m * 1e3, deviation_rad=float("nan"),
-                    bound_rad=float("nan"))
-        journal = read_journal(run_dir / JOURNAL)
-        zones, others = _true_distances(mrobot, scene, deformation,
-                                        journal.executed(plan.commands))
-        stopped = StoppedSummary(robot=robot.name, scene=scene.name,
-                                 movements=len(plan.commands),
-                                 movements_this_run=arm.movements,
-                                 observations=len(records), stopped=stop,
-                                 risk_zones_true_arm=zones, others_true_arm=others)
-        write_atomic(run_dir / "summary.json", json.dumps(stopped.to_json(), indent=2) + "\n")
+        _stopped(run_dir, robot, mrobot, scene, deformation, plan, arm,
+                 Stop(command=m, reason=str(exc), deviation_mm=exc.residual_m * 1e3,
+                      bound_mm=exc.threshold_m * 1e3, deviation_rad=float("nan"),
+                      bound_rad=float("nan")))
         raise
     t3 = time.perf_counter()
     save_model(model, run_dir)
@@ -261,6 +244,20 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         raise SafetyViolation(f"the simulated real arm came within the margin of "
                               f"{'; '.join(worst)}: the campaign was not safe", summary)
     return summary
+
+
+def _stopped(run_dir: Path, robot: Robot, mrobot: Robot, scene: Scene,
+             deformation: Deformation | None, plan: TraversalPlan, arm: SimulatedArm,
+             stop: Stop) -> StoppedSummary:
+    """Write summary.json of a stopped campaign (with what the journal proves)."""
+    journal = read_journal(run_dir / JOURNAL)
+    zones, others = _true_distances(mrobot, scene, deformation, journal.executed(plan.commands))
+    stopped = StoppedSummary(robot=robot.name, scene=scene.name, movements=len(plan.commands),
+                             movements_this_run=arm.movements,
+                             observations=len(journal.records), stopped=stop,
+                             risk_zones_true_arm=zones, others_true_arm=others)
+    write_atomic(run_dir / "summary.json", json.dumps(stopped.to_json(), indent=2) + "\n")
+    return stopped
 
 
 def _true_distances(robot: Robot, scene: Scene, deformation: Deformation | None,
