@@ -29,6 +29,7 @@ from .certificates import CertificationResult, certify_models, run_digests
 from .deformation import Deformation, load_deformation
 from .errors import OutlierReading, ProtectiveStop, SafelearnError, SafetyViolation
 from .evaluation import ErrorCheck, scene_check
+from .faults import Fault, FaultyArm
 from .fileio import JsonResult, load_json_object, write_atomic
 from .learners import DecomposedIK, nominal_ik
 from .model_io import load_model, save_model
@@ -135,7 +136,7 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
             run_dir: str | Path, scene: Scene | None = None, plan_path: str | Path | None = None,
             resume: bool = False, progress: Callable[[int, int], None] | None = None,
             n_check: int = 400, accept_changes: bool = False,
-            arm_at: str = "journal") -> RelearnSummary:
+            arm_at: str = "journal", faults: list[Fault] | None = None) -> RelearnSummary:
     """A relearning campaign on the simulated drifted arm: plan (or load ``plan_path``, or
     with ``resume`` RUN_DIR/plan.json), execute it with the journal, fit, save RUN_DIR
     (model.json + model.npz, plan.json, journal.jsonl, summary.json), and check the
@@ -146,7 +147,8 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     A resume is refused with another drift, noise or seed than the journal's unless
     ``accept_changes``; the simulated arm rests where the journal left it (``arm_at``
     ``journal``) or at ``home`` (it was homed meanwhile), and is brought back onto the
-    plan along a certified motion.
+    plan along a certified motion. ``faults`` (faults.py) are injected into the simulated
+    arm, to rehearse what the campaign does with them.
     """
     if arm_at not in ("journal", "home"):
         raise SafelearnError(f"arm_at must be 'journal' or 'home', got {arm_at!r}")
@@ -187,6 +189,8 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
                        rng=np.random.default_rng(options.seed), at=at)
     if at is not None:
         arm.skip(last + 1)  # the noise goes on as in the uninterrupted run
+    if faults:
+        arm = FaultyArm(arm, faults)
     run_info = {"deformation": None if deformation is None else deformation.digest(),
                 "noise_mm": options.noise_mm, "seed": options.seed}
     try:

@@ -98,6 +98,7 @@ def _cmd_relearn(args: argparse.Namespace) -> int:
     from . import app
     from .campaign import print_progress
     from .deformation import load_deformation
+    from .faults import parse_fault
     from .planning import RelearnOptions
     from .robot import load_robot
     from .safety.scene import load_scene
@@ -112,7 +113,8 @@ def _cmd_relearn(args: argparse.Namespace) -> int:
     scene = load_scene(args.scene) if args.scene else None  # default: the plan's, or open
     summary = app.relearn(robot, drift, options, args.out, scene=scene, plan_path=args.plan,
                           resume=args.resume, progress=print_progress,
-                          accept_changes=args.accept_changes, arm_at=args.arm_at)
+                          accept_changes=args.accept_changes, arm_at=args.arm_at,
+                          faults=[parse_fault(f) for f in args.fault or []])
     print(summary.text())
     print(f"model, journal and summary in {args.out}/")
     return 0
@@ -287,6 +289,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "or seed than the journal's is refused")
     p.add_argument("--accept-changes", action="store_true",
                    help="with --resume: accept another drift, noise or seed than the journal's")
+    p.add_argument("--fault", action="append", metavar="SPEC",
+                   help="inject a fault into the simulated arm (repeatable): "
+                        "outlier:CMD:DX,DY,DZ (the reading of movement CMD off by that, mm), "
+                        "slip:CMD:JOINT:DEG (joint JOINT really DEG off from movement CMD on),"
+                        " stall:CMD (no answer at movement CMD)")
     p.add_argument("--arm-at", default="journal", choices=["journal", "home"],
                    help="with --resume (simulation): the arm rests where the journal left it "
                         "(default) or was homed meanwhile")

@@ -380,3 +380,31 @@ def test_relearn_with_a_bad_reading_exits_3_and_says_which(plan_path, station, t
     s = json.loads((run / "summary.json").read_text())
     assert s["stopped"]["command"] == m and s["stopped"]["deviation_mm"] > 2.5
     assert not (run / "model.json").exists()  # nothing was learned
+
+
+@pytest.mark.parametrize("spec, at", [("outlier:40:0,0,100", 40), ("slip:30:2:10", 30),
+                                      ("outlier:12:0,0,-1", None)])
+def test_fault_rehearsal_from_the_command_line(tmp_path, capsys, spec, at):
+    """--fault injects a fault into the simulated arm: a gross outlier or an encoder slip
+    stops the arm before the next command; a 1 mm outlier stays inside the envelope."""
+    run = tmp_path / "run"
+    code = main(["relearn", "--scene", "open", "--knots", "4", "--degree", "1", "--fault",
+                 spec, "--out", str(run)])
+    s = json.loads((run / "summary.json").read_text())
+    if at is None:
+        assert code == 0 and "stopped" not in s
+    else:
+        assert code == 3 and f"protective stop at command {at}" in capsys.readouterr().err
+        assert s["stopped"]["command"] == at and s["movements_this_run"] == at + 1
+
+
+def test_a_stalled_arm_stops_and_the_campaign_resumes_later(tmp_path, capsys):
+    run, ref = tmp_path / "run", tmp_path / "ref"
+    base = ["relearn", "--scene", "open", "--knots", "4", "--degree", "1"]
+    assert main(base + ["--fault", "stall:25", "--out", str(run)]) == 3
+    assert "did not answer command 25" in capsys.readouterr().err
+    assert read_journal(run / "journal.jsonl").last == 24  # nothing after the stall
+    assert main(base + ["--out", str(run), "--resume"]) == 0
+    assert main(["relearn", "--plan", str(run / "plan.json"), "--out", str(ref)]) == 0
+    assert (run / "journal.jsonl").read_text() == (ref / "journal.jsonl").read_text()
+    assert main(base + ["--fault", "slip:3:9:1", "--out", str(tmp_path / "x")]) == 2

@@ -1,0 +1,100 @@
+"""Faults rehearsed on a simulated arm (``--fault SPEC``, repeatable).
+
+    outlier:CMD:DX,DY,DZ   the reading of movement CMD is off by (DX, DY, DZ) mm
+    slip:CMD:JOINT:DEG     from movement CMD on, joint JOINT (1-6) really sits DEG off the
+                           command (an encoder slip); readings report the command
+    stall:CMD              the arm does not answer at movement CMD (nothing moves)
+
+CMD counts the movements of this run from 0 (the command index of a fresh campaign).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .arm import Observation
+from .errors import InputError, SafetyStop
+from .robot import DEG, MM, N_JOINTS
+
+KINDS = ("outlier", "slip", "stall")
+
+
+class ArmStalled(SafetyStop):
+    """The arm did not answer a command: nothing more is sent (the CLI exits 3); the
+    campaign can be resumed later."""
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One fault: ``kind``, the movement ``at`` which it starts, and its ``value``: the
+    reading offset (3,) m (outlier) or the joint offset (6,) rad (slip)."""
+
+    kind: str
+    at: int
+    value: np.ndarray
+
+
+def parse_fault(spec: str) -> Fault:
+    """``outlier:CMD:DX,DY,DZ`` | ``slip:CMD:JOINT:DEG`` | ``stall:CMD`` (see the module)."""
+    parts = spec.split(":")
+    kind = parts[0]
+    shapes = {"outlier": 3, "slip": 4, "stall": 2}
+    if kind not in KINDS or len(parts) != shapes[kind]:
+        raise InputError(None, "--fault", f"{spec!r}: expected outlier:CMD:DX,DY,DZ (mm), "
+                         "slip:CMD:JOINT:DEG or stall:CMD")
+    try:
+        at = int(parts[1])
+        if at < 0:
+            raise ValueError
+        if kind == "outlier":
+            value = np.array([float(x) for x in parts[2].split(",")]) * MM
+            if value.shape != (3,) or not np.all(np.isfinite(value)):
+                raise ValueError
+        elif kind == "slip":
+            joint, deg = int(parts[2]), float(parts[3])
+            if not 1 <= joint <= N_JOINTS or not np.isfinite(deg):
+                raise ValueError
+            value = np.zeros(N_JOINTS)
+            value[joint - 1] = deg * DEG
+        else:
+            value = np.zeros(0)
+    except ValueError:
+        raise InputError(None, "--fault", f"{spec!r}: CMD must be a movement index >= 0, "
+                         "offsets finite numbers, JOINT 1..6") from None
+    return Fault(kind, at, value)
+
+
+class FaultyArm:
+    """An arm (simulated) with faults injected; everything else is the inner arm's."""
+
+    def __init__(self, arm, faults: list[Fault]) -> None:  # noqa: ANN001
+        self.arm, self.faults = arm, list(faults)
+        self.robot = arm.robot
+
+    @property
+    def movements(self) -> int:
+        return self.arm.movements
+
+    @property
+    def q(self):  # noqa: ANN201
+        return getattr(self.arm, "q", None)
+
+    def __getattr__(self, name: str):  # noqa: ANN204 - read, skip, off_plan, ...
+        return getattr(self.arm, name)
+
+    def move(self, q: np.ndarray) -> Observation:
+        k = self.arm.movements
+        if any(f.kind == "stall" and f.at == k for f in self.faults):
+            raise ArmStalled(f"the arm did not answer command {k}: nothing more was sent "
+                             "(resume when it answers)")
+        slip = sum((f.value for f in self.faults if f.kind == "slip" and k >= f.at),
+                   np.zeros(N_JOINTS))
+        q = np.asarray(q, dtype=float)
+        real = np.clip(q + slip, self.robot.lower, self.robot.upper)
+        obs = self.arm.move(real)
+        position = obs.position + sum((f.value for f in self.faults
+                                       if f.kind == "outlier" and f.at == k), np.zeros(3))
+        return Observation(q=q.copy(), position=position, rotation=obs.rotation,
+                           index=obs.index)
