@@ -38,7 +38,7 @@ from .records import Record
 from .report.render import write_report
 from .resources import data_path
 from .robot import Robot, load_robot
-from .safety.audit import ZoneDistance, true_distances
+from .safety.audit import ZoneDistance, zone_and_other_distances
 from .safety.collision import CollisionModel
 from .safety.monitor import Envelope, Stop
 from .safety.scene import Scene, load_scene
@@ -220,7 +220,8 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     cfg = learner.config
     # what the journal proves (simulation: the true drift is known here)
     executed = read_journal(run_dir / JOURNAL).executed(plan.commands)
-    zones, others = _true_distances(mrobot, scene, deformation, executed)
+    zones, others = zone_and_other_distances(mrobot, scene, deformation, executed)
+    zones = zones or None
     checks = {}
     if n_check:
         checks = {"simulated_check": scene_check(model, arm, scene, n_check, options.seed),
@@ -255,22 +256,14 @@ def _stopped(run_dir: Path, robot: Robot, mrobot: Robot, scene: Scene,
              stop: Stop) -> StoppedSummary:
     """Write summary.json of a stopped campaign (with what the journal proves)."""
     journal = read_journal(run_dir / JOURNAL)
-    zones, others = _true_distances(mrobot, scene, deformation, journal.executed(plan.commands))
+    zones, others = zone_and_other_distances(mrobot, scene, deformation,
+                                             journal.executed(plan.commands))
     stopped = StoppedSummary(robot=robot.name, scene=scene.name, movements=len(plan.commands),
                              movements_this_run=arm.movements,
                              observations=len(journal.records), stopped=stop,
-                             risk_zones_true_arm=zones, others_true_arm=others)
+                             risk_zones_true_arm=zones or None, others_true_arm=others)
     write_atomic(run_dir / "summary.json", json.dumps(stopped.to_json(), indent=2) + "\n")
     return stopped
-
-
-def _true_distances(robot: Robot, scene: Scene, deformation: Deformation | None,
-                    commands: np.ndarray) -> tuple[dict | None, dict]:
-    """(per risk zone, {other obstacles, self}) real distances along the executed motions."""
-    d = true_distances(robot, scene, deformation, commands)
-    names = {z.name for z in scene.risk_zones}
-    zones = {k: v for k, v in d.items() if k in names}
-    return (zones or None), {k: v for k, v in d.items() if k not in names}
 
 
 # ------------------------------------------------------------------ plan

@@ -123,13 +123,11 @@ class SimulatedArm:
         q = check_command(self.robot, q)
         T = self.true_pose(q)[0]
         position, rotation = T[:3, 3].copy(), T[:3, :3].copy()
-        rng = self.rng if self._aside is None else self._aside
-        if self.noise is not None:
-            if self.noise.position_mm > 0:
-                position = position + rng.normal(0.0, self.noise.position_mm * 1e-3, 3)
-            if self.noise.orientation_rad > 0:
-                rotvec = rng.normal(0.0, self.noise.orientation_rad, 3)
-                rotation = Rotation.from_rotvec(rotvec).as_matrix() @ rotation
+        dpos, rotvec = self._draw_noise(self.rng if self._aside is None else self._aside)
+        if dpos is not None:
+            position = position + dpos
+        if rotvec is not None:
+            rotation = Rotation.from_rotvec(rotvec).as_matrix() @ rotation
         obs = Observation(q=q.copy(), position=position, rotation=rotation, index=self._movements)
         self._movements += 1
         self._q = q.copy()
@@ -154,14 +152,20 @@ class SimulatedArm:
         finally:
             self._aside = None
 
+    def _draw_noise(self, rng: np.random.Generator,
+                    ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """One reading's noise: position offset (3,) m and rotation vector (3,) rad (None
+        where that noise is off). Every reading draws exactly this."""
+        n = self.noise
+        dpos = rng.normal(0.0, n.position_mm * 1e-3, 3) if n and n.position_mm > 0 else None
+        rotvec = rng.normal(0.0, n.orientation_rad, 3) if n and n.orientation_rad > 0 else None
+        return dpos, rotvec
+
     def skip(self, n: int) -> None:
         """Advance the noise stream past ``n`` readings (a resumed campaign continues the
         uninterrupted run's noise)."""
         for _ in range(n):
-            if self.noise is not None and self.noise.position_mm > 0:
-                self.rng.normal(0.0, self.noise.position_mm * 1e-3, 3)
-            if self.noise is not None and self.noise.orientation_rad > 0:
-                self.rng.normal(0.0, self.noise.orientation_rad, 3)
+            self._draw_noise(self.rng)
 
     def move_many(self, Q: np.ndarray) -> list[Observation]:
         """Visit the rows of ``Q`` (n, 6) in order, one movement each."""

@@ -29,7 +29,7 @@ from .fileio import Fields, write_atomic
 from .records import ROLES, Record
 from .safety.collision import CollisionModel
 from .safety.monitor import Deviation, Stop
-from .safety.traversal import TraversalPlan
+from .safety.traversal import TraversalPlan, plan_detour
 
 JOURNAL = "journal.jsonl"
 STOPPED = "STOPPED"  # written (atomically) before the stop line: a stop is never lost
@@ -53,8 +53,8 @@ def _line(m: int, i: int | None, r: Record | None) -> str:
     if r is None:
         return json.dumps({"type": "move", "m": m}) + "\n"
     return json.dumps({"type": "obs", "m": m, "i": i, "role": r.role, "knot": r.knot,
-                       "q": [float(x) for x in r.q], "position": [float(x) for x in r.position],
-                       "rotation": [float(x) for x in r.rotation.ravel()]}) + "\n"
+                       "q": _floats(r.q), "position": _floats(r.position),
+                       "rotation": _floats(r.rotation.ravel())}) + "\n"
 
 
 @dataclass(frozen=True, eq=False)
@@ -192,8 +192,8 @@ def execute_plan(arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = F
     ``stop`` line closes the journal and :class:`ProtectiveStop` is raised. A fresh
     campaign needs the arm at the plan's home (or at an unknown position of a freshly
     started simulator): its first command is home, so the first reading is taken before
-    the arm moves. A non-finite reading stops the campaign (SafelearnError) with the
-    journal intact up to it. A stopped journal is not resumed.
+    the arm moves. A reading that is not finite, not a rotation, or of other joints than
+    commanded is a protective stop too. A stopped journal is not resumed.
 
     ``run_info`` (JSON, e.g. the simulated drift's digest, noise and seed) is written in
     the journal's header; a resume with other ``run_info`` is refused unless
@@ -283,7 +283,8 @@ def _reenter(arm, plan: TraversalPlan, last: int, model: CollisionModel | None, 
         raise UnsafePlan("the arm is not where the journal left it, and there is no collision "
                          "model to certify a motion back")
     check = model.validate_segment(obs.q, target)
-    path = [obs.q, target] if check.free else _detour(model, obs.q, target, plan.seed)
+    # plan_detour returns only waypoints whose straight pieces are certified free
+    path = [obs.q, target] if check.free else plan_detour(model, obs.q, target, plan.seed)
     _append(fh, json.dumps({"type": "reentry", "q": _floats(obs.q), "read": True}) + "\n")
     off_plan = getattr(arm, "off_plan", None)  # a simulated arm keeps its noise stream
     with off_plan() if off_plan else nullcontext():
@@ -325,16 +326,6 @@ def _safe_floats(a: np.ndarray) -> list[float | None]:
         return [float(x) if np.isfinite(x) else None for x in np.asarray(a, float).ravel()]
     except (TypeError, ValueError):
         return []
-
-
-def _detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed: int) -> list:
-    from .safety.traversal import plan_detour
-
-    pts = plan_detour(model, qa, qb, seed)
-    if not all(model.validate_segment(a, b).free for a, b in zip(pts[:-1], pts[1:],
-                                                                  strict=True)):
-        raise UnsafePlan("no certified motion back onto the plan was found")
-    return pts
 
 
 def _floats(a: np.ndarray) -> list[float]:

@@ -73,15 +73,7 @@ class FaultyArm:
         self.arm, self.faults = arm, list(faults)
         self.robot = arm.robot
 
-    @property
-    def movements(self) -> int:
-        return self.arm.movements
-
-    @property
-    def q(self):  # noqa: ANN201
-        return getattr(self.arm, "q", None)
-
-    def __getattr__(self, name: str):  # noqa: ANN204 - read, skip, off_plan, ...
+    def __getattr__(self, name: str):  # noqa: ANN204 - movements, q, read, off_plan, ...
         return getattr(self.arm, name)
 
     def move(self, q: np.ndarray) -> Observation:

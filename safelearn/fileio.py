@@ -46,7 +46,7 @@ class JsonResult:
             value = getattr(self, f.name)
             if value is None and f.metadata.get("omit_none"):
                 continue
-            out[f.metadata.get("key", f.name)] = plain(value)
+            out[f.name] = plain(value)
         return out
 
 

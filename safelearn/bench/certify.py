@@ -56,10 +56,10 @@ class SoundnessTrial(JsonResult):
                 f"{self.nominal_certified}")
 
 
-def trial(i: int, plan, scene, noise_mm: float, work: Path) -> SoundnessTrial:  # noqa: ANN001
+def trial(i: int, plan, robot, scene, noise_mm: float,  # noqa: ANN001
+          work: Path) -> SoundnessTrial:
     """Relearn one random drift with ``plan``, then certify and simulate every card task
     through the same use cases as ``safelearn certify`` and ``safelearn simulate``."""
-    robot = load_robot("puma560")
     mrobot = scene.mission_robot(robot)
     drift = sample_deformation(np.random.default_rng(5000 + i), tool=scene.tcp)
     arm = SimulatedArm(mrobot, drift, Noise(position_mm=noise_mm),
@@ -95,7 +95,7 @@ def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(K):
-            row = trial(i, plan, scene, noise_mm, Path(tmp))
+            row = trial(i, plan, robot, scene, noise_mm, Path(tmp))
             rows.append(row)
             say(row.text(K, 2 * scene.rack.slots))
     succeeded = sum(r.succeeded for r in rows)

@@ -98,9 +98,17 @@ def _distance(d: np.ndarray, margin: float, points: int) -> ZoneDistance:
                         violations=int(np.sum(d < margin)), points=points, capped_at_m=CAP)
 
 
+def zone_and_other_distances(robot: Robot, scene: Scene, deformation: Deformation | None,
+                             commands: np.ndarray | list[np.ndarray], step: float = 0.01,
+                             ) -> tuple[dict[str, ZoneDistance], dict[str, ZoneDistance]]:
+    """:func:`true_distances` split into (the risk zones, the other obstacles and self)."""
+    d = true_distances(robot, scene, deformation, commands, step)
+    names = {z.name for z in scene.risk_zones}
+    return ({k: v for k, v in d.items() if k in names},
+            {k: v for k, v in d.items() if k not in names})
+
+
 def risk_zone_distances(robot: Robot, scene: Scene, deformation: Deformation | None,
                         commands: np.ndarray, step: float = 0.01) -> dict[str, ZoneDistance]:
     """The risk zones' entries of :func:`true_distances`."""
-    names = {z.name for z in scene.risk_zones}
-    return {k: v for k, v in true_distances(robot, scene, deformation, commands, step).items()
-            if k in names}
+    return zone_and_other_distances(robot, scene, deformation, commands, step)[0]
