@@ -20,11 +20,12 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 
 from .arm import Noise, SimulatedArm
-from .campaign import JOURNAL, STOPPED, execute_plan, print_progress, read_journal
+from .campaign import JOURNAL, STOPPED, execute_plan, print_progress, read_journal, remeasure
 from .certificates import CertificationResult, certify_models, run_digests
 from .deformation import Deformation, load_deformation
 from .errors import OutlierReading, ProtectiveStop, SafelearnError, SafetyViolation
@@ -57,10 +58,12 @@ class RelearnSummary(JsonResult):
     ``via_points``), ``movements_this_run`` sent by this process (less after a resume);
     knots per axis of each grid and those left out (trig) or filled (PSOM); the plan's
     figures; timings (s); the fitted functions' condition numbers (trig) and the IK's
-    residual tolerances. Simulation only: ``risk_zones_true_arm`` (how close the real
-    arm, its tool and card came, per zone), ``others_true_arm`` (to the other obstacles
-    and to itself), ``simulated_check`` and ``nominal_check`` (the learned and the
-    nominal IK on random free poses of the drifted arm).
+    residual tolerances; ``measured_again``: readings that disagreed with the others and
+    were measured again (each a movement, in ``movements_this_run``). Simulation only:
+    ``risk_zones_true_arm`` (how close the real arm, its tool and card came, per zone),
+    ``others_true_arm`` (to the other obstacles and to itself), ``simulated_check`` and
+    ``nominal_check`` (the learned and the nominal IK on random free poses of the drifted
+    arm).
     """
 
     robot: str
@@ -85,6 +88,7 @@ class RelearnSummary(JsonResult):
     f_condition: float | None
     g_condition: float | None
     tolerances: dict
+    measured_again: int = 0
     risk_zones_true_arm: dict[str, ZoneDistance] | None = field(
         default=None, metadata={"omit_none": True})
     others_true_arm: dict[str, ZoneDistance] | None = field(
@@ -99,6 +103,9 @@ class RelearnSummary(JsonResult):
         lines = [f"{self.method} ({self.basis}) relearned {self.robot} in scene {self.scene} "
                  f"with {self.movements} movements ({self.observations} observations, "
                  f"{self.via_points} via points, {p.detours} detours{unsafe})"]
+        if self.measured_again:
+            lines.append(f"{self.measured_again} reading(s) disagreed with the others and "
+                         "were measured again (the new reading agreed and replaced it)")
         lines += [z.text(name) for name, z in (self.risk_zones_true_arm or {}).items()]
         lines += [z.text(name) for name, z in (self.others_true_arm or {}).items()
                   if z.violations]
@@ -183,41 +190,30 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     t1 = time.perf_counter()
     at = None
     if resume and (run_dir / JOURNAL).exists():  # the simulated arm rests where it was left
-        last = read_journal(run_dir / JOURNAL).last
-        at = plan.commands[max(last, 0)] if arm_at == "journal" else mrobot.home
+        journal = read_journal(run_dir / JOURNAL)
+        last = journal.last
+        at = journal.rest(plan.commands) if arm_at == "journal" else mrobot.home
     arm = SimulatedArm(mrobot, deformation, Noise(position_mm=options.noise_mm),
                        rng=np.random.default_rng(options.seed), at=at)
     if at is not None:
         arm.skip(last + 1)  # the noise goes on as in the uninterrupted run
     if faults:
         arm = FaultyArm(arm, faults)
+    collision = CollisionModel(mrobot, scene)
     run_info = {"deformation": None if deformation is None else deformation.digest(),
                 "noise_mm": options.noise_mm, "seed": options.seed}
     try:
         records = execute_plan(arm, plan, run_dir, resume=resume, progress=progress,
                                run_info=run_info, accept_changes=accept_changes,
-                               model=CollisionModel(mrobot, scene))
+                               model=collision)
     except ProtectiveStop as stop:
-        stopped = None
-        try:  # the stop stands whatever goes wrong while reporting it
-            stopped = _stopped(run_dir, robot, mrobot, scene, deformation, plan, arm, stop.stop)
-        finally:
-            raise ProtectiveStop(stop.stop, stopped) from None
+        _halt(run_dir, robot, mrobot, scene, deformation, plan, arm, stop)
     t2 = time.perf_counter()
-    learner = learner_for(plan, robot, scene)
-    try:
-        model = learner.fit(records)
-    except OutlierReading as exc:  # nothing is learned from a campaign with a bad reading
-        m = next(k for k, i in enumerate(plan.sample_of) if i >= 0 and plan.samples[i].role
-                 == "theta" and plan.samples[i].knot == exc.knot)
-        _stopped(run_dir, robot, mrobot, scene, deformation, plan, arm,
-                 Stop(command=m, reason=str(exc), deviation_mm=exc.residual_m * 1e3,
-                      bound_mm=exc.threshold_m * 1e3, deviation_rad=float("nan"),
-                      bound_rad=float("nan")))
-        raise
+    model, remeasured = _fit_checked(arm, plan, run_dir, robot, mrobot, scene, deformation,
+                                     records, collision)
     t3 = time.perf_counter()
     save_model(model, run_dir)
-    cfg = learner.config
+    cfg = model.config
     # what the journal proves (simulation: the true drift is known here)
     executed = read_journal(run_dir / JOURNAL).executed(plan.commands)
     zones, others = zone_and_other_distances(mrobot, scene, deformation, executed)
@@ -240,6 +236,7 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         f_condition=model.f_learned.diagnostics().get("condition"),
         g_condition=model.g_learned.diagnostics().get("condition"),
         tolerances={"position_mm": model.tolerances[0], "orientation": model.tolerances[1]},
+        measured_again=remeasured,
         risk_zones_true_arm=zones, others_true_arm=others, **checks)
     write_atomic(run_dir / "summary.json", json.dumps(summary.to_json(), indent=2) + "\n")
     bad = {**(zones or {}), **others}
@@ -249,6 +246,59 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         raise SafetyViolation(f"the simulated real arm came within the margin of "
                               f"{'; '.join(worst)}: the campaign was not safe", summary)
     return summary
+
+
+MAX_REMEASURES = 10  # readings measured again in one campaign before it stops instead
+
+
+def _fit_checked(arm, plan: TraversalPlan, run_dir: Path, robot: Robot, mrobot: Robot,  # noqa: ANN001
+                 scene: Scene, deformation: Deformation | None, records: list[Record],
+                 collision: CollisionModel) -> tuple[DecomposedIK, int]:
+    """Fit the campaign's records; a reading that disagrees with the others is measured
+    again (a certified motion and a movement, journaled) and replaces the old one (the
+    worst first; the fit cannot always tell a bad reading from its partners, so each
+    flagged one may be measured again in turn); when every flagged reading has been
+    measured again and some still disagree, or after MAX_REMEASURES, the campaign stops
+    (exit 3, no model). Returns the model and how many readings were measured
+    again."""
+    learner = learner_for(plan, robot, scene)
+    done = {i for i, _ in read_journal(run_dir / JOURNAL).remeasures}
+    records = list(records)
+    while True:
+        try:
+            return learner.fit(records), len(done)
+        except OutlierReading as exc:
+            todo = [i for i in exc.flagged if i not in done]
+            if todo and len(done) < MAX_REMEASURES:  # the worst not yet measured again
+                try:
+                    records[todo[0]] = remeasure(arm, plan, run_dir, todo[0], collision)
+                except ProtectiveStop as stop:
+                    _halt(run_dir, robot, mrobot, scene, deformation, plan, arm, stop)
+                done.add(todo[0])
+                continue
+            why = ("it still disagrees after it was measured again: the campaign stops"
+                   if not todo else f"{len(done)} readings were measured again already: "
+                   "the campaign stops")
+            final = OutlierReading(exc.knot, exc.residual_m, exc.threshold_m, exc.record,
+                                   exc.role, why, exc.flagged)
+            m = int(np.flatnonzero(plan.sample_of >= 0)[exc.record])
+            _stopped(run_dir, robot, mrobot, scene, deformation, plan, arm,
+                     Stop(command=m, reason=str(final), deviation_mm=exc.residual_m * 1e3,
+                          bound_mm=exc.threshold_m * 1e3, deviation_rad=float("nan"),
+                          bound_rad=float("nan")))
+            raise final from None
+
+
+def _halt(run_dir: Path, robot: Robot, mrobot: Robot, scene: Scene,
+          deformation: Deformation | None, plan: TraversalPlan, arm,  # noqa: ANN001
+          stop: ProtectiveStop) -> NoReturn:
+    """Re-raise a protective stop with the summary of the stopped campaign; the stop
+    stands whatever goes wrong while reporting it."""
+    stopped = None
+    try:
+        stopped = _stopped(run_dir, robot, mrobot, scene, deformation, plan, arm, stop.stop)
+    finally:
+        raise ProtectiveStop(stop.stop, stopped) from None
 
 
 def _stopped(run_dir: Path, robot: Robot, mrobot: Robot, scene: Scene,

@@ -207,6 +207,16 @@ class TrigModel:
         e = phi @ self.coef[:, outputs] - np.asarray(y)[:, outputs]
         return np.linalg.norm(e, axis=1) / np.maximum(1.0 - h, 1e-12), h
 
+    def influence(self, s: np.ndarray, at: np.ndarray) -> np.ndarray:
+        """How much the fitted value at ``s`` (n, d) moves per unit change of the reading at
+        each knot ``at`` (N, d) the fit was made from: the hat matrix's rows,
+        phi(s)^T (Phi^T Phi)^-1 phi(at_i). -> (n, N)."""
+        ps, _ = self.design(np.asarray(s, dtype=float).reshape(-1, self.dim_in), self.degree,
+                            self.center)
+        pk, _ = self.design(np.asarray(at, dtype=float).reshape(-1, self.dim_in), self.degree,
+                            self.center)
+        return ps @ self.cov_factor @ pk.T
+
     def touches(self, s: np.ndarray, knots: np.ndarray) -> np.ndarray:
         """A least-squares fit has no local support, and knots left out of it contribute
         nothing: no query depends on a knot that was not observed. -> (n,) False."""

@@ -7,7 +7,10 @@ for) is checked before anything moves.
 
 RUN_DIR/journal.jsonl: a header line, then one line per command executed
 (``move`` for a via point, ``obs`` with the observation for a learning sample),
-each appended, flushed and fsync'ed before the next command. ``--resume``
+each appended, flushed and fsync'ed before the next command; after the plan, a
+reading that disagrees with the others is measured again (``reentry`` lines for the
+certified motion there, then a ``remeasure`` line with the new reading, which replaces
+the old one). ``--resume``
 continues after the last journaled command; a torn last line (the process died
 while writing it) is dropped, so only the command in flight is repeated.
 """
@@ -26,7 +29,7 @@ import numpy as np
 
 from .errors import InputError, ProtectiveStop, SafelearnError
 from .fileio import Fields, write_atomic
-from .records import ROLES, Record
+from .records import ROLES, Record, Sample
 from .safety.collision import CollisionModel
 from .safety.monitor import Deviation, Stop
 from .safety.traversal import TraversalPlan, plan_detour
@@ -70,6 +73,20 @@ class Journal:
     stop: Stop | None = None
     reentries: list[tuple[int, np.ndarray, bool]] = field(default_factory=list)
     stop_q: np.ndarray | None = None
+    remeasures: list[tuple[int, Record]] = field(default_factory=list)
+
+    def readings(self) -> list[Record]:
+        """The records, each reading measured again replaced by its new reading."""
+        out = list(self.records)
+        for i, r in self.remeasures:
+            out[i] = r
+        return out
+
+    def rest(self, commands: np.ndarray) -> np.ndarray:
+        """Where the arm was last sent (6,) rad: the last command journaled, or the end of
+        the motions made after it (back onto the plan, or to measure a reading again)."""
+        after = [q for m, q, _ in self.reentries if m == self.last]
+        return after[-1] if after else commands[max(self.last, 0)]
 
     def executed(self, commands: np.ndarray) -> list[np.ndarray]:
         """The motions made, as pieces of joint vectors sent in order, (k, 6) rad each: the
@@ -120,6 +137,7 @@ def read_journal(path: str | Path, plan_digest: str | None = None) -> Journal:
         raise InputError(path, "plan_digest", "journal was written for another plan")
     records: list[Record] = []
     reentries: list[tuple[int, np.ndarray, bool]] = []
+    remeasures: list[tuple[int, Record]] = []
     last, stop, stop_q = -1, None, None
     for n, line in enumerate(lines[1:], start=2):
         try:
@@ -139,6 +157,18 @@ def read_journal(path: str | Path, plan_digest: str | None = None) -> Journal:
                     raise ValueError("a reentry line needs q (6 finite numbers)")
                 reentries.append((last, q, bool(obj.get("read"))))
                 continue
+            if isinstance(obj, dict) and obj.get("type") == "remeasure":  # a reading again
+                i = obj.get("i")
+                if obj.get("m") != last or not isinstance(i, int) or not 0 <= i < len(records):
+                    raise ValueError("a remeasure line needs m (the last command) and i (a "
+                                     "reading before it)")
+                rec = _parse_record(obj)
+                was = records[i]
+                if (rec.role, rec.knot) != (was.role, was.knot) or np.abs(rec.q - was.q).max() \
+                        > 1e-12:
+                    raise ValueError(f"the remeasure of reading {i} is not of its knot")
+                remeasures.append((i, rec))
+                continue
             if not isinstance(obj, dict) or obj.get("type") not in ("move", "obs"):
                 raise ValueError("unknown line type")
             m = obj["m"]
@@ -151,7 +181,7 @@ def read_journal(path: str | Path, plan_digest: str | None = None) -> Journal:
         except (json.JSONDecodeError, KeyError, TypeError, ValueError, SafelearnError) as exc:
             raise InputError(path, f"line {n}", f"malformed entry ({exc})") from None
         last = m
-    return Journal(header, records, last, torn, stop, reentries, stop_q)
+    return Journal(header, records, last, torn, stop, reentries, stop_q, remeasures)
 
 
 def _parse_stop(obj: dict, last: int) -> Stop:
@@ -217,7 +247,7 @@ def execute_plan(arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = F
         if journal.stop is not None:
             raise SafelearnError(f"{path}: the campaign was stopped ({journal.stop.text()}); "
                                  "it is not resumed: find out why, then start a new run")
-        records, last = journal.records, journal.last
+        records, last = journal.readings(), journal.last
         _check_run(path, journal.header.get("run"), run_info, accept_changes)
         if journal.torn:  # drop the torn line before appending
             data = path.read_bytes()
@@ -269,10 +299,11 @@ def _check_run(path: Path, was: dict | None, now: dict | None, accept: bool) -> 
 
 
 def _reenter(arm, plan: TraversalPlan, last: int, model: CollisionModel | None,  # noqa: ANN001
-             fh) -> None:  # noqa: ANN001
-    """Read where the arm is; bring it back to the journal's last pose (command ``last``)
-    along a certified motion when it is elsewhere. Readings are watched as always."""
-    target = plan.commands[last]
+             fh, target: np.ndarray | None = None) -> None:  # noqa: ANN001
+    """Read where the arm is; bring it to ``target`` (default: the journal's last pose,
+    command ``last``) along a certified motion when it is elsewhere. Readings are watched
+    as always."""
+    target = plan.commands[last] if target is None else target
     obs = arm.read()
     deviation = _watch(plan, arm, obs, obs.q)
     if not deviation.inside:
@@ -294,6 +325,32 @@ def _reenter(arm, plan: TraversalPlan, last: int, model: CollisionModel | None, 
             deviation = _watch(plan, arm, reading, q)
             if not deviation.inside:
                 _stop(fh, last + 1, deviation, reading)
+
+
+def remeasure(arm, plan: TraversalPlan, run_dir: str | Path, index: int,  # noqa: ANN001
+              model: CollisionModel) -> Record:
+    """Measure reading ``index`` of a finished campaign again: the arm is read, brought to
+    the reading's joints along a motion certified with ``model`` (straight or an OMPL
+    detour, journaled as ``reentry`` lines), and read there once more (a movement); the
+    new reading is watched like any other and journaled as a ``remeasure`` line. Its
+    noise comes from a stream of its own (the plan's readings keep theirs)."""
+    path = Path(run_dir) / JOURNAL
+    journal = read_journal(path, plan.digest())
+    if journal.stop is not None or journal.last != len(plan.commands) - 1:
+        raise SafelearnError(f"{path}: a reading is measured again only after the whole plan")
+    was = journal.readings()[index]
+    off_plan = getattr(arm, "off_plan", None)
+    with open(path, "a", encoding="utf-8") as fh:
+        _reenter(arm, plan, journal.last, model, fh, target=was.q)
+        with off_plan() if off_plan else nullcontext():
+            obs = arm.move(was.q)
+        deviation = _watch(plan, arm, obs, was.q)
+        if not deviation.inside:
+            _stop(fh, journal.last + 1, deviation, obs)
+        rec = Record.of(Sample(was.role, was.knot, was.q), obs)
+        line = json.loads(_line(journal.last, index, rec))
+        _append(fh, json.dumps({**line, "type": "remeasure"}) + "\n")
+    return rec
 
 
 def _watch(plan: TraversalPlan, arm, obs, commanded: np.ndarray) -> Deviation:  # noqa: ANN001

@@ -10,6 +10,13 @@ from the simulator's true drift):
                        over-determined); PSOM, its estimated interpolation error,
                        doubled where the sub-grid holds knots that were filled, not
                        visited
+          + e_read(q)  (position) the most one bad reading that passed the check of the
+                       readings against each other could move the fit there: the largest
+                       hat-matrix influence of a theta-grid reading at the task's joints
+                       times what that reading can be off undetected (its leave-one-out
+                       residual + 3 sigma of the noise), plus the same for Delta-X
+                       (learners/fitting.py); a PSOM's readings have no redundancy to be
+                       checked by, and its certificate says so (``readings_checked``)
 
 for the tool point (m) and the orientation (rad). The misfit is the distance
 between the observed pose (the mean of the repeated readings at a validation
@@ -39,6 +46,7 @@ from .campaign import JOURNAL
 from .errors import SafelearnError
 from .fileio import Fields, JsonResult, as_vector, load_json_object, write_atomic
 from .learners import DecomposedIK
+from .learners.fitting import undetected_reading_error
 from .records import Record
 from .robot import Robot
 from .rotation import geodesic, project_so3
@@ -118,10 +126,17 @@ def error_bound(model: DecomposedIK, validation: list[Record], q: np.ndarray) ->
     own_p = float(np.max(f.error_estimate(q[:, :3], POS, widen=near), initial=0.0))
     own_o = float(np.max(g.error_estimate(q[:, 3:], ALL9, rotation=True, widen=near),
                          initial=0.0))
+    read_p = 0.0
+    checked = model.reading_loo_m is not None and model.reading_sigma_m is not None
+    if checked:
+        read_p = float(np.max(undetected_reading_error(
+            f, model.knots_theta, model.reading_loo_m, model.reading_sigma_m, q[:, :3]),
+            initial=0.0)) + (model.offset_reading_m or 0.0)
     terms.update({"fit_sigma_pos_m": f.noise_sigma(POS), "fit_sigma_ori": g.noise_sigma(ALL9),
                   f"{f.error_label}_pos_m": own_p, f"{g.error_label}_ori_rad": own_o,
-                  "filled_knots_nearby": near})
-    return ErrorBound(2 * e_pos + own_p, 2 * e_ori + own_o, terms)
+                  "filled_knots_nearby": near, "readings_checked": checked,
+                  "undetected_reading_pos_m": read_p})
+    return ErrorBound(2 * e_pos + own_p + read_p, 2 * e_ori + own_o, terms)
 
 
 @dataclass(frozen=True, eq=False)

@@ -78,13 +78,20 @@ class ProtectiveStop(SafetyStop):
 
 
 class OutlierReading(SafetyStop):
-    """A reading disagrees with all the others (leave-one-out): nothing is learned from the
-    campaign before it is measured again. ``knot`` (theta-grid index), ``residual_m`` and
-    ``threshold_m`` say which and by how much. The CLI exits 3."""
+    """A reading disagrees with all the others (leave-one-out): nothing is learned from it
+    before it is measured again. ``knot`` (its grid index), ``role`` (``theta``: a
+    theta-grid reading; ``theta0``: a reading at theta0 that Delta-X is fitted from),
+    ``record`` (its index in the campaign's records), ``residual_m`` and ``threshold_m``
+    say which and by how much; ``flagged`` the records of every reading beyond its
+    threshold, worst first. When it is raised out of a campaign, the CLI exits 3."""
 
-    def __init__(self, knot: int, residual_m: float, threshold_m: float) -> None:
+    def __init__(self, knot: int, residual_m: float, threshold_m: float, record: int = -1,
+                 role: str = "theta", why: str = "measure it again before learning from it",
+                 flagged: list[int] | None = None) -> None:
         self.knot, self.residual_m, self.threshold_m = knot, residual_m, threshold_m
-        super().__init__(f"the reading of theta knot {knot} disagrees with the others by "
+        self.record, self.role = record, role
+        self.flagged = [record] if flagged is None else list(flagged)
+        what = f"theta knot {knot}" if role == "theta" else f"{role} reading {record}"
+        super().__init__(f"the reading of {what} disagrees with the others by "
                          f"{residual_m * 1e3:.3g} mm (leave-one-out), more than the "
-                         f"{threshold_m * 1e3:.3g} mm its noise allows: measure it again "
-                         "before learning from it")
+                         f"{threshold_m * 1e3:.3g} mm its noise allows: {why}")

@@ -41,6 +41,9 @@ def save_model(model: DecomposedIK | StandardIK, run_dir: str | Path) -> tuple[P
         meta["config"] = asdict(model.config)
         meta["tolerances"] = list(model.tolerances)
         meta["reading_sigma_m"] = model.reading_sigma_m
+        meta["offset_reading_m"] = model.offset_reading_m
+        if model.reading_loo_m is not None:
+            arrays["reading_loo_m"] = model.reading_loo_m
         for name in ("f", "g"):
             m, a = function_to_file(name, getattr(model, f"{name}_learned"))
             meta[name] = m
@@ -65,6 +68,11 @@ def save_model(model: DecomposedIK | StandardIK, run_dir: str | Path) -> tuple[P
     write_atomic(npz_path, buf.getvalue())
     write_atomic(json_path, json.dumps(meta, indent=2) + "\n")
     return json_path, npz_path
+
+
+def _optional(f: Fields, key: str) -> float | None:
+    """A number >= 0, or None where it is absent or null (not checked)."""
+    return f.number(key, low=0) if f.has(key) else None
 
 
 def load_model(run_dir: str | Path, robot: Robot | None = None) -> DecomposedIK | StandardIK:
@@ -107,16 +115,21 @@ def load_model(run_dir: str | Path, robot: Robot | None = None) -> DecomposedIK 
         tol = f.vector("tolerances", 2, low=0)
         missing_theta = arrays.get("missing_theta", (None,)).astype(int)
         missing_nu = arrays.get("missing_nu", (None,)).astype(int)
+        knots_theta = arrays.get("knots_theta", (None, 3))
+        loo = (arrays.get("reading_loo_m", (len(knots_theta),))
+               if "reading_loo_m" in arrays.data else None)
+        if loo is not None and np.any(loo < 0):
+            raise InputError(npz, "reading_loo_m", "must be finite and >= 0")
         return DecomposedIK(robot=robot, config=config, theta0=arrays.get("theta0", (3,)),
                             nu_prime=arrays.get("nu_prime", (3,)), v=arrays.get("v", (3,)),
                             f_learned=function_from_file(f.sub("f"), arrays, "f", 3),
                             g_learned=function_from_file(f.sub("g"), arrays, "g", 3),
-                            knots_theta=arrays.get("knots_theta", (None, 3)),
+                            knots_theta=knots_theta, reading_loo_m=loo,
                             knots_nu=arrays.get("knots_nu", (None, 3)),
                             tolerances=(float(tol[0]), float(tol[1])),
                             missing_theta=missing_theta, missing_nu=missing_nu,
-                            reading_sigma_m=(f.number("reading_sigma_m", low=0)
-                                             if f.has("reading_sigma_m") else None))
+                            reading_sigma_m=_optional(f, "reading_sigma_m"),
+                            offset_reading_m=_optional(f, "offset_reading_m"))
     if method == "standard":
         tol = meta.get("tolerance_mm")
         return StandardIK(robot=robot, psom=function_from_file(f.sub("p"), arrays, "p", 6),

@@ -83,6 +83,10 @@ class RelearnOptions:
 
 
 VALIDATION_REPEATS = 3  # readings per validation pose (noise of their mean: sigma / sqrt(3))
+#: a theta knot the trig fit leans on this much (hat-matrix leverage) is read twice: the
+#: fit of the others cannot check a reading of leverage near 1 (it passes through it),
+#: a second reading can (two readings of leverage h each have h / (1 + h) <= 1/2)
+REPEAT_LEVERAGE = 0.9
 MAX_PLAN_CONDITION = 1e8  # a fit this ill-conditioned would amplify noise 1e8-fold
 
 
@@ -103,6 +107,20 @@ def trig_condition(sp: SamplePlan, degree: int, lower: np.ndarray, upper: np.nda
     phi, _ = TrigModel.design(knots, deg, (lower + upper) / 2)
     sv = np.linalg.svd(phi, compute_uv=False)
     return float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
+
+
+def read_twice(sp: SamplePlan, degree: int, lower: np.ndarray, upper: np.ndarray,
+               ) -> list[Sample]:
+    """A second reading of each safe theta knot whose leverage in the trig fit of degree
+    ``degree`` exceeds REPEAT_LEVERAGE (known from the knots alone, before any move)."""
+    samples = [s for s in sp.samples() if s.role == "theta"]
+    if len(samples) < TrigModel.n_coefficients((degree,) * 3):
+        return []
+    phi, _ = TrigModel.design(np.array([s.q[:3] for s in samples]), (degree,) * 3,
+                              (lower + upper) / 2)
+    u, sv, _ = np.linalg.svd(phi, full_matrices=False)
+    h = np.sum(u[:, sv > sv[0] * 1e-12] ** 2, axis=1)  # the hat matrix's diagonal
+    return [s for s, lev in zip(samples, h, strict=True) if lev > REPEAT_LEVERAGE]
 
 
 def validation_samples(model: CollisionModel, count: int, seed: int,
@@ -153,7 +171,9 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
                 f"{cfg.degree} ill-determined (condition numbers theta {conds['theta']:.3g}, "
                 f"nu {conds['nu']:.3g}): use more knots or a lower degree")
         cfg = replace(cfg, n_theta=n + 1, n_nu=n + 1)
-    samples = sp.samples() + validation_samples(model, validation, seed)
+    twice = (read_twice(sp, cfg.degree, mrobot.ws_lower[:3], mrobot.ws_upper[:3])
+             if cfg.basis == "trig" else [])
+    samples = sp.samples() + twice + validation_samples(model, validation, seed)
     if not any(s.role == "nu" for s in samples) or not any(s.role == "theta" for s in samples):
         raise SafelearnError("no safe knot left in one of the grids: the scene leaves the "
                              "workspace no room to learn")
@@ -165,6 +185,7 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
             "theta0": [float(x) for x in sp.theta0],
             "unsafe_theta": [int(i) for i in np.flatnonzero(~sp.theta_safe)],
             "unsafe_nu": [int(i) for i in np.flatnonzero(~sp.nu_safe)],
+            "read_twice_theta": [s.knot for s in twice],
             "sample_plan": sp.summary()}
     shapes = {"nu": cfg.nu_counts, "theta": cfg.theta_counts}
     plan = build_plan(model, samples, mrobot.home, seed, scene.name, scene.digest, meta,

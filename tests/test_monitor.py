@@ -358,14 +358,96 @@ def test_a_reading_that_disagrees_with_the_others_is_not_learned_from(plan_path,
         assert learner.fit(execute_plan(noisy, plan, tmp_path / f"n{seed}")).reading_sigma_m
 
 
-def test_relearn_with_a_bad_reading_exits_3_and_says_which(plan_path, station, tmp_path,
-                                                          monkeypatch, capsys):
+class StuckArm(SimulatedArm):
+    """Every reading at joints ``bad_q`` is off by ``offset`` (m): it does not go away when
+    the knot is measured again."""
+
+    bad_q: np.ndarray | None = None
+    offset: np.ndarray = np.zeros(3)
+
+    def move(self, q):  # noqa: ANN001, ANN201
+        obs = super().move(q)
+        if self.bad_q is not None and np.abs(np.asarray(q) - self.bad_q).max() < 1e-12:
+            return Observation(obs.q, obs.position + self.offset, obs.rotation, obs.index)
+        return obs
+
+
+def _theta_command(plan, knot: int) -> int:  # noqa: ANN001
+    return next(k for k, i in enumerate(plan.sample_of)
+                if i >= 0 and plan.samples[i].role == "theta" and plan.samples[i].knot == knot)
+
+
+def test_a_bad_reading_is_measured_again_and_replaced(plan_path, tmp_path, monkeypatch,
+                                                      capsys):
+    """A 3 mm error in one theta-grid reading: relearn finds it, moves back to the knot along
+    a certified motion, reads it again (a movement more), and learns exactly the model of
+    the clean campaign (no noise: the same readings); the journal shows the new reading.
+    In this degree-1 fit knot 21 has a partner (knot 37) with the same leave-one-out
+    residual: the fit cannot tell which of the two is wrong, so both are read again."""
+    import safelearn.app as app
+    from safelearn.model_io import load_model
+    from safelearn.safety.traversal import load_plan
+
+    plan = load_plan(plan_path)
+    m = _theta_command(plan, 21)
+
+    def faulty(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        arm = OutlierArm(*args, **kwargs)
+        arm.fault_at, arm.offset = m, np.array([0.0, 0.0, 0.003])
+        return arm
+
+    clean, run = tmp_path / "clean", tmp_path / "run"
+    base = ["relearn", "--plan", str(plan_path), "--deformation", "puma560_drift_geometric"]
+    assert main(base + ["--out", str(clean)]) == 0
+    monkeypatch.setattr(app, "SimulatedArm", faulty)
+    assert main(base + ["--out", str(run)]) == 0
+    assert "measured again" in capsys.readouterr().out
+    s = json.loads((run / "summary.json").read_text())
+    assert s["measured_again"] == 2 and s["movements_this_run"] > len(plan.commands) + 1
+    journal = read_journal(run / "journal.jsonl", plan.digest())
+    changed = {rec.knot: np.abs(journal.records[i].position - rec.position).max()
+               for i, rec in journal.remeasures}
+    assert changed[21] > 2.9e-3 and changed[37] < 1e-12
+    a, b = load_model(clean), load_model(run)
+    assert np.abs(a.f_learned.coef - b.f_learned.coef).max() < 1e-9
+
+
+def test_a_reading_that_stays_wrong_stops_the_campaign(plan_path, tmp_path, monkeypatch,
+                                                      capsys):
+    """The knot reads 3 mm off every time (the arm, not the reading): after measuring it
+    again the campaign stops, exit 3, and nothing is learned."""
     import safelearn.app as app
     from safelearn.safety.traversal import load_plan
 
     plan = load_plan(plan_path)
-    m = next(k for k, i in enumerate(plan.sample_of)
-             if i >= 0 and plan.samples[i].role == "theta" and plan.samples[i].knot == 21)
+    m = _theta_command(plan, 21)
+
+    def faulty(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+        arm = StuckArm(*args, **kwargs)
+        arm.bad_q, arm.offset = plan.commands[m], np.array([0.0, 0.0, 3e-3])
+        return arm
+
+    monkeypatch.setattr(app, "SimulatedArm", faulty)
+    run = tmp_path / "run"
+    assert main(["relearn", "--plan", str(plan_path), "--deformation",
+                 "puma560_drift_geometric", "--out", str(run)]) == 3
+    err = capsys.readouterr().err
+    assert "disagrees with the others" in err and "still disagrees" in err
+    assert "theta knot 21" in err or "theta knot 37" in err  # the fit cannot tell them apart
+    s = json.loads((run / "summary.json").read_text())
+    assert s["stopped"]["command"] in (m, _theta_command(plan, 37))
+    assert s["stopped"]["deviation_mm"] > 2.5
+    assert len(read_journal(run / "journal.jsonl").remeasures) == 2  # knots 21 and 37
+    assert not (run / "model.json").exists()  # nothing was learned
+
+
+def test_a_remeasure_line_of_another_knot_is_refused(plan_path, tmp_path, monkeypatch):
+    import safelearn.app as app
+    from safelearn.errors import InputError
+    from safelearn.safety.traversal import load_plan
+
+    plan = load_plan(plan_path)
+    m = _theta_command(plan, 21)
 
     def faulty(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
         arm = OutlierArm(*args, **kwargs)
@@ -374,12 +456,16 @@ def test_relearn_with_a_bad_reading_exits_3_and_says_which(plan_path, station, t
 
     monkeypatch.setattr(app, "SimulatedArm", faulty)
     run = tmp_path / "run"
-    assert main(["relearn", "--plan", str(plan_path), "--deformation",
-                 "puma560_drift_geometric", "--out", str(run)]) == 3
-    assert "theta knot 21 disagrees with the others" in capsys.readouterr().err
-    s = json.loads((run / "summary.json").read_text())
-    assert s["stopped"]["command"] == m and s["stopped"]["deviation_mm"] > 2.5
-    assert not (run / "model.json").exists()  # nothing was learned
+    assert main(["relearn", "--plan", str(plan_path), "--out", str(run)]) == 0
+    path = run / "journal.jsonl"
+    lines = path.read_text().splitlines()
+    k = next(n for n, ln in enumerate(lines) if '"remeasure"' in ln)
+    obj = json.loads(lines[k])
+    obj["knot"] += 1
+    lines[k] = json.dumps(obj)
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(InputError, match="not of its knot"):
+        read_journal(path)
 
 
 @pytest.mark.parametrize("spec, at", [("outlier:40:0,0,100", 40), ("slip:30:2:10", 30),
@@ -408,3 +494,27 @@ def test_a_stalled_arm_stops_and_the_campaign_resumes_later(tmp_path, capsys):
     assert main(["relearn", "--plan", str(run / "plan.json"), "--out", str(ref)]) == 0
     assert (run / "journal.jsonl").read_text() == (ref / "journal.jsonl").read_text()
     assert main(base + ["--fault", "slip:3:9:1", "--out", str(tmp_path / "x")]) == 2
+
+
+def test_knots_the_fit_leans_on_are_read_twice(plan_path):
+    """Where a single theta knot carries the fit (leverage > REPEAT_LEVERAGE) the plan reads
+    it twice, so that no reading is beyond the leave-one-out check."""
+    from safelearn.basis import TrigModel
+    from safelearn.planning import REPEAT_LEVERAGE
+    from safelearn.safety.traversal import load_plan
+
+    plan = load_plan(plan_path)
+    theta = [s for s in plan.samples if s.role == "theta"]
+    twice = plan.meta["read_twice_theta"]
+    knots = [s.knot for s in theta]
+    assert twice and all(knots.count(k) == 2 for k in twice)
+    assert len(knots) == len(set(knots)) + len(twice)
+
+    def leverage(samples):  # noqa: ANN001, ANN202
+        phi, _ = TrigModel.design(np.array([s.q[:3] for s in samples]), (1, 1, 1), np.zeros(3))
+        return np.einsum("np,pq,nq->n", phi, np.linalg.pinv(phi.T @ phi), phi)
+
+    once = list({s.knot: s for s in theta}.values())
+    h1 = dict(zip([s.knot for s in once], leverage(once), strict=True))
+    assert sorted(twice) == sorted(k for k, h in h1.items() if h > REPEAT_LEVERAGE)
+    assert leverage(theta).max() <= REPEAT_LEVERAGE

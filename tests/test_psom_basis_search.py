@@ -211,3 +211,88 @@ def test_every_representation_follows_the_protocol(puma):
     corner = np.array([[-1.0, -1.0, -1.0]])
     assert psom.touches(corner, [0])[0] and not psom.touches(corner, [124])[0]
     assert not trig.touches(corner, [0])[0]
+
+
+def _trig_data(rng, n: int = 60, degree: int = 1):  # noqa: ANN202
+    lo, hi = np.full(3, -1.5), np.full(3, 1.5)
+    s = rng.uniform(lo, hi, (n, 3))
+    truth = TrigModel.fit(rng.uniform(lo, hi, (200, 3)), rng.normal(size=(200, 12)), degree,
+                          lo, hi)
+    return s, truth.value(s), truth, lo, hi
+
+
+def test_influence_is_the_change_of_the_fit_per_reading(rng):
+    """The hat-matrix rows against refitting with one reading moved (finite difference)."""
+    s, y, _, lo, hi = _trig_data(rng)
+    fit = TrigModel.fit(s, y, 1, lo, hi)
+    at = rng.uniform(lo, hi, (5, 3))
+    A = fit.influence(at, s)
+    for i in (0, 17, 59):
+        y2 = y.copy()
+        y2[i, 0] += 1e-3
+        moved = (TrigModel.fit(s, y2, 1, lo, hi).value(at) - fit.value(at))[:, 0] / 1e-3
+        assert np.allclose(moved, A[:, i], atol=1e-8)
+
+
+def test_a_bad_reading_the_check_lets_pass_stays_inside_the_bound(rng):
+    """One reading off by just under what the leave-one-out check detects, at every knot in
+    turn: the fit moves by no more than undetected_reading_error, everywhere; just over, the
+    check raises OutlierReading naming that reading."""
+    from safelearn.errors import OutlierReading
+    from safelearn.learners.fitting import (
+        OUTLIER_SIGMAS,
+        check_readings,
+        undetected_reading_error,
+    )
+
+    s, y, truth, lo, hi = _trig_data(rng)
+    floor = 1e-4
+    clean = TrigModel.fit(s, y, 1, lo, hi)
+    _, h = clean.leave_one_out(s, y, np.arange(3))
+    at = rng.uniform(lo, hi, (300, 3))
+    knots = np.arange(len(s))
+    worst = 0.0
+    for i in range(len(s)):
+        d = rng.normal(size=3)
+        d *= OUTLIER_SIGMAS * floor / np.sqrt(1 - h[i]) / np.linalg.norm(d)
+        for scale, caught in ((0.99, False), (1.02, True)):
+            y2 = y.copy()
+            y2[i, :3] += scale * d
+            fit = TrigModel.fit(s, y2, 1, lo, hi)
+            if caught:
+                with pytest.raises(OutlierReading) as info:
+                    check_readings(fit, s, y2, knots, floor)
+                assert info.value.record == i
+                continue
+            sigma, loo = check_readings(fit, s, y2, knots, floor)
+            moved = np.linalg.norm(fit.value(at)[:, :3] - truth.value(at)[:, :3], axis=1)
+            bound = undetected_reading_error(fit, s, loo, sigma, at)
+            assert np.all(moved <= bound)
+            worst = max(worst, float((moved / bound).max()))
+    assert worst > 0.3  # the bound is not vacuous
+
+
+def test_a_bad_reading_at_theta0_is_found_and_its_effect_bounded(puma, rng):
+    """Delta-X from readings at theta0 (X_i = X* + Omega_i v): one reading 2 mm off is
+    flagged with its record index; 0.3 mm off passes, and v moves less than the bound."""
+    from safelearn.errors import OutlierReading
+    from safelearn.learners.fitting import check_offset_readings, estimate_tool_offset
+    from safelearn.records import Record
+
+    q = np.zeros((30, 6))
+    q[:, 3:] = rng.uniform(-1.5, 1.5, (30, 3))
+    T = puma.fk(q)
+    recs = [Record("nu", j, q[j], T[j, :3, 3].copy(), T[j, :3, :3].copy()) for j in range(30)]
+    rows = np.arange(100, 130)
+    v0 = estimate_tool_offset(recs)
+    assert check_offset_readings(recs, rows, 1e-4) > 0
+    for size, caught in ((2e-3, True), (3e-4, False)):
+        bad = list(recs)
+        bad[7] = Record("nu", 7, q[7], T[7, :3, 3] + [size, 0, 0], T[7, :3, :3])
+        if caught:
+            with pytest.raises(OutlierReading) as info:
+                check_offset_readings(bad, rows, 1e-4)
+            assert info.value.record == 107 and info.value.role == "theta0"
+        else:
+            bound = check_offset_readings(bad, rows, 1e-4)
+            assert np.linalg.norm(estimate_tool_offset(bad) - v0) <= bound

@@ -88,12 +88,16 @@ class DecomposedLearner:
         """Fit from the records of the movements (any order; all of samples() must be there)."""
         cfg = self.config
         at_theta0 = [r for r in records if np.allclose(r.q[:3], self.theta0, atol=1e-12)]
-        dx_records = [r for r in at_theta0 if r.role in ("omega0", "dx")
-                      or (cfg.dx == "grid" and r.role == "nu")]
+        dx_rows = [i for i, r in enumerate(records) if (r.role in ("omega0", "dx") or (
+            cfg.dx == "grid" and r.role == "nu")) and np.allclose(r.q[:3], self.theta0,
+                                                                   atol=1e-12)]
+        dx_records = [records[i] for i in dx_rows]
         v = estimate_tool_offset(dx_records)
         omega_ref = {_key(r.q[3:]): r.rotation for r in at_theta0}
 
-        th_rec = sorted((r for r in records if r.role == "theta"), key=lambda r: r.knot)
+        th_rows = sorted((i for i, r in enumerate(records) if r.role == "theta"),
+                         key=lambda i: records[i].knot)
+        th_rec = [records[i] for i in th_rows]
         nu_rec = sorted((r for r in records if r.role == "nu"), key=lambda r: r.knot)
         if not th_rec or not nu_rec:
             raise FitError("the decomposition needs records of both the theta- and the nu-grid")
@@ -122,15 +126,19 @@ class DecomposedLearner:
         nu_knots = np.array([r.knot for r in nu_rec])
         f_model = self._fit_function(theta, th_knots, F, self.theta_nodes)
         g_model = self._fit_function(nu, nu_knots, G, self.nu_nodes)
-        sigma = None
+        sigma = loo = offset_bound = None
         if cfg.basis == "trig" and cfg.measurement_m is not None:
-            sigma = check_readings(f_model, theta, F, th_knots, cfg.measurement_m)
+            offset_bound = check_offset_readings(dx_records, np.array(dx_rows),
+                                                 cfg.measurement_m)
+            sigma, loo = check_readings(f_model, theta, F, th_knots, cfg.measurement_m,
+                                        np.array(th_rows))
         ik = DecomposedIK(robot=self.robot, config=cfg, theta0=self.theta0.copy(),
                           nu_prime=self.nu_prime.copy(), v=v, f_learned=f_model,
                           g_learned=g_model, knots_theta=theta, knots_nu=nu,
                           missing_theta=_missing(th_knots, self.theta_nodes),
                           missing_nu=_missing(nu_knots, self.nu_nodes),
-                          reading_sigma_m=sigma)
+                          reading_sigma_m=sigma, reading_loo_m=loo,
+                          offset_reading_m=offset_bound)
         ik.tolerances = calibrated_tolerances(ik)
         return ik
 
@@ -161,6 +169,9 @@ class DecomposedLearner:
 #: three normal components exceeds 6 sigma with probability ~1e-7)
 OUTLIER_SIGMAS = 6.0
 CHI3_MEDIAN = 1.538  # median of the norm of three standard normal components
+#: 99.73 % quantile of the norm of three standard normal components (the "3 sigma" of a
+#: 3-vector): what measurement noise can hide of a bad reading in its leave-one-out residual
+CHI3_997 = 3.7625
 
 
 def reading_sigma(leverage: np.ndarray, loo: np.ndarray, floor: float) -> float:
@@ -170,19 +181,74 @@ def reading_sigma(leverage: np.ndarray, loo: np.ndarray, floor: float) -> float:
     return max(floor, float(np.median(stud)) / CHI3_MEDIAN)
 
 
+def _flag(loo: np.ndarray, h: np.ndarray, sigma: float, rows: np.ndarray, knots: np.ndarray,
+          role: str) -> None:
+    """Raise OutlierReading when a leave-one-out residual ``loo`` (N,) m exceeds
+    OUTLIER_SIGMAS of its sigma (leverage ``h`` (N,)): for the reading furthest beyond,
+    with every reading beyond in ``flagged`` (worst first: a bad reading also shows in the
+    residuals of the readings the fit cannot tell it from)."""
+    tau = OUTLIER_SIGMAS * sigma / np.sqrt(np.maximum(1.0 - h, 1e-12))
+    order = np.argsort(-(loo / tau), kind="stable")
+    bad = [int(i) for i in order if loo[i] > tau[i]]
+    if bad:
+        w = bad[0]
+        raise OutlierReading(int(knots[w]), float(loo[w]), float(tau[w]), record=int(rows[w]),
+                             role=role, flagged=[int(rows[i]) for i in bad])
+
+
 def check_readings(f_model: TrigModel, theta: np.ndarray, F: np.ndarray, knots: np.ndarray,
-                   floor: float) -> float:
+                   floor: float, rows: np.ndarray | None = None,
+                   ) -> tuple[float, np.ndarray]:
     """Every theta-grid reading against the fit of the others (leave-one-out, on the wrist
-    point): one beyond OUTLIER_SIGMAS of its own sigma raises OutlierReading. Returns the
-    reading sigma (m). A knot of leverage near 1 cannot be checked this way (the fit
-    passes through it whatever it reads)."""
+    point): one beyond OUTLIER_SIGMAS of its own sigma raises OutlierReading (``rows``
+    (N,): the readings' indices in the campaign's records, for the re-measurement).
+    Returns the reading sigma (m) and the leave-one-out residuals (N,) m. A knot of
+    leverage near 1 cannot be checked this way (the fit passes through it whatever it
+    reads): the plan reads such knots twice (planning.py)."""
     loo, h = f_model.leave_one_out(theta, F, POS_C)
     sigma = reading_sigma(h, loo, floor)
-    tau = OUTLIER_SIGMAS * sigma / np.sqrt(np.maximum(1.0 - h, 1e-12))
-    worst = int(np.argmax(loo / tau))
-    if loo[worst] > tau[worst]:
-        raise OutlierReading(int(knots[worst]), float(loo[worst]), float(tau[worst]))
-    return sigma
+    _flag(loo, h, sigma, np.arange(len(loo)) if rows is None else rows, knots, "theta")
+    return sigma, loo
+
+
+def undetected_reading_error(f_model: TrigModel, theta: np.ndarray, loo: np.ndarray,
+                             sigma: float, s: np.ndarray) -> np.ndarray:
+    """The most one bad reading that passed :func:`check_readings` can move the fitted wrist
+    point at ``s`` (n, 3) (m, (n,)).
+
+    A reading off by d moves the fit at s by a_i(s) d, a_i(s) = phi(s)^T (Phi^T Phi)^-1
+    phi_i (the hat matrix's row); its leave-one-out residual is d plus the noise of the
+    others' prediction (std sigma / sqrt(1 - h_i) per component), so an accepted reading
+    is off by at most |loo_i| + CHI3_997 sigma / sqrt(1 - h_i). The bound is the largest
+    |a_i(s)| times that over the readings ``theta`` (N, 3) with residuals ``loo`` (N,).
+    """
+    A = f_model.influence(s, theta)  # (n, N)
+    _, h = f_model.leave_one_out(theta, np.zeros((len(theta), f_model.coef.shape[1])), POS_C)
+    d = loo + CHI3_997 * sigma / np.sqrt(np.maximum(1.0 - h, 1e-12))
+    return (np.abs(A) * d[None, :]).max(axis=1, initial=0.0)
+
+
+def check_offset_readings(records: list[Record], rows: np.ndarray, floor: float,
+                          ) -> float:
+    """The readings at theta0 that Delta-X is fitted from (X_i = X* + Omega_i v), each
+    against the fit of the others (leave-one-out on the 3-vector); one beyond
+    OUTLIER_SIGMAS of its sigma raises OutlierReading. Returns the most one accepted bad
+    reading can move v (m), as for :func:`undetected_reading_error`."""
+    _, X, R = stack(records)
+    n = len(records)
+    A = np.concatenate([np.tile(np.eye(3), (n, 1, 1)), R], axis=2)  # (n, 3, 6)
+    M = np.linalg.pinv(A.reshape(-1, 6))  # (6, 3n)
+    sol = M @ X.reshape(-1)
+    e = X - A @ sol  # (n, 3)
+    Mi = M.reshape(6, n, 3).transpose(1, 0, 2)  # (n, 6, 3): each reading's effect on (X*, v)
+    H = A @ Mi  # (n, 3, 3) the hat matrix's diagonal blocks
+    loo = np.linalg.norm(np.linalg.solve(np.eye(3) - H, e[:, :, None])[..., 0], axis=1)
+    h = np.linalg.eigvalsh((H + np.swapaxes(H, 1, 2)) / 2)[:, -1]
+    sigma = reading_sigma(h, loo, floor)
+    _flag(loo, h, sigma, rows, np.array([r.knot for r in records]), "theta0")
+    gain = np.linalg.norm(Mi[:, 3:, :], ord=2, axis=(1, 2))  # (n,) |dv| per |d|
+    d = loo + CHI3_997 * sigma / np.sqrt(np.maximum(1.0 - h, 1e-12))
+    return float(np.max(gain * d, initial=0.0))
 
 
 def _missing(knots: np.ndarray, nodes: tuple[np.ndarray, ...]) -> np.ndarray:

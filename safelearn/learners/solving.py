@@ -48,7 +48,10 @@ class DecomposedIK:
     wrist frame (Delta-X); ``knots_theta`` / ``knots_nu`` the knots observed;
     ``missing_*`` the grid knots left out (trig) or filled (PSOM); ``reading_sigma_m``
     the position noise (m) the theta-grid readings showed when they were checked against
-    each other (leave-one-out), None when they were not.
+    each other (leave-one-out), None when they were not; ``reading_loo_m`` (N,) m each
+    theta-grid reading's leave-one-out residual (rows of ``knots_theta``) and
+    ``offset_reading_m`` the most one accepted bad reading at theta0 can move v (m), for
+    the certifier (fitting.py), None when unchecked.
     """
 
     method: ClassVar[str] = "decomposed"
@@ -65,6 +68,8 @@ class DecomposedIK:
     missing_theta: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     missing_nu: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     reading_sigma_m: float | None = None
+    reading_loo_m: np.ndarray | None = None
+    offset_reading_m: float | None = None
 
     @cached_property
     def nominal_f(self) -> NominalTheta:
