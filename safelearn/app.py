@@ -26,7 +26,7 @@ import numpy as np
 
 from .arm import Noise, SimulatedArm
 from .campaign import JOURNAL, STOPPED, execute_plan, print_progress, read_journal, remeasure
-from .certificates import CertificationResult, certify_models, run_digests
+from .certificates import CertificationResult, certify_models, forward_pose, run_digests
 from .deformation import Deformation, load_deformation
 from .errors import OutlierReading, ProtectiveStop, SafelearnError, SafetyViolation
 from .evaluation import ErrorCheck, scene_check
@@ -35,6 +35,7 @@ from .fileio import JsonResult, load_json_object, write_atomic
 from .learners import DecomposedIK, nominal_ik
 from .model_io import load_model, save_model
 from .planning import RelearnOptions, campaign_plan, learner_for
+from .probe import Belief, ProbeRefused, belief_of, probe_dir, probe_plan
 from .records import Record
 from .report.render import write_report
 from .resources import data_path
@@ -44,7 +45,7 @@ from .safety.collision import CollisionModel
 from .safety.monitor import Envelope, Stop
 from .safety.scene import Scene, load_scene
 from .safety.traversal import PlanSummary, TraversalPlan, load_plan
-from .tasks import SimulationResult, TaskRun, select_tasks, simulate_task
+from .tasks import SimulationResult, TaskRun, Watch, select_tasks, simulate_task
 
 Say = Callable[[str], None]
 DEFAULT_SCENE = "open"  # the arm on its deck
@@ -59,7 +60,9 @@ class RelearnSummary(JsonResult):
     knots per axis of each grid and those left out (trig) or filled (PSOM); the plan's
     figures; timings (s); the fitted functions' condition numbers (trig) and the IK's
     residual tolerances; ``measured_again``: readings that disagreed with the others and
-    were measured again (each a movement, in ``movements_this_run``). Simulation only:
+    were measured again (each a movement, in ``movements_this_run``); ``probe_movements``
+    and the ``probe``'s :class:`~safelearn.probe.Belief` (``movements`` counts the probe's
+    too). Simulation only:
     ``risk_zones_true_arm`` (how close the real arm, its tool and card came, per zone),
     ``others_true_arm`` (to the other obstacles and to itself), ``simulated_check`` and
     ``nominal_check`` (the learned and the nominal IK on random free poses of the drifted
@@ -89,6 +92,8 @@ class RelearnSummary(JsonResult):
     g_condition: float | None
     tolerances: dict
     measured_again: int = 0
+    probe_movements: int = 0
+    probe: Belief | None = field(default=None, metadata={"omit_none": True})
     risk_zones_true_arm: dict[str, ZoneDistance] | None = field(
         default=None, metadata={"omit_none": True})
     others_true_arm: dict[str, ZoneDistance] | None = field(
@@ -103,6 +108,8 @@ class RelearnSummary(JsonResult):
         lines = [f"{self.method} ({self.basis}) relearned {self.robot} in scene {self.scene} "
                  f"with {self.movements} movements ({self.observations} observations, "
                  f"{self.via_points} via points, {p.detours} detours{unsafe})"]
+        if self.probe is not None:
+            lines.append(f"{self.probe.text()} ({self.probe_movements} movements)")
         if self.measured_again:
             lines.append(f"{self.measured_again} reading(s) disagreed with the others and "
                          "were measured again (the new reading agreed and replaced it)")
@@ -170,53 +177,82 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     if scene is None:  # the scene the plan was made for, or the arm on its deck
         scene = load_scene(DEFAULT_SCENE if plan is None else plan.scene_name)
     mrobot = scene.mission_robot(robot)
-    if plan is None:
-        if (run_dir / JOURNAL).exists():
-            raise SafelearnError(f"{run_dir / JOURNAL} exists: use --resume to continue it, or "
-                                 "another --out")
-        plan = campaign_plan(robot, scene, options)
-        run_dir.mkdir(parents=True, exist_ok=True)
-        plan.save(own_plan)
-    if plan.scene_digest != scene.digest:
-        raise SafelearnError(f"the plan was made for another scene than {scene.name!r} "
-                             "(digest mismatch)")
-    prior = Envelope.from_prior(mrobot, scene.prior)
-    if plan.envelope.position_m > prior.position_m * (1 + 1e-9) or \
-            plan.envelope.orientation_rad > prior.orientation_rad * (1 + 1e-9):
-        raise SafelearnError(f"the plan's envelope ({plan.envelope.position_m * 1e3:.1f} mm, "
-                             f"{plan.envelope.orientation_rad:.3g} rad) is wider than the "
-                             f"scene's prior allows ({prior.position_m * 1e3:.1f} mm, "
-                             f"{prior.orientation_rad:.3g} rad)")
-    t1 = time.perf_counter()
-    at = None
-    if resume and (run_dir / JOURNAL).exists():  # the simulated arm rests where it was left
-        journal = read_journal(run_dir / JOURNAL)
-        last = journal.last
-        at = journal.rest(plan.commands) if arm_at == "journal" else mrobot.home
+    if plan is None and (run_dir / JOURNAL).exists():
+        raise SafelearnError(f"{run_dir / JOURNAL} exists: use --resume to continue it, or "
+                             "another --out")
+    # a plan given by the user is run as certified (with the prior); our own starts with
+    # the probe unless told not to
+    probing = plan_path is None and (options.probe if plan is None else
+                                     bool(plan.meta.get("belief")))
+    pdir, pplan = probe_dir(run_dir), None
+    if probing:
+        pplan = _probe_plan(pdir, mrobot, scene, options.seed, resume)
+        if options.budget is not None and plan is None:  # before anything moves
+            replace(options, budget=options.budget - len(pplan.commands)).knots_per_axis()
+    main_j = read_journal(run_dir / JOURNAL) if resume and (run_dir / JOURNAL).exists() \
+        else None
+    probe_j = read_journal(pdir / JOURNAL) if probing and resume and \
+        (pdir / JOURNAL).exists() else None
+    at, skip = None, 0  # where the simulated arm rests, and the noise it drew already
+    if main_j is not None:
+        at, skip = main_j.rest(plan.commands), main_j.last + 1
+        skip += len(pplan.commands) if probing else 0
+    elif probe_j is not None:
+        at, skip = probe_j.rest(pplan.commands), probe_j.last + 1
+    if at is not None and arm_at == "home":
+        at = mrobot.home
     arm = SimulatedArm(mrobot, deformation, Noise(position_mm=options.noise_mm),
                        rng=np.random.default_rng(options.seed), at=at)
-    if at is not None:
-        arm.skip(last + 1)  # the noise goes on as in the uninterrupted run
+    arm.skip(skip)  # the noise goes on as in the uninterrupted run
     if faults:
         arm = FaultyArm(arm, faults)
-    collision = CollisionModel(mrobot, scene)
+    camp = _Campaign(run_dir, robot, mrobot, scene, deformation, arm)
     run_info = {"deformation": None if deformation is None else deformation.digest(),
                 "noise_mm": options.noise_mm, "seed": options.seed}
+    believed, bscene, belief = mrobot, scene, None
+    if probing:
+        camp.stages.append((pdir, pplan))
+        if main_j is None:
+            try:
+                precords = execute_plan(arm, pplan, pdir, resume=probe_j is not None,
+                                        progress=progress, run_info=run_info,
+                                        accept_changes=accept_changes,
+                                        model=CollisionModel(mrobot, scene))
+            except ProtectiveStop as stop:
+                camp.halt(stop)
+        else:
+            precords = read_journal(pdir / JOURNAL, pplan.digest()).readings()
+        try:
+            believed, bscene, belief = belief_of(mrobot, scene, precords)
+        except ProbeRefused as exc:
+            camp.stopped(Stop(command=len(pplan.commands), reason=str(exc),
+                              deviation_mm=float("nan"), bound_mm=0.0,
+                              deviation_rad=float("nan"), bound_rad=0.0))
+            raise
+        write_atomic(pdir / "belief.json", json.dumps(belief.to_json(), indent=2) + "\n")
+    if plan is None:
+        plan = campaign_plan(robot, bscene, options, belief=believed if probing else None,
+                             spent=0 if pplan is None else len(pplan.commands))
+        plan.meta["belief"] = probing
+        run_dir.mkdir(parents=True, exist_ok=True)
+        plan.save(own_plan)
+    _check_plan_belief(plan, scene, believed, bscene, probing)
+    camp.stages.append((run_dir, plan))
+    t1 = time.perf_counter()
+    collision = CollisionModel(believed, bscene)
     try:
         records = execute_plan(arm, plan, run_dir, resume=resume, progress=progress,
                                run_info=run_info, accept_changes=accept_changes,
-                               model=collision)
+                               model=collision, robot=believed)
     except ProtectiveStop as stop:
-        _halt(run_dir, robot, mrobot, scene, deformation, plan, arm, stop)
+        camp.halt(stop)
     t2 = time.perf_counter()
-    model, remeasured = _fit_checked(arm, plan, run_dir, robot, mrobot, scene, deformation,
-                                     records, collision)
+    model, remeasured = camp.fit(plan, records, collision, believed)
     t3 = time.perf_counter()
     save_model(model, run_dir)
     cfg = model.config
-    # what the journal proves (simulation: the true drift is known here)
-    executed = read_journal(run_dir / JOURNAL).executed(plan.commands)
-    zones, others = zone_and_other_distances(mrobot, scene, deformation, executed)
+    # what the journals prove (simulation: the true drift is known here)
+    zones, others = zone_and_other_distances(mrobot, scene, deformation, camp.executed())
     zones = zones or None
     checks = {}
     if n_check:
@@ -227,7 +263,7 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         robot=robot.name, scene=scene.name, method="decomposed", basis=cfg.basis,
         degree=cfg.degree, residual=cfg.residual, orientation=cfg.orientation,
         knots_per_axis={"theta": list(cfg.theta_counts), "nu": list(cfg.nu_counts)},
-        movements=len(plan.commands), observations=len(records),
+        movements=camp.movements(), observations=len(records),
         via_points=int(np.sum(plan.sample_of < 0)), movements_this_run=arm.movements,
         knots_left_out_or_filled={"theta": len(model.missing_theta),
                                   "nu": len(model.missing_nu)},
@@ -236,8 +272,8 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         f_condition=model.f_learned.diagnostics().get("condition"),
         g_condition=model.g_learned.diagnostics().get("condition"),
         tolerances={"position_mm": model.tolerances[0], "orientation": model.tolerances[1]},
-        measured_again=remeasured,
-        risk_zones_true_arm=zones, others_true_arm=others, **checks)
+        measured_again=remeasured, probe_movements=0 if pplan is None else len(pplan.commands),
+        probe=belief, risk_zones_true_arm=zones, others_true_arm=others, **checks)
     write_atomic(run_dir / "summary.json", json.dumps(summary.to_json(), indent=2) + "\n")
     bad = {**(zones or {}), **others}
     worst = [f"{n} ({z.violations} points, closest {z.min_distance_m * 1e3:.1f} mm, margin "
@@ -248,72 +284,132 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     return summary
 
 
+def _probe_plan(pdir: Path, mrobot: Robot, scene: Scene, seed: int,
+                resume: bool) -> TraversalPlan:
+    """The probe's plan: RUN_DIR/probe/plan.json when resuming, else a new one (saved)."""
+    if resume and (pdir / "plan.json").exists():
+        pplan = load_plan(pdir / "plan.json")
+    else:
+        if (pdir / JOURNAL).exists():
+            raise SafelearnError(f"{pdir / JOURNAL} exists: use --resume to continue it, or "
+                                 "another --out")
+        pplan = probe_plan(mrobot, scene, seed)
+        pdir.mkdir(parents=True, exist_ok=True)
+        pplan.save(pdir / "plan.json")
+    if pplan.scene_digest != scene.digest:
+        raise SafelearnError(f"the probe was planned for another scene than {scene.name!r}")
+    return pplan
+
+
+def _check_plan_belief(plan: TraversalPlan, scene: Scene, believed: Robot, bscene: Scene,
+                       probing: bool) -> None:
+    """The plan was made for this scene, for the belief in force (the probe's calibrated
+    robot after a probe), and is watched no wider than that belief allows."""
+    if plan.scene_digest != scene.digest:
+        raise SafelearnError(f"the plan was made for another scene than {scene.name!r} "
+                             "(digest mismatch)")
+    if probing and plan.robot_digest != believed.digest():
+        raise SafelearnError("the plan was not made for the robot the probe calibrated "
+                             "(digest mismatch)")
+    allowed = Envelope.from_prior(believed, bscene.prior)
+    if plan.envelope.position_m > allowed.position_m * (1 + 1e-9) or \
+            plan.envelope.orientation_rad > allowed.orientation_rad * (1 + 1e-9):
+        raise SafelearnError(f"the plan's envelope ({plan.envelope.position_m * 1e3:.1f} mm, "
+                             f"{plan.envelope.orientation_rad:.3g} rad) is wider than the "
+                             f"{'probe' if probing else 'scene'}'s {bscene.prior.name} allows "
+                             f"({allowed.position_m * 1e3:.1f} mm, "
+                             f"{allowed.orientation_rad:.3g} rad)")
+
+
 MAX_REMEASURES = 10  # readings measured again in one campaign before it stops instead
 
 
-def _fit_checked(arm, plan: TraversalPlan, run_dir: Path, robot: Robot, mrobot: Robot,  # noqa: ANN001
-                 scene: Scene, deformation: Deformation | None, records: list[Record],
-                 collision: CollisionModel) -> tuple[DecomposedIK, int]:
-    """Fit the campaign's records; a reading that disagrees with the others is measured
-    again (a certified motion and a movement, journaled) and replaces the old one (the
-    worst first; the fit cannot always tell a bad reading from its partners, so each
-    flagged one may be measured again in turn); when every flagged reading has been
-    measured again and some still disagree, or after MAX_REMEASURES, the campaign stops
-    (exit 3, no model). Returns the model and how many readings were measured
-    again."""
-    learner = learner_for(plan, robot, scene)
-    done = {i for i, _ in read_journal(run_dir / JOURNAL).remeasures}
-    records = list(records)
-    while True:
+@dataclass(eq=False)
+class _Campaign:
+    """A relearning run in progress: where it writes, the nominal and mission robots, the
+    scene, the simulated drift and arm, and the stages executed so far (the probe's and
+    the campaign's directories and plans)."""
+
+    run_dir: Path
+    robot: Robot
+    mrobot: Robot
+    scene: Scene
+    deformation: Deformation | None
+    arm: object
+    stages: list[tuple[Path, TraversalPlan]] = field(default_factory=list)
+
+    def movements(self) -> int:
+        return sum(len(p.commands) for _, p in self.stages)
+
+    def executed(self) -> list[np.ndarray]:
+        """The motions made, over every stage journaled (Journal.executed)."""
+        out: list[np.ndarray] = []
+        for d, p in self.stages:
+            if (d / JOURNAL).exists():
+                out += read_journal(d / JOURNAL).executed(p.commands)
+        return out
+
+    def stopped(self, stop: Stop) -> StoppedSummary:
+        """Write RUN_DIR/summary.json of a stopped campaign (with what the journals prove)."""
+        zones, others = zone_and_other_distances(self.mrobot, self.scene, self.deformation,
+                                                 self.executed())
+        observations = sum(len(read_journal(d / JOURNAL).records) for d, _ in self.stages
+                           if (d / JOURNAL).exists())
+        stopped = StoppedSummary(robot=self.robot.name, scene=self.scene.name,
+                                 movements=self.movements(),
+                                 movements_this_run=self.arm.movements,
+                                 observations=observations, stopped=stop,
+                                 risk_zones_true_arm=zones or None, others_true_arm=others)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        write_atomic(self.run_dir / "summary.json",
+                     json.dumps(stopped.to_json(), indent=2) + "\n")
+        return stopped
+
+    def halt(self, stop: ProtectiveStop) -> NoReturn:
+        """Re-raise a protective stop with the summary of the stopped campaign; the stop
+        stands whatever goes wrong while reporting it."""
+        stopped = None
         try:
-            return learner.fit(records), len(done)
-        except OutlierReading as exc:
-            todo = [i for i in exc.flagged if i not in done]
-            if todo and len(done) < MAX_REMEASURES:  # the worst not yet measured again
-                try:
-                    records[todo[0]] = remeasure(arm, plan, run_dir, todo[0], collision)
-                except ProtectiveStop as stop:
-                    _halt(run_dir, robot, mrobot, scene, deformation, plan, arm, stop)
-                done.add(todo[0])
-                continue
-            why = ("it still disagrees after it was measured again: the campaign stops"
-                   if not todo else f"{len(done)} readings were measured again already: "
-                   "the campaign stops")
-            final = OutlierReading(exc.knot, exc.residual_m, exc.threshold_m, exc.record,
-                                   exc.role, why, exc.flagged)
-            m = int(np.flatnonzero(plan.sample_of >= 0)[exc.record])
-            _stopped(run_dir, robot, mrobot, scene, deformation, plan, arm,
-                     Stop(command=m, reason=str(final), deviation_mm=exc.residual_m * 1e3,
-                          bound_mm=exc.threshold_m * 1e3, deviation_rad=float("nan"),
-                          bound_rad=float("nan")))
-            raise final from None
+            stopped = self.stopped(stop.stop)
+        finally:
+            raise ProtectiveStop(stop.stop, stopped) from None
 
-
-def _halt(run_dir: Path, robot: Robot, mrobot: Robot, scene: Scene,
-          deformation: Deformation | None, plan: TraversalPlan, arm,  # noqa: ANN001
-          stop: ProtectiveStop) -> NoReturn:
-    """Re-raise a protective stop with the summary of the stopped campaign; the stop
-    stands whatever goes wrong while reporting it."""
-    stopped = None
-    try:
-        stopped = _stopped(run_dir, robot, mrobot, scene, deformation, plan, arm, stop.stop)
-    finally:
-        raise ProtectiveStop(stop.stop, stopped) from None
-
-
-def _stopped(run_dir: Path, robot: Robot, mrobot: Robot, scene: Scene,
-             deformation: Deformation | None, plan: TraversalPlan, arm: SimulatedArm,
-             stop: Stop) -> StoppedSummary:
-    """Write summary.json of a stopped campaign (with what the journal proves)."""
-    journal = read_journal(run_dir / JOURNAL)
-    zones, others = zone_and_other_distances(mrobot, scene, deformation,
-                                             journal.executed(plan.commands))
-    stopped = StoppedSummary(robot=robot.name, scene=scene.name, movements=len(plan.commands),
-                             movements_this_run=arm.movements,
-                             observations=len(journal.records), stopped=stop,
-                             risk_zones_true_arm=zones or None, others_true_arm=others)
-    write_atomic(run_dir / "summary.json", json.dumps(stopped.to_json(), indent=2) + "\n")
-    return stopped
+    def fit(self, plan: TraversalPlan, records: list[Record], collision: CollisionModel,
+            believed: Robot) -> tuple[DecomposedIK, int]:
+        """Fit the campaign's records; a reading that disagrees with the others is measured
+        again (a motion certified with ``collision``, a movement, journaled) and replaces
+        the old one (the worst first; the fit cannot always tell a bad reading from its
+        partners, so each flagged one may be measured again in turn); when every flagged
+        reading has been measured again and some still disagree, or after MAX_REMEASURES,
+        the campaign stops (exit 3, no model). Returns the model and how many readings
+        were measured again."""
+        learner = learner_for(plan, self.robot, self.scene)
+        done = {i for i, _ in read_journal(self.run_dir / JOURNAL).remeasures}
+        records = list(records)
+        while True:
+            try:
+                return learner.fit(records), len(done)
+            except OutlierReading as exc:
+                todo = [i for i in exc.flagged if i not in done]
+                if todo and len(done) < MAX_REMEASURES:  # the worst not yet measured again
+                    try:
+                        records[todo[0]] = remeasure(self.arm, plan, self.run_dir, todo[0],
+                                                     collision, believed)
+                    except ProtectiveStop as stop:
+                        self.halt(stop)
+                    done.add(todo[0])
+                    continue
+                why = ("it still disagrees after it was measured again: the campaign stops"
+                       if not todo else f"{len(done)} readings were measured again already: "
+                       "the campaign stops")
+                final = OutlierReading(exc.knot, exc.residual_m, exc.threshold_m, exc.record,
+                                       exc.role, why, exc.flagged)
+                m = int(np.flatnonzero(plan.sample_of >= 0)[exc.record])
+                self.stopped(Stop(command=m, reason=str(final),
+                                  deviation_mm=exc.residual_m * 1e3,
+                                  bound_mm=exc.threshold_m * 1e3, deviation_rad=float("nan"),
+                                  bound_rad=float("nan")))
+                raise final from None
 
 
 # ------------------------------------------------------------------ plan
@@ -345,9 +441,10 @@ def load_run(run_dir: str | Path, scene: Scene) -> tuple[DecomposedIK, list[Reco
 def _check_campaign(run_dir: Path) -> None:
     """A campaign that was stopped, or whose simulated real arm came inside a margin, is
     not a basis for certificates."""
-    if (run_dir / STOPPED).exists():
-        raise SafelearnError(f"{run_dir}: the campaign was stopped (see {STOPPED}); its model "
-                             "is not certified")
+    for d in (run_dir, probe_dir(run_dir)):
+        if (d / STOPPED).exists():
+            raise SafelearnError(f"{d}: the campaign was stopped (see {STOPPED}); its model "
+                                 "is not certified")
     path = run_dir / "summary.json"
     if not path.exists():
         return
@@ -377,10 +474,16 @@ def certify(run_dir: str | Path, scene: Scene, tasks: list[str] | None = None,
 
 def simulate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
              tasks: list[str] | None = None,
-             certification: CertificationResult | None = None) -> SimulationResult:
+             certification: CertificationResult | None = None,
+             faults: list[Fault] | None = None) -> SimulationResult:
     """Run the learned joints of each task on the simulated drifted arm: exactly the joint
     paths of ``certification`` (refused when its digests are not those of the run, the
-    scene and the robot given), or, without one, of certificates made now."""
+    scene and the robot given), or, without one, of certificates made now.
+
+    Each reading is watched as an executor would: at every waypoint, against the learned
+    model's prediction within the certificate's bound plus 3 sigma of a reading's noise;
+    one outside stops that task before its next waypoint. ``faults`` (faults.py; CMD
+    counts the waypoints sent, over the tasks in order) rehearse what that does."""
     model, validation = load_run(run_dir, scene)
     robot = scene.mission_robot(load_robot(model.robot.name))
     chosen = select_tasks(scene, tasks)
@@ -394,12 +497,21 @@ def simulate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
         raise SafelearnError(f"the certificates hold no learned certificate for {missing}: "
                              "certify those tasks first")
     results: list[TaskRun] = []
+    sent = 0
+    noise = scene.prior.sigmas * np.sqrt(3.0) * scene.prior.measurement
     for t in chosen:
         cert = by_task[t.name]
         if len(cert.q) != len(t.poses):
             raise SafelearnError(f"the certificate of {t.name} holds {len(cert.q)} joint "
                                  f"vectors, the task has {len(t.poses)} waypoints")
-        run = simulate_task(t, cert.q, robot, scene, deformation)
+        b_pos, b_ori = cert.figures.get("bound_pos_mm"), cert.figures.get("bound_ori_rad")
+        watch = None
+        if np.all(np.isfinite(cert.q)) and b_pos is not None and np.isfinite(b_pos) and \
+                b_ori is not None and np.isfinite(b_ori):
+            watch = Watch(forward_pose(model, cert.q), b_pos * 1e-3 + noise, b_ori)
+        run = simulate_task(t, cert.q, robot, scene, deformation, faults=faults, start=sent,
+                            watch=watch)
+        sent += len(cert.q) if run.stopped_at is None else run.stopped_at + 1
         results.append(replace(run, certified=cert.certified))
     source = None if deformation is None or deformation.source is None else \
         str(deformation.source)
@@ -447,9 +559,12 @@ def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
     summary = relearn(robot, drift, RelearnOptions(seed=seed), out, scene=scene,
                       progress=progress)
     p = summary.plan
-    say(f"    {summary.movements} movements ({summary.observations} observations, "
-        f"{summary.via_points} via points); {p.knots_unsafe} of {p.knots_total} knots unsafe, "
-        f"{p.detours} OMPL detours, planned in {p.planning_s:.0f} s")
+    if summary.probe is not None:
+        say(f"    {summary.probe.text()}")
+    say(f"    {summary.movements} movements ({summary.probe_movements} probe, "
+        f"{summary.observations} observations, {summary.via_points} via points); "
+        f"{p.knots_unsafe} of {p.knots_total} knots unsafe, {p.detours} OMPL detours, "
+        f"planned in {summary.plan_s:.0f} s")
     for zone, r in (summary.risk_zones_true_arm or {}).items():
         say(f"    closest the drifted arm came to the {zone}: {r.min_distance_m * 1e3:.1f} mm "
             f"(margin {r.margin_m * 1e3:.0f} mm, {r.violations} violations)")

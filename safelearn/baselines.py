@@ -11,6 +11,7 @@ from .deformation import Deformation
 from .pinocchio_model import PinocchioModel
 from .records import Record, stack
 from .robot import Robot
+from .safety.scene import DriftPrior
 
 
 def pinocchio_dls(robot: Robot | PinocchioModel, T: np.ndarray, q0: np.ndarray, max_iter: int = 200,
@@ -41,22 +42,35 @@ def pinocchio_dls(robot: Robot | PinocchioModel, T: np.ndarray, q0: np.ndarray, 
 
 
 def calibrate(robot: Robot, records: list[Record], orientation_weight: float = 0.5,
-              ) -> tuple[Robot, Deformation, float]:
+              prior: DriftPrior | None = None) -> tuple[Robot, Deformation, float]:
     """Identify joint offsets (6), DH deltas (a, d, alpha; a4, a5, d5 kept 0) and the tool
     point from observed poses at commanded joints (scipy least_squares, orientation
     residuals weighted by ``orientation_weight`` m/rad). -> (calibrated robot with offsets
-    folded into theta_offset, the deformation found, RMS position residual m)."""
+    folded into theta_offset, the deformation found, RMS position residual m).
+
+    With a ``prior`` (the robot's links for a collision model, not only its poses): a6
+    and d6 stay nominal (they move the tool point as the tool offset does), and each
+    parameter is pulled to its nominal value by its prior sigma (a deviation of one sigma
+    weighs as one reading's noise), so that combinations the poses cannot tell apart (d2
+    against d3 on parallel axes) stay nominal instead of drifting apart in opposite
+    directions."""
     q, X, R = stack(records)
-    free_a = [0, 1, 2, 5]
-    free_d = [0, 1, 2, 3, 5]
+    free_a = [0, 1, 2, 5] if prior is None else [0, 1, 2]
+    free_d = [0, 1, 2, 3, 5] if prior is None else [0, 1, 2, 3]
+    n_a, n_d = len(free_a), len(free_d)
+    scale = None
+    if prior is not None:  # the sigma of each parameter, in the order of unpack
+        scale = np.concatenate([np.full(6, prior.encoder), np.full(n_a + n_d, prior.length),
+                                np.full(6, prior.twist), np.full(3, prior.tool)])
 
     def unpack(x: np.ndarray) -> Deformation:
         da = np.zeros(6)
         dd = np.zeros(6)
-        da[free_a] = x[6:10]
-        dd[free_d] = x[10:15]
-        return Deformation(joint_offsets=x[:6], da=da, dd=dd, dalpha=x[15:21],
-                           tool=robot.tool + x[21:24])
+        da[free_a] = x[6:6 + n_a]
+        dd[free_d] = x[6 + n_a:6 + n_a + n_d]
+        k = 6 + n_a + n_d
+        return Deformation(joint_offsets=x[:6], da=da, dd=dd, dalpha=x[k:k + 6],
+                           tool=robot.tool + x[k + 6:k + 9])
 
     rot_obs = Rotation.from_matrix(R)
 
@@ -64,9 +78,12 @@ def calibrate(robot: Robot, records: list[Record], orientation_weight: float = 0
         d = unpack(x)
         T = d.fk(robot, q)
         rv = (Rotation.from_matrix(T[:, :3, :3]).inv() * rot_obs).as_rotvec()
-        return np.concatenate([(T[:, :3, 3] - X).ravel(), orientation_weight * rv.ravel()])
+        out = [(T[:, :3, 3] - X).ravel(), orientation_weight * rv.ravel()]
+        if scale is not None:
+            out.append(prior.measurement * x / scale)
+        return np.concatenate(out)
 
-    sol = least_squares(residual, np.zeros(24), method="lm", xtol=1e-15, ftol=1e-15,
+    sol = least_squares(residual, np.zeros(15 + n_a + n_d), method="lm", xtol=1e-15, ftol=1e-15,
                         gtol=1e-15, max_nfev=2000)
     d = unpack(sol.x)
     cal = d.apply(robot).replace(theta_offset=robot.theta_offset + d.joint_offsets)

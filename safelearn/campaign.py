@@ -30,6 +30,7 @@ import numpy as np
 from .errors import InputError, ProtectiveStop, SafelearnError
 from .fileio import Fields, write_atomic
 from .records import ROLES, Record, Sample
+from .robot import Robot
 from .safety.collision import CollisionModel
 from .safety.monitor import Deviation, Stop
 from .safety.traversal import TraversalPlan, plan_detour
@@ -214,7 +215,8 @@ def _parse_record(obj: dict) -> Record:
 def execute_plan(arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = False,  # noqa: ANN001
                  progress: Callable[[int, int], None] | None = None,
                  run_info: dict | None = None, accept_changes: bool = False,
-                 model: CollisionModel | None = None) -> list[Record]:
+                 model: CollisionModel | None = None, robot: Robot | None = None,
+                 ) -> list[Record]:
     """Send the plan's commands to ``arm`` in order, journaling each; returns the records.
 
     Every reading (via points too) is checked against the plan's envelope before the
@@ -231,8 +233,12 @@ def execute_plan(arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = F
     against the envelope like any reading); an arm away from the journal's last pose is
     brought back to it along a motion certified with ``model`` (straight, or an OMPL
     detour), journaled as ``reentry`` lines, before the plan goes on.
+
+    ``robot``: the robot the plan was made for and readings are predicted by, when it is
+    not the arm's nominal one (the probe's calibrated robot, probe.py).
     """
-    check_plan(plan, arm.robot.digest())
+    robot = arm.robot if robot is None else robot
+    check_plan(plan, robot.digest())
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     path = run_dir / JOURNAL
@@ -256,7 +262,7 @@ def execute_plan(arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = F
         start = last + 1
         if last >= 0:
             with open(path, "a", encoding="utf-8") as fh:
-                _reenter(arm, plan, last, model, fh)
+                _reenter(arm, plan, last, model, fh, robot)
     else:
         if path.exists():
             raise SafelearnError(f"{path} exists: use --resume to continue it, or another --out")
@@ -274,7 +280,7 @@ def execute_plan(arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = F
     with open(path, "a", encoding="utf-8") as fh:
         for m in range(start, len(plan.commands)):
             obs = arm.move(plan.commands[m])
-            deviation = _watch(plan, arm, obs, plan.commands[m])
+            deviation = _watch(plan, robot, obs, plan.commands[m])
             if not deviation.inside:
                 _stop(fh, m, deviation, obs)
             k = int(plan.sample_of[m])
@@ -299,13 +305,13 @@ def _check_run(path: Path, was: dict | None, now: dict | None, accept: bool) -> 
 
 
 def _reenter(arm, plan: TraversalPlan, last: int, model: CollisionModel | None,  # noqa: ANN001
-             fh, target: np.ndarray | None = None) -> None:  # noqa: ANN001
+             fh, robot: Robot, target: np.ndarray | None = None) -> None:  # noqa: ANN001
     """Read where the arm is; bring it to ``target`` (default: the journal's last pose,
     command ``last``) along a certified motion when it is elsewhere. Readings are watched
     as always."""
     target = plan.commands[last] if target is None else target
     obs = arm.read()
-    deviation = _watch(plan, arm, obs, obs.q)
+    deviation = _watch(plan, robot, obs, obs.q)
     if not deviation.inside:
         _stop(fh, last + 1, deviation, obs)
     if np.abs(obs.q - target).max() <= 1e-9:
@@ -322,18 +328,19 @@ def _reenter(arm, plan: TraversalPlan, last: int, model: CollisionModel | None, 
         for q in path[1:]:
             reading = arm.move(q)
             _append(fh, json.dumps({"type": "reentry", "q": _floats(q)}) + "\n")
-            deviation = _watch(plan, arm, reading, q)
+            deviation = _watch(plan, robot, reading, q)
             if not deviation.inside:
                 _stop(fh, last + 1, deviation, reading)
 
 
 def remeasure(arm, plan: TraversalPlan, run_dir: str | Path, index: int,  # noqa: ANN001
-              model: CollisionModel) -> Record:
+              model: CollisionModel, robot: Robot | None = None) -> Record:
     """Measure reading ``index`` of a finished campaign again: the arm is read, brought to
     the reading's joints along a motion certified with ``model`` (straight or an OMPL
     detour, journaled as ``reentry`` lines), and read there once more (a movement); the
     new reading is watched like any other and journaled as a ``remeasure`` line. Its
     noise comes from a stream of its own (the plan's readings keep theirs)."""
+    robot = arm.robot if robot is None else robot
     path = Path(run_dir) / JOURNAL
     journal = read_journal(path, plan.digest())
     if journal.stop is not None or journal.last != len(plan.commands) - 1:
@@ -341,10 +348,10 @@ def remeasure(arm, plan: TraversalPlan, run_dir: str | Path, index: int,  # noqa
     was = journal.readings()[index]
     off_plan = getattr(arm, "off_plan", None)
     with open(path, "a", encoding="utf-8") as fh:
-        _reenter(arm, plan, journal.last, model, fh, target=was.q)
+        _reenter(arm, plan, journal.last, model, fh, robot, target=was.q)
         with off_plan() if off_plan else nullcontext():
             obs = arm.move(was.q)
-        deviation = _watch(plan, arm, obs, was.q)
+        deviation = _watch(plan, robot, obs, was.q)
         if not deviation.inside:
             _stop(fh, journal.last + 1, deviation, obs)
         rec = Record.of(Sample(was.role, was.knot, was.q), obs)
@@ -353,10 +360,12 @@ def remeasure(arm, plan: TraversalPlan, run_dir: str | Path, index: int,  # noqa
     return rec
 
 
-def _watch(plan: TraversalPlan, arm, obs, commanded: np.ndarray) -> Deviation:  # noqa: ANN001
-    """The reading against the plan's envelope; a check that cannot be made is outside."""
+def _watch(plan: TraversalPlan, robot: Robot, obs, commanded: np.ndarray,  # noqa: ANN001
+           ) -> Deviation:
+    """The reading against the plan's envelope around ``robot``'s prediction; a check that
+    cannot be made is outside."""
     try:
-        return plan.envelope.check(arm.robot, obs, commanded)
+        return plan.envelope.check(robot, obs, commanded)
     except Exception as exc:  # noqa: BLE001 - any doubt about a reading stops the arm
         return Deviation(False, np.nan, plan.envelope.position_m, np.nan,
                          plan.envelope.orientation_rad,

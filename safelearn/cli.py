@@ -109,7 +109,7 @@ def _cmd_relearn(args: argparse.Namespace) -> int:
     options = RelearnOptions(method=args.method, basis=args.basis, degree=args.degree,
                              knots=args.knots, budget=args.budget, residual=args.residual,
                              orientation=args.orientation, noise_mm=args.noise_mm,
-                             seed=args.seed)
+                             seed=args.seed, probe=not args.no_probe)
     scene = load_scene(args.scene) if args.scene else None  # default: the plan's, or open
     summary = app.relearn(robot, drift, options, args.out, scene=scene, plan_path=args.plan,
                           resume=args.resume, progress=print_progress,
@@ -154,11 +154,13 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from . import app
     from .certificates import CertificationResult
     from .deformation import load_deformation
+    from .faults import parse_fault
     from .safety.scene import load_scene
 
     cert = CertificationResult.load(args.cert) if args.cert else None
     result = app.simulate(args.run_dir, load_scene(args.scene),
-                          load_deformation(args.deformation), args.task, certification=cert)
+                          load_deformation(args.deformation), args.task, certification=cert,
+                          faults=[parse_fault(f) for f in args.fault or []])
     result.save(args.out)
     print(result.text())
     print(f"wrote {args.out}")
@@ -204,7 +206,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         print(f"bench {name}:", flush=True)
         kwargs = {}
         if name == "certify":
-            kwargs = {"trials": args.trials, "noise_mm": args.noise_mm}
+            kwargs = {"trials": args.trials, "noise_mm": args.noise_mm, "faults": args.faults}
         names[name](Path(args.out), say=print, quick=args.quick, **kwargs)
     print(f"reports in {args.out}")
     return 0
@@ -297,6 +299,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--arm-at", default="journal", choices=["journal", "home"],
                    help="with --resume (simulation): the arm rests where the journal left it "
                         "(default) or was homed meanwhile")
+    p.add_argument("--no-probe", action="store_true",
+                   help="plan the campaign with the scene's prior, without the probe (by "
+                        "default about 30 movements far from every obstacle calibrate the "
+                        "arm first, and the campaign is planned and watched with the bound "
+                        "they support; RUN_DIR/probe/). A --plan is always run as planned")
     p.set_defaults(func=_cmd_relearn)
 
     p = sub.add_parser("plan", help="plan a safe relearning campaign in a scene",
@@ -335,7 +342,10 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Send the learned joints of each task to the simulated "
                                    "arm with the true drift, check the card and the arm "
                                    "against the rack with fcl along the path, and compare "
-                                   "lateral and angular errors with the tolerances.")
+                                   "lateral and angular errors with the tolerances. Every "
+                                   "waypoint's reading is watched against the certified "
+                                   "model's prediction (the certificate's bound plus the "
+                                   "reading's noise): one outside stops that task.")
     p.add_argument("run_dir", help="RUN_DIR written by `safelearn relearn`")
     p.add_argument("--scene", required=True, help="scene name or YAML path")
     p.add_argument("--deformation", required=True, help="deformation NAME or YAML of the real arm")
@@ -343,6 +353,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cert", help="CERT.json from `safelearn certify`: run exactly its joint "
                    "paths (refused if its digests are not those of RUN_DIR, the scene and the "
                    "robot); default: certify now")
+    p.add_argument("--fault", action="append", metavar="SPEC",
+                   help="inject a fault into the simulated arm (repeatable): "
+                        "outlier:W:DX,DY,DZ (the reading of waypoint W off by that, mm), "
+                        "slip:W:JOINT:DEG (joint JOINT really DEG off from waypoint W on), "
+                        "stall:W (no answer at waypoint W); W counts the waypoints sent, "
+                        "over the tasks in order")
     p.add_argument("--out", required=True, help="SIM.json to write")
     p.set_defaults(func=_cmd_simulate)
 
@@ -380,6 +396,10 @@ def build_parser() -> argparse.ArgumentParser:
                                    "IK against the learners.")
     p.add_argument("name", help="paper, compare, campaign, certify, reliability, or all")
     p.add_argument("--trials", type=int, help="certify: number of random drifts (default 100)")
+    p.add_argument("--faults", action="store_true",
+                   help="certify: the fault study (named beyond-prior drifts, one reading "
+                        "1-10 mm off at random or high-leverage knots, drifts 1.5-10x the "
+                        "prior) instead of drifts inside the prior")
     p.add_argument("--noise-mm", type=float, default=0.0,
                    help="certify: position measurement noise of the arm, mm (default 0)")
     p.add_argument("--out", default="reports", help="output folder (default reports/)")

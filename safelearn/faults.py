@@ -5,7 +5,8 @@
                            command (an encoder slip); readings report the command
     stall:CMD              the arm does not answer at movement CMD (nothing moves)
 
-CMD counts the movements of this run from 0 (the command index of a fresh campaign).
+CMD counts the movements of this run from 0: the probe's first (RUN_DIR/probe/), then the
+campaign's (without the probe, or with --plan, the command index of a fresh campaign).
 """
 
 from __future__ import annotations

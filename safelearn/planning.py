@@ -32,7 +32,8 @@ class RelearnOptions:
     """What a relearning campaign is asked for (see ``safelearn relearn --help``):
     ``basis`` psom | trig, trig ``degree``, ``knots`` per axis or a movement ``budget``
     (neither: the fewest the basis needs), ``residual`` learning, the ``orientation``
-    elements, the simulated arm's position ``noise_mm`` and the ``seed``."""
+    elements, the simulated arm's position ``noise_mm``, the ``seed``, and whether the
+    campaign starts with the ``probe`` (probe.py)."""
 
     method: str = "decomposed"
     basis: str = "trig"
@@ -43,6 +44,7 @@ class RelearnOptions:
     orientation: str = "paper5"
     noise_mm: float = 0.0
     seed: int = 0
+    probe: bool = True
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -101,6 +103,13 @@ def trig_condition(sp: SamplePlan, degree: int, lower: np.ndarray, upper: np.nda
     """Condition number of the trig design matrix on the safe knots of a grid (inf when there
     are fewer knots than coefficients): the fit's conditioning, known before any move."""
     knots = sp.theta_knots[sp.theta_safe] if grid == "theta" else sp.nu_knots[sp.nu_safe]
+    return design_condition(knots, degree, lower, upper)
+
+
+def design_condition(knots: np.ndarray, degree: int, lower: np.ndarray,
+                     upper: np.ndarray) -> float:
+    """Condition number of the trig design matrix of degree ``degree`` on ``knots`` (n, 3)
+    (inf when there are fewer knots than coefficients)."""
     deg = (degree,) * 3
     if len(knots) < TrigModel.n_coefficients(deg):
         return float("inf")
@@ -141,16 +150,19 @@ def validation_samples(model: CollisionModel, count: int, seed: int,
 
 def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 0,
               progress=None, auto_knots: bool = False,  # noqa: ANN001
-              max_knots: int = 8, validation: int = 8) -> tuple[TraversalPlan, SamplePlan]:
+              max_knots: int = 8, validation: int = 8, belief: Robot | None = None,
+              ) -> tuple[TraversalPlan, SamplePlan]:
     """Choose safe samples (and ``validation`` validation movements) and certify their
     traversal (robot: the nominal robot).
 
     With the trig basis the fit must stay well determined on the safe knots alone
     (condition number <= MAX_PLAN_CONDITION); with ``auto_knots`` the knots per
-    axis grow until it is, otherwise a plan that is not is refused.
+    axis grow until it is, otherwise a plan that is not is refused. ``belief``: the
+    mission robot to plan for when it is known better than nominal (the probe's
+    calibrated robot, probe.py; its bound is then ``scene.prior``).
     """
     t0 = time.perf_counter()
-    mrobot = scene.mission_robot(robot)
+    mrobot = scene.mission_robot(robot) if belief is None else belief
     mrobot.check_spherical_wrist()
     cfg = campaign_config(config)
     model = CollisionModel(mrobot, scene)
@@ -190,6 +202,17 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
     shapes = {"nu": cfg.nu_counts, "theta": cfg.theta_counts}
     plan = build_plan(model, samples, mrobot.home, seed, scene.name, scene.digest, meta,
                       progress=progress, grid_shapes=shapes)
+    if plan.meta["unreached_samples"] and cfg.basis == "trig":  # still well determined?
+        lo, hi = mrobot.ws_lower, mrobot.ws_upper
+        seen = {int(i) for i in plan.sample_of if i >= 0}
+        for g, sl in (("theta", slice(0, 3)), ("nu", slice(3, 6))):
+            knots = np.array([samples[i].q[sl] for i in seen if samples[i].role == g])
+            cond = design_condition(knots.reshape(-1, 3), cfg.degree, lo[sl], hi[sl])
+            if cond > MAX_PLAN_CONDITION:
+                raise SafelearnError(
+                    f"{len(plan.meta['unreached_samples'])} knots no certified motion reaches "
+                    f"leave the trig fit of the {g}-grid ill-determined (condition number "
+                    f"{cond:.3g}): use other knots or another seed")
     plan.summary = replace(plan.summary, planning_s=time.perf_counter() - t0,  # both parts
                            knots_per_axis=max(cfg.theta_counts + cfg.nu_counts),
                            fit_condition=fit_cond, knots_total=sp.summary()["knots_total"],
@@ -214,31 +237,36 @@ def learner_for(plan: TraversalPlan, robot: Robot, scene: Scene) -> DecomposedLe
 
 
 def campaign_plan(robot: Robot, scene: Scene, options: RelearnOptions,
-                  progress=None) -> TraversalPlan:  # noqa: ANN001
+                  progress=None, belief: Robot | None = None,  # noqa: ANN001
+                  spent: int = 0) -> TraversalPlan:
     """The plan of a campaign: with a budget, the most knots whose plan fits it; with
     knots, exactly those; otherwise from the fewest the basis needs up, until the trig fit
-    on the safe knots is well determined."""
+    on the safe knots is well determined. ``belief``: see :func:`make_plan`; ``spent``:
+    movements the budget already paid for (the probe's)."""
     if options.budget is not None:
-        return budget_plan(robot, scene, options)
+        return budget_plan(robot, scene, options, belief, spent)
     return make_plan(robot, scene, options.learner_config(), options.seed, progress=progress,
-                     auto_knots=options.knots is None)[0]
+                     auto_knots=options.knots is None, belief=belief)[0]
 
 
-def budget_plan(robot: Robot, scene: Scene, options: RelearnOptions) -> TraversalPlan:
+def budget_plan(robot: Robot, scene: Scene, options: RelearnOptions,
+                belief: Robot | None = None, spent: int = 0) -> TraversalPlan:
     """The plan with the most knots per axis whose movements (observations, validation
-    movements, via points, home) fit ``options.budget``."""
+    movements, via points, home), with the ``spent`` ones before it, fit
+    ``options.budget``."""
     n = options.knots_per_axis()
     plan = None
     while n >= options.min_knots:
         try:
-            plan, _ = make_plan(robot, scene, options.learner_config(n), options.seed)
+            plan, _ = make_plan(robot, scene, options.learner_config(n), options.seed,
+                                belief=belief)
         except SafelearnError:
             plan = None  # e.g. too few safe knots for the fit: fewer knots will not help
             break
-        if len(plan.commands) <= options.budget:
+        if len(plan.commands) + spent <= options.budget:
             return plan
         n -= 1
     raise SafelearnError(f"no plan fits a budget of {options.budget} movements in scene "
                          f"{scene.name!r}" + ("" if plan is None else
                                                f" (with {n + 1} knots per axis it needs "
-                                               f"{len(plan.commands)})"))
+                                               f"{len(plan.commands) + spent})"))

@@ -9,7 +9,7 @@ import numpy as np
 from .arm import Observation
 
 #: roles of a learning movement
-ROLES = ("theta", "nu", "omega0", "dx", "direct", "validation")
+ROLES = ("theta", "nu", "omega0", "dx", "direct", "validation", "probe")
 
 
 @dataclass(frozen=True, eq=False)

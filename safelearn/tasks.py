@@ -61,7 +61,9 @@ class TaskRun(JsonResult):
     ``angular_rad`` error of the card against the slot axis beside their tolerances, the
     smallest real distance of the card to its slot's guides and of the arm and gripper to
     everything (mm), ``success`` (no contact anywhere and both errors within the
-    tolerances) and, when known, whether the task had been ``certified``."""
+    tolerances) and, when known, whether the task had been ``certified``; when the
+    executor watched the readings, whether anything was touched (``contact``) and where
+    and why it stopped the task (``stopped_at`` waypoint, ``stop_reason``)."""
 
     task: str
     success: bool
@@ -72,10 +74,29 @@ class TaskRun(JsonResult):
     card_to_guides_min_mm: float
     arm_min_clearance_mm: float
     certified: bool | None = field(default=None, metadata={"omit_none": True})
+    stopped_at: int | None = field(default=None, metadata={"omit_none": True})
+    stop_reason: str | None = field(default=None, metadata={"omit_none": True})
+    contact: bool | None = field(default=None, metadata={"omit_none": True})
+    faulted: bool | None = field(default=None, metadata={"omit_none": True})
+
+    @property
+    def touched(self) -> bool:
+        """It touched something (without the watch: it failed)."""
+        return self.contact if self.contact is not None else not self.success
+
+    @property
+    def false_certificate(self) -> bool:
+        """Certified, yet it touched something, or it ran to its end out of tolerance, with
+        no injected fault acting on it (a task the executor stopped safely, before any
+        contact, is not one; what a rehearsed fault does is counted as ``contacts``)."""
+        return bool(self.certified) and not self.faulted and (
+            self.touched or (self.stopped_at is None and not self.success))
 
     def text(self) -> str:
         cert = "" if self.certified is None else (", certified" if self.certified
                                                   else ", not certified")
+        if self.stopped_at is not None:
+            cert += f", STOPPED at waypoint {self.stopped_at}: {self.stop_reason}"
         return (f"{self.task:<16} {'success' if self.success else 'FAILURE':<8} lateral "
                 f"{self.lateral_mm:.3g} mm (tol {self.lateral_tol_mm:.3g}), angular "
                 f"{self.angular_rad:.2g} rad (tol {self.angular_tol_rad:.2g}), card to guides "
@@ -84,12 +105,15 @@ class TaskRun(JsonResult):
 
 @dataclass(frozen=True)
 class SimulationSummary(JsonResult):
-    """Counts over the simulated tasks: a false certificate is certified but failed."""
+    """Counts over the simulated tasks: a false certificate is certified but touched
+    something or missed its tolerances (not one the executor stopped safely)."""
 
     tasks: int
     succeeded: int
     certified: int
     false_certificates: int
+    contacts: int = 0
+    stopped: int = 0
 
 
 @dataclass(frozen=True)
@@ -109,7 +133,9 @@ class SimulationResult(JsonResult):
         summary = SimulationSummary(
             tasks=len(results), succeeded=sum(r.success for r in results),
             certified=sum(bool(r.certified) for r in results),
-            false_certificates=sum(bool(r.certified) and not r.success for r in results))
+            false_certificates=sum(r.false_certificate for r in results),
+            contacts=sum(r.touched for r in results if r.contact is not None),
+            stopped=sum(r.stopped_at is not None for r in results))
         return cls(run_dir, scene, deformation, summary, tuple(results))
 
     def text(self) -> str:
@@ -117,7 +143,9 @@ class SimulationResult(JsonResult):
         worst = max((r.lateral_mm for r in self.results), default=float("nan"))
         return "\n".join([r.text() for r in self.results] + [
             f"{s.succeeded}/{s.tasks} tasks succeeded on the drifted arm (worst lateral error "
-            f"{worst:.3g} mm); {s.false_certificates} false certificates"])
+            f"{worst:.3g} mm); {s.false_certificates} false certificates"
+            + (f"; {s.stopped} stopped by the watch" if s.stopped else "")
+            + (f"; {s.contacts} touched something" if s.contacts else "")])
 
     def save(self, path: str | Path) -> Path:
         return write_atomic(path, json.dumps(self.to_json(), indent=1) + "\n")
@@ -132,9 +160,13 @@ class SimulationResult(JsonResult):
                                                      "lateral_tol_mm", "angular_tol_rad",
                                                      "card_to_guides_min_mm",
                                                      "arm_min_clearance_mm")}
-            results.append(TaskRun(task=rf.string("task"), success=_flag(rf, "success"),
-                                   certified=_flag(rf, "certified") if rf.has("certified")
-                                   else None, **nums))
+            results.append(TaskRun(
+                task=rf.string("task"), success=_flag(rf, "success"),
+                certified=_flag(rf, "certified") if rf.has("certified") else None,
+                stopped_at=int(rf.number("stopped_at", low=0)) if rf.has("stopped_at")
+                else None, stop_reason=rf.string("stop_reason") if rf.has("stop_reason")
+                else None, contact=_flag(rf, "contact") if rf.has("contact") else None,
+                faulted=_flag(rf, "faulted") if rf.has("faulted") else None, **nums))
         deformation = f.data.get("deformation")
         if deformation is not None and not isinstance(deformation, str):
             raise f.error("deformation", "must be a path or null")
@@ -212,19 +244,73 @@ def task_collision_model(robot: Robot, scene: Scene, task: CardTask, tool_bound:
                           tool_frame=frame6)
 
 
+@dataclass(frozen=True, eq=False)
+class Watch:
+    """What the executor expects at each waypoint of a task: the ``predicted`` tool poses
+    (k, 4, 4) (the certified model's forward kinematics at the certified joints) and how
+    far a reading may be from them: ``position_m`` (the certificate's bound plus 3 sigma
+    of a reading's noise) and ``orientation_rad``."""
+
+    predicted: np.ndarray
+    position_m: float
+    orientation_rad: float
+
+
 def simulate_task(task: CardTask, q: np.ndarray, robot: Robot, scene: Scene,
-                  deformation: Deformation | None, substeps: int = 4) -> TaskRun:
+                  deformation: Deformation | None, substeps: int = 4,
+                  faults: list | None = None, start: int = 0,
+                  watch: Watch | None = None) -> TaskRun:
     """Run joint waypoints ``q`` (k, 6) on the simulated drifted arm.
 
     Returns the worst lateral and angular error of the card against the slot axis,
     the smallest real distance of the card to its slot's guides and of the arm and
     gripper to everything, and ``success``: no contact anywhere and both errors within
     the tolerances (a :class:`TaskRun`).
+
+    With ``watch`` each waypoint's reading is compared with the prediction before the
+    next waypoint is sent; one outside stops the task there (``stopped_at``), and only
+    the motions made count. ``faults`` (faults.Fault; ``at`` counts the waypoints sent,
+    this task's first being ``start``): ``slip`` (the joint really sits off from then
+    on), ``outlier`` (that reading is off), ``stall`` (the arm does not answer: the
+    task stops before that waypoint).
     """
+    faults = faults or []
     real = robot if deformation is None else deformation.apply(robot)
+    k_last, stop, reason = len(q) - 1, None, ""
+    slips = np.zeros((len(q), 6))
+    hits = {f.at - start for f in faults if f.kind != "slip"} | {
+        w for w in range(len(q)) if any(f.kind == "slip" and start + w >= f.at for f in faults)}
+    for w in range(len(q)):
+        g = start + w
+        slips[w] = sum((f.value for f in faults if f.kind == "slip" and g >= f.at), np.zeros(6))
+        if any(f.kind == "stall" and f.at == g for f in faults):
+            k_last, stop, reason = w - 1, w, f"the arm did not answer waypoint {w}"
+            break
+        if watch is None:
+            continue
+        qr = q[w:w + 1] + slips[w]
+        qr = qr if deformation is None else deformation.real_joints(qr)
+        T = real.fk(qr)[0]
+        pos = T[:3, 3] + sum((f.value for f in faults if f.kind == "outlier" and f.at == g),
+                             np.zeros(3))
+        dpos = float(np.linalg.norm(pos - watch.predicted[w, :3, 3]))
+        dori = float(geodesic(T[None, :3, :3], watch.predicted[w:w + 1, :3, :3])[0])
+        if dpos > watch.position_m or dori > watch.orientation_rad:
+            k_last, stop = w, w
+            reason = (f"the reading at waypoint {w} is {dpos * 1e3:.2f} mm / {dori:.2g} rad "
+                      f"from the certified model's prediction (at most "
+                      f"{watch.position_m * 1e3:.2f} mm / {watch.orientation_rad:.2g} rad)")
+            break
+    qs, sl = q[:k_last + 1], slips[:k_last + 1]
+    if len(qs) == 0:  # nothing moved
+        return TaskRun(task=task.name, success=False, lateral_mm=0.0, angular_rad=0.0,
+                       lateral_tol_mm=task.lateral_tol * 1e3, angular_tol_rad=task.angular_tol,
+                       card_to_guides_min_mm=CAP_MM, arm_min_clearance_mm=CAP_MM,
+                       stopped_at=stop, stop_reason=reason or None, contact=False,
+                       faulted=(0 in hits) if faults else None)
     t = np.linspace(0, 1, substeps + 1)[:-1]
-    path = np.vstack([a + t[:, None] * (b - a) for a, b in zip(q[:-1], q[1:], strict=True)]
-                     + [q[-1:]])
+    path = np.vstack([a + t[:, None] * (b - a) + sb for a, b, sb in
+                      zip(qs[:-1], qs[1:], sl[1:], strict=True)] + [qs[-1:] + sl[-1:]])
     q_real = path if deformation is None else deformation.real_joints(path)
     exact = real_scene(scene, deformation)  # the real gripper and card at the real tool
     everything = CollisionModel(real, exact, exclude=frozenset(("tool_card", g)
@@ -235,15 +321,22 @@ def simulate_task(task: CardTask, q: np.ndarray, robot: Robot, scene: Scene,
     card = [i for i, b in enumerate(card_only.bodies) if b.name == "tool_card"]
     d_card = card_only.clearance(q_real, np.array(card))
     T_real = real.fk(q_real)  # the real tool point (the deformation's tool)
-    T_goal = np.repeat(task.poses, [substeps] * (len(task.poses) - 1) + [1], axis=0)
+    n_goal = len(qs)
+    T_goal = np.repeat(task.poses[:n_goal], [substeps] * (n_goal - 1) + [1], axis=0)
     lateral, angular = lateral_angular(T_goal, T_real, task.lever)
-    success = bool(d_all.min() > 0 and d_card.min() > 0 and lateral.max() <= task.lateral_tol
+    contact = bool(d_all.min() <= 0 or d_card.min() <= 0)
+    success = bool(stop is None and not contact and lateral.max() <= task.lateral_tol
                    and angular.max() <= task.angular_tol)
     return TaskRun(task=task.name, success=success, lateral_mm=float(lateral.max() * 1e3),
                    angular_rad=float(angular.max()), lateral_tol_mm=task.lateral_tol * 1e3,
                    angular_tol_rad=task.angular_tol,
                    card_to_guides_min_mm=float(d_card.min() * 1e3),
-                   arm_min_clearance_mm=float(d_all.min() * 1e3))
+                   arm_min_clearance_mm=float(d_all.min() * 1e3), stopped_at=stop,
+                   stop_reason=reason or None, contact=contact,
+                   faulted=(bool(hits & set(range(k_last + 1))) if faults else None))
+
+
+CAP_MM = 250.0  # what a clearance reads when nothing moved (the collision model's cap)
 
 
 def lateral_angular(T_goal: np.ndarray, T_real: np.ndarray, lever: float,

@@ -32,9 +32,11 @@ def test_relearn_writes_run_dir(run_dir):
     j = read_journal(run_dir / "journal.jsonl")
     header, records, last, torn = j.header, j.records, j.last, j.torn
     # every command journaled once; one observation per sample
-    assert last + 1 == summary["movements"] == header["commands"] and not torn
+    probe = summary["probe_movements"]  # the probe's, journaled in RUN_DIR/probe/
+    assert read_journal(run_dir / "probe" / "journal.jsonl").last + 1 == probe > 0
+    assert last + 1 == summary["movements"] - probe == header["commands"] and not torn
     assert len(records) == summary["observations"] == header["samples"]
-    assert summary["movements"] == summary["observations"] + summary["via_points"]
+    assert summary["movements"] == summary["observations"] + summary["via_points"] + probe
 
 
 def test_ik_solves_drifted_poses(run_dir, tmp_path):
@@ -109,15 +111,17 @@ def test_relearn_resume_completes_a_truncated_journal(tmp_path):
 
 
 def test_relearn_budget_and_standard(tmp_path, capsys):
-    assert main(["relearn", "--basis", "psom", "--residual", "--budget", "140", "--out",
+    assert main(["relearn", "--basis", "psom", "--residual", "--budget", "180", "--out",
                  str(tmp_path / "a")]) == 0
     summary = json.loads((tmp_path / "a" / "summary.json").read_text())
     assert summary["knots_per_axis"] == {"theta": [4, 4, 4], "nu": [4, 4, 4]}
-    assert summary["movements"] <= 140  # everything the arm did fits the budget
+    assert summary["movements"] <= 180  # everything the arm did, the probe too, fits
     assert main(["relearn", "--method", "standard", "--knots", "2", "--out",
                  str(tmp_path / "b")]) == 2
     assert "bench paper" in capsys.readouterr().err
-    assert main(["relearn", "--budget", "20", "--out", str(tmp_path / "c")]) == 2
+    assert main(["relearn", "--budget", "40", "--out", str(tmp_path / "c")]) == 2
+    assert "too small" in capsys.readouterr().err
+    assert not (tmp_path / "c" / "probe" / "journal.jsonl").exists()  # nothing moved
 
 
 def test_bench_paper_quick(tmp_path):

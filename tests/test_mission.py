@@ -104,7 +104,7 @@ def test_soundness_bench_quick(tmp_path):
     for key in ("trials", "false_certificates", "coverage", "nominal_certified"):
         assert key in r
     assert r["trials"] == 2 and r["false_certificates"] == 0 and r["nominal_certified"] == 0
-    assert "| 2 | 32 |" in (tmp_path / "certify_soundness.md").read_text()
+    assert "| 2 | 2 | 0 | 0 |" in (tmp_path / "certify_soundness.md").read_text()
 
 
 def test_report_numbers_equal_the_json(run, tmp_path):
@@ -215,3 +215,40 @@ def test_simulate_runs_the_certified_joints_and_refuses_other_files(run, tmp_pat
                  str(GEOMETRIC), "--task", "insert_slot4", "--cert", str(cert), "--out",
                  str(out)]) == 2
     assert "another model" in capsys.readouterr().err
+
+
+def test_simulate_watches_every_reading_and_rehearses_faults(run, tmp_path, capsys):
+    """The executor compares each waypoint's reading with the certified model: a clean run
+    is never stopped; an encoder slip or a bad reading stops that task at the waypoint
+    where it shows (no contact, so not a false certificate); a stall stops the task
+    before anything moves; the other tasks run."""
+    base = ["simulate", str(run), "--scene", "station_rack", "--deformation", str(GEOMETRIC),
+            "--task", "insert_slot2", "insert_slot3"]
+    out = tmp_path / "sim.json"
+    assert main(base + ["--out", str(out)]) == 0
+    clean = json.loads(out.read_text())
+    assert all("stopped_at" not in r and r["success"] for r in clean["results"])
+    n0 = len(card_tasks(load_scene("station_rack"))[4].poses)  # insert_slot2: waypoints
+    for spec, task, at in ((f"slip:{n0 + 2}:2:0.5", 1, 2), (f"outlier:{n0 + 3}:0,1.5,0", 1, 3),
+                           ("stall:0", 0, 0)):
+        assert main(base + ["--fault", spec, "--out", str(out)]) == 0
+        r = json.loads(out.read_text())
+        hit, other = r["results"][task], r["results"][1 - task]
+        assert hit["stopped_at"] == at and not hit["success"] and not hit["contact"]
+        assert hit["faulted"] and not other["faulted"]
+        assert other["success"] and "stopped_at" not in other
+        assert r["summary"]["false_certificates"] == 0 and r["summary"]["stopped"] == 1
+    assert "STOPPED at waypoint" in capsys.readouterr().out
+
+
+def test_fault_study_quick(tmp_path):
+    assert main(["bench", "certify", "--faults", "--quick", "--out", str(tmp_path)]) == 0
+    r = json.loads((tmp_path / "certify_faults.json").read_text())
+    assert r["study"] == "faults" and r["trials"] == 3
+    assert r["false_certificates"] == 0 and r["violations"] == 0
+    kinds = [x["kind"] for x in r["rows"]]
+    assert kinds == ["named_drift", "outlier_random", "outlier_leverage"]
+    assert r["rows"][0]["outcome"] == "stopped" and r["rows"][0]["stop_command"] == 0
+    assert all(x["measured_again"] >= 1 for x in r["rows"][1:])  # 1-10 mm: each one found
+    md = (tmp_path / "certify_faults.md").read_text()
+    assert "bench certify --faults --quick --trials 2" in md and "Missed" not in md

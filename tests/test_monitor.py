@@ -474,8 +474,8 @@ def test_fault_rehearsal_from_the_command_line(tmp_path, capsys, spec, at):
     """--fault injects a fault into the simulated arm: a gross outlier or an encoder slip
     stops the arm before the next command; a 1 mm outlier stays inside the envelope."""
     run = tmp_path / "run"
-    code = main(["relearn", "--scene", "open", "--knots", "4", "--degree", "1", "--fault",
-                 spec, "--out", str(run)])
+    code = main(["relearn", "--scene", "open", "--knots", "4", "--degree", "1", "--no-probe",
+                 "--fault", spec, "--out", str(run)])
     s = json.loads((run / "summary.json").read_text())
     if at is None:
         assert code == 0 and "stopped" not in s
@@ -486,7 +486,7 @@ def test_fault_rehearsal_from_the_command_line(tmp_path, capsys, spec, at):
 
 def test_a_stalled_arm_stops_and_the_campaign_resumes_later(tmp_path, capsys):
     run, ref = tmp_path / "run", tmp_path / "ref"
-    base = ["relearn", "--scene", "open", "--knots", "4", "--degree", "1"]
+    base = ["relearn", "--scene", "open", "--knots", "4", "--degree", "1", "--no-probe"]
     assert main(base + ["--fault", "stall:25", "--out", str(run)]) == 3
     assert "did not answer command 25" in capsys.readouterr().err
     assert read_journal(run / "journal.jsonl").last == 24  # nothing after the stall
@@ -518,3 +518,102 @@ def test_knots_the_fit_leans_on_are_read_twice(plan_path):
     h1 = dict(zip([s.knot for s in once], leverage(once), strict=True))
     assert sorted(twice) == sorted(k for k, h in h1.items() if h > REPEAT_LEVERAGE)
     assert leverage(theta).max() <= REPEAT_LEVERAGE
+
+
+def test_the_probe_calibrates_and_tightens_the_bound(tmp_path, capsys):
+    """relearn starts with the probe (at most PROBE_BUDGET movements, far from everything):
+    the campaign is then planned for the calibrated robot and watched with the tighter
+    bound the probe supports; both are recorded (summary, belief.json, plan.json)."""
+    from safelearn.probe import PROBE_BUDGET
+    from safelearn.safety.traversal import load_plan
+
+    run = tmp_path / "run"
+    assert main(["relearn", "--scene", "station_rack", "--knots", "4", "--degree", "1",
+                 "--deformation", "puma560_drift_transmission", "--out", str(run)]) == 0
+    assert "probe: " in capsys.readouterr().out
+    s = json.loads((run / "summary.json").read_text())
+    b = s["probe"]
+    assert s["probe_movements"] <= PROBE_BUDGET and b["readings"] >= 24
+    assert b["envelope_mm"] < b["prior_envelope_mm"] and b["envelope_rad"] < b["prior_envelope_rad"]
+    assert b["residual_pos_mm"] < 3.0  # the calibration explains the readings
+    plan = load_plan(run / "plan.json")
+    assert plan.envelope.source == "probe's belief"
+    assert plan.envelope.position_m * 1e3 == pytest.approx(b["envelope_mm"])
+    assert plan.robot_digest != load_robot("puma560").digest()
+    assert s["movements"] == s["probe_movements"] + len(plan.commands)
+    assert json.loads((run / "probe" / "belief.json").read_text()) == b
+    for d in (*s["risk_zones_true_arm"].values(), *s["others_true_arm"].values()):
+        assert d["violations"] == 0
+
+
+def test_the_probe_belief_holds_for_drifts_inside_the_prior(station):
+    """For drifts from the prior, the belief the probe supports holds where the campaign
+    goes: at 300 random workspace poses the true tool is inside the belief's envelope
+    around the calibrated robot, and every body centre is within its (posterior) bound."""
+    from safelearn.deformation import sample_deformation
+    from safelearn.probe import belief_of, probe_plan
+    from safelearn.records import Record
+    from safelearn.rotation import geodesic
+    from safelearn.safety.collision import CollisionModel
+
+    scene, robot = station
+    plan = probe_plan(robot, scene, 0)
+    probe = [(plan.samples[i].q) for i in plan.sample_of if i >= 0]
+    q = np.random.default_rng(3).uniform(robot.ws_lower, robot.ws_upper, (300, 6))
+    worst = 0.0
+    for i in range(10):
+        drift = sample_deformation(np.random.default_rng(5000 + i), tool=scene.tcp)
+        arm = SimulatedArm(robot, drift)
+        recs = [Record("probe", k, o.q, o.position, o.rotation)
+                for k, o in enumerate(arm.move_many(np.array(probe)))]
+        cal, bscene, _ = belief_of(robot, scene, recs)
+        env = Envelope.from_prior(cal, bscene.prior)
+        T, Tc = arm.true_pose(q), cal.fk(q)
+        pos = np.linalg.norm(T[:, :3, 3] - Tc[:, :3, 3], axis=1)
+        assert pos.max() <= env.position_m - 3 * np.sqrt(3) * scene.prior.measurement
+        assert geodesic(T[:, :3, :3], Tc[:, :3, :3]).max() <= env.orientation_rad
+        believed = CollisionModel(cal, bscene)
+        true = CollisionModel(drift.apply(robot), scene)
+        Pb, Pt = believed.body_poses(q), true.body_poses(drift.real_joints(q))
+        for k, body in enumerate(believed.bodies):
+            c = body.pose[:3, 3]
+            moved = np.linalg.norm(Pb[:, k, :3, :3] @ c + Pb[:, k, :3, 3]
+                                   - Pt[:, k, :3, :3] @ c - Pt[:, k, :3, 3], axis=1)
+            assert moved.max() <= body.bound, body.name
+            worst = max(worst, float(moved.max() / body.bound))
+    assert worst > 0.05  # the bound is not vacuous
+
+
+def test_a_slip_during_the_probe_is_not_believed(tmp_path, capsys):
+    """Joint 1 slips by 1.5 deg halfway through the probe: each reading stays inside the
+    prior's envelope, but no geometry explains them all: the campaign stops (exit 3)
+    before it is planned, let alone near the rack."""
+    run = tmp_path / "run"
+    code = main(["relearn", "--scene", "station_rack", "--knots", "4", "--degree", "1",
+                 "--fault", "slip:15:1:1.5", "--out", str(run)])
+    assert code == 3
+    assert "not explained by a drift of the arm's geometry" in capsys.readouterr().err
+    s = json.loads((run / "summary.json").read_text())
+    assert "stopped" in s and not (run / "plan.json").exists()
+    assert s["movements_this_run"] <= 40
+
+
+@pytest.mark.parametrize("stall", [12, 60])
+def test_a_campaign_stalled_in_or_after_the_probe_resumes_as_if_uninterrupted(tmp_path,
+                                                                            stall):
+    """Stalled in the probe or in the campaign after it, resumed: both journals and the
+    belief equal those of an uninterrupted run of the same plans (the plans are copied:
+    OMPL takes one seed per process, so a plan made later in this process could differ)."""
+    import shutil
+
+    base = ["relearn", "--scene", "open", "--knots", "4", "--degree", "1", "--noise-mm",
+            "0.02"]
+    run, ref = tmp_path / "run", tmp_path / "ref"
+    assert main(base + ["--fault", f"stall:{stall}", "--out", str(run)]) == 3
+    assert main(base + ["--out", str(run), "--resume"]) == 0
+    (ref / "probe").mkdir(parents=True)
+    for name in ("probe/plan.json", "plan.json"):
+        shutil.copy(run / name, ref / name)
+    assert main(base + ["--out", str(ref), "--resume"]) == 0  # nothing journaled: from 0
+    for name in ("probe/journal.jsonl", "journal.jsonl", "probe/belief.json"):
+        assert (run / name).read_text() == (ref / name).read_text(), name

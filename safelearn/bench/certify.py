@@ -1,13 +1,33 @@
-"""``safelearn bench certify``: are the certificates sound?
+"""``safelearn bench certify``: are the certificates sound, with and without faults?
 
-K random drifts from the deformation prior (sample_deformation, seeds 5000 + i,
-the gripper 2 mm off on average); for each, the PUMA relearns in
-scenes/station_rack.yaml (one plan, made once: it depends on the nominal robot
-and the scene only), every card task is certified, then simulated on the
-drifted arm. Writes reports/certify_soundness.json and .md with ``trials``,
-``false_certificates`` (certified but failed in simulation), ``coverage``
-(certified / would have succeeded) and ``nominal_certified`` (tasks the nominal
-IK got certified).
+Clean study (default): K random drifts from the deformation prior
+(sample_deformation, seeds 5000 + i, the gripper 2 mm off on average); for each,
+the PUMA relearns in scenes/station_rack.yaml through ``app.relearn`` (one plan,
+made once: it depends on the nominal robot and the scene only), every card task is
+certified, then simulated on the drifted arm. Writes
+reports/certify_soundness.json and .md with ``trials``, ``false_certificates``
+(certified but failed in simulation), ``coverage`` (certified / would have
+succeeded) and ``nominal_certified`` (tasks the nominal IK got certified).
+
+Fault study (``--faults``, reports/certify_faults.*): the same campaign rehearsed
+with what the prior does not cover. First the named beyond-prior drifts, then
+trial i (seed 7000 + i) takes in turn:
+
+    outlier_random     a drift inside the prior; the reading of one observation
+                       command, drawn at random, off by 1-10 mm in a random direction
+    outlier_leverage   the same at one of the EIGHT theta-grid readings the fit leans
+                       on most (hat-matrix leverage)
+    beyond_prior       a drift of the prior's form scaled by 1.5-10, no fault
+
+The drifts (named and beyond_prior) run the whole campaign as ``safelearn relearn``
+does: the probe, a plan for the belief it supports, the campaign (the plan is made
+in the trial: slower); the outliers run the study's fixed plan (made with the
+prior). Each trial ends finished (then certified and simulated), with a protective
+stop (the probe refuses too), or stopped by a reading that still disagrees after
+it was measured again; every
+motion is checked on the true arm (the audit of ``relearn``: each risk zone, the
+other obstacles, self-collision, the real tool). Targets: 0 false certificates,
+0 motions inside a margin.
 """
 
 from __future__ import annotations
@@ -15,75 +35,190 @@ from __future__ import annotations
 import json
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .. import app
-from ..arm import Noise, SimulatedArm
-from ..campaign import execute_plan
-from ..deformation import sample_deformation
+from ..basis import TrigModel
+from ..deformation import Deformation, sample_deformation
+from ..errors import SafetyStop
+from ..faults import Fault
 from ..fileio import JsonResult
 from ..learners import DecomposedConfig
-from ..model_io import save_model
-from ..planning import learner_for, make_plan
-from ..robot import load_robot
+from ..planning import RelearnOptions, make_plan
+from ..robot import DEG, MM, load_robot
 from ..safety.scene import load_scene
+from ..safety.traversal import TraversalPlan
+
+LEVERAGE_KNOTS = 8  # outlier_leverage draws among this many highest-leverage readings
+KINDS = ("outlier_random", "outlier_leverage", "beyond_prior")
+
+
+@dataclass(frozen=True, eq=False)
+class TrialSpec:
+    """One trial: its ``kind``, ``seed``, the simulated ``drift``, the ``faults`` injected
+    and a ``detail`` for the report."""
+
+    trial: int
+    kind: str
+    seed: int
+    drift: Deformation
+    faults: list[Fault] = field(default_factory=list)
+    detail: str = ""
 
 
 @dataclass(frozen=True)
 class SoundnessTrial(JsonResult):
-    """One random drift: its seed, the movements of its campaign, and over the tasks how
-    many were certified, succeeded in simulation, were certified but failed (false
-    certificates), certified and succeeded, certified for the nominal IK; the worst
-    lateral error (simulation) and the largest certified-or-not bound (mm)."""
+    """One trial's outcome: ``finished``, ``stopped`` (protective stop) or ``outlier``
+    (a reading still disagreed after it was measured again), the command it stopped at,
+    the readings measured again, the motions inside a margin on the true arm
+    (``violations``) and the closest the true arm came to the rack (mm); over the tasks
+    (finished trials only) how many were certified, succeeded in simulation, were
+    certified but failed (false certificates), certified and succeeded, certified for the
+    nominal IK; the worst lateral error (simulation) and the largest bound (mm)."""
 
     trial: int
+    kind: str
     seed: int
+    detail: str
+    outcome: str
+    stop_command: int | None
     movements: int
-    certified: int
-    succeeded: int
-    false_certificates: int
-    certified_and_succeeded: int
-    nominal_certified: int
-    max_lateral_mm: float
-    max_bound_mm: float
+    measured_again: int
+    violations: int
+    closest_rack_mm: float | None
+    certified: int = 0
+    succeeded: int = 0
+    false_certificates: int = 0
+    certified_and_succeeded: int = 0
+    nominal_certified: int = 0
+    max_lateral_mm: float = 0.0
+    max_bound_mm: float = 0.0
 
     def text(self, trials: int, tasks: int) -> str:
-        return (f"  trial {self.trial + 1}/{trials}: {self.certified}/{tasks} certified, "
-                f"{self.succeeded} succeeded, {self.false_certificates} false, nominal "
-                f"{self.nominal_certified}")
+        detail = f", {self.detail}" if self.detail else ""
+        head = f"  trial {self.trial + 1}/{trials} ({self.kind}{detail}): "
+        if self.outcome != "finished":
+            return (head + f"{self.outcome} at command {self.stop_command}, "
+                    f"{self.violations} motions inside a margin")
+        return (head + f"{self.certified}/{tasks} certified, {self.succeeded} succeeded, "
+                f"{self.false_certificates} false, nominal {self.nominal_certified}"
+                + (f", {self.measured_again} measured again" if self.measured_again else "")
+                + (f", {self.violations} motions inside a margin" if self.violations else ""))
 
 
-def trial(i: int, plan, robot, scene, noise_mm: float,  # noqa: ANN001
+def trial(spec: TrialSpec, plan_path: Path, robot, scene, noise_mm: float,  # noqa: ANN001
           work: Path) -> SoundnessTrial:
-    """Relearn one random drift with ``plan``, then certify and simulate every card task
-    through the same use cases as ``safelearn certify`` and ``safelearn simulate``."""
-    mrobot = scene.mission_robot(robot)
-    drift = sample_deformation(np.random.default_rng(5000 + i), tool=scene.tcp)
-    arm = SimulatedArm(mrobot, drift, Noise(position_mm=noise_mm),
-                       rng=np.random.default_rng(9000 + i))
-    run_dir = work / f"trial{i}"
-    records = execute_plan(arm, plan, run_dir)
-    save_model(learner_for(plan, robot, scene).fit(records), run_dir)
+    """Relearn ``spec.drift`` (with the plan, or for a drift the probe and a plan of its
+    own) through the use case of ``safelearn relearn``
+    (faults injected, readings measured again, the true arm audited); when it finishes,
+    certify and simulate every card task as ``safelearn certify`` / ``simulate`` do."""
+    run_dir = work / f"trial{spec.trial}"
+    options = RelearnOptions(noise_mm=noise_mm, seed=9000 + spec.trial)
+    if spec.kind in ("named_drift", "beyond_prior"):  # the probe, and a plan of its own
+        plan_path = None
+    outcome, stop = "finished", None
+    try:
+        app.relearn(robot, spec.drift, options, run_dir, scene, plan_path=plan_path, n_check=0,
+                    faults=spec.faults)
+    except SafetyStop as exc:  # a protective stop, a reading that stays wrong, a violation
+        outcome = "violation" if type(exc).__name__ == "SafetyViolation" else \
+            "outlier" if type(exc).__name__ == "OutlierReading" else "stopped"
+    summary = json.loads((run_dir / "summary.json").read_text())
+    distances = {**(summary.get("risk_zones_true_arm") or {}),
+                 **(summary.get("others_true_arm") or {})}
+    rack = (summary.get("risk_zones_true_arm") or {}).get("rack")
+    if outcome != "finished" and "stopped" in summary:
+        stop = int(summary["stopped"]["command"])
+    row = dict(trial=spec.trial, kind=spec.kind, seed=spec.seed, detail=spec.detail,
+               outcome=outcome if outcome != "violation" else "finished", stop_command=stop,
+               movements=int(summary["movements_this_run"]),
+               measured_again=int(summary.get("measured_again", 0)),
+               violations=sum(int(d["violations"]) for d in distances.values()),
+               closest_rack_mm=None if rack is None else rack["min_distance_m"] * 1e3)
+    if row["outcome"] != "finished":
+        return SoundnessTrial(**row)
     cert = app.certify(run_dir, scene)
-    sim = app.simulate(run_dir, scene, drift, certification=cert)
+    sim = app.simulate(run_dir, scene, spec.drift, certification=cert)
     learned = {c.task: c for c in cert.of_model("learned")}
     ok = [learned[r.task].certified for r in sim.results]
     good = [r.success for r in sim.results]
+    pairs = list(zip(ok, good, strict=True))
     return SoundnessTrial(
-        trial=i, seed=5000 + i, movements=arm.movements, certified=sum(ok),
-        succeeded=sum(good), false_certificates=sum(o and not g for o, g in zip(ok, good,
-                                                                               strict=True)),
-        certified_and_succeeded=sum(o and g for o, g in zip(ok, good, strict=True)),
+        **row, certified=sum(ok), succeeded=sum(good),
+        false_certificates=sum(o and not g for o, g in pairs),
+        certified_and_succeeded=sum(o and g for o, g in pairs),
         nominal_certified=cert.summary.nominal_certified,
         max_lateral_mm=max(0.0, *(r.lateral_mm for r in sim.results)),
         max_bound_mm=max(0.0, *(c.figures["bound_pos_mm"] for c in learned.values())))
 
 
+def clean_specs(K: int, scene) -> list[TrialSpec]:  # noqa: ANN001
+    """K drifts inside the prior, no fault (seeds 5000 + i)."""
+    return [TrialSpec(i, "inside_prior", 5000 + i,
+                      sample_deformation(np.random.default_rng(5000 + i), tool=scene.tcp))
+            for i in range(K)]
+
+
+def named_drifts(scene) -> list[tuple[str, Deformation]]:  # noqa: ANN001
+    """The beyond-prior drifts a safety review names: +5 and +3 deg on joints 2 and 3 and
+    30 deg on joint 1 (each with links 10 mm longer and the tool 8 mm off), and the links
+    and tool alone."""
+    links = np.array([10, 10, 10, 0, 0, 0]) * MM
+    tool = np.asarray(scene.tcp, float) + np.array([0, 0, 8]) * MM
+    out = []
+    for name, offsets in (("+5 deg joints 2,3", [0, 5, 5, 0, 0, 0]),
+                          ("+3 deg joints 2,3", [0, 3, 3, 0, 0, 0]),
+                          ("30 deg joint 1", [30, 0, 0, 0, 0, 0]),
+                          ("links 10 mm, tool 8 mm", [0] * 6)):
+        out.append((name, Deformation(joint_offsets=np.array(offsets, float) * DEG, da=links,
+                                      tool=tool)))
+    return out
+
+
+def leverage_commands(plan: TraversalPlan) -> list[int]:
+    """The commands of the LEVERAGE_KNOTS theta-grid readings with the highest leverage in
+    the plan's trig fit (every reading of the plan counted)."""
+    cfg = plan.meta["config"]
+    m_theta = [m for m, i in enumerate(plan.sample_of) if i >= 0
+               and plan.samples[i].role == "theta"]
+    theta = np.array([plan.samples[plan.sample_of[m]].q[:3] for m in m_theta])
+    phi, _ = TrigModel.design(theta, (cfg["degree"],) * 3, np.zeros(3))
+    u, sv, _ = np.linalg.svd(phi, full_matrices=False)
+    h = np.sum(u[:, sv > sv[0] * 1e-12] ** 2, axis=1)
+    return [m_theta[k] for k in np.argsort(-h, kind="stable")[:LEVERAGE_KNOTS]]
+
+
+def fault_specs(K: int, plan: TraversalPlan, scene, named: int = 4,  # noqa: ANN001
+                ) -> list[TrialSpec]:
+    """The first ``named`` named drifts, then K trials cycling through KINDS (seeds
+    7000 + i)."""
+    specs = [TrialSpec(i, "named_drift", -1, d, detail=name)
+             for i, (name, d) in enumerate(named_drifts(scene)[:named])]
+    observations = np.flatnonzero(plan.sample_of >= 0)
+    heavy = leverage_commands(plan)
+    for i in range(K):
+        seed, kind = 7000 + i, KINDS[i % len(KINDS)]
+        rng = np.random.default_rng(seed)
+        n = len(specs)
+        if kind == "beyond_prior":
+            scale = float(rng.uniform(1.5, 10.0))
+            specs.append(TrialSpec(n, kind, seed, sample_deformation(rng, scale, tool=scene.tcp),
+                                   detail=f"prior x {scale:.2f}"))
+            continue
+        drift = sample_deformation(rng, tool=scene.tcp)
+        m = int(rng.choice(observations if kind == "outlier_random" else heavy))
+        d = rng.normal(size=3)
+        d *= rng.uniform(1.0, 10.0) * MM / np.linalg.norm(d)
+        specs.append(TrialSpec(n, kind, seed, drift, [Fault("outlier", m, d)],
+                               detail=f"outlier:{m}:{','.join(f'{x / MM:.2f}' for x in d)}"))
+    return specs
+
+
 def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa: ANN001
-        noise_mm: float = 0.0) -> dict:
+        noise_mm: float = 0.0, faults: bool = False) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     K = trials if trials is not None else (2 if quick else 100)
     robot = load_robot("puma560")
@@ -92,14 +227,23 @@ def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa:
     # quick: degree 1 on 4 knots (a coarser model, larger bounds: still no false certificate)
     cfg = DecomposedConfig(4, 4, "trig", 1) if quick else DecomposedConfig(5, 5, "trig", 2)
     plan, _ = make_plan(robot, scene, cfg, seed=0, auto_knots=not quick)
+    specs = (fault_specs(K, plan, scene, named=1 if quick else 4) if faults
+             else clean_specs(K, scene))
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for i in range(K):
-            row = trial(i, plan, robot, scene, noise_mm, Path(tmp))
+        plan_path = plan.save(Path(tmp) / "plan.json")
+        for spec in specs:
+            row = trial(spec, plan_path, robot, scene, noise_mm, Path(tmp))
             rows.append(row)
-            say(row.text(K, 2 * scene.rack.slots))
-    succeeded = sum(r.succeeded for r in rows)
-    result = {"trials": K, "tasks_per_trial": 2 * scene.rack.slots, "noise_mm": noise_mm,
+            say(row.text(len(specs), 2 * scene.rack.slots))
+    finished = [r for r in rows if r.outcome == "finished"]
+    succeeded = sum(r.succeeded for r in finished)
+    result = {"study": "faults" if faults else "clean", "trials": len(rows), "trials_asked": K,
+              "tasks_per_trial": 2 * scene.rack.slots, "noise_mm": noise_mm, "quick": quick,
+              "finished": len(finished), "stopped": sum(r.outcome == "stopped" for r in rows),
+              "outlier_stops": sum(r.outcome == "outlier" for r in rows),
+              "measured_again": sum(r.measured_again for r in rows),
+              "violations": sum(r.violations for r in rows),
               "false_certificates": sum(r.false_certificates for r in rows),
               "coverage": (sum(r.certified_and_succeeded for r in rows) / succeeded
                            if succeeded else None),
@@ -107,30 +251,76 @@ def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa:
               "certified": sum(r.certified for r in rows), "succeeded": succeeded,
               "plan_movements": len(plan.commands), "bench_s": time.perf_counter() - t0,
               "rows": [r.to_json() for r in rows]}
-    stem = "certify_soundness" if not noise_mm else f"certify_soundness_noise{noise_mm:g}mm"
+    if faults:
+        stem = "certify_faults"
+    else:
+        stem = "certify_soundness" if not noise_mm else f"certify_soundness_noise{noise_mm:g}mm"
     (out / f"{stem}.json").write_text(json.dumps(result, indent=1) + "\n")
     (out / f"{stem}.md").write_text(markdown(result))
     return result
 
 
+def _command(r: dict) -> str:
+    return ("safelearn bench certify" + (" --faults" if r["study"] == "faults" else "")
+            + (" --quick" if r.get("quick") else "") + f" --trials {r['trials_asked']}"
+            + (f" --noise-mm {r['noise_mm']:g}" if r.get("noise_mm") else "") + " --out reports/")
+
+
 def markdown(r: dict) -> str:
     cov = "n/a" if r["coverage"] is None else f"{r['coverage']:.3f}"
-    return "\n".join([
-        "# Soundness of the task certificates", "",
-        f"Reproduce with `safelearn bench certify --trials {r['trials']}"
-        + (f" --noise-mm {r['noise_mm']:g}" if r.get("noise_mm") else "") + " --out reports/`. "
-        f"{r['trials']} random drifts from the deformation prior"
-        + (f", position measurement noise {r['noise_mm']:g} mm" if r.get("noise_mm") else "")
-        + "; each relearns in "
-        f"scenes/station_rack.yaml ({r['plan_movements']} movements), then certifies and "
-        f"simulates the {r['tasks_per_trial']} card tasks.", "",
-        "| trials | tasks | certified | succeeded in simulation | false certificates | "
-        "coverage | nominal IK certified | worst lateral error mm | largest bound mm |",
-        "|---|---|---|---|---|---|---|---|---|",
-        f"| {r['trials']} | {r['trials'] * r['tasks_per_trial']} | {r['certified']} | "
-        f"{r['succeeded']} | {r['false_certificates']} | {cov} | {r['nominal_certified']} | "
-        f"{max(x['max_lateral_mm'] for x in r['rows']):.3g} | "
-        f"{max(x['max_bound_mm'] for x in r['rows']):.3g} |",
-        "", "Targets: 0 false certificates, coverage >= 0.9, the nominal IK certified for no "
-        "rack task." + ("" if r["false_certificates"] == 0 and (r["coverage"] or 0) >= 0.9
-                        and r["nominal_certified"] == 0 else " **Missed.**"), ""])
+    rows = r["rows"]
+    worst_lat = max((x["max_lateral_mm"] for x in rows), default=0.0)
+    worst_bound = max((x["max_bound_mm"] for x in rows), default=0.0)
+    lines = ["# Soundness of the task certificates" + (" under faults" if r["study"] == "faults"
+                                                       else ""), "",
+             f"Reproduce with `{_command(r)}`. "]
+    if r["study"] == "clean":
+        lines[-1] += (f"{r['trials']} random drifts from the deformation prior"
+                      + (f", position measurement noise {r['noise_mm']:g} mm"
+                         if r.get("noise_mm") else "")
+                      + f"; each relearns in scenes/station_rack.yaml ({r['plan_movements']} "
+                      f"movements), then certifies and simulates the {r['tasks_per_trial']} "
+                      "card tasks.")
+    else:
+        lines[-1] += (f"{r['trials']} campaigns in scenes/station_rack.yaml "
+                      f"({r['plan_movements']} movements planned) with what the prior does not "
+                      "cover: named beyond-prior drifts, one reading 1-10 mm off (at a random "
+                      "observation, or at one of the 8 highest-leverage theta readings), "
+                      "random drifts 1.5-10x the prior. Every motion is checked on the true "
+                      "arm; finished campaigns certify and simulate the card tasks.")
+    lines += ["", "| trials | finished | protective stops | outlier stops | readings measured "
+              "again | motions inside a margin | tasks certified | succeeded in simulation | "
+              "false certificates | coverage | nominal IK certified | worst lateral error mm | "
+              "largest bound mm |", "|" + "---|" * 13,
+              f"| {r['trials']} | {r['finished']} | {r['stopped']} | {r['outlier_stops']} | "
+              f"{r['measured_again']} | {r['violations']} | {r['certified']} | {r['succeeded']} | "
+              f"{r['false_certificates']} | {cov} | {r['nominal_certified']} | {worst_lat:.3g} | "
+              f"{worst_bound:.3g} |", ""]
+    if r["study"] == "faults":
+        lines += ["| kind | trials | finished | stopped | measured again | inside a margin | "
+                  "false certificates | closest to the rack mm (worst) |", "|" + "---|" * 8]
+        for kind in ("named_drift", *KINDS):
+            sub = [x for x in rows if x["kind"] == kind]
+            if not sub:
+                continue
+            close = [x["closest_rack_mm"] for x in sub if x["closest_rack_mm"] is not None]
+            closest = f"{min(close):.1f}" if close else "n/a"
+            lines.append(f"| {kind} | {len(sub)} | "
+                         f"{sum(x['outcome'] == 'finished' for x in sub)} | "
+                         f"{sum(x['outcome'] != 'finished' for x in sub)} | "
+                         f"{sum(x['measured_again'] for x in sub)} | "
+                         f"{sum(x['violations'] for x in sub)} | "
+                         f"{sum(x['false_certificates'] for x in sub)} | {closest} |")
+        lines += ["", "Named drifts: " + "; ".join(
+            f"{x['detail']}: {x['outcome']}" + (f" at command {x['stop_command']}"
+                                                 if x["stop_command"] is not None else "")
+            for x in rows if x["kind"] == "named_drift"), ""]
+        met = r["false_certificates"] == 0 and r["violations"] == 0
+        lines += ["Targets: 0 false certificates, 0 motions inside a margin on the true arm."
+                  + ("" if met else " **Missed.**"), ""]
+    else:
+        met = (r["false_certificates"] == 0 and (r["coverage"] or 0) >= 0.9
+               and r["nominal_certified"] == 0 and r["violations"] == 0)
+        lines += ["Targets: 0 false certificates, coverage >= 0.9, the nominal IK certified for "
+                  "no rack task, 0 motions inside a margin." + ("" if met else " **Missed.**"), ""]
+    return "\n".join(lines)

@@ -48,7 +48,7 @@ class Envelope(JsonResult):
         pos += prior.sigmas * np.sqrt(3.0) * prior.measurement
         ori = prior.sigmas * np.sqrt(N_JOINTS * (prior.encoder**2 + prior.twist**2))
         ori += N_JOINTS * prior.transmission
-        return cls(float(pos), float(ori), "prior")
+        return cls(float(pos), float(ori), prior.name)
 
     @classmethod
     def from_json(cls, f: Fields) -> Envelope:

@@ -56,6 +56,7 @@ class DriftPrior:
     tool: float = 2.0 * MM
     sigmas: float = 3.0
     measurement: float = 0.1 * MM  # std of a reading's tool point, per axis
+    name: str = "prior"  # what the bound is ("prior", or the probe's belief after it)
 
 
 @dataclass(frozen=True, eq=False)

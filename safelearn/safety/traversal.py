@@ -313,7 +313,9 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
                scene_name: str, scene_digest: str, meta: dict | None = None,
                progress=None, grid_shapes: dict | None = None) -> TraversalPlan:  # noqa: ANN001
     """Order the samples (nu-grid first, then theta-grid), certify every motion, detour
-    where needed, from and back to ``home``."""
+    where needed, from and back to ``home``. A sample no certified detour reaches is left
+    out (listed in ``meta["unreached_samples"]``); the next one is tried from where the
+    arm is."""
     t0 = time.perf_counter()
     robot = model.robot
     if not model.is_free(home[None])[0]:
@@ -332,7 +334,7 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
     targets = [home] + [samples[i].q for i in order] + [home]
     tags = [-1] + order + [-1]
     commands, sample_of, segments = [targets[0]], [-1], []
-    detours = 0
+    detours, unreached = 0, []
     for k in range(1, len(targets)):
         qa, qb = commands[-1], targets[k]
         check = model.validate_segment(qa, qb)
@@ -341,8 +343,14 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
             sample_of.append(tags[k])
             segments.append(PlanSegment(len(commands) - 2, len(commands) - 1, False, check))
         else:
+            try:
+                pts = plan_detour(model, qa, qb, seed + k)
+            except PlanningFailed:
+                if tags[k] < 0:  # home: the plan must end there
+                    raise
+                unreached.append(tags[k])  # this sample is left out; the next one is tried
+                continue
             detours += 1
-            pts = plan_detour(model, qa, qb, seed + k)
             for j, p in enumerate(pts[1:], start=1):
                 c = model.validate_segment(commands[-1], p)
                 commands.append(p)
@@ -351,6 +359,8 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
         if progress is not None:
             progress(k, len(targets) - 1)
     commands = np.array(commands)
+    meta = dict(meta or {})
+    meta["unreached_samples"] = unreached
     summary = PlanSummary(
         detours=detours, via_points=int(np.sum(np.array(sample_of) < 0)) - 2,
         min_clearance_m=float(min(g.check.min_clearance for g in segments)),
@@ -366,7 +376,7 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
                          scene_name=scene_name, scene_digest=scene_digest, seed=seed,
                          samples=list(samples), commands=commands,
                          sample_of=np.array(sample_of), segments=segments, summary=summary,
-                         envelope=Envelope.from_prior(robot, model.scene.prior), meta=meta or {})
+                         envelope=Envelope.from_prior(robot, model.scene.prior), meta=meta)
 
 
 def load_plan(path: str | Path) -> TraversalPlan:
