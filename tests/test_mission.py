@@ -75,7 +75,7 @@ def test_simulation_on_the_drifted_arm(run, tmp_path):
                  str(out)]) == 0
     doc = json.loads(out.read_text())
     assert doc["summary"] == {"tasks": 2, "succeeded": 2, "certified": 2,
-                              "false_certificates": 0}
+                              "false_certificates": 0, "contacts": 0, "stopped": 0}
     for r in doc["results"]:
         assert r["lateral_mm"] <= r["lateral_tol_mm"] and r["card_to_guides_min_mm"] > 0
 
