@@ -377,18 +377,10 @@ def _theta_command(plan, knot: int) -> int:  # noqa: ANN001
                 if i >= 0 and plan.samples[i].role == "theta" and plan.samples[i].knot == knot)
 
 
-def test_a_bad_reading_is_measured_again_and_replaced(plan_path, tmp_path, monkeypatch,
-                                                      capsys):
-    """A 3 mm error in one theta-grid reading: relearn finds it, moves back to the knot along
-    a certified motion, reads it again (a movement more), and learns exactly the model of
-    the clean campaign (no noise: the same readings); the journal shows the new reading.
-    In this degree-1 fit knot 21 has a partner (knot 37) with the same leave-one-out
-    residual: the fit cannot tell which of the two is wrong, so both are read again."""
+def _bad_reading_at_knot_21(plan, monkeypatch) -> None:  # noqa: ANN001
+    """relearn's simulated arm reads theta knot 21 of ``plan`` 3 mm off, once."""
     import safelearn.app as app
-    from safelearn.model_io import load_model
-    from safelearn.safety.traversal import load_plan
 
-    plan = load_plan(plan_path)
     m = _theta_command(plan, 21)
 
     def faulty(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
@@ -396,10 +388,24 @@ def test_a_bad_reading_is_measured_again_and_replaced(plan_path, tmp_path, monke
         arm.fault_at, arm.offset = m, np.array([0.0, 0.0, 0.003])
         return arm
 
+    monkeypatch.setattr(app, "SimulatedArm", faulty)
+
+
+def test_a_bad_reading_is_measured_again_and_replaced(plan_path, tmp_path, monkeypatch,
+                                                      capsys):
+    """A 3 mm error in one theta-grid reading: relearn finds it, moves back to the knot along
+    a certified motion, reads it again (a movement more), and learns exactly the model of
+    the clean campaign (no noise: the same readings); the journal shows the new reading.
+    In this degree-1 fit knot 21 has a partner (knot 37) with the same leave-one-out
+    residual: the fit cannot tell which of the two is wrong, so both are read again."""
+    from safelearn.model_io import load_model
+    from safelearn.safety.traversal import load_plan
+
+    plan = load_plan(plan_path)
     clean, run = tmp_path / "clean", tmp_path / "run"
     base = ["relearn", "--plan", str(plan_path), "--deformation", "puma560_drift_geometric"]
     assert main(base + ["--out", str(clean)]) == 0
-    monkeypatch.setattr(app, "SimulatedArm", faulty)
+    _bad_reading_at_knot_21(plan, monkeypatch)
     assert main(base + ["--out", str(run)]) == 0
     assert "measured again" in capsys.readouterr().out
     s = json.loads((run / "summary.json").read_text())
@@ -442,19 +448,10 @@ def test_a_reading_that_stays_wrong_stops_the_campaign(plan_path, tmp_path, monk
 
 
 def test_a_remeasure_line_of_another_knot_is_refused(plan_path, tmp_path, monkeypatch):
-    import safelearn.app as app
     from safelearn.errors import InputError
     from safelearn.safety.traversal import load_plan
 
-    plan = load_plan(plan_path)
-    m = _theta_command(plan, 21)
-
-    def faulty(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
-        arm = OutlierArm(*args, **kwargs)
-        arm.fault_at, arm.offset = m, np.array([0.0, 0.0, 0.003])
-        return arm
-
-    monkeypatch.setattr(app, "SimulatedArm", faulty)
+    _bad_reading_at_knot_21(load_plan(plan_path), monkeypatch)
     run = tmp_path / "run"
     assert main(["relearn", "--plan", str(plan_path), "--out", str(run)]) == 0
     path = run / "journal.jsonl"
