@@ -22,7 +22,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	$(VENV)/bin/safelearn bench all --out reports/
 	$(VENV)/bin/safelearn bench certify --trials 10 --noise-mm 0.05 --out reports/
-	$(VENV)/bin/safelearn bench certify --faults --trials 120 --out reports/
+	$(VENV)/bin/safelearn bench certify --faults --trials 150 --out reports/
 
 lint: $(STAMP)
 	$(PY) -m ruff check safelearn tests

@@ -33,6 +33,7 @@ from .evaluation import ErrorCheck, scene_check
 from .faults import Fault, FaultyArm
 from .fileio import JsonResult, load_json_object, write_atomic
 from .learners import DecomposedIK, nominal_ik
+from .learners.fitting import check_repeats
 from .model_io import load_model, save_model
 from .planning import RelearnOptions, campaign_plan, learner_for
 from .probe import Belief, ProbeRefused, belief_of, probe_dir, probe_plan
@@ -185,6 +186,9 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     probing = plan_path is None and (options.probe if plan is None else
                                      bool(plan.meta.get("belief")))
     pdir, pplan = probe_dir(run_dir), None
+    if resume and not probing and plan_path is None and (pdir / JOURNAL).exists():
+        raise SafelearnError(f"{pdir} exists: this run started with the probe; resume it "
+                             "without --no-probe")
     if probing:
         pplan = _probe_plan(pdir, mrobot, scene, options.seed, resume)
         if options.budget is not None and plan is None:  # before anything moves
@@ -224,10 +228,14 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
             precords = read_journal(pdir / JOURNAL, pplan.digest()).readings()
         try:
             believed, bscene, belief = belief_of(mrobot, scene, precords)
-        except ProbeRefused as exc:
-            camp.stopped(Stop(command=len(pplan.commands), reason=str(exc),
-                              deviation_mm=float("nan"), bound_mm=0.0,
-                              deviation_rad=float("nan"), bound_rad=0.0))
+        except ProbeRefused as exc:  # a stop like any other: recorded first, never resumed
+            stop = Stop(command=len(pplan.commands), reason=str(exc),
+                        deviation_mm=exc.belief.envelope_mm,
+                        bound_mm=exc.belief.prior_envelope_mm,
+                        deviation_rad=exc.belief.envelope_rad,
+                        bound_rad=exc.belief.prior_envelope_rad)
+            write_atomic(pdir / STOPPED, json.dumps({"type": "stop", **stop.to_json()}) + "\n")
+            camp.stopped(stop)
             raise
         write_atomic(pdir / "belief.json", json.dumps(belief.to_json(), indent=2) + "\n")
     if plan is None:
@@ -388,7 +396,10 @@ class _Campaign:
         records = list(records)
         while True:
             try:
-                return learner.fit(records), len(done)
+                model = learner.fit(records)
+                if model.reading_sigma_m is not None:  # the validation poses' repeats too
+                    check_repeats(records, model.reading_sigma_m)
+                return model, len(done)
             except OutlierReading as exc:
                 todo = [i for i in exc.flagged if i not in done]
                 if todo and len(done) < MAX_REMEASURES:  # the worst not yet measured again
@@ -511,7 +522,12 @@ def simulate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
             watch = Watch(forward_pose(model, cert.q), b_pos * 1e-3 + noise, b_ori)
         run = simulate_task(t, cert.q, robot, scene, deformation, faults=faults, start=sent,
                             watch=watch)
-        sent += len(cert.q) if run.stopped_at is None else run.stopped_at + 1
+        if run.stopped_at is None:
+            sent += len(cert.q)
+        else:  # a stalled waypoint was not answered; a watched one was
+            stalled = any(f.kind == "stall" and f.at == sent + run.stopped_at
+                          for f in faults or [])
+            sent += run.stopped_at + (0 if stalled else 1)
         results.append(replace(run, certified=cert.certified))
     source = None if deformation is None or deformation.source is None else \
         str(deformation.source)

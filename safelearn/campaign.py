@@ -160,9 +160,11 @@ def read_journal(path: str | Path, plan_digest: str | None = None) -> Journal:
                 continue
             if isinstance(obj, dict) and obj.get("type") == "remeasure":  # a reading again
                 i = obj.get("i")
-                if obj.get("m") != last or not isinstance(i, int) or not 0 <= i < len(records):
-                    raise ValueError("a remeasure line needs m (the last command) and i (a "
-                                     "reading before it)")
+                if obj.get("m") != last or last != header.get("commands", 0) - 1 or \
+                        isinstance(i, bool) or not isinstance(i, int) or \
+                        not 0 <= i < len(records):
+                    raise ValueError("a remeasure line needs m (the plan's last command) and "
+                                     "i (a reading before it)")
                 rec = _parse_record(obj)
                 was = records[i]
                 if (rec.role, rec.knot) != (was.role, was.knot) or np.abs(rec.q - was.q).max() \

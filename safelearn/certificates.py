@@ -14,9 +14,11 @@ from the simulator's true drift):
                        readings against each other could move the fit there: the largest
                        hat-matrix influence of a theta-grid reading at the task's joints
                        times what that reading can be off undetected (its leave-one-out
-                       residual + 3 sigma of the noise), plus the same for Delta-X
-                       (learners/fitting.py); a PSOM's readings have no redundancy to be
-                       checked by, and its certificate says so (``readings_checked``)
+                       residual + 3 sigma of the noise), plus twice the same for
+                       Delta-X (an error of v moves the wrist points it was subtracted
+                       from and the tool point it is added to; learners/fitting.py);
+                       a PSOM's readings have no redundancy to be checked by, and its
+                       certificate says so (``readings_checked``)
 
 for the tool point (m) and the orientation (rad). The misfit is the distance
 between the observed pose (the mean of the repeated readings at a validation
@@ -131,7 +133,7 @@ def error_bound(model: DecomposedIK, validation: list[Record], q: np.ndarray) ->
     if checked:
         read_p = float(np.max(undetected_reading_error(
             f, model.knots_theta, model.reading_loo_m, model.reading_sigma_m, q[:, :3]),
-            initial=0.0)) + (model.offset_reading_m or 0.0)
+            initial=0.0)) + 2 * (model.offset_reading_m or 0.0)  # v enters X* and X
     terms.update({"fit_sigma_pos_m": f.noise_sigma(POS), "fit_sigma_ori": g.noise_sigma(ALL9),
                   f"{f.error_label}_pos_m": own_p, f"{g.error_label}_ori_rad": own_o,
                   "filled_knots_nearby": near, "readings_checked": checked,

@@ -120,6 +120,11 @@ def load_model(run_dir: str | Path, robot: Robot | None = None) -> DecomposedIK 
                if "reading_loo_m" in arrays.data else None)
         if loo is not None and np.any(loo < 0):
             raise InputError(npz, "reading_loo_m", "must be finite and >= 0")
+        checked = [loo is not None, _optional(f, "reading_sigma_m") is not None,
+                   _optional(f, "offset_reading_m") is not None]
+        if any(checked) and not all(checked):
+            raise InputError(json_path, "reading_sigma_m", "the check of the readings needs "
+                             "reading_sigma_m, offset_reading_m and reading_loo_m together")
         return DecomposedIK(robot=robot, config=config, theta0=arrays.get("theta0", (3,)),
                             nu_prime=arrays.get("nu_prime", (3,)), v=arrays.get("v", (3,)),
                             f_learned=function_from_file(f.sub("f"), arrays, "f", 3),

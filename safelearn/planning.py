@@ -202,9 +202,16 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
     shapes = {"nu": cfg.nu_counts, "theta": cfg.theta_counts}
     plan = build_plan(model, samples, mrobot.home, seed, scene.name, scene.digest, meta,
                       progress=progress, grid_shapes=shapes)
+    seen = {int(i) for i in plan.sample_of if i >= 0}
+    if plan.meta["unreached_samples"]:  # every theta knot's wrist observed at theta0?
+        wrists = {tuple(np.round(samples[i].q[3:], 9)) for i in seen if samples[i].role == "nu"}
+        if any(tuple(np.round(samples[i].q[3:], 9)) not in wrists for i in seen
+               if samples[i].role == "theta"):
+            raise SafelearnError("a nu knot no certified motion reaches is the wrist of theta "
+                                 "knots that were reached: their Omega^0 cannot be learned; "
+                                 "use other knots or another seed")
     if plan.meta["unreached_samples"] and cfg.basis == "trig":  # still well determined?
         lo, hi = mrobot.ws_lower, mrobot.ws_upper
-        seen = {int(i) for i in plan.sample_of if i >= 0}
         for g, sl in (("theta", slice(0, 3)), ("nu", slice(3, 6))):
             knots = np.array([samples[i].q[sl] for i in seen if samples[i].role == g])
             cond = design_condition(knots.reshape(-1, 3), cfg.degree, lo[sl], hi[sl])

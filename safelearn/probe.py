@@ -9,10 +9,13 @@ rest of the campaign is then planned and watched with the **belief** the probe
 supports instead of the prior:
 
     robot   the calibrated mission robot (bodies placed where the readings put them)
-    bound   a DriftPrior of the prior's form around it, each parameter's sigma the
-            probe's largest residual (position: that plus sigmas x the measurement
-            noise, for lengths and tool; orientation: for encoders and twists), the
-            prior's bounded gear error (not calibrated) unchanged
+    bound   a DriftPrior of the prior's form around it; each kind of parameter's sigma
+            the larger of what the readings leave open (the calibration's posterior
+            covariance: a combination the poses cannot see, d2 against d3 on parallel
+            axes, keeps about its prior sigma) and the probe's largest residual
+            (position: that plus sigmas x the measurement noise, for lengths and tool;
+            orientation: for encoders and twists); the prior's bounded gear error (not
+            calibrated) unchanged
 
 so the bound is tighter when the arm is as the prior expects (the calibration
 explains the readings to a millimetre or so) and the plan has fewer unsafe knots.
@@ -29,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .baselines import calibrate
+from .baselines import calibrate_with_prior
 from .errors import SafetyStop
 from .fileio import JsonResult
 from .records import Record, Sample
@@ -48,7 +51,12 @@ PROBE = "probe"  # RUN_DIR/probe/: the probe's plan and journal
 
 class ProbeRefused(SafetyStop):
     """The probe's readings do not support a tighter bound than the prior: the campaign
-    stops before it goes near the rack (the CLI exits 3)."""
+    stops before it goes near the rack (the CLI exits 3). ``belief``: what they support
+    (None when the probe could not be planned)."""
+
+    def __init__(self, message: str, belief: Belief | None = None) -> None:
+        super().__init__(message)
+        self.belief = belief
 
 
 def probe_samples(model: CollisionModel, seed: int, count: int = PROBE_POSES,
@@ -80,8 +88,8 @@ def probe_samples(model: CollisionModel, seed: int, count: int = PROBE_POSES,
 
 def probe_plan(mrobot: Robot, scene: Scene, seed: int) -> TraversalPlan:
     """The probe's certified traversal (home, the probe poses, home), within PROBE_BUDGET
-    movements: poses whose motions need detours are dropped (the farthest first) until
-    it fits."""
+    movements where 24 poses allow it: the last chosen poses are dropped (detours cost
+    via points) until it fits."""
     model = CollisionModel(mrobot, scene)
     samples = probe_samples(model, seed)
     while True:
@@ -127,13 +135,16 @@ def belief_of(mrobot: Robot, scene: Scene, records: list[Record],
     with the posterior bound as its prior, the :class:`Belief`). Raises ProbeRefused when
     the posterior would not be tighter than the prior."""
     prior = scene.prior
-    cal, d, _ = calibrate(mrobot, records, prior=prior)
+    cal, d, post = calibrate_with_prior(mrobot, records, prior)
     q = np.array([r.q for r in records])
     T = cal.fk(q)
     res_p = float(np.max(np.linalg.norm(T[:, :3, 3] - [r.position for r in records], axis=1)))
     res_o = float(np.max(geodesic(T[:, :3, :3], np.array([r.rotation for r in records]))))
+    # each sigma: what the readings leave open (the covariance), and no less than what the
+    # calibrated geometry fails to explain at the probe (its largest residual)
     length = res_p + prior.sigmas * prior.measurement
-    posterior = DriftPrior(encoder=res_o, twist=res_o, length=length, tool=length,
+    posterior = DriftPrior(encoder=max(res_o, post["encoder"]), twist=max(res_o, post["twist"]),
+                           length=max(length, post["length"]), tool=max(length, post["tool"]),
                            transmission=prior.transmission, sigmas=prior.sigmas,
                            measurement=prior.measurement, name="probe's belief")
     before = Envelope.from_prior(mrobot, prior)
@@ -149,8 +160,10 @@ def belief_of(mrobot: Robot, scene: Scene, records: list[Record],
             < before.orientation_rad):
         raise ProbeRefused(
             f"the probe's readings are not explained by a drift of the arm's geometry "
-            f"(largest residual {res_p * 1e3:.1f} mm, {res_o:.3g} rad after calibration): "
-            "the campaign stops before it goes near the rack")
+            f"(largest residual {res_p * 1e3:.1f} mm, {res_o:.3g} rad after calibration; "
+            f"the bound they support, {after.position_m * 1e3:.1f} mm / "
+            f"{after.orientation_rad:.3g} rad, is not tighter than the prior's): the campaign "
+            "stops before it goes near the rack", belief)
     return cal, replace(scene, prior=posterior), belief
 
 

@@ -86,11 +86,10 @@ class TaskRun(JsonResult):
 
     @property
     def false_certificate(self) -> bool:
-        """Certified, yet it touched something, or it ran to its end out of tolerance, with
-        no injected fault acting on it (a task the executor stopped safely, before any
-        contact, is not one; what a rehearsed fault does is counted as ``contacts``)."""
-        return bool(self.certified) and not self.faulted and (
-            self.touched or (self.stopped_at is None and not self.success))
+        """Certified, yet it failed with no injected fault acting on it: it touched
+        something, missed its tolerances, or a reading left its certified bound (the
+        watch stopped it). What a rehearsed fault does is counted as ``contacts``."""
+        return bool(self.certified) and not self.faulted and not self.success
 
     def text(self) -> str:
         cert = "" if self.certified is None else (", certified" if self.certified
@@ -309,8 +308,9 @@ def simulate_task(task: CardTask, q: np.ndarray, robot: Robot, scene: Scene,
                        stopped_at=stop, stop_reason=reason or None, contact=False,
                        faulted=(0 in hits) if faults else None)
     t = np.linspace(0, 1, substeps + 1)[:-1]
-    path = np.vstack([a + t[:, None] * (b - a) + sb for a, b, sb in
-                      zip(qs[:-1], qs[1:], sl[1:], strict=True)] + [qs[-1:] + sl[-1:]])
+    qr = qs + sl  # where the joints really go (a slip moves them during the motion to it)
+    path = np.vstack([a + t[:, None] * (b - a) for a, b in zip(qr[:-1], qr[1:], strict=True)]
+                     + [qr[-1:]])
     q_real = path if deformation is None else deformation.real_joints(path)
     exact = real_scene(scene, deformation)  # the real gripper and card at the real tool
     everything = CollisionModel(real, exact, exclude=frozenset(("tool_card", g)

@@ -544,9 +544,11 @@ def test_the_probe_calibrates_and_tightens_the_bound(tmp_path, capsys):
 
 
 def test_the_probe_belief_holds_for_drifts_inside_the_prior(station):
-    """For drifts from the prior, the belief the probe supports holds where the campaign
-    goes: at 300 random workspace poses the true tool is inside the belief's envelope
-    around the calibrated robot, and every body centre is within its (posterior) bound."""
+    """For drifts from the prior (and one the probe cannot see: d2 and d3 off by 5 mm in
+    opposite directions, 2.5 of the prior's sigmas), the belief the probe supports holds
+    where the campaign goes: at 300 random workspace poses the true tool is inside the
+    belief's envelope around the calibrated robot, and every body centre is within its
+    (posterior) bound."""
     from safelearn.deformation import sample_deformation
     from safelearn.probe import belief_of, probe_plan
     from safelearn.records import Record
@@ -557,9 +559,14 @@ def test_the_probe_belief_holds_for_drifts_inside_the_prior(station):
     plan = probe_plan(robot, scene, 0)
     probe = [(plan.samples[i].q) for i in plan.sample_of if i >= 0]
     q = np.random.default_rng(3).uniform(robot.ws_lower, robot.ws_upper, (300, 6))
+    from safelearn.deformation import Deformation
+
+    # d2 against d3 on the parallel axes 2 and 3: the probe's poses cannot tell them apart
+    hidden = [Deformation(dd=np.array([0, 5, -5, 0, 0, 0]) * 1e-3, tool=scene.tcp)]
     worst = 0.0
-    for i in range(10):
-        drift = sample_deformation(np.random.default_rng(5000 + i), tool=scene.tcp)
+    for i in range(11):
+        drift = hidden[0] if i == 10 else sample_deformation(np.random.default_rng(5000 + i),
+                                                             tool=scene.tcp)
         arm = SimulatedArm(robot, drift)
         recs = [Record("probe", k, o.q, o.position, o.rotation)
                 for k, o in enumerate(arm.move_many(np.array(probe)))]
@@ -593,6 +600,13 @@ def test_a_slip_during_the_probe_is_not_believed(tmp_path, capsys):
     s = json.loads((run / "summary.json").read_text())
     assert "stopped" in s and not (run / "plan.json").exists()
     assert s["movements_this_run"] <= 40
+    assert s["stopped"]["deviation_mm"] >= s["stopped"]["bound_mm"]  # no tighter bound
+    assert (run / "probe" / "STOPPED").exists()
+    base = ["relearn", "--scene", "station_rack", "--knots", "4", "--degree", "1", "--out",
+            str(run), "--resume"]
+    assert main(base) == 2 and "was stopped" in capsys.readouterr().err
+    assert main(base + ["--no-probe"]) == 2
+    assert "started with the probe" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("stall", [12, 60])
@@ -614,3 +628,34 @@ def test_a_campaign_stalled_in_or_after_the_probe_resumes_as_if_uninterrupted(tm
     assert main(base + ["--out", str(ref), "--resume"]) == 0  # nothing journaled: from 0
     for name in ("probe/journal.jsonl", "journal.jsonl", "probe/belief.json"):
         assert (run / name).read_text() == (ref / name).read_text(), name
+
+
+def test_a_bad_validation_reading_is_measured_again(plan_path, tmp_path):
+    """Validation poses are read three times: one reading 2 mm off its two repeats is
+    measured again (the certificate's misfit is the mean of agreeing readings)."""
+    from safelearn.safety.traversal import load_plan
+
+    plan = load_plan(plan_path)
+    m = next(k for k, i in enumerate(plan.sample_of)
+             if i >= 0 and plan.samples[i].role == "validation")
+    run = tmp_path / "run"
+    assert main(["relearn", "--plan", str(plan_path), "--fault", f"outlier:{m + 1}:0,2,0",
+                 "--out", str(run)]) == 0
+    s = json.loads((run / "summary.json").read_text())
+    assert s["measured_again"] == 1
+    (i, rec), = read_journal(run / "journal.jsonl").remeasures
+    assert rec.role == "validation"
+
+
+def test_a_model_with_half_a_reading_check_is_refused(tmp_path, plan_path):
+    from safelearn.errors import InputError
+    from safelearn.model_io import load_model, save_model
+
+    run = tmp_path / "run"
+    assert main(["relearn", "--plan", str(plan_path), "--out", str(run)]) == 0
+    model = load_model(run)
+    assert model.reading_loo_m is not None and model.offset_reading_m is not None
+    model.reading_loo_m = None
+    save_model(model, tmp_path / "half")
+    with pytest.raises(InputError, match="together"):
+        load_model(tmp_path / "half")

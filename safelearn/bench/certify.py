@@ -71,8 +71,9 @@ class TrialSpec:
 
 @dataclass(frozen=True)
 class SoundnessTrial(JsonResult):
-    """One trial's outcome: ``finished``, ``stopped`` (protective stop) or ``outlier``
-    (a reading still disagreed after it was measured again), the command it stopped at,
+    """One trial's outcome: ``finished``, ``stopped`` (protective stop), ``outlier`` (a
+    reading still disagreed after it was measured again) or ``violation`` (the true arm
+    came inside a margin: nothing is certified), the command it stopped at,
     the readings measured again, the motions inside a margin on the true arm
     (``violations``) and the closest the true arm came to the rack (mm); over the tasks
     (finished trials only) how many were certified, succeeded in simulation, were
@@ -133,7 +134,7 @@ def trial(spec: TrialSpec, plan_path: Path, robot, scene, noise_mm: float,  # no
     if outcome != "finished" and "stopped" in summary:
         stop = int(summary["stopped"]["command"])
     row = dict(trial=spec.trial, kind=spec.kind, seed=spec.seed, detail=spec.detail,
-               outcome=outcome if outcome != "violation" else "finished", stop_command=stop,
+               outcome=outcome, stop_command=stop,
                movements=int(summary["movements_this_run"]),
                measured_again=int(summary.get("measured_again", 0)),
                violations=sum(int(d["violations"]) for d in distances.values()),

@@ -211,6 +211,31 @@ def check_readings(f_model: TrigModel, theta: np.ndarray, F: np.ndarray, knots: 
     return sigma, loo
 
 
+def check_repeats(records: list[Record], sigma: float) -> None:
+    """Readings repeated at the same joints (a validation pose's), each against the mean
+    of the others at its pose: one further than OUTLIER_SIGMAS of what the noise allows
+    (sigma (m) per axis, sqrt(1 + 1/(k - 1)) of it for k readings) raises OutlierReading
+    (``record``: its index in ``records``)."""
+    groups: dict[tuple, list[int]] = {}
+    for i, r in enumerate(records):
+        if r.role == "validation":
+            groups.setdefault((r.knot, tuple(np.round(r.q, 12))), []).append(i)
+    rows, knots, loo, h = [], [], [], []
+    for (knot, _), idx in groups.items():
+        if len(idx) < 2:
+            continue
+        X = np.array([records[i].position for i in idx])
+        for j, i in enumerate(idx):
+            others = np.delete(X, j, axis=0).mean(axis=0)
+            rows.append(i)
+            knots.append(knot)
+            loo.append(float(np.linalg.norm(X[j] - others)))
+            h.append(1.0 - 1.0 / (1.0 + 1.0 / (len(idx) - 1)))  # 1/(1-h) = 1 + 1/(k-1)
+    if rows:
+        _flag(np.array(loo), np.array(h), sigma, np.array(rows), np.array(knots),
+              "validation")
+
+
 def undetected_reading_error(f_model: TrigModel, theta: np.ndarray, loo: np.ndarray,
                              sigma: float, s: np.ndarray) -> np.ndarray:
     """The most one bad reading that passed :func:`check_readings` can move the fitted wrist
