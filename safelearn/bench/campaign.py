@@ -123,9 +123,10 @@ def markdown(result: dict) -> str:
              f"`{result['drift']}` (encoder offsets, gear error, DH deltas, gripper). Errors on "
              "400 random collision-free workspace poses of the drifted arm (simulation); "
              "'near rack' = those within 0.15 m of the rack.", "",
-             "| scene | method | knots/axis | movements (observations + via points) | unsafe "
-             "knots | detours | pos mean mm | pos max mm | ori mean rad | near rack pos / ori "
-             "| closest the drifted arm came to the rack (margin) | planning s |",
+             "| scene | method | knots/axis | movements (probe + observations + via "
+             "points) | unsafe knots | detours | pos mean mm | pos max mm | ori mean rad | "
+             "near rack pos / ori | closest the drifted arm came to the rack (margin) | "
+             "planning s |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         near = r.get("near_risk_zones")
@@ -133,8 +134,9 @@ def markdown(result: dict) -> str:
         rz = (r.get("risk_zones_true_arm") or {}).get("rack")
         rz_s = f"{rz['min_distance_m'] * 1e3:.1f} mm ({rz['margin_m'] * 1e3:.0f} mm)" if rz else "-"
         kn = r["knots_per_axis"]
+        probe = r["movements"] - r["observations"] - r["via_points"]  # the probe's
         lines.append(f"| {r['scene']} | {r['method']} | {kn['theta']} / {kn['nu']} | "
-                     f"{r['movements']} ({r['observations']} + {r['via_points']}) | "
+                     f"{r['movements']} ({probe} + {r['observations']} + {r['via_points']}) | "
                      f"{r['knots_unsafe']} | {r['detours']} | {r['pos_mean_mm']:.3g} | "
                      f"{r['pos_max_mm']:.3g} | {r['ori_mean_rad']:.3g} | {near_s} | {rz_s} | "
                      f"{r['planning_s']:.1f} |")
