@@ -17,8 +17,8 @@ from the simulator's true drift):
                        residual + 3 sigma of the noise), plus twice the same for
                        Delta-X (an error of v moves the wrist points it was subtracted
                        from and the tool point it is added to; learners/fitting.py);
-                       a PSOM's readings have no redundancy to be checked by, and its
-                       certificate says so (``readings_checked``)
+                       a PSOM's readings have no redundancy to be checked by
+                       (``readings_checked`` false: certified for nothing, below)
 
 for the tool point (m) and the orientation (rad). The misfit is the distance
 between the observed pose (the mean of the repeated readings at a validation
@@ -26,7 +26,9 @@ pose) and the model's forward prediction at the commanded joints (an IK answer
 is wrong exactly by the forward error at its joints). The factor 2 covers going
 from the validation sites to the task sites.
 
-A task is certified when every waypoint is solved (status ok), inside the joint
+A learned model whose readings were not checked against each other (a Local PSOM:
+an interpolation has no redundancy) is certified for nothing. A task is certified
+when every waypoint is solved (status ok), inside the joint
 limits and away from singularities, consecutive solutions form a continuous
 joint path on one branch, bound <= tolerances, and the whole joint path with the
 card attached keeps, in the collision model, the task margin plus the bound for
@@ -314,6 +316,10 @@ def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, tas
         reasons.append(f"the joint path is not continuous (largest step {step:.3f} rad, "
                        f"{len(np.unique(sol.branch, axis=0))} branches)")
     bound = error_bound(model, validation, q)
+    if model.reading_loo_m is None and model.f_learned.kind != "nominal":
+        reasons.append(f"the model's readings were not checked against each other (a "
+                       f"{model.f_learned.kind} fit has no redundancy to check them by): one "
+                       "bad reading could be in it unseen; relearn with the trig basis")
     if not bound.position <= task.lateral_tol:
         reasons.append(f"position bound {bound.position * 1e3:.3g} mm exceeds the lateral "
                        f"tolerance {task.lateral_tol * 1e3:.3g} mm")

@@ -252,3 +252,20 @@ def test_fault_study_quick(tmp_path):
     assert all(x["measured_again"] >= 1 for x in r["rows"][1:])  # 1-10 mm: each one found
     md = (tmp_path / "certify_faults.md").read_text()
     assert "bench certify --faults --quick --trials 2" in md and "Missed" not in md
+
+
+def test_a_model_whose_readings_were_not_checked_is_certified_for_nothing(run):
+    """One bad reading must not become a certificate: a learned model without the check of
+    its readings against each other (a Local PSOM has no redundancy for it) is refused."""
+    from safelearn.app import load_run
+    from safelearn.certificates import certify_task
+
+    scene = load_scene("station_rack")
+    model, validation = load_run(run, scene)
+    robot = scene.mission_robot(load_robot("puma560"))
+    task = card_tasks(scene)[4]
+    assert certify_task(model, "learned", robot, scene, task, validation).certified
+    model.reading_loo_m = None
+    cert = certify_task(model, "learned", robot, scene, task, validation)
+    assert not cert.certified and any("not checked against each other" in r
+                                      for r in cert.reasons)
