@@ -522,12 +522,9 @@ def simulate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
             watch = Watch(forward_pose(model, cert.q), b_pos * 1e-3 + noise, b_ori)
         run = simulate_task(t, cert.q, robot, scene, deformation, faults=faults, start=sent,
                             watch=watch)
-        if run.stopped_at is None:
-            sent += len(cert.q)
-        else:  # a stalled waypoint was not answered; a watched one was
-            stalled = any(f.kind == "stall" and f.at == sent + run.stopped_at
-                          for f in faults or [])
-            sent += run.stopped_at + (0 if stalled else 1)
+        # the waypoints sent: all, or up to the one the task stopped at (a stalled one was
+        # sent too, it was not answered)
+        sent += len(cert.q) if run.stopped_at is None else run.stopped_at + 1
         results.append(replace(run, certified=cert.certified))
     source = None if deformation is None or deformation.source is None else \
         str(deformation.source)

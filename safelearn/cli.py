@@ -357,8 +357,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="inject a fault into the simulated arm (repeatable): "
                         "outlier:W:DX,DY,DZ (the reading of waypoint W off by that, mm), "
                         "slip:W:JOINT:DEG (joint JOINT really DEG off from waypoint W on), "
-                        "stall:W (no answer at waypoint W); W counts the waypoints sent, "
-                        "over the tasks in order")
+                        "stall:W (no answer at waypoint W); W counts the waypoints sent "
+                        "(a stalled one too), over the tasks in order")
     p.add_argument("--out", required=True, help="SIM.json to write")
     p.set_defaults(func=_cmd_simulate)
 
