@@ -163,11 +163,12 @@ def _truncate(journal, keep: int) -> None:
 
 @pytest.fixture(scope="module")
 def noisy_run(tmp_path_factory):
-    """A finished campaign with measurement noise, and its journal."""
+    """A finished campaign with measurement noise, and its journal (planned with the
+    prior: the resume across the probe is tested below, with a stall)."""
     run = tmp_path_factory.mktemp("noisy") / "run"
     assert main(["relearn", "--scene", "station_rack", "--knots", "4", "--degree", "1",
                  "--deformation", "puma560_drift_geometric", "--noise-mm", "0.02",
-                 "--out", str(run)]) == 0
+                 "--no-probe", "--out", str(run)]) == 0
     return run, (run / "journal.jsonl").read_text()
 
 

@@ -206,7 +206,8 @@ def plan_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed: int
     if not _OMPL_SEEDED:  # deterministic for a seed in a fresh process (see the README)
         ou.RNG.setSeed(int(seed) + 1)
         _OMPL_SEEDED.append(int(seed))
-    for pad in (min(p, ends / 2) for p in (extra, 2 * extra, 4 * extra)):
+    pads = [min(p, ends / 2) for p in (extra, 2 * extra, 4 * extra)]
+    for pad in dict.fromkeys(pads):  # each distinct pad once (near a tight end all are one)
         space = ob.RealVectorStateSpace(6)
         bounds = ob.RealVectorBounds(6)
         for j in range(6):
