@@ -207,6 +207,21 @@ class TrigModel:
         e = phi @ self.coef[:, outputs] - np.asarray(y)[:, outputs]
         return np.linalg.norm(e, axis=1) / np.maximum(1.0 - h, 1e-12), h
 
+    def leverage(self, at: np.ndarray) -> np.ndarray:
+        """The hat matrix's diagonal at the knots ``at`` (N, d) the fit was made from. (N,)"""
+        phi, _ = self.design(np.asarray(at, dtype=float).reshape(-1, self.dim_in),
+                             self.degree, self.center)
+        return np.einsum("np,pq,nq->n", phi, self.cov_factor, phi)
+
+    @classmethod
+    def design_leverage(cls, at: np.ndarray, degree: tuple[int, ...]) -> np.ndarray:
+        """Leverages (the hat matrix's diagonal) of a fit of ``degree`` on the knots ``at``
+        (N, d), known before any reading (the basis spans the same space whatever its
+        centre). (N,)"""
+        phi, _ = cls.design(at, degree, np.zeros(at.shape[1]))
+        u, sv, _ = np.linalg.svd(phi, full_matrices=False)
+        return np.sum(u[:, sv > sv[0] * 1e-12] ** 2, axis=1)
+
     def influence(self, s: np.ndarray, at: np.ndarray) -> np.ndarray:
         """How much the fitted value at ``s`` (n, d) moves per unit change of the reading at
         each knot ``at`` (N, d) the fit was made from: the hat matrix's rows,

@@ -118,17 +118,13 @@ def design_condition(knots: np.ndarray, degree: int, lower: np.ndarray,
     return float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf")
 
 
-def read_twice(sp: SamplePlan, degree: int, lower: np.ndarray, upper: np.ndarray,
-               ) -> list[Sample]:
+def read_twice(sp: SamplePlan, degree: int) -> list[Sample]:
     """A second reading of each safe theta knot whose leverage in the trig fit of degree
     ``degree`` exceeds REPEAT_LEVERAGE (known from the knots alone, before any move)."""
     samples = [s for s in sp.samples() if s.role == "theta"]
     if len(samples) < TrigModel.n_coefficients((degree,) * 3):
         return []
-    phi, _ = TrigModel.design(np.array([s.q[:3] for s in samples]), (degree,) * 3,
-                              (lower + upper) / 2)
-    u, sv, _ = np.linalg.svd(phi, full_matrices=False)
-    h = np.sum(u[:, sv > sv[0] * 1e-12] ** 2, axis=1)  # the hat matrix's diagonal
+    h = TrigModel.design_leverage(np.array([s.q[:3] for s in samples]), (degree,) * 3)
     return [s for s, lev in zip(samples, h, strict=True) if lev > REPEAT_LEVERAGE]
 
 
@@ -183,8 +179,7 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
                 f"{cfg.degree} ill-determined (condition numbers theta {conds['theta']:.3g}, "
                 f"nu {conds['nu']:.3g}): use more knots or a lower degree")
         cfg = replace(cfg, n_theta=n + 1, n_nu=n + 1)
-    twice = (read_twice(sp, cfg.degree, mrobot.ws_lower[:3], mrobot.ws_upper[:3])
-             if cfg.basis == "trig" else [])
+    twice = read_twice(sp, cfg.degree) if cfg.basis == "trig" else []
     samples = sp.samples() + twice + validation_samples(model, validation, seed)
     if not any(s.role == "nu" for s in samples) or not any(s.role == "theta" for s in samples):
         raise SafelearnError("no safe knot left in one of the grids: the scene leaves the "

@@ -186,9 +186,7 @@ def leverage_commands(plan: TraversalPlan) -> list[int]:
     m_theta = [m for m, i in enumerate(plan.sample_of) if i >= 0
                and plan.samples[i].role == "theta"]
     theta = np.array([plan.samples[plan.sample_of[m]].q[:3] for m in m_theta])
-    phi, _ = TrigModel.design(theta, (cfg["degree"],) * 3, np.zeros(3))
-    u, sv, _ = np.linalg.svd(phi, full_matrices=False)
-    h = np.sum(u[:, sv > sv[0] * 1e-12] ** 2, axis=1)
+    h = TrigModel.design_leverage(theta, (cfg["degree"],) * 3)
     return [m_theta[k] for k in np.argsort(-h, kind="stable")[:LEVERAGE_KNOTS]]
 
 

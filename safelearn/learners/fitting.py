@@ -248,7 +248,7 @@ def undetected_reading_error(f_model: TrigModel, theta: np.ndarray, loo: np.ndar
     |a_i(s)| times that over the readings ``theta`` (N, 3) with residuals ``loo`` (N,).
     """
     A = f_model.influence(s, theta)  # (n, N)
-    _, h = f_model.leave_one_out(theta, np.zeros((len(theta), f_model.coef.shape[1])), POS_C)
+    h = f_model.leverage(theta)
     d = loo + CHI3_997 * sigma / np.sqrt(np.maximum(1.0 - h, 1e-12))
     return (np.abs(A) * d[None, :]).max(axis=1, initial=0.0)
 
