@@ -53,10 +53,10 @@ def check_plan(plan: TraversalPlan, robot_digest: str) -> None:
         raise UnsafePlan("the plan has a motion that was not certified free")
 
 
-def _line(m: int, i: int | None, r: Record | None) -> str:
+def _line(m: int, i: int | None, r: Record | None, kind: str = "obs") -> str:
     if r is None:
         return json.dumps({"type": "move", "m": m}) + "\n"
-    return json.dumps({"type": "obs", "m": m, "i": i, "role": r.role, "knot": r.knot,
+    return json.dumps({"type": kind, "m": m, "i": i, "role": r.role, "knot": r.knot,
                        "q": _floats(r.q), "position": _floats(r.position),
                        "rotation": _floats(r.rotation.ravel())}) + "\n"
 
@@ -357,8 +357,7 @@ def remeasure(arm, plan: TraversalPlan, run_dir: str | Path, index: int,  # noqa
         if not deviation.inside:
             _stop(fh, journal.last + 1, deviation, obs)
         rec = Record.of(Sample(was.role, was.knot, was.q), obs)
-        line = json.loads(_line(journal.last, index, rec))
-        _append(fh, json.dumps({**line, "type": "remeasure"}) + "\n")
+        _append(fh, _line(journal.last, index, rec, "remeasure"))
     return rec
 
 

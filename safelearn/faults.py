@@ -67,6 +67,28 @@ def parse_fault(spec: str) -> Fault:
     return Fault(kind, at, value)
 
 
+def stalled(faults: list[Fault], k: int) -> bool:
+    """Does the arm fail to answer movement ``k``?"""
+    return any(f.kind == "stall" and f.at == k for f in faults)
+
+
+def slip(faults: list[Fault], k: int) -> np.ndarray:
+    """How far the joints really sit off the command at movement ``k`` (6,) rad."""
+    return sum((f.value for f in faults if f.kind == "slip" and k >= f.at),
+               np.zeros(N_JOINTS))
+
+
+def reading_offset(faults: list[Fault], k: int) -> np.ndarray:
+    """How far the reading of movement ``k`` is off (3,) m."""
+    return sum((f.value for f in faults if f.kind == "outlier" and f.at == k), np.zeros(3))
+
+
+def acting(faults: list[Fault], k: int) -> bool:
+    """Does any fault act on movement ``k`` (a stall or an outlier there, a slip since)?"""
+    return stalled(faults, k) or any(f.kind == "outlier" and f.at == k
+                                     or f.kind == "slip" and k >= f.at for f in faults)
+
+
 class FaultyArm:
     """An arm (simulated) with faults injected; everything else is the inner arm's."""
 
@@ -79,15 +101,12 @@ class FaultyArm:
 
     def move(self, q: np.ndarray) -> Observation:
         k = self.arm.movements
-        if any(f.kind == "stall" and f.at == k for f in self.faults):
+        if stalled(self.faults, k):
             raise ArmStalled(f"the arm did not answer command {k}: nothing more was sent "
                              "(resume when it answers)")
-        slip = sum((f.value for f in self.faults if f.kind == "slip" and k >= f.at),
-                   np.zeros(N_JOINTS))
         q = np.asarray(q, dtype=float)
-        real = np.clip(q + slip, self.robot.lower, self.robot.upper)
+        real = np.clip(q + slip(self.faults, k), self.robot.lower, self.robot.upper)
         obs = self.arm.move(real)
-        position = obs.position + sum((f.value for f in self.faults
-                                       if f.kind == "outlier" and f.at == k), np.zeros(3))
+        position = obs.position + reading_offset(self.faults, k)
         return Observation(q=q.copy(), position=position, rotation=obs.rotation,
                            index=obs.index)

@@ -18,6 +18,7 @@ import numpy as np
 
 from .deformation import Deformation
 from .errors import SafelearnError
+from .faults import acting, reading_offset, slip, stalled
 from .fileio import Fields, JsonResult, load_json_object, write_atomic
 from .robot import Robot
 from .rotation import geodesic
@@ -104,8 +105,9 @@ class TaskRun(JsonResult):
 
 @dataclass(frozen=True)
 class SimulationSummary(JsonResult):
-    """Counts over the simulated tasks: a false certificate is certified but touched
-    something or missed its tolerances (not one the executor stopped safely)."""
+    """Counts over the simulated tasks: a false certificate is certified yet failed with no
+    injected fault acting on it (TaskRun.false_certificate); ``contacts`` and ``stopped``
+    count the tasks that touched something and those the watch stopped."""
 
     tasks: int
     succeeded: int
@@ -277,12 +279,11 @@ def simulate_task(task: CardTask, q: np.ndarray, robot: Robot, scene: Scene,
     real = robot if deformation is None else deformation.apply(robot)
     k_last, stop, reason = len(q) - 1, None, ""
     slips = np.zeros((len(q), 6))
-    hits = {f.at - start for f in faults if f.kind != "slip"} | {
-        w for w in range(len(q)) if any(f.kind == "slip" and start + w >= f.at for f in faults)}
+    hits = {w for w in range(len(q)) if acting(faults, start + w)}
     for w in range(len(q)):
         g = start + w
-        slips[w] = sum((f.value for f in faults if f.kind == "slip" and g >= f.at), np.zeros(6))
-        if any(f.kind == "stall" and f.at == g for f in faults):
+        slips[w] = slip(faults, g)
+        if stalled(faults, g):
             k_last, stop, reason = w - 1, w, f"the arm did not answer waypoint {w}"
             break
         if watch is None:
@@ -290,8 +291,7 @@ def simulate_task(task: CardTask, q: np.ndarray, robot: Robot, scene: Scene,
         qr = q[w:w + 1] + slips[w]
         qr = qr if deformation is None else deformation.real_joints(qr)
         T = real.fk(qr)[0]
-        pos = T[:3, 3] + sum((f.value for f in faults if f.kind == "outlier" and f.at == g),
-                             np.zeros(3))
+        pos = T[:3, 3] + reading_offset(faults, g)
         dpos = float(np.linalg.norm(pos - watch.predicted[w, :3, 3]))
         dori = float(geodesic(T[None, :3, :3], watch.predicted[w:w + 1, :3, :3])[0])
         if dpos > watch.position_m or dori > watch.orientation_rad:
