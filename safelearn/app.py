@@ -182,9 +182,9 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         raise SafelearnError(f"{run_dir / JOURNAL} exists: use --resume to continue it, or "
                              "another --out")
     # a plan given by the user is run as certified (with the prior); our own starts with
-    # the probe unless told not to
-    probing = plan_path is None and (options.probe if plan is None else
-                                     bool(plan.meta.get("belief")))
+    # the probe unless told not to, or unless there is nothing around the arm to probe for
+    probing = plan_path is None and (options.probe and bool(scene.obstacles) if plan is None
+                                     else bool(plan.meta.get("belief")))
     pdir, pplan = probe_dir(run_dir), None
     if resume and not probing and plan_path is None and (pdir / JOURNAL).exists():
         raise SafelearnError(f"{pdir} exists: this run started with the probe; resume it "

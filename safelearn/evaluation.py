@@ -34,16 +34,20 @@ class NearCheck(JsonResult):
 @dataclass(frozen=True)
 class ErrorCheck(ErrorStats):
     """:class:`ErrorStats` of ``poses`` queries, of which ``unreachable`` were not solved,
-    at ``queries_per_s``; ``near_risk_zones`` the same near the risk zones (when any)."""
+    at ``queries_per_s``, with the 99th percentile of the position error ``pos_p99_mm``;
+    ``near_risk_zones`` the same near the risk zones (when any)."""
 
     poses: int
     unreachable: int
     queries_per_s: float
+    pos_p99_mm: float | None = field(default=None, metadata={"omit_none": True})
     near_risk_zones: NearCheck | None = field(default=None, metadata={"omit_none": True})
 
     def text(self) -> str:
         """One line: mean and worst case of both errors, and what was not solved."""
-        return (f"position error mean {self.pos_mean_mm:.3g} mm (max {self.pos_max_mm:.3g}), "
+        p99 = "" if self.pos_p99_mm is None else f", 99th percentile {self.pos_p99_mm:.3g}"
+        return (f"position error mean {self.pos_mean_mm:.3g} mm ({p99[2:] + ', ' if p99 else ''}"
+                f"max {self.pos_max_mm:.3g}), "
                 f"orientation error mean {self.ori_mean_rad:.3g} rad (max "
                 f"{self.ori_max_rad:.3g}), {self.unreachable} of {self.poses} unreachable")
 
@@ -59,7 +63,7 @@ def evaluate(model, arm: SimulatedArm, q_test: np.ndarray) -> ErrorCheck:  # noq
     pos, ori = pose_errors(T, arm.true_pose(sol.q))
     stats = ErrorStats.of(pos, ori)
     return ErrorCheck(**stats.to_json(), poses=len(q_test), unreachable=int((~sol.ok).sum()),
-                      queries_per_s=len(q_test) / dt)
+                      queries_per_s=len(q_test) / dt, pos_p99_mm=float(np.percentile(pos, 99)))
 
 
 def scene_check(model, arm: SimulatedArm, scene: Scene, n: int, seed: int,  # noqa: ANN001

@@ -151,6 +151,12 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
     """Choose safe samples (and ``validation`` validation movements) and certify their
     traversal (robot: the nominal robot).
 
+    What a certificate needs is paid for only in a scene with tasks to certify: the
+    validation movements and the second reading of each theta knot of leverage >
+    REPEAT_LEVERAGE (elsewhere a reading the others cannot check leaves the model
+    certified for nothing, certificates.py). ``plan.meta["movements"]`` says what each
+    part costs.
+
     With the trig basis the fit must stay well determined on the safe knots alone
     (condition number <= MAX_PLAN_CONDITION); with ``auto_knots`` the knots per
     axis grow until it is, otherwise a plan that is not is refused. ``belief``: the
@@ -164,7 +170,8 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
     model = CollisionModel(mrobot, scene)
     while True:
         learner = DecomposedLearner(mrobot, cfg)
-        sp = plan_samples(learner.theta_nodes, learner.nu_nodes, model)
+        sp = plan_samples(learner.theta_nodes, learner.nu_nodes, model,
+                          degree=cfg.degree if cfg.basis == "trig" else None)
         if cfg.basis != "trig":
             break
         lo, hi = mrobot.ws_lower, mrobot.ws_upper
@@ -179,8 +186,10 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
                 f"{cfg.degree} ill-determined (condition numbers theta {conds['theta']:.3g}, "
                 f"nu {conds['nu']:.3g}): use more knots or a lower degree")
         cfg = replace(cfg, n_theta=n + 1, n_nu=n + 1)
-    twice = read_twice(sp, cfg.degree) if cfg.basis == "trig" else []
-    samples = sp.samples() + twice + validation_samples(model, validation, seed)
+    certifying = scene.has_tasks
+    twice = read_twice(sp, cfg.degree) if cfg.basis == "trig" and certifying else []
+    samples = sp.samples() + twice + (validation_samples(model, validation, seed)
+                                      if certifying else [])
     if not any(s.role == "nu" for s in samples) or not any(s.role == "theta" for s in samples):
         raise SafelearnError("no safe knot left in one of the grids: the scene leaves the "
                              "workspace no room to learn")
@@ -193,6 +202,7 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
             "unsafe_theta": [int(i) for i in np.flatnonzero(~sp.theta_safe)],
             "unsafe_nu": [int(i) for i in np.flatnonzero(~sp.nu_safe)],
             "read_twice_theta": [s.knot for s in twice],
+            "moved_knots": sp.moves(),
             "sample_plan": sp.summary()}
     shapes = {"nu": cfg.nu_counts, "theta": cfg.theta_counts}
     plan = build_plan(model, samples, mrobot.home, seed, scene.name, scene.digest, meta,
@@ -211,16 +221,34 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
             knots = np.array([samples[i].q[sl] for i in seen if samples[i].role == g])
             cond = design_condition(knots.reshape(-1, 3), cfg.degree, lo[sl], hi[sl])
             if cond > MAX_PLAN_CONDITION:
+                n = max(cfg.theta_counts + cfg.nu_counts)
+                if auto_knots and n < max_knots:  # more knots, as for unsafe ones
+                    return make_plan(robot, scene, replace(config, n_theta=n + 1,
+                                                           n_nu=n + 1), seed, progress,
+                                     auto_knots, max_knots, validation, belief)
                 raise SafelearnError(
                     f"{len(plan.meta['unreached_samples'])} knots no certified motion reaches "
                     f"leave the trig fit of the {g}-grid ill-determined (condition number "
                     f"{cond:.3g}): use other knots or another seed")
+    plan.meta["movements"] = movement_costs(plan)
     plan.summary = replace(plan.summary, planning_s=time.perf_counter() - t0,  # both parts
                            knots_per_axis=max(cfg.theta_counts + cfg.nu_counts),
                            fit_condition=fit_cond, knots_total=sp.summary()["knots_total"],
                            knots_unsafe=sp.summary()["knots_unsafe"],
                            wrist_changes=sp.wrist_changes)
     return plan, sp
+
+
+def movement_costs(plan: TraversalPlan) -> dict:
+    """What each part of a plan costs in movements: {nu, theta, theta_again (second
+    readings), validation, via_points, home (out and back)}; they add up to its commands."""
+    seen = [plan.samples[i] for i in plan.sample_of if i >= 0]
+    roles = [s.role for s in seen]
+    theta = sum(r == "theta" for r in roles)
+    distinct = len({s.knot for s in seen if s.role == "theta"})
+    return {"nu": sum(r in ("nu", "omega0", "dx") for r in roles), "theta": distinct,
+            "theta_again": theta - distinct, "validation": sum(r == "validation" for r in roles),
+            "via_points": int(np.sum(plan.sample_of < 0)) - 2, "home": 2}
 
 
 def learner_for(plan: TraversalPlan, robot: Robot, scene: Scene) -> DecomposedLearner:

@@ -124,6 +124,27 @@ def test_relearn_budget_and_standard(tmp_path, capsys):
     assert not (tmp_path / "c" / "probe" / "journal.jsonl").exists()  # nothing moved
 
 
+def test_relearn_in_the_bare_scene_is_the_papers_setting(tmp_path):
+    """scenes/bare.yaml: the flange as the tool point, nothing around: no probe, no second
+    readings, no validation (no task to certify), 27 + 27 knots + home and back, and the
+    trig basis of degree 1 exact for a geometric drift."""
+    out = tmp_path / "bare"
+    assert main(["relearn", "--scene", "bare", "--deformation",
+                 "puma560_drift_geometric_flange", "--degree", "1", "--knots", "3",
+                 "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    plan = json.loads((out / "plan.json").read_text())
+    assert summary["probe_movements"] == 0 and not (out / "probe").exists()
+    assert plan["meta"]["movements"] == {"nu": 27, "theta": 27, "theta_again": 0,
+                                         "validation": 0, "via_points": 0, "home": 2}
+    assert summary["movements"] == sum(plan["meta"]["movements"].values()) == 56
+    assert summary["simulated_check"]["unreachable"] == 0
+    assert summary["simulated_check"]["pos_mean_mm"] < 1e-5  # exact up to the solver's tol
+    # the gripper's drift file in the bare scene: its tool point is not the flange
+    assert main(["relearn", "--scene", "bare", "--deformation", "puma560_drift_geometric",
+                 "--degree", "1", "--knots", "3", "--out", str(tmp_path / "gripper")]) == 3
+
+
 def test_bench_paper_quick(tmp_path):
     assert main(["bench", "paper", "--quick", "--out", str(tmp_path)]) == 0
     tables = json.loads((tmp_path / "paper_tables.json").read_text())

@@ -397,8 +397,8 @@ def test_a_bad_reading_is_measured_again_and_replaced(plan_path, tmp_path, monke
     """A 3 mm error in one theta-grid reading: relearn finds it, moves back to the knot along
     a certified motion, reads it again (a movement more), and learns exactly the model of
     the clean campaign (no noise: the same readings); the journal shows the new reading.
-    In this degree-1 fit knot 21 has a partner (knot 37) with the same leave-one-out
-    residual: the fit cannot tell which of the two is wrong, so both are read again."""
+    Where the fit cannot tell which of several readings is wrong (a partner with the same
+    leave-one-out residual), each is read again, and only the bad one changes."""
     from safelearn.model_io import load_model
     from safelearn.safety.traversal import load_plan
 
@@ -410,11 +410,12 @@ def test_a_bad_reading_is_measured_again_and_replaced(plan_path, tmp_path, monke
     assert main(base + ["--out", str(run)]) == 0
     assert "measured again" in capsys.readouterr().out
     s = json.loads((run / "summary.json").read_text())
-    assert s["measured_again"] == 2 and s["movements_this_run"] > len(plan.commands) + 1
+    assert s["measured_again"] >= 1 and s["movements_this_run"] > len(plan.commands) + 1
     journal = read_journal(run / "journal.jsonl", plan.digest())
     changed = {rec.knot: np.abs(journal.records[i].position - rec.position).max()
                for i, rec in journal.remeasures}
-    assert changed[21] > 2.9e-3 and changed[37] < 1e-12
+    assert len(changed) == s["measured_again"] and changed.pop(21) > 2.9e-3
+    assert all(d < 1e-12 for d in changed.values())
     a, b = load_model(clean), load_model(run)
     assert np.abs(a.f_learned.coef - b.f_learned.coef).max() < 1e-9
 
@@ -440,11 +441,11 @@ def test_a_reading_that_stays_wrong_stops_the_campaign(plan_path, tmp_path, monk
                  "puma560_drift_geometric", "--out", str(run)]) == 3
     err = capsys.readouterr().err
     assert "disagrees with the others" in err and "still disagrees" in err
-    assert "theta knot 21" in err or "theta knot 37" in err  # the fit cannot tell them apart
+    assert "theta knot 21" in err
     s = json.loads((run / "summary.json").read_text())
-    assert s["stopped"]["command"] in (m, _theta_command(plan, 37))
+    assert s["stopped"]["command"] == m
     assert s["stopped"]["deviation_mm"] > 2.5
-    assert len(read_journal(run / "journal.jsonl").remeasures) == 2  # knots 21 and 37
+    assert [r.knot for _, r in read_journal(run / "journal.jsonl").remeasures] == [21]
     assert not (run / "model.json").exists()  # nothing was learned
 
 
@@ -494,14 +495,16 @@ def test_a_stalled_arm_stops_and_the_campaign_resumes_later(tmp_path, capsys):
     assert main(base + ["--fault", "slip:3:9:1", "--out", str(tmp_path / "x")]) == 2
 
 
-def test_knots_the_fit_leans_on_are_read_twice(plan_path):
-    """Where a single theta knot carries the fit (leverage > REPEAT_LEVERAGE) the plan reads
-    it twice, so that no reading is beyond the leave-one-out check."""
+def test_knots_the_fit_leans_on_are_read_twice(station):
+    """Where a single theta knot carries the fit (leverage > REPEAT_LEVERAGE: here every
+    one, 27 knots for 27 coefficients) the plan of a scene with tasks reads it twice, so
+    that no reading is beyond the leave-one-out check."""
     from safelearn.basis import TrigModel
     from safelearn.planning import REPEAT_LEVERAGE
-    from safelearn.safety.traversal import load_plan
 
-    plan = load_plan(plan_path)
+    plan, _ = make_plan(load_robot("puma560"), station[0], DecomposedConfig(3, 3, "trig", 1),
+                        seed=2)
+    assert plan.meta["movements"]["theta_again"] == plan.meta["movements"]["theta"] == 27
     theta = [s for s in plan.samples if s.role == "theta"]
     twice = plan.meta["read_twice_theta"]
     knots = [s.knot for s in theta]

@@ -140,7 +140,8 @@ def test_omPL_detour_when_the_straight_segment_collides(tmp_path):
 def test_small_station_plan(small_plan, station_model):
     plan, sp, scene = small_plan
     s = plan.summary.to_json()
-    assert s["knots_total"] == 128 and 0 < s["knots_unsafe"] < 64
+    assert s["knots_total"] == 128 and s["knots_unsafe"] == 0  # moved, not dropped
+    assert sp.moved("theta").size > 0
     assert s["wrist_changes"] + s["detours"] > 0
     for key in ("knots_total", "knots_unsafe", "detours", "min_clearance_m", "margin_m",
                 "joint_travel_rad", "planning_s"):
@@ -150,10 +151,10 @@ def test_small_station_plan(small_plan, station_model):
     step = s["max_step_rad"] / 10
     pts = executed_path(plan.commands, step=step)
     assert (station_model.surplus(pts) >= 0).all()
-    # unsafe knots are never visited
-    visited = {(x.role, x.knot) for x in plan.samples}
-    for i in np.flatnonzero(~sp.theta_safe):
-        assert ("theta", int(i)) not in visited
+    # every knot is visited where it went (a moved one at its new place, safe)
+    went = {x.knot: x.q[:3] for x in plan.samples if x.role == "theta"}
+    assert all(np.allclose(went[i], sp.theta_knots[i]) for i in went)
+    assert {m["knot"] for m in plan.meta["moved_knots"]["theta"]} == set(sp.moved("theta"))
     # every theta knot's wrist is a nu knot observed at theta0
     nus = {tuple(np.round(x.q[3:], 12)) for x in plan.samples if x.role == "nu"}
     assert all(tuple(np.round(x.q[3:], 12)) in nus for x in plan.samples if x.role == "theta")

@@ -1,11 +1,15 @@
-"""``safelearn bench campaign``: relearning inside the station against relearning in the open.
+"""``safelearn bench campaign``: what relearning costs inside the station, in the open and
+in the paper's bare setting.
 
-A drifted PUMA (robots/puma560_drift_transmission.yaml) relearns in
-scenes/station_rack.yaml and in scenes/open.yaml with the best basis (trig,
-degree 2, knots chosen so that the fit on the safe knots is well determined)
-and with the Local PSOM (residual, 6 knots per axis, k = 4). Also: the plan with
-6 knots per axis in both grids, re-checked at ten times its resolution.
-Writes reports/campaign.json and reports/campaign.md.
+A drifted PUMA relearns through ``app.relearn`` (probe, plan, campaign, fit) in
+scenes/station_rack.yaml, scenes/open.yaml and scenes/bare.yaml: the trig basis of
+degree 2 (the knots per axis the fit needs on the safe knots), degree 1 on 3 knots for
+a geometric drift (exact), the Local PSOM (residual), and the trig basis under
+measurement noise. Each row gives the movements per part of the plan and the learned
+IK's error on CHECK_POSES random collision-free workspace poses of the drifted arm (mean,
+99th percentile, worst, unreachable). Also: the plan with 6 knots per axis in both
+grids, re-checked at ten times its resolution. Writes reports/campaign.json and
+reports/campaign.md.
 """
 
 from __future__ import annotations
@@ -37,7 +41,11 @@ class CampaignRow(JsonResult):
 
     scene: str
     method: str
+    drift: str
+    noise_mm: float
     movements: int
+    probe_movements: int
+    costs: dict
     observations: int
     via_points: int
     knots_per_axis: dict
@@ -49,20 +57,26 @@ class CampaignRow(JsonResult):
     pos_mean_mm: float
     ori_mean_rad: float
     pos_max_mm: float
+    pos_p99_mm: float
+    ori_max_rad: float
+    poses: int
     unreachable: int
     near_risk_zones: dict | None
     risk_zones_true_arm: dict | None
     min_clearance_m: float
 
     @classmethod
-    def of(cls, scene: str, method: str, s: app.RelearnSummary, total_s: float) -> CampaignRow:
+    def of(cls, scene: str, method: str, drift: str, s: app.RelearnSummary, costs: dict,
+           total_s: float) -> CampaignRow:
         c, p = s.simulated_check, s.plan
-        return cls(scene=scene, method=method, movements=s.movements,
+        return cls(scene=scene, method=method, drift=drift, noise_mm=s.noise_mm,
+                   movements=s.movements, probe_movements=s.probe_movements, costs=costs,
                    observations=s.observations, via_points=s.via_points,
                    knots_per_axis=s.knots_per_axis, knots_unsafe=p.knots_unsafe,
                    detours=p.detours, wrist_changes=p.wrist_changes, planning_s=p.planning_s,
                    total_s=total_s, pos_mean_mm=c.pos_mean_mm, ori_mean_rad=c.ori_mean_rad,
-                   pos_max_mm=c.pos_max_mm, unreachable=c.unreachable,
+                   pos_max_mm=c.pos_max_mm, pos_p99_mm=c.pos_p99_mm, ori_max_rad=c.ori_max_rad,
+                   poses=c.poses, unreachable=c.unreachable,
                    near_risk_zones=None if c.near_risk_zones is None
                    else c.near_risk_zones.to_json(),
                    risk_zones_true_arm=None if s.risk_zones_true_arm is None else
@@ -70,8 +84,30 @@ class CampaignRow(JsonResult):
                    min_clearance_m=p.min_clearance_m)
 
 
-METHODS = {"trig2": RelearnOptions(basis="trig", degree=2),
-           "psom_residual_n6": RelearnOptions(basis="psom", residual=True, knots=6)}
+GEOMETRIC, TRANSMISSION = "puma560_drift_geometric", "puma560_drift_transmission"
+CHECK_POSES = 1000
+NOISE_MM = 0.02
+#: (scene, label, drift, options, target): every campaign of the bench; a target is
+#: (the most movements, the largest mean position error mm) or None
+CAMPAIGNS = [
+    ("station_rack", "trig2", TRANSMISSION, RelearnOptions(degree=2), (330, 1e-3)),
+    ("station_rack", "trig1_k3", GEOMETRIC, RelearnOptions(degree=1, knots=3), (80, 1e-6)),
+    ("open", "trig2", TRANSMISSION, RelearnOptions(degree=2), None),
+    ("open", "trig1_k3", GEOMETRIC, RelearnOptions(degree=1, knots=3), (80, 1e-6)),
+    ("bare", "trig1_k3", GEOMETRIC + "_flange", RelearnOptions(degree=1, knots=3), (60, 1e-6)),
+    ("bare", "trig2_k5", TRANSMISSION + "_flange", RelearnOptions(degree=2, knots=5),
+     (256, 1e-3)),
+    ("bare", "psom_residual_k5", TRANSMISSION + "_flange",
+     RelearnOptions(basis="psom", residual=True, knots=5), (None, 0.05)),
+    ("station_rack", "psom_residual_n6", TRANSMISSION,
+     RelearnOptions(basis="psom", residual=True, knots=6), None),
+    ("open", "psom_residual_n6", TRANSMISSION,
+     RelearnOptions(basis="psom", residual=True, knots=6), None),
+    ("station_rack", "trig2_noise", TRANSMISSION, RelearnOptions(degree=2, noise_mm=NOISE_MM),
+     None),
+    ("open", "trig2_noise", TRANSMISSION, RelearnOptions(degree=2, noise_mm=NOISE_MM), None),
+]
+QUICK = {("station_rack", "trig2"), ("bare", "trig1_k3")}
 
 
 def plan_check(robot, say) -> dict:  # noqa: ANN001
@@ -94,22 +130,26 @@ def plan_check(robot, say) -> dict:  # noqa: ANN001
 def run(out: Path, say, quick: bool = False) -> dict:  # noqa: ANN001
     out.mkdir(parents=True, exist_ok=True)
     robot = load_robot("puma560")
-    drift = load_deformation(ROBOTS_DIR / "puma560_drift_transmission.yaml")
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for scene_name in ("station_rack", "open"):
-            scene = load_scene(scene_name)
-            for name, opts in METHODS.items():
-                if quick and name != "trig2":
-                    continue
-                t = time.perf_counter()
-                s = app.relearn(robot, drift, opts, Path(tmp) / f"{scene_name}_{name}",
-                                scene=scene, n_check=100 if quick else 400)
-                row = CampaignRow.of(scene_name, name, s, time.perf_counter() - t)
-                rows.append(row.to_json())
-                say(f"  {scene_name} {name}: {row.movements} movements, {row.pos_mean_mm:.3g} "
-                    f"mm (worst {row.pos_max_mm:.3g}), {row.ori_mean_rad:.3g} rad")
-    result = {"drift": "robots/puma560_drift_transmission.yaml", "rows": rows}
+        for scene_name, name, drift_name, opts, target in CAMPAIGNS:
+            if quick and (scene_name, name) not in QUICK:
+                continue
+            drift = load_deformation(ROBOTS_DIR / f"{drift_name}.yaml")
+            t = time.perf_counter()
+            run_dir = Path(tmp) / f"{scene_name}_{name}"
+            s = app.relearn(robot, drift, opts, run_dir, scene=load_scene(scene_name),
+                            n_check=100 if quick else CHECK_POSES)
+            costs = json.loads((run_dir / "plan.json").read_text())["meta"]["movements"]
+            row = CampaignRow.of(scene_name, name, drift_name, s, costs,
+                                 time.perf_counter() - t).to_json()
+            row["target"] = None if target is None else {"movements": target[0],
+                                                         "pos_mean_mm": target[1]}
+            rows.append(row)
+            say(f"  {scene_name} {name}: {row['movements']} movements, "
+                f"{row['pos_mean_mm']:.3g} mm (99th percentile {row['pos_p99_mm']:.3g}, worst "
+                f"{row['pos_max_mm']:.3g}), {row['ori_mean_rad']:.3g} rad{missed(row)}")
+    result = {"check_poses": 100 if quick else CHECK_POSES, "rows": rows}
     if not quick:
         result["plan_n6"] = plan_check(robot, say)
     (out / "campaign.json").write_text(json.dumps(result, indent=1) + "\n")
@@ -117,29 +157,65 @@ def run(out: Path, say, quick: bool = False) -> dict:  # noqa: ANN001
     return result
 
 
+def missed(row: dict) -> str:
+    """'' when the row meets its target (or has none), else what it misses."""
+    t, out = row.get("target"), []
+    if t and t["movements"] is not None and row["movements"] > t["movements"]:
+        out.append(f"{row['movements']} movements > {t['movements']}")
+    if t and row["pos_mean_mm"] > t["pos_mean_mm"]:
+        out.append(f"mean {row['pos_mean_mm']:.3g} mm > {t['pos_mean_mm']:g}")
+    if row["noise_mm"] > 0:
+        sigma = row["noise_mm"]
+        if row["pos_mean_mm"] > 2 * sigma:
+            out.append(f"mean {row['pos_mean_mm'] / sigma:.1f} sigma > 2")
+        if row["pos_p99_mm"] > 5 * sigma:
+            out.append(f"99th percentile {row['pos_p99_mm'] / sigma:.1f} sigma > 5")
+        if row["unreachable"] > 0.002 * row["poses"]:
+            out.append(f"{row['unreachable']} unreachable > 0.2 %")
+    return "" if not out else " (MISSED: " + "; ".join(out) + ")"
+
+
 def markdown(result: dict) -> str:
-    lines = ["# Relearning inside the station against relearning in the open", "",
-             "Reproduce with `safelearn bench campaign --out reports/`. Drift: "
-             f"`{result['drift']}` (encoder offsets, gear error, DH deltas, gripper). Errors on "
-             "400 random collision-free workspace poses of the drifted arm (simulation); "
-             "'near rack' = those within 0.15 m of the rack.", "",
-             "| scene | method | knots/axis | movements (probe + observations + via "
-             "points) | unsafe knots | detours | pos mean mm | pos max mm | ori mean rad | "
-             "near rack pos / ori | closest the drifted arm came to the rack (margin) | "
-             "planning s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    n = result.get("check_poses", CHECK_POSES)
+    lines = ["# What relearning costs: inside the station, in the open, bare", "",
+             "Reproduce with `safelearn bench campaign --out reports/`. Each campaign runs "
+             "through `safelearn relearn` (the probe where the scene has obstacles, the plan "
+             "for its belief, the campaign, the fit). Drifts: `robots/puma560_drift_*.yaml` "
+             "(geometric: encoder offsets, DH deltas, gripper; transmission: also gear "
+             "error; `_flange`: the same with the bare flange as the tool point). Errors on "
+             f"{n} random collision-free workspace poses of the drifted arm (simulation; an "
+             "unreachable pose counts with the error of what the solver returned); 'near "
+             "rack' = those within 0.15 m of the rack. Movements: probe + nu-grid + theta "
+             "knots + their second readings + validation + via points + home (out and "
+             "back); second readings and validation are made only where there are tasks to "
+             "certify.", "",
+             "| scene | method | drift | noise mm | movements (probe + nu + theta + again + "
+             "validation + via + home) | unsafe knots | pos mean mm | pos p99 mm | pos max mm "
+             "| ori mean / max rad | unreachable | near rack pos / ori | closest the drifted "
+             "arm came to the rack (margin) | target |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         near = r.get("near_risk_zones")
         near_s = f"{near['pos_mean_mm']:.3g} / {near['ori_mean_rad']:.3g}" if near else "-"
         rz = (r.get("risk_zones_true_arm") or {}).get("rack")
         rz_s = f"{rz['min_distance_m'] * 1e3:.1f} mm ({rz['margin_m'] * 1e3:.0f} mm)" if rz else "-"
-        kn = r["knots_per_axis"]
-        probe = r["movements"] - r["observations"] - r["via_points"]  # the probe's
-        lines.append(f"| {r['scene']} | {r['method']} | {kn['theta']} / {kn['nu']} | "
-                     f"{r['movements']} ({probe} + {r['observations']} + {r['via_points']}) | "
-                     f"{r['knots_unsafe']} | {r['detours']} | {r['pos_mean_mm']:.3g} | "
-                     f"{r['pos_max_mm']:.3g} | {r['ori_mean_rad']:.3g} | {near_s} | {rz_s} | "
-                     f"{r['planning_s']:.1f} |")
+        c = r["costs"]
+        parts = " + ".join(str(x) for x in (r["probe_movements"], c["nu"], c["theta"],
+                                            c["theta_again"], c["validation"],
+                                            c["via_points"], c["home"]))
+        t = r.get("target")
+        goal = "-" if not t else ", ".join(x for x in (
+            f"<= {t['movements']} movements" if t["movements"] else "",
+            f"<= {t['pos_mean_mm']:g} mm" if t["pos_mean_mm"] else "") if x)
+        if r["noise_mm"] > 0:
+            goal = "mean <= 2 sigma, p99 <= 5 sigma, <= 0.2 % unreachable"
+        m = missed(r)
+        goal += " " + ("**" + m.strip(" ()") + "**" if m else "met")
+        lines.append(f"| {r['scene']} | {r['method']} | {r['drift'].replace('puma560_drift_', '')}"
+                     f" | {r['noise_mm']:g} | {r['movements']} ({parts}) | {r['knots_unsafe']} "
+                     f"| {r['pos_mean_mm']:.3g} | {r['pos_p99_mm']:.3g} | {r['pos_max_mm']:.3g} "
+                     f"| {r['ori_mean_rad']:.3g} / {r['ori_max_rad']:.3g} | {r['unreachable']} | "
+                     f"{near_s} | {rz_s} | {goal} |")
     p = result.get("plan_n6")
     if p:
         lines += ["", "## The plan with 6 knots per axis in both grids (station_rack)", "",

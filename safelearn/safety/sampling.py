@@ -6,6 +6,18 @@ pose nu' that keeps it freest (Omega(theta0, nu') is then already observed, and
 by section 2.2 of the paper Omega0 does not depend on nu'). A knot that no wrist
 pose makes free by at least KNOT_SLACK beyond its margin is unsafe and never
 visited (the slack leaves room for certified motions into and out of the knot).
+
+For a trig basis (``degree`` given) a knot need not sit on a grid. An end plane of the
+theta grid that is mostly unsafe (the arm folded onto its deck with the card, say) is
+moved inward first, by the fewest eighths of a step that make most of it safe, and the
+axis's knots are spaced evenly over what is left. A knot still unsafe is then moved,
+within its cell (a lattice of quarter steps up to half a step along each axis) or along
+its grid lines (up to seven eighths of a step), or else within a step around it, to
+the safe candidate that adds most to the fit's information: the largest prediction
+variance phi^T (Phi^T Phi + eps I)^-1 phi given every other knot (the D-optimal
+choice, greedy then exchange passes), which keeps the design matrix well conditioned.
+The plan records where each knot was meant to be and where it went. A knot with no
+safe candidate is left out as before.
 """
 
 from __future__ import annotations
@@ -14,18 +26,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..basis import TrigModel
 from ..grid import full_grid
 from ..records import Sample
 from .collision import CollisionModel
 
 KNOT_SLACK = 0.002  # m beyond the required clearance for a knot to count as safe
+#: a knot moved (or respaced) by the planner must keep this much more: its place is chosen
+#: at the edge of what is safe, and a certified motion has to get into it and out again
+MOVED_SLACK = 0.008
 
 
 @dataclass(frozen=True, eq=False)
 class SamplePlan:
     """theta0 (3,); theta knots (N, 3) with their wrist ``theta_wrist`` (N, 3) (NaN where
     unsafe), ``theta_safe`` (N,), ``theta_surplus`` (N,) m; nu knots (M, 3) at theta0 with
-    ``nu_safe`` (M,) and ``nu_surplus`` (M,) m."""
+    ``nu_safe`` (M,) and ``nu_surplus`` (M,) m. ``theta_meant`` (N, 3) / ``nu_meant``
+    (M, 3): the grid positions the knots were meant to have (``theta_knots`` /
+    ``nu_knots``: where they went; they differ for moved knots)."""
 
     theta0: np.ndarray
     theta_knots: np.ndarray
@@ -36,6 +54,26 @@ class SamplePlan:
     nu_safe: np.ndarray
     nu_surplus: np.ndarray
     wrist_changes: int
+    theta_meant: np.ndarray | None = None
+    nu_meant: np.ndarray | None = None
+
+    def moved(self, grid: str) -> np.ndarray:
+        """Indices of the knots of ``grid`` (theta | nu) moved off their grid position."""
+        knots, meant = ((self.theta_knots, self.theta_meant) if grid == "theta" else
+                        (self.nu_knots, self.nu_meant))
+        if meant is None:
+            return np.zeros(0, dtype=int)
+        return np.flatnonzero(np.abs(knots - meant).max(axis=1) > 1e-12)
+
+    def moves(self) -> dict:
+        """Every moved knot: {grid: [{knot, meant_rad, went_rad}, ...]} (for plan.json)."""
+        out = {}
+        for grid in ("theta", "nu"):
+            knots, meant = ((self.theta_knots, self.theta_meant) if grid == "theta" else
+                            (self.nu_knots, self.nu_meant))
+            out[grid] = [{"knot": int(i), "meant_rad": [float(x) for x in meant[i]],
+                          "went_rad": [float(x) for x in knots[i]]} for i in self.moved(grid)]
+        return out
 
     def samples(self) -> list[Sample]:
         """The safe learning movements: the nu-grid at theta0, then the theta-grid."""
@@ -50,17 +88,21 @@ class SamplePlan:
                 "knots_unsafe": int((~self.theta_safe).sum() + (~self.nu_safe).sum()),
                 "theta_unsafe": int((~self.theta_safe).sum()),
                 "nu_unsafe": int((~self.nu_safe).sum()),
+                "theta_moved": int(len(self.moved("theta"))),
+                "nu_moved": int(len(self.moved("nu"))),
                 "wrist_changes": self.wrist_changes,
                 "theta0_rad": [float(x) for x in self.theta0]}
 
 
 def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray, ...],
-                 model: CollisionModel) -> SamplePlan:
+                 model: CollisionModel, degree: int | None = None) -> SamplePlan:
     """Choose theta0 and the per-knot wrist poses (see the module docstring).
 
     ``theta_nodes`` / ``nu_nodes``: the node positions (rad) of each axis of the
     theta- and nu-grids a learner asks for; ``model``: the collision model of the
-    mission robot (its workspace centre is a candidate theta0).
+    mission robot (its workspace centre is a candidate theta0); ``degree``: the trig
+    degree of the fit (unsafe knots are then moved, see the module docstring; None:
+    a grid that must stay a grid, e.g. a PSOM's).
     """
     robot = model.robot
     theta = full_grid(theta_nodes)
@@ -75,14 +117,155 @@ def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray
              for r in range(len(rows))]
     r0 = max(range(len(rows)), key=lambda r: score[r])
     theta0, nu_safe, nu_surplus = rows[r0], free[r0], S[r0]
-    S_theta = np.where(nu_safe[None, :], S[:len(theta)], -np.inf)
+    S_theta = S[:len(theta)]
+    theta_meant, nu_meant = theta.copy(), nu.copy()
+    if degree is not None:  # an end plane mostly unsafe: the axis's knots over its safe part
+        nodes = _respaced(theta_nodes, nu, np.where(nu_safe[None, :], S_theta, -np.inf),
+                          model)
+        if any(not np.array_equal(a, b) for a, b in zip(nodes, theta_nodes, strict=True)):
+            theta = full_grid(nodes)
+            Q = np.concatenate([np.repeat(theta, len(nu), axis=0),
+                                np.tile(nu, (len(theta), 1))], axis=1)
+            S_theta = model.surplus(Q).reshape(len(theta), len(nu))
+    if degree is not None and not nu_safe.all():
+        nu = nu.copy()
+        lo, hi = robot.ws_lower[3:], robot.ws_upper[3:]
+        options = {}
+        steps = np.array([np.diff(x).min() for x in nu_nodes])
+        for j in np.flatnonzero(~nu_safe):
+            cand = _cell_candidates(nu[j], steps, lo, hi)
+            sj = model.surplus(np.concatenate([np.tile(theta0, (len(cand), 1)), cand], axis=1))
+            ok = sj >= MOVED_SLACK
+            if ok.any():
+                options[int(j)] = (cand[ok], sj[ok])
+        for j, k in _place(nu[nu_safe], {j: c for j, (c, _) in options.items()},
+                           degree).items():
+            nu[j], nu_safe[j], nu_surplus[j] = options[j][0][k], True, options[j][1][k]
+        moved = np.flatnonzero(np.abs(nu - nu_meant).max(axis=1) > 0)
+        if len(moved):  # the theta knots' surplus with the moved wrists
+            Qm = np.concatenate([np.repeat(theta, len(moved), axis=0),
+                                 np.tile(nu[moved], (len(theta), 1))], axis=1)
+            S_theta = S_theta.copy()
+            S_theta[:, moved] = model.surplus(Qm).reshape(len(theta), len(moved))
+    S_theta = np.where(nu_safe[None, :], S_theta, -np.inf)
     best = S_theta.argmax(axis=1)
     surplus = S_theta[np.arange(len(theta)), best]
     safe = surplus >= KNOT_SLACK
     wrist = np.where(safe[:, None], nu[best], np.nan)
+    if degree is not None and not safe.all():
+        theta = theta.copy()
+        lo, hi = robot.ws_lower[:3], robot.ws_upper[:3]
+        steps = np.array([np.diff(x).min() for x in theta_nodes])
+        ranked = np.argsort(-S_theta, axis=1)[:, :WRISTS_TRIED]  # each knot's best wrists
+        options = {}
+        for i in np.flatnonzero(~safe):
+            near = np.flatnonzero(safe & (np.abs(theta - theta[i]) <=
+                                          steps * 1.001).all(axis=1))
+            widx = np.unique(np.concatenate([ranked[i], best[near]]))  # its own, neighbours'
+            for reach in (0.5, 1.0):  # its cell and grid lines, else a step around
+                cand = _cell_candidates(theta[i], steps, lo, hi, reach)
+                q = np.concatenate([np.repeat(cand, len(widx), axis=0),
+                                    np.tile(nu[widx], (len(cand), 1))], axis=1)
+                sw = model.surplus(q).reshape(len(cand), len(widx))
+                ok = sw.max(axis=1) >= MOVED_SLACK
+                if ok.any():
+                    break
+            if ok.any():
+                options[int(i)] = (cand[ok], sw[ok].max(axis=1), widx[sw[ok].argmax(axis=1)])
+        for i, k in _place(theta[safe], {i: c for i, (c, _, _) in options.items()},
+                           degree).items():
+            c, si, wi = options[i]
+            theta[i], safe[i], surplus[i], best[i] = c[k], True, si[k], wi[k]
+            wrist[i] = nu[wi[k]]
     default = int(np.argmin(np.abs(nu - (robot.ws_lower[3:] + robot.ws_upper[3:]) / 2)
                             .sum(axis=1)))
     changes = int(np.sum(safe & (best != default)))
     return SamplePlan(theta0=theta0, theta_knots=theta, theta_wrist=wrist, theta_safe=safe,
                       theta_surplus=surplus, nu_knots=nu, nu_safe=nu_safe,
-                      nu_surplus=nu_surplus, wrist_changes=changes)
+                      nu_surplus=nu_surplus, wrist_changes=changes, theta_meant=theta_meant,
+                      nu_meant=nu_meant)
+
+
+WRISTS_TRIED = 4  # a moved theta knot tries the wrists that kept it freest, and its neighbours'
+EPS_INFORMATION = 1e-8  # regularises Phi^T Phi of a design that does not determine the fit
+
+
+def _respaced(nodes: tuple[np.ndarray, ...], nu: np.ndarray, S: np.ndarray,
+              model: CollisionModel) -> tuple[np.ndarray, ...]:
+    """The theta nodes with each end plane that is mostly unsafe (S (N, M): surplus of
+    each knot with each wrist) moved inward, by the fewest eighths of a step (at most
+    one) that make most of that plane safe with the wrists that kept it and its
+    neighbour plane freest; the axis's other nodes are spaced evenly in between."""
+    shape = tuple(len(x) for x in nodes)
+    idx = np.array(np.unravel_index(np.arange(S.shape[0]), shape)).T
+    safe = S.max(axis=1) >= KNOT_SLACK
+    out = [x.copy() for x in nodes]
+    for j in range(3):
+        step = float(np.diff(nodes[j]).min())
+        ends = [nodes[j][0], nodes[j][-1]]
+        for e, (at, nxt, sign) in enumerate(((0, 1, 1.0), (shape[j] - 1, shape[j] - 2, -1.0))):
+            plane = np.flatnonzero(idx[:, j] == at)
+            if safe[plane].mean() >= 0.5:
+                continue
+            near = np.flatnonzero(idx[:, j] == nxt)
+            widx = np.unique(np.argsort(-S[np.concatenate([plane, near])], axis=1)
+                             [:, :WRISTS_TRIED])
+            pts = full_grid(tuple(out[k] if k != j else nodes[j][[at]] for k in range(3)))
+            for t in np.arange(1, 9) / 8:
+                th = pts.copy()
+                th[:, j] = nodes[j][at] + sign * t * step
+                q = np.concatenate([np.repeat(th, len(widx), axis=0),
+                                    np.tile(nu[widx], (len(th), 1))], axis=1)
+                ok = model.surplus(q).reshape(len(th), len(widx)).max(axis=1) >= MOVED_SLACK
+                if ok.mean() >= 0.5:
+                    ends[e] = th[0, j]
+                    break
+        out[j] = np.linspace(ends[0], ends[1], shape[j])
+    return tuple(out)
+
+
+def _cell_candidates(knot: np.ndarray, steps: np.ndarray, lower: np.ndarray,
+                     upper: np.ndarray, reach: float = 0.5) -> np.ndarray:
+    """Where a knot (3,) may be moved, nearest first (the knot itself excluded): a lattice
+    of quarter grid steps (``steps`` (3,) rad) within ``reach`` steps of it along each
+    axis, and eighth steps along its three grid lines up to seven eighths of a step,
+    inside the box."""
+    k = int(round(reach * 4))
+    cell = np.array(np.meshgrid(*[np.arange(-k, k + 1) / 4] * 3, indexing="ij")).reshape(3, -1).T
+    line = np.concatenate([np.eye(3) * t for t in np.arange(-7, 8) / 8])
+    offs = np.vstack([cell, line])
+    cand = np.unique(np.round(np.clip(knot + offs * steps, lower, upper), 12), axis=0)
+    d = np.abs((cand - knot) / np.where(steps > 0, steps, 1.0)).sum(axis=1)
+    order = np.argsort(d, kind="stable")
+    return cand[order][d[order] > 1e-9]
+
+
+def _place(kept: np.ndarray, options: dict[int, np.ndarray], degree: int) -> dict[int, int]:
+    """For each moved knot i, which of its safe candidates ``options[i]`` (k_i, 3) to take,
+    with the ``kept`` knots (n, 3) fixed: the D-optimal choice for a trig fit of
+    ``degree`` (each pick the candidate of largest prediction variance phi^T (M + eps I)^-1
+    phi given every other knot, ties to the nearest, first listed), greedy first, then
+    exchange passes until no pick changes. -> {i: candidate index}."""
+    deg = (degree,) * 3
+
+    def phi(x: np.ndarray) -> np.ndarray:
+        return TrigModel.design(x.reshape(-1, 3), deg, np.zeros(3))[0]
+
+    P = {i: phi(c) for i, c in options.items()}
+    fixed = phi(kept)
+    M = fixed.T @ fixed
+    eps = EPS_INFORMATION * max(1.0, float(np.trace(M)) / len(M)) * np.eye(len(M))
+    chosen: dict[int, int] = {}
+    for _ in range(5):
+        changed = False
+        for i, Pi in P.items():
+            if i in chosen:
+                M = M - np.outer(Pi[chosen[i]], Pi[chosen[i]])
+            d = np.einsum("ij,ij->i", Pi, np.linalg.solve(M + eps, Pi.T).T)
+            k = int(np.argmax(d >= d.max() * (1 - 1e-9)))
+            changed |= chosen.get(i) != k
+            chosen[i] = k
+            M = M + np.outer(Pi[k], Pi[k])
+        if not changed:
+            break
+    return chosen

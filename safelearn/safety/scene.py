@@ -152,6 +152,11 @@ class Scene:
     source: Path | None = None
     digest: str = ""
 
+    @property
+    def has_tasks(self) -> bool:
+        """Whether the scene has card tasks to certify (a rack with tasks)."""
+        return self.rack is not None and self.tasks is not NO_TASKS
+
     def home_for(self, robot_name: str) -> np.ndarray | None:
         """The scene's rest pose for this robot, or None (use the robot's own)."""
         return self.homes.get(robot_name)

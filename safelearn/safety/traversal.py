@@ -347,8 +347,11 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
             try:
                 pts = plan_detour(model, qa, qb, seed + k)
             except PlanningFailed:
+                pts = _via_home(model, commands, qb, home, seed + k)
+            if pts is None:
                 if tags[k] < 0:  # home: the plan must end there
-                    raise
+                    raise PlanningFailed(f"no certified path back home from "
+                                         f"{np.round(qa, 3).tolist()}")
                 unreached.append(tags[k])  # this sample is left out; the next one is tried
                 continue
             detours += 1
@@ -378,6 +381,43 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
                          samples=list(samples), commands=commands,
                          sample_of=np.array(sample_of), segments=segments, summary=summary,
                          envelope=Envelope.from_prior(robot, model.scene.prior), meta=meta)
+
+
+def _via_home(model: CollisionModel, commands: list[np.ndarray], qb: np.ndarray,
+              home: np.ndarray, seed: int) -> list[np.ndarray] | None:
+    """A certified path from the last command to qb by way of home, or None: what a target
+    costs when no detour from where the arm is reaches it in time. Where no detour leads
+    home either, the arm first retraces its own certified commands (their segments hold
+    both ways) to one from which home is reached: at worst all the way, since the plan
+    starts at home. -> [last command, ..., qb]"""
+    def leg(a: np.ndarray, b: np.ndarray, k: int, detour: bool = True,
+            ) -> list[np.ndarray] | None:
+        if np.allclose(a, b):
+            return [a]
+        if model.validate_segment(a, b).free:
+            return [a, b]
+        if not detour:
+            return None
+        try:
+            return plan_detour(model, a, b, seed + k)
+        except PlanningFailed:
+            return None
+
+    back = None
+    for r in range(1, len(commands) + 1):  # commands[-r] to home; commands[0] is home
+        back = leg(commands[-r], home, r, detour=r <= RETRACE)
+        if back is not None:
+            back = [np.array(c) for c in commands[-1:-r:-1]] + back
+            break
+    if back is None:
+        return None
+    fwd = qb if np.allclose(home, qb) else leg(home, qb, 0)
+    if fwd is None:
+        return None
+    return back + ([] if np.allclose(home, qb) else fwd[1:])
+
+
+RETRACE = 3  # retraced commands from which a detour home is tried (beyond: straight only)
 
 
 def load_plan(path: str | Path) -> TraversalPlan:

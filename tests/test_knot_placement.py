@@ -1,0 +1,72 @@
+"""Safe knot placement: unsafe knots are moved, not dropped, and the fit stays determined."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from safelearn.learners import DecomposedConfig, DecomposedLearner
+from safelearn.planning import MAX_PLAN_CONDITION, design_condition
+from safelearn.robot import load_robot
+from safelearn.safety.collision import CollisionModel
+from safelearn.safety.sampling import KNOT_SLACK, plan_samples
+from safelearn.safety.scene import load_scene
+
+
+@pytest.fixture(scope="module")
+def station():
+    scene = load_scene("station_rack")
+    model = CollisionModel(scene.mission_robot(load_robot("puma560")), scene)
+    learner = DecomposedLearner(model.robot, DecomposedConfig(5, 5, "trig", 2))
+    return model, learner
+
+
+def test_unsafe_knots_are_moved_onto_safe_well_spread_positions(station):
+    model, learner = station
+    grid = plan_samples(learner.theta_nodes, learner.nu_nodes, model)  # a grid (PSOM)
+    assert (~grid.theta_safe).sum() >= 20  # the q2 = -215 deg plane, with the card
+    assert len(grid.moved("theta")) == 0
+    lo, hi = model.robot.ws_lower[:3], model.robot.ws_upper[:3]
+    assert design_condition(grid.theta_knots[grid.theta_safe], 2, lo, hi) > MAX_PLAN_CONDITION
+    sp = plan_samples(learner.theta_nodes, learner.nu_nodes, model, degree=2)
+    assert sp.theta_safe.all() and sp.nu_safe.all()
+    moved = sp.moved("theta")
+    assert len(moved) >= (~grid.theta_safe).sum()
+    # every knot is safe where it went, with the wrist it is visited with
+    q = np.concatenate([sp.theta_knots, sp.theta_wrist], axis=1)
+    assert (model.surplus(q) >= KNOT_SLACK).all()
+    assert np.allclose(model.surplus(q), sp.theta_surplus)
+    # the wrist of every theta knot is a nu knot (Omega(theta0, nu') is observed)
+    nus = {tuple(np.round(x, 12)) for x in sp.nu_knots}
+    assert all(tuple(np.round(w, 12)) in nus for w in sp.theta_wrist)
+    # inside the workspace, within two grid steps of where each knot was meant to be,
+    # distinct, and the fit well determined on them
+    steps = np.array([np.diff(x).min() for x in learner.theta_nodes])
+    assert ((sp.theta_knots >= lo - 1e-12) & (sp.theta_knots <= hi + 1e-12)).all()
+    assert (np.abs(sp.theta_knots - sp.theta_meant) <= 2 * steps + 1e-9).all()
+    assert len(np.unique(np.round(sp.theta_knots, 9), axis=0)) == len(sp.theta_knots)
+    assert design_condition(sp.theta_knots, 2, lo, hi) < MAX_PLAN_CONDITION
+    # the plan's record of the moves: where each was meant to be and where it went
+    moves = sp.moves()["theta"]
+    assert [m["knot"] for m in moves] == [int(i) for i in moved]
+    for m in moves:
+        assert np.allclose(m["meant_rad"], sp.theta_meant[m["knot"]])
+        assert np.allclose(m["went_rad"], sp.theta_knots[m["knot"]])
+
+
+def test_a_move_is_the_most_informative_safe_candidate():
+    from safelearn.safety.sampling import _place
+
+    kept = np.array([[a, b, c] for a in (0.0, 1.0) for b in (0.0, 1.0) for c in (0.0, 1.0)])
+    kept = kept[1:]  # degree 1 needs 8 distinct corners of a cube here; one is missing
+    options = {0: np.array([[0.5, 0.0, 1.0], [0.02, 0.02, 0.0], [1.0, 1.0, 1.0]])}
+    # the pick is the candidate that makes det(Phi^T Phi) largest (D-optimal); the
+    # duplicate (1, 1, 1) adds least
+    pick = _place(kept, options, 1)[0]
+    from safelearn.basis import TrigModel
+
+    def logdet(x):
+        P = TrigModel.design(np.vstack([kept, x]), (1, 1, 1), np.zeros(3))[0]
+        return np.linalg.slogdet(P.T @ P)[1]
+
+    assert pick == int(np.argmax([logdet(c) for c in options[0]]))
