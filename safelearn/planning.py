@@ -171,8 +171,13 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
     while True:
         learner = DecomposedLearner(mrobot, cfg)
         sp = plan_samples(learner.theta_nodes, learner.nu_nodes, model,
-                          degree=cfg.degree if cfg.basis == "trig" else None)
+                          degree=cfg.degree if cfg.basis == "trig" else None, respace=True)
         if cfg.basis != "trig":
+            if len(sp.moved("theta")):  # a PSOM's grid respaced: learned over its new box
+                cfg = replace(cfg, theta_box=sp.theta_box)
+                learner = DecomposedLearner(mrobot, cfg)
+                sp = plan_samples(learner.theta_nodes, learner.nu_nodes, model,
+                                  respace=False)
             break
         lo, hi = mrobot.ws_lower, mrobot.ws_upper
         conds = {g: trig_condition(sp, cfg.degree, lo[sl], hi[sl], g)

@@ -70,3 +70,38 @@ def test_a_move_is_the_most_informative_safe_candidate():
         return np.linalg.slogdet(P.T @ P)[1]
 
     assert pick == int(np.argmax([logdet(c) for c in options[0]]))
+
+
+def test_a_psom_grid_is_learned_over_its_safe_part_and_searched_over_the_workspace(tmp_path):
+    """A PSOM needs a grid: where an end plane is mostly unsafe its box shrinks instead
+    (the plan's config says where), the knots stay a tensor grid, and the solver still
+    searches the whole workspace (the grid's polynomials extrapolate)."""
+    from safelearn.errors import SafelearnError
+    from safelearn.planning import RelearnOptions, learner_for, make_plan
+
+    robot, scene = load_robot("puma560"), load_scene("open")
+    opts = RelearnOptions(basis="psom", residual=True, knots=4)
+    plan, sp = make_plan(robot, scene, opts.learner_config(), 0)
+    box = np.array(plan.meta["config"]["theta_box"])
+    ws = scene.mission_robot(robot)
+    assert box[0, 1] > ws.ws_lower[1] + 0.05  # q2 = -215 deg is unsafe with the gripper
+    assert np.allclose(box[:, [0, 2]], [ws.ws_lower[[0, 2]], ws.ws_upper[[0, 2]]])
+    learner = learner_for(plan, robot, scene)
+    nodes = learner.theta_nodes
+    assert np.isclose(nodes[1][0], box[0, 1]) and np.isclose(nodes[1][-1], box[1, 1])
+    grid = {tuple(np.round(k, 9)) for k in sp.theta_knots}
+    assert all(tuple(np.round(s.q[:3], 9)) in grid for s in plan.samples if s.role == "theta")
+    # learned from that plan, the model still solves a pose below the grid's q2
+    from safelearn.app import relearn
+
+    relearn(robot, None, opts, tmp_path / "run", scene=scene, plan_path=tmp_path / "plan.json"
+            if plan.save(tmp_path / "plan.json") else None, n_check=0)
+    from safelearn.model_io import load_model
+
+    model = load_model(tmp_path / "run")
+    q = np.array([[-0.8 * np.pi / 2, box[0, 1] - 0.08, 0.4, 0.3, 0.5, 0.2]])
+    assert q[0, 1] > ws.ws_lower[1]
+    sol = model.solve(ws.fk(q))
+    assert sol.ok.all() and np.abs(ws.fk(sol.q)[:, :3, 3] - ws.fk(q)[:, :3, 3]).max() < 1e-3
+    with pytest.raises(SafelearnError, match="theta_box"):
+        DecomposedConfig(4, 4, "psom", theta_box=((0, 0, 0), (1, -1, 1)))

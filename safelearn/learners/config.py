@@ -29,7 +29,10 @@ class DecomposedConfig:
     tolerances in mm and orientation-element norm (None: TOL_FLOOR, raised for a
     PSOM to its estimated interpolation error); ``fill_missing``: a PSOM grid with
     knots that were not visited (unsafe) is completed by extrapolation from the
-    neighbours (a trig fit simply leaves them out); ``measurement_m``: std (m, per axis)
+    neighbours (a trig fit simply leaves them out); ``theta_box``: (lower (3), upper (3))
+    rad of the theta grid where it is not the workspace (a PSOM's grid over the part of
+    the workspace that is safe to learn in; the search still covers the workspace);
+    ``measurement_m``: std (m, per axis)
     of a reading's position: with it, a trig fit checks every theta-grid reading against
     the others (leave-one-out) and refuses to learn from one that disagrees.
     """
@@ -47,6 +50,7 @@ class DecomposedConfig:
     tol_orientation: float | None = None
     fill_missing: bool = False
     measurement_m: float | None = None
+    theta_box: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
 
     @property
     def theta_counts(self) -> tuple[int, int, int]:
@@ -68,6 +72,16 @@ class DecomposedConfig:
             if len(counts) != 3 or not all(isinstance(c, int) for c in counts):
                 raise SafelearnError(f"{name} must be an int or three ints, got {value!r}")
             object.__setattr__(self, name, value if isinstance(value, int) else counts)
+        if self.theta_box is not None:
+            try:
+                box = np.array(self.theta_box, dtype=float)
+            except (TypeError, ValueError):
+                box = np.zeros(0)
+            if box.shape != (2, 3) or not np.isfinite(box).all() or (box[1] <= box[0]).any():
+                raise SafelearnError("theta_box must be (lower, upper), three finite angles "
+                                     f"each with lower < upper, got {self.theta_box!r}")
+            object.__setattr__(self, "theta_box", tuple(tuple(float(x) for x in b)
+                                                        for b in box))
         if min(self.theta_counts + self.nu_counts) < 2:
             raise SafelearnError("each grid needs at least 2 knots per axis")
         if self.basis == "trig" and min(self.theta_counts + self.nu_counts) < 2 * self.degree + 1:
@@ -75,9 +89,12 @@ class DecomposedConfig:
                            f"{2 * self.degree + 1} knots per axis")
 
     def theta_nodes(self, robot: Robot) -> tuple[np.ndarray, ...]:
-        """Node positions (rad) of each axis of the theta-grid over the robot's workspace."""
-        return tuple(grid_nodes(robot.ws_lower[j], robot.ws_upper[j], self.theta_counts[j],
-                                self.spacing) for j in range(3))
+        """Node positions (rad) of each axis of the theta-grid over the robot's workspace
+        (or ``theta_box``)."""
+        lo, hi = (robot.ws_lower[:3], robot.ws_upper[:3]) if self.theta_box is None else \
+            self.theta_box
+        return tuple(grid_nodes(lo[j], hi[j], self.theta_counts[j], self.spacing)
+                     for j in range(3))
 
     def nu_nodes(self, robot: Robot) -> tuple[np.ndarray, ...]:
         """Node positions (rad) of each axis of the nu-grid over the robot's workspace."""

@@ -95,7 +95,10 @@ class DecomposedIK:
 
     @property
     def theta_box(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.f_learned.lower, self.f_learned.upper
+        """Where theta is searched: the learned box and the workspace (a grid learned over
+        part of it extrapolates to the rest)."""
+        return (np.minimum(self.f_learned.lower, self.robot.ws_lower[:3]),
+                np.maximum(self.f_learned.upper, self.robot.ws_upper[:3]))
 
     @property
     def nu_box(self) -> tuple[np.ndarray, np.ndarray]:

@@ -57,6 +57,12 @@ class SamplePlan:
     theta_meant: np.ndarray | None = None
     nu_meant: np.ndarray | None = None
 
+    @property
+    def theta_box(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """(lower, upper) rad of the theta knots, per axis: the box of a respaced grid."""
+        return (tuple(float(x) for x in self.theta_knots.min(axis=0)),
+                tuple(float(x) for x in self.theta_knots.max(axis=0)))
+
     def moved(self, grid: str) -> np.ndarray:
         """Indices of the knots of ``grid`` (theta | nu) moved off their grid position."""
         knots, meant = ((self.theta_knots, self.theta_meant) if grid == "theta" else
@@ -95,14 +101,17 @@ class SamplePlan:
 
 
 def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray, ...],
-                 model: CollisionModel, degree: int | None = None) -> SamplePlan:
+                 model: CollisionModel, degree: int | None = None,
+                 respace: bool | None = None) -> SamplePlan:
     """Choose theta0 and the per-knot wrist poses (see the module docstring).
 
     ``theta_nodes`` / ``nu_nodes``: the node positions (rad) of each axis of the
     theta- and nu-grids a learner asks for; ``model``: the collision model of the
     mission robot (its workspace centre is a candidate theta0); ``degree``: the trig
     degree of the fit (unsafe knots are then moved, see the module docstring; None:
-    a grid that must stay a grid, e.g. a PSOM's).
+    a grid that must stay a grid, e.g. a PSOM's); ``respace`` (default: with a
+    ``degree``): move a mostly unsafe end plane of the theta grid inward first (a grid
+    stays a grid: its box shrinks, see ``theta_box``).
     """
     robot = model.robot
     theta = full_grid(theta_nodes)
@@ -119,7 +128,7 @@ def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray
     theta0, nu_safe, nu_surplus = rows[r0], free[r0], S[r0]
     S_theta = S[:len(theta)]
     theta_meant, nu_meant = theta.copy(), nu.copy()
-    if degree is not None:  # an end plane mostly unsafe: the axis's knots over its safe part
+    if degree is not None if respace is None else respace:  # an end plane mostly unsafe
         nodes = _respaced(theta_nodes, nu, np.where(nu_safe[None, :], S_theta, -np.inf),
                           model)
         if any(not np.array_equal(a, b) for a, b in zip(nodes, theta_nodes, strict=True)):
@@ -195,7 +204,7 @@ def _respaced(nodes: tuple[np.ndarray, ...], nu: np.ndarray, S: np.ndarray,
     """The theta nodes with each end plane that is mostly unsafe (S (N, M): surplus of
     each knot with each wrist) moved inward, by the fewest eighths of a step (at most
     one) that make most of that plane safe with the wrists that kept it and its
-    neighbour plane freest; the axis's other nodes are spaced evenly in between."""
+    neighbour plane freest; the axis's nodes are mapped onto the new range."""
     shape = tuple(len(x) for x in nodes)
     idx = np.array(np.unravel_index(np.arange(S.shape[0]), shape)).T
     safe = S.max(axis=1) >= KNOT_SLACK
@@ -220,7 +229,8 @@ def _respaced(nodes: tuple[np.ndarray, ...], nu: np.ndarray, S: np.ndarray,
                 if ok.mean() >= 0.5:
                     ends[e] = th[0, j]
                     break
-        out[j] = np.linspace(ends[0], ends[1], shape[j])
+        x = nodes[j]  # the same spacing over the new range
+        out[j] = ends[0] + (x - x[0]) * (ends[1] - ends[0]) / (x[-1] - x[0])
     return tuple(out)
 
 
