@@ -124,7 +124,7 @@ def test_relearn_budget_and_standard(tmp_path, capsys):
     assert not (tmp_path / "c" / "probe" / "journal.jsonl").exists()  # nothing moved
 
 
-def test_relearn_in_the_bare_scene_is_the_papers_setting(tmp_path):
+def test_relearn_in_the_bare_scene_is_the_papers_setting(tmp_path, monkeypatch):
     """scenes/bare.yaml: the flange as the tool point, nothing around: no probe, no second
     readings, no validation (no task to certify), 27 + 27 knots + home and back, and the
     trig basis of degree 1 exact for a geometric drift."""
@@ -140,6 +140,27 @@ def test_relearn_in_the_bare_scene_is_the_papers_setting(tmp_path):
     assert summary["movements"] == sum(plan["meta"]["movements"].values()) == 56
     assert summary["simulated_check"]["unreachable"] == 0
     assert summary["simulated_check"]["pos_mean_mm"] < 1e-5  # exact up to the solver's tol
+    # poses where the five paper elements hold a false minimum of the wrist search (near
+    # q5 = 0 only q4 + q6 is seen; one search stops at the q4 limit): all nine decide
+    from safelearn.arm import SimulatedArm
+    from safelearn.learners.solving import DecomposedIK
+    from safelearn.model_io import load_model
+    from safelearn.safety.scene import load_scene
+
+    model = load_model(out)
+    robot = load_scene("bare").mission_robot(load_robot("puma560"))
+    arm = SimulatedArm(robot, load_deformation(ROOT / "robots" /
+                                               "puma560_drift_geometric_flange.yaml"))
+    q = np.radians([[-128.24, -146.69, 73.42, 153.38, 11.13, -57.57],
+                    [-113.75, -194.16, 46.92, -34.85, -0.54, -92.37],
+                    [-106.21, -109.11, -31.48, 153.16, 5.98, -42.9]])
+    T = arm.true_pose(q)
+    sol = model.solve(T)
+    assert sol.ok.all()
+    assert np.linalg.norm(arm.true_pose(sol.q)[:, :3, 3] - T[:, :3, 3], axis=1).max() < 1e-6
+    # without the nine elements these are not solved
+    monkeypatch.setattr(DecomposedIK, "_nine_elements", lambda self, t, s, seeds, tol: s)
+    assert not model.solve(T).ok.any()
     # the gripper's drift file in the bare scene: its tool point is not the flange
     assert main(["relearn", "--scene", "bare", "--deformation", "puma560_drift_geometric",
                  "--degree", "1", "--knots", "3", "--out", str(tmp_path / "gripper")]) == 3

@@ -207,8 +207,15 @@ class DecomposedIK:
         seeds = self._seeds(self.g, self._nu_seed_table, target0, ALL9, comps, ori_w, self.nu_box,
                             accept)
         nu = best_match(self.g, tgt, comps, ori_w, seeds, *self.nu_box, accept)   # (5)
-        res_mm = th.residual * np.sqrt(3)
         res_ori = nu.residual * np.sqrt(len(comps))
+        stuck = np.flatnonzero(res_ori > tol_ori)
+        if stuck.size:  # the few elements searched can hold a false minimum: all nine decide
+            s_nu = nu.s.copy()
+            s_nu[stuck] = self._nine_elements(target0[stuck], nu.s[stuck], seeds[stuck], tol_ori)
+            fixed = self._misfit(s_nu[stuck], tgt[stuck])
+            better = fixed < res_ori[stuck]
+            nu.s[stuck[better]], res_ori[stuck[better]] = s_nu[stuck[better]], fixed[better]
+        res_mm = th.residual * np.sqrt(3)
         ok = (res_mm <= tol_mm) & (res_ori <= tol_ori)
         _, J = self.f.value_and_jacobian(th.s, POS_C)
         branch = np.stack([np.sign(np.linalg.det(J[:, :3, :])), np.sign(np.sin(nu.s[:, 1]))],
@@ -216,6 +223,29 @@ class DecomposedIK:
         return IKSolution(q=np.concatenate([th.s, nu.s], axis=1),
                           status=np.where(ok, OK, UNREACHABLE), residual_mm=res_mm,
                           residual_ori=res_ori, branch=branch)
+
+    def _misfit(self, nu: np.ndarray, target: np.ndarray) -> np.ndarray:
+        """Norm of the searched orientation elements' residual at ``nu`` (n, 3). (n,)"""
+        comps = self.orientation_components
+        return np.linalg.norm(self.g.value(nu, comps) - target, axis=1)
+
+    def _nine_elements(self, target0: np.ndarray, s: np.ndarray, seeds: np.ndarray,
+                       tol: float) -> np.ndarray:
+        """nu (n, 3) matching all nine elements of Omega0 R (n, 9): polished from ``s``, then,
+        where that is not enough, searched again from the ranked ``seeds`` (n, r, 3). The
+        five paper elements leave false minima (near q5 = 0 only q4 + q6 is seen, and a
+        search stopped at a joint limit cannot slide along that valley)."""
+        ones = np.ones(len(ALL9))
+        comps = self.orientation_components
+        run = levenberg_marquardt(self.g, target0, ALL9, ones, s, *self.nu_box)
+        misfit = self._misfit(run.s, target0[:, comps])
+        again = np.flatnonzero(misfit > tol)
+        if again.size:
+            more = best_match(self.g, target0[again], ALL9, ones, seeds[again], *self.nu_box,
+                              tol / len(ALL9))
+            take = self._misfit(more.s, target0[again][:, comps]) < misfit[again]
+            run.s[again[take]] = more.s[take]
+        return run.s
 
     @property
     def grid_movements(self) -> int:
