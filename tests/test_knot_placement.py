@@ -46,6 +46,9 @@ def test_unsafe_knots_are_moved_onto_safe_well_spread_positions(station):
     assert (np.abs(sp.theta_knots - sp.theta_meant) <= 2 * steps + 1e-9).all()
     assert len(np.unique(np.round(sp.theta_knots, 9), axis=0)) == len(sp.theta_knots)
     assert design_condition(sp.theta_knots, 2, lo, hi) < MAX_PLAN_CONDITION
+    # the respaced q2 = -215 deg plane: its knots go as far out as is safe, so that the fit
+    # extrapolates as little as it can into what is free but not safe to learn in
+    assert sp.theta_knots[:, 1].min() < lo[1] + steps[1] / 4
     # the plan's record of the moves: where each was meant to be and where it went
     moves = sp.moves()["theta"]
     assert [m["knot"] for m in moves] == [int(i) for i in moved]

@@ -128,6 +128,7 @@ def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray
     theta0, nu_safe, nu_surplus = rows[r0], free[r0], S[r0]
     S_theta = S[:len(theta)]
     theta_meant, nu_meant = theta.copy(), nu.copy()
+    nodes = theta_nodes
     if degree is not None if respace is None else respace:  # an end plane mostly unsafe
         nodes = _respaced(theta_nodes, nu, np.where(nu_safe[None, :], S_theta, -np.inf),
                           model)
@@ -161,7 +162,8 @@ def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray
     surplus = S_theta[np.arange(len(theta)), best]
     safe = surplus >= KNOT_SLACK
     wrist = np.where(safe[:, None], nu[best], np.nan)
-    if degree is not None and not safe.all():
+    edge = _respaced_edges(theta, theta_nodes, nodes)
+    if degree is not None and (not safe.all() or edge):
         theta = theta.copy()
         lo, hi = robot.ws_lower[:3], robot.ws_upper[:3]
         steps = np.array([np.diff(x).min() for x in theta_nodes])
@@ -181,7 +183,19 @@ def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray
                     break
             if ok.any():
                 options[int(i)] = (cand[ok], sw[ok].max(axis=1), widx[sw[ok].argmax(axis=1)])
-        for i, k in _place(theta[safe], {i: c for i, (c, _, _) in options.items()},
+        for i, cand in edge.items():  # a respaced plane's knot: as far out as is safe
+            widx = ranked[i]
+            q = np.concatenate([np.repeat(cand, len(widx), axis=0),
+                                np.tile(nu[widx], (len(cand), 1))], axis=1)
+            sw = model.surplus(q).reshape(len(cand), len(widx))
+            ok = sw.max(axis=1) >= MOVED_SLACK
+            if safe[i] and ok.any():  # its respaced place, or one further out
+                options[i] = (np.vstack([theta[i], cand[ok]]),
+                              np.append(surplus[i], sw[ok].max(axis=1)),
+                              np.append(best[i], widx[sw[ok].argmax(axis=1)]))
+        kept = safe.copy()
+        kept[list(options)] = False
+        for i, k in _place(theta[kept], {i: c for i, (c, _, _) in options.items()},
                            degree).items():
             c, si, wi = options[i]
             theta[i], safe[i], surplus[i], best[i] = c[k], True, si[k], wi[k]
@@ -232,6 +246,25 @@ def _respaced(nodes: tuple[np.ndarray, ...], nu: np.ndarray, S: np.ndarray,
         x = nodes[j]  # the same spacing over the new range
         out[j] = ends[0] + (x - x[0]) * (ends[1] - ends[0]) / (x[-1] - x[0])
     return tuple(out)
+
+
+def _respaced_edges(theta: np.ndarray, meant: tuple[np.ndarray, ...],
+                    nodes: tuple[np.ndarray, ...]) -> dict[int, np.ndarray]:
+    """For each knot of a respaced end plane (``nodes`` against the ``meant`` ones), the
+    places further out along its axis, back towards the meant end, in eighths of the
+    meant step, nearest first. -> {knot: (k, 3)}"""
+    out: dict[int, list[np.ndarray]] = {}
+    for j in range(3):
+        step = float(np.diff(meant[j]).min())
+        for end, sign in ((0, -1.0), (-1, 1.0)):
+            gap = abs(float(nodes[j][end] - meant[j][end]))
+            if gap < 1e-12:
+                continue
+            for i in np.flatnonzero(np.isclose(theta[:, j], nodes[j][end], atol=1e-12)):
+                c = np.tile(theta[i], (int(gap / (step / 8) + 1e-9), 1))
+                c[:, j] = theta[i, j] + sign * step / 8 * np.arange(1, len(c) + 1)
+                out.setdefault(int(i), []).append(c)
+    return {i: np.vstack(c) for i, c in out.items()}
 
 
 def _cell_candidates(knot: np.ndarray, steps: np.ndarray, lower: np.ndarray,
