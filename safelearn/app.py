@@ -35,7 +35,7 @@ from .fileio import JsonResult, load_json_object, write_atomic
 from .learners import DecomposedIK, nominal_ik
 from .learners.fitting import check_repeats
 from .model_io import load_model, save_model
-from .planning import RelearnOptions, campaign_plan, learner_for
+from .planning import RelearnOptions, campaign_plan, costs_text, learner_for
 from .probe import Belief, ProbeRefused, belief_of, probe_dir, probe_plan
 from .records import Record
 from .report.render import write_report
@@ -95,6 +95,7 @@ class RelearnSummary(JsonResult):
     measured_again: int = 0
     probe_movements: int = 0
     probe: Belief | None = field(default=None, metadata={"omit_none": True})
+    movement_costs: dict | None = field(default=None, metadata={"omit_none": True})
     risk_zones_true_arm: dict[str, ZoneDistance] | None = field(
         default=None, metadata={"omit_none": True})
     others_true_arm: dict[str, ZoneDistance] | None = field(
@@ -111,6 +112,8 @@ class RelearnSummary(JsonResult):
                  f"{self.via_points} via points, {p.detours} detours{unsafe})"]
         if self.probe is not None:
             lines.append(f"{self.probe.text()} ({self.probe_movements} movements)")
+        if self.movement_costs:
+            lines.append(f"the plan's movements: {costs_text(self.movement_costs)}")
         if self.measured_again:
             lines.append(f"{self.measured_again} reading(s) disagreed with the others and "
                          "were measured again (the new reading agreed and replaced it)")
@@ -281,6 +284,7 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         g_condition=model.g_learned.diagnostics().get("condition"),
         tolerances={"position_mm": model.tolerances[0], "orientation": model.tolerances[1]},
         measured_again=remeasured, probe_movements=0 if pplan is None else len(pplan.commands),
+        movement_costs=plan.meta.get("movements"),
         probe=belief, risk_zones_true_arm=zones, others_true_arm=others, **checks)
     write_atomic(run_dir / "summary.json", json.dumps(summary.to_json(), indent=2) + "\n")
     bad = {**(zones or {}), **others}

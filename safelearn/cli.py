@@ -123,7 +123,7 @@ def _cmd_relearn(args: argparse.Namespace) -> int:
 def _cmd_plan(args: argparse.Namespace) -> int:
     from . import app
     from .campaign import print_progress
-    from .planning import RelearnOptions
+    from .planning import RelearnOptions, costs_text
     from .robot import load_robot
     from .safety.scene import load_scene
 
@@ -135,6 +135,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     plan = app.plan(robot, scene, options, progress=print_progress)
     plan.save(args.out)
     print(f"plan for {robot.name} in {scene.name}: {plan.summary.text()}")
+    print(f"movements: {costs_text(plan.meta['movements'])}")
     print(f"wrote {args.out}")
     return 0
 

@@ -256,6 +256,14 @@ def movement_costs(plan: TraversalPlan) -> dict:
             "via_points": int(np.sum(plan.sample_of < 0)) - 2, "home": 2}
 
 
+def costs_text(costs: dict) -> str:
+    """One line of what each part of a plan costs (``movement_costs``)."""
+    again = f" (+{costs['theta_again']} read again)" if costs.get("theta_again") else ""
+    return (f"nu-grid {costs['nu']}, theta-grid {costs['theta']}{again}, validation "
+            f"{costs['validation']}, via points {costs['via_points']}, home and back "
+            f"{costs['home']}")
+
+
 def learner_for(plan: TraversalPlan, robot: Robot, scene: Scene) -> DecomposedLearner:
     """The learner that fits the records of ``plan``."""
     raw = dict(plan.meta.get("config") or {})
