@@ -168,6 +168,11 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
     mrobot.check_spherical_wrist()
     cfg = campaign_config(config)
     model = CollisionModel(mrobot, scene)
+    if auto_knots and cfg.basis == "trig" and scene.has_tasks and cfg.n_theta == cfg.n_nu:
+        # a knot more per axis in the theta grid than the fit needs: fewer readings than
+        # reading every knot twice (when there are as many knots as coefficients), and a
+        # tighter bound on what one bad reading that passed the check can do
+        cfg = replace(cfg, n_theta=max(cfg.theta_counts) + 1)
     while True:
         learner = DecomposedLearner(mrobot, cfg)
         sp = plan_samples(learner.theta_nodes, learner.nu_nodes, model,
@@ -190,7 +195,7 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
                 f"with {n} knots per axis the unsafe knots leave the trig fit of degree "
                 f"{cfg.degree} ill-determined (condition numbers theta {conds['theta']:.3g}, "
                 f"nu {conds['nu']:.3g}): use more knots or a lower degree")
-        cfg = replace(cfg, n_theta=n + 1, n_nu=n + 1)
+        cfg = _grown(cfg, conds)
     certifying = scene.has_tasks
     twice = read_twice(sp, cfg.degree) if cfg.basis == "trig" and certifying else []
     samples = sp.samples() + twice + (validation_samples(model, validation, seed)
@@ -228,9 +233,11 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
             if cond > MAX_PLAN_CONDITION:
                 n = max(cfg.theta_counts + cfg.nu_counts)
                 if auto_knots and n < max_knots:  # more knots, as for unsafe ones
-                    return make_plan(robot, scene, replace(config, n_theta=n + 1,
-                                                           n_nu=n + 1), seed, progress,
-                                     auto_knots, max_knots, validation, belief)
+                    grown = _grown(cfg, {"theta": cond if g == "theta" else 0.0,
+                                         "nu": cond if g == "nu" else 0.0})
+                    return make_plan(robot, scene, replace(
+                        config, n_theta=grown.n_theta, n_nu=grown.n_nu), seed, progress,
+                        False if grown == cfg else auto_knots, max_knots, validation, belief)
                 raise SafelearnError(
                     f"{len(plan.meta['unreached_samples'])} knots no certified motion reaches "
                     f"leave the trig fit of the {g}-grid ill-determined (condition number "
@@ -242,6 +249,17 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
                            knots_unsafe=sp.summary()["knots_unsafe"],
                            wrist_changes=sp.wrist_changes)
     return plan, sp
+
+
+def _grown(cfg: DecomposedConfig, conds: dict) -> DecomposedConfig:
+    """A knot more per axis in each grid whose fit is ill-determined (condition numbers
+    ``conds`` per grid)."""
+    out = cfg
+    if conds["theta"] > MAX_PLAN_CONDITION:
+        out = replace(out, n_theta=max(cfg.theta_counts) + 1)
+    if conds["nu"] > MAX_PLAN_CONDITION:
+        out = replace(out, n_nu=max(cfg.nu_counts) + 1)
+    return out
 
 
 def movement_costs(plan: TraversalPlan) -> dict:
