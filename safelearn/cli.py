@@ -268,7 +268,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot", default="puma560", help="robot name or YAML path (default puma560)")
     p.add_argument("--deformation", help="deformation NAME or YAML of the simulated arm "
                    "(default: none, the nominal arm)")
-    p.add_argument("--scene", help="scene name or YAML (default: open, the arm on its deck)")
+    p.add_argument("--scene", help="scene name or YAML (default: open, the arm on its deck; "
+                   "station_rack: the module with the card rack; bare: the paper's setting, "
+                   "the flange alone, with the _flange drift files)")
     p.add_argument("--plan", help="execute this plan (made earlier by `safelearn plan`)")
     p.add_argument("--method", default="decomposed", choices=["decomposed"],
                    help="the cross-point decomposition (the only method a campaign learns; "
@@ -304,7 +306,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="plan the campaign with the scene's prior, without the probe (by "
                         "default about 30 movements far from every obstacle calibrate the "
                         "arm first, and the campaign is planned and watched with the bound "
-                        "they support; RUN_DIR/probe/). A --plan is always run as planned")
+                        "they support; RUN_DIR/probe/; a scene without obstacles, such as "
+                        "bare, has no probe). A --plan is always run as planned")
     p.set_defaults(func=_cmd_relearn)
 
     p = sub.add_parser("plan", help="plan a safe relearning campaign in a scene",
@@ -317,7 +320,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot", default="puma560", help="robot name or YAML path (default puma560)")
     p.add_argument("--scene", required=True, help="scene name or YAML path")
     p.add_argument("--knots", type=int, help="knots per axis of each grid (default: from "
-                   "2*degree+1 up, until the trig fit on the safe knots is well determined)")
+                   "2*degree+1 up, one more in the theta grid of a scene with tasks, until "
+                   "the trig fit on the safe knots is well determined)")
     p.add_argument("--basis", default="trig", choices=["psom", "trig"])
     p.add_argument("--degree", type=int, default=2, help="trig degree (default 2)")
     p.add_argument("--residual", action="store_true", help="learn deviations from nominal")
