@@ -163,16 +163,25 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
     mission robot to plan for when it is known better than nominal (the probe's
     calibrated robot, probe.py; its bound is then ``scene.prior``).
     """
+    if auto_knots and config.basis == "trig" and scene.has_tasks:
+        # a knot more per axis in the theta grid than the fit needs: fewer readings than
+        # reading every knot twice (when there are as many knots as coefficients), and a
+        # tighter bound on what one bad reading that passed the check can do
+        config = replace(config, n_theta=min(max(config.theta_counts) + 1, max_knots))
+    return _make_plan(robot, scene, config, seed, progress, auto_knots, max_knots,
+                      validation, belief)
+
+
+def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
+               progress, auto_knots: bool, max_knots: int, validation: int,  # noqa: ANN001
+               belief: Robot | None) -> tuple[TraversalPlan, SamplePlan]:
+    """make_plan once its configuration is chosen (grown here where the fit would be
+    ill-determined, with ``auto_knots``)."""
     t0 = time.perf_counter()
     mrobot = scene.mission_robot(robot) if belief is None else belief
     mrobot.check_spherical_wrist()
     cfg = campaign_config(config)
     model = CollisionModel(mrobot, scene)
-    if auto_knots and cfg.basis == "trig" and scene.has_tasks and cfg.n_theta == cfg.n_nu:
-        # a knot more per axis in the theta grid than the fit needs: fewer readings than
-        # reading every knot twice (when there are as many knots as coefficients), and a
-        # tighter bound on what one bad reading that passed the check can do
-        cfg = replace(cfg, n_theta=max(cfg.theta_counts) + 1)
     while True:
         learner = DecomposedLearner(mrobot, cfg)
         sp = plan_samples(learner.theta_nodes, learner.nu_nodes, model,
@@ -235,9 +244,9 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
                 if auto_knots and n < max_knots:  # more knots, as for unsafe ones
                     grown = _grown(cfg, {"theta": cond if g == "theta" else 0.0,
                                          "nu": cond if g == "nu" else 0.0})
-                    return make_plan(robot, scene, replace(
+                    return _make_plan(robot, scene, replace(
                         config, n_theta=grown.n_theta, n_nu=grown.n_nu), seed, progress,
-                        False if grown == cfg else auto_knots, max_knots, validation, belief)
+                        auto_knots, max_knots, validation, belief)
                 raise SafelearnError(
                     f"{len(plan.meta['unreached_samples'])} knots no certified motion reaches "
                     f"leave the trig fit of the {g}-grid ill-determined (condition number "

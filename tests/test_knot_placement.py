@@ -108,3 +108,29 @@ def test_a_psom_grid_is_learned_over_its_safe_part_and_searched_over_the_workspa
     assert sol.ok.all() and np.abs(ws.fk(sol.q)[:, :3, 3] - ws.fk(q)[:, :3, 3]).max() < 1e-3
     with pytest.raises(SafelearnError, match="theta_box"):
         DecomposedConfig(4, 4, "psom", theta_box=((0, 0, 0), (1, -1, 1)))
+
+
+def test_no_two_moved_knots_in_one_place_and_an_axis_never_collapses():
+    from safelearn.safety.sampling import _place, _respaced
+
+    kept = np.array([[a, b, c] for a in (0.0, 1.0) for b in (0.0, 1.0) for c in (0.0, 1.0)])
+    shared = np.array([[0.5, 0.5, 0.5]])
+    options = {0: np.vstack([shared, [[0.2, 0.7, 0.4]]]),
+               1: np.vstack([shared, [[0.8, 0.3, 0.6]]])}
+    picks = _place(kept, options, 1)
+    places = {tuple(options[i][k]) for i, k in picks.items()}
+    assert len(places) == 2  # the shared place is taken once
+
+    class Stub:  # free only for |q2| < 0.3 (in every wrist): both q2 end planes unsafe
+        def surplus(self, q, extra=0.0):  # noqa: ANN001, ANN201, ARG002
+            return np.where(np.abs(q[:, 1]) < 0.3, 1.0, -1.0)
+
+    nodes = tuple(np.linspace(-1.0, 1.0, 3) for _ in range(3))
+    from safelearn.grid import full_grid
+
+    theta, nu = full_grid(nodes), np.zeros((1, 3))
+    S = Stub().surplus(np.concatenate([theta, np.zeros_like(theta)], axis=1))[:, None]
+    out = _respaced(nodes, nu, S, Stub())
+    assert np.array_equal(out[0], nodes[0]) and np.array_equal(out[2], nodes[2])
+    assert np.all(np.diff(out[1]) > 0.4)  # both ends moved in by at most a step in all
+    assert out[1][-1] - out[1][0] >= 1.0 - 1e-12

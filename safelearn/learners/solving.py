@@ -242,7 +242,7 @@ class DecomposedIK:
         again = np.flatnonzero(misfit > tol)
         if again.size:
             more = best_match(self.g, target0[again], ALL9, ones, seeds[again], *self.nu_box,
-                              tol / len(ALL9))
+                              tol / np.sqrt(len(ALL9)))  # accept: an RMS per element
             take = self._misfit(more.s, target0[again][:, comps]) < misfit[again]
             run.s[again[take]] = more.s[take]
         return run.s

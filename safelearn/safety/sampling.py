@@ -32,8 +32,9 @@ from ..records import Sample
 from .collision import CollisionModel
 
 KNOT_SLACK = 0.002  # m beyond the required clearance for a knot to count as safe
-#: a knot moved (or respaced) by the planner must keep this much more: its place is chosen
-#: at the edge of what is safe, and a certified motion has to get into it and out again
+#: a knot moved by the planner (or an end plane respaced) must keep this much more: its
+#: place is chosen at the edge of what is safe, and a certified motion has to get into it
+#: and out again
 MOVED_SLACK = 0.008
 
 
@@ -167,12 +168,13 @@ def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray
         theta = theta.copy()
         lo, hi = robot.ws_lower[:3], robot.ws_upper[:3]
         steps = np.array([np.diff(x).min() for x in theta_nodes])
-        ranked = np.argsort(-S_theta, axis=1)[:, :WRISTS_TRIED]  # each knot's best wrists
+        ranked = np.argsort(-S_theta, axis=1)[:, :min(WRISTS_TRIED, int(nu_safe.sum()))]
         options = {}
         for i in np.flatnonzero(~safe):
             near = np.flatnonzero(safe & (np.abs(theta - theta[i]) <=
                                           steps * 1.001).all(axis=1))
             widx = np.unique(np.concatenate([ranked[i], best[near]]))  # its own, neighbours'
+            widx = widx[nu_safe[widx]]  # wrists observed at theta0 only
             for reach in (0.5, 1.0):  # its cell and grid lines, else a step around
                 cand = _cell_candidates(theta[i], steps, lo, hi, reach)
                 q = np.concatenate([np.repeat(cand, len(widx), axis=0),
@@ -222,26 +224,30 @@ def _respaced(nodes: tuple[np.ndarray, ...], nu: np.ndarray, S: np.ndarray,
     shape = tuple(len(x) for x in nodes)
     idx = np.array(np.unravel_index(np.arange(S.shape[0]), shape)).T
     safe = S.max(axis=1) >= KNOT_SLACK
+    usable = np.isfinite(S).any(axis=0)  # wrists observed at theta0
     out = [x.copy() for x in nodes]
     for j in range(3):
         step = float(np.diff(nodes[j]).min())
         ends = [nodes[j][0], nodes[j][-1]]
+        budget = 1.0  # both ends together move inward by at most a step: the axis keeps
         for e, (at, nxt, sign) in enumerate(((0, 1, 1.0), (shape[j] - 1, shape[j] - 2, -1.0))):
-            plane = np.flatnonzero(idx[:, j] == at)
-            if safe[plane].mean() >= 0.5:
+            plane = np.flatnonzero(idx[:, j] == at)  # its range, and its knots stay apart
+            if safe[plane].mean() >= 0.5 or shape[j] < 3:
                 continue
             near = np.flatnonzero(idx[:, j] == nxt)
             widx = np.unique(np.argsort(-S[np.concatenate([plane, near])], axis=1)
                              [:, :WRISTS_TRIED])
+            widx = widx[usable[widx]]
             pts = full_grid(tuple(out[k] if k != j else nodes[j][[at]] for k in range(3)))
-            for t in np.arange(1, 9) / 8:
-                th = pts.copy()
+            for t in np.arange(0, int(budget * 8) + 1) / 8:  # t = 0: the earlier axes' moves
+                th = pts.copy()                              # may have made it safe already
                 th[:, j] = nodes[j][at] + sign * t * step
                 q = np.concatenate([np.repeat(th, len(widx), axis=0),
                                     np.tile(nu[widx], (len(th), 1))], axis=1)
-                ok = model.surplus(q).reshape(len(th), len(widx)).max(axis=1) >= MOVED_SLACK
+                slack = KNOT_SLACK if t == 0 else MOVED_SLACK
+                ok = model.surplus(q).reshape(len(th), len(widx)).max(axis=1) >= slack
                 if ok.mean() >= 0.5:
-                    ends[e] = th[0, j]
+                    ends[e], budget = th[0, j], budget - t
                     break
         x = nodes[j]  # the same spacing over the new range
         out[j] = ends[0] + (x - x[0]) * (ends[1] - ends[0]) / (x[-1] - x[0])
@@ -299,13 +305,17 @@ def _place(kept: np.ndarray, options: dict[int, np.ndarray], degree: int) -> dic
     M = fixed.T @ fixed
     eps = EPS_INFORMATION * max(1.0, float(np.trace(M)) / len(M)) * np.eye(len(M))
     chosen: dict[int, int] = {}
+    taken = {tuple(np.round(x, 9)) for x in kept.reshape(-1, 3)}
     for _ in range(5):
         changed = False
         for i, Pi in P.items():
             if i in chosen:
                 M = M - np.outer(Pi[chosen[i]], Pi[chosen[i]])
+                taken.discard(tuple(np.round(options[i][chosen[i]], 9)))
             d = np.einsum("ij,ij->i", Pi, np.linalg.solve(M + eps, Pi.T).T)
+            d[[tuple(np.round(x, 9)) in taken for x in options[i]]] = -1.0  # no duplicate
             k = int(np.argmax(d >= d.max() * (1 - 1e-9)))
+            taken.add(tuple(np.round(options[i][k], 9)))
             changed |= chosen.get(i) != k
             chosen[i] = k
             M = M + np.outer(Pi[k], Pi[k])

@@ -354,9 +354,16 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
                                          f"{np.round(qa, 3).tolist()}")
                 unreached.append(tags[k])  # this sample is left out; the next one is tried
                 continue
+            checks = [model.validate_segment(a, b) for a, b in zip(pts[:-1], pts[1:],
+                                                                     strict=True)]
+            if not all(c.free for c in checks):  # every piece certified as travelled
+                if tags[k] < 0:
+                    raise PlanningFailed(f"no certified path back home from "
+                                         f"{np.round(qa, 3).tolist()}")
+                unreached.append(tags[k])
+                continue
             detours += 1
-            for j, p in enumerate(pts[1:], start=1):
-                c = model.validate_segment(commands[-1], p)
+            for j, (p, c) in enumerate(zip(pts[1:], checks, strict=True), start=1):
                 commands.append(p)
                 sample_of.append(tags[k] if j == len(pts) - 1 else -1)
                 segments.append(PlanSegment(len(commands) - 2, len(commands) - 1, True, c))
@@ -387,9 +394,9 @@ def _via_home(model: CollisionModel, commands: list[np.ndarray], qb: np.ndarray,
               home: np.ndarray, seed: int) -> list[np.ndarray] | None:
     """A certified path from the last command to qb by way of home, or None: what a target
     costs when no detour from where the arm is reaches it in time. Where no detour leads
-    home either, the arm first retraces its own certified commands (their segments hold
-    both ways) to one from which home is reached: at worst all the way, since the plan
-    starts at home. -> [last command, ..., qb]"""
+    home either, the arm first retraces its own commands (each piece certified again in
+    the direction it is now travelled) to one from which home is reached: at worst all
+    the way, since the plan starts at home. -> [last command, ..., qb]"""
     def leg(a: np.ndarray, b: np.ndarray, k: int, detour: bool = True,
             ) -> list[np.ndarray] | None:
         if np.allclose(a, b):
@@ -403,18 +410,20 @@ def _via_home(model: CollisionModel, commands: list[np.ndarray], qb: np.ndarray,
         except PlanningFailed:
             return None
 
+    fwd = [home] if np.allclose(home, qb) else leg(home, qb, 0)
+    if fwd is None:
+        return None
     back = None
     for r in range(1, len(commands) + 1):  # commands[-r] to home; commands[0] is home
+        if r > 1 and not model.validate_segment(commands[-r + 1], commands[-r]).free:
+            return None  # a retraced piece must be certified the way it is now travelled
         back = leg(commands[-r], home, r, detour=r <= RETRACE)
         if back is not None:
             back = [np.array(c) for c in commands[-1:-r:-1]] + back
             break
     if back is None:
         return None
-    fwd = qb if np.allclose(home, qb) else leg(home, qb, 0)
-    if fwd is None:
-        return None
-    return back + ([] if np.allclose(home, qb) else fwd[1:])
+    return back + fwd[1:]
 
 
 RETRACE = 3  # retraced commands from which a detour home is tried (beyond: straight only)
