@@ -64,10 +64,13 @@ class SamplePlan:
         return (tuple(float(x) for x in self.theta_knots.min(axis=0)),
                 tuple(float(x) for x in self.theta_knots.max(axis=0)))
 
+    def _went_and_meant(self, grid: str) -> tuple[np.ndarray, np.ndarray | None]:
+        return ((self.theta_knots, self.theta_meant) if grid == "theta" else
+                (self.nu_knots, self.nu_meant))
+
     def moved(self, grid: str) -> np.ndarray:
         """Indices of the knots of ``grid`` (theta | nu) moved off their grid position."""
-        knots, meant = ((self.theta_knots, self.theta_meant) if grid == "theta" else
-                        (self.nu_knots, self.nu_meant))
+        knots, meant = self._went_and_meant(grid)
         if meant is None:
             return np.zeros(0, dtype=int)
         return np.flatnonzero(np.abs(knots - meant).max(axis=1) > 1e-12)
@@ -76,8 +79,7 @@ class SamplePlan:
         """Every moved knot: {grid: [{knot, meant_rad, went_rad}, ...]} (for plan.json)."""
         out = {}
         for grid in ("theta", "nu"):
-            knots, meant = ((self.theta_knots, self.theta_meant) if grid == "theta" else
-                            (self.nu_knots, self.nu_meant))
+            knots, meant = self._went_and_meant(grid)
             out[grid] = [{"knot": int(i), "meant_rad": [float(x) for x in meant[i]],
                           "went_rad": [float(x) for x in knots[i]]} for i in self.moved(grid)]
         return out
@@ -119,8 +121,7 @@ def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray
     nu = full_grid(nu_nodes)
     centre = (robot.ws_lower[:3] + robot.ws_upper[:3]) / 2
     rows = np.vstack([theta, centre[None]])
-    Q = np.concatenate([np.repeat(rows, len(nu), axis=0), np.tile(nu, (len(rows), 1))], axis=1)
-    S = model.surplus(Q).reshape(len(rows), len(nu))  # surplus of (theta row, nu knot)
+    S = _pair_surplus(model, rows, nu)  # surplus of (theta row, nu knot)
     free = S >= KNOT_SLACK
     # theta0: most nu knots free, then the largest smallest surplus over them
     score = [(int(free[r].sum()), float(S[r][free[r]].min()) if free[r].any() else -np.inf)
@@ -135,9 +136,7 @@ def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray
                           model)
         if any(not np.array_equal(a, b) for a, b in zip(nodes, theta_nodes, strict=True)):
             theta = full_grid(nodes)
-            Q = np.concatenate([np.repeat(theta, len(nu), axis=0),
-                                np.tile(nu, (len(theta), 1))], axis=1)
-            S_theta = model.surplus(Q).reshape(len(theta), len(nu))
+            S_theta = _pair_surplus(model, theta, nu)
     if degree is not None and not nu_safe.all():
         nu = nu.copy()
         lo, hi = robot.ws_lower[3:], robot.ws_upper[3:]
@@ -145,7 +144,7 @@ def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray
         steps = np.array([np.diff(x).min() for x in nu_nodes])
         for j in np.flatnonzero(~nu_safe):
             cand = _cell_candidates(nu[j], steps, lo, hi)
-            sj = model.surplus(np.concatenate([np.tile(theta0, (len(cand), 1)), cand], axis=1))
+            sj = _pair_surplus(model, theta0[None], cand)[0]
             ok = sj >= MOVED_SLACK
             if ok.any():
                 options[int(j)] = (cand[ok], sj[ok])
@@ -154,10 +153,8 @@ def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray
             nu[j], nu_safe[j], nu_surplus[j] = options[j][0][k], True, options[j][1][k]
         moved = np.flatnonzero(np.abs(nu - nu_meant).max(axis=1) > 0)
         if len(moved):  # the theta knots' surplus with the moved wrists
-            Qm = np.concatenate([np.repeat(theta, len(moved), axis=0),
-                                 np.tile(nu[moved], (len(theta), 1))], axis=1)
             S_theta = S_theta.copy()
-            S_theta[:, moved] = model.surplus(Qm).reshape(len(theta), len(moved))
+            S_theta[:, moved] = _pair_surplus(model, theta, nu[moved])
     S_theta = np.where(nu_safe[None, :], S_theta, -np.inf)
     best = S_theta.argmax(axis=1)
     surplus = S_theta[np.arange(len(theta)), best]
@@ -177,9 +174,7 @@ def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray
             widx = widx[nu_safe[widx]]  # wrists observed at theta0 only
             for reach in (0.5, 1.0):  # its cell and grid lines, else a step around
                 cand = _cell_candidates(theta[i], steps, lo, hi, reach)
-                q = np.concatenate([np.repeat(cand, len(widx), axis=0),
-                                    np.tile(nu[widx], (len(cand), 1))], axis=1)
-                sw = model.surplus(q).reshape(len(cand), len(widx))
+                sw = _pair_surplus(model, cand, nu[widx])
                 ok = sw.max(axis=1) >= MOVED_SLACK
                 if ok.any():
                     break
@@ -187,9 +182,7 @@ def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray
                 options[int(i)] = (cand[ok], sw[ok].max(axis=1), widx[sw[ok].argmax(axis=1)])
         for i, cand in edge.items():  # a respaced plane's knot: as far out as is safe
             widx = ranked[i]
-            q = np.concatenate([np.repeat(cand, len(widx), axis=0),
-                                np.tile(nu[widx], (len(cand), 1))], axis=1)
-            sw = model.surplus(q).reshape(len(cand), len(widx))
+            sw = _pair_surplus(model, cand, nu[widx])
             ok = sw.max(axis=1) >= MOVED_SLACK
             if safe[i] and ok.any():  # its respaced place, or one further out
                 options[i] = (np.vstack([theta[i], cand[ok]]),
@@ -213,6 +206,13 @@ def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray
 
 WRISTS_TRIED = 4  # a moved theta knot tries the wrists that kept it freest, and its neighbours'
 EPS_INFORMATION = 1e-8  # regularises Phi^T Phi of a design that does not determine the fit
+
+
+def _pair_surplus(model: CollisionModel, theta: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    """Surplus (m) of every arm pose ``theta`` (n, 3) with every wrist ``nu`` (m, 3). (n, m)"""
+    q = np.concatenate([np.repeat(theta, len(nu), axis=0), np.tile(nu, (len(theta), 1))],
+                       axis=1)
+    return model.surplus(q).reshape(len(theta), len(nu))
 
 
 def _respaced(nodes: tuple[np.ndarray, ...], nu: np.ndarray, S: np.ndarray,
@@ -242,10 +242,8 @@ def _respaced(nodes: tuple[np.ndarray, ...], nu: np.ndarray, S: np.ndarray,
             for t in np.arange(0, int(budget * 8) + 1) / 8:  # t = 0: the earlier axes' moves
                 th = pts.copy()                              # may have made it safe already
                 th[:, j] = nodes[j][at] + sign * t * step
-                q = np.concatenate([np.repeat(th, len(widx), axis=0),
-                                    np.tile(nu[widx], (len(th), 1))], axis=1)
                 slack = KNOT_SLACK if t == 0 else MOVED_SLACK
-                ok = model.surplus(q).reshape(len(th), len(widx)).max(axis=1) >= slack
+                ok = _pair_surplus(model, th, nu[widx]).max(axis=1) >= slack
                 if ok.mean() >= 0.5:
                     ends[e], budget = th[0, j], budget - t
                     break

@@ -348,19 +348,13 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
                 pts = plan_detour(model, qa, qb, seed + k)
             except PlanningFailed:
                 pts = _via_home(model, commands, qb, home, seed + k)
-            if pts is None:
+            checks = [] if pts is None else [  # every piece certified as it is travelled
+                model.validate_segment(a, b) for a, b in zip(pts[:-1], pts[1:], strict=True)]
+            if pts is None or not all(c.free for c in checks):
                 if tags[k] < 0:  # home: the plan must end there
                     raise PlanningFailed(f"no certified path back home from "
                                          f"{np.round(qa, 3).tolist()}")
                 unreached.append(tags[k])  # this sample is left out; the next one is tried
-                continue
-            checks = [model.validate_segment(a, b) for a, b in zip(pts[:-1], pts[1:],
-                                                                     strict=True)]
-            if not all(c.free for c in checks):  # every piece certified as travelled
-                if tags[k] < 0:
-                    raise PlanningFailed(f"no certified path back home from "
-                                         f"{np.round(qa, 3).tolist()}")
-                unreached.append(tags[k])
                 continue
             detours += 1
             for j, (p, c) in enumerate(zip(pts[1:], checks, strict=True), start=1):
@@ -394,9 +388,9 @@ def _via_home(model: CollisionModel, commands: list[np.ndarray], qb: np.ndarray,
               home: np.ndarray, seed: int) -> list[np.ndarray] | None:
     """A certified path from the last command to qb by way of home, or None: what a target
     costs when no detour from where the arm is reaches it in time. Where no detour leads
-    home either, the arm first retraces its own commands (each piece certified again in
-    the direction it is now travelled) to one from which home is reached: at worst all
-    the way, since the plan starts at home. -> [last command, ..., qb]"""
+    home either, the arm first retraces its own commands to one from which home is
+    reached: at worst all the way, since the plan starts at home (build_plan certifies
+    every piece again in the direction it is travelled). -> [last command, ..., qb]"""
     def leg(a: np.ndarray, b: np.ndarray, k: int, detour: bool = True,
             ) -> list[np.ndarray] | None:
         if np.allclose(a, b):
@@ -415,8 +409,6 @@ def _via_home(model: CollisionModel, commands: list[np.ndarray], qb: np.ndarray,
         return None
     back = None
     for r in range(1, len(commands) + 1):  # commands[-r] to home; commands[0] is home
-        if r > 1 and not model.validate_segment(commands[-r + 1], commands[-r]).free:
-            return None  # a retraced piece must be certified the way it is now travelled
         back = leg(commands[-r], home, r, detour=r <= RETRACE)
         if back is not None:
             back = [np.array(c) for c in commands[-1:-r:-1]] + back
