@@ -15,6 +15,7 @@ no complete grid is needed.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import ClassVar
 
 import numpy as np
@@ -25,6 +26,10 @@ from .grid import row_outer
 
 #: refuse fits whose design matrix is this badly conditioned (numerically rank deficient)
 MAX_CONDITION = 1e10
+#: batches up to this size are evaluated by the stacked design (fewer numpy calls: the
+#: single-pose IK's cost is numpy's per-call overhead, not arithmetic); larger ones by the
+#: axis-by-axis contraction, which allocates far less
+SMALL_BATCH = 16
 
 
 def axis_features(u: np.ndarray, degree: int) -> tuple[np.ndarray, np.ndarray]:
@@ -128,6 +133,9 @@ class TrigModel:
 
     def value(self, s: np.ndarray, outputs: np.ndarray | None = None) -> np.ndarray:
         """(n, d) -> (n, m) (or only the ``outputs`` columns)."""
+        s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
+        if s.shape[0] <= SMALL_BATCH and self._uniform_3d:
+            return self._small_value(s, outputs)
         phi, _ = self.design(s, self.degree, self.center)
         return phi @ (self.coef if outputs is None else self.coef[:, outputs])
 
@@ -140,6 +148,8 @@ class TrigModel:
         design matrix and its d derivatives: about twice as fast.
         """
         s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
+        if s.shape[0] <= SMALL_BATCH and self._uniform_3d:
+            return self._small_value_and_jacobian(s, outputs)
         coef = self.coef if outputs is None else self.coef[:, outputs]
         d, m, n = self.dim_in, coef.shape[1], s.shape[0]
         sizes = [2 * k + 1 for k in self.degree]
@@ -160,6 +170,85 @@ class TrigModel:
             D[j] = contract(V, dF[j])
             V = contract(V, F[j])
         return V, np.stack([D[j] for j in range(d)], axis=-1)
+
+    @cached_property
+    def _uniform_3d(self) -> bool:
+        return self.dim_in == 3 and len(set(self.degree)) == 1
+
+    @cached_property
+    def _phases(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Feature j of axis features and derivatives as A cos(K u - P): frequencies K (2, p),
+        phases P (2, p), amplitudes A (2, p) (row 0 the features, row 1 their derivatives:
+        cos(k u - pi/2) = sin(k u), d/du cos(k u - P) = k cos(k u - P + pi/2)); and the
+        coefficients as (p, p^2 m) for the first contraction."""
+        D = self.degree[0]
+        K = np.repeat(np.arange(D + 1.0), 2)[1:]                   # 0, 1, 1, 2, 2, ...
+        P = np.concatenate([[0.0], np.tile([0.0, np.pi / 2], D)])  # 0, 0, pi/2, 0, pi/2, ...
+        p = 2 * D + 1
+        return (np.stack([K, K]), np.stack([P, P - np.pi / 2]), np.stack([np.ones(p), K]),
+                self.coef.reshape(p, -1))
+
+    @cached_property
+    def _output_coef(self) -> dict[bytes, np.ndarray]:
+        """The coefficients of the output subsets asked for, as (p, p^2 m), by subset."""
+        return {}
+
+    def _coef_for(self, outputs: np.ndarray | None) -> np.ndarray:
+        """The coefficients of ``outputs`` (all when None) as (p, p^2 m), kept by subset."""
+        if outputs is None:
+            return self._phases[3]
+        key = np.asarray(outputs).tobytes()
+        C = self._output_coef.get(key)
+        if C is None:
+            C = self._output_coef[key] = self.coef[:, outputs].reshape(self.coef.shape[0] // (
+                2 * self.degree[0] + 1) ** 2, -1)
+        return C
+
+    def point_jet(self, s: np.ndarray, outputs: np.ndarray | None = None) -> np.ndarray | None:
+        """Value and first derivatives at one point s (3,) of a 3-D model of one degree, as
+        rows (8, m) of the ``outputs`` (all when None): row 0 the value, rows 4, 2 and 1
+        the derivatives along s_0, s_1 and s_2 (the others are mixed derivatives, unused);
+        None for other models (the one-pose IK then uses value_and_jacobian)."""
+        if not self._uniform_3d:
+            return None
+        K, P, A, _ = self._phases
+        p = K.shape[1]
+        Fd = A * np.cos((s - self.center)[:, None, None] * K - P)            # (3, 2, p)
+        Y = (Fd[0] @ self._coef_for(outputs)).reshape(2, p, -1)
+        Z = (Fd[1] @ Y).reshape(4, p, -1)
+        return (Fd[2] @ Z).reshape(8, -1)
+
+    def point_value(self, s: np.ndarray, outputs: np.ndarray | None = None) -> np.ndarray:
+        """value at one point s (3,) of a 3-D model of one degree (see point_jet). (m,)"""
+        return self._small_value(s[None], outputs)[0]
+
+    def _small_value(self, s: np.ndarray, outputs: np.ndarray | None) -> np.ndarray:
+        """value for a few points (n, 3) of a 3-D model of one degree, contracted one axis
+        at a time (see _small_value_and_jacobian). -> (n, m)"""
+        n = s.shape[0]
+        K, P, _, _ = self._phases
+        C = self._coef_for(outputs)
+        p = K.shape[1]
+        F = np.cos((s - self.center)[:, :, None] * K[0] - P[0])[:, :, None]   # (n, 3, 1, p)
+        Y = (F[:, 0] @ C).reshape(n, p, -1)                                 # (n, j, k m)
+        Z = (F[:, 1] @ Y).reshape(n, p, -1)                                 # (n, k, m)
+        return (F[:, 2] @ Z)[:, 0]
+
+    def _small_value_and_jacobian(self, s: np.ndarray, outputs: np.ndarray | None,
+                                  ) -> tuple[np.ndarray, np.ndarray]:
+        """value_and_jacobian for a few points (n, 3) of a 3-D model of one degree: the
+        features and derivatives of all axes by one cosine, then one product per axis
+        (values and derivatives together), so that one point costs a dozen numpy calls."""
+        n = s.shape[0]
+        K, P, A, _ = self._phases
+        C = self._coef_for(outputs)
+        p = K.shape[1]
+        m = C.shape[1] // (p * p)
+        Fd = A * np.cos((s - self.center)[:, :, None, None] * K - P)     # (n, 3, 2, p)
+        Y = (Fd[:, 0] @ C).reshape(n, 2, p, p * m)                       # (n, a, j, k m)
+        Z = (Fd[:, 1, None] @ Y).reshape(n, 4, p, m)                     # (n, a b, k, m)
+        W = (Fd[:, 2, None] @ Z).reshape(n, 8, m)                        # (n, a b c, m)
+        return W[:, 0], np.swapaxes(W[:, [4, 2, 1]], 1, 2)
 
     def prediction_std(self, s: np.ndarray, sigma: np.ndarray) -> np.ndarray:
         """Std of the fitted value due to i.i.d. noise of std ``sigma`` (m,) on the knot values.

@@ -1,13 +1,11 @@
 """The baselines: closed-form PUMA IK, pinocchio DLS, kinematic calibration."""
 
 import numpy as np
-import pytest
 
 from safelearn.analytic import analytic_ik
 from safelearn.arm import SimulatedArm
 from safelearn.baselines import calibrate, pinocchio_dls
 from safelearn.deformation import sample_deformation
-from safelearn.errors import SafelearnError
 from safelearn.records import Record, Sample
 from safelearn.robot import load_robot
 
@@ -24,11 +22,6 @@ def test_analytic_ik_inverts_fk_on_the_workspace():
     assert np.abs(back[:, :3, 3] - T[:, :3, 3]).max() < 1e-12
     assert np.abs(back[:, :3, :3] - T[:, :3, :3]).max() < 1e-10
     assert robot.within_limits(sol, workspace=True).all()
-
-
-def test_analytic_ik_refuses_other_layouts(station):
-    with pytest.raises(SafelearnError, match="PUMA 560 layout"):
-        analytic_ik(station, station.fk(station.home))
 
 
 def test_pinocchio_dls_converges(puma):

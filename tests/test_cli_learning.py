@@ -155,12 +155,13 @@ def test_relearn_in_the_bare_scene_is_the_papers_setting(tmp_path, monkeypatch):
                     [-113.75, -194.16, 46.92, -34.85, -0.54, -92.37],
                     [-106.21, -109.11, -31.48, 153.16, 5.98, -42.9]])
     T = arm.true_pose(q)
-    sol = model.solve(T)
-    assert sol.ok.all()
-    assert np.linalg.norm(arm.true_pose(sol.q)[:, :3, 3] - T[:, :3, 3], axis=1).max() < 1e-6
-    # without the nine elements these are not solved
+    xstar = T[:, :3, 3] - T[:, :3, :3] @ model.v
+    for sol in (model.solve(T), model._search(T, xstar)):  # the closed-form start, the search
+        assert sol.ok.all()
+        assert np.linalg.norm(arm.true_pose(sol.q)[:, :3, 3] - T[:, :3, 3], axis=1).max() < 1e-6
+    # without the nine elements the search does not solve these
     monkeypatch.setattr(DecomposedIK, "_nine_elements", lambda self, t, s, seeds, tol: s)
-    assert not model.solve(T).ok.any()
+    assert not model._search(T, xstar).ok.any()
     # the gripper's drift file in the bare scene: its tool point is not the flange
     assert main(["relearn", "--scene", "bare", "--deformation", "puma560_drift_geometric",
                  "--degree", "1", "--knots", "3", "--out", str(tmp_path / "gripper")]) == 3

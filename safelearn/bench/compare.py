@@ -6,9 +6,10 @@
    position noise sigma in {0, 0.02, 0.1} mm; and the hybrid: calibrate from the
    decomposition's own observations, then learn the remaining deviation (residual
    over the calibrated model).
-2. IK speed in one run: decomposed (trig degree 2), direct 6-D PSOM, pinocchio
-   damped least squares on the nominal model, closed-form PUMA IK (numpy).
-Writes reports/benchmarks.json ({"ik_speed": ..., "calibration": ...}),
+2. IK speed and correctness (speed.py): the learned IK in batches and one pose at a
+   time against the closed form, pinocchio DLS, the direct PSOM and the C++ peers
+   (peers.py), on one core; false unreachable on 100,000 poses of four models.
+Writes reports/benchmarks.json ({"ik_speed": ..., "ik_correctness": ..., ...}),
 reports/benchmarks.md and reports/calibration_vs_learning.png.
 """
 
@@ -21,17 +22,16 @@ from pathlib import Path
 
 import numpy as np
 
-from ..analytic import analytic_ik
 from ..arm import Noise, SimulatedArm
-from ..baselines import calibrate, pinocchio_dls
-from ..deformation import load_deformation, sample_deformation
+from ..baselines import calibrate
+from ..deformation import sample_deformation
 from ..evaluation import evaluate
 from ..fileio import JsonResult
 from ..learners import DecomposedConfig, DecomposedLearner, nominal_ik
 from ..learners.standard import StandardLearner
-from ..pinocchio_model import PinocchioModel
 from ..records import Record, Sample, run_samples
-from ..robot import ROBOTS_DIR, load_robot
+from ..robot import load_robot
+from . import speed
 
 TOOL = np.array([0.0, 0.0, 0.12])
 SIGMAS_MM = (0.0, 0.02, 0.1)
@@ -155,37 +155,6 @@ def tool_estimate_study(say) -> dict:  # noqa: ANN001
     return {"rows": rows}
 
 
-def speed(say) -> dict:  # noqa: ANN001
-    robot = load_robot("puma560").replace(tool=TOOL.copy())
-    drift = load_deformation(ROBOTS_DIR / "puma560_drift_transmission.yaml")
-    arm = SimulatedArm(robot, drift)
-    q = np.random.default_rng(7).uniform(robot.ws_lower, robot.ws_upper, (10000, 6))
-    T = arm.true_pose(q)
-    T_nom = robot.fk(q)
-    learner, records = _learn(robot, arm, DecomposedConfig(5, 5, "trig", 2))
-    model = learner.fit(records)
-    model.solve(T[:20])
-
-    def rate(fn, n: int, repeats: int = 3) -> float:  # noqa: ANN001
-        best = np.inf
-        for _ in range(repeats):
-            t = time.perf_counter()
-            fn(n)
-            best = min(best, time.perf_counter() - t)
-        return n / best
-
-    direct = StandardLearner(robot, n=4)
-    dmodel = direct.fit(run_samples(SimulatedArm(robot), direct.samples()))
-    centre = (robot.ws_lower + robot.ws_upper) / 2
-    pm = PinocchioModel(robot)  # built once, outside the timed queries
-    out = {"decomposed": rate(lambda n: model.solve(T[:n]), 10000),
-           "direct": rate(lambda n: dmodel.solve(T[:n]), 200, 1),
-           "pinocchio_dls": rate(lambda n: pinocchio_dls(pm, T_nom[:n], centre), 500, 1),
-           "analytic": rate(lambda n: analytic_ik(robot, T_nom[:n]), 10000)}
-    say("  IK speed (queries/s): " + ", ".join(f"{k} {v:.0f}" for k, v in out.items()))
-    return out
-
-
 def _nbytes(model) -> int:  # noqa: ANN001
     """Bytes of a model's arrays (what its model.npz holds)."""
     fns = [model.psom] if model.method == "standard" else [model.f_learned, model.g_learned]
@@ -234,12 +203,12 @@ def _interp_movements(pts: list[tuple[int, float]], target: float) -> float | No
 def run(out: Path, say, quick: bool = False) -> dict:  # noqa: ANN001
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    result = {"ik_speed": speed(say), "calibration": calibration_study(say, quick),
+    result = {"ik_speed": speed.speed(say, quick),
+              "ik_correctness": speed.correctness(say, quick),
+              "calibration": calibration_study(say, quick),
               "tool_estimate": tool_estimate_study(say), "scale": scale(say, quick)}
-    s = result["ik_speed"]
-    result["targets"] = {"decomposed_qps_ge_20000": s["decomposed"] >= 20000,
-                         "ge_10x_pinocchio_dls": s["decomposed"] >= 10 * s["pinocchio_dls"],
-                         "within_10x_of_analytic": s["decomposed"] * 10 >= s["analytic"]}
+    result["targets"] = {**result["ik_speed"]["targets"],
+                         **{k: v for k, v in result["ik_correctness"].items() if k != "rows"}}
     result["bench_s"] = time.perf_counter() - t0
     (out / "benchmarks.json").write_text(json.dumps(result, indent=1) + "\n")
     (out / "benchmarks.md").write_text(markdown(result))
@@ -248,15 +217,11 @@ def run(out: Path, say, quick: bool = False) -> dict:  # noqa: ANN001
 
 
 def markdown(r: dict) -> str:
-    s = r["ik_speed"]
-    lines = ["# safelearn against calibration, numerical and analytic IK", "",
-             "Reproduce with `safelearn bench compare --out reports/`.", "",
-             "## IK speed (one run, this machine, batched where the method allows)", "",
-             "| method | queries/s |", "|---|---|"]
-    lines += [f"| {k} | {v:.0f} |" for k, v in s.items()]
-    lines += ["", f"decomposed / pinocchio DLS = {s['decomposed'] / s['pinocchio_dls']:.1f}x; "
-              f"analytic / decomposed = {s['analytic'] / s['decomposed']:.1f}x.", "",
-              "## Calibration against learning (mean position error mm, 300 test poses)", ""]
+    lines = ["# safelearn against calibration, numerical, analytic and C++ IK", "",
+             "Reproduce with `safelearn bench compare --out reports/` (the peers need "
+             "`pip install -e '.[bench]'`, which `make bench` does).", ""]
+    lines += speed.markdown(r["ik_speed"], r["ik_correctness"])
+    lines += ["## Calibration against learning (mean position error mm, 300 test poses)", ""]
     for key, rows in r["calibration"].items():
         lines += [f"### {key}", "", "| method | movements | pos mean mm | ori mean rad | "
                   "pos max mm | ori max rad |", "|---|---|---|---|---|---|"]

@@ -7,6 +7,14 @@
 :class:`DecomposedIK` holds the fitted (or nominal) F and G as representations
 (see representation.py) and solves batches of poses; :func:`nominal_ik` is the
 nominal robot's own IK, built from its exact functions.
+
+Where the nominal robot has a closed form (analytic.py), (2) and (5) start from it: the
+drift is small, so the nominal solution of X* (and of Omega0 R in the wrist) is within
+millimetres of the learned one, and Gauss-Newton on the learned F (three position
+equations) and G (all nine rotation elements) finishes it in two or three steps, every
+branch of the closed form at once. The best-match search from ranked seeds is the
+fallback for the poses this leaves unsolved (no closed form, a branch outside the
+learned box, a step that does not converge), so it decides only what it decided before.
 """
 
 from __future__ import annotations
@@ -17,6 +25,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from ..analytic import ClosedForm, wrap_into
 from ..grid import full_grid, nearest_knots
 from ..ik import OK, UNREACHABLE, IKSolution
 from ..representation import Representation
@@ -25,6 +34,7 @@ from ..rotation import components, project_so3
 from ..search import best_match, levenberg_marquardt
 from .config import DecomposedConfig
 from .functions import NominalNu, NominalTheta, Residual, residual_forms
+from .newton import START_SLACK, VALLEY, VALLEY_SAMPLES, gauss_newton
 
 #: floors of the residual tolerances (mm, orientation-element norm): an IK whose model
 #: residual exceeds its tolerance is ``unreachable``. A PSOM's tolerance is raised to
@@ -34,11 +44,10 @@ from .functions import NominalNu, NominalTheta, Residual, residual_forms
 TOL_FLOOR = (1e-3, 1e-5)
 POS_C, POS_W = np.arange(3), np.full(3, 1e3)  # wrist-point components, weighted to mm
 ALL9 = np.arange(9)
+ROT_C = np.arange(3, 12)  # Omega0's elements among the theta-function's outputs
 SEED_TABLE_N = 9  # per axis: table of model values that ranks search seeds (no movements)
 SEEDS = 3  # ranked seeds per search (restarts)
 BRANCH_SEEDS = 8  # seeds tried on the other branch of tau when nu has no solution
-
-
 @dataclass(eq=False)
 class DecomposedIK:
     """A learned IK by the decomposition; ``solve`` applies equations (1), (2), (5).
@@ -156,13 +165,170 @@ class DecomposedIK:
     def solve(self, T: np.ndarray) -> IKSolution:
         """IK of target tool poses T (n, 4, 4) m -> :class:`IKSolution`.
 
+        X* by (1); theta by (2) and nu by (4)-(5), from the nominal closed form when the
+        robot has one (every branch at once; of the solutions found, the one nearest the
+        middle of the workspace), else, and for the poses that leaves unsolved, by the
+        best-match search (:meth:`_search`).
+        """
+        T = np.asarray(T, dtype=float).reshape(-1, 4, 4)
+        if len(T) == 1 and self._single is not None:  # the same, without batch overheads
+            one = self._single.solve(T[0])
+            if one is not None:
+                return one
+        xstar = T[:, :3, 3] - T[:, :3, :3] @ self.v                         # (1)
+        sol = None if len(T) == 1 else self._from_closed_form(T, xstar)
+        if sol is None:
+            return self._search(T, xstar)
+        todo = np.flatnonzero(~sol.ok)
+        if todo.size:
+            retry = self._search(T[todo], xstar[todo])
+            for name in ("q", "status", "residual_mm", "residual_ori", "branch"):
+                getattr(sol, name)[todo] = getattr(retry, name)
+        return sol
+
+    @cached_property
+    def _closed(self) -> tuple[ClosedForm, np.ndarray] | None:
+        """The nominal robot's closed form and R03(theta0)^T (3, 3), or None."""
+        closed = ClosedForm.of(self.robot)
+        if closed is None:
+            return None
+        return closed, closed.r03(self.theta0[None])[0].T
+
+    @cached_property
+    def _single(self):  # noqa: ANN202
+        """The one-pose solver (learners/single.py), or None without a closed form."""
+        from .single import SinglePose
+
+        return SinglePose.of(self)
+
+    @cached_property
+    def _middle(self) -> tuple[np.ndarray, np.ndarray]:
+        """Middle (6,) and half-width (6,) rad of the workspace: solutions are ranked by
+        their normalised distance from it."""
+        lo, hi = self.robot.ws_lower, self.robot.ws_upper
+        return (lo + hi) / 2, np.maximum((hi - lo) / 2, 1e-9)
+
+    def _from_closed_form(self, T: np.ndarray, xstar: np.ndarray) -> IKSolution | None:
+        """(2) and (5) by Gauss-Newton from the nominal closed form; None when the robot has
+        none. Branches are tried in the order of their start's distance from the middle of
+        the workspace (theta first, then the wrist), and the first that converges inside
+        the boxes within tolerance is taken; poses none solves come back ``unreachable``
+        (the caller searches them again)."""
+        if self._closed is None:
+            return None
+        closed, _ = self._closed
+        n = len(T)
+        sol = IKSolution(q=np.full((n, 6), np.nan), status=np.full(n, UNREACHABLE),
+                         residual_mm=np.full(n, np.inf), residual_ori=np.full(n, np.inf),
+                         branch=np.zeros((n, 2), dtype=int))
+        lo, hi = self.theta_box
+        # a start the nominal arm cannot reach (at the edge of its reach, where the drifted
+        # arm reaches a little farther) is the nearest one it can: still millimetres away
+        start, order, usable = self._ranked(closed.position(xstar)[0], lo, hi, slice(0, 3))
+        todo = np.arange(n)
+        for b in range(start.shape[1]):
+            idx = todo[usable[todo, b]]
+            if idx.size:
+                solved = self._finish(T, xstar, idx, start[idx, order[idx, b]], sol)
+                todo = todo[~np.isin(todo, idx[solved])]
+            if todo.size == 0:
+                break
+        return sol
+
+    def _ranked(self, start: np.ndarray, lo: np.ndarray, hi: np.ndarray, joints: slice,
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Closed-form starts (n, b, 3) wrapped into [lo, hi] and clipped to it, their order
+        by distance from the middle of the workspace's ``joints`` (n, b) and whether the
+        b-th in that order is within START_SLACK of the box (n, b)."""
+        start = wrap_into(start, lo, hi)
+        near = np.all((start >= lo - START_SLACK) & (start <= hi + START_SLACK), axis=2)
+        mid, half = self._middle
+        score = np.where(near, np.sum(((start - mid[joints]) / half[joints]) ** 2, axis=2),
+                         np.inf)
+        order = np.argsort(score, axis=1, kind="stable")
+        return (np.clip(start, lo, hi), order,
+                np.isfinite(np.take_along_axis(score, order, axis=1)))
+
+    def _along_valley(self, nu: np.ndarray, target0: np.ndarray) -> np.ndarray:
+        """Wrist starts nu (k, b, 3) near the wrist singularity (|sin t5| < VALLEY) moved
+        along its valley to the best of VALLEY_SAMPLES splits inside the box (t4 evenly
+        over its range, by G's residual against target0 (k, 9)); NaN (not tried) for the
+        others. At t5 = 0 only
+        t4 + t6 (or t4 - t6, by the signs of alpha4 and alpha5) is seen, the nominal split
+        can be far from the drifted arm's, and the valley is too flat to walk."""
+        closed, _ = self._closed
+        sig = closed.sigma[2] * closed.sigma[3]   # null direction (1, 0, sig) at t5 = 0
+        out = np.full(nu.shape, np.nan)
+        ik, ib = np.nonzero(np.abs(np.sin(nu[..., 1] + self.robot.theta_offset[4])) < VALLEY)
+        if ik.size == 0:
+            return out
+        base = nu[ik, ib]
+        lo, hi = self.nu_box
+        kept = sig * base[:, 0] - base[:, 2]          # what the valley keeps, modulo 2 pi
+        cand = np.repeat(base[:, None, :], VALLEY_SAMPLES, axis=1)
+        cand[..., 0] = np.linspace(lo[0], hi[0], VALLEY_SAMPLES)
+        cand[..., 2] = wrap_into(sig * cand[..., 0] - kept[:, None], lo[2], hi[2])
+        value = self.g.value(cand.reshape(-1, 3)).reshape(len(base), VALLEY_SAMPLES, 9)
+        res = np.linalg.norm(value - target0[ik][:, None, :], axis=2)
+        res[(cand[..., 2] < lo[2]) | (cand[..., 2] > hi[2])] = np.inf
+        pick = np.argmin(res, axis=1)
+        found = np.isfinite(res[np.arange(len(base)), pick])
+        out[ik[found], ib[found]] = cand[np.arange(len(base)), pick][found]
+        return out
+
+    def _finish(self, T: np.ndarray, xstar: np.ndarray, idx: np.ndarray, th0: np.ndarray,
+                sol: IKSolution) -> np.ndarray:
+        """Gauss-Newton for theta from th0 (k, 3) for the poses ``idx`` (k,), then nu from
+        each wrist branch in turn; fills ``sol`` where both are found. -> solved (k,)."""
+        closed, r03_0t = self._closed
+        tol_mm, tol_ori = self.tolerances
+        lo, hi = self.theta_box
+        th, f_val, jac, res_m = gauss_newton(self.f, xstar[idx], POS_C, th0, lo, hi)
+        res_mm = res_m * 1e3
+        ok = (res_mm <= tol_mm) & np.all((th >= lo - 1e-12) & (th <= hi + 1e-12), axis=1)
+        solved = np.zeros(len(idx), dtype=bool)
+        k = np.flatnonzero(ok)
+        if k.size == 0:
+            return solved
+        omega0 = project_so3(f_val[k][:, ROT_C].reshape(-1, 3, 3))            # Omega0(theta)
+        target0 = (omega0 @ T[idx[k], :3, :3]).reshape(-1, 9)                 # (4)
+        nlo, nhi = self.nu_box
+        wrists = wrap_into(closed.wrist(r03_0t @ omega0 @ T[idx[k], :3, :3]), nlo, nhi)
+        wstart, worder, wusable = self._ranked(
+            np.concatenate([wrists, self._along_valley(wrists, target0)], axis=1), nlo, nhi,
+            slice(3, 6))
+        comps = self.orientation_components
+        todo = np.arange(k.size)
+        for b in range(wstart.shape[1]):
+            j = todo[wusable[todo, b]]
+            if j.size == 0:
+                continue
+            nu, g_val, _, res9 = gauss_newton(self.g, target0[j], ALL9, wstart[j, worder[j, b]],
+                                              nlo, nhi)
+            res_ori = np.linalg.norm(g_val[:, comps] - target0[j][:, comps], axis=1)
+            inside = np.all((nu >= nlo - 1e-12) & (nu <= nhi + 1e-12), axis=1)
+            good = (res_ori <= tol_ori) & np.isfinite(res9) & inside
+            j, nu, res_ori = j[good], nu[good], res_ori[good]
+            at, pose = k[j], idx[k[j]]
+            sol.q[pose] = np.concatenate([th[at], nu], axis=1)
+            sol.status[pose] = OK
+            sol.residual_mm[pose], sol.residual_ori[pose] = res_mm[at], res_ori
+            sol.branch[pose, 0] = np.sign(np.linalg.det(jac[at]))
+            sol.branch[pose, 1] = np.sign(np.sin(nu[:, 1]))
+            solved[at] = True
+            todo = todo[~np.isin(todo, j)]
+            if todo.size == 0:
+                break
+        return solved
+
+    def _search(self, T: np.ndarray, xstar: np.ndarray) -> IKSolution:
+        """IK of T (n, 4, 4) with X* (n, 3) by the best-match search.
+
         theta by (1)-(2) from ranked seeds; then nu by (4)-(5). Where nu has no
         solution in the learned range for that theta, tau is tried on its other
         solution branch (section 2.1: the sign of det dX*/dtheta), seeded from
         the nearest table entries of that branch.
         """
-        T = np.asarray(T, dtype=float).reshape(-1, 4, 4)
-        xstar = T[:, :3, 3] - T[:, :3, :3] @ self.v                         # (1)
         accept = TOL_FLOOR[0] / np.sqrt(3)  # restart while above the floor, not the tolerance
         seeds = self._seeds(self.f, self._theta_seed_table, xstar, POS_C, POS_C, POS_W,
                             self.theta_box, accept)

@@ -1,0 +1,221 @@
+"""One pose at a time: the closed-form start and Gauss-Newton of solving.py, in floats.
+
+An executor, an on-line learner or an interactive tool asks for one pose at a time. For
+one pose every numpy call costs more than its arithmetic, so this module runs the same
+algorithm as ``DecomposedIK._from_closed_form`` (the same starts, their order, the same
+steps, damping, trust region and stopping rule, the same tests of the result) with the
+3 x 3 algebra, the closed form (analytic.ClosedForm.position_one / wrist_one) and the
+tests in plain Python floats; numpy evaluates only the learned functions. The tests
+check that both give the same solutions (tests/test_single_pose.py).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..analytic import ClosedForm
+from ..ik import OK, IKSolution
+from .newton import GN_STEPS, MAX_STEP, SMALL_STEP, START_SLACK, VALLEY, VALLEY_SAMPLES
+
+POS_C = np.arange(3)  # the wrist point among the theta-function's outputs
+
+TWO_PI = 2 * math.pi
+Vec = list[float]
+#: per joint: box low, high, its centre, low and high with START_SLACK, the workspace's
+#: middle and half-width
+Axes = tuple[tuple[float, float, float, float, float, float, float], ...]
+
+
+def _solve3(A: list[Vec], b: Vec) -> Vec:
+    """x with A x = b (3 x 3) by Cramer's rule; A is damped, so never exactly singular."""
+    (a, b_, c), (d, e, f), (g, h, i) = A
+    co0, co1, co2 = e * i - f * h, f * g - d * i, d * h - e * g
+    det = a * co0 + b_ * co1 + c * co2
+    x0, x1, x2 = b
+    return [(x0 * co0 + x1 * (c * h - b_ * i) + x2 * (b_ * f - c * e)) / det,
+            (x0 * co1 + x1 * (a * i - c * g) + x2 * (c * d - a * f)) / det,
+            (x0 * co2 + x1 * (b_ * g - a * h) + x2 * (a * e - b_ * d)) / det]
+
+
+def _jet(fn, x: np.ndarray, outputs: np.ndarray | None) -> np.ndarray:  # noqa: ANN001
+    """[value, d/ds_0, d/ds_1, d/ds_2] (4, k) of ``fn``'s ``outputs`` at x (3,): the trig
+    basis's own one-point evaluation where it has one, value_and_jacobian otherwise."""
+    jet = getattr(fn, "point_jet", None)
+    rows = None if jet is None else jet(x, outputs)
+    if rows is None:
+        v, J = fn.value_and_jacobian(x[None], outputs)
+        return np.concatenate([v, J[0].T])
+    return rows[[0, 4, 2, 1]]
+
+
+def _matmul(A: list[Vec], B: list[Vec]) -> list[Vec]:
+    return [[A[r][0] * B[0][c] + A[r][1] * B[1][c] + A[r][2] * B[2][c] for c in range(3)]
+            for r in range(3)]
+
+
+def _polar(M: list[Vec]) -> list[Vec]:
+    """The rotation nearest M (3 x 3, close to one): Newton's iteration for the polar
+    factor, (M + M^-T) / 2, which converges quadratically (three rounds take a 1e-3
+    departure below rounding); rotation.project_so3 gives the same by an SVD."""
+    for _ in range(3):
+        (a, b, c), (d, e, f), (g, h, i) = M
+        co = [[e * i - f * h, f * g - d * i, d * h - e * g],
+              [c * h - b * i, a * i - c * g, b * g - a * h],
+              [b * f - c * e, c * d - a * f, a * e - b * d]]  # cofactors: M^-T = co / det
+        det = a * co[0][0] + b * co[0][1] + c * co[0][2]
+        M = [[(M[r][k] + co[r][k] / det) / 2 for k in range(3)] for r in range(3)]
+    return M
+
+
+def _inside(s: Vec, axes: Axes) -> bool:
+    return all(ax[0] - 1e-12 <= x <= ax[1] + 1e-12 for x, ax in zip(s, axes, strict=True))
+
+
+def _sign(x: float) -> int:
+    return (x > 0) - (x < 0)
+
+
+@dataclass(frozen=True)
+class SinglePose:
+    """What one-pose solving needs of a :class:`DecomposedIK`, as floats (built once)."""
+
+    ik: Any  # the DecomposedIK it solves for (solving.py imports this module)
+    closed: ClosedForm
+    r03_0t: list[Vec]
+    v: Vec
+    theta_axes: Axes
+    nu_axes: Axes
+    comps: list[int]
+    valley: tuple[int, float]
+
+    @classmethod
+    def of(cls, ik: Any) -> SinglePose | None:  # noqa: ANN401
+        """The one-pose solver of a DecomposedIK ``ik``; None when the robot has no closed
+        form (the search then solves every pose)."""
+        if ik._closed is None:
+            return None
+        closed, r03_0t = ik._closed
+        mid, half = ik._middle
+
+        def axes(box: tuple[np.ndarray, np.ndarray], joints: slice) -> Axes:
+            lo, hi = box
+            return tuple((a, b, (a + b) / 2, a - START_SLACK, b + START_SLACK, m, h)
+                         for a, b, m, h in zip(lo.tolist(), hi.tolist(), mid[joints].tolist(),
+                                               half[joints].tolist(), strict=True))
+
+        return cls(ik=ik, closed=closed, r03_0t=r03_0t.tolist(), v=ik.v.tolist(),
+                   theta_axes=axes(ik.theta_box, slice(0, 3)),
+                   nu_axes=axes(ik.nu_box, slice(3, 6)),
+                   comps=ik.orientation_components.tolist(),
+                   valley=(closed.sigma[2] * closed.sigma[3], float(ik.robot.theta_offset[4])))
+
+    def _with_valley(self, starts: list[tuple[float, float, float]], target0: np.ndarray,
+                     ) -> list[Vec]:
+        """The wrist starts and, near the singularity, each moved along the valley to the
+        best split (DecomposedIK._along_valley for one pose)."""
+        sig, o5 = self.valley
+        (lo4, hi4), (lo6, hi6) = self.nu_axes[0][:2], self.nu_axes[2][:2]
+        out = [list(st) for st in starts]
+        for st in starts:
+            if abs(math.sin(st[1] + o5)) >= VALLEY:
+                continue
+            t4, t5, t6 = self._wrapped(st, self.nu_axes)
+            kept, centre6 = sig * t4 - t6, (lo6 + hi6) / 2
+            cands = []
+            for j in range(VALLEY_SAMPLES):
+                a = lo4 + (hi4 - lo4) * j / (VALLEY_SAMPLES - 1)
+                b = sig * a - kept
+                b += TWO_PI * round((centre6 - b) / TWO_PI)
+                cands.append([a, t5, b])
+            value = self.ik.g.value(np.array(cands))
+            res = np.linalg.norm(value - target0, axis=1)
+            res[[not lo6 <= c[2] <= hi6 for c in cands]] = np.inf
+            if np.isfinite(res.min()):
+                out.append(cands[int(np.argmin(res))])
+        return out
+
+    @staticmethod
+    def _wrapped(st: tuple[float, float, float], axes: Axes) -> Vec:
+        return [x + TWO_PI * round((ax[2] - x) / TWO_PI) for x, ax in zip(st, axes, strict=True)]
+
+    @staticmethod
+    def _ranked(starts: list[tuple[float, float, float]], axes: Axes) -> list[Vec]:
+        """solving.DecomposedIK._ranked for one pose: the starts within START_SLACK of the
+        box, wrapped and clipped into it, nearest the workspace's middle first."""
+        scored = []
+        for b, st in enumerate(starts):
+            q, score = [], 0.0
+            for x, (lo, hi, centre, low, high, mid, half) in zip(st, axes, strict=True):
+                x += TWO_PI * round((centre - x) / TWO_PI)
+                if not low <= x <= high:
+                    break
+                score += ((x - mid) / half) ** 2
+                q.append(lo if x < lo else hi if x > hi else x)
+            else:
+                scored.append((score, b, q))
+        scored.sort()
+        return [q for _, _, q in scored]
+
+    def _gauss_newton(self, fn, target: np.ndarray, outputs: np.ndarray | None,  # noqa: ANN001
+                      s: Vec, axes: Axes) -> tuple[Vec, Vec, np.ndarray, float]:
+        """solving.gauss_newton for one run, ``outputs`` None meaning all: s (3), every
+        output's value at s, the last step's Jacobian (transposed, 3 x k) and the
+        residual norm at s (inf when the run did not converge)."""
+        D = None
+        moved = math.inf
+        for _ in range(GN_STEPS):
+            rows = _jet(fn, np.array(s), outputs)
+            D = rows[1:]
+            (a00, a01, a02), (_, a11, a12), (_, _, a22) = (D @ D.T).tolist()
+            g0, g1, g2 = (D @ (rows[0] - target)).tolist()
+            damp = 1e-12 * (a00 + a11 + a22) + 1e-300
+            dx = _solve3([[a00 + damp, a01, a02], [a01, a11 + damp, a12],
+                          [a02, a12, a22 + damp]], [-g0, -g1, -g2])
+            size = max(abs(dx[0]), abs(dx[1]), abs(dx[2]))
+            scale = MAX_STEP / size if size > MAX_STEP else 1.0
+            new = [min(max(x + d * scale, ax[0]), ax[1]) for x, d, ax in zip(s, dx, axes,
+                                                                            strict=True)]
+            moved = max(abs(new[0] - s[0]), abs(new[1] - s[1]), abs(new[2] - s[2]))
+            s = new
+            if moved <= SMALL_STEP:
+                break
+        value = _jet(fn, np.array(s), None)[0]
+        res = float(np.linalg.norm((value if outputs is None else value[outputs]) - target))
+        return s, value.tolist(), D, res if moved <= SMALL_STEP else math.inf
+
+    def solve(self, T: np.ndarray) -> IKSolution | None:
+        """The IK of one pose T (4, 4) m, or None when no branch solves it within tolerance
+        (the caller then searches)."""
+        ik = self.ik
+        tol_mm, tol_ori = ik.tolerances
+        t = T.tolist()
+        R = [row[:3] for row in t[:3]]
+        xs = [t[i][3] - (R[i][0] * self.v[0] + R[i][1] * self.v[1] + R[i][2] * self.v[2])
+              for i in range(3)]                                                   # (1)
+        xs_a = np.array(xs)
+        for th0 in self._ranked(self.closed.position_one(*xs), self.theta_axes):
+            th, f_val, J, res_m = self._gauss_newton(ik.f, xs_a, POS_C, th0, self.theta_axes)
+            if res_m * 1e3 > tol_mm or not _inside(th, self.theta_axes):
+                continue
+            omega0 = _polar([f_val[3:6], f_val[6:9], f_val[9:12]])             # Omega0
+            target0 = _matmul(omega0, R)                                         # (4)
+            flat = target0[0] + target0[1] + target0[2]
+            flat_a = np.array(flat)
+            wrists = self._with_valley(self.closed.wrist_one(_matmul(self.r03_0t, target0)),
+                                       flat_a)
+            for nu0 in self._ranked(wrists, self.nu_axes):
+                nu, g_val, _, res9 = self._gauss_newton(ik.g, flat_a, None, nu0, self.nu_axes)
+                res_ori = math.sqrt(sum((g_val[c] - flat[c]) ** 2 for c in self.comps))
+                if res_ori > tol_ori or res9 == math.inf or not _inside(nu, self.nu_axes):
+                    continue
+                (a, b, c), (d, e, f), (g, h, i) = J.tolist()  # det of the transpose
+                det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+                branch = np.array([[_sign(det), _sign(math.sin(nu[1]))]])
+                return IKSolution(q=np.array([th + nu]), status=np.array([OK]),
+                                  residual_mm=np.array([res_m * 1e3]),
+                                  residual_ori=np.array([res_ori]), branch=branch)
+        return None

@@ -1,0 +1,190 @@
+"""The closed-form start of the learned IK, its one-pose path, and no false unreachable."""
+
+
+import numpy as np
+import pytest
+
+from safelearn.analytic import ClosedForm, analytic_ik, wrap_into
+from safelearn.arm import SimulatedArm
+from safelearn.basis import TrigModel
+from safelearn.bench.peers import dh_fk
+from safelearn.deformation import load_deformation, sample_deformation
+from safelearn.errors import SafelearnError
+from safelearn.ik import pose_errors
+from safelearn.learners import DecomposedConfig, DecomposedLearner, nominal_ik, single, solving
+from safelearn.records import run_samples
+from safelearn.robot import ROBOTS_DIR, load_robot
+from safelearn.rotation import project_so3
+
+TOOL = np.array([0.0, 0.0, 0.12])
+
+
+@pytest.fixture(scope="module")
+def drifted():
+    """A relearned PUMA (trig degree 2, 5 knots per axis, gear-error drift) and its arm."""
+    robot = load_robot("puma560").replace(tool=TOOL.copy())
+    arm = SimulatedArm(robot, load_deformation(ROBOTS_DIR / "puma560_drift_transmission.yaml"))
+    learner = DecomposedLearner(robot, DecomposedConfig(5, 5, "trig", 2))
+    return learner.fit(run_samples(arm, learner.samples())), arm
+
+
+@pytest.mark.parametrize("name", ["puma560", "station_arm"])
+def test_closed_form_gives_every_branch_of_both_robots(name):
+    robot = load_robot(name).replace(tool=np.array([0.01, -0.02, 0.12]))
+    q = np.random.default_rng(0).uniform(robot.ws_lower, robot.ws_upper, (400, 6))
+    T = robot.fk(q)
+    closed = ClosedForm.of(robot)
+    Q, reached = closed.solve(T)
+    back = robot.fk(Q.reshape(-1, 6)).reshape(len(q), 8, 4, 4)
+    err = np.abs(back - T[:, None]).max(axis=(2, 3))
+    assert err[reached].max() < 1e-10          # every branch it reaches is a solution
+    assert reached.any(axis=1).all()
+    wrapped = wrap_into(Q, robot.ws_lower, robot.ws_upper)
+    assert np.abs(wrapped - q[:, None]).max(axis=2).min(axis=1).max() < 1e-9  # q among them
+    sol, ok = analytic_ik(robot, T)
+    assert ok.all() and np.abs(robot.fk(sol) - T).max() < 1e-10
+
+
+@pytest.mark.parametrize("name", ["puma560", "station_arm"])
+def test_one_pose_closed_form_equals_the_batch_form(name):
+    robot = load_robot(name)
+    closed = ClosedForm.of(robot)
+    p = np.random.default_rng(1).normal(0.0, 0.5, (100, 3))
+    theta, _ = closed.position(p)
+    assert np.abs(theta - np.array([closed.position_one(*x) for x in p])).max() < 1e-12
+    q = np.random.default_rng(2).uniform(robot.ws_lower, robot.ws_upper, (100, 6))
+    F = robot.frames(q)
+    R36 = np.swapaxes(F[:, 3, :3, :3], 1, 2) @ F[:, 6, :3, :3]
+    nu = np.array([closed.wrist_one(x.tolist()) for x in R36])
+    assert np.abs(closed.wrist(R36) - nu).max() < 1e-12
+
+
+def test_other_layouts_have_no_closed_form(puma):
+    bent = puma.replace(alpha=puma.alpha + np.array([0, 1e-3, 0, 0, 0, 0]))
+    assert ClosedForm.of(bent) is None
+    with pytest.raises(SafelearnError, match="spherical wrist"):
+        analytic_ik(bent, puma.fk(puma.home))
+
+
+@pytest.mark.parametrize("n", [1, 3, 16, 17, 40])
+def test_trig_evaluations_agree_at_every_batch_size(n):
+    rng = np.random.default_rng(n)
+    s = rng.uniform(-2, 2, (60, 3))
+    model = TrigModel.fit(s, rng.normal(size=(60, 12)), 1)  # 27 coefficients, 60 knots
+    x = rng.uniform(-2, 2, (n, 3))
+    ref_phi, dphi = TrigModel.design(x, model.degree, model.center, jacobian=True)
+    ref_v = ref_phi @ model.coef
+    ref_J = np.stack([d @ model.coef for d in dphi], axis=-1)
+    for outputs in (None, np.array([2, 5, 8, 0, 3])):
+        sel = slice(None) if outputs is None else outputs
+        v, J = model.value_and_jacobian(x, outputs)
+        assert np.abs(v - ref_v[:, sel]).max() < 1e-12
+        assert np.abs(J - ref_J[:, sel]).max() < 1e-12
+        assert np.abs(model.value(x, outputs) - ref_v[:, sel]).max() < 1e-12
+        jet = model.point_jet(x[0], outputs)
+        assert np.abs(jet[[0, 4, 2, 1]] - np.vstack([ref_v[0, sel], ref_J[0, sel].T])).max() \
+            < 1e-12
+        assert np.abs(model.point_value(x[0], outputs) - ref_v[0, sel]).max() < 1e-12
+
+
+def test_float_algebra_matches_numpy():
+    rng = np.random.default_rng(3)
+    A, b = rng.normal(size=(3, 3)), rng.normal(size=3)
+    assert np.allclose(single._solve3(A.tolist(), b.tolist()), np.linalg.solve(A, b),
+                       atol=1e-12)
+    R = project_so3(rng.normal(size=(1, 3, 3)))[0]
+    M = R + 1e-4 * rng.normal(size=(3, 3))
+    assert np.abs(np.array(single._polar(M.tolist())) - project_so3(M[None])[0]).max() < 1e-12
+
+
+def test_one_pose_path_equals_the_batch_path(drifted):
+    model, arm = drifted
+    r = model.robot
+    q = np.random.default_rng(5).uniform(r.ws_lower, r.ws_upper, (400, 6))
+    T = arm.true_pose(q)
+    batch = model.solve(T)
+    ones = [model.solve(T[i:i + 1]) for i in range(len(T))]
+    assert batch.ok.all() and all(o.ok[0] for o in ones)
+    q1 = np.concatenate([o.q for o in ones])
+    assert np.abs(q1 - batch.q).max() < 1e-9
+    assert (np.concatenate([o.branch for o in ones]) == batch.branch).all()
+    direct = [model._single.solve(T[i]) for i in range(len(T))]  # the fast path itself
+    assert sum(d is not None for d in direct) >= 0.99 * len(T)
+
+
+def test_no_false_unreachable_and_every_solution_within_a_micrometre(drifted):
+    """A reduced version of the bench's 100,000-pose study (reports/benchmarks.md)."""
+    model, arm = drifted
+    r = model.robot
+    q = np.random.default_rng(100).uniform(r.ws_lower, r.ws_upper, (3000, 6))
+    T = arm.true_pose(q)
+    sol = model.solve(T)
+    assert sol.ok.all()
+    real = arm._real
+    pos, ori = pose_errors(T, dh_fk(real, arm.deformation.real_joints(sol.q)))
+    assert pos.max() <= 1e-3 and ori.max() < 1e-5
+    far = T[:200].copy()
+    far[:, :3, 3] *= 2.0 / np.linalg.norm(far[:, :3, 3], axis=1, keepdims=True)
+    assert not model.solve(far).ok.any()
+    assert not any(model.solve(far[i:i + 1]).ok[0] for i in range(20))
+
+
+def test_the_pose_that_stalled_the_wrist_search_is_solved(puma):
+    """q from the issue: the five-element wrist search stopped at q6 = -42.4 deg with an
+    orientation residual of 1.04e-4."""
+    q = np.radians([[-44.04, -159.84, 62.24, 122.87, -36.77, -35.28]])
+    ik = nominal_ik(puma)
+    for sol in (ik.solve(puma.fk(q)), ik._search(puma.fk(q), puma.wrist_center(q))):
+        assert sol.ok.all()
+        pos, _ = pose_errors(puma.fk(q), puma.fk(sol.q))
+        assert pos.max() < 1e-6
+
+
+def test_near_the_wrist_singularity_valley_starts_leave_fewer_poses_to_search(drifted,
+                                                                               monkeypatch):
+    """With |q5| < 3 deg the nominal split of q4 and q6 can be tens of degrees off: the
+    starts moved along the valley solve more of those poses without the search, and
+    every pose is solved in the end."""
+    model, arm = drifted
+    r = model.robot
+    q = np.random.default_rng(21).uniform(r.ws_lower, r.ws_upper, (600, 6))
+    q[:, 4] = np.random.default_rng(22).uniform(-0.05, 0.05, len(q))
+    T = arm.true_pose(q)
+    xstar = T[:, :3, 3] - T[:, :3, :3] @ model.v
+    with_valley = model._from_closed_form(T, xstar).ok.sum()
+    monkeypatch.setattr(solving, "VALLEY", 0.0)
+    without = model._from_closed_form(T, xstar).ok.sum()
+    assert with_valley > without
+    monkeypatch.undo()
+    sol = model.solve(T)
+    assert sol.ok.all()
+    assert pose_errors(T, arm.true_pose(sol.q))[0].max() < 1e-3
+
+
+def test_a_robot_without_closed_form_is_solved_by_the_search(puma):
+    bent = puma.replace(alpha=puma.alpha + np.array([0, 2e-3, 0, 0, 0, 0]))
+    ik = nominal_ik(bent)
+    assert ik._closed is None and ik._single is None
+    q = np.random.default_rng(8).uniform(bent.ws_lower, bent.ws_upper, (30, 6))
+    sol = ik.solve(bent.fk(q))
+    assert sol.ok.mean() > 0.95
+    pos, _ = pose_errors(bent.fk(q)[sol.ok], bent.fk(sol.q[sol.ok]))
+    assert pos.max() < 1e-6
+
+
+def test_random_drifts_solve_without_the_search(puma):
+    """Three random geometric drifts, learned exactly (degree 1, 3 knots per axis): at most
+    a few poses in a thousand leave the closed-form start to the search, and all are
+    solved."""
+    for seed in (1, 2, 3):
+        robot = puma.replace(tool=TOOL.copy())
+        arm = SimulatedArm(robot, sample_deformation(np.random.default_rng(seed),
+                                                      transmission=False, tool=TOOL))
+        learner = DecomposedLearner(robot, DecomposedConfig(3, 3, "trig", 1))
+        model = learner.fit(run_samples(arm, learner.samples()))
+        q = np.random.default_rng(seed).uniform(robot.ws_lower, robot.ws_upper, (1000, 6))
+        T = arm.true_pose(q)
+        xstar = T[:, :3, 3] - T[:, :3, :3] @ model.v
+        fast = model._from_closed_form(T, xstar)
+        assert fast.ok.mean() >= 0.995
+        assert model.solve(T).ok.all()
