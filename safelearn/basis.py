@@ -30,6 +30,9 @@ MAX_CONDITION = 1e10
 #: single-pose IK's cost is numpy's per-call overhead, not arithmetic); larger ones by the
 #: axis-by-axis contraction, which allocates far less
 SMALL_BATCH = 16
+#: larger batches are evaluated this many points at a time: the temporaries then stay
+#: in the allocator's reuse (about a third faster at 10,000 points than in one piece)
+CHUNK = 2048
 
 
 def axis_features(u: np.ndarray, degree: int) -> tuple[np.ndarray, np.ndarray]:
@@ -136,8 +139,12 @@ class TrigModel:
         s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
         if s.shape[0] <= SMALL_BATCH and self._uniform_3d:
             return self._small_value(s, outputs)
-        phi, _ = self.design(s, self.degree, self.center)
-        return phi @ (self.coef if outputs is None else self.coef[:, outputs])
+        coef = self.coef if outputs is None else self.coef[:, outputs]
+        out = np.empty((s.shape[0], coef.shape[1]))
+        for i in range(0, s.shape[0], CHUNK):
+            phi, _ = self.design(s[i:i + CHUNK], self.degree, self.center)
+            out[i:i + CHUNK] = phi @ coef
+        return out
 
     def value_and_jacobian(self, s: np.ndarray, outputs: np.ndarray | None = None,
                            ) -> tuple[np.ndarray, np.ndarray]:
@@ -151,6 +158,15 @@ class TrigModel:
         if s.shape[0] <= SMALL_BATCH and self._uniform_3d:
             return self._small_value_and_jacobian(s, outputs)
         coef = self.coef if outputs is None else self.coef[:, outputs]
+        if s.shape[0] > CHUNK:
+            v, J = np.empty((len(s), coef.shape[1])), np.empty((len(s), coef.shape[1], len(s[0])))
+            for i in range(0, len(s), CHUNK):
+                v[i:i + CHUNK], J[i:i + CHUNK] = self._contracted(s[i:i + CHUNK], coef)
+            return v, J
+        return self._contracted(s, coef)
+
+    def _contracted(self, s: np.ndarray, coef: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """value_and_jacobian of the coefficients ``coef`` (p, m) at s (n, d)."""
         d, m, n = self.dim_in, coef.shape[1], s.shape[0]
         sizes = [2 * k + 1 for k in self.degree]
         F, dF = zip(*(axis_features(s[:, j] - self.center[j], self.degree[j]) for j in range(d)),

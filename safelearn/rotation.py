@@ -41,6 +41,21 @@ def project_so3(M: np.ndarray) -> np.ndarray:
     return (U * D[..., None, :]) @ Vt
 
 
+def nearest_rotation(M: np.ndarray, rounds: int = 3) -> np.ndarray:
+    """Nearest rotation to M (n, 3, 3) close to one (departures of 1e-3 or less, as a
+    learned Omega0): Newton's iteration for the polar factor, M <- (M + M^-T) / 2, which
+    converges quadratically (three rounds take 1e-3 below rounding). The same as
+    project_so3 there, at a tenth of an SVD's cost; learners/single.py runs it in
+    floats. -> (n, 3, 3)"""
+    M = np.asarray(M, dtype=float)
+    for _ in range(rounds):
+        r0, r1, r2 = M[..., 0, :], M[..., 1, :], M[..., 2, :]
+        cof = np.stack([np.cross(r1, r2), np.cross(r2, r0), np.cross(r0, r1)], axis=-2)
+        det = np.einsum("...i,...i->...", r0, cof[..., 0, :])
+        M = (M + cof / det[..., None, None]) / 2
+    return M
+
+
 def geodesic(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
     """Angle of Ra^T Rb (rad). (n, 3, 3), (n, 3, 3) -> (n,)."""
     rel = np.swapaxes(Ra, -1, -2) @ Rb

@@ -4,6 +4,7 @@
 import numpy as np
 import pytest
 
+from safelearn import basis
 from safelearn.analytic import ClosedForm, analytic_ik, wrap_into
 from safelearn.arm import SimulatedArm
 from safelearn.basis import TrigModel
@@ -14,7 +15,7 @@ from safelearn.ik import pose_errors
 from safelearn.learners import DecomposedConfig, DecomposedLearner, nominal_ik, single, solving
 from safelearn.records import run_samples
 from safelearn.robot import ROBOTS_DIR, load_robot
-from safelearn.rotation import project_so3
+from safelearn.rotation import nearest_rotation, project_so3
 
 TOOL = np.array([0.0, 0.0, 0.12])
 
@@ -87,14 +88,27 @@ def test_trig_evaluations_agree_at_every_batch_size(n):
         assert np.abs(model.point_value(x[0], outputs) - ref_v[0, sel]).max() < 1e-12
 
 
+def test_large_batches_are_evaluated_in_chunks_alike(monkeypatch):
+    rng = np.random.default_rng(4)
+    model = TrigModel.fit(rng.uniform(-2, 2, (150, 3)), rng.normal(size=(150, 9)), 2)
+    x = rng.uniform(-2, 2, (50, 3))
+    whole = model.value_and_jacobian(x), model.value(x)
+    monkeypatch.setattr(basis, "CHUNK", 7)
+    parts = model.value_and_jacobian(x), model.value(x)
+    assert np.abs(whole[0][0] - parts[0][0]).max() < 1e-12
+    assert np.abs(whole[0][1] - parts[0][1]).max() < 1e-12
+    assert np.abs(whole[1] - parts[1]).max() < 1e-12
+
+
 def test_float_algebra_matches_numpy():
     rng = np.random.default_rng(3)
     A, b = rng.normal(size=(3, 3)), rng.normal(size=3)
     assert np.allclose(single._solve3(A.tolist(), b.tolist()), np.linalg.solve(A, b),
                        atol=1e-12)
-    R = project_so3(rng.normal(size=(1, 3, 3)))[0]
-    M = R + 1e-4 * rng.normal(size=(3, 3))
-    assert np.abs(np.array(single._polar(M.tolist())) - project_so3(M[None])[0]).max() < 1e-12
+    R = project_so3(rng.normal(size=(20, 3, 3)))
+    M = R + 1e-4 * rng.normal(size=(20, 3, 3))
+    assert np.abs(nearest_rotation(M) - project_so3(M)).max() < 1e-12
+    assert np.abs(np.array(single._polar(M[0].tolist())) - project_so3(M[:1])[0]).max() < 1e-12
 
 
 def test_one_pose_path_equals_the_batch_path(drifted):

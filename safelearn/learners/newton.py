@@ -19,6 +19,11 @@ import numpy as np
 #: outputs are evaluated once more, without the Jacobian; the residual then decides. A
 #: wrist start with |sin t5| below VALLEY is also tried moved along the wrist's valley to
 #: the best of VALLEY_SAMPLES splits.
+#: the outputs matched: the wrist point among the theta-function's; in the wrist, the
+#: normal and approach columns of the rotation, which fix it (the paper's five elements
+#: are among them)
+POS_C = np.arange(3)
+WRIST_C = np.array([0, 3, 6, 2, 5, 8])
 GN_STEPS = 8
 MAX_STEP = 0.3
 VALLEY = 0.03

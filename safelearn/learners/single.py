@@ -19,9 +19,16 @@ import numpy as np
 
 from ..analytic import ClosedForm
 from ..ik import OK, IKSolution
-from .newton import GN_STEPS, MAX_STEP, SMALL_STEP, START_SLACK, VALLEY, VALLEY_SAMPLES
-
-POS_C = np.arange(3)  # the wrist point among the theta-function's outputs
+from .newton import (
+    GN_STEPS,
+    MAX_STEP,
+    POS_C,
+    SMALL_STEP,
+    START_SLACK,
+    VALLEY,
+    VALLEY_SAMPLES,
+    WRIST_C,
+)
 
 TWO_PI = 2 * math.pi
 Vec = list[float]
@@ -60,7 +67,7 @@ def _matmul(A: list[Vec], B: list[Vec]) -> list[Vec]:
 def _polar(M: list[Vec]) -> list[Vec]:
     """The rotation nearest M (3 x 3, close to one): Newton's iteration for the polar
     factor, (M + M^-T) / 2, which converges quadratically (three rounds take a 1e-3
-    departure below rounding); rotation.project_so3 gives the same by an SVD."""
+    departure below rounding): rotation.nearest_rotation in floats."""
     for _ in range(3):
         (a, b, c), (d, e, f), (g, h, i) = M
         co = [[e * i - f * h, f * g - d * i, d * h - e * g],
@@ -208,7 +215,8 @@ class SinglePose:
             wrists = self._with_valley(self.closed.wrist_one(_matmul(self.r03_0t, target0)),
                                        flat_a)
             for nu0 in self._ranked(wrists, self.nu_axes):
-                nu, g_val, _, res9 = self._gauss_newton(ik.g, flat_a, None, nu0, self.nu_axes)
+                nu, g_val, _, res9 = self._gauss_newton(ik.g, flat_a[WRIST_C], WRIST_C, nu0,
+                                                        self.nu_axes)
                 res_ori = math.sqrt(sum((g_val[c] - flat[c]) ** 2 for c in self.comps))
                 if res_ori > tol_ori or res9 == math.inf or not _inside(nu, self.nu_axes):
                     continue

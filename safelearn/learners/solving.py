@@ -30,11 +30,11 @@ from ..grid import full_grid, nearest_knots
 from ..ik import OK, UNREACHABLE, IKSolution
 from ..representation import Representation
 from ..robot import Robot
-from ..rotation import components, project_so3
+from ..rotation import components, nearest_rotation, project_so3
 from ..search import best_match, levenberg_marquardt
 from .config import DecomposedConfig
 from .functions import NominalNu, NominalTheta, Residual, residual_forms
-from .newton import START_SLACK, VALLEY, VALLEY_SAMPLES, gauss_newton
+from .newton import POS_C, START_SLACK, VALLEY, VALLEY_SAMPLES, WRIST_C, gauss_newton
 
 #: floors of the residual tolerances (mm, orientation-element norm): an IK whose model
 #: residual exceeds its tolerance is ``unreachable``. A PSOM's tolerance is raised to
@@ -42,7 +42,7 @@ from .newton import START_SLACK, VALLEY, VALLEY_SAMPLES, gauss_newton
 #: rotations that are not exactly orthonormal, so even a reachable pose leaves a residual
 #: of the order of that error.
 TOL_FLOOR = (1e-3, 1e-5)
-POS_C, POS_W = np.arange(3), np.full(3, 1e3)  # wrist-point components, weighted to mm
+POS_W = np.full(3, 1e3)  # the wrist point's components (POS_C), weighted to mm
 ALL9 = np.arange(9)
 ROT_C = np.arange(3, 12)  # Omega0's elements among the theta-function's outputs
 SEED_TABLE_N = 9  # per axis: table of model values that ranks search seeds (no movements)
@@ -290,7 +290,7 @@ class DecomposedIK:
         k = np.flatnonzero(ok)
         if k.size == 0:
             return solved
-        omega0 = project_so3(f_val[k][:, ROT_C].reshape(-1, 3, 3))            # Omega0(theta)
+        omega0 = nearest_rotation(f_val[k][:, ROT_C].reshape(-1, 3, 3))       # Omega0(theta)
         target0 = (omega0 @ T[idx[k], :3, :3]).reshape(-1, 9)                 # (4)
         nlo, nhi = self.nu_box
         wrists = wrap_into(closed.wrist(r03_0t @ omega0 @ T[idx[k], :3, :3]), nlo, nhi)
@@ -303,8 +303,8 @@ class DecomposedIK:
             j = todo[wusable[todo, b]]
             if j.size == 0:
                 continue
-            nu, g_val, _, res9 = gauss_newton(self.g, target0[j], ALL9, wstart[j, worder[j, b]],
-                                              nlo, nhi)
+            nu, g_val, _, res9 = gauss_newton(self.g, target0[j][:, WRIST_C], WRIST_C,
+                                              wstart[j, worder[j, b]], nlo, nhi)
             res_ori = np.linalg.norm(g_val[:, comps] - target0[j][:, comps], axis=1)
             inside = np.all((nu >= nlo - 1e-12) & (nu <= nhi + 1e-12), axis=1)
             good = (res_ori <= tol_ori) & np.isfinite(res9) & inside
