@@ -202,3 +202,18 @@ def test_random_drifts_solve_without_the_search(puma):
         fast = model._from_closed_form(T, xstar)
         assert fast.ok.mean() >= 0.995
         assert model.solve(T).ok.all()
+
+
+def test_the_pose_near_q5_0_that_the_search_leaves_at_a_joint_limit(puma):
+    """From the 100,000-pose study (geometric drift, trig degree 2): q5 = -0.49 deg, the
+    nominal q4/q6 split 100 deg off; the search stops at the q4 limit (residual 4e-5 >
+    1e-5); the valley starts find it, in a batch and one pose at a time."""
+    robot = puma.replace(tool=TOOL.copy())
+    arm = SimulatedArm(robot, load_deformation(ROBOTS_DIR / "puma560_drift_geometric.yaml"))
+    learner = DecomposedLearner(robot, DecomposedConfig(5, 5, "trig", 2))
+    model = learner.fit(run_samples(arm, learner.samples()))
+    q = np.radians([[-54.71, -155.093, 33.537, -74.549, -0.493, -84.667]])
+    T = arm.true_pose(q)
+    for sol in (model.solve(T), model.solve(np.concatenate([T, T]))):
+        assert sol.ok.all()
+        assert pose_errors(T, arm.true_pose(sol.q[:1]))[0][0] < 1e-6

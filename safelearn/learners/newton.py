@@ -16,9 +16,9 @@ import numpy as np
 #: than START_SLACK rad outside the searched box is not tried; a nearer one starts from
 #: the box's edge. After a step below SMALL_STEP rad the error left is of the order of
 #: its square (Newton's quadratic convergence), about 1e-10 rad: the run stops and its
-#: outputs are evaluated once more, without the Jacobian; the residual then decides. A
-#: wrist start with |sin t5| below VALLEY is also tried moved along the wrist's valley to
-#: the best of VALLEY_SAMPLES splits.
+#: outputs are evaluated once more, without the Jacobian; the residual then decides. Where
+#: no wrist start solves a pose and |sin t5| is below VALLEY, starts moved along the
+#: wrist's valley to VALLEY_SAMPLES splits are tried next.
 #: the outputs matched: the wrist point among the theta-function's; in the wrist, the
 #: normal and approach columns of the rotation, which fix it (the paper's five elements
 #: are among them)

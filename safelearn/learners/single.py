@@ -120,29 +120,23 @@ class SinglePose:
                    comps=ik.orientation_components.tolist(),
                    valley=(closed.sigma[2] * closed.sigma[3], float(ik.robot.theta_offset[4])))
 
-    def _with_valley(self, starts: list[tuple[float, float, float]], target0: np.ndarray,
-                     ) -> list[Vec]:
-        """The wrist starts and, near the singularity, each moved along the valley to the
-        best split (DecomposedIK._along_valley for one pose)."""
+    def _valley(self, starts: list[tuple[float, float, float]]) -> list[Vec]:
+        """Near the singularity, the wrist starts moved along the valley to VALLEY_SAMPLES
+        splits (DecomposedIK._along_valley for one pose)."""
         sig, o5 = self.valley
         (lo4, hi4), (lo6, hi6) = self.nu_axes[0][:2], self.nu_axes[2][:2]
-        out = [list(st) for st in starts]
+        out = []
         for st in starts:
             if abs(math.sin(st[1] + o5)) >= VALLEY:
                 continue
             t4, t5, t6 = self._wrapped(st, self.nu_axes)
             kept, centre6 = sig * t4 - t6, (lo6 + hi6) / 2
-            cands = []
             for j in range(VALLEY_SAMPLES):
                 a = lo4 + (hi4 - lo4) * j / (VALLEY_SAMPLES - 1)
                 b = sig * a - kept
                 b += TWO_PI * round((centre6 - b) / TWO_PI)
-                cands.append([a, t5, b])
-            value = self.ik.g.value(np.array(cands))
-            res = np.linalg.norm(value - target0, axis=1)
-            res[[not lo6 <= c[2] <= hi6 for c in cands]] = np.inf
-            if np.isfinite(res.min()):
-                out.append(cands[int(np.argmin(res))])
+                if lo6 <= b <= hi6:
+                    out.append([a, t5, b])
         return out
 
     @staticmethod
@@ -212,9 +206,9 @@ class SinglePose:
             target0 = _matmul(omega0, R)                                         # (4)
             flat = target0[0] + target0[1] + target0[2]
             flat_a = np.array(flat)
-            wrists = self._with_valley(self.closed.wrist_one(_matmul(self.r03_0t, target0)),
-                                       flat_a)
-            for nu0 in self._ranked(wrists, self.nu_axes):
+            wrists = self.closed.wrist_one(_matmul(self.r03_0t, target0))
+            for nu0 in (self._ranked(wrists, self.nu_axes)
+                        + self._ranked(self._valley(wrists), self.nu_axes)):
                 nu, g_val, _, res9 = self._gauss_newton(ik.g, flat_a[WRIST_C], WRIST_C, nu0,
                                                         self.nu_axes)
                 res_ori = math.sqrt(sum((g_val[c] - flat[c]) ** 2 for c in self.comps))

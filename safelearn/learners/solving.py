@@ -249,32 +249,26 @@ class DecomposedIK:
         return (np.clip(start, lo, hi), order,
                 np.isfinite(np.take_along_axis(score, order, axis=1)))
 
-    def _along_valley(self, nu: np.ndarray, target0: np.ndarray) -> np.ndarray:
-        """Wrist starts nu (k, b, 3) near the wrist singularity (|sin t5| < VALLEY) moved
-        along its valley to the best of VALLEY_SAMPLES splits inside the box (t4 evenly
-        over its range, by G's residual against target0 (k, 9)); NaN (not tried) for the
-        others. At t5 = 0 only
-        t4 + t6 (or t4 - t6, by the signs of alpha4 and alpha5) is seen, the nominal split
-        can be far from the drifted arm's, and the valley is too flat to walk."""
+    def _along_valley(self, nu: np.ndarray) -> np.ndarray:
+        """More wrist starts for nu (k, b, 3) near the wrist singularity (|sin t5| <
+        VALLEY): each moved along its valley to VALLEY_SAMPLES splits, t4 evenly over its
+        range -> (k, b * VALLEY_SAMPLES, 3), NaN (not tried) where not near or outside the
+        box. At t5 = 0 only t4 + t6 (or t4 - t6, by the signs of alpha4 and alpha5) is
+        seen: the nominal split can be tens of degrees from the drifted arm's, the valley
+        is too flat to walk, and G's residual hardly tells the splits apart before the
+        other two directions are fitted; Gauss-Newton from each does."""
         closed, _ = self._closed
         sig = closed.sigma[2] * closed.sigma[3]   # null direction (1, 0, sig) at t5 = 0
-        out = np.full(nu.shape, np.nan)
-        ik, ib = np.nonzero(np.abs(np.sin(nu[..., 1] + self.robot.theta_offset[4])) < VALLEY)
-        if ik.size == 0:
-            return out
-        base = nu[ik, ib]
         lo, hi = self.nu_box
-        kept = sig * base[:, 0] - base[:, 2]          # what the valley keeps, modulo 2 pi
-        cand = np.repeat(base[:, None, :], VALLEY_SAMPLES, axis=1)
+        k, b = nu.shape[:2]
+        cand = np.repeat(nu[:, :, None, :], VALLEY_SAMPLES, axis=2)     # (k, b, S, 3)
         cand[..., 0] = np.linspace(lo[0], hi[0], VALLEY_SAMPLES)
-        cand[..., 2] = wrap_into(sig * cand[..., 0] - kept[:, None], lo[2], hi[2])
-        value = self.g.value(cand.reshape(-1, 3)).reshape(len(base), VALLEY_SAMPLES, 9)
-        res = np.linalg.norm(value - target0[ik][:, None, :], axis=2)
-        res[(cand[..., 2] < lo[2]) | (cand[..., 2] > hi[2])] = np.inf
-        pick = np.argmin(res, axis=1)
-        found = np.isfinite(res[np.arange(len(base)), pick])
-        out[ik[found], ib[found]] = cand[np.arange(len(base)), pick][found]
-        return out
+        kept = sig * nu[..., 0] - nu[..., 2]          # what the valley keeps, modulo 2 pi
+        cand[..., 2] = wrap_into(sig * cand[..., 0] - kept[..., None], lo[2], hi[2])
+        far = np.abs(np.sin(nu[..., 1] + self.robot.theta_offset[4])) >= VALLEY
+        cand[far] = np.nan
+        cand[(cand[..., 2] < lo[2]) | (cand[..., 2] > hi[2])] = np.nan
+        return cand.reshape(k, b * VALLEY_SAMPLES, 3)
 
     def _finish(self, T: np.ndarray, xstar: np.ndarray, idx: np.ndarray, th0: np.ndarray,
                 sol: IKSolution) -> np.ndarray:
@@ -294,31 +288,33 @@ class DecomposedIK:
         target0 = (omega0 @ T[idx[k], :3, :3]).reshape(-1, 9)                 # (4)
         nlo, nhi = self.nu_box
         wrists = wrap_into(closed.wrist(r03_0t @ omega0 @ T[idx[k], :3, :3]), nlo, nhi)
-        wstart, worder, wusable = self._ranked(
-            np.concatenate([wrists, self._along_valley(wrists, target0)], axis=1), nlo, nhi,
-            slice(3, 6))
         comps = self.orientation_components
         todo = np.arange(k.size)
-        for b in range(wstart.shape[1]):
-            j = todo[wusable[todo, b]]
-            if j.size == 0:
-                continue
-            nu, g_val, _, res9 = gauss_newton(self.g, target0[j][:, WRIST_C], WRIST_C,
-                                              wstart[j, worder[j, b]], nlo, nhi)
-            res_ori = np.linalg.norm(g_val[:, comps] - target0[j][:, comps], axis=1)
-            inside = np.all((nu >= nlo - 1e-12) & (nu <= nhi + 1e-12), axis=1)
-            good = (res_ori <= tol_ori) & np.isfinite(res9) & inside
-            j, nu, res_ori = j[good], nu[good], res_ori[good]
-            at, pose = k[j], idx[k[j]]
-            sol.q[pose] = np.concatenate([th[at], nu], axis=1)
-            sol.status[pose] = OK
-            sol.residual_mm[pose], sol.residual_ori[pose] = res_mm[at], res_ori
-            sol.branch[pose, 0] = np.sign(np.linalg.det(jac[at]))
-            sol.branch[pose, 1] = np.sign(np.sin(nu[:, 1]))
-            solved[at] = True
-            todo = todo[~np.isin(todo, j)]
-            if todo.size == 0:
-                break
+        for tier in range(2):  # the nominal wrist branches, then near q5 = 0 their valleys
+            rows = todo
+            starts = wrists[rows] if tier == 0 else self._along_valley(wrists[rows])
+            wstart, worder, wusable = self._ranked(starts, nlo, nhi, slice(3, 6))
+            for b in range(wstart.shape[1]):
+                r = np.flatnonzero(wusable[:, b] & np.isin(rows, todo))
+                if r.size == 0:
+                    continue
+                j = rows[r]
+                nu, g_val, _, res9 = gauss_newton(self.g, target0[j][:, WRIST_C], WRIST_C,
+                                                  wstart[r, worder[r, b]], nlo, nhi)
+                res_ori = np.linalg.norm(g_val[:, comps] - target0[j][:, comps], axis=1)
+                inside = np.all((nu >= nlo - 1e-12) & (nu <= nhi + 1e-12), axis=1)
+                good = (res_ori <= tol_ori) & np.isfinite(res9) & inside
+                j, nu, res_ori = j[good], nu[good], res_ori[good]
+                at, pose = k[j], idx[k[j]]
+                sol.q[pose] = np.concatenate([th[at], nu], axis=1)
+                sol.status[pose] = OK
+                sol.residual_mm[pose], sol.residual_ori[pose] = res_mm[at], res_ori
+                sol.branch[pose, 0] = np.sign(np.linalg.det(jac[at]))
+                sol.branch[pose, 1] = np.sign(np.sin(nu[:, 1]))
+                solved[at] = True
+                todo = todo[~np.isin(todo, j)]
+                if todo.size == 0:
+                    return solved
         return solved
 
     def _search(self, T: np.ndarray, xstar: np.ndarray) -> IKSolution:
