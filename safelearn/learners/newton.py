@@ -30,6 +30,8 @@ VALLEY = 0.03
 VALLEY_SAMPLES = 9
 START_SLACK = 0.5
 SMALL_STEP = 1e-5
+SMALL_STEP_THETA = 1e-6  # theta's square system converges quadratically to its exact
+# solution: one more step there costs little and keeps an exact model exact to 1e-11 mm
 
 
 def damped(A: np.ndarray) -> np.ndarray:
@@ -39,7 +41,7 @@ def damped(A: np.ndarray) -> np.ndarray:
 
 
 def gauss_newton(fn, target: np.ndarray, outputs: np.ndarray, s0: np.ndarray,  # noqa: ANN001
-                 lower: np.ndarray, upper: np.ndarray,
+                 lower: np.ndarray, upper: np.ndarray, small: float = SMALL_STEP,
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Gauss-Newton on the ``outputs`` (k,) of ``fn`` towards ``target`` (n, k) from s0
     (n, 3), projected on the box [lower, upper] (3,) as levenberg_marquardt is (near
@@ -64,7 +66,7 @@ def gauss_newton(fn, target: np.ndarray, outputs: np.ndarray, s0: np.ndarray,  #
         new = np.clip(s[active] + dx, lower, upper)
         moved = np.abs(new - s[active]).max(axis=1)
         s[active] = new
-        active = active[moved > SMALL_STEP]
+        active = active[moved > small]
         if active.size == 0:
             break
     value = fn.value(s)

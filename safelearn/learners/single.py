@@ -24,6 +24,7 @@ from .newton import (
     MAX_STEP,
     POS_C,
     SMALL_STEP,
+    SMALL_STEP_THETA,
     START_SLACK,
     VALLEY,
     VALLEY_SAMPLES,
@@ -162,7 +163,8 @@ class SinglePose:
         return [q for _, _, q in scored]
 
     def _gauss_newton(self, fn, target: np.ndarray, outputs: np.ndarray | None,  # noqa: ANN001
-                      s: Vec, axes: Axes) -> tuple[Vec, Vec, np.ndarray, float]:
+                      s: Vec, axes: Axes, small: float = SMALL_STEP,
+                      ) -> tuple[Vec, Vec, np.ndarray, float]:
         """solving.gauss_newton for one run, ``outputs`` None meaning all: s (3), every
         output's value at s, the last step's Jacobian (transposed, 3 x k) and the
         residual norm at s (inf when the run did not converge)."""
@@ -182,11 +184,11 @@ class SinglePose:
                                                                             strict=True)]
             moved = max(abs(new[0] - s[0]), abs(new[1] - s[1]), abs(new[2] - s[2]))
             s = new
-            if moved <= SMALL_STEP:
+            if moved <= small:
                 break
         value = _jet(fn, np.array(s), None)[0]
         res = float(np.linalg.norm((value if outputs is None else value[outputs]) - target))
-        return s, value.tolist(), D, res if moved <= SMALL_STEP else math.inf
+        return s, value.tolist(), D, res if moved <= small else math.inf
 
     def solve(self, T: np.ndarray) -> IKSolution | None:
         """The IK of one pose T (4, 4) m, or None when no branch solves it within tolerance
@@ -199,7 +201,8 @@ class SinglePose:
               for i in range(3)]                                                   # (1)
         xs_a = np.array(xs)
         for th0 in self._ranked(self.closed.position_one(*xs), self.theta_axes):
-            th, f_val, J, res_m = self._gauss_newton(ik.f, xs_a, POS_C, th0, self.theta_axes)
+            th, f_val, J, res_m = self._gauss_newton(ik.f, xs_a, POS_C, th0, self.theta_axes,
+                                                     SMALL_STEP_THETA)
             if res_m * 1e3 > tol_mm or not _inside(th, self.theta_axes):
                 continue
             omega0 = _polar([f_val[3:6], f_val[6:9], f_val[9:12]])             # Omega0

@@ -34,7 +34,15 @@ from ..rotation import components, nearest_rotation, project_so3
 from ..search import best_match, levenberg_marquardt
 from .config import DecomposedConfig
 from .functions import NominalNu, NominalTheta, Residual, residual_forms
-from .newton import POS_C, START_SLACK, VALLEY, VALLEY_SAMPLES, WRIST_C, gauss_newton
+from .newton import (
+    POS_C,
+    SMALL_STEP_THETA,
+    START_SLACK,
+    VALLEY,
+    VALLEY_SAMPLES,
+    WRIST_C,
+    gauss_newton,
+)
 
 #: floors of the residual tolerances (mm, orientation-element norm): an IK whose model
 #: residual exceeds its tolerance is ``unreachable``. A PSOM's tolerance is raised to
@@ -277,7 +285,8 @@ class DecomposedIK:
         closed, r03_0t = self._closed
         tol_mm, tol_ori = self.tolerances
         lo, hi = self.theta_box
-        th, f_val, jac, res_m = gauss_newton(self.f, xstar[idx], POS_C, th0, lo, hi)
+        th, f_val, jac, res_m = gauss_newton(self.f, xstar[idx], POS_C, th0, lo, hi,
+                                             SMALL_STEP_THETA)
         res_mm = res_m * 1e3
         ok = (res_mm <= tol_mm) & np.all((th >= lo - 1e-12) & (th <= hi + 1e-12), axis=1)
         solved = np.zeros(len(idx), dtype=bool)
