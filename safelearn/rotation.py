@@ -41,10 +41,10 @@ def project_so3(M: np.ndarray) -> np.ndarray:
     return (U * D[..., None, :]) @ Vt
 
 
-def nearest_rotation(M: np.ndarray, rounds: int = 3) -> np.ndarray:
-    """Nearest rotation to M (n, 3, 3) close to one (departures of 1e-3 or less, as a
+def nearest_rotation(M: np.ndarray, rounds: int = 2) -> np.ndarray:
+    """Nearest rotation to M (n, 3, 3) close to one (departures of 1e-4 or less, as a
     learned Omega0): Newton's iteration for the polar factor, M <- (M + M^-T) / 2, which
-    converges quadratically (three rounds take 1e-3 below rounding). The same as
+    converges quadratically (two rounds take 1e-4 below rounding). The same as
     project_so3 there, at a tenth of an SVD's cost; learners/single.py runs it in
     floats. -> (n, 3, 3)"""
     M = np.asarray(M, dtype=float)

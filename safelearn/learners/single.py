@@ -49,15 +49,25 @@ def _solve3(A: list[Vec], b: Vec) -> Vec:
             (x0 * co2 + x1 * (b_ * g - a * h) + x2 * (a * e - b_ * d)) / det]
 
 
-def _jet(fn, x: np.ndarray, outputs: np.ndarray | None) -> np.ndarray:  # noqa: ANN001
-    """[value, d/ds_0, d/ds_1, d/ds_2] (4, k) of ``fn``'s ``outputs`` at x (3,): the trig
+#: rows of a point jet (TrigModel.point_jet): the value, and the derivatives along s_0,
+#: s_1 and s_2 (the others are mixed derivatives, unused)
+D0, D1, D2 = 4, 2, 1
+
+
+def _jet_of(fn):  # noqa: ANN001, ANN202
+    """x (3,), outputs -> rows (8, k) as TrigModel.point_jet lays them out: the trig
     basis's own one-point evaluation where it has one, value_and_jacobian otherwise."""
     jet = getattr(fn, "point_jet", None)
-    rows = None if jet is None else jet(x, outputs)
-    if rows is None:
+    if jet is not None and getattr(fn, "_uniform_3d", False):
+        return jet
+
+    def generic(x: np.ndarray, outputs: np.ndarray | None) -> np.ndarray:
         v, J = fn.value_and_jacobian(x[None], outputs)
-        return np.concatenate([v, J[0].T])
-    return rows[[0, 4, 2, 1]]
+        rows = np.zeros((8, v.shape[1]))
+        rows[0], rows[[D0, D1, D2]] = v[0], J[0].T
+        return rows
+
+    return generic
 
 
 def _matmul(A: list[Vec], B: list[Vec]) -> list[Vec]:
@@ -67,9 +77,9 @@ def _matmul(A: list[Vec], B: list[Vec]) -> list[Vec]:
 
 def _polar(M: list[Vec]) -> list[Vec]:
     """The rotation nearest M (3 x 3, close to one): Newton's iteration for the polar
-    factor, (M + M^-T) / 2, which converges quadratically (three rounds take a 1e-3
+    factor, (M + M^-T) / 2, which converges quadratically (two rounds take a 1e-4
     departure below rounding): rotation.nearest_rotation in floats."""
-    for _ in range(3):
+    for _ in range(2):
         (a, b, c), (d, e, f), (g, h, i) = M
         co = [[e * i - f * h, f * g - d * i, d * h - e * g],
               [c * h - b * i, a * i - c * g, b * g - a * h],
@@ -164,20 +174,24 @@ class SinglePose:
 
     def _gauss_newton(self, fn, target: np.ndarray, outputs: np.ndarray | None,  # noqa: ANN001
                       s: Vec, axes: Axes, small: float = SMALL_STEP,
-                      ) -> tuple[Vec, Vec, np.ndarray, float]:
+                      ) -> tuple[Vec, Vec, list[Vec], float]:
         """solving.gauss_newton for one run, ``outputs`` None meaning all: s (3), every
         output's value at s, the last step's Jacobian (transposed, 3 x k) and the
         residual norm at s (inf when the run did not converge)."""
-        D = None
+        jet = _jet_of(fn)
+        W = None
         moved = math.inf
         for _ in range(GN_STEPS):
-            rows = _jet(fn, np.array(s), outputs)
-            D = rows[1:]
-            (a00, a01, a02), (_, a11, a12), (_, _, a22) = (D @ D.T).tolist()
-            g0, g1, g2 = (D @ (rows[0] - target)).tolist()
+            W = jet(np.array(s), outputs)
+            # the normal equations from the Gram matrix of the rows: value 0 and the
+            # derivatives along s_0, s_1, s_2 at rows D0, D1, D2
+            G = (W @ W.T).tolist()
+            g = (W @ (W[0] - target)).tolist()
+            a00, a01, a02 = G[D0][D0], G[D0][D1], G[D0][D2]
+            a11, a12, a22 = G[D1][D1], G[D1][D2], G[D2][D2]
             damp = 1e-12 * (a00 + a11 + a22) + 1e-300
             dx = _solve3([[a00 + damp, a01, a02], [a01, a11 + damp, a12],
-                          [a02, a12, a22 + damp]], [-g0, -g1, -g2])
+                          [a02, a12, a22 + damp]], [-g[D0], -g[D1], -g[D2]])
             size = max(abs(dx[0]), abs(dx[1]), abs(dx[2]))
             scale = MAX_STEP / size if size > MAX_STEP else 1.0
             new = [min(max(x + d * scale, ax[0]), ax[1]) for x, d, ax in zip(s, dx, axes,
@@ -186,9 +200,10 @@ class SinglePose:
             s = new
             if moved <= small:
                 break
-        value = _jet(fn, np.array(s), None)[0]
+        value = jet(np.array(s), None)[0]
         res = float(np.linalg.norm((value if outputs is None else value[outputs]) - target))
-        return s, value.tolist(), D, res if moved <= small else math.inf
+        cols = [] if W is None else W[[D0, D1, D2]].tolist()
+        return s, value.tolist(), cols, res if moved <= small else math.inf
 
     def solve(self, T: np.ndarray) -> IKSolution | None:
         """The IK of one pose T (4, 4) m, or None when no branch solves it within tolerance
@@ -217,7 +232,7 @@ class SinglePose:
                 res_ori = math.sqrt(sum((g_val[c] - flat[c]) ** 2 for c in self.comps))
                 if res_ori > tol_ori or res9 == math.inf or not _inside(nu, self.nu_axes):
                     continue
-                (a, b, c), (d, e, f), (g, h, i) = J.tolist()  # det of the transpose
+                (a, b, c), (d, e, f), (g, h, i) = J  # det of the transpose
                 det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
                 branch = np.array([[_sign(det), _sign(math.sin(nu[1]))]])
                 return IKSolution(q=np.array([th + nu]), status=np.array([OK]),
