@@ -35,13 +35,16 @@ def row_outer(factors: list[np.ndarray]) -> np.ndarray:
 
 
 def nearest_knots(knot_values: np.ndarray, targets: np.ndarray, knots: np.ndarray,
-                  count: int) -> np.ndarray:
+                  count: int, tree: object | None = None) -> np.ndarray:
     """Ranked seeds: the ``count`` knots whose (weighted) values are nearest each target.
 
-    knot_values (N, k), targets (n, k), knots (N, d) -> (n, count, d).
+    knot_values (N, k), targets (n, k), knots (N, d) -> (n, count, d). ``tree``: a
+    scipy cKDTree of knot_values built before (a solver keeps one per table), else one
+    is built here.
     """
     from scipy.spatial import cKDTree
 
     count = min(count, len(knots))
-    _, idx = cKDTree(knot_values).query(targets, k=count)
+    tree = cKDTree(knot_values) if tree is None else tree
+    _, idx = tree.query(targets, k=count)
     return knots[np.asarray(idx).reshape(len(targets), count)]

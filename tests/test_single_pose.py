@@ -44,6 +44,7 @@ def test_closed_form_gives_every_branch_of_both_robots(name):
     assert np.abs(wrapped - q[:, None]).max(axis=2).min(axis=1).max() < 1e-9  # q among them
     sol, ok = analytic_ik(robot, T)
     assert ok.all() and np.abs(robot.fk(sol) - T).max() < 1e-10
+    assert np.abs(dh_fk(robot, q) - T).max() < 1e-12  # the bench's written-out check
 
 
 @pytest.mark.parametrize("name", ["puma560", "station_arm"])

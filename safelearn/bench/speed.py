@@ -242,6 +242,8 @@ def correctness(say, quick: bool = False) -> dict:  # noqa: ANN001
         t = time.perf_counter()
         sol = model.solve(T)
         dt = time.perf_counter() - t
+        xstar = T[:, :3, 3] - T[:, :3, :3] @ model.v
+        searched = int((~model._from_closed_form(T, xstar).ok).sum())
         real, joints = _true_robot(robot, drift)
         pos, ori = pose_errors(T[sol.ok], dh_fk(real, joints(sol.q[sol.ok])))
         # beyond the reach: the same orientations with the tool point 2 m from the base
@@ -251,7 +253,7 @@ def correctness(say, quick: bool = False) -> dict:  # noqa: ANN001
         rows.append({"model": name, "poses": n, "unreachable": int((~sol.ok).sum()),
                      "over_limit": int((pos > POS_LIMIT_MM).sum()),
                      "pos_mean_mm": float(pos.mean()), "pos_max_mm": float(pos.max()),
-                     "ori_max_rad": float(ori.max()), "seconds": dt,
+                     "ori_max_rad": float(ori.max()), "seconds": dt, "searched": searched,
                      "beyond_reach": len(far), "beyond_reach_ok": int(out.ok.sum())})
         say(f"  {name}: {rows[-1]['unreachable']} unreachable of {n}, worst "
             f"{rows[-1]['pos_max_mm']:.2g} mm, beyond reach ok {rows[-1]['beyond_reach_ok']}"
@@ -281,12 +283,15 @@ def markdown(speed_result: dict, correct: dict) -> list[str]:
     lines += [""] + [f"- {k}: {'met' if v else '**MISSED**'}" for k, v in t.items()]
     lines += [f"- peer not run: {m}" for m in speed_result["missing_peers"]]
     lines += ["", "## IK correctness (false unreachable, every solution checked)", "",
+              "`searched`: poses the closed-form start left to the best-match search.", "",
               "| model | poses | unreachable | over 1e-3 mm | pos mean mm | pos max mm | "
-              "ori max rad | s | beyond reach: ok of |", "|---|---|---|---|---|---|---|---|---|"]
+              "ori max rad | searched | s | beyond reach: ok of |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in correct["rows"]:
         lines.append(f"| {r['model']} | {r['poses']} | {r['unreachable']} | {r['over_limit']} "
                      f"| {r['pos_mean_mm']:.3g} | {r['pos_max_mm']:.3g} | "
-                     f"{r['ori_max_rad']:.3g} | {r['seconds']:.1f} | {r['beyond_reach_ok']} of "
+                     f"{r['ori_max_rad']:.3g} | {r['searched']} | {r['seconds']:.1f} | "
+                     f"{r['beyond_reach_ok']} of "
                      f"{r['beyond_reach']} |")
     lines += ["", f"- 0 false unreachable: {_met(correct['zero_false_unreachable'])}; every "
               f"solution within 1e-3 mm: {_met(correct['every_within_limit'])}; beyond the "

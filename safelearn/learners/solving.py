@@ -159,12 +159,14 @@ class DecomposedIK:
         if points is not None:
             # the paper's best-matching knots: nearest on the search components only
             knots, vals = points
-            return nearest_knots(vals[:, comps] * weights, target[:, sel] * weights, knots,
-                                 SEEDS)
+            key = ("knots", id(fn), comps.tobytes(), weights.tobytes())
+            return nearest_knots(None, target[:, sel] * weights, knots, SEEDS,
+                                 self._tree(key, lambda: vals[:, comps] * weights))
         scale = np.ones(len(rank_comps))
         scale[sel] = weights
         s_tab, v_tab = table
-        seeds = nearest_knots(v_tab * scale, target * scale, s_tab, SEEDS)
+        seeds = nearest_knots(None, target * scale, s_tab, SEEDS,
+                              self._tree((id(table), scale.tobytes()), lambda: v_tab * scale))
         if self.config.residual:  # start from the nominal IK
             first = best_match(fn.nominal, target[:, sel], comps, weights, seeds, *box, accept)
             seeds = np.concatenate([first.s[:, None, :], seeds], axis=1)
@@ -345,8 +347,9 @@ class DecomposedIK:
             other = sign_tab == -sign
             if todo.size == 0 or not other.any():
                 continue
-            seeds = nearest_knots(v_tab[other] * POS_W, xstar[todo] * POS_W, s_tab[other],
-                                  BRANCH_SEEDS)
+            seeds = nearest_knots(None, xstar[todo] * POS_W, s_tab[other], BRANCH_SEEDS,
+                                  self._tree(("branch", sign),
+                                             lambda other=other: v_tab[other] * POS_W))
             for j in range(seeds.shape[1]):  # one LM run per seed: every run reaches X*,
                 if todo.size == 0:           # but only one on the other branch may fit nu
                     break
@@ -358,6 +361,19 @@ class DecomposedIK:
                     getattr(sol, name)[take] = getattr(retry, name)[retry.ok]
                 seeds, todo = seeds[~retry.ok], todo[~retry.ok]
         return sol
+
+    @cached_property
+    def _trees(self) -> dict:
+        """The k-d trees of the seed tables, built on first use and kept."""
+        return {}
+
+    def _tree(self, key: tuple, values) -> object:  # noqa: ANN001
+        """The k-d tree of the table ``values()`` (N, k) named ``key``."""
+        from scipy.spatial import cKDTree
+
+        if key not in self._trees:
+            self._trees[key] = cKDTree(values())
+        return self._trees[key]
 
     @cached_property
     def _branch_table(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
