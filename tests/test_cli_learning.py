@@ -100,13 +100,16 @@ def test_relearn_refuses_existing_run_without_resume(run_dir, capsys):
 
 
 def test_relearn_resume_completes_a_truncated_journal(tmp_path):
+    """(In the bare scene: the journal is the same in every scene, and a plan there is made
+    in seconds; the probe's own journal is resumed in test_monitor.)"""
     out = tmp_path / "r"
-    assert main(["relearn", "--basis", "trig", "--degree", "1", "--out", str(out)]) == 0
+    base = ["relearn", "--scene", "bare", "--deformation", "puma560_drift_geometric_flange",
+            "--basis", "trig", "--degree", "1", "--knots", "3", "--out", str(out)]
+    assert main(base) == 0
     full = (out / "journal.jsonl").read_text()
     lines = full.splitlines(keepends=True)
     (out / "journal.jsonl").write_text("".join(lines[:20]) + lines[20][:15])  # torn line
-    assert main(["relearn", "--basis", "trig", "--degree", "1", "--out", str(out),
-                 "--resume"]) == 0
+    assert main(base + ["--resume"]) == 0
     assert (out / "journal.jsonl").read_text() == full
 
 

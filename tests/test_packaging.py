@@ -69,12 +69,13 @@ def test_the_wheel_ships_the_data_and_the_api(installed):
 def test_the_installed_command_relearns_from_another_folder(installed):
     py, work = installed
     script = py.parent / "safelearn"
-    proc = subprocess.run([str(script), "relearn", "--scene", "open", "--knots", "4",
-                           "--degree", "1", "--deformation", "puma560_drift_geometric",
+    # the bare scene: planned in seconds (the demo below runs the station's planner)
+    proc = subprocess.run([str(script), "relearn", "--scene", "bare", "--knots", "3",
+                           "--degree", "1", "--deformation", "puma560_drift_geometric_flange",
                            "--out", "run"], cwd=work, capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     summary = json.loads((work / "run" / "summary.json").read_text())
-    assert summary["scene"] == "open" and summary["simulated_check"]["pos_max_mm"] < 1e-6
+    assert summary["scene"] == "bare" and summary["simulated_check"]["pos_max_mm"] < 1e-6
 
 
 def test_the_installed_demo_runs_from_another_folder(installed):
