@@ -112,19 +112,47 @@ def test_float_algebra_matches_numpy():
     assert np.abs(np.array(single._polar(M[0].tolist())) - project_so3(M[:1])[0]).max() < 1e-12
 
 
-def test_one_pose_path_equals_the_batch_path(drifted):
+def test_the_three_implementations_give_the_same_solutions(drifted):
+    """The numpy batch (_from_closed_form), the one-pose Python path and the compiled one
+    (_single.c, one pose and many): the same starts, steps and tests, so the same q to
+    rounding, the same branches, and the same poses left to the search."""
     model, arm = drifted
     r = model.robot
     q = np.random.default_rng(5).uniform(r.ws_lower, r.ws_upper, (400, 6))
+    q[:40, 4] = np.random.default_rng(6).uniform(-0.03, 0.03, 40)  # near the singularity
     T = arm.true_pose(q)
-    batch = model.solve(T)
-    ones = [model.solve(T[i:i + 1]) for i in range(len(T))]
-    assert batch.ok.all() and all(o.ok[0] for o in ones)
-    q1 = np.concatenate([o.q for o in ones])
-    assert np.abs(q1 - batch.q).max() < 1e-9
-    assert (np.concatenate([o.branch for o in ones]) == batch.branch).all()
-    direct = [model._single.solve(T[i]) for i in range(len(T))]  # the fast path itself
-    assert sum(d is not None for d in direct) >= 0.99 * len(T)
+    xstar = T[:, :3, 3] - T[:, :3, :3] @ model.v
+    batch = model._from_closed_form(T, xstar)
+    fast = model._single
+    assert fast.uses_c, "the compiled one-pose IK (setup.py) did not build"
+    python = [fast.solve_python(x) for x in T]
+    compiled = [fast.solve(x) for x in T]
+    many = fast.solve_many(T)
+    assert [p is not None for p in python] == list(batch.ok) == list(many.ok)
+    assert [c is not None for c in compiled] == list(batch.ok)
+    assert batch.ok.mean() > 0.97
+    ok = np.flatnonzero(batch.ok)
+    for sols in ([python[i] for i in ok], [compiled[i] for i in ok]):
+        assert np.abs(np.concatenate([s.q for s in sols]) - batch.q[ok]).max() < 1e-9
+        assert (np.concatenate([s.branch for s in sols]) == batch.branch[ok]).all()
+        assert np.abs(np.concatenate([s.residual_mm for s in sols])
+                      - batch.residual_mm[ok]).max() < 1e-9
+    assert np.abs(many.q[ok] - batch.q[ok]).max() < 1e-9
+    sol = model.solve(T)  # and what is left is searched
+    assert sol.ok.all()
+    assert pose_errors(T, arm.true_pose(sol.q))[0].max() < 1e-3
+
+
+def test_other_models_take_the_python_path(puma):
+    """A PSOM (or residual, or nominal) model has no compiled path; solve() still starts
+    from the closed form, in Python for one pose."""
+    ik = nominal_ik(puma)
+    assert ik._single is not None and not ik._single.uses_c
+    q = np.random.default_rng(3).uniform(puma.ws_lower, puma.ws_upper, (50, 6))
+    T = puma.fk(q)
+    one = [ik.solve(T[i:i + 1]) for i in range(len(T))]
+    assert all(o.ok[0] for o in one)
+    assert pose_errors(T, puma.fk(np.concatenate([o.q for o in one])))[0].max() < 1e-6
 
 
 def test_no_false_unreachable_and_every_solution_within_a_micrometre(drifted):

@@ -187,7 +187,9 @@ def speed(say, quick: bool = False) -> dict:  # noqa: ANN001
             rows.append(_peer_row(peer, robot, T_nom, near, n_peer))
             say(f"  {peer.name}: {rows[-1]['queries_per_s']:.0f}/s, median "
                 f"{rows[-1]['median_us']:.0f} us, ok {rows[-1]['ok']}/{n_peer}")
-    return {"rows": rows, "missing_peers": missing, "targets": _targets(rows)}
+    compiled = model._single is not None and model._single.uses_c
+    return {"rows": rows, "missing_peers": missing, "targets": _targets(rows),
+            "learned_path": "compiled (learners/_single.c)" if compiled else "Python"}
 
 
 def _peer_row(peer: Peer, robot: Robot, T: np.ndarray, near: np.ndarray, n: int) -> dict:
@@ -280,7 +282,9 @@ def markdown(speed_result: dict, correct: dict) -> list[str]:
                      f"{r['queries_per_s']:.0f} | {_us(r, 'median_us')} | {_us(r, 'p99_us')} | "
                      f"{_us(r, 'max_us')} | {r['ok']} | {r['within_limit']} | "
                      f"{r['pos_max_mm']:.2g} |")
-    lines += [""] + [f"- {k}: {'met' if v else '**MISSED**'}" for k, v in t.items()]
+    lines += ["", f"The learned IK ran its {speed_result['learned_path']} path; poses it "
+              "leaves go to the best-match search.", ""]
+    lines += [f"- {k}: {'met' if v else '**MISSED**'}" for k, v in t.items()]
     lines += [f"- peer not run: {m}" for m in speed_result["missing_peers"]]
     lines += ["", "## IK correctness (false unreachable, every solution checked)", "",
               "`searched`: poses the closed-form start left to the best-match search.", "",

@@ -11,6 +11,7 @@ check that both give the same solutions (tests/test_single_pose.py).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -18,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..analytic import ClosedForm
-from ..ik import OK, IKSolution
+from ..ik import OK, UNREACHABLE, IKSolution
 from .newton import (
     GN_STEPS,
     MAX_STEP,
@@ -30,6 +31,12 @@ from .newton import (
     VALLEY_SAMPLES,
     WRIST_C,
 )
+
+try:  # the compiled one-pose IK (setup.py builds it; optional)
+    from ._single import solve as _c_solve
+    from ._single import solve_many as _c_solve_many
+except ImportError:  # pragma: no cover - without a C compiler at install
+    _c_solve = _c_solve_many = None
 
 TWO_PI = 2 * math.pi
 Vec = list[float]
@@ -109,6 +116,12 @@ class SinglePose:
     nu_axes: Axes
     comps: list[int]
     valley: tuple[int, float]
+    compiled: tuple[np.ndarray, ...] | None = None  # the arguments of _single.solve
+
+    @property
+    def uses_c(self) -> bool:
+        """Whether solve() runs the compiled path (_single.c)."""
+        return self.compiled is not None
 
     @classmethod
     def of(cls, ik: Any) -> SinglePose | None:  # noqa: ANN401
@@ -125,11 +138,35 @@ class SinglePose:
                          for a, b, m, h in zip(lo.tolist(), hi.tolist(), mid[joints].tolist(),
                                                half[joints].tolist(), strict=True))
 
-        return cls(ik=ik, closed=closed, r03_0t=r03_0t.tolist(), v=ik.v.tolist(),
-                   theta_axes=axes(ik.theta_box, slice(0, 3)),
-                   nu_axes=axes(ik.nu_box, slice(3, 6)),
-                   comps=ik.orientation_components.tolist(),
-                   valley=(closed.sigma[2] * closed.sigma[3], float(ik.robot.theta_offset[4])))
+        one = cls(ik=ik, closed=closed, r03_0t=r03_0t.tolist(), v=ik.v.tolist(),
+                  theta_axes=axes(ik.theta_box, slice(0, 3)),
+                  nu_axes=axes(ik.nu_box, slice(3, 6)),
+                  comps=ik.orientation_components.tolist(),
+                  valley=(closed.sigma[2] * closed.sigma[3], float(ik.robot.theta_offset[4])))
+        return dataclasses.replace(one, compiled=one._pack())
+
+    def _pack(self) -> tuple[np.ndarray, ...] | None:
+        """The constants and coefficients of _single.solve (layout in _single.c), or None
+        when it does not apply: not built, or a model that is not a plain trig basis of
+        one degree in its three inputs (the PSOM, residual models, the nominal model)."""
+        if _c_solve is None:
+            return None
+        f, g = self.ik.f, self.ik.g
+        plain = [getattr(fn, "kind", None) == "trig" and getattr(fn, "_uniform_3d", False)
+                 for fn in (f, g)]
+        if not all(plain) or f.degree != g.degree or f.degree[0] > 5 or len(self.comps) > 9:
+            return None
+        c = self.closed
+        consts = [f.degree[0], c.sigma[0], c.sigma[2], c.sigma[3], *c._constants,
+                  *sum(self.r03_0t, []), *self.v, *sum(map(list, self.theta_axes), []),
+                  *sum(map(list, self.nu_axes), []), *f.center.tolist(), *g.center.tolist(),
+                  *self.ik.tolerances, len(self.comps),
+                  *(self.comps + [0] * (9 - len(self.comps))), GN_STEPS, MAX_STEP, SMALL_STEP,
+                  SMALL_STEP_THETA, VALLEY, VALLEY_SAMPLES, self.valley[0]]
+        coef = [np.ascontiguousarray(a, dtype=float) for a in
+                (f.coef[:, POS_C], f.coef, g.coef[:, WRIST_C], g.coef)]
+        return (np.array(consts, dtype=float), *coef)
+
 
     def _valley(self, starts: list[tuple[float, float, float]]) -> list[Vec]:
         """Near the singularity, the wrist starts moved along the valley to VALLEY_SAMPLES
@@ -207,7 +244,31 @@ class SinglePose:
 
     def solve(self, T: np.ndarray) -> IKSolution | None:
         """The IK of one pose T (4, 4) m, or None when no branch solves it within tolerance
-        (the caller then searches)."""
+        (the caller then searches). The compiled path where it applies (uses_c)."""
+        if self.compiled is not None:
+            out = _c_solve(*self.compiled, np.ascontiguousarray(T, dtype=float))
+            if out is None:
+                return None
+            q, res_mm, res_ori, b0, b1 = out
+            return IKSolution(q=np.array([q]), status=np.array([OK]),
+                              residual_mm=np.array([res_mm]), residual_ori=np.array([res_ori]),
+                              branch=np.array([[b0, b1]]))
+        return self.solve_python(T)
+
+    def solve_many(self, T: np.ndarray) -> IKSolution:
+        """:meth:`solve` for every pose of T (n, 4, 4) in one compiled call (uses_c only);
+        the poses no branch solves come back ``unreachable`` (the caller searches)."""
+        out = np.empty((len(T), 11))
+        _c_solve_many(*self.compiled, np.ascontiguousarray(T, dtype=float).reshape(-1, 16), out)
+        ok = out[:, 10] > 0
+        q = np.where(ok[:, None], out[:, :6], np.nan)
+        return IKSolution(q=q, status=np.where(ok, OK, UNREACHABLE),
+                          residual_mm=np.where(ok, out[:, 6], np.inf),
+                          residual_ori=np.where(ok, out[:, 7], np.inf),
+                          branch=np.where(ok[:, None], out[:, 8:10], 0).astype(int))
+
+    def solve_python(self, T: np.ndarray) -> IKSolution | None:
+        """:meth:`solve` in Python (every model; the reference for _single.c)."""
         ik = self.ik
         tol_mm, tol_ori = ik.tolerances
         t = T.tolist()

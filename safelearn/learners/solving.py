@@ -181,12 +181,18 @@ class DecomposedIK:
         best-match search (:meth:`_search`).
         """
         T = np.asarray(T, dtype=float).reshape(-1, 4, 4)
-        if len(T) == 1 and self._single is not None:  # the same, without batch overheads
-            one = self._single.solve(T[0])
+        fast = self._single  # the same algorithm for one pose, or compiled for all
+        if fast is not None and len(T) == 1:
+            one = fast.solve(T[0])
             if one is not None:
                 return one
         xstar = T[:, :3, 3] - T[:, :3, :3] @ self.v                         # (1)
-        sol = None if len(T) == 1 else self._from_closed_form(T, xstar)
+        if len(T) == 1:
+            sol = None
+        elif fast is not None and fast.uses_c:
+            sol = fast.solve_many(T)
+        else:
+            sol = self._from_closed_form(T, xstar)
         if sol is None:
             return self._search(T, xstar)
         todo = np.flatnonzero(~sol.ok)
