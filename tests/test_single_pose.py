@@ -246,3 +246,22 @@ def test_the_pose_near_q5_0_that_the_search_leaves_at_a_joint_limit(puma):
     for sol in (model.solve(T), model.solve(np.concatenate([T, T]))):
         assert sol.ok.all()
         assert pose_errors(T, arm.true_pose(sol.q[:1]))[0][0] < 1e-6
+
+
+def test_the_compiled_path_refuses_wrong_arrays(drifted):
+    model, arm = drifted
+    consts, *coef = model._single.compiled
+    T = np.eye(4)
+    from safelearn.learners._single import solve, solve_many
+
+    with pytest.raises(ValueError, match="consts"):
+        solve(consts[:-1], *coef, T)
+    with pytest.raises(ValueError, match="g coefficients"):
+        solve(consts, *coef[:3], coef[3][:-1], T)
+    with pytest.raises(ValueError, match="T"):
+        solve(consts, *coef, np.eye(3))
+    with pytest.raises(ValueError, match="out"):
+        solve_many(consts, *coef, np.stack([T, T]), np.empty((1, 11)))
+    out = np.empty((2, 11))
+    solve_many(consts, *coef, np.stack([T, T]), out)  # the identity: no solution in the box
+    assert (out[:, 10] == 0).all()

@@ -327,13 +327,40 @@ static int solve_pose(const Model *M, const double *T, double q[6], double *res_
     return 0;
 }
 
-static int get(PyObject *obj, Py_buffer *view, Py_ssize_t count, const char *name) {
-    if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return 0;
-    if (view->itemsize != sizeof(double) || view->len != count * (Py_ssize_t)sizeof(double)) {
-        PyErr_Format(PyExc_ValueError, "%s: expected %zd float64 values", name, count);
+/* a float64 buffer of ``count`` values (a multiple of -count when negative) */
+static int get(PyObject *obj, Py_buffer *view, Py_ssize_t count, const char *name, int flags) {
+    if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | flags) < 0) return 0;
+    Py_ssize_t n = view->len / (Py_ssize_t)sizeof(double);
+    int fits = count > 0 ? n == count : n % -count == 0;
+    if (view->itemsize != sizeof(double) || !fits) {
+        PyErr_Format(PyExc_ValueError, "%s: expected %s%zd float64 values", name,
+                     count > 0 ? "" : "a multiple of ", count > 0 ? count : -count);
         PyBuffer_Release(view);
         return 0;
     }
+    return 1;
+}
+
+/* the model's buffers o[0..4] into b[0..4] (*got counts those held) and M */
+static int open_model(PyObject **o, Py_buffer *b, int *got, Model *M) {
+    if (!get(o[0], &b[0], NCONST, "consts", 0)) return 0;
+    *got = 1;
+    const double *c = (const double *)b[0].buf;
+    int D = (int)c[0], p = 2 * D + 1;
+    if (D < 1 || p > MAXP) {
+        PyErr_SetString(PyExc_ValueError, "degree out of range");
+        return 0;
+    }
+    Py_ssize_t p3 = (Py_ssize_t)p * p * p;
+    static const char *names[4] = {"f wrist-point coefficients", "f coefficients",
+                                   "g wrist coefficients", "g coefficients"};
+    Py_ssize_t sizes[4] = {p3 * 3, p3 * 12, p3 * 6, p3 * 9};
+    for (int i = 0; i < 4; i++) {
+        if (!get(o[i + 1], &b[i + 1], sizes[i], names[i], 0)) return 0;
+        (*got)++;
+    }
+    Model m = {c, b[1].buf, b[2].buf, b[3].buf, b[4].buf, D, p};
+    *M = m;
     return 1;
 }
 
@@ -344,46 +371,21 @@ static PyObject *py_solve(PyObject *self, PyObject *args) {
     Py_buffer b[6];
     int got = 0;
     PyObject *out = NULL;
-    if (!get(o[0], &b[0], NCONST, "consts")) return NULL;
-    got = 1;
-    const double *c = (const double *)b[0].buf;
-    int D = (int)c[0], p = 2 * D + 1;
-    Py_ssize_t p3 = (Py_ssize_t)p * p * p;
-    static const char *names[5] = {"f wrist-point coefficients", "f coefficients",
-                                   "g wrist coefficients", "g coefficients", "T"};
-    Py_ssize_t sizes[5] = {p3 * 3, p3 * 12, p3 * 6, p3 * 9, 16};
-    if (D < 1 || p > MAXP) {
-        PyErr_SetString(PyExc_ValueError, "degree out of range");
-        goto done;
-    }
-    for (int i = 0; i < 5; i++) {
-        if (!get(o[i + 1], &b[i + 1], sizes[i], names[i])) goto done;
+    Model M;
+    if (open_model(o, b, &got, &M) && get(o[5], &b[5], 16, "T", 0)) {
         got++;
+        double q[6], res_mm, res_ori;
+        int branch[2] = {0, 0};
+        if (solve_pose(&M, (const double *)b[5].buf, q, &res_mm, &res_ori, branch)) {
+            out = Py_BuildValue("((dddddd)ddii)", q[0], q[1], q[2], q[3], q[4], q[5], res_mm,
+                                res_ori, branch[0], branch[1]);
+        } else {
+            Py_INCREF(Py_None);
+            out = Py_None;
+        }
     }
-    Model M = {c, b[1].buf, b[2].buf, b[3].buf, b[4].buf, D, p};
-    double q[6], res_mm, res_ori;
-    int branch[2];
-    if (solve_pose(&M, (const double *)b[5].buf, q, &res_mm, &res_ori, branch)) {
-        out = Py_BuildValue("((dddddd)ddii)", q[0], q[1], q[2], q[3], q[4], q[5], res_mm,
-                            res_ori, branch[0], branch[1]);
-    } else {
-        Py_INCREF(Py_None);
-        out = Py_None;
-    }
-done:
     for (int i = 0; i < got; i++) PyBuffer_Release(&b[i]);
     return out;
-}
-
-static int get_out(PyObject *obj, Py_buffer *view, Py_ssize_t count, const char *name) {
-    if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | PyBUF_WRITABLE) < 0)
-        return 0;
-    if (view->itemsize != sizeof(double) || view->len != count * (Py_ssize_t)sizeof(double)) {
-        PyErr_Format(PyExc_ValueError, "%s: expected %zd float64 values", name, count);
-        PyBuffer_Release(view);
-        return 0;
-    }
-    return 1;
 }
 
 /* solve_many(consts, f_pos, f_all, g_wrist, g_all, T (n x 16), out (n x 11)): every pose
@@ -395,49 +397,28 @@ static PyObject *py_solve_many(PyObject *self, PyObject *args) {
     Py_buffer b[7];
     int got = 0;
     PyObject *result = NULL;
-    if (!get(o[0], &b[0], NCONST, "consts")) return NULL;
-    got = 1;
-    const double *c = (const double *)b[0].buf;
-    int D = (int)c[0], p = 2 * D + 1;
-    Py_ssize_t p3 = (Py_ssize_t)p * p * p;
-    static const char *names[4] = {"f wrist-point coefficients", "f coefficients",
-                                   "g wrist coefficients", "g coefficients"};
-    Py_ssize_t sizes[4] = {p3 * 3, p3 * 12, p3 * 6, p3 * 9};
-    if (D < 1 || p > MAXP) {
-        PyErr_SetString(PyExc_ValueError, "degree out of range");
-        goto done;
-    }
-    for (int i = 0; i < 4; i++) {
-        if (!get(o[i + 1], &b[i + 1], sizes[i], names[i])) goto done;
+    Model M;
+    if (open_model(o, b, &got, &M) && get(o[5], &b[5], -16, "T", 0)) {
         got++;
-    }
-    if (PyObject_GetBuffer(o[5], &b[5], PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) goto done;
-    got++;
-    Py_ssize_t n = b[5].len / (Py_ssize_t)(16 * sizeof(double));
-    if (b[5].itemsize != sizeof(double) || n * 16 * (Py_ssize_t)sizeof(double) != b[5].len) {
-        PyErr_SetString(PyExc_ValueError, "T: expected n x 16 float64 values");
-        goto done;
-    }
-    if (!get_out(o[6], &b[6], n * 11, "out")) goto done;
-    got++;
-    {
-        Model M = {c, b[1].buf, b[2].buf, b[3].buf, b[4].buf, D, p};
-        const double *T = (const double *)b[5].buf;
-        double *out = (double *)b[6].buf;
-        Py_BEGIN_ALLOW_THREADS
-        for (Py_ssize_t k = 0; k < n; k++) {
-            double *row = out + 11 * k;
-            int branch[2];
-            int ok = solve_pose(&M, T + 16 * k, row, row + 6, row + 7, branch);
-            row[8] = branch[0];
-            row[9] = branch[1];
-            row[10] = ok;
+        Py_ssize_t n = b[5].len / (Py_ssize_t)(16 * sizeof(double));
+        if (get(o[6], &b[6], n * 11, "out", PyBUF_WRITABLE)) {
+            got++;
+            const double *T = (const double *)b[5].buf;
+            double *out = (double *)b[6].buf;
+            Py_BEGIN_ALLOW_THREADS
+            for (Py_ssize_t k = 0; k < n; k++) {
+                double *row = out + 11 * k;
+                int branch[2] = {0, 0};
+                int ok = solve_pose(&M, T + 16 * k, row, row + 6, row + 7, branch);
+                row[8] = branch[0];
+                row[9] = branch[1];
+                row[10] = ok;
+            }
+            Py_END_ALLOW_THREADS
+            Py_INCREF(Py_None);
+            result = Py_None;
         }
-        Py_END_ALLOW_THREADS
     }
-    Py_INCREF(Py_None);
-    result = Py_None;
-done:
     for (int i = 0; i < got; i++) PyBuffer_Release(&b[i]);
     return result;
 }
