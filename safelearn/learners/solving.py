@@ -204,7 +204,11 @@ class DecomposedIK:
 
     @cached_property
     def _closed(self) -> tuple[ClosedForm, np.ndarray] | None:
-        """The nominal robot's closed form and R03(theta0)^T (3, 3), or None."""
+        """The nominal robot's closed form and R03(theta0)^T (3, 3), or None: without one,
+        and for the paper's own Local PSOM (basis psom, not residual), which keeps the
+        paper's best match from its knots (its reproduction, ``bench paper``)."""
+        if self.config.basis == "psom" and not self.config.residual:
+            return None
         closed = ClosedForm.of(self.robot)
         if closed is None:
             return None
