@@ -260,6 +260,10 @@ def test_the_compiled_path_refuses_wrong_arrays(drifted):
         solve(consts, *coef[:3], coef[3][:-1], T)
     with pytest.raises(ValueError, match="T"):
         solve(consts, *coef, np.eye(3))
+    bad = consts.copy()
+    bad[95] = 10  # more valley samples than the C file's fixed arrays hold
+    with pytest.raises(ValueError, match="samples"):
+        solve(bad, *coef, T)
     with pytest.raises(ValueError, match="out"):
         solve_many(consts, *coef, np.stack([T, T]), np.empty((1, 11)))
     out = np.empty((2, 11))

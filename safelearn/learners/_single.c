@@ -28,6 +28,7 @@
 #define MAXP 11        /* degree <= 5 */
 #define MAXM 12
 #define TWO_PI 6.283185307179586
+#define MAX_SAMPLES 9  /* valley samples per wrist start (starts[], more[] below) */
 
 typedef struct {
     const double *c;
@@ -293,7 +294,7 @@ static int solve_pose(const Model *M, const double *T, double q[6], double *res_
         for (int i = 0; i < 9; i++) flat[i] = target0[i / 3][i % 3];
         for (int i = 0; i < 6; i++) tw[i] = flat[WRIST_C[i]];
         matmul3((const double (*)[3])r03t, (const double (*)[3])target0, R36);
-        double wr[2][3], starts[40][3], more[18][3];
+        double wr[2][3], starts[2 + 2 * MAX_SAMPLES][3], more[2 * MAX_SAMPLES][3];
         wrist(c, (const double (*)[3])R36, wr);
         int n = ranked((const double (*)[3])wr, 2, c + 51, starts);
         int n_v = valley(c, (const double (*)[3])wr, 2, more);
@@ -349,6 +350,11 @@ static int open_model(PyObject **o, Py_buffer *b, int *got, Model *M) {
     int D = (int)c[0], p = 2 * D + 1;
     if (D < 1 || p > MAXP) {
         PyErr_SetString(PyExc_ValueError, "degree out of range");
+        return 0;
+    }
+    /* the fixed arrays below: at most 9 valley samples per wrist start, 9 components */
+    if (c[95] < 2 || c[95] > MAX_SAMPLES || c[80] < 1 || c[80] > 9 || c[90] < 1) {
+        PyErr_SetString(PyExc_ValueError, "consts: samples, components or steps out of range");
         return 0;
     }
     Py_ssize_t p3 = (Py_ssize_t)p * p * p;

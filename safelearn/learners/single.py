@@ -154,7 +154,8 @@ class SinglePose:
         f, g = self.ik.f, self.ik.g
         plain = [getattr(fn, "kind", None) == "trig" and getattr(fn, "_uniform_3d", False)
                  for fn in (f, g)]
-        if not all(plain) or f.degree != g.degree or f.degree[0] > 5 or len(self.comps) > 9:
+        if (not all(plain) or f.degree != g.degree or f.degree[0] > 5 or len(self.comps) > 9
+                or VALLEY_SAMPLES > 9):  # the C file's fixed sizes
             return None
         c = self.closed
         consts = [f.degree[0], c.sigma[0], c.sigma[2], c.sigma[3], *c._constants,
