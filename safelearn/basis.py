@@ -213,7 +213,8 @@ class TrigModel:
         """The coefficients of ``outputs`` (all when None) as (p, p^2 m), kept by subset."""
         if outputs is None:
             return self._phases[3]
-        key = np.asarray(outputs).tobytes()
+        outputs = np.asarray(outputs, dtype=np.int64)
+        key = outputs.tobytes()
         C = self._output_coef.get(key)
         if C is None:
             C = self._output_coef[key] = self.coef[:, outputs].reshape(self.coef.shape[0] // (

@@ -118,8 +118,8 @@ def test_the_three_implementations_give_the_same_solutions(drifted):
     rounding, the same branches, and the same poses left to the search."""
     model, arm = drifted
     r = model.robot
-    q = np.random.default_rng(5).uniform(r.ws_lower, r.ws_upper, (400, 6))
-    q[:40, 4] = np.random.default_rng(6).uniform(-0.03, 0.03, 40)  # near the singularity
+    q = np.random.default_rng(5).uniform(r.ws_lower, r.ws_upper, (500, 6))
+    q[:200, 4] = np.random.default_rng(6).uniform(-0.03, 0.03, 200)  # near the singularity
     T = arm.true_pose(q)
     xstar = T[:, :3, 3] - T[:, :3, :3] @ model.v
     batch = model._from_closed_form(T, xstar)
@@ -130,7 +130,7 @@ def test_the_three_implementations_give_the_same_solutions(drifted):
     many = fast.solve_many(T)
     assert [p is not None for p in python] == list(batch.ok) == list(many.ok)
     assert [c is not None for c in compiled] == list(batch.ok)
-    assert batch.ok.mean() > 0.97
+    assert batch.ok.mean() > 0.95
     ok = np.flatnonzero(batch.ok)
     for sols in ([python[i] for i in ok], [compiled[i] for i in ok]):
         assert np.abs(np.concatenate([s.q for s in sols]) - batch.q[ok]).max() < 1e-9
@@ -141,6 +141,13 @@ def test_the_three_implementations_give_the_same_solutions(drifted):
     sol = model.solve(T)  # and what is left is searched
     assert sol.ok.all()
     assert pose_errors(T, arm.true_pose(sol.q))[0].max() < 1e-3
+
+
+def test_an_empty_batch_is_an_empty_answer(drifted, puma):
+    model, _ = drifted
+    for ik in (model, nominal_ik(puma)):
+        sol = ik.solve(np.zeros((0, 4, 4)))
+        assert sol.q.shape == (0, 6) and sol.status.shape == (0,)
 
 
 def test_other_models_take_the_python_path(puma):

@@ -9,7 +9,7 @@
  * and calls solve(); it keeps its Python path for every other model and when this module
  * did not build. tests/test_single_pose.py checks both give the same solutions.
  *
- * consts (doubles), in the order single.py packs them (CONSTS there):
+ * consts (doubles), in the order single.py's SinglePose._pack packs them:
  *   0 D, 1 sigma1, 2 sigma4, 3 sigma5, 4 a1, 5 a2, 6 d1, 7 z1, 8 rho, 9 beta,
  *   10..15 joint offsets, 16 cos alpha6, 17 sin alpha6, 18..26 R03(theta0)^T,
  *   27..29 v, 30..50 theta axes, 51..71 nu axes (per joint: lo, hi, centre, low, high,
@@ -23,6 +23,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <string.h>
 
 #define NCONST 97
 #define MAXP 11        /* degree <= 5 */
@@ -143,8 +144,10 @@ static double gauss_newton(const Model *M, const double *cm, int k, const double
     return moved <= small ? sqrt(res) : INFINITY;
 }
 
-/* single.py's _ranked: wrapped, within the slack, nearest the middle first, clipped */
-static int ranked(const double (*starts)[3], int n, const double *axes, double (*out)[3]) {
+/* single.py's _ranked: wrapped, within the slack, nearest the middle first (by_score;
+ * else in the order given), clipped */
+static int ranked(const double (*starts)[3], int n, const double *axes, int by_score,
+                  double (*out)[3]) {
     double score[32];
     int order[32], kept = 0;
     double q[32][3];
@@ -156,7 +159,7 @@ static int ranked(const double (*starts)[3], int n, const double *axes, double (
             double x = starts[b][j];
             x += TWO_PI * nearbyint((ax[2] - x) / TWO_PI);
             if (!(ax[3] <= x && x <= ax[4])) { near = 0; break; }
-            sc += ((x - ax[5]) / ax[6]) * ((x - ax[5]) / ax[6]);
+            if (by_score) sc += ((x - ax[5]) / ax[6]) * ((x - ax[5]) / ax[6]);
             q[b][j] = x < ax[0] ? ax[0] : (x > ax[1] ? ax[1] : x);
         }
         if (!near) continue;
@@ -239,22 +242,28 @@ static int valley(const double *c, const double (*starts)[3], int n, double (*ou
     const double *nu = c + 51;
     double sig = c[96], o5 = c[14];
     int samples = (int)c[95], kept = 0;
-    double lo4 = nu[0], hi4 = nu[1], lo6 = nu[14], hi6 = nu[15];
+    double lo4 = nu[0], hi4 = nu[1], lo6 = nu[14], hi6 = nu[15], centre6 = (lo6 + hi6) / 2;
+    double t[2][3];
+    int near = 0;
     for (int b = 0; b < n; b++) {
         if (fabs(sin(starts[b][1] + o5)) >= c[94]) continue;
-        double t[3];
         for (int j = 0; j < 3; j++) {
             double x = starts[b][j];
-            t[j] = x + TWO_PI * nearbyint((nu[7 * j + 2] - x) / TWO_PI);
+            t[near][j] = x + TWO_PI * nearbyint((nu[7 * j + 2] - x) / TWO_PI);
         }
-        double keep = sig * t[0] - t[2], centre6 = (lo6 + hi6) / 2;
-        for (int j = 0; j < samples; j++) {
-            double a = lo4 + (hi4 - lo4) * j / (samples - 1);
-            double bb = sig * a - keep;
+        near++;
+    }
+    /* the middle sample first, then outwards (newton.VALLEY_ORDER), each for every start */
+    for (int r = 0; r < samples; r++) {
+        int half = r / 2 + (r % 2), j = (samples - 1) / 2 + (r % 2 ? -half : half);
+        if (samples % 2 == 0) j = r % 2 ? samples / 2 + r / 2 : samples / 2 - 1 - r / 2;
+        double a = lo4 + (hi4 - lo4) * j / (samples - 1);
+        for (int b = 0; b < near; b++) {
+            double bb = sig * a - (sig * t[b][0] - t[b][2]);
             bb += TWO_PI * nearbyint((centre6 - bb) / TWO_PI);
             if (lo6 <= bb && bb <= hi6) {
                 out[kept][0] = a;
-                out[kept][1] = t[1];
+                out[kept][1] = t[b][1];
                 out[kept][2] = bb;
                 kept++;
             }
@@ -276,7 +285,7 @@ static int solve_pose(const Model *M, const double *T, double q[6], double *res_
     }
     double pos[4][3], th_starts[4][3];
     position(c, xs, pos);
-    int n_th = ranked((const double (*)[3])pos, 4, c + 30, th_starts);
+    int n_th = ranked((const double (*)[3])pos, 4, c + 30, 1, th_starts);
     static const int POS[3] = {0, 1, 2};
     int ncomp = (int)c[80];
     double r03t[3][3];
@@ -296,9 +305,9 @@ static int solve_pose(const Model *M, const double *T, double q[6], double *res_
         matmul3((const double (*)[3])r03t, (const double (*)[3])target0, R36);
         double wr[2][3], starts[2 + 2 * MAX_SAMPLES][3], more[2 * MAX_SAMPLES][3];
         wrist(c, (const double (*)[3])R36, wr);
-        int n = ranked((const double (*)[3])wr, 2, c + 51, starts);
+        int n = ranked((const double (*)[3])wr, 2, c + 51, 1, starts);
         int n_v = valley(c, (const double (*)[3])wr, 2, more);
-        n += ranked((const double (*)[3])more, n_v, c + 51, starts + n);
+        n += ranked((const double (*)[3])more, n_v, c + 51, 0, starts + n);
         for (int w = 0; w < n; w++) {
             double nu[3] = {starts[w][0], starts[w][1], starts[w][2]};
             double g_val[MAXM], Jg[3][MAXM];
@@ -332,8 +341,10 @@ static int solve_pose(const Model *M, const double *T, double q[6], double *res_
 static int get(PyObject *obj, Py_buffer *view, Py_ssize_t count, const char *name, int flags) {
     if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | flags) < 0) return 0;
     Py_ssize_t n = view->len / (Py_ssize_t)sizeof(double);
-    int fits = count > 0 ? n == count : n % -count == 0;
-    if (view->itemsize != sizeof(double) || !fits) {
+    int fits = count >= 0 ? n == count : n % -count == 0;
+    int is_double = view->format == NULL || strcmp(view->format, "d") == 0
+                    || strcmp(view->format, "<d") == 0 || strcmp(view->format, "=d") == 0;
+    if (view->itemsize != sizeof(double) || !is_double || !fits) {
         PyErr_Format(PyExc_ValueError, "%s: expected %s%zd float64 values", name,
                      count > 0 ? "" : "a multiple of ", count > 0 ? count : -count);
         PyBuffer_Release(view);
@@ -353,7 +364,9 @@ static int open_model(PyObject **o, Py_buffer *b, int *got, Model *M) {
         return 0;
     }
     /* the fixed arrays below: at most 9 valley samples per wrist start, 9 components */
-    if (c[95] < 2 || c[95] > MAX_SAMPLES || c[80] < 1 || c[80] > 9 || c[90] < 1) {
+    int fine = c[95] >= 2 && c[95] <= MAX_SAMPLES && c[80] >= 1 && c[80] <= 9 && c[90] >= 1;
+    for (int i = 0; fine && i < (int)c[80]; i++) fine = c[81 + i] >= 0 && c[81 + i] <= 8;
+    if (!fine) {  /* written so that NaN fails too */
         PyErr_SetString(PyExc_ValueError, "consts: samples, components or steps out of range");
         return 0;
     }

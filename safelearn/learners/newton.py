@@ -28,6 +28,9 @@ GN_STEPS = 8
 MAX_STEP = 0.3
 VALLEY = 0.03
 VALLEY_SAMPLES = 9
+#: the order the valley samples are tried in: the middle one first, then outwards
+VALLEY_ORDER = np.array(sorted(range(VALLEY_SAMPLES),
+                               key=lambda j: (abs(2 * j - (VALLEY_SAMPLES - 1)), j)))
 START_SLACK = 0.5
 SMALL_STEP = 1e-5
 SMALL_STEP_THETA = 1e-6  # theta's square system converges quadratically to its exact

@@ -28,6 +28,7 @@ from .newton import (
     SMALL_STEP_THETA,
     START_SLACK,
     VALLEY,
+    VALLEY_ORDER,
     VALLEY_SAMPLES,
     WRIST_C,
 )
@@ -39,6 +40,7 @@ except ImportError:  # pragma: no cover - without a C compiler at install
     _c_solve = _c_solve_many = None
 
 TWO_PI = 2 * math.pi
+_STATUS = np.array([UNREACHABLE]).dtype  # room for either status, as the batch's arrays
 Vec = list[float]
 #: per joint: box low, high, its centre, low and high with START_SLACK, the workspace's
 #: middle and half-width
@@ -174,15 +176,14 @@ class SinglePose:
         splits (DecomposedIK._along_valley for one pose)."""
         sig, o5 = self.valley
         (lo4, hi4), (lo6, hi6) = self.nu_axes[0][:2], self.nu_axes[2][:2]
+        near = [self._wrapped(st, self.nu_axes) for st in starts
+                if abs(math.sin(st[1] + o5)) < VALLEY]
+        centre6 = (lo6 + hi6) / 2
         out = []
-        for st in starts:
-            if abs(math.sin(st[1] + o5)) >= VALLEY:
-                continue
-            t4, t5, t6 = self._wrapped(st, self.nu_axes)
-            kept, centre6 = sig * t4 - t6, (lo6 + hi6) / 2
-            for j in range(VALLEY_SAMPLES):
-                a = lo4 + (hi4 - lo4) * j / (VALLEY_SAMPLES - 1)
-                b = sig * a - kept
+        for j in VALLEY_ORDER.tolist():  # the middle sample first, then each branch
+            a = lo4 + (hi4 - lo4) * j / (VALLEY_SAMPLES - 1)
+            for t4, t5, t6 in near:
+                b = sig * a - (sig * t4 - t6)
                 b += TWO_PI * round((centre6 - b) / TWO_PI)
                 if lo6 <= b <= hi6:
                     out.append([a, t5, b])
@@ -193,9 +194,11 @@ class SinglePose:
         return [x + TWO_PI * round((ax[2] - x) / TWO_PI) for x, ax in zip(st, axes, strict=True)]
 
     @staticmethod
-    def _ranked(starts: list[tuple[float, float, float]], axes: Axes) -> list[Vec]:
+    def _ranked(starts: list[tuple[float, float, float]], axes: Axes,
+                by_score: bool = True) -> list[Vec]:
         """solving.DecomposedIK._ranked for one pose: the starts within START_SLACK of the
-        box, wrapped and clipped into it, nearest the workspace's middle first."""
+        box, wrapped and clipped into it, nearest the workspace's middle first (or in
+        the order given)."""
         scored = []
         for b, st in enumerate(starts):
             q, score = [], 0.0
@@ -206,7 +209,7 @@ class SinglePose:
                 score += ((x - mid) / half) ** 2
                 q.append(lo if x < lo else hi if x > hi else x)
             else:
-                scored.append((score, b, q))
+                scored.append((score if by_score else 0.0, b, q))
         scored.sort()
         return [q for _, _, q in scored]
 
@@ -251,7 +254,7 @@ class SinglePose:
             if out is None:
                 return None
             q, res_mm, res_ori, b0, b1 = out
-            return IKSolution(q=np.array([q]), status=np.array([OK]),
+            return IKSolution(q=np.array([q]), status=np.array([OK], dtype=_STATUS),
                               residual_mm=np.array([res_mm]), residual_ori=np.array([res_ori]),
                               branch=np.array([[b0, b1]]))
         return self.solve_python(T)
@@ -288,7 +291,7 @@ class SinglePose:
             flat_a = np.array(flat)
             wrists = self.closed.wrist_one(_matmul(self.r03_0t, target0))
             for nu0 in (self._ranked(wrists, self.nu_axes)
-                        + self._ranked(self._valley(wrists), self.nu_axes)):
+                        + self._ranked(self._valley(wrists), self.nu_axes, False)):
                 nu, g_val, _, res9 = self._gauss_newton(ik.g, flat_a[WRIST_C], WRIST_C, nu0,
                                                         self.nu_axes)
                 res_ori = math.sqrt(sum((g_val[c] - flat[c]) ** 2 for c in self.comps))
@@ -297,7 +300,7 @@ class SinglePose:
                 (a, b, c), (d, e, f), (g, h, i) = J  # det of the transpose
                 det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
                 branch = np.array([[_sign(det), _sign(math.sin(nu[1]))]])
-                return IKSolution(q=np.array([th + nu]), status=np.array([OK]),
+                return IKSolution(q=np.array([th + nu]), status=np.array([OK], dtype=_STATUS),
                                   residual_mm=np.array([res_m * 1e3]),
                                   residual_ori=np.array([res_ori]), branch=branch)
         return None

@@ -11,10 +11,11 @@ nominal robot's own IK, built from its exact functions.
 Where the nominal robot has a closed form (analytic.py), (2) and (5) start from it: the
 drift is small, so the nominal solution of X* (and of Omega0 R in the wrist) is within
 millimetres of the learned one, and Gauss-Newton on the learned F (three position
-equations) and G (all nine rotation elements) finishes it in two or three steps, every
-branch of the closed form at once. The best-match search from ranked seeds is the
-fallback for the poses this leaves unsolved (no closed form, a branch outside the
-learned box, a step that does not converge), so it decides only what it decided before.
+equations) and G (the normal and approach columns of the rotation, six elements)
+finishes it in two or three steps, every branch of the closed form at once. The
+best-match search from ranked seeds is the fallback for the poses this leaves unsolved
+(no closed form, a branch outside the learned box, a step that does not converge), so it
+decides only what it decided before.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from .newton import (
     SMALL_STEP_THETA,
     START_SLACK,
     VALLEY,
+    VALLEY_ORDER,
     VALLEY_SAMPLES,
     WRIST_C,
     gauss_newton,
@@ -176,9 +178,9 @@ class DecomposedIK:
         """IK of target tool poses T (n, 4, 4) m -> :class:`IKSolution`.
 
         X* by (1); theta by (2) and nu by (4)-(5), from the nominal closed form when the
-        robot has one (every branch at once; of the solutions found, the one nearest the
-        middle of the workspace), else, and for the poses that leaves unsolved, by the
-        best-match search (:meth:`_search`).
+        robot has one (its branches tried in the order of their start's distance from the
+        middle of the workspace, the first that converges within tolerance taken), else,
+        and for the poses that leaves unsolved, by the best-match search (:meth:`_search`).
         """
         T = np.asarray(T, dtype=float).reshape(-1, 4, 4)
         fast = self._single  # the same algorithm for one pose, or compiled for all
@@ -256,15 +258,18 @@ class DecomposedIK:
         return sol
 
     def _ranked(self, start: np.ndarray, lo: np.ndarray, hi: np.ndarray, joints: slice,
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                by_score: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Closed-form starts (n, b, 3) wrapped into [lo, hi] and clipped to it, their order
-        by distance from the middle of the workspace's ``joints`` (n, b) and whether the
-        b-th in that order is within START_SLACK of the box (n, b)."""
+        by distance from the middle of the workspace's ``joints`` (n, b) (``by_score``
+        False: in the order given) and whether the b-th in that order is within
+        START_SLACK of the box (n, b)."""
         start = wrap_into(start, lo, hi)
         near = np.all((start >= lo - START_SLACK) & (start <= hi + START_SLACK), axis=2)
         mid, half = self._middle
         score = np.where(near, np.sum(((start - mid[joints]) / half[joints]) ** 2, axis=2),
                          np.inf)
+        if not by_score:
+            score = np.where(near, np.arange(start.shape[1], dtype=float), np.inf)
         order = np.argsort(score, axis=1, kind="stable")
         return (np.clip(start, lo, hi), order,
                 np.isfinite(np.take_along_axis(score, order, axis=1)))
@@ -272,23 +277,27 @@ class DecomposedIK:
     def _along_valley(self, nu: np.ndarray) -> np.ndarray:
         """More wrist starts for nu (k, b, 3) near the wrist singularity (|sin t5| <
         VALLEY): each moved along its valley to VALLEY_SAMPLES splits, t4 evenly over its
-        range -> (k, b * VALLEY_SAMPLES, 3), NaN (not tried) where not near or outside the
-        box. At t5 = 0 only t4 + t6 (or t4 - t6, by the signs of alpha4 and alpha5) is
-        seen: the nominal split can be tens of degrees from the drifted arm's, the valley
-        is too flat to walk, and G's residual hardly tells the splits apart before the
-        other two directions are fitted; Gauss-Newton from each does."""
+        range -> (k, VALLEY_SAMPLES * b, 3) in the order they are tried (VALLEY_ORDER: the
+        middle sample first, then outwards, each for every branch; the two branches'
+        samples mirror each other, so distances from the middle would tie and rounding
+        would decide), NaN (not tried) where not near or outside the box. At t5 = 0 only
+        t4 + t6 (or t4 - t6, by the signs of alpha4 and alpha5) is seen: the nominal split
+        can be tens of degrees from the drifted arm's, the valley is too flat to walk, and
+        G's residual hardly tells the splits apart before the other two directions are
+        fitted; Gauss-Newton from each does."""
         closed, _ = self._closed
         sig = closed.sigma[2] * closed.sigma[3]   # null direction (1, 0, sig) at t5 = 0
         lo, hi = self.nu_box
         k, b = nu.shape[:2]
         cand = np.repeat(nu[:, :, None, :], VALLEY_SAMPLES, axis=2)     # (k, b, S, 3)
-        cand[..., 0] = np.linspace(lo[0], hi[0], VALLEY_SAMPLES)
+        # t4 as the one-pose paths compute it, to the last bit
+        cand[..., 0] = lo[0] + (hi[0] - lo[0]) * np.arange(VALLEY_SAMPLES) / (VALLEY_SAMPLES - 1)
         kept = sig * nu[..., 0] - nu[..., 2]          # what the valley keeps, modulo 2 pi
         cand[..., 2] = wrap_into(sig * cand[..., 0] - kept[..., None], lo[2], hi[2])
         far = np.abs(np.sin(nu[..., 1] + self.robot.theta_offset[4])) >= VALLEY
         cand[far] = np.nan
         cand[(cand[..., 2] < lo[2]) | (cand[..., 2] > hi[2])] = np.nan
-        return cand.reshape(k, b * VALLEY_SAMPLES, 3)
+        return np.swapaxes(cand[:, :, VALLEY_ORDER], 1, 2).reshape(k, VALLEY_SAMPLES * b, 3)
 
     def _finish(self, T: np.ndarray, xstar: np.ndarray, idx: np.ndarray, th0: np.ndarray,
                 sol: IKSolution) -> np.ndarray:
@@ -314,7 +323,7 @@ class DecomposedIK:
         for tier in range(2):  # the nominal wrist branches, then near q5 = 0 their valleys
             rows = todo
             starts = wrists[rows] if tier == 0 else self._along_valley(wrists[rows])
-            wstart, worder, wusable = self._ranked(starts, nlo, nhi, slice(3, 6))
+            wstart, worder, wusable = self._ranked(starts, nlo, nhi, slice(3, 6), tier == 0)
             for b in range(wstart.shape[1]):
                 r = np.flatnonzero(wusable[:, b] & np.isin(rows, todo))
                 if r.size == 0:
