@@ -226,22 +226,11 @@ class TrigModel:
         rows (8, m) of the ``outputs`` (all when None): row 0 the value, rows 4, 2 and 1
         the derivatives along s_0, s_1 and s_2 (the others are mixed derivatives, unused);
         None for other models (the one-pose IK then uses value_and_jacobian)."""
-        if not self._uniform_3d:
-            return None
-        K, P, A, _ = self._phases
-        p = K.shape[1]
-        Fd = A * np.cos((s - self.center)[:, None, None] * K - P)            # (3, 2, p)
-        Y = (Fd[0] @ self._coef_for(outputs)).reshape(2, p, -1)
-        Z = (Fd[1] @ Y).reshape(4, p, -1)
-        return (Fd[2] @ Z).reshape(8, -1)
-
-    def point_value(self, s: np.ndarray, outputs: np.ndarray | None = None) -> np.ndarray:
-        """value at one point s (3,) of a 3-D model of one degree (see point_jet). (m,)"""
-        return self._small_value(s[None], outputs)[0]
+        return self._small_jet(s[None], outputs)[0] if self._uniform_3d else None
 
     def _small_value(self, s: np.ndarray, outputs: np.ndarray | None) -> np.ndarray:
         """value for a few points (n, 3) of a 3-D model of one degree, contracted one axis
-        at a time (see _small_value_and_jacobian). -> (n, m)"""
+        at a time (see _small_jet). -> (n, m)"""
         n = s.shape[0]
         K, P, _, _ = self._phases
         C = self._coef_for(outputs)
@@ -251,11 +240,11 @@ class TrigModel:
         Z = (F[:, 1] @ Y).reshape(n, p, -1)                                 # (n, k, m)
         return (F[:, 2] @ Z)[:, 0]
 
-    def _small_value_and_jacobian(self, s: np.ndarray, outputs: np.ndarray | None,
-                                  ) -> tuple[np.ndarray, np.ndarray]:
-        """value_and_jacobian for a few points (n, 3) of a 3-D model of one degree: the
+    def _small_jet(self, s: np.ndarray, outputs: np.ndarray | None) -> np.ndarray:
+        """Values and derivatives at a few points (n, 3) of a 3-D model of one degree: the
         features and derivatives of all axes by one cosine, then one product per axis
-        (values and derivatives together), so that one point costs a dozen numpy calls."""
+        (values and derivatives together), so that one point costs a dozen numpy calls.
+        -> (n, 8, m), row a b c (binary) derived along the axes whose bit is set."""
         n = s.shape[0]
         K, P, A, _ = self._phases
         C = self._coef_for(outputs)
@@ -264,7 +253,12 @@ class TrigModel:
         Fd = A * np.cos((s - self.center)[:, :, None, None] * K - P)     # (n, 3, 2, p)
         Y = (Fd[:, 0] @ C).reshape(n, 2, p, p * m)                       # (n, a, j, k m)
         Z = (Fd[:, 1, None] @ Y).reshape(n, 4, p, m)                     # (n, a b, k, m)
-        W = (Fd[:, 2, None] @ Z).reshape(n, 8, m)                        # (n, a b c, m)
+        return (Fd[:, 2, None] @ Z).reshape(n, 8, m)                     # (n, a b c, m)
+
+    def _small_value_and_jacobian(self, s: np.ndarray, outputs: np.ndarray | None,
+                                  ) -> tuple[np.ndarray, np.ndarray]:
+        """value_and_jacobian for a few points (n, 3) of a 3-D model of one degree."""
+        W = self._small_jet(s, outputs)
         return W[:, 0], np.swapaxes(W[:, [4, 2, 1]], 1, 2)
 
     def prediction_std(self, s: np.ndarray, sigma: np.ndarray) -> np.ndarray:

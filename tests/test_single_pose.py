@@ -86,7 +86,6 @@ def test_trig_evaluations_agree_at_every_batch_size(n):
         jet = model.point_jet(x[0], outputs)
         assert np.abs(jet[[0, 4, 2, 1]] - np.vstack([ref_v[0, sel], ref_J[0, sel].T])).max() \
             < 1e-12
-        assert np.abs(model.point_value(x[0], outputs) - ref_v[0, sel]).max() < 1e-12
 
 
 def test_large_batches_are_evaluated_in_chunks_alike(monkeypatch):
