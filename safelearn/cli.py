@@ -184,13 +184,22 @@ def _cmd_ik(args: argparse.Namespace) -> int:
     return 0
 
 
+def _study(args: argparse.Namespace):  # noqa: ANN202
+    from .bench.study import StudyOptions
+
+    if args.workers is not None and args.workers < 1:
+        raise SafelearnError(f"--workers must be at least 1, not {args.workers}")
+    return StudyOptions(workers=args.workers, scheduler=args.scheduler, seed=args.seed,
+                        resume=args.resume)
+
+
 def _cmd_bench(args: argparse.Namespace) -> int:
     from .bench import campaign, certify, compare, paper, reliability
 
     names = {"paper": paper.run, "compare": compare.run, "campaign": campaign.run,
              "certify": certify.run, "reliability": reliability.run}
-    if args.name == "all":  # each in a fresh process: a report's "Reproduce with" command
-        import subprocess  # gives the same plans (OMPL takes one seed per process)
+    if args.name == "all":  # each in a process of its own, as its "Reproduce with" command
+        import subprocess
 
         for name in names:
             cmd = [sys.executable, "-m", "safelearn.cli", "bench", name, "--out", args.out]
@@ -207,7 +216,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         print(f"bench {name}:", flush=True)
         kwargs = {}
         if name == "certify":
-            kwargs = {"trials": args.trials, "noise_mm": args.noise_mm, "faults": args.faults}
+            kwargs = {"trials": args.trials, "noise_mm": args.noise_mm, "faults": args.faults,
+                      "study": _study(args)}
         names[name](Path(args.out), say=print, quick=args.quick, **kwargs)
     print(f"reports in {args.out}")
     return 0
@@ -316,7 +326,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "(theta0 and one wrist pose per theta knot), order them and "
                                    "certify every joint-space motion, with OMPL detours where a "
                                    "straight motion is not free. Writes PLAN.json (deterministic "
-                                   "for a seed in a fresh process).")
+                                   "for a seed).")
     p.add_argument("--robot", default="puma560", help="robot name or YAML path (default puma560)")
     p.add_argument("--scene", required=True, help="scene name or YAML path")
     p.add_argument("--knots", type=int, help="knots per axis of each grid (default: from "
@@ -407,6 +417,18 @@ def build_parser() -> argparse.ArgumentParser:
                         "prior) instead of drifts inside the prior")
     p.add_argument("--noise-mm", type=float, default=0.0,
                    help="certify: position measurement noise of the arm, mm (default 0)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="the study's master seed: every trial's draws follow from it "
+                        "(default 0)")
+    p.add_argument("--workers", type=int,
+                   help="trials in parallel on a local Dask cluster of N processes (default: "
+                        "the machine's cores; 1: in this process, without Dask)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the trials on a running Dask cluster instead, e.g. "
+                        "tcp://10.0.0.5:8786 (its workers need this safelearn installed)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the study journaled in REPORT.trials.jsonl (without it the "
+                        "journal is moved aside and the study starts afresh)")
     p.add_argument("--out", default="reports", help="output folder (default reports/)")
     p.add_argument("--quick", action="store_true", help="a reduced run (for tests)")
     p.set_defaults(func=_cmd_bench)

@@ -241,19 +241,6 @@ def test_simulate_watches_every_reading_and_rehearses_faults(run, tmp_path, caps
     assert "STOPPED at waypoint" in capsys.readouterr().out
 
 
-def test_fault_study_quick(tmp_path):
-    assert main(["bench", "certify", "--faults", "--quick", "--out", str(tmp_path)]) == 0
-    r = json.loads((tmp_path / "certify_faults.json").read_text())
-    assert r["study"] == "faults" and r["trials"] == 3
-    assert r["false_certificates"] == 0 and r["violations"] == 0
-    kinds = [x["kind"] for x in r["rows"]]
-    assert kinds == ["named_drift", "outlier_random", "outlier_leverage"]
-    assert r["rows"][0]["outcome"] == "stopped" and r["rows"][0]["stop_command"] == 0
-    assert all(x["measured_again"] >= 1 for x in r["rows"][1:])  # 1-10 mm: each one found
-    md = (tmp_path / "certify_faults.md").read_text()
-    assert "bench certify --faults --quick --trials 2" in md and "Missed" not in md
-
-
 def test_a_model_whose_readings_were_not_checked_is_certified_for_nothing(run):
     """One bad reading must not become a certificate: a learned model without the check of
     its readings against each other (a Local PSOM has no redundancy for it) is refused."""

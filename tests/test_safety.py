@@ -20,7 +20,14 @@ from safelearn.robot import load_robot
 from safelearn.safety.audit import executed_path, risk_zone_distances
 from safelearn.safety.collision import CAP, CollisionModel
 from safelearn.safety.scene import load_scene
-from safelearn.safety.traversal import build_plan, load_plan, order_knots, serpentine, travel
+from safelearn.safety.traversal import (
+    build_plan,
+    load_plan,
+    order_knots,
+    plan_detour,
+    serpentine,
+    travel,
+)
 
 STATION = yaml.safe_load((ROOT / "scenes" / "station_rack.yaml").read_text())
 
@@ -135,6 +142,13 @@ def test_omPL_detour_when_the_straight_segment_collides(tmp_path):
     for a, b in zip(plan.commands[:-1], plan.commands[1:], strict=True):
         pts = executed_path(np.array([a, b]), step=0.005)
         assert (model.surplus(pts) >= 0).all()
+    # a detour is a function of its seed alone, whatever this process planned before it
+    first = plan_detour(model, qa, qb, seed=11)
+    other = plan_detour(model, qb, qa, seed=12)
+    again = plan_detour(model, qa, qb, seed=11)
+    assert len(first) == len(again) and all(np.array_equal(a, b) for a, b in
+                                            zip(first, again, strict=True))
+    assert len(other) >= 3
 
 
 def test_small_station_plan(small_plan, station_model):

@@ -1,7 +1,8 @@
 """``safelearn bench certify``: are the certificates sound, with and without faults?
 
 Clean study (default): K random drifts from the deformation prior
-(sample_deformation, seeds 5000 + i, the gripper 2 mm off on average); for each,
+(sample_deformation, the gripper 2 mm off on average; trial i's seed from
+``trial_seed(--seed, 1, i)``); for each,
 the PUMA relearns in scenes/station_rack.yaml through ``app.relearn`` (one plan,
 made once: it depends on the nominal robot and the scene only), every card task is
 certified, then simulated on the drifted arm. Writes
@@ -11,7 +12,7 @@ succeeded) and ``nominal_certified`` (tasks the nominal IK got certified).
 
 Fault study (``--faults``, reports/certify_faults.*): the same campaign rehearsed
 with what the prior does not cover. First the named beyond-prior drifts, then
-trial i (seed 7000 + i) takes in turn:
+trial i (the same seeds) takes in turn:
 
     outlier_random     a drift inside the prior; the reading of one observation
                        command, drawn at random, off by 1-10 mm in a random direction
@@ -28,6 +29,10 @@ it was measured again; every
 motion is checked on the true arm (the audit of ``relearn``: each risk zone, the
 other obstacles, self-collision, the real tool). Targets: 0 false certificates,
 0 motions inside a margin.
+
+The trials run as a study (``bench/study.py``: in process, on local Dask workers or on a
+cluster), each journaled as it lands in ``<report>.trials.jsonl`` (``--resume``
+continues it).
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ import json
 import tempfile
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -43,14 +49,15 @@ import numpy as np
 from .. import app
 from ..basis import TrigModel
 from ..deformation import Deformation, sample_deformation
-from ..errors import SafetyStop
+from ..errors import SafelearnError, SafetyStop
 from ..faults import Fault
 from ..fileio import JsonResult
 from ..learners import DecomposedConfig
 from ..planning import RelearnOptions, make_plan
 from ..robot import DEG, MM, load_robot
 from ..safety.scene import load_scene
-from ..safety.traversal import TraversalPlan
+from ..safety.traversal import TraversalPlan, load_plan
+from .study import StudyOptions, check_journal, run_trials, trial_seed
 
 LEVERAGE_KNOTS = 8  # outlier_leverage draws among this many highest-leverage readings
 KINDS = ("outlier_random", "outlier_leverage", "beyond_prior")
@@ -111,13 +118,14 @@ class SoundnessTrial(JsonResult):
 
 
 def trial(spec: TrialSpec, plan_path: Path, robot, scene, noise_mm: float,  # noqa: ANN001
-          work: Path) -> SoundnessTrial:
+          work: Path, run_seed: int) -> SoundnessTrial:
     """Relearn ``spec.drift`` (with the plan, or for a drift the probe and a plan of its
     own) through the use case of ``safelearn relearn``
     (faults injected, readings measured again, the true arm audited); when it finishes,
-    certify and simulate every card task as ``safelearn certify`` / ``simulate`` do."""
+    certify and simulate every card task as ``safelearn certify`` / ``simulate`` do.
+    ``run_seed`` seeds the run (its measurement noise)."""
     run_dir = work / f"trial{spec.trial}"
-    options = RelearnOptions(noise_mm=noise_mm, seed=9000 + spec.trial)
+    options = RelearnOptions(noise_mm=noise_mm, seed=run_seed)
     if spec.kind in ("named_drift", "beyond_prior"):  # the probe, and a plan of its own
         plan_path = None
     outcome, stop = "finished", None
@@ -156,10 +164,12 @@ def trial(spec: TrialSpec, plan_path: Path, robot, scene, noise_mm: float,  # no
         max_bound_mm=max(0.0, *(c.figures["bound_pos_mm"] for c in learned.values())))
 
 
-def clean_specs(K: int, scene) -> list[TrialSpec]:  # noqa: ANN001
-    """K drifts inside the prior, no fault (seeds 5000 + i)."""
-    return [TrialSpec(i, "inside_prior", 5000 + i,
-                      sample_deformation(np.random.default_rng(5000 + i), tool=scene.tcp))
+STREAM_DRIFT, STREAM_RUN = 1, 3  # trial_seed streams: the drift and fault; the run's noise
+
+
+def clean_items(K: int, seed: int) -> list[dict]:
+    """K drifts inside the prior, no fault."""
+    return [{"trial": i, "kind": "inside_prior", "seed": trial_seed(seed, STREAM_DRIFT, i)}
             for i in range(K)]
 
 
@@ -190,55 +200,101 @@ def leverage_commands(plan: TraversalPlan) -> list[int]:
     return [m_theta[k] for k in np.argsort(-h, kind="stable")[:LEVERAGE_KNOTS]]
 
 
-def fault_specs(K: int, plan: TraversalPlan, scene, named: int = 4,  # noqa: ANN001
-                ) -> list[TrialSpec]:
-    """The first ``named`` named drifts, then K trials cycling through KINDS (seeds
-    7000 + i)."""
-    specs = [TrialSpec(i, "named_drift", -1, d, detail=name)
-             for i, (name, d) in enumerate(named_drifts(scene)[:named])]
-    observations = np.flatnonzero(plan.sample_of >= 0)
+def fault_items(K: int, seed: int, named: int = 4) -> list[dict]:
+    """The first ``named`` named drifts, then K trials cycling through KINDS."""
+    items = [{"trial": i, "kind": "named_drift", "named": i, "seed": -1} for i in range(named)]
+    items += [{"trial": named + i, "kind": KINDS[i % len(KINDS)],
+               "seed": trial_seed(seed, STREAM_DRIFT, i)} for i in range(K)]
+    return items
+
+
+def spec_of(item: dict, plan: TraversalPlan, scene) -> TrialSpec:  # noqa: ANN001
+    """The trial an item stands for: its drift and faults drawn from the item's seed."""
+    i, kind, seed = int(item["trial"]), item["kind"], int(item["seed"])
+    if kind == "named_drift":
+        name, drift = named_drifts(scene)[int(item["named"])]
+        return TrialSpec(i, kind, seed, drift, detail=name)
+    rng = np.random.default_rng(seed)
+    if kind == "inside_prior":
+        return TrialSpec(i, kind, seed, sample_deformation(rng, tool=scene.tcp))
+    if kind == "beyond_prior":
+        scale = float(rng.uniform(1.5, 10.0))
+        return TrialSpec(i, kind, seed, sample_deformation(rng, scale, tool=scene.tcp),
+                         detail=f"prior x {scale:.2f}")
+    drift = sample_deformation(rng, tool=scene.tcp)
     heavy = leverage_commands(plan)
-    for i in range(K):
-        seed, kind = 7000 + i, KINDS[i % len(KINDS)]
-        rng = np.random.default_rng(seed)
-        n = len(specs)
-        if kind == "beyond_prior":
-            scale = float(rng.uniform(1.5, 10.0))
-            specs.append(TrialSpec(n, kind, seed, sample_deformation(rng, scale, tool=scene.tcp),
-                                   detail=f"prior x {scale:.2f}"))
-            continue
-        drift = sample_deformation(rng, tool=scene.tcp)
-        m = int(rng.choice(observations if kind == "outlier_random" else heavy))
-        d = rng.normal(size=3)
-        d *= rng.uniform(1.0, 10.0) * MM / np.linalg.norm(d)
-        specs.append(TrialSpec(n, kind, seed, drift, [Fault("outlier", m, d)],
-                               detail=f"outlier:{m}:{','.join(f'{x / MM:.2f}' for x in d)}"))
-    return specs
+    observations = np.flatnonzero(plan.sample_of >= 0)
+    m = int(rng.choice(observations if kind == "outlier_random" else heavy))
+    d = rng.normal(size=3)
+    d *= rng.uniform(1.0, 10.0) * MM / np.linalg.norm(d)
+    return TrialSpec(i, kind, seed, drift, [Fault("outlier", m, d)],
+                     detail=f"outlier:{m}:{','.join(f'{x / MM:.2f}' for x in d)}")
+
+
+@lru_cache(maxsize=2)
+def _loaded(robot_name: str, scene_name: str, scene_digest: str, plan_text: str):  # noqa: ANN202
+    """The study's robot, scene and plan in this process (a worker loads them once)."""
+    robot, scene = load_robot(robot_name), load_scene(scene_name)
+    if scene.digest != scene_digest:
+        raise SafelearnError(f"this worker's scene {scene_name!r} differs from the study's "
+                             "(another safelearn version installed on it?)")
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "plan.json"
+        path.write_text(plan_text)
+        plan = load_plan(path)
+    return robot, scene, plan
+
+
+def study_trial(shared: dict, item: dict) -> dict:
+    """One trial of the study, as a study task: a pure function of ``shared`` (robot, scene
+    and its digest, the plan's text, the noise, the master seed) and ``item``."""
+    robot, scene, plan = _loaded(shared["robot"], shared["scene"], shared["scene_digest"],
+                                 shared["plan"])
+    spec = spec_of(item, plan, scene)
+    with tempfile.TemporaryDirectory() as tmp:
+        plan_path = Path(tmp) / "plan.json"
+        plan_path.write_text(shared["plan"])
+        run_seed = trial_seed(shared["seed"], STREAM_RUN, spec.trial)
+        return trial(spec, plan_path, robot, scene, shared["noise_mm"], Path(tmp),
+                     run_seed).to_json()
 
 
 def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa: ANN001
-        noise_mm: float = 0.0, faults: bool = False) -> dict:
+        noise_mm: float = 0.0, faults: bool = False,
+        study: StudyOptions | None = None) -> dict:
+    study = study or StudyOptions()
     out.mkdir(parents=True, exist_ok=True)
     K = trials if trials is not None else (2 if quick else 100)
+    if faults:
+        stem = "certify_faults"
+    else:
+        stem = "certify_soundness" if not noise_mm else f"certify_soundness_noise{noise_mm:g}mm"
+    journal = out / f"{stem}.trials.jsonl"
+    if study.resume:
+        check_journal(journal, stem)
     robot = load_robot("puma560")
     scene = load_scene("station_rack")
     t0 = time.perf_counter()
     # quick: degree 1 on 4 knots (a coarser model, larger bounds: still no false certificate)
     cfg = DecomposedConfig(4, 4, "trig", 1) if quick else DecomposedConfig(5, 5, "trig", 2)
-    plan, _ = make_plan(robot, scene, cfg, seed=0, auto_knots=not quick)
-    specs = (fault_specs(K, plan, scene, named=1 if quick else 4) if faults
-             else clean_specs(K, scene))
-    rows = []
+    say(f"  planning the study's campaign (seed {study.seed})")
+    plan, _ = make_plan(robot, scene, cfg, seed=study.seed, auto_knots=not quick)
+    items = (fault_items(K, study.seed, named=1 if quick else 4) if faults
+             else clean_items(K, study.seed))
     with tempfile.TemporaryDirectory() as tmp:
-        plan_path = plan.save(Path(tmp) / "plan.json")
-        for spec in specs:
-            row = trial(spec, plan_path, robot, scene, noise_mm, Path(tmp))
-            rows.append(row)
-            say(row.text(len(specs), 2 * scene.rack.slots))
+        plan_text = plan.save(Path(tmp) / "plan.json").read_text()
+    shared = {"robot": "puma560", "scene": scene.name, "scene_digest": scene.digest,
+              "plan": plan_text, "noise_mm": noise_mm, "seed": study.seed}
+    tasks = 2 * scene.rack.slots
+    rows = [SoundnessTrial(**r) for r in run_trials(
+        study_trial, shared, items, journal, study, say, label=stem,
+        line=lambda r: SoundnessTrial(**r).text(len(items), tasks),
+        identity={**shared, "plan": plan.digest()})]
     finished = [r for r in rows if r.outcome == "finished"]
     succeeded = sum(r.succeeded for r in finished)
     result = {"study": "faults" if faults else "clean", "trials": len(rows), "trials_asked": K,
-              "tasks_per_trial": 2 * scene.rack.slots, "noise_mm": noise_mm, "quick": quick,
+              "seed": study.seed,
+              "tasks_per_trial": tasks, "noise_mm": noise_mm, "quick": quick,
               "finished": len(finished), "stopped": sum(r.outcome == "stopped" for r in rows),
               "outlier_stops": sum(r.outcome == "outlier" for r in rows),
               "measured_again": sum(r.measured_again for r in rows),
@@ -249,11 +305,7 @@ def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa:
               "nominal_certified": sum(r.nominal_certified for r in rows),
               "certified": sum(r.certified for r in rows), "succeeded": succeeded,
               "plan_movements": len(plan.commands), "bench_s": time.perf_counter() - t0,
-              "rows": [r.to_json() for r in rows]}
-    if faults:
-        stem = "certify_faults"
-    else:
-        stem = "certify_soundness" if not noise_mm else f"certify_soundness_noise{noise_mm:g}mm"
+              "ran_on": study.where(), "rows": [r.to_json() for r in rows]}
     (out / f"{stem}.json").write_text(json.dumps(result, indent=1) + "\n")
     (out / f"{stem}.md").write_text(markdown(result))
     return result
@@ -262,7 +314,8 @@ def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa:
 def _command(r: dict) -> str:
     return ("safelearn bench certify" + (" --faults" if r["study"] == "faults" else "")
             + (" --quick" if r.get("quick") else "") + f" --trials {r['trials_asked']}"
-            + (f" --noise-mm {r['noise_mm']:g}" if r.get("noise_mm") else "") + " --out reports/")
+            + (f" --noise-mm {r['noise_mm']:g}" if r.get("noise_mm") else "")
+            + (f" --seed {r['seed']}" if r.get("seed") else "") + " --out reports/")
 
 
 def markdown(r: dict) -> str:

@@ -29,7 +29,6 @@ from .monitor import Envelope
 
 FORMAT = "safelearn-plan"
 VERSION = 1
-_OMPL_SEEDED: list[int] = []  # OMPL's generator takes a seed once per process, before use
 
 
 class PlanningFailed(SafelearnError):
@@ -203,9 +202,11 @@ def plan_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed: int
     ends = float(model.surplus(np.array([qa, qb])).min())
     if ends < 0:
         raise PlanningFailed("a detour must start and end at free configurations")
-    if not _OMPL_SEEDED:  # deterministic for a seed in a fresh process (see the README)
-        ou.RNG.setSeed(int(seed) + 1)
-        _OMPL_SEEDED.append(int(seed))
+    # OMPL gives every generator it creates (the sampler, the simplifier's, the nearest-
+    # neighbour structure's) a seed drawn from one process-wide sequence; re-seeding that
+    # sequence here, before any of this detour's objects exist, makes the detour a function
+    # of ``seed`` alone, whatever was planned before in this process (a study's worker).
+    ou.RNG.setSeed(int(seed) + 1)
     pads = [min(p, ends / 2) for p in (extra, 2 * extra, 4 * extra)]
     for pad in dict.fromkeys(pads):  # each distinct pad once (near a tight end all are one)
         space = ob.RealVectorStateSpace(6)

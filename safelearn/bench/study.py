@@ -1,0 +1,249 @@
+"""Monte-Carlo studies: independent trials run in process or on Dask distributed, each
+result journaled as it lands so that an interrupted study resumes where it stopped.
+
+A study is ``fn(shared, item) -> dict`` over a list of items. ``fn`` is a module-level
+function of the package (a Dask worker imports it by name), ``shared`` is what every trial
+needs (JSON-able: names, options, a plan's text) and each item says what its trial varies
+(JSON-able, with a unique ``"trial"`` index, its seeds drawn by :func:`trial_seed`). A
+trial is a pure function of the two: results are the same, bit for bit apart from the
+timings they carry, whatever runs them, in which order, on how many workers.
+
+Where it runs (:class:`StudyOptions`): ``workers=1`` in this process without Dask;
+``workers=N`` on a ``LocalCluster`` of N processes with one thread each (default: the
+machine's cores); ``scheduler="tcp://HOST:8786"`` on a running cluster (``dask scheduler``
+and ``dask worker ADDRESS --nthreads 1`` on the machines, each with this version of
+safelearn installed).
+
+The journal (``JOURNAL.jsonl``): a header line (the study's label and a digest over its
+identity, ``shared`` or what stands for it, the items and safelearn's version), then one
+line per finished trial (``{"trial": i, "result": {...}}``), flushed and fsync'ed as the
+trial lands. With ``resume`` the trials it holds are kept and only the others run (a torn
+last line is dropped); a journal of another study is refused. Without ``resume`` an
+existing journal is moved aside to ``JOURNAL.jsonl.previous`` and the study starts afresh.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .. import __version__
+from ..errors import InputError, SafelearnError
+
+
+@dataclass(frozen=True)
+class StudyOptions:
+    """Where and how a study runs: ``workers`` (None: the machine's cores; 1: in this
+    process), ``scheduler`` (address of a running Dask cluster; then ``workers`` is
+    ignored), the study's master ``seed`` and ``resume`` (continue its journal)."""
+
+    workers: int | None = None
+    scheduler: str | None = None
+    seed: int = 0
+    resume: bool = False
+
+    def where(self) -> str:
+        if self.scheduler:
+            return f"the Dask cluster at {self.scheduler}"
+        n = self.n_workers()
+        return "this process" if n == 1 else f"{n} local worker processes (Dask)"
+
+    def n_workers(self) -> int:
+        if self.workers is not None and self.workers < 1:
+            raise SafelearnError(f"--workers must be at least 1, not {self.workers}")
+        return self.workers or (os.cpu_count() or 1)
+
+
+def trial_seed(master: int, stream: int, trial: int) -> int:
+    """The seed of ``trial`` in a study of master seed ``master``; ``stream`` separates the
+    random draws a trial makes for different purposes (the drift, the fault, the noise).
+    Independent streams for distinct (master, stream, trial), from numpy's SeedSequence."""
+    state = np.random.SeedSequence([int(master) % 2**63, int(stream), int(trial)])
+    return int(state.generate_state(1, np.uint32)[0])
+
+
+def digest(shared: Any, items: list[dict], label: str) -> str:
+    """sha256 over the study's label, safelearn's version, ``shared`` and the items."""
+    blob = json.dumps([label, __version__, shared, items], sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def _duration(s: float) -> str:
+    s = max(0.0, s)
+    if s < 60:
+        return f"{s:.0f} s"
+    if s < 3600:
+        return f"{int(s // 60)} min {int(s % 60):02d} s"
+    return f"{int(s // 3600)} h {int(s % 3600 // 60):02d} min"
+
+
+class Journal:
+    """The study's JSONL journal (module docstring)."""
+
+    def __init__(self, path: Path, label: str, study_digest: str | None = None,
+                 trials: set[int] | None = None) -> None:
+        self.path, self.label, self.digest, self.trials = Path(path), label, study_digest, trials
+
+    def read(self, repair: bool = True) -> dict[int, dict]:
+        """The results it holds, by trial; refuses another study's journal or a damaged
+        line (a torn last line, from an interruption mid-write, is dropped, and with
+        ``repair`` cut off the file). Without a digest and trials (``check``) only the
+        form is checked."""
+        from ..fileio import read_text
+
+        lines = read_text(self.path).split("\n")
+        torn = lines[-1] != ""  # a complete file ends with a newline
+        lines = lines[:-1]
+        if not lines:
+            return {}
+        try:
+            head = json.loads(lines[0])
+        except json.JSONDecodeError:
+            raise InputError(self.path, "line 1", "not a study journal (its first line is not "
+                                           "JSON)") from None
+        if not isinstance(head, dict) or head.get("study") != self.label:
+            raise InputError(self.path, "line 1", f"not a journal of the {self.label} study")
+        if self.digest is not None and head.get("digest") != self.digest:
+            raise InputError(self.path, "line 1", "written by a study with other options, seed or "
+                                           "safelearn version: run without --resume to start "
+                                           "afresh")
+        out: dict[int, dict] = {}
+        for n, line in enumerate(lines[1:], start=2):
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:
+                raise InputError(self.path, f"line {n}", "damaged line (not JSON)") from None
+            if (not isinstance(row, dict) or not isinstance(row.get("trial"), int)
+                    or (self.trials is not None and row["trial"] not in self.trials)
+                    or not isinstance(row.get("result"), dict)):
+                raise InputError(self.path, f"line {n}", 'expected {"trial": index of a '
+                                 'trial of this study, "result": {...}}')
+            if row["trial"] in out:
+                raise InputError(self.path, f"line {n}", f"trial {row['trial']} journaled twice")
+            out[row["trial"]] = row["result"]
+        if torn and repair:  # rewrite without the torn tail so that appends start on a fresh line
+            from ..fileio import write_atomic
+
+            write_atomic(self.path, "\n".join(lines) + "\n")
+        return out
+
+    def start(self) -> None:
+        """A new journal holding the header only."""
+        from ..fileio import write_atomic
+
+        head = {"study": self.label, "digest": self.digest, "safelearn": __version__}
+        write_atomic(self.path, json.dumps(head) + "\n")
+
+    def append(self, trial: int, result: dict) -> None:
+        with open(self.path, "a", encoding="utf-8") as fh:
+            fh.write(json.dumps({"trial": trial, "result": result}) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+
+
+def check_journal(path: Path, label: str) -> None:
+    """Refuse at once, before a study's set-up, a journal to resume that is not one of
+    ``label``'s or is damaged (its digest is checked when the study starts)."""
+    if Path(path).exists():
+        Journal(path, label).read(repair=False)
+
+
+def run_trials(fn: Callable[[Any, dict], dict], shared: Any, items: list[dict],
+               journal: Path, options: StudyOptions, say: Callable[[str], None],
+               label: str, line: Callable[[dict], str] | None = None,
+               identity: Any = None) -> list[dict]:
+    """Run ``fn(shared, item)`` for every item (module docstring); return the results in
+    the items' order. ``identity`` (default ``shared``) is what the journal's digest is
+    taken over: what makes two studies the same (a plan's digest, say, not its text with
+    the time it took to make). ``say`` gets one line per finished trial (``line(result)``, or the
+    trial's index) with trials done / total, time spent and time left; a trial that
+    raises stops the study with a SafelearnError (what landed stays journaled)."""
+    keys = [int(it["trial"]) for it in items]
+    if len(set(keys)) != len(keys):
+        raise ValueError("items need distinct 'trial' indices")
+    jr = Journal(journal, label, digest(shared if identity is None else identity, items, label),
+                 set(keys))
+    journal.parent.mkdir(parents=True, exist_ok=True)
+    done: dict[int, dict] = {}
+    if options.resume and journal.exists():
+        done = jr.read()
+        say(f"  resuming {journal}: {len(done)} of {len(items)} trials journaled")
+    else:
+        if journal.exists():
+            os.replace(journal, journal.with_name(journal.name + ".previous"))
+        jr.start()
+    todo = [it for it in items if int(it["trial"]) not in done]
+    total, t0, ran = len(items), time.perf_counter(), 0
+
+    def landed(trial: int, result: dict) -> None:
+        nonlocal ran
+        jr.append(trial, result)
+        done[trial] = result
+        ran += 1
+        spent = time.perf_counter() - t0
+        left = spent / ran * (len(todo) - ran)
+        text = line(result) if line else f"  trial {trial}"
+        say(f"{text}  [{len(done)}/{total}, {_duration(spent)}"
+            + (f", about {_duration(left)} left]" if ran < len(todo) else "]"))
+
+    if todo:
+        say(f"  {len(todo)} trials on {options.where()}")
+        if options.scheduler is None and options.n_workers() == 1:
+            for it in todo:
+                landed(int(it["trial"]), fn(shared, it))
+        else:
+            _on_dask(fn, shared, todo, options, landed)
+    return [done[k] for k in keys]
+
+
+def _on_dask(fn: Callable[[Any, dict], dict], shared: Any, todo: list[dict],
+             options: StudyOptions, landed: Callable[[int, dict], None]) -> None:
+    """The trials as Dask tasks; results handed to ``landed`` in the order they finish."""
+    import logging
+
+    try:
+        from distributed import Client, LocalCluster, as_completed
+    except ImportError:  # pragma: no cover - a declared dependency
+        raise SafelearnError("Dask distributed is not installed: pip install "
+                             "distributed, or run with --workers 1") from None
+    cluster = None
+    try:
+        if options.scheduler:
+            try:
+                client = Client(options.scheduler, timeout="20s")
+            except (OSError, TimeoutError) as exc:
+                raise SafelearnError(f"cannot reach the Dask scheduler at "
+                                     f"{options.scheduler}: {exc}") from None
+        else:
+            cluster = LocalCluster(n_workers=min(options.n_workers(), len(todo)),
+                                   threads_per_worker=1, processes=True,
+                                   dashboard_address=None, silence_logs=logging.ERROR)
+            client = Client(cluster)
+        with client:
+            shared_f = client.scatter(shared, broadcast=True)
+            futures = {client.submit(fn, shared_f, it, pure=False,
+                                     key=f"{fn.__name__}-{it['trial']}-{os.getpid()}"):
+                       int(it["trial"]) for it in todo}
+            for fut in as_completed(futures):
+                trial = futures[fut]
+                try:
+                    result = fut.result()
+                except Exception as exc:  # noqa: BLE001 - a worker's failure, named
+                    for f in futures:
+                        f.cancel()
+                    if isinstance(exc, SafelearnError):
+                        raise
+                    raise SafelearnError(f"trial {trial} failed on a worker: "
+                                         f"{type(exc).__name__}: {exc}") from None
+                landed(trial, result)
+    finally:
+        if cluster is not None:
+            cluster.close()

@@ -1,0 +1,175 @@
+"""Monte-Carlo studies (safelearn/bench/study.py): journaled trials, resume, and the same
+results in process, on local Dask workers and on a Dask cluster reached by address."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from safelearn.bench.study import StudyOptions, digest, run_trials, trial_seed
+from safelearn.cli import main
+from safelearn.errors import InputError
+
+IN_PROCESS = StudyOptions(workers=1)
+
+
+def square(shared: dict, item: dict) -> dict:
+    return {"trial": item["trial"], "value": shared["k"] * item["x"] ** 2}
+
+
+def items(n: int) -> list[dict]:
+    return [{"trial": i, "x": i + 1} for i in range(n)]
+
+
+def test_trial_seeds_are_stable_and_distinct():
+    seeds = {trial_seed(m, s, i) for m in range(3) for s in range(3) for i in range(50)}
+    assert len(seeds) == 3 * 3 * 50
+    assert trial_seed(0, 1, 7) == trial_seed(0, 1, 7)
+
+
+def test_results_in_item_order_and_journaled(tmp_path):
+    said = []
+    out = run_trials(square, {"k": 2}, items(4), tmp_path / "s.jsonl", IN_PROCESS, said.append,
+                     "toy")
+    assert [r["value"] for r in out] == [2, 8, 18, 32]
+    lines = (tmp_path / "s.jsonl").read_text().splitlines()
+    head = json.loads(lines[0])
+    assert head["study"] == "toy" and head["digest"] == digest({"k": 2}, items(4), "toy")
+    assert [json.loads(x)["trial"] for x in lines[1:]] == [0, 1, 2, 3]
+    assert "[4/4," in said[-1] and "left" in said[-2]
+
+
+def test_an_interrupted_study_resumes_without_losing_or_repeating_a_trial(tmp_path):
+    journal = tmp_path / "s.jsonl"
+    calls = []
+
+    def flaky(shared: dict, item: dict) -> dict:
+        calls.append(item["trial"])
+        if item["trial"] == 2 and len(calls) == 3:
+            raise KeyboardInterrupt  # the study stopped in the middle of trial 2
+        return square(shared, item)
+
+    with pytest.raises(KeyboardInterrupt):
+        run_trials(flaky, {"k": 1}, items(5), journal, IN_PROCESS, lambda s: None, "toy")
+    with open(journal, "a") as fh:  # and was killed in the middle of writing a line
+        fh.write('{"trial": 2, "res')
+    resumed = run_trials(flaky, {"k": 1}, items(5), journal, StudyOptions(workers=1,
+                                                                         resume=True),
+                         lambda s: None, "toy")
+    assert calls == [0, 1, 2, 2, 3, 4]  # 0 and 1 were not run again
+    reference = run_trials(square, {"k": 1}, items(5), tmp_path / "ref.jsonl", IN_PROCESS,
+                           lambda s: None, "toy")
+    assert resumed == reference
+    assert [json.loads(x)["trial"] for x in journal.read_text().splitlines()[1:]] == \
+        [0, 1, 2, 3, 4]
+
+
+def test_a_journal_of_another_study_or_damaged_is_refused(tmp_path):
+    journal = tmp_path / "s.jsonl"
+    run_trials(square, {"k": 1}, items(3), journal, IN_PROCESS, lambda s: None, "toy")
+    resume = StudyOptions(workers=1, resume=True)
+    with pytest.raises(InputError, match="s.jsonl.*other options"):
+        run_trials(square, {"k": 2}, items(3), journal, resume, lambda s: None, "toy")
+    with pytest.raises(InputError, match="not a journal of the other study"):
+        run_trials(square, {"k": 1}, items(3), journal, resume, lambda s: None, "other")
+    lines = journal.read_text().splitlines()
+    journal.write_text("\n".join([lines[0], "{oops", *lines[2:]]) + "\n")
+    with pytest.raises(InputError, match="line 2: damaged"):
+        run_trials(square, {"k": 1}, items(3), journal, resume, lambda s: None, "toy")
+    journal.write_text("\n".join([lines[0], lines[1], lines[1]]) + "\n")
+    with pytest.raises(InputError, match="journaled twice"):
+        run_trials(square, {"k": 1}, items(3), journal, resume, lambda s: None, "toy")
+
+
+def test_without_resume_the_old_journal_is_kept_aside(tmp_path):
+    journal = tmp_path / "s.jsonl"
+    run_trials(square, {"k": 1}, items(2), journal, IN_PROCESS, lambda s: None, "toy")
+    old = journal.read_text()
+    run_trials(square, {"k": 3}, items(2), journal, IN_PROCESS, lambda s: None, "toy")
+    assert (tmp_path / "s.jsonl.previous").read_text() == old
+    assert journal.read_text() != old
+
+
+def test_bad_study_options_are_one_line_errors(tmp_path, capsys):
+    assert main(["bench", "certify", "--quick", "--workers", "0", "--out", str(tmp_path)]) == 2
+    assert "--workers must be at least 1" in capsys.readouterr().err
+    bad = tmp_path / "certify_faults.trials.jsonl"
+    bad.write_text("not json\n")
+    assert main(["bench", "certify", "--faults", "--quick", "--trials", "1", "--workers", "1",
+                 "--resume", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "certify_faults.trials.jsonl: line 1: not a study journal" in err[0]
+
+
+def _wait_for(path: Path, seconds: float) -> None:
+    deadline = time.monotonic() + seconds
+    while not path.exists() or not path.read_text().strip():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{path} not written in {seconds} s")
+        time.sleep(0.2)
+
+
+@pytest.fixture(scope="module")
+def fault_study(tmp_path_factory) -> dict:
+    """The quick fault study in this process (3 trials)."""
+    out = tmp_path_factory.mktemp("faults")
+    assert main(["bench", "certify", "--faults", "--quick", "--workers", "1", "--out",
+                 str(out)]) == 0
+    return {"json": json.loads((out / "certify_faults.json").read_text()),
+            "md": (out / "certify_faults.md").read_text()}
+
+
+def test_fault_study_quick(fault_study):
+    r = fault_study["json"]
+    assert r["study"] == "faults" and r["trials"] == 3 and r["ran_on"] == "this process"
+    assert r["false_certificates"] == 0 and r["violations"] == 0
+    kinds = [x["kind"] for x in r["rows"]]
+    assert kinds == ["named_drift", "outlier_random", "outlier_leverage"]
+    assert r["rows"][0]["outcome"] == "stopped" and r["rows"][0]["stop_command"] == 0
+    assert all(x["measured_again"] >= 1 for x in r["rows"][1:])  # 1-10 mm: each one found
+    assert "bench certify --faults --quick --trials 2" in fault_study["md"]
+    assert "Missed" not in fault_study["md"]
+
+
+def test_a_study_through_a_dask_scheduler_equals_the_in_process_one(tmp_path, fault_study):
+    """A `dask scheduler` and one `dask worker` on 127.0.0.1 (started here, bounded in time,
+    stopped at the end); a 2-trial fault study through --scheduler gives, bit for bit, the
+    rows the in-process study gave for the same trials (its first two)."""
+    dask = Path(sys.executable).with_name("dask")
+    if not dask.exists():
+        pytest.skip("the dask command is not installed next to this Python")
+    info = tmp_path / "scheduler.json"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    procs = []
+    try:
+        procs.append(subprocess.Popen(
+            [str(dask), "scheduler", "--host", "127.0.0.1", "--port", "0", "--no-dashboard",
+             "--scheduler-file", str(info)], stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL, env=env, start_new_session=True))
+        _wait_for(info, 60)
+        address = json.loads(info.read_text())["address"]
+        procs.append(subprocess.Popen(
+            [str(dask), "worker", address, "--nthreads", "1", "--nworkers", "1",
+             "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
+            start_new_session=True))
+        assert main(["bench", "certify", "--faults", "--quick", "--trials", "1", "--scheduler",
+                     address, "--out", str(tmp_path / "cluster")]) == 0
+    finally:
+        for p in procs:
+            os.killpg(p.pid, signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+    a = json.loads((tmp_path / "cluster" / "certify_faults.json").read_text())
+    assert a["ran_on"].startswith("the Dask cluster at tcp://127.0.0.1")
+    assert a["trials"] == 2 and a["rows"] == fault_study["json"]["rows"][:2]
+    assert a["rows"][1]["outcome"] == "finished" and a["rows"][1]["measured_again"] >= 1
