@@ -194,10 +194,10 @@ def _study(args: argparse.Namespace):  # noqa: ANN202
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import campaign, certify, compare, paper, reliability
+    from .bench import campaign, certify, compare, paper, reliability, workers
 
     names = {"paper": paper.run, "compare": compare.run, "campaign": campaign.run,
-             "certify": certify.run, "reliability": reliability.run}
+             "certify": certify.run, "reliability": reliability.run, "workers": workers.run}
     if args.name == "all":  # each in a process of its own, as its "Reproduce with" command
         import subprocess
 
@@ -218,6 +218,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         if name == "certify":
             kwargs = {"trials": args.trials, "noise_mm": args.noise_mm, "faults": args.faults,
                       "study": _study(args)}
+        elif name == "workers":
+            kwargs = {"trials": args.trials, "workers": args.workers, "seed": args.seed}
         names[name](Path(args.out), say=print, quick=args.quick, **kwargs)
     print(f"reports in {args.out}")
     return 0
@@ -407,10 +409,17 @@ def build_parser() -> argparse.ArgumentParser:
                                    "and the targets on fresh drifts (a few minutes). campaign: "
                                    "relearning inside the station against the open scene. "
                                    "certify: soundness of the task certificates over random "
-                                   "drifts. compare: calibration, pinocchio DLS and analytic "
-                                   "IK against the learners.")
-    p.add_argument("name", help="paper, compare, campaign, certify, reliability, or all")
-    p.add_argument("--trials", type=int, help="certify: number of random drifts (default 100)")
+                                   "drifts (--faults: under faults). compare: calibration, "
+                                   "pinocchio DLS and analytic IK against the learners. "
+                                   "reliability: mutated inputs, killed campaigns, random "
+                                   "scenes. workers: one certify study in this process and "
+                                   "on --workers N Dask workers (same results? how much "
+                                   "faster?). Studies run their trials on Dask with "
+                                   "--workers/--scheduler and resume with --resume.")
+    p.add_argument("name", help="paper, compare, campaign, certify, reliability, workers, or "
+                                "all")
+    p.add_argument("--trials", type=int, help="certify: number of random drifts (default "
+                                              "100); workers: of its study (default 8)")
     p.add_argument("--faults", action="store_true",
                    help="certify: the fault study (named beyond-prior drifts, one reading "
                         "1-10 mm off at random or high-leverage knots, drifts 1.5-10x the "

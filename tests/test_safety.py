@@ -70,6 +70,9 @@ def test_surplus_equals_brute_force(station_model):
     slow = np.array([brute_surplus(station_model, x) for x in q])
     assert np.allclose(fast, np.minimum(slow, CAP), atol=1e-12)
     assert (fast < 0).any() and (fast >= 0).any()  # both cases exercised
+    for extra in (0.0, 0.01, 0.05):  # the sign-only evaluation decides as the full one
+        assert np.array_equal(station_model.is_free(q, extra),
+                              np.minimum(slow, CAP) - extra >= 0)
 
 
 def test_drift_bounds_grow_along_the_chain(station_model):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -123,7 +124,7 @@ def fault_study(tmp_path_factory) -> dict:
     assert main(["bench", "certify", "--faults", "--quick", "--workers", "1", "--out",
                  str(out)]) == 0
     return {"json": json.loads((out / "certify_faults.json").read_text()),
-            "md": (out / "certify_faults.md").read_text()}
+            "md": (out / "certify_faults.md").read_text(), "out": out}
 
 
 def test_fault_study_quick(fault_study):
@@ -136,6 +137,26 @@ def test_fault_study_quick(fault_study):
     assert all(x["measured_again"] >= 1 for x in r["rows"][1:])  # 1-10 mm: each one found
     assert "bench certify --faults --quick --trials 2" in fault_study["md"]
     assert "Missed" not in fault_study["md"]
+
+
+def test_an_interrupted_fault_study_resumes_with_its_plan(fault_study, tmp_path, capsys):
+    """The study cut after its first trial (and in the middle of the next line) resumes
+    with the plan it started with and gives the same rows, running only what is missing."""
+    out = tmp_path / "resumed"
+    out.mkdir()
+    for name in ("certify_faults.plan.json", "certify_faults.trials.jsonl"):
+        shutil.copy(fault_study["out"] / name, out / name)
+    journal = out / "certify_faults.trials.jsonl"
+    lines = journal.read_text().splitlines()
+    journal.write_text("\n".join(lines[:2]) + "\n" + lines[2][:40])
+    capsys.readouterr()
+    assert main(["bench", "certify", "--faults", "--quick", "--workers", "1", "--resume",
+                 "--out", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert "1 of 3 trials journaled" in said and "2 trials on this process" in said
+    assert "planning" not in said
+    r = json.loads((out / "certify_faults.json").read_text())
+    assert r["rows"] == fault_study["json"]["rows"]
 
 
 def test_a_study_through_a_dask_scheduler_equals_the_in_process_one(tmp_path, fault_study):

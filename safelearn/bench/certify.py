@@ -31,8 +31,8 @@ other obstacles, self-collision, the real tool). Targets: 0 false certificates,
 0 motions inside a margin.
 
 The trials run as a study (``bench/study.py``: in process, on local Dask workers or on a
-cluster), each journaled as it lands in ``<report>.trials.jsonl`` (``--resume``
-continues it).
+cluster), each journaled as it lands in ``<report>.trials.jsonl`` beside the study's plan
+(``<report>.plan.json``); ``--resume`` continues both.
 """
 
 from __future__ import annotations
@@ -277,15 +277,22 @@ def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa:
     t0 = time.perf_counter()
     # quick: degree 1 on 4 knots (a coarser model, larger bounds: still no false certificate)
     cfg = DecomposedConfig(4, 4, "trig", 1) if quick else DecomposedConfig(5, 5, "trig", 2)
-    say(f"  planning the study's campaign (seed {study.seed})")
-    plan, _ = make_plan(robot, scene, cfg, seed=study.seed, auto_knots=not quick)
+    plan_file = out / f"{stem}.plan.json"  # kept beside the journal: a resumed study
+    if study.resume and plan_file.exists() and journal.exists():  # goes on with its plan
+        # (the journal's digest covers the plan's: another plan is refused with it)
+        plan = load_plan(plan_file)
+        say(f"  the study's plan: {plan_file}")
+    else:
+        say(f"  planning the study's campaign (seed {study.seed})")
+        plan, _ = make_plan(robot, scene, cfg, seed=study.seed, auto_knots=not quick)
+        plan.save(plan_file)
     items = (fault_items(K, study.seed, named=1 if quick else 4) if faults
              else clean_items(K, study.seed))
-    with tempfile.TemporaryDirectory() as tmp:
-        plan_text = plan.save(Path(tmp) / "plan.json").read_text()
+    plan_text = plan_file.read_text()
     shared = {"robot": "puma560", "scene": scene.name, "scene_digest": scene.digest,
-              "plan": plan_text, "noise_mm": noise_mm, "seed": study.seed}
+              "plan": plan_text, "noise_mm": noise_mm, "seed": study.seed, "quick": quick}
     tasks = 2 * scene.rack.slots
+    t_trials = time.perf_counter()
     rows = [SoundnessTrial(**r) for r in run_trials(
         study_trial, shared, items, journal, study, say, label=stem,
         line=lambda r: SoundnessTrial(**r).text(len(items), tasks),
@@ -305,6 +312,7 @@ def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa:
               "nominal_certified": sum(r.nominal_certified for r in rows),
               "certified": sum(r.certified for r in rows), "succeeded": succeeded,
               "plan_movements": len(plan.commands), "bench_s": time.perf_counter() - t0,
+              "plan_s": t_trials - t0, "trials_s": time.perf_counter() - t_trials,
               "ran_on": study.where(), "rows": [r.to_json() for r in rows]}
     (out / f"{stem}.json").write_text(json.dumps(result, indent=1) + "\n")
     (out / f"{stem}.md").write_text(markdown(result))

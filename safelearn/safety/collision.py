@@ -224,14 +224,19 @@ class CollisionModel:
         return self._evaluate(q, 0.0, bodies)[1]
 
     def is_free(self, q: np.ndarray, extra: float = 0.0) -> np.ndarray:
-        """(n, 6) -> (n,) bool: every pair at least its required clearance (+ ``extra``)."""
-        return self.surplus(q, extra) >= 0.0
+        """(n, 6) -> (n,) bool: every pair at least its required clearance (+ ``extra``);
+        the same answer as ``surplus(q, extra) >= 0``, deciding only the sign (pairs whose
+        lower bound is already >= 0 are not measured, a configuration is left at its first
+        pair below 0)."""
+        return self._evaluate(q, extra, None, decide=True)[0] >= 0.0
 
     def _evaluate(self, q: np.ndarray, extra: float, bodies: np.ndarray | None,
-                  ) -> tuple[np.ndarray, np.ndarray]:
+                  decide: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Branch and bound per configuration: pairs in increasing order of a cheap lower
         bound of their distance (bounding sphere against the obstacle's box, or two
-        spheres), exact fcl distances only while the bound can still beat the minimum."""
+        spheres), exact fcl distances only while the bound can still beat the minimum
+        (with ``decide``, only while it can still make the minimum negative: then only
+        the sign of the surplus returned is exact)."""
         P = self.body_poses(q)
         n = P.shape[0]
         centers = P[:, :, :3, 3]
@@ -253,14 +258,14 @@ class CollisionModel:
         clearance = np.full(n, CAP)
         n_obs = len(oi)
         req_fcl = self._fcl.DistanceRequest()
-        rows, cols = np.nonzero(bound < CAP)
+        rows, cols = np.nonzero(bound < (0.0 if decide else CAP))
         if rows.size == 0:
             return surplus, clearance
         order = np.lexsort((bound[rows, cols], rows))
         rows, cols = rows[order], cols[order]
         for m, c in zip(rows.tolist(), cols.tolist(), strict=True):
-            if bound[m, c] >= surplus[m]:
-                continue  # cannot lower this configuration's minimum any more
+            if bound[m, c] >= surplus[m] or (decide and surplus[m] < 0.0):
+                continue  # cannot lower this configuration's minimum (or its sign) any more
             if c < n_obs:
                 dist = self._distance(self._objects[oi[c]], P[m, oi[c]],
                                       self._obs_objects[ok[c]], req_fcl)

@@ -219,7 +219,7 @@ def plan_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed: int
 
         def valid(state, pad=pad) -> bool:  # noqa: ANN001
             q = np.array([state[j] for j in range(6)])
-            return bool(model.surplus(q[None], pad)[0] >= 0.0)
+            return bool(model.is_free(q[None], pad)[0])
 
         ss.setStateValidityChecker(valid)
         si = ss.getSpaceInformation()
