@@ -204,6 +204,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         for name in names:
             cmd = [sys.executable, "-m", "safelearn.cli", "bench", name, "--out", args.out]
             cmd += ["--quick"] if args.quick else []
+            cmd += ["--seed", str(args.seed)] if args.seed else []
+            cmd += ["--workers", str(args.workers)] if args.workers is not None else []
+            cmd += ["--scheduler", args.scheduler] if args.scheduler else []
             if subprocess.run(cmd).returncode != 0:
                 raise SafelearnError(f"bench {name} failed (its output is above)")
         print(f"reports in {args.out}")
@@ -218,6 +221,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         if name == "certify":
             kwargs = {"trials": args.trials, "noise_mm": args.noise_mm, "faults": args.faults,
                       "study": _study(args)}
+        elif name in ("campaign", "reliability"):
+            kwargs = {"study": _study(args)}
+        elif name == "compare":  # its figures are timings: in this process unless asked
+            explicit = args.workers is not None or args.scheduler is not None
+            kwargs = {"study": _study(args) if explicit else None}
         elif name == "workers":
             kwargs = {"trials": args.trials, "workers": args.workers, "seed": args.seed}
         names[name](Path(args.out), say=print, quick=args.quick, **kwargs)

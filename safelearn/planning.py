@@ -147,7 +147,7 @@ def validation_samples(model: CollisionModel, count: int, seed: int,
 def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 0,
               progress=None, auto_knots: bool = False,  # noqa: ANN001
               max_knots: int = 8, validation: int = 8, belief: Robot | None = None,
-              ) -> tuple[TraversalPlan, SamplePlan]:
+              pool=None) -> tuple[TraversalPlan, SamplePlan]:  # noqa: ANN001
     """Choose safe samples (and ``validation`` validation movements) and certify their
     traversal (robot: the nominal robot).
 
@@ -161,7 +161,9 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
     (condition number <= MAX_PLAN_CONDITION); with ``auto_knots`` the knots per
     axis grow until it is, otherwise a plan that is not is refused. ``belief``: the
     mission robot to plan for when it is known better than nominal (the probe's
-    calibrated robot, probe.py; its bound is then ``scene.prior``).
+    calibrated robot, probe.py; its bound is then ``scene.prior``). ``pool``: a study's
+    (bench/study.py), whose workers compute the large batches of clearances and the
+    motions and detours: the same plan, sooner.
     """
     if auto_knots and config.basis == "trig" and scene.has_tasks:
         # a knot more per axis in the theta grid than the fit needs: fewer readings than
@@ -169,12 +171,13 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
         # tighter bound on what one bad reading that passed the check can do
         config = replace(config, n_theta=min(max(config.theta_counts) + 1, max_knots))
     return _make_plan(robot, scene, config, seed, progress, auto_knots, max_knots,
-                      validation, belief)
+                      validation, belief, pool)
 
 
 def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
                progress, auto_knots: bool, max_knots: int, validation: int,  # noqa: ANN001
-               belief: Robot | None) -> tuple[TraversalPlan, SamplePlan]:
+               belief: Robot | None, pool=None,  # noqa: ANN001
+               ) -> tuple[TraversalPlan, SamplePlan]:
     """make_plan once its configuration is chosen (grown here where the fit would be
     ill-determined, with ``auto_knots``)."""
     t0 = time.perf_counter()
@@ -182,6 +185,7 @@ def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
     mrobot.check_spherical_wrist()
     cfg = campaign_config(config)
     model = CollisionModel(mrobot, scene)
+    model.pool = pool
     while True:
         learner = DecomposedLearner(mrobot, cfg)
         sp = plan_samples(learner.theta_nodes, learner.nu_nodes, model,
@@ -225,7 +229,7 @@ def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
             "sample_plan": sp.summary()}
     shapes = {"nu": cfg.nu_counts, "theta": cfg.theta_counts}
     plan = build_plan(model, samples, mrobot.home, seed, scene.name, scene.digest, meta,
-                      progress=progress, grid_shapes=shapes)
+                      progress=progress, grid_shapes=shapes, pool=pool)
     seen = {int(i) for i in plan.sample_of if i >= 0}
     if plan.meta["unreached_samples"]:  # every theta knot's wrist observed at theta0?
         wrists = {tuple(np.round(samples[i].q[3:], 9)) for i in seen if samples[i].role == "nu"}
@@ -246,7 +250,7 @@ def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
                                          "nu": cond if g == "nu" else 0.0})
                     return _make_plan(robot, scene, replace(
                         config, n_theta=grown.n_theta, n_nu=grown.n_nu), seed, progress,
-                        auto_knots, max_knots, validation, belief)
+                        auto_knots, max_knots, validation, belief, pool)
                 raise SafelearnError(
                     f"{len(plan.meta['unreached_samples'])} knots no certified motion reaches "
                     f"leave the trig fit of the {g}-grid ill-determined (condition number "

@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +31,7 @@ from ..robot import ROBOTS_DIR, load_robot
 from ..safety.audit import executed_path
 from ..safety.collision import CollisionModel
 from ..safety.scene import load_scene
+from .study import StudyOptions, check_journal, run_trials
 
 
 @dataclass(frozen=True)
@@ -110,7 +111,7 @@ CAMPAIGNS = [
 QUICK = {("station_rack", "trig2"), ("bare", "trig1_k3")}
 
 
-def plan_check(robot, say) -> dict:  # noqa: ANN001
+def plan_check(robot) -> dict:  # noqa: ANN001
     """The issue's plan: 6 knots per axis in both grids in the station."""
     scene = load_scene("station_rack")
     plan, _ = make_plan(robot, scene, DecomposedConfig(6, 6, "trig", 1), seed=0)
@@ -119,39 +120,67 @@ def plan_check(robot, say) -> dict:  # noqa: ANN001
     pts = executed_path(plan.commands, step)
     t = time.perf_counter()
     bad = int(np.sum(model.surplus(pts) < 0))
-    out = dict(plan.summary.to_json(), recheck_points=len(pts), recheck_step_rad=step,
-               recheck_violations=bad, recheck_s=time.perf_counter() - t)
-    say(f"  plan n=6: {out['planning_s']:.1f} s, {out['knots_unsafe']} unsafe, "
-        f"{out['wrist_changes']} wrist changes, {out['detours']} detours; re-check at 10x: "
-        f"{bad} violations in {len(pts)} points")
-    return out
+    return dict(plan.summary.to_json(), recheck_points=len(pts), recheck_step_rad=step,
+                recheck_violations=bad, recheck_s=time.perf_counter() - t)
 
 
-def run(out: Path, say, quick: bool = False) -> dict:  # noqa: ANN001
-    out.mkdir(parents=True, exist_ok=True)
+def campaign_row(shared: dict, item: dict) -> dict:
+    """One campaign of the bench (or the plan check), as a study task: relearn the drift
+    in the scene through ``app.relearn`` and measure the learned IK."""
     robot = load_robot("puma560")
-    rows = []
+    if item["kind"] == "plan_n6":
+        return {"plan_n6": plan_check(robot)}
+    scene_name, name, drift_name, target = (item["scene"], item["name"], item["drift"],
+                                            item["target"])
+    opts = RelearnOptions(**item["options"])
+    drift = load_deformation(ROBOTS_DIR / f"{drift_name}.yaml")
+    t = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
-        for scene_name, name, drift_name, opts, target in CAMPAIGNS:
-            if quick and (scene_name, name) not in QUICK:
-                continue
-            drift = load_deformation(ROBOTS_DIR / f"{drift_name}.yaml")
-            t = time.perf_counter()
-            run_dir = Path(tmp) / f"{scene_name}_{name}"
-            s = app.relearn(robot, drift, opts, run_dir, scene=load_scene(scene_name),
-                            n_check=100 if quick else CHECK_POSES)
-            costs = json.loads((run_dir / "plan.json").read_text())["meta"]["movements"]
-            row = CampaignRow.of(scene_name, name, drift_name, s, costs,
-                                 time.perf_counter() - t).to_json()
-            row["target"] = None if target is None else {"movements": target[0],
-                                                         "pos_mean_mm": target[1]}
-            rows.append(row)
-            say(f"  {scene_name} {name}: {row['movements']} movements, "
-                f"{row['pos_mean_mm']:.3g} mm (99th percentile {row['pos_p99_mm']:.3g}, worst "
-                f"{row['pos_max_mm']:.3g}), {row['ori_mean_rad']:.3g} rad{missed(row)}")
-    result = {"check_poses": 100 if quick else CHECK_POSES, "rows": rows}
+        run_dir = Path(tmp) / f"{scene_name}_{name}"
+        s = app.relearn(robot, drift, opts, run_dir, scene=load_scene(scene_name),
+                        n_check=shared["check_poses"])
+        costs = json.loads((run_dir / "plan.json").read_text())["meta"]["movements"]
+    row = CampaignRow.of(scene_name, name, drift_name, s, costs,
+                         time.perf_counter() - t).to_json()
+    row["target"] = None if target is None else {"movements": target[0],
+                                                 "pos_mean_mm": target[1]}
+    return row
+
+
+def _line(row: dict) -> str:
+    if "plan_n6" in row:
+        p = row["plan_n6"]
+        return (f"  plan n=6: {p['planning_s']:.1f} s, {p['knots_unsafe']} unsafe, "
+                f"{p['wrist_changes']} wrist changes, {p['detours']} detours; re-check at "
+                f"10x: {p['recheck_violations']} violations in {p['recheck_points']} points")
+    return (f"  {row['scene']} {row['method']}: {row['movements']} movements, "
+            f"{row['pos_mean_mm']:.3g} mm (99th percentile {row['pos_p99_mm']:.3g}, worst "
+            f"{row['pos_max_mm']:.3g}), {row['ori_mean_rad']:.3g} rad{missed(row)}")
+
+
+def run(out: Path, say, quick: bool = False,  # noqa: ANN001
+        study: StudyOptions | None = None) -> dict:
+    """Every campaign of CAMPAIGNS (quick: those of QUICK, 100 check poses) and the plan
+    check, as the trials of a study (bench/study.py: in process or on Dask workers,
+    journaled in reports/campaign.trials.jsonl)."""
+    study = study or StudyOptions()
+    out.mkdir(parents=True, exist_ok=True)
+    items = [{"trial": k, "kind": "campaign", "scene": scene_name, "name": name,
+              "drift": drift_name, "options": asdict(opts), "target": target}
+             for k, (scene_name, name, drift_name, opts, target) in enumerate(CAMPAIGNS)
+             if not quick or (scene_name, name) in QUICK]
     if not quick:
-        result["plan_n6"] = plan_check(robot, say)
+        items.append({"trial": len(CAMPAIGNS), "kind": "plan_n6"})
+    shared = {"check_poses": 100 if quick else CHECK_POSES}
+    if study.resume:
+        check_journal(out / "campaign.trials.jsonl", "campaign")
+    results = run_trials(campaign_row, shared, items, out / "campaign.trials.jsonl", study,
+                         say, label="campaign", line=_line)
+    result = {"check_poses": shared["check_poses"], "ran_on": study.where(),
+              "rows": [r for r in results if "plan_n6" not in r]}
+    for r in results:
+        if "plan_n6" in r:
+            result["plan_n6"] = r["plan_n6"]
     (out / "campaign.json").write_text(json.dumps(result, indent=1) + "\n")
     (out / "campaign.md").write_text(markdown(result))
     return result

@@ -57,7 +57,7 @@ from ..planning import RelearnOptions, make_plan
 from ..robot import DEG, MM, load_robot
 from ..safety.scene import load_scene
 from ..safety.traversal import TraversalPlan, load_plan
-from .study import StudyOptions, check_journal, run_trials, trial_seed
+from .study import Study, StudyOptions, check_journal, trial_seed
 
 LEVERAGE_KNOTS = 8  # outlier_leverage draws among this many highest-leverage readings
 KINDS = ("outlier_random", "outlier_leverage", "beyond_prior")
@@ -278,25 +278,28 @@ def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa:
     # quick: degree 1 on 4 knots (a coarser model, larger bounds: still no false certificate)
     cfg = DecomposedConfig(4, 4, "trig", 1) if quick else DecomposedConfig(5, 5, "trig", 2)
     plan_file = out / f"{stem}.plan.json"  # kept beside the journal: a resumed study
-    if study.resume and plan_file.exists() and journal.exists():  # goes on with its plan
-        # (the journal's digest covers the plan's: another plan is refused with it)
-        plan = load_plan(plan_file)
-        say(f"  the study's plan: {plan_file}")
-    else:
-        say(f"  planning the study's campaign (seed {study.seed})")
-        plan, _ = make_plan(robot, scene, cfg, seed=study.seed, auto_knots=not quick)
-        plan.save(plan_file)
-    items = (fault_items(K, study.seed, named=1 if quick else 4) if faults
-             else clean_items(K, study.seed))
-    plan_text = plan_file.read_text()
-    shared = {"robot": "puma560", "scene": scene.name, "scene_digest": scene.digest,
-              "plan": plan_text, "noise_mm": noise_mm, "seed": study.seed, "quick": quick}
-    tasks = 2 * scene.rack.slots
-    t_trials = time.perf_counter()
-    rows = [SoundnessTrial(**r) for r in run_trials(
-        study_trial, shared, items, journal, study, say, label=stem,
-        line=lambda r: SoundnessTrial(**r).text(len(items), tasks),
-        identity={**shared, "plan": plan.digest()})]
+    with Study(study, say) as runner:
+        if study.resume and plan_file.exists() and journal.exists():  # goes on with its plan
+            # (the journal's digest covers the plan's: another plan is refused with it)
+            plan = load_plan(plan_file)
+            say(f"  the study's plan: {plan_file}")
+        else:
+            say(f"  planning the study's campaign (seed {study.seed})"
+                + (f" on {study.where()}" if runner.parallel else ""))
+            plan, _ = make_plan(robot, scene, cfg, seed=study.seed, auto_knots=not quick,
+                                pool=runner if runner.parallel else None)
+            plan.save(plan_file)
+        items = (fault_items(K, study.seed, named=1 if quick else 4) if faults
+                 else clean_items(K, study.seed))
+        plan_text = plan_file.read_text()
+        shared = {"robot": "puma560", "scene": scene.name, "scene_digest": scene.digest,
+                  "plan": plan_text, "noise_mm": noise_mm, "seed": study.seed, "quick": quick}
+        tasks = 2 * scene.rack.slots
+        t_trials = time.perf_counter()
+        rows = [SoundnessTrial(**r) for r in runner.run_trials(
+            study_trial, shared, items, journal, label=stem,
+            line=lambda r: SoundnessTrial(**r).text(len(items), tasks),
+            identity={**shared, "plan": plan.digest()})]
     finished = [r for r in rows if r.outcome == "finished"]
     succeeded = sum(r.succeeded for r in finished)
     result = {"study": "faults" if faults else "clean", "trials": len(rows), "trials_asked": K,

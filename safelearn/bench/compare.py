@@ -16,6 +16,7 @@ reports/benchmarks.md and reports/calibration_vs_learning.png.
 from __future__ import annotations
 
 import json
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +33,7 @@ from ..learners.standard import StandardLearner
 from ..records import Record, Sample, run_samples
 from ..robot import load_robot
 from . import speed
+from .study import StudyOptions, run_trials
 
 TOOL = np.array([0.0, 0.0, 0.12])
 SIGMAS_MM = (0.0, 0.02, 0.1)
@@ -161,35 +163,47 @@ def _nbytes(model) -> int:  # noqa: ANN001
     return int(sum(a.nbytes for fn in fns for a in fn.to_arrays()[1].values()))
 
 
-def scale(say, quick: bool) -> dict:  # noqa: ANN001
-    """Memory, fit time and query time against the number of knots (nominal PUMA), and the
-    movements each method needs for 1 mm and 0.1 mm (log-log interpolation)."""
+def scale_row(shared: dict, item: dict) -> dict:
+    """One model of the scale study, as a study task: learn it on the nominal PUMA, time
+    the fit and the queries, measure its error."""
     robot = load_robot("puma560")
     q_test = np.random.default_rng(0).uniform(robot.ws_lower, robot.ws_upper, (200, 6))
-    rows = []
+    n, method = int(item["n"]), item["method"]
+    learner = (DecomposedLearner(robot, DecomposedConfig(n, n, "psom"))
+               if method == "decomposed_psom" else StandardLearner(robot, n=n))
+    arm = SimulatedArm(robot)
+    t = time.perf_counter()
+    records = run_samples(arm, learner.samples())
+    model = learner.fit(records)
+    fit_s = time.perf_counter() - t
+    e = evaluate(model, arm, q_test[:int(item["queries"])])
+    return ScaleRow(method, arm.movements, len(records), _nbytes(model), fit_s,
+                    1.0 / e.queries_per_s, e.pos_mean_mm, e.pos_max_mm).to_json()
 
-    def measure(method: str, learner, n_query: int) -> None:  # noqa: ANN001
-        arm = SimulatedArm(robot)
-        t = time.perf_counter()
-        records = run_samples(arm, learner.samples())
-        model = learner.fit(records)
-        fit_s = time.perf_counter() - t
-        e = evaluate(model, arm, q_test[:n_query])
-        rows.append(ScaleRow(method, arm.movements, len(records), _nbytes(model), fit_s,
-                             1.0 / e.queries_per_s, e.pos_mean_mm, e.pos_max_mm).to_json())
-        say(f"  scale {method} {arm.movements} movements: {e.pos_mean_mm:.3g} mm (worst "
-            f"{e.pos_max_mm:.3g}), {rows[-1]['model_bytes'] / 1e6:.2f} MB, fit {fit_s:.1f} s")
 
-    for n in ((4, 8) if quick else (4, 6, 8, 10, 12, 14, 16)):
-        measure("decomposed_psom", DecomposedLearner(robot, DecomposedConfig(n, n, "psom")), 200)
-    for n in ((3, 4) if quick else (3, 4, 5, 6, 7, 8)):
-        measure("direct_psom", StandardLearner(robot, n=n), 20 if n >= 6 else 50)
+def scale(say, quick: bool, study: StudyOptions | None = None) -> dict:  # noqa: ANN001
+    """Memory, fit time and query time against the number of knots (nominal PUMA), and the
+    movements each method needs for 1 mm and 0.1 mm (log-log interpolation). The models
+    are the trials of a study: in this process unless ``study`` says otherwise (timings
+    made on parallel workers share the machine's cores)."""
+    study = study or StudyOptions(workers=1)
+    items = [{"method": "decomposed_psom", "n": n, "queries": 200}
+             for n in ((4, 8) if quick else (4, 6, 8, 10, 12, 14, 16))]
+    items += [{"method": "direct_psom", "n": n, "queries": 20 if n >= 6 else 50}
+              for n in ((3, 4) if quick else (3, 4, 5, 6, 7, 8))]
+    items = [dict(it, trial=k) for k, it in enumerate(items)]
+    with tempfile.TemporaryDirectory() as tmp:
+        rows = run_trials(scale_row, {}, items, Path(tmp) / "scale.trials.jsonl", study, say,
+                          label="compare_scale",
+                          line=lambda r: f"  scale {r['method']} {r['movements']} movements: "
+                          f"{r['pos_mean_mm']:.3g} mm (worst {r['pos_max_mm']:.3g}), "
+                          f"{r['model_bytes'] / 1e6:.2f} MB, fit {r['fit_s']:.1f} s")
     need = {}
     for m in ("decomposed_psom", "direct_psom"):
         pts = sorted((r["movements"], r["pos_mean_mm"]) for r in rows if r["method"] == m)
         for target in (1.0, 0.1):
             need[f"{m}_{target}mm"] = _interp_movements(pts, target)
-    return {"rows": rows, "movements_needed": need}
+    return {"rows": rows, "movements_needed": need, "ran_on": study.where()}
 
 
 def _interp_movements(pts: list[tuple[int, float]], target: float) -> float | None:
@@ -200,13 +214,16 @@ def _interp_movements(pts: list[tuple[int, float]], target: float) -> float | No
     return None
 
 
-def run(out: Path, say, quick: bool = False) -> dict:  # noqa: ANN001
+def run(out: Path, say, quick: bool = False,  # noqa: ANN001
+        study: StudyOptions | None = None) -> dict:
+    """``study`` runs the scale study's models (by default in this process: its figures
+    are timings; ``--workers``/``--scheduler`` given put them on Dask)."""
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     result = {"ik_speed": speed.speed(say, quick),
               "ik_correctness": speed.correctness(say, quick),
               "calibration": calibration_study(say, quick),
-              "tool_estimate": tool_estimate_study(say), "scale": scale(say, quick)}
+              "tool_estimate": tool_estimate_study(say), "scale": scale(say, quick, study)}
     result["targets"] = {**result["ik_speed"]["targets"],
                          **{k: v for k, v in result["ik_correctness"].items() if k != "rows"}}
     result["bench_s"] = time.perf_counter() - t0

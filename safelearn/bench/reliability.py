@@ -19,6 +19,7 @@ from pathlib import Path
 import yaml
 
 from ..errors import SafelearnError
+from .study import StudyOptions, check_journal, run_trials, trial_seed
 
 BAD_VALUES = [None, "abc", float("nan"), float("inf"), -1e12, 1e12, [], [1.0], {"k": 1},
               True, "DELETE"]
@@ -192,17 +193,12 @@ def _lines(path: Path) -> int:
         return 0
 
 
-def kill_and_resume(trials: int, seed: int, work: Path) -> dict:
-    """Campaigns in a subprocess killed with SIGKILL when their journal reaches a random
-    length (seeded), then resumed; each final journal must equal the uninterrupted one
-    and the resumed run must move exactly what the journal did not hold."""
+def kill_reference(work: Path) -> dict:
+    """The kill study's shared part: a small plan in the open scene and the journal of its
+    uninterrupted campaign."""
     import os
-    import signal
     import subprocess
     import sys
-    import time
-
-    import numpy as np
 
     cli = [sys.executable, "-m", "safelearn.cli"]
     plan = work / "kill_plan.json"
@@ -212,13 +208,33 @@ def kill_and_resume(trials: int, seed: int, work: Path) -> dict:
     ref = work / "kill_ref"
     subprocess.run(cli + ["relearn", "--plan", str(plan), "--out", str(ref)], check=True,
                    capture_output=True, env=env)
-    reference = (ref / "journal.jsonl").read_text()
+    return {"plan": plan.read_text(), "reference": (ref / "journal.jsonl").read_text()}
+
+
+def kill_trial(shared: dict, item: dict) -> dict:
+    """One campaign in a subprocess killed with SIGKILL when its journal reaches a random
+    length (from the item's seed), then resumed: is the final journal the uninterrupted
+    one, and did the resumed run move exactly what the journal did not hold?"""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import numpy as np
+
+    cli = [sys.executable, "-m", "safelearn.cli"]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    reference = shared["reference"]
     n_lines = reference.count("\n")
-    rng = np.random.default_rng(seed)
-    out = {"trials": trials, "killed_mid_campaign": 0, "identical_journals": 0,
-           "exact_remaining_moves": 0, "failures": []}
-    for t in range(trials):
-        run_dir = work / f"kill_{t}"
+    rng = np.random.default_rng(item["seed"])
+    t = item["trial"]
+    out = {"trial": t, "killed_mid_campaign": False, "identical_journal": False,
+           "exact_remaining_moves": False, "failure": None}
+    with tempfile.TemporaryDirectory() as tmp:
+        plan = Path(tmp) / "plan.json"
+        plan.write_text(shared["plan"])
+        run_dir = Path(tmp) / "run"
         journal = run_dir / "journal.jsonl"
         target = int(rng.integers(1, n_lines))
         proc = subprocess.Popen(cli + ["relearn", "--plan", str(plan), "--out", str(run_dir)],
@@ -229,23 +245,45 @@ def kill_and_resume(trials: int, seed: int, work: Path) -> dict:
         time.sleep(float(rng.uniform(0, 0.003)))  # sometimes in the middle of a write
         if proc.poll() is None:
             proc.send_signal(signal.SIGKILL)
-            out["killed_mid_campaign"] += _lines(journal) < n_lines
+            out["killed_mid_campaign"] = _lines(journal) < n_lines
         proc.wait()
         journaled = max(_lines(journal) - 1, 0)
         done = subprocess.run(cli + ["relearn", "--plan", str(plan), "--out", str(run_dir),
                                      "--resume"], capture_output=True, text=True, env=env)
         if done.returncode != 0:
-            out["failures"].append(f"trial {t}: resume failed: {done.stderr.strip()}")
-            continue
-        out["identical_journals"] += journal.read_text() == reference
+            out["failure"] = f"trial {t}: resume failed: {done.stderr.strip()}"
+            return out
+        out["identical_journal"] = journal.read_text() == reference
         summary = json.loads((run_dir / "summary.json").read_text())
-        out["exact_remaining_moves"] += summary["movements_this_run"] == (n_lines - 1) - journaled
+        out["exact_remaining_moves"] = (summary["movements_this_run"]
+                                        == (n_lines - 1) - journaled)
     return out
 
 
-def random_scene_invariant(cases: int, seed: int, work: Path) -> dict:
-    """Random boxes around the arm; plans between random free poses; every point of every
-    executed motion (at 0.004 rad) must keep its margin. Refused plans send nothing."""
+def kill_and_resume(trials: int, seed: int, work: Path,
+                    study: StudyOptions | None = None, journal: Path | None = None,
+                    say=None) -> dict:  # noqa: ANN001
+    """``trials`` kill trials (kill_trial) as a study; their counts."""
+    study = study or StudyOptions(workers=1)
+    items = [{"trial": t, "seed": trial_seed(seed, 1, t)} for t in range(trials)]
+    shared = kill_reference(work)
+    rows = run_trials(kill_trial, shared, items, journal or work / "kills.trials.jsonl", study,
+                      say or (lambda _: None), label="reliability_kills",
+                      identity={"plan": json.loads(shared["plan"])["digest"], "seed": seed},
+                      line=lambda r: f"  kill {r['trial'] + 1}/{trials}: "
+                                     + ("resumed, identical journal" if r["identical_journal"]
+                                        else r["failure"] or "journal differs"))
+    return {"trials": trials,
+            "killed_mid_campaign": sum(r["killed_mid_campaign"] for r in rows),
+            "identical_journals": sum(r["identical_journal"] for r in rows),
+            "exact_remaining_moves": sum(r["exact_remaining_moves"] for r in rows),
+            "failures": [r["failure"] for r in rows if r["failure"]]}
+
+
+def scene_case(shared: dict, item: dict) -> dict:
+    """One random scene: up to 3 random boxes around the arm (each kept only if home stays
+    free), a plan between random free poses; every point of every executed motion (at
+    0.004 rad) must keep its margin. A refused plan sends nothing."""
     import numpy as np
 
     from ..records import Sample
@@ -255,47 +293,76 @@ def random_scene_invariant(cases: int, seed: int, work: Path) -> dict:
     from ..safety.scene import SCENES_DIR, load_scene
     from ..safety.traversal import PlanningFailed, build_plan
 
-    out = {"cases": 0, "planned": 0, "refused": 0, "points_checked": 0, "violations": 0}
-    base_spec = yaml.safe_load((SCENES_DIR / "open.yaml").read_text())
+    seed = int(item["seed"])
+    rng = np.random.default_rng(seed)
     robot0 = load_robot("puma560")
-    for case in range(cases):
-        rng = np.random.default_rng(seed + case)
-        spec, added = json.loads(json.dumps(base_spec)), 0
+    spec = yaml.safe_load((SCENES_DIR / "open.yaml").read_text())
+    added = 0
+    with tempfile.TemporaryDirectory() as tmp:
+        scene = load_scene(SCENES_DIR / "open.yaml")
+        robot = scene.mission_robot(robot0)
+        model = CollisionModel(robot, scene)
         for attempt in range(40):
             trial = json.loads(json.dumps(spec))
             centre = rng.uniform([-0.8, -0.2, -0.5], [0.8, 0.9, 0.6])
             trial["obstacles"].append({"name": f"box{added}", "shape": "box",
                                        "size_mm": rng.uniform(80, 300, 3).round(1).tolist(),
                                        "xyz_mm": (centre * 1000).round(1).tolist()})
-            path = work / f"scene_{case}_{attempt}.yaml"
+            path = Path(tmp) / f"scene_{attempt}.yaml"
             path.write_text(yaml.safe_dump(trial))
-            scene = load_scene(path)
-            robot = scene.mission_robot(robot0)
-            model = CollisionModel(robot, scene)
-            if model.is_free(robot.home[None])[0]:
-                spec, added = trial, added + 1
+            s2 = load_scene(path)
+            r2 = s2.mission_robot(robot0)
+            m2 = CollisionModel(r2, s2)
+            if m2.is_free(r2.home[None])[0]:  # keep the box
+                spec, added, scene, robot, model = trial, added + 1, s2, r2, m2
             if added == 3:
                 break
-        q = rng.uniform(robot.ws_lower, robot.ws_upper, (600, 6))
-        free = q[model.surplus(q) > 0.01][:4]
-        samples = [Sample("nu", i, x) for i, x in enumerate(free)]
-        out["cases"] += 1
-        try:
-            plan = build_plan(model, samples, robot.home, seed + case, scene.name, scene.digest)
-        except PlanningFailed:
-            out["refused"] += 1
-            continue
-        out["planned"] += 1
-        pts = executed_path(plan.commands, step=0.004)
-        out["points_checked"] += len(pts)
-        out["violations"] += int(np.sum(model.surplus(pts) < 0))
+    q = rng.uniform(robot.ws_lower, robot.ws_upper, (600, 6))
+    free = q[model.surplus(q) > 0.01][:4]
+    samples = [Sample("nu", i, x) for i, x in enumerate(free)]
+    out = {"trial": item["trial"], "boxes": added, "planned": False, "points_checked": 0,
+           "violations": 0}
+    try:
+        plan = build_plan(model, samples, robot.home, seed, scene.name, scene.digest)
+    except PlanningFailed:
+        return out
+    pts = executed_path(plan.commands, step=0.004)
+    out.update(planned=True, points_checked=len(pts),
+               violations=int(np.sum(model.surplus(pts) < 0)))
     return out
 
 
-def run(out: Path, say, quick: bool = False) -> dict:  # noqa: ANN001
+def random_scene_invariant(cases: int, seed: int, work: Path,
+                           study: StudyOptions | None = None, journal: Path | None = None,
+                           say=None) -> dict:  # noqa: ANN001
+    """``cases`` random scenes (scene_case) as a study; their counts."""
+    study = study or StudyOptions(workers=1)
+    items = [{"trial": c, "seed": trial_seed(seed, 2, c)} for c in range(cases)]
+    rows = run_trials(scene_case, {}, items, journal or work / "scenes.trials.jsonl", study,
+                      say or (lambda _: None), label="reliability_scenes",
+                      line=lambda r: f"  scene {r['trial'] + 1}/{cases}: {r['boxes']} boxes, "
+                                     + (f"{r['points_checked']} points, {r['violations']} "
+                                        "within the margin" if r["planned"]
+                                        else "plan refused"))
+    return {"cases": len(rows), "planned": sum(r["planned"] for r in rows),
+            "refused": sum(not r["planned"] for r in rows),
+            "points_checked": sum(r["points_checked"] for r in rows),
+            "violations": sum(r["violations"] for r in rows)}
+
+
+def run(out: Path, say, quick: bool = False,  # noqa: ANN001
+        study: StudyOptions | None = None) -> dict:
+    """The mutations (in this process), then the kills and the random scenes as studies
+    (in process or on Dask workers; reliability_{kills,scenes}.trials.jsonl in ``out``)."""
+    study = study or StudyOptions()
     n = 40 if quick else 400
     out.mkdir(parents=True, exist_ok=True)
-    result = {"inputs": {}}
+    kills_journal = out / "reliability_kills.trials.jsonl"
+    scenes_journal = out / "reliability_scenes.trials.jsonl"
+    if study.resume:
+        check_journal(kills_journal, "reliability_kills")
+        check_journal(scenes_journal, "reliability_scenes")
+    result = {"inputs": {}, "seed": study.seed, "ran_on": study.where()}
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         for k, (name, (path, loader, structural)) in enumerate(formats(work).items()):
@@ -305,11 +372,13 @@ def run(out: Path, say, quick: bool = False) -> dict:  # noqa: ANN001
         for name, c in result["inputs"].items():
             say(f"  {name}: {c['tried']} mutated files, {c['refused']} refused, {c['loaded']} "
                 f"loaded, {len(c['failures'])} failures")
-        result["kills"] = kill_and_resume(4 if quick else 20, 2024, work)
+        result["kills"] = kill_and_resume(4 if quick else 20, study.seed, work, study,
+                                          kills_journal, say)
         k = result["kills"]
         say(f"  kill and resume: {k['trials']} trials, {k['killed_mid_campaign']} killed "
             f"mid-campaign, {k['identical_journals']} identical journals")
-        result["invariant"] = random_scene_invariant(2 if quick else 20, 77, work)
+        result["invariant"] = random_scene_invariant(2 if quick else 20, study.seed, work,
+                                                     study, scenes_journal, say)
         v = result["invariant"]
         say(f"  invariant: {v['cases']} random scenes, {v['points_checked']} executed points, "
             f"{v['violations']} within the margin")
@@ -317,7 +386,8 @@ def run(out: Path, say, quick: bool = False) -> dict:  # noqa: ANN001
                           + len(result["kills"]["failures"]) + result["invariant"]["violations"])
     (out / "reliability.json").write_text(json.dumps(result, indent=1) + "\n")
     k, v = result["kills"], result["invariant"]
-    lines = ["# Reliability", "", "Reproduce with `safelearn bench reliability --out reports/`.",
+    lines = ["# Reliability", "", "Reproduce with `safelearn bench reliability"
+             + (f" --seed {result['seed']}" if result["seed"] else "") + " --out reports/`.",
              "", f"- Kills survived: {k['trials']} campaigns killed with SIGKILL at random "
              f"moments ({k['killed_mid_campaign']} in the middle of the campaign), resumed: "
              f"{k['identical_journals']} final journals identical to the uninterrupted one, "

@@ -156,94 +156,200 @@ def check_journal(path: Path, label: str) -> None:
         Journal(path, label).read(repair=False)
 
 
+def _warm(module: str) -> None:
+    """Import ``module`` on a worker (its first task, so that the next start at once)."""
+    import importlib
+
+    importlib.import_module(module)
+
+
+def _task(fn: Callable[[Any, Any], Any], shared: Any, item: Any) -> Any:
+    """``fn(shared, item)`` with the BLAS on one thread, wherever it runs: its sums then
+    come out in one order, so results are the same bit for bit in this process and on
+    any worker."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        return fn(shared, item)
+
+
+def _chunk(fn: Callable[[Any, Any], Any], shared: Any, items: list) -> list:
+    """:func:`_task` over a list of items."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1):
+        return [fn(shared, it) for it in items]
+
+
+class Study:
+    """Where a study's work runs, open for the study's duration (``with Study(options,
+    say) as study``): the Dask cluster is started (or reached) on entry, its workers
+    importing safelearn while the caller prepares (a plan, say), and closed on exit.
+
+    ``map(fn, shared, items)`` runs independent pieces of the study's set-up (a plan's
+    detours, say) and returns their results in order; ``run_trials`` the journaled
+    trials (module docstring). In this process both run with the BLAS on one thread."""
+
+    def __init__(self, options: StudyOptions, say: Callable[[str], None] = lambda _: None,
+                 ) -> None:
+        self.options, self.say = options, say
+        self.client = self._cluster = None
+        self._limits = None
+        self._warming: list = []
+
+    @property
+    def parallel(self) -> bool:
+        return self.client is not None
+
+    def __enter__(self) -> Study:
+        from threadpoolctl import threadpool_limits
+
+        self._limits = threadpool_limits(limits=1)
+        if self.options.scheduler is None and self.options.n_workers() == 1:
+            return self
+        try:
+            self._connect()
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
+        return self
+
+    def _connect(self) -> None:
+        import logging
+
+        import dask
+        from distributed import Client, LocalCluster
+
+        # the workers' statistical profiler samples the task's stack every 10 ms under the
+        # GIL: a third slower trials here, for a dashboard a study does not open
+        dask.config.set({"distributed.worker.profile.enabled": False})
+
+        if self.options.scheduler:
+            try:
+                self.client = Client(self.options.scheduler, timeout="20s")
+            except (OSError, TimeoutError) as exc:
+                raise SafelearnError(f"cannot reach the Dask scheduler at "
+                                     f"{self.options.scheduler}: {exc}") from None
+            if not self.client.scheduler_info().get("workers"):
+                self.say(f"  no worker at {self.options.scheduler} yet: the trials wait "
+                         "for one")
+        else:
+            self._cluster = LocalCluster(n_workers=self.options.n_workers(),
+                                         threads_per_worker=1, processes=True,
+                                         dashboard_address=None, silence_logs=logging.ERROR)
+            self.client = Client(self._cluster)
+        # the workers import safelearn now, while the caller prepares (not waited for)
+        self._warming = [self.client.submit(_warm, "safelearn.app", workers=[w], pure=False)
+                         for w in self.client.scheduler_info().get("workers", {})]
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            if self.client is not None:
+                self.client.close()
+            if self._cluster is not None:
+                self._cluster.close()
+        finally:
+            self.client = self._cluster = None
+            self._warming = []
+            if self._limits is not None:
+                self._limits.unregister()
+                self._limits = None
+
+    @property
+    def size(self) -> int:
+        """The number of workers (1 in this process)."""
+        if not self.parallel:
+            return 1
+        return max(1, len(self.client.scheduler_info().get("workers", {})))
+
+    def map(self, fn: Callable[[Any, Any], Any], shared: Any, items: list) -> list:
+        """``[fn(shared, item) for item in items]``, on the workers when there are any
+        (``shared`` sent to each once; the items in up to 8 tasks per worker, so that
+        many small pieces do not wait on the scheduler one by one)."""
+        if not self.parallel or len(items) < 2:
+            return [fn(shared, it) for it in items]
+        shared_f = self.client.scatter(shared, broadcast=True, hash=False)
+        n = min(len(items), 8 * self.size)
+        bounds = [len(items) * i // n for i in range(n + 1)]
+        chunks = [items[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+        futures = self.client.map(_chunk, [fn] * n, [shared_f] * n, chunks, pure=False)
+        return [r for part in self.client.gather(futures) for r in part]
+
+    def run_trials(self, fn: Callable[[Any, dict], dict], shared: Any, items: list[dict],
+                   journal: Path, label: str, line: Callable[[dict], str] | None = None,
+                   identity: Any = None) -> list[dict]:
+        """Run ``fn(shared, item)`` for every item (module docstring); return the results
+        in the items' order. ``identity`` (default ``shared``) is what the journal's
+        digest is taken over: what makes two studies the same (a plan's digest, say, not
+        its text with the time it took to make). ``say`` gets one line per finished trial
+        (``line(result)``, or the trial's index) with trials done / total, time spent and
+        time left; a trial that raises stops the study with a SafelearnError (what
+        landed stays journaled)."""
+        options, say = self.options, self.say
+        keys = [int(it["trial"]) for it in items]
+        if len(set(keys)) != len(keys):
+            raise ValueError("items need distinct 'trial' indices")
+        jr = Journal(journal, label,
+                     digest(shared if identity is None else identity, items, label), set(keys))
+        journal.parent.mkdir(parents=True, exist_ok=True)
+        done: dict[int, dict] = {}
+        if options.resume and journal.exists():
+            done = jr.read()
+            say(f"  resuming {journal}: {len(done)} of {len(items)} trials journaled")
+        else:
+            if journal.exists():
+                os.replace(journal, journal.with_name(journal.name + ".previous"))
+            jr.start()
+        todo = [it for it in items if int(it["trial"]) not in done]
+        total, t0, ran = len(items), time.perf_counter(), 0
+
+        def landed(trial: int, result: dict) -> None:
+            nonlocal ran
+            jr.append(trial, result)
+            done[trial] = result
+            ran += 1
+            spent = time.perf_counter() - t0
+            left = spent / ran * (len(todo) - ran)
+            text = line(result) if line else f"  trial {trial}"
+            say(f"{text}  [{len(done)}/{total}, {_duration(spent)}"
+                + (f", about {_duration(left)} left]" if ran < len(todo) else "]"))
+
+        if todo:
+            say(f"  {len(todo)} trials on {options.where()}")
+            if not self.parallel:
+                for it in todo:
+                    landed(int(it["trial"]), fn(shared, it))
+            else:
+                self._on_dask(fn, shared, todo, landed)
+        return [done[k] for k in keys]
+
+    def _on_dask(self, fn: Callable[[Any, dict], dict], shared: Any, todo: list[dict],
+                 landed: Callable[[int, dict], None]) -> None:
+        """The trials as Dask tasks; results handed to ``landed`` as they finish."""
+        from distributed import as_completed
+
+        client = self.client
+        shared_f = client.scatter(shared, broadcast=True, hash=False)
+        futures = {client.submit(_task, fn, shared_f, it, pure=False): int(it["trial"])
+                   for it in todo}
+        for fut in as_completed(futures):
+            trial = futures[fut]
+            try:
+                result = fut.result()
+            except Exception as exc:  # noqa: BLE001 - a worker's failure, named
+                for f in futures:
+                    f.cancel()
+                if isinstance(exc, SafelearnError):
+                    raise
+                raise SafelearnError(f"trial {trial} failed on a worker: "
+                                     f"{type(exc).__name__}: {exc}") from None
+            landed(trial, result)
+
+
 def run_trials(fn: Callable[[Any, dict], dict], shared: Any, items: list[dict],
                journal: Path, options: StudyOptions, say: Callable[[str], None],
                label: str, line: Callable[[dict], str] | None = None,
                identity: Any = None) -> list[dict]:
-    """Run ``fn(shared, item)`` for every item (module docstring); return the results in
-    the items' order. ``identity`` (default ``shared``) is what the journal's digest is
-    taken over: what makes two studies the same (a plan's digest, say, not its text with
-    the time it took to make). ``say`` gets one line per finished trial (``line(result)``, or the
-    trial's index) with trials done / total, time spent and time left; a trial that
-    raises stops the study with a SafelearnError (what landed stays journaled)."""
-    keys = [int(it["trial"]) for it in items]
-    if len(set(keys)) != len(keys):
-        raise ValueError("items need distinct 'trial' indices")
-    jr = Journal(journal, label, digest(shared if identity is None else identity, items, label),
-                 set(keys))
-    journal.parent.mkdir(parents=True, exist_ok=True)
-    done: dict[int, dict] = {}
-    if options.resume and journal.exists():
-        done = jr.read()
-        say(f"  resuming {journal}: {len(done)} of {len(items)} trials journaled")
-    else:
-        if journal.exists():
-            os.replace(journal, journal.with_name(journal.name + ".previous"))
-        jr.start()
-    todo = [it for it in items if int(it["trial"]) not in done]
-    total, t0, ran = len(items), time.perf_counter(), 0
-
-    def landed(trial: int, result: dict) -> None:
-        nonlocal ran
-        jr.append(trial, result)
-        done[trial] = result
-        ran += 1
-        spent = time.perf_counter() - t0
-        left = spent / ran * (len(todo) - ran)
-        text = line(result) if line else f"  trial {trial}"
-        say(f"{text}  [{len(done)}/{total}, {_duration(spent)}"
-            + (f", about {_duration(left)} left]" if ran < len(todo) else "]"))
-
-    if todo:
-        say(f"  {len(todo)} trials on {options.where()}")
-        if options.scheduler is None and options.n_workers() == 1:
-            for it in todo:
-                landed(int(it["trial"]), fn(shared, it))
-        else:
-            _on_dask(fn, shared, todo, options, landed)
-    return [done[k] for k in keys]
-
-
-def _on_dask(fn: Callable[[Any, dict], dict], shared: Any, todo: list[dict],
-             options: StudyOptions, landed: Callable[[int, dict], None]) -> None:
-    """The trials as Dask tasks; results handed to ``landed`` in the order they finish."""
-    import logging
-
-    try:
-        from distributed import Client, LocalCluster, as_completed
-    except ImportError:  # pragma: no cover - a declared dependency
-        raise SafelearnError("Dask distributed is not installed: pip install "
-                             "distributed, or run with --workers 1") from None
-    cluster = None
-    try:
-        if options.scheduler:
-            try:
-                client = Client(options.scheduler, timeout="20s")
-            except (OSError, TimeoutError) as exc:
-                raise SafelearnError(f"cannot reach the Dask scheduler at "
-                                     f"{options.scheduler}: {exc}") from None
-        else:
-            cluster = LocalCluster(n_workers=min(options.n_workers(), len(todo)),
-                                   threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=logging.ERROR)
-            client = Client(cluster)
-        with client:
-            shared_f = client.scatter(shared, broadcast=True)
-            futures = {client.submit(fn, shared_f, it, pure=False,
-                                     key=f"{fn.__name__}-{it['trial']}-{os.getpid()}"):
-                       int(it["trial"]) for it in todo}
-            for fut in as_completed(futures):
-                trial = futures[fut]
-                try:
-                    result = fut.result()
-                except Exception as exc:  # noqa: BLE001 - a worker's failure, named
-                    for f in futures:
-                        f.cancel()
-                    if isinstance(exc, SafelearnError):
-                        raise
-                    raise SafelearnError(f"trial {trial} failed on a worker: "
-                                         f"{type(exc).__name__}: {exc}") from None
-                landed(trial, result)
-    finally:
-        if cluster is not None:
-            cluster.close()
+    """:meth:`Study.run_trials` in a study opened for this one call."""
+    with Study(options, say) as study:
+        return study.run_trials(fn, shared, items, journal, label, line, identity)

@@ -31,6 +31,15 @@ from ..robot import N_JOINTS, Robot
 from .scene import DriftPrior, Scene, Shape
 
 CAP = 0.25  # m: surpluses above this are reported as CAP (not computed exactly)
+SPLIT = 512  # configurations: a larger batch is split over the model's pool, when it has one
+
+
+def _surplus_piece(model: CollisionModel, piece: tuple[np.ndarray, float]) -> np.ndarray:
+    """One piece of a split batch (a task of the model's ``pool``: an object whose
+    ``map(fn, shared, items)`` returns ``[fn(shared, item) for item in items]``, computed
+    on a study's workers, bench/study.py): the model's surplus of ``q``."""
+    q, extra = piece
+    return model._evaluate(q, extra, None)[0]
 
 
 def _fcl_geometry(kind: str, size: tuple[float, ...]):  # noqa: ANN202
@@ -123,6 +132,9 @@ class CollisionModel:
         self.tool_frame = tool_frame
         import fcl
 
+        self._args = (robot, scene, tool_bound, exclude, tool_frame, self_collision)
+        #: where a large batch of surpluses is computed (make_plan sets a study's pool)
+        self.pool = None
         self.robot, self.scene = robot, scene
         self._fcl = fcl
         bodies = []
@@ -195,6 +207,10 @@ class CollisionModel:
             out[:len(L)] = np.maximum(out[:len(L)], L)
         return out
 
+    def __reduce__(self):  # noqa: ANN204
+        """Pickled as its arguments (fcl objects do not pickle); a worker builds its own."""
+        return (CollisionModel, self._args)
+
     # ------------------------------------------------------------ poses
     def body_poses(self, q: np.ndarray) -> np.ndarray:
         """World (robot base frame) poses of the bodies. (n, 6) -> (n, B, 4, 4)."""
@@ -214,8 +230,18 @@ class CollisionModel:
         """Smallest (distance - required - ``extra``) over all pairs, capped at CAP.
 
         (n, 6) -> (n,) m; >= 0 means free. ``bodies`` restricts the pairs to those
-        involving these body indices (the rest is assumed checked elsewhere).
+        involving these body indices (the rest is assumed checked elsewhere). With a
+        ``pool``, a batch larger than SPLIT is split over it (each configuration's surplus
+        is its own: the same values as in one piece).
         """
+        q = np.asarray(q, dtype=float).reshape(-1, N_JOINTS)
+        if self.pool is not None and bodies is None and len(q) > SPLIT:
+            k = 4 * getattr(self.pool, "size", 2)  # interleaved: each piece as hard
+            out = np.empty(len(q))
+            for i, part in enumerate(self.pool.map(_surplus_piece, self,
+                                                   [(q[i::k], extra) for i in range(k)])):
+                out[i::k] = part
+            return out
         return self._evaluate(q, extra, bodies)[0]
 
     def clearance(self, q: np.ndarray, bodies: np.ndarray | None = None) -> np.ndarray:

@@ -311,13 +311,31 @@ class TraversalPlan:
         return write_atomic(path, json.dumps(self.to_json(), indent=1) + "\n")
 
 
+def _segment_piece(model: CollisionModel, leg: tuple) -> SegmentCheck:
+    """The certification of the straight motion of ``leg`` (qa, qb, seed)."""
+    return model.validate_segment(leg[0], leg[1])
+
+
+def _detour_piece(model: CollisionModel, leg: tuple) -> tuple[list, list] | None:
+    """A detour for ``leg`` (qa, qb, seed) and the certification of each of its pieces as
+    it is travelled, or None where no certified detour is found."""
+    qa, qb, seed = leg
+    try:
+        pts = plan_detour(model, qa, qb, seed)
+    except PlanningFailed:
+        return None
+    return pts, [model.validate_segment(a, b) for a, b in zip(pts[:-1], pts[1:], strict=True)]
+
+
 def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, seed: int,
                scene_name: str, scene_digest: str, meta: dict | None = None,
-               progress=None, grid_shapes: dict | None = None) -> TraversalPlan:  # noqa: ANN001
+               progress=None, grid_shapes: dict | None = None,  # noqa: ANN001
+               pool=None) -> TraversalPlan:  # noqa: ANN001
     """Order the samples (nu-grid first, then theta-grid), certify every motion, detour
     where needed, from and back to ``home``. A sample no certified detour reaches is left
     out (listed in ``meta["unreached_samples"]``); the next one is tried from where the
-    arm is."""
+    arm is. ``pool`` (a study's, bench/study.py) works out the motions and detours on its
+    workers: the same plan."""
     t0 = time.perf_counter()
     robot = model.robot
     if not model.is_free(home[None])[0]:
@@ -335,22 +353,38 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
         cur = Q[o[-1]]
     targets = [home] + [samples[i].q for i in order] + [home]
     tags = [-1] + order + [-1]
+    # Each straight motion from target k-1 to k, and a detour where it is not free, is a
+    # function of its ends and seed alone: with a pool they are worked out up front on its
+    # workers, then used below wherever the arm does start from target k-1.
+    straight: dict[int, SegmentCheck] = {}
+    routes: dict[int, tuple[list, list] | None] = {}
+    if pool is not None:
+        legs = [(targets[k - 1], targets[k], seed + k) for k in range(1, len(targets))]
+        straight = dict(zip(range(1, len(targets)), pool.map(_segment_piece, model, legs),
+                            strict=True))
+        need = [k for k, c in straight.items() if not c.free]
+        routes = dict(zip(need, pool.map(_detour_piece, model, [legs[k - 1] for k in need]),
+                          strict=True))
     commands, sample_of, segments = [targets[0]], [-1], []
     detours, unreached = 0, []
     for k in range(1, len(targets)):
         qa, qb = commands[-1], targets[k]
-        check = model.validate_segment(qa, qb)
+        ahead = np.array_equal(qa, targets[k - 1])  # worked out up front
+        check = straight[k] if ahead and k in straight else model.validate_segment(qa, qb)
         if check.free:
             commands.append(qb)
             sample_of.append(tags[k])
             segments.append(PlanSegment(len(commands) - 2, len(commands) - 1, False, check))
         else:
-            try:
-                pts = plan_detour(model, qa, qb, seed + k)
-            except PlanningFailed:
+            route = (routes[k] if ahead and k in routes
+                     else _detour_piece(model, (qa, qb, seed + k)))
+            if route is not None:
+                pts, checks = route
+            else:
                 pts = _via_home(model, commands, qb, home, seed + k)
-            checks = [] if pts is None else [  # every piece certified as it is travelled
-                model.validate_segment(a, b) for a, b in zip(pts[:-1], pts[1:], strict=True)]
+                checks = [] if pts is None else [  # every piece certified as travelled
+                    model.validate_segment(a, b)
+                    for a, b in zip(pts[:-1], pts[1:], strict=True)]
             if pts is None or not all(c.free for c in checks):
                 if tags[k] < 0:  # home: the plan must end there
                     raise PlanningFailed(f"no certified path back home from "
