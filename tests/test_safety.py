@@ -120,6 +120,18 @@ def test_a_colliding_segment_is_refused(station_model):
     assert scene.name == "station_rack"
 
 
+class PicklingPool:
+    """A pool that runs every piece in this process on pickled copies of its arguments."""
+
+    size = 2
+
+    def map(self, fn, shared, items):
+        import pickle
+
+        return [fn(pickle.loads(pickle.dumps(shared)), pickle.loads(pickle.dumps(it)))
+                for it in items]
+
+
 def test_omPL_detour_when_the_straight_segment_collides(tmp_path):
     """A box between two free poses: the straight motion hits it, the plan goes around."""
     spec = yaml.safe_load((ROOT / "scenes" / "open.yaml").read_text())
@@ -145,6 +157,17 @@ def test_omPL_detour_when_the_straight_segment_collides(tmp_path):
     for a, b in zip(plan.commands[:-1], plan.commands[1:], strict=True):
         pts = executed_path(np.array([a, b]), step=0.005)
         assert (model.surplus(pts) >= 0).all()
+    # with a pool (here one that pickles every piece, as a study's workers receive them)
+    # the motions and detours are worked out up front, and the plan is the same
+    pooled = build_plan(model, samples, qa, seed=0, scene_name=scene.name,
+                        scene_digest=scene.digest, pool=PicklingPool())
+    assert pooled.digest() == plan.digest()
+    assert np.array_equal(pooled.commands, plan.commands)
+    model.pool = PicklingPool()  # a batch of clearances split over the pool: the same values
+    q = np.random.default_rng(1).uniform(robot.lower, robot.upper, (1500, 6))
+    split = model.surplus(q)
+    model.pool = None
+    assert np.array_equal(split, model.surplus(q))
     # a detour is a function of its seed alone, whatever this process planned before it
     first = plan_detour(model, qa, qb, seed=11)
     other = plan_detour(model, qb, qa, seed=12)

@@ -193,4 +193,7 @@ def test_a_study_through_a_dask_scheduler_equals_the_in_process_one(tmp_path, fa
     a = json.loads((tmp_path / "cluster" / "certify_faults.json").read_text())
     assert a["ran_on"].startswith("the Dask cluster at tcp://127.0.0.1")
     assert a["trials"] == 2 and a["rows"] == fault_study["json"]["rows"][:2]
+    plans = [json.loads((d / "certify_faults.plan.json").read_text())["digest"]
+             for d in (tmp_path / "cluster", fault_study["out"])]
+    assert plans[0] == plans[1]  # made on the cluster's worker, the same plan
     assert a["rows"][1]["outcome"] == "finished" and a["rows"][1]["measured_again"] >= 1

@@ -196,6 +196,7 @@ class Study:
         self.client = self._cluster = None
         self._limits = None
         self._warming: list = []
+        self._scattered: dict[int, tuple[Any, Any]] = {}  # id -> (object, its future)
 
     @property
     def parallel(self) -> bool:
@@ -250,10 +251,19 @@ class Study:
                 self._cluster.close()
         finally:
             self.client = self._cluster = None
-            self._warming = []
+            self._warming, self._scattered = [], {}
             if self._limits is not None:
                 self._limits.unregister()
                 self._limits = None
+
+    def _sent(self, shared: Any) -> Any:
+        """``shared`` on every worker, sent once for as long as the study is open (a plan's
+        collision model goes to many maps)."""
+        got = self._scattered.get(id(shared))
+        if got is None or got[0] is not shared:
+            got = (shared, self.client.scatter(shared, broadcast=True, hash=False))
+            self._scattered[id(shared)] = got
+        return got[1]
 
     @property
     def size(self) -> int:
@@ -268,7 +278,7 @@ class Study:
         many small pieces do not wait on the scheduler one by one)."""
         if not self.parallel or len(items) < 2:
             return [fn(shared, it) for it in items]
-        shared_f = self.client.scatter(shared, broadcast=True, hash=False)
+        shared_f = self._sent(shared)
         n = min(len(items), 8 * self.size)
         bounds = [len(items) * i // n for i in range(n + 1)]
         chunks = [items[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)]

@@ -5,7 +5,7 @@ The study is ``bench certify`` (clean, TRIALS drifts, the study's master seed): 
 ``--workers 1`` (in this process, without Dask), then with ``--workers N`` (default: the
 machine's cores). The two JSON results must be equal apart from their timings and where
 they ran; the speed-up is given for the whole command (which makes the study's plan
-first, serially, in this process) and for its trials alone. Writes
+first: on the workers, its clearances, motions and detours) and for its trials alone. Writes
 reports/study_workers.json and reports/study_workers.md.
 """
 
@@ -70,8 +70,10 @@ def markdown(r: dict) -> str:
         "# One study, in this process and on local Dask workers", "",
         f"Reproduce with `{cmd}` (on a machine with {r['cpu_count']} cores). The study is "
         f"`safelearn bench certify --trials {r['trials']}`"
-        + (" --quick" if r["quick"] else "") + ": the study's plan is made first, in the "
-        "calling process, then the trials run as independent tasks.", "",
+        + (" --quick" if r["quick"] else "") + ": the study's plan is made first (on the "
+        "workers, its large batches of clearances and its motions and detours: the same "
+        "plan), then the trials run as independent tasks. Timings vary here by about 30 % "
+        "from run to run.", "",
         "| run | where | plan s | trials s | whole command s |", "|---|---|---|---|---|",
         f"| --workers 1 | {one['ran_on']} | {one['plan_s']:.1f} | {one['trials_s']:.1f} | "
         f"{one['bench_s']:.1f} |",

@@ -193,6 +193,14 @@ def plan_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed: int
     """Joint-space waypoints qa, ..., qb (RRTConnect + simplification) whose straight pieces
     are certified free; raises PlanningFailed. ``extra`` (m) is added to the clearance
     OMPL must keep, so that the continuous certification afterwards succeeds."""
+    return certified_detour(model, qa, qb, seed, time_s, extra)[0]
+
+
+def certified_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed: int,
+                     time_s: float = 5.0, extra: float = 0.004,
+                     ) -> tuple[list[np.ndarray], list[SegmentCheck]]:
+    """:func:`plan_detour`'s waypoints and the certification of each straight piece as it
+    is travelled (qa towards qb)."""
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
@@ -235,8 +243,13 @@ def plan_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed: int
         path = og.PathGeometric(ss.getSolutionPath())
         pts = [np.array(list(s[0:6])) for s in path.getStates()]
         pts[0], pts[-1] = np.array(qa, float), np.array(qb, float)
-        if all(model.validate_segment(a, b).free for a, b in zip(pts[:-1], pts[1:], strict=True)):
-            return pts
+        checks = []
+        for a, b in zip(pts[:-1], pts[1:], strict=True):
+            checks.append(model.validate_segment(a, b))
+            if not checks[-1].free:
+                break
+        else:
+            return pts, checks
     raise PlanningFailed(f"no certified detour found between {np.round(qa, 3).tolist()} and "
                          f"{np.round(qb, 3).tolist()}")
 
@@ -321,10 +334,9 @@ def _detour_piece(model: CollisionModel, leg: tuple) -> tuple[list, list] | None
     it is travelled, or None where no certified detour is found."""
     qa, qb, seed = leg
     try:
-        pts = plan_detour(model, qa, qb, seed)
+        return certified_detour(model, qa, qb, seed)
     except PlanningFailed:
         return None
-    return pts, [model.validate_segment(a, b) for a, b in zip(pts[:-1], pts[1:], strict=True)]
 
 
 def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, seed: int,
