@@ -23,7 +23,7 @@ bench: $(STAMP)
 	$(PY) -m pip install -q -e '.[bench]'
 	$(VENV)/bin/safelearn bench all --out reports/
 	$(VENV)/bin/safelearn bench certify --trials 10 --noise-mm 0.05 --out reports/
-	$(VENV)/bin/safelearn bench certify --faults --trials 150 --out reports/
+	$(VENV)/bin/safelearn bench certify --faults --trials 200 --out reports/
 
 lint: $(STAMP)
 	$(PY) -m ruff check safelearn tests

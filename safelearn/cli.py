@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -224,8 +225,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         elif name in ("campaign", "reliability"):
             kwargs = {"study": _study(args)}
         elif name == "compare":  # its figures are timings: in this process unless asked
-            explicit = args.workers is not None or args.scheduler is not None
-            kwargs = {"study": _study(args) if explicit else None}
+            study = _study(args)
+            if args.workers is None and args.scheduler is None:
+                study = replace(study, workers=1)
+            kwargs = {"study": study}
         elif name == "workers":
             kwargs = {"trials": args.trials, "workers": args.workers, "seed": args.seed}
         names[name](Path(args.out), say=print, quick=args.quick, **kwargs)

@@ -181,7 +181,8 @@ def scale_row(shared: dict, item: dict) -> dict:
                     1.0 / e.queries_per_s, e.pos_mean_mm, e.pos_max_mm).to_json()
 
 
-def scale(say, quick: bool, study: StudyOptions | None = None) -> dict:  # noqa: ANN001
+def scale(say, quick: bool, study: StudyOptions | None = None,  # noqa: ANN001
+          journal: Path | None = None) -> dict:
     """Memory, fit time and query time against the number of knots (nominal PUMA), and the
     movements each method needs for 1 mm and 0.1 mm (log-log interpolation). The models
     are the trials of a study: in this process unless ``study`` says otherwise (timings
@@ -193,8 +194,8 @@ def scale(say, quick: bool, study: StudyOptions | None = None) -> dict:  # noqa:
               for n in ((3, 4) if quick else (3, 4, 5, 6, 7, 8))]
     items = [dict(it, trial=k) for k, it in enumerate(items)]
     with tempfile.TemporaryDirectory() as tmp:
-        rows = run_trials(scale_row, {}, items, Path(tmp) / "scale.trials.jsonl", study, say,
-                          label="compare_scale",
+        rows = run_trials(scale_row, {}, items, journal or Path(tmp) / "scale.trials.jsonl",
+                          study, say, label="compare_scale",
                           line=lambda r: f"  scale {r['method']} {r['movements']} movements: "
                           f"{r['pos_mean_mm']:.3g} mm (worst {r['pos_max_mm']:.3g}), "
                           f"{r['model_bytes'] / 1e6:.2f} MB, fit {r['fit_s']:.1f} s")
@@ -223,7 +224,8 @@ def run(out: Path, say, quick: bool = False,  # noqa: ANN001
     result = {"ik_speed": speed.speed(say, quick),
               "ik_correctness": speed.correctness(say, quick),
               "calibration": calibration_study(say, quick),
-              "tool_estimate": tool_estimate_study(say), "scale": scale(say, quick, study)}
+              "tool_estimate": tool_estimate_study(say),
+              "scale": scale(say, quick, study, out / "benchmarks_scale.trials.jsonl")}
     result["targets"] = {**result["ik_speed"]["targets"],
                          **{k: v for k, v in result["ik_correctness"].items() if k != "rows"}}
     result["bench_s"] = time.perf_counter() - t0

@@ -48,21 +48,16 @@ SINGLE_MEDIAN_US = 150.0
 @contextmanager
 def one_core() -> Iterator[None]:
     """Run the block on one core with one BLAS thread (both restored after): every solver
-    gets the same machine. Without threadpoolctl (the bench extra) BLAS keeps its threads
-    and shares the core with them."""
+    gets the same machine."""
+    from threadpoolctl import threadpool_limits
+
     before = os.sched_getaffinity(0)
     os.sched_setaffinity(0, {min(before)})
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        limits = None
-    else:
-        limits = threadpool_limits(1)
+    limits = threadpool_limits(1)
     try:
         yield
     finally:
-        if limits is not None:
-            limits.restore_original_limits()
+        limits.restore_original_limits()
         os.sched_setaffinity(0, before)
 
 

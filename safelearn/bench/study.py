@@ -274,16 +274,18 @@ class Study:
 
     def map(self, fn: Callable[[Any, Any], Any], shared: Any, items: list) -> list:
         """``[fn(shared, item) for item in items]``, on the workers when there are any
-        (``shared`` sent to each once; the items in up to 8 tasks per worker, so that
-        many small pieces do not wait on the scheduler one by one)."""
+        (``shared`` sent to each once; the items dealt out to up to 8 tasks per worker,
+        so that many small pieces do not wait on the scheduler one by one)."""
         if not self.parallel or len(items) < 2:
             return [fn(shared, it) for it in items]
         shared_f = self._sent(shared)
         n = min(len(items), 8 * self.size)
-        bounds = [len(items) * i // n for i in range(n + 1)]
-        chunks = [items[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+        chunks = [items[i::n] for i in range(n)]  # interleaved: the hard ones spread out
         futures = self.client.map(_chunk, [fn] * n, [shared_f] * n, chunks, pure=False)
-        return [r for part in self.client.gather(futures) for r in part]
+        out: list = [None] * len(items)
+        for i, part in enumerate(self.client.gather(futures)):
+            out[i::n] = part
+        return out
 
     def run_trials(self, fn: Callable[[Any, dict], dict], shared: Any, items: list[dict],
                    journal: Path, label: str, line: Callable[[dict], str] | None = None,
@@ -340,8 +342,9 @@ class Study:
 
         client = self.client
         shared_f = client.scatter(shared, broadcast=True, hash=False)
-        futures = {client.submit(_task, fn, shared_f, it, pure=False): int(it["trial"])
-                   for it in todo}
+        futures = {client.submit(_task, fn, shared_f, it, pure=False,  # in their order
+                                 priority=len(todo) - k): int(it["trial"])
+                   for k, it in enumerate(todo)}
         for fut in as_completed(futures):
             trial = futures[fut]
             try:

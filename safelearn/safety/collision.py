@@ -31,7 +31,7 @@ from ..robot import N_JOINTS, Robot
 from .scene import DriftPrior, Scene, Shape
 
 CAP = 0.25  # m: surpluses above this are reported as CAP (not computed exactly)
-SPLIT = 512  # configurations: a larger batch is split over the model's pool, when it has one
+SPLIT = 2048  # configurations: a larger batch is split over the model's pool, when it has one
 
 
 def _surplus_piece(model: CollisionModel, piece: tuple[np.ndarray, float]) -> np.ndarray:

@@ -324,9 +324,12 @@ class TraversalPlan:
         return write_atomic(path, json.dumps(self.to_json(), indent=1) + "\n")
 
 
-def _segment_piece(model: CollisionModel, leg: tuple) -> SegmentCheck:
-    """The certification of the straight motion of ``leg`` (qa, qb, seed)."""
-    return model.validate_segment(leg[0], leg[1])
+def _leg_piece(model: CollisionModel, leg: tuple,
+               ) -> tuple[SegmentCheck, tuple[list, list] | None]:
+    """The certification of the straight motion of ``leg`` (qa, qb, seed) and, where it is
+    not free, a detour (:func:`_detour_piece`)."""
+    check = model.validate_segment(leg[0], leg[1])
+    return check, (None if check.free else _detour_piece(model, leg))
 
 
 def _detour_piece(model: CollisionModel, leg: tuple) -> tuple[list, list] | None:
@@ -372,11 +375,10 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
     routes: dict[int, tuple[list, list] | None] = {}
     if pool is not None:
         legs = [(targets[k - 1], targets[k], seed + k) for k in range(1, len(targets))]
-        straight = dict(zip(range(1, len(targets)), pool.map(_segment_piece, model, legs),
-                            strict=True))
-        need = [k for k, c in straight.items() if not c.free]
-        routes = dict(zip(need, pool.map(_detour_piece, model, [legs[k - 1] for k in need]),
-                          strict=True))
+        for k, (check, route) in enumerate(pool.map(_leg_piece, model, legs), start=1):
+            straight[k] = check
+            if not check.free:
+                routes[k] = route
     commands, sample_of, segments = [targets[0]], [-1], []
     detours, unreached = 0, []
     for k in range(1, len(targets)):
