@@ -185,6 +185,17 @@ def _cmd_ik(args: argparse.Namespace) -> int:
     return 0
 
 
+def _seed(text: str) -> int:
+    """A seed: an integer in [0, 2^31) (OMPL's and numpy's generators take it)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if not 0 <= value < 2**31:
+        raise argparse.ArgumentTypeError(f"must be in [0, 2^31), got {value}")
+    return value
+
+
 def _study(args: argparse.Namespace):  # noqa: ANN202
     from .bench.study import StudyOptions
 
@@ -206,6 +217,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             cmd = [sys.executable, "-m", "safelearn.cli", "bench", name, "--out", args.out]
             cmd += ["--quick"] if args.quick else []
             cmd += ["--seed", str(args.seed)] if args.seed else []
+            cmd += ["--resume"] if args.resume else []
+            cmd += ["--trials", str(args.trials)] if args.trials is not None else []
             cmd += ["--workers", str(args.workers)] if args.workers is not None else []
             cmd += ["--scheduler", args.scheduler] if args.scheduler else []
             if subprocess.run(cmd).returncode != 0:
@@ -309,7 +322,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rotation elements used by the orientation search (default paper5)")
     p.add_argument("--noise-mm", type=float, default=0.0,
                    help="std of the simulated position measurement noise, mm (default 0)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--out", required=True, help="RUN_DIR to write")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted RUN_DIR: the arm is read first and brought "
@@ -348,7 +361,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--basis", default="trig", choices=["psom", "trig"])
     p.add_argument("--degree", type=int, default=2, help="trig degree (default 2)")
     p.add_argument("--residual", action="store_true", help="learn deviations from nominal")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--out", required=True, help="PLAN.json to write")
     p.set_defaults(func=_cmd_plan)
 
@@ -437,7 +450,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "prior) instead of drifts inside the prior")
     p.add_argument("--noise-mm", type=float, default=0.0,
                    help="certify: position measurement noise of the arm, mm (default 0)")
-    p.add_argument("--seed", type=int, default=0,
+    p.add_argument("--seed", type=_seed, default=0,
                    help="the study's master seed: every trial's draws follow from it "
                         "(default 0)")
     p.add_argument("--workers", type=int,
@@ -456,7 +469,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="run the main job on the shipped default scenario",
                        formatter_class=_formatter, epilog=UNITS)
     p.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.set_defaults(func=_cmd_demo)
     return parser
 

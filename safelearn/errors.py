@@ -12,6 +12,18 @@ from pathlib import Path
 class SafelearnError(Exception):
     """Base class of all errors a user can act on."""
 
+    def __reduce__(self):  # noqa: ANN204
+        """Pickled as its class, message and attributes (the subclasses' own ``__init__``
+        arguments differ): an error raised on a study's worker arrives as itself."""
+        return (_rebuilt, (type(self), str(self), dict(self.__dict__)))
+
+
+def _rebuilt(cls: type, message: str, state: dict) -> SafelearnError:
+    exc = cls.__new__(cls)
+    Exception.__init__(exc, message)
+    exc.__dict__.update(state)
+    return exc
+
 
 class InputError(SafelearnError):
     """A file or argument is malformed.

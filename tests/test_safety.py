@@ -125,9 +125,13 @@ class PicklingPool:
 
     size = 2
 
+    def __init__(self):
+        self.calls = 0
+
     def map(self, fn, shared, items):
         import pickle
 
+        self.calls += 1
         return [fn(pickle.loads(pickle.dumps(shared)), pickle.loads(pickle.dumps(it)))
                 for it in items]
 
@@ -164,8 +168,9 @@ def test_omPL_detour_when_the_straight_segment_collides(tmp_path):
     assert pooled.digest() == plan.digest()
     assert np.array_equal(pooled.commands, plan.commands)
     model.pool = PicklingPool()  # a batch of clearances split over the pool: the same values
-    q = np.random.default_rng(1).uniform(robot.lower, robot.upper, (1500, 6))
+    q = np.random.default_rng(1).uniform(robot.lower, robot.upper, (3000, 6))  # > SPLIT
     split = model.surplus(q)
+    assert model.pool.calls == 1
     model.pool = None
     assert np.array_equal(split, model.surplus(q))
     # a detour is a function of its seed alone, whatever this process planned before it

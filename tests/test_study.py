@@ -89,6 +89,29 @@ def test_a_journal_of_another_study_or_damaged_is_refused(tmp_path):
         run_trials(square, {"k": 1}, items(3), journal, resume, lambda s: None, "toy")
 
 
+@pytest.mark.parametrize("content", [b"", b'{"study": "toy", "dig'])
+def test_a_journal_cut_in_its_header_starts_afresh(tmp_path, content):
+    journal = tmp_path / "s.jsonl"
+    journal.write_bytes(content)
+    resume = StudyOptions(workers=1, resume=True)
+    out = run_trials(square, {"k": 1}, items(3), journal, resume, lambda s: None, "toy")
+    assert [r["value"] for r in out] == [1, 4, 9]
+    again = run_trials(square, {"k": 1}, items(3), journal, resume, lambda s: None, "toy")
+    assert again == out and len(journal.read_text().splitlines()) == 4
+
+
+def test_errors_cross_to_and_from_workers_as_themselves():
+    import pickle
+
+    from safelearn.errors import OutlierReading, OutsideJointLimits, SafelearnError
+
+    for exc in (InputError("f.yaml", "line 3", "bad"), OutsideJointLimits(2, 4.0, -1.0, 1.0),
+                OutlierReading(3, 0.01, 0.002), SafelearnError("plain")):
+        back = pickle.loads(pickle.dumps(exc))
+        assert type(back) is type(exc) and str(back) == str(exc)
+        assert back.__dict__ == exc.__dict__
+
+
 def test_without_resume_the_old_journal_is_kept_aside(tmp_path):
     journal = tmp_path / "s.jsonl"
     run_trials(square, {"k": 1}, items(2), journal, IN_PROCESS, lambda s: None, "toy")
@@ -101,6 +124,12 @@ def test_without_resume_the_old_journal_is_kept_aside(tmp_path):
 def test_bad_study_options_are_one_line_errors(tmp_path, capsys):
     assert main(["bench", "certify", "--quick", "--workers", "0", "--out", str(tmp_path)]) == 2
     assert "--workers must be at least 1" in capsys.readouterr().err
+    for args in (["bench", "certify", "--seed", "-1"], ["plan", "--scene", "open", "--seed",
+                                                       "x"],
+                 ["bench", "workers", "--workers", "1"]):
+        assert main([*args, "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and ("--seed" in err[0] or "--workers 2 or more" in err[0])
     bad = tmp_path / "certify_faults.trials.jsonl"
     bad.write_text("not json\n")
     assert main(["bench", "certify", "--faults", "--quick", "--trials", "1", "--workers", "1",

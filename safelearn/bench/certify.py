@@ -38,6 +38,7 @@ cluster), each journaled as it lands in ``<report>.trials.jsonl`` beside the stu
 from __future__ import annotations
 
 import json
+import os
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -288,6 +289,8 @@ def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa:
                 + (f" on {study.where()}" if runner.parallel else ""))
             plan, _ = make_plan(robot, scene, cfg, seed=study.seed, auto_knots=not quick,
                                 pool=runner if runner.parallel else None)
+            if plan_file.exists():  # kept aside with the journal it belongs to
+                os.replace(plan_file, plan_file.with_name(plan_file.name + ".previous"))
             plan.save(plan_file)
         items = (fault_items(K, study.seed, named=1 if quick else 4) if faults
                  else clean_items(K, study.seed))

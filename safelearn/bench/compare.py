@@ -33,7 +33,7 @@ from ..learners.standard import StandardLearner
 from ..records import Record, Sample, run_samples
 from ..robot import load_robot
 from . import speed
-from .study import StudyOptions, run_trials
+from .study import StudyOptions, check_journal, run_trials
 
 TOOL = np.array([0.0, 0.0, 0.12])
 SIGMAS_MM = (0.0, 0.02, 0.1)
@@ -220,6 +220,8 @@ def run(out: Path, say, quick: bool = False,  # noqa: ANN001
     """``study`` runs the scale study's models (by default in this process: its figures
     are timings; ``--workers``/``--scheduler`` given put them on Dask)."""
     out.mkdir(parents=True, exist_ok=True)
+    if study is not None and study.resume:
+        check_journal(out / "benchmarks_scale.trials.jsonl", "compare_scale")
     t0 = time.perf_counter()
     result = {"ik_speed": speed.speed(say, quick),
               "ik_correctness": speed.correctness(say, quick),

@@ -30,6 +30,7 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -70,9 +71,23 @@ def trial_seed(master: int, stream: int, trial: int) -> int:
     return int(state.generate_state(1, np.uint32)[0])
 
 
+@lru_cache(maxsize=1)
+def source_digest() -> str:
+    """sha256 over safelearn's own files (its code and shipped data): two installs of one
+    version but of different code are different studies."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*")):
+        if path.is_file() and path.suffix in (".py", ".c", ".yaml", ".urdf"):
+            h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes())
+    return h.hexdigest()
+
+
 def digest(shared: Any, items: list[dict], label: str) -> str:
-    """sha256 over the study's label, safelearn's version, ``shared`` and the items."""
-    blob = json.dumps([label, __version__, shared, items], sort_keys=True, default=str)
+    """sha256 over the study's label, safelearn's version and source, ``shared`` and the
+    items."""
+    blob = json.dumps([label, __version__, source_digest(), shared, items], sort_keys=True,
+                      default=str)
     return hashlib.sha256(blob.encode()).hexdigest()
 
 
@@ -99,11 +114,13 @@ class Journal:
         form is checked."""
         from ..fileio import read_text
 
+        if self.path.stat().st_size == 0 or b"\n" not in self.path.read_bytes():
+            if repair:  # empty, or cut in its header line: nothing to keep
+                self.start()
+            return {}
         lines = read_text(self.path).split("\n")
         torn = lines[-1] != ""  # a complete file ends with a newline
         lines = lines[:-1]
-        if not lines:
-            return {}
         try:
             head = json.loads(lines[0])
         except json.JSONDecodeError:
@@ -112,9 +129,8 @@ class Journal:
         if not isinstance(head, dict) or head.get("study") != self.label:
             raise InputError(self.path, "line 1", f"not a journal of the {self.label} study")
         if self.digest is not None and head.get("digest") != self.digest:
-            raise InputError(self.path, "line 1", "written by a study with other options, seed or "
-                                           "safelearn version: run without --resume to start "
-                                           "afresh")
+            raise InputError(self.path, "line 1", "written by a study with other options, "
+                             "seed or safelearn code: run without --resume to start afresh")
         out: dict[int, dict] = {}
         for n, line in enumerate(lines[1:], start=2):
             try:
@@ -228,7 +244,7 @@ class Study:
         if self.options.scheduler:
             try:
                 self.client = Client(self.options.scheduler, timeout="20s")
-            except (OSError, TimeoutError) as exc:
+            except (OSError, TimeoutError, ValueError) as exc:  # ValueError: a bad address
                 raise SafelearnError(f"cannot reach the Dask scheduler at "
                                      f"{self.options.scheduler}: {exc}") from None
             if not self.client.scheduler_info().get("workers"):
@@ -277,7 +293,7 @@ class Study:
         (``shared`` sent to each once; the items dealt out to up to 8 tasks per worker,
         so that many small pieces do not wait on the scheduler one by one)."""
         if not self.parallel or len(items) < 2:
-            return [fn(shared, it) for it in items]
+            return _chunk(fn, shared, items)
         shared_f = self._sent(shared)
         n = min(len(items), 8 * self.size)
         chunks = [items[i::n] for i in range(n)]  # interleaved: the hard ones spread out
@@ -295,8 +311,9 @@ class Study:
         digest is taken over: what makes two studies the same (a plan's digest, say, not
         its text with the time it took to make). ``say`` gets one line per finished trial
         (``line(result)``, or the trial's index) with trials done / total, time spent and
-        time left; a trial that raises stops the study with a SafelearnError (what
-        landed stays journaled)."""
+        time left; a trial that raises stops the study (what landed stays journaled):
+        a SafelearnError as itself, anything else raised on a worker as a SafelearnError
+        naming the trial, in this process as it was raised."""
         options, say = self.options, self.say
         keys = [int(it["trial"]) for it in items]
         if len(set(keys)) != len(keys):
@@ -330,7 +347,7 @@ class Study:
             say(f"  {len(todo)} trials on {options.where()}")
             if not self.parallel:
                 for it in todo:
-                    landed(int(it["trial"]), fn(shared, it))
+                    landed(int(it["trial"]), _task(fn, shared, it))
             else:
                 self._on_dask(fn, shared, todo, landed)
         return [done[k] for k in keys]

@@ -16,6 +16,7 @@ import os
 import tempfile
 from pathlib import Path
 
+from ..errors import SafelearnError
 from . import certify
 from .study import StudyOptions
 
@@ -27,6 +28,9 @@ def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa:
         workers: int | None = None, seed: int = 0) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     n = workers or (os.cpu_count() or 1)
+    if n < 2:
+        raise SafelearnError(f"bench workers compares --workers 1 with more: give --workers "
+                             f"2 or more (this machine has {os.cpu_count()} cores)")
     K = trials if trials is not None else (2 if quick else 8)
     runs = {}
     with tempfile.TemporaryDirectory() as tmp:

@@ -27,11 +27,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import SafelearnError
 from ..robot import N_JOINTS, Robot
 from .scene import DriftPrior, Scene, Shape
 
 CAP = 0.25  # m: surpluses above this are reported as CAP (not computed exactly)
 SPLIT = 2048  # configurations: a larger batch is split over the model's pool, when it has one
+
+
+def _model_rebuilt(cls: type, args: tuple, fingerprint: str) -> CollisionModel:
+    model = cls(*args)
+    if model.fingerprint() != fingerprint:
+        raise SafelearnError("the collision model rebuilt on a worker differs from the "
+                             "study's (another safelearn installed there?)")
+    return model
 
 
 def _surplus_piece(model: CollisionModel, piece: tuple[np.ndarray, float]) -> np.ndarray:
@@ -208,8 +217,23 @@ class CollisionModel:
         return out
 
     def __reduce__(self):  # noqa: ANN204
-        """Pickled as its arguments (fcl objects do not pickle); a worker builds its own."""
-        return (CollisionModel, self._args)
+        """Pickled as its arguments (fcl objects do not pickle): a worker builds its own,
+        and refuses it unless its fingerprint is this model's."""
+        return (_model_rebuilt, (type(self), self._args, self.fingerprint()))
+
+    def fingerprint(self) -> str:
+        """sha256 over what the queries answer from: the bodies (frames, poses, radii),
+        the obstacles' poses and every pair with its required clearance."""
+        import hashlib
+
+        h = hashlib.sha256()
+        for b in self.bodies:
+            h.update(f"{b.name}:{b.frame}:{b.radius!r}:{b.bound!r}:{b.tool}".encode())
+            h.update(np.ascontiguousarray(b.pose, float).tobytes())
+        for P in self._obs_pose:
+            h.update(np.ascontiguousarray(P, float).tobytes())
+        h.update(repr((self.obstacle_pairs, self.self_pairs)).encode())
+        return h.hexdigest()
 
     # ------------------------------------------------------------ poses
     def body_poses(self, q: np.ndarray) -> np.ndarray:

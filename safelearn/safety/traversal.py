@@ -188,17 +188,42 @@ def travel(Q: np.ndarray) -> float:
 
 
 # ------------------------------------------------------------------ detours
+# RRTConnect's budget per attempt, in work, not seconds: about 7 s here (the station's
+# detours take at most 700 iterations)
+DETOUR_ITERATIONS = 2_000
+DETOUR_CAP_S = 120.0  # s: a last-resort cap on one attempt's time
+
+
+class _Budget:
+    """OMPL's termination condition for a detour: ``n`` evaluations (one per iteration of
+    the planner), so that whether a detour is found does not depend on how fast or how
+    loaded the machine is; ``cap_s`` of wall-clock time stops a runaway attempt, and says
+    so (``timed_out``)."""
+
+    def __init__(self, n: int, cap_s: float) -> None:
+        self.left, self.cap_s, self.timed_out = n, cap_s, False
+        self.end = time.monotonic() + cap_s
+
+    def __call__(self) -> bool:
+        self.left -= 1
+        if self.left < 0:
+            return True
+        if time.monotonic() > self.end:
+            self.timed_out = True
+            return True
+        return False
+
+
 def plan_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed: int,
-                time_s: float = 5.0, extra: float = 0.004) -> list[np.ndarray]:
+                extra: float = 0.004) -> list[np.ndarray]:
     """Joint-space waypoints qa, ..., qb (RRTConnect + simplification) whose straight pieces
     are certified free; raises PlanningFailed. ``extra`` (m) is added to the clearance
     OMPL must keep, so that the continuous certification afterwards succeeds."""
-    return certified_detour(model, qa, qb, seed, time_s, extra)[0]
+    return certified_detour(model, qa, qb, seed, extra)[0]
 
 
 def certified_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed: int,
-                     time_s: float = 5.0, extra: float = 0.004,
-                     ) -> tuple[list[np.ndarray], list[SegmentCheck]]:
+                     extra: float = 0.004) -> tuple[list[np.ndarray], list[SegmentCheck]]:
     """:func:`plan_detour`'s waypoints and the certification of each straight piece as it
     is travelled (qa towards qb)."""
     from ompl import base as ob
@@ -237,7 +262,13 @@ def certified_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed
         goal[0:6] = [float(x) for x in qb]
         ss.setStartAndGoalStates(start, goal)
         ss.setPlanner(og.RRTConnect(si))
-        if not ss.solve(time_s) or not ss.haveExactSolutionPath():
+        budget = _Budget(DETOUR_ITERATIONS, DETOUR_CAP_S)
+        solved = ss.solve(ob.PlannerTerminationCondition(budget))
+        if budget.timed_out:  # the one way a detour could depend on the machine: said
+            raise SafelearnError(f"a detour took more than {budget.cap_s:.0f} s "
+                                 f"(its budget is {DETOUR_ITERATIONS} iterations): the "
+                                 "machine is too loaded to plan reproducibly")
+        if not solved or not ss.haveExactSolutionPath():
             continue
         ss.simplifySolution()  # no time limit: the same result however fast the machine
         path = og.PathGeometric(ss.getSolutionPath())
