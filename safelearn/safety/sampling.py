@@ -142,12 +142,13 @@ def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray
         lo, hi = robot.ws_lower[3:], robot.ws_upper[3:]
         options = {}
         steps = np.array([np.diff(x).min() for x in nu_nodes])
-        for j in np.flatnonzero(~nu_safe):
-            cand = _cell_candidates(nu[j], steps, lo, hi)
-            sj = _pair_surplus(model, theta0[None], cand)[0]
+        cands = {int(j): _cell_candidates(nu[j], steps, lo, hi) for j in np.flatnonzero(~nu_safe)}
+        found = _pair_surplus_each(model, {j: (theta0[None], c) for j, c in cands.items()})
+        for j, cand in cands.items():  # every knot's candidates in one batch
+            sj = found[j][0]
             ok = sj >= MOVED_SLACK
             if ok.any():
-                options[int(j)] = (cand[ok], sj[ok])
+                options[j] = (cand[ok], sj[ok])
         for j, k in _place(nu[nu_safe], {j: c for j, (c, _) in options.items()},
                            degree).items():
             nu[j], nu_safe[j], nu_surplus[j] = options[j][0][k], True, options[j][1][k]
@@ -167,22 +168,28 @@ def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray
         steps = np.array([np.diff(x).min() for x in theta_nodes])
         ranked = np.argsort(-S_theta, axis=1)[:, :min(WRISTS_TRIED, int(nu_safe.sum()))]
         options = {}
+        wrists = {}
         for i in np.flatnonzero(~safe):
             near = np.flatnonzero(safe & (np.abs(theta - theta[i]) <=
                                           steps * 1.001).all(axis=1))
             widx = np.unique(np.concatenate([ranked[i], best[near]]))  # its own, neighbours'
-            widx = widx[nu_safe[widx]]  # wrists observed at theta0 only
-            for reach in (0.5, 1.0):  # its cell and grid lines, else a step around
-                cand = _cell_candidates(theta[i], steps, lo, hi, reach)
-                sw = _pair_surplus(model, cand, nu[widx])
-                ok = sw.max(axis=1) >= MOVED_SLACK
+            wrists[int(i)] = widx[nu_safe[widx]]  # wrists observed at theta0 only
+        pending = list(wrists)
+        for reach in (0.5, 1.0):  # its cell and grid lines, else a step around
+            cands = {i: _cell_candidates(theta[i], steps, lo, hi, reach) for i in pending}
+            found = _pair_surplus_each(model, {i: (cands[i], nu[wrists[i]]) for i in pending})
+            for i in pending:  # every knot's candidates in one batch, in the knots' order
+                sw = found[i]
+                ok = sw.max(axis=1) >= MOVED_SLACK if sw.size else np.zeros(len(sw), bool)
                 if ok.any():
-                    break
-            if ok.any():
-                options[int(i)] = (cand[ok], sw[ok].max(axis=1), widx[sw[ok].argmax(axis=1)])
+                    options[i] = (cands[i][ok], sw[ok].max(axis=1),
+                                  wrists[i][sw[ok].argmax(axis=1)])
+            pending = [i for i in pending if i not in options]
+        options = {i: options[i] for i in wrists if i in options}
+        found = _pair_surplus_each(model, {i: (cand, nu[ranked[i]]) for i, cand in edge.items()})
         for i, cand in edge.items():  # a respaced plane's knot: as far out as is safe
             widx = ranked[i]
-            sw = _pair_surplus(model, cand, nu[widx])
+            sw = found[i]
             ok = sw.max(axis=1) >= MOVED_SLACK
             if safe[i] and ok.any():  # its respaced place, or one further out
                 options[i] = (np.vstack([theta[i], cand[ok]]),
@@ -206,6 +213,21 @@ def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray
 
 WRISTS_TRIED = 4  # a moved theta knot tries the wrists that kept it freest, and its neighbours'
 EPS_INFORMATION = 1e-8  # regularises Phi^T Phi of a design that does not determine the fit
+
+
+def _pair_surplus_each(model: CollisionModel, pairs: dict) -> dict[int, np.ndarray]:
+    """:func:`_pair_surplus` of every ``pairs[i] = (theta_i, nu_i)`` in one batch (one call
+    of the model, split over its pool when it has one). -> {i: (n_i, m_i)}"""
+    rows = [np.concatenate([np.repeat(t, len(n), axis=0), np.tile(n, (len(t), 1))], axis=1)
+            for t, n in pairs.values()]
+    if not rows:
+        return {}
+    flat = model.surplus(np.concatenate(rows)) if sum(len(r) for r in rows) else np.zeros(0)
+    out, at = {}, 0
+    for i, (t, n) in pairs.items():
+        out[i] = flat[at:at + len(t) * len(n)].reshape(len(t), len(n))
+        at += len(t) * len(n)
+    return out
 
 
 def _pair_surplus(model: CollisionModel, theta: np.ndarray, nu: np.ndarray) -> np.ndarray:
