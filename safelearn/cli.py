@@ -64,15 +64,31 @@ def _cmd_fk(args: argparse.Namespace) -> int:
 
     robot = load_robot(args.robot)
     robot.check_spherical_wrist()
+    where = "the robot's own"
+    if args.scene:
+        from .safety.scene import load_scene
+
+        robot = load_scene(args.scene).mission_robot(robot)
+        where = f"scene {args.scene}"
     q = read_joints(args.joints)
+    tool = robot.tool
     if args.deformation:
-        T = load_deformation(args.deformation).fk(robot, q)
+        drift = load_deformation(args.deformation)
+        T = drift.fk(robot, q)
+        if drift.tool is not None:
+            tool, where = drift.tool, f"the real one of {args.deformation}"
     else:
         T = robot.fk(q)
-    out = write_poses(args.out, T)
+    out = write_poses(args.out, T, tool)
     print(f"wrote {len(q)} poses of {robot.name}"
-          f"{' (drifted by ' + str(args.deformation) + ')' if args.deformation else ''} to {out}")
+          f"{' (drifted by ' + str(args.deformation) + ')' if args.deformation else ''} to {out}"
+          f"; tool point {_tool_text(tool)} ({where}), written on its first line")
     return 0
+
+
+def _tool_text(tool: np.ndarray) -> str:
+    mm = ", ".join(f"{x * 1e3:.6g}" for x in np.asarray(tool, float))
+    return f"({mm}) mm" + (": the flange" if not np.any(tool) else " from the flange")
 
 
 def _cmd_urdf(args: argparse.Namespace) -> int:
@@ -169,19 +185,44 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+# m: a tool point this far from the model's is another tool (a gripper against the bare
+# flange: 120 mm); closer, it is the same tool drifted (a real tool point, as a
+# deformation's tool_mm gives it, is a few mm from the nominal one the model records)
+TOOL_MATCH_M = 0.01
+
+
 def _cmd_ik(args: argparse.Namespace) -> int:
-    from .csvio import read_poses, write_solutions
+    from .csvio import read_pose_tool, read_poses, write_solutions
+    from .errors import InputError
     from .ik import OK
     from .model_io import load_model
     from .robot import load_robot
 
     robot = load_robot(args.robot) if args.robot else None
     model = load_model(args.run_dir, robot)
+    tool = np.asarray(model.robot.tool, float)
+    if args.scene:  # the scene's tool point must be the one the model learned
+        from .safety.scene import load_scene
+
+        tcp = load_scene(args.scene).tcp
+        if np.abs(tcp - tool).max() > TOOL_MATCH_M:
+            raise SafelearnError(f"scene {args.scene} holds its tool at {_tool_text(tcp)}, "
+                                 f"but the model in {args.run_dir} was learned for "
+                                 f"{_tool_text(tool)}")
+    said = read_pose_tool(args.poses)
+    if said is not None and np.abs(said - tool).max() > TOOL_MATCH_M:
+        raise InputError(args.poses, "line 1", f"poses of the tool point {_tool_text(said)}, "
+                         f"but the model in {args.run_dir} was learned for "
+                         f"{_tool_text(tool)}: make the poses for that tool (fk --scene) or "
+                         "use a model learned with this one")
     T = read_poses(args.poses)
     sol = model.solve(T)
     q = np.where((sol.status == OK)[:, None], sol.q, np.nan)
     write_solutions(args.out, q, list(sol.status))
-    print(f"solved {int(sol.ok.sum())}/{len(T)} poses ok; wrote {args.out}")
+    told = "as the pose file says" if said is not None else \
+        "the pose file does not say which: its poses are taken to be of it"
+    print(f"solved {int(sol.ok.sum())}/{len(T)} poses ok; wrote {args.out}; the model's tool "
+          f"point {_tool_text(tool)} ({told})")
     return 0
 
 
@@ -277,9 +318,14 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=_formatter, epilog=UNITS,
                        description="Tool poses of the joint vectors in a joint CSV. With "
                                    "--deformation, the poses of the drifted (real) arm at those "
-                                   "commanded joints.")
+                                   "commanded joints. The pose file's first line says which "
+                                   "tool point they are of ('# tool_mm: x,y,z'), which "
+                                   "`safelearn ik` checks against its model's.")
     p.add_argument("--robot", required=True, help="robot name or YAML path")
-    p.add_argument("--deformation", help="deformation NAME or YAML (see below)")
+    p.add_argument("--scene", help="scene name or YAML: the poses of its tool point (default: "
+                                   "the robot's own, the flange for the shipped robots)")
+    p.add_argument("--deformation", help="deformation NAME or YAML (see below); its tool_mm, "
+                                         "where it has one, is the real tool point")
     p.add_argument("--joints", required=True, help="input joint CSV (q1_rad..q6_rad)")
     p.add_argument("--out", required=True, help="output pose CSV (x_m,y_m,z_m,qw,qx,qy,qz)")
     p.set_defaults(func=_cmd_fk)
@@ -407,11 +453,16 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=_formatter, epilog=UNITS,
                        description="Inverse kinematics of the poses in a pose CSV with the model "
                                    "of RUN_DIR. Rows that cannot be solved within the model's "
-                                   "tolerance get status 'unreachable' and NaN joints.")
+                                   "tolerance get status 'unreachable' and NaN joints. The poses "
+                                   "must be of the tool point the model learned (a relearn in "
+                                   "scene S: S's); a pose file whose first line says another "
+                                   "('# tool_mm: x,y,z', as `safelearn fk` writes) is refused.")
     p.add_argument("run_dir", help="RUN_DIR written by `safelearn relearn`")
     p.add_argument("--poses", required=True, help="pose CSV (x_m,y_m,z_m,qw,qx,qy,qz)")
     p.add_argument("--out", required=True, help="solution CSV (q1_rad..q6_rad,status)")
     p.add_argument("--robot", help="robot the model must belong to (default: by its name)")
+    p.add_argument("--scene", help="scene name or YAML whose tool point the poses are of: "
+                                   "refused unless it is the model's")
     p.set_defaults(func=_cmd_ik)
 
     p = sub.add_parser("report", help="write the HTML and Markdown report of a run",

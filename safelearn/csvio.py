@@ -1,8 +1,9 @@
 """Joint, pose and solution CSV files (formats in docs/architecture.md), validated on read.
 
 Joints: ``q1_rad,...,q6_rad``. Poses: ``x_m,y_m,z_m,qw,qx,qy,qz`` (tool point and
-unit quaternion, scalar first, in the base frame). Solutions: joints plus
-``status``. Floats are written with full precision (``repr``).
+unit quaternion, scalar first, in the base frame), optionally after a first line
+``# tool_mm: x,y,z`` saying which tool point (in the last link's frame) they are of.
+Solutions: joints plus ``status``. Floats are written with full precision (``repr``).
 """
 
 from __future__ import annotations
@@ -24,8 +25,15 @@ SOLUTION_HEADER = JOINT_HEADER + ["status"]
 MAX_ROWS = 5_000_000
 
 
+TOOL_COMMENT = "# tool_mm:"  # a pose file's first line may say which tool point it holds
+
+
 def _read_table(path: str | Path, header: list[str]) -> np.ndarray:
     text = read_text(path)
+    if text.startswith("#"):  # comment lines at the top (pose files: the tool point)
+        lines = text.split("\n")
+        k = next((i for i, x in enumerate(lines) if not x.startswith("#")), len(lines))
+        text = "\n" * k + "\n".join(lines[k:])  # kept as blank lines: line numbers hold
     rows = list(csv.reader(io.StringIO(text)))
     rows = [r for r in rows if any(c.strip() for c in r)]
     got = [c.strip() for c in rows[0]]
@@ -56,6 +64,23 @@ def read_joints(path: str | Path) -> np.ndarray:
     return _read_table(path, JOINT_HEADER)
 
 
+def read_pose_tool(path: str | Path) -> np.ndarray | None:
+    """The tool point (3,) m a pose file says its poses are of (its first line
+    ``# tool_mm: x,y,z``, in the last link's frame), or None where it does not say."""
+    text = read_text(path)
+    first = text.split("\n", 1)[0].strip()
+    if not first.startswith(TOOL_COMMENT):
+        return None
+    try:
+        tool = np.array([float(x) for x in first[len(TOOL_COMMENT):].split(",")])
+    except ValueError:
+        tool = np.zeros(0)
+    if tool.shape != (3,) or not np.isfinite(tool).all():
+        raise InputError(path, "line 1", f"expected '{TOOL_COMMENT} x,y,z' (mm), got "
+                                         f"{first[:60]!r}")
+    return tool * 1e-3
+
+
 def read_poses(path: str | Path) -> np.ndarray:
     """Read a pose file. -> (n, 4, 4) homogeneous tool poses, m.
 
@@ -75,11 +100,14 @@ def read_poses(path: str | Path) -> np.ndarray:
     return T
 
 
-def _write(path: str | Path, header: list[str], rows: list[list[str]]) -> Path:
+def _write(path: str | Path, header: list[str], rows: list[list[str]],
+           comment: str | None = None) -> Path:
     path = Path(path)
     if path.parent and not path.parent.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w", newline="", encoding="utf-8") as fh:
+        if comment is not None:
+            fh.write(comment + "\n")
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(header)
         w.writerows(rows)
@@ -99,10 +127,14 @@ def poses_to_table(T: np.ndarray) -> np.ndarray:
     return np.hstack([T[:, :3, 3], quat])
 
 
-def write_poses(path: str | Path, T: np.ndarray) -> Path:
-    """Write poses (n, 4, 4)."""
+def write_poses(path: str | Path, T: np.ndarray, tool: np.ndarray | None = None) -> Path:
+    """Write poses (n, 4, 4); with ``tool`` (3,) m, the tool point they are of on the first
+    line (``# tool_mm: x,y,z``)."""
     table = poses_to_table(T)
-    return _write(path, POSE_HEADER, [[repr(float(x)) for x in row] for row in table])
+    comment = None if tool is None else TOOL_COMMENT + " " + ",".join(
+        f"{x * 1e3:.6g}" for x in np.asarray(tool, float))
+    return _write(path, POSE_HEADER, [[repr(float(x)) for x in row] for row in table],
+                  comment)
 
 
 def write_solutions(path: str | Path, q: np.ndarray, status: list[str]) -> Path:

@@ -193,3 +193,41 @@ def test_fk_and_ik_round_trip_via_files(run_dir, tmp_path):
     assert main(["ik", str(run_dir), "--poses", str(tmp_path / "p.csv"),
                  "--out", str(tmp_path / "s.csv")]) == 0
     assert read_joints(tmp_path / "q.csv").shape == (20, 6)
+
+
+def test_the_tool_trap_is_refused(run_dir, tmp_path, capsys):
+    """Poses of the bare flange (fk without --scene) fed to a model learned with the
+    120 mm gripper of the open scene are refused with one line, not solved 120 mm off;
+    the gripper's poses (fk --scene open) are solved, and the tool is said both times."""
+    robot = load_robot("puma560")
+    q = np.random.default_rng(7).uniform(robot.ws_lower, robot.ws_upper, (10, 6))
+    write_joints(tmp_path / "q.csv", q)
+    assert main(["fk", "--robot", "puma560", "--joints", str(tmp_path / "q.csv"),
+                 "--out", str(tmp_path / "flange.csv")]) == 0
+    assert "(0, 0, 0) mm: the flange" in capsys.readouterr().out
+    assert (tmp_path / "flange.csv").read_text().startswith("# tool_mm: 0,0,0\n")
+    code = main(["ik", str(run_dir), "--poses", str(tmp_path / "flange.csv"),
+                 "--out", str(tmp_path / "s.csv")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "flange.csv: line 1: poses of the tool point " \
+        "(0, 0, 0) mm: the flange, but the model" in err[0] and "(0, 0, 120) mm" in err[0]
+    assert not (tmp_path / "s.csv").exists()
+    assert main(["fk", "--robot", "puma560", "--scene", "open", "--joints",
+                 str(tmp_path / "q.csv"), "--out", str(tmp_path / "grip.csv")]) == 0
+    assert "(0, 0, 120) mm from the flange (scene open)" in capsys.readouterr().out
+    assert main(["ik", str(run_dir), "--poses", str(tmp_path / "grip.csv"), "--scene", "open",
+                 "--out", str(tmp_path / "s.csv")]) == 0
+    assert "as the pose file says" in capsys.readouterr().out
+    code = main(["ik", str(run_dir), "--poses", str(tmp_path / "grip.csv"), "--scene", "bare",
+                 "--out", str(tmp_path / "s2.csv")])
+    assert code == 2 and "scene bare holds its tool at (0, 0, 0) mm" in capsys.readouterr().err
+    # a pose file that says nothing is taken to be of the model's tool, and says so
+    lines = (tmp_path / "grip.csv").read_text().splitlines()[1:]
+    (tmp_path / "plain.csv").write_text("\n".join(lines) + "\n")
+    assert main(["ik", str(run_dir), "--poses", str(tmp_path / "plain.csv"),
+                 "--out", str(tmp_path / "s3.csv")]) == 0
+    assert "does not say which" in capsys.readouterr().out
+    (tmp_path / "bad.csv").write_text("# tool_mm: 1,2\n" + "\n".join(lines) + "\n")
+    assert main(["ik", str(run_dir), "--poses", str(tmp_path / "bad.csv"),
+                 "--out", str(tmp_path / "s4.csv")]) == 2
+    assert "bad.csv: line 1: expected '# tool_mm: x,y,z'" in capsys.readouterr().err
