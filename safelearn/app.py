@@ -102,6 +102,8 @@ class RelearnSummary(JsonResult):
         default=None, metadata={"omit_none": True})
     simulated_check: ErrorCheck | None = field(default=None, metadata={"omit_none": True})
     nominal_check: ErrorCheck | None = field(default=None, metadata={"omit_none": True})
+    scene_file: str | None = field(default=None, metadata={"omit_none": True})
+    scene_digest: str | None = field(default=None, metadata={"omit_none": True})
 
     def text(self) -> str:
         p = self.plan
@@ -285,7 +287,9 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         tolerances={"position_mm": model.tolerances[0], "orientation": model.tolerances[1]},
         measured_again=remeasured, probe_movements=0 if pplan is None else len(pplan.commands),
         movement_costs=plan.meta.get("movements"),
-        probe=belief, risk_zones_true_arm=zones, others_true_arm=others, **checks)
+        probe=belief, risk_zones_true_arm=zones, others_true_arm=others, **checks,
+        scene_file=None if scene.source is None else str(Path(scene.source).resolve()),
+        scene_digest=scene.digest)
     write_atomic(run_dir / "summary.json", json.dumps(summary.to_json(), indent=2) + "\n")
     bad = {**(zones or {}), **others}
     worst = [f"{n} ({z.violations} points, closest {z.min_distance_m * 1e3:.1f} mm, margin "
@@ -536,10 +540,12 @@ def simulate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
 
 
 # ------------------------------------------------------------------ report
-def report(run_dir: str | Path, out: str | Path) -> Path:
+def report(run_dir: str | Path, out: str | Path, scene: Scene | None = None) -> Path:
     """report.html (figures embedded), report.md and report.json of a run in ``out``, from
-    RUN_DIR's summary.json, journal, cert.json and (when present) sim.json."""
-    return write_report(run_dir, out)
+    RUN_DIR's summary.json, journal, cert.json and (when present) sim.json; in ``scene``
+    (default: the one the run was learned in, by the file it records, else by name),
+    whose tool must be the model's."""
+    return write_report(run_dir, out, scene)
 
 
 # ------------------------------------------------------------------ demo

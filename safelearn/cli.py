@@ -87,8 +87,9 @@ def _cmd_fk(args: argparse.Namespace) -> int:
 
 
 def _tool_text(tool: np.ndarray) -> str:
-    mm = ", ".join(f"{x * 1e3:.6g}" for x in np.asarray(tool, float))
-    return f"({mm}) mm" + (": the flange" if not np.any(tool) else " from the flange")
+    from .safety.scene import tool_text
+
+    return tool_text(tool)
 
 
 def _cmd_urdf(args: argparse.Namespace) -> int:
@@ -185,32 +186,21 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-# m: a tool point this far from the model's is another tool (a gripper against the bare
-# flange: 120 mm); closer, it is the same tool drifted (a real tool point, as a
-# deformation's tool_mm gives it, is a few mm from the nominal one the model records)
-TOOL_MATCH_M = 0.01
-
-
 def _cmd_ik(args: argparse.Namespace) -> int:
     from .csvio import read_pose_tool, read_poses, write_solutions
     from .errors import InputError
     from .ik import OK
     from .model_io import load_model
     from .robot import load_robot
+    from .safety.scene import TOOL_MATCH_M, load_scene
 
     robot = load_robot(args.robot) if args.robot else None
     model = load_model(args.run_dir, robot)
     tool = np.asarray(model.robot.tool, float)
     if args.scene:  # the scene's tool point must be the one the model learned
-        from .safety.scene import load_scene
-
-        tcp = load_scene(args.scene).tcp
-        if np.abs(tcp - tool).max() > TOOL_MATCH_M:
-            raise SafelearnError(f"scene {args.scene} holds its tool at {_tool_text(tcp)}, "
-                                 f"but the model in {args.run_dir} was learned for "
-                                 f"{_tool_text(tool)}")
+        load_scene(args.scene).check_tool(tool, f"the model in {args.run_dir}")
     said = read_pose_tool(args.poses)
-    if said is not None and np.abs(said - tool).max() > TOOL_MATCH_M:
+    if said is not None and np.abs(said - tool).max() >= TOOL_MATCH_M:
         raise InputError(args.poses, "line 1", f"poses of the tool point {_tool_text(said)}, "
                          f"but the model in {args.run_dir} was learned for "
                          f"{_tool_text(tool)}: make the poses for that tool (fk --scene) or "
@@ -293,7 +283,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from . import app
 
-    page = app.report(args.run_dir, args.out)
+    scene = None
+    if args.scene:
+        from .safety.scene import load_scene
+
+        scene = load_scene(args.scene)
+    page = app.report(args.run_dir, args.out, scene)
     print(f"wrote {page} (and report.md, report.json, figures) in {args.out}")
     return 0
 
@@ -474,6 +469,10 @@ def build_parser() -> argparse.ArgumentParser:
                                    "relearned error, and the task simulation when "
                                    "RUN_DIR/sim.json exists.")
     p.add_argument("run_dir", help="RUN_DIR written by `safelearn relearn --scene ...`")
+    p.add_argument("--scene", help="scene name or YAML to report the run in (default: the one "
+                                   "it was learned in, by the file the run records, else by "
+                                   "name); its tool must be the model's, and cert.json and "
+                                   "sim.json, when present, must be of it")
     p.add_argument("--out", required=True, help="REPORT_DIR to write")
     p.set_defaults(func=_cmd_report)
 

@@ -131,6 +131,41 @@ def test_report_numbers_equal_the_json(run, tmp_path):
     assert page.count("data:image/png;base64,") == 2 and "<table>" in page
 
 
+def test_any_run_reported_in_the_scene_it_was_learned_in_or_another(run, tmp_path, capsys):
+    """The run records its scene's file and digest: a run learned in a scene file outside
+    scenes/ is reported from it; --scene reports it in another scene with the same tool,
+    and a scene with another tool is refused in one line."""
+    import shutil
+
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["scene_digest"] == load_scene("station_rack").digest
+    assert summary["scene_file"].endswith("station_rack.yaml")
+    spec = yaml.safe_load((ROOT / "scenes" / "station_rack.yaml").read_text())
+    spec["name"] = "my_station"
+    mine = tmp_path / "elsewhere" / "my_station.yaml"
+    mine.parent.mkdir()
+    mine.write_text(yaml.safe_dump(spec))
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    for name in ("cert.json", "cert.txt", "sim.json"):
+        (copy / name).unlink(missing_ok=True)
+    doc = json.loads((copy / "summary.json").read_text())
+    doc.update(scene="my_station", scene_file=str(mine), scene_digest=load_scene(mine).digest)
+    (copy / "summary.json").write_text(json.dumps(doc))
+    assert main(["report", str(copy), "--out", str(tmp_path / "r1")]) == 0
+    assert json.loads((tmp_path / "r1" / "report.json").read_text())["scene"] == "my_station"
+    mine.unlink()  # moved away: the run says where to look
+    capsys.readouterr()
+    assert main(["report", str(copy), "--out", str(tmp_path / "r2")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "give it with --scene" in err[0]
+    assert main(["report", str(copy), "--scene", "station_rack", "--out",
+                 str(tmp_path / "r3")]) == 0
+    assert main(["report", str(copy), "--scene", "bare", "--out", str(tmp_path / "r4")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "scene bare holds its tool at (0, 0, 0) mm" in err[0]
+
+
 def test_bad_tasks_section_refused(tmp_path):
     spec = yaml.safe_load((ROOT / "scenes" / "station_rack.yaml").read_text())
     spec["tasks"]["lateral_tol_mm"] = 0.9  # 0.9 mm + 0.318 deg x 90 mm > 1 mm of play

@@ -22,7 +22,7 @@ from ..errors import InputError, SafelearnError
 from ..fileio import Fields, load_json_object, write_atomic
 from ..model_io import load_model
 from ..robot import load_robot
-from ..safety.scene import load_scene
+from ..safety.scene import Scene, load_scene
 from ..tasks import SimulationResult
 from .figures import error_figure, scene_figure
 
@@ -44,15 +44,34 @@ def _campaign(f: Fields) -> dict:
         "planning_s": p.number("planning_s")}
 
 
-def gather(run_dir: Path) -> tuple[dict, dict]:
-    """(the report's numbers, the figures as PNG bytes)."""
+def learned_scene(run_dir: Path, summary: dict) -> Scene:
+    """The scene a run was learned in: the file it records (when it is still there and
+    unchanged), else the shipped scene of that name."""
+    f = Fields(summary, run_dir / "summary.json")
+    recorded = summary.get("scene_file")
+    if isinstance(recorded, str) and Path(recorded).is_file():
+        scene = load_scene(recorded)
+        if scene.digest == summary.get("scene_digest"):
+            return scene
+    try:
+        return load_scene(f.string("scene"))
+    except InputError as exc:
+        raise SafelearnError(f"{run_dir}: the scene it was learned in ({f.string('scene')!r}"
+                             f"{', ' + recorded if isinstance(recorded, str) else ''}) is not "
+                             f"found or has changed ({exc}): give it with --scene") from None
+
+
+def gather(run_dir: Path, scene: Scene | None = None) -> tuple[dict, dict]:
+    """(the report's numbers, the figures as PNG bytes), in ``scene`` (default: the one
+    the run was learned in), whose tool must be the model's."""
     path = run_dir / "summary.json"
     summary = load_json_object(path)
-    f = Fields(summary, path)
     if "scene" not in summary:
         raise SafelearnError(f"{run_dir}: not a campaign run (no scene in summary.json)")
-    scene = load_scene(f.string("scene"))
+    f = Fields(summary, path)
+    scene = scene or learned_scene(run_dir, summary)
     model = load_model(run_dir)
+    scene.check_tool(model.robot.tool, f"the model in {run_dir}")
     robot = scene.mission_robot(load_robot(model.robot.name))
     cert = None
     if (run_dir / CERT).exists():
@@ -171,9 +190,9 @@ def _simulation_md(n: dict, lines: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_report(run_dir: str | Path, out: str | Path) -> Path:
+def write_report(run_dir: str | Path, out: str | Path, scene: Scene | None = None) -> Path:
     run_dir, out = Path(run_dir), Path(out)
-    numbers, figs = gather(run_dir)
+    numbers, figs = gather(run_dir, scene)
     md = markdown(numbers)
     out.mkdir(parents=True, exist_ok=True)
     write_atomic(out / "report.json", json.dumps(numbers, indent=1) + "\n")

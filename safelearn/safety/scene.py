@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, SafelearnError
 from ..fileio import Fields, load_yaml_mapping, resolve_named
 from ..resources import data_dir
 from ..robot import DEG, MM, Robot, rpy_matrix
@@ -171,6 +171,15 @@ class Scene:
                              f"the home pose of {robot.name!r} is outside its hardware limits")
         return robot.replace(tool=self.tcp.copy(), home=home)
 
+    def check_tool(self, tool: np.ndarray, what: str) -> None:
+        """Refuse (one line) a tool point (3,) m that is not this scene's: ``what`` (a
+        model, say) was made with another tool, 10 mm or more from the scene's (TOOL_MATCH_M;
+        closer, it is the same tool drifted)."""
+        tool = np.asarray(tool, float)
+        if np.abs(tool - self.tcp).max() >= TOOL_MATCH_M:
+            raise SafelearnError(f"scene {self.name} holds its tool at {tool_text(self.tcp)}, "
+                                 f"but {what} was made for {tool_text(tool)}")
+
     def margin_of(self, obstacle: str) -> float:
         """Required clearance to an obstacle: the global margin or its risk zone's."""
         m = self.margin
@@ -205,6 +214,18 @@ def _shape(item: object, path: Path, where: str) -> Shape:
     pose[:3, :3] = rpy_matrix(s.vector("rpy_deg", 3, [0, 0, 0], low=-360, high=360) * DEG)
     pose[:3, 3] = s.vector("xyz_mm", 3, [0, 0, 0], low=-1e5, high=1e5) * MM
     return Shape(s.string("name"), kind, size, pose)
+
+
+# m: a tool point this far from another is another tool (a gripper against the bare
+# flange: 120 mm); closer, it is the same tool drifted (a real tool point, as a
+# deformation's tool_mm gives it, is a few mm from the nominal one a model records)
+TOOL_MATCH_M = 0.01
+
+
+def tool_text(tool: np.ndarray) -> str:
+    """A tool point (3,) m in words: '(0, 0, 120) mm from the flange'."""
+    mm = ", ".join(f"{x * 1e3:.6g}" for x in np.asarray(tool, float))
+    return f"({mm}) mm" + (": the flange" if not np.any(tool) else " from the flange")
 
 
 def load_scene(name_or_path: str | Path) -> Scene:
