@@ -226,3 +226,14 @@ def test_a_study_through_a_dask_scheduler_equals_the_in_process_one(tmp_path, fa
              for d in (tmp_path / "cluster", fault_study["out"])]
     assert plans[0] == plans[1]  # made on the cluster's worker, the same plan
     assert a["rows"][1]["outcome"] == "finished" and a["rows"][1]["measured_again"] >= 1
+
+
+def test_a_missed_target_is_said():
+    from safelearn.bench.certify import missed
+
+    clean = {"study": "clean", "false_certificates": 0, "violations": 0, "coverage": 0.0,
+             "nominal_certified": 0}
+    assert missed(clean) == ["coverage 0.000 < 0.9"]
+    assert missed({**clean, "coverage": 0.95}) == []
+    faults = {**clean, "study": "faults", "coverage": None, "false_certificates": 1}
+    assert missed(faults) == ["1 false certificates"]

@@ -322,7 +322,31 @@ def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa:
               "ran_on": study.where(), "rows": [r.to_json() for r in rows]}
     (out / f"{stem}.json").write_text(json.dumps(result, indent=1) + "\n")
     (out / f"{stem}.md").write_text(markdown(result))
+    cov = "n/a" if result["coverage"] is None else f"{result['coverage']:.3f}"
+    miss = missed(result)
+    say(f"  {result['trials']} trials: {result['certified']} tasks certified, "
+        f"{result['false_certificates']} false certificates, coverage {cov}, "
+        f"{result['violations']} motions inside a margin"
+        + (f" (MISSED: {'; '.join(miss)})" if miss else " (targets met)"))
     return result
+
+
+def missed(r: dict) -> list[str]:
+    """The study's targets it misses (none: met). Clean: 0 false certificates, coverage
+    >= 0.9, the nominal IK certified for no task, 0 motions inside a margin; faults: 0
+    false certificates and 0 motions inside a margin."""
+    out = []
+    if r["false_certificates"]:
+        out.append(f"{r['false_certificates']} false certificates")
+    if r["violations"]:
+        out.append(f"{r['violations']} motions inside a margin")
+    if r["study"] == "clean":
+        if (r["coverage"] or 0) < 0.9:
+            cov = "n/a" if r["coverage"] is None else f"{r['coverage']:.3f}"
+            out.append(f"coverage {cov} < 0.9")
+        if r["nominal_certified"]:
+            out.append(f"the nominal IK certified for {r['nominal_certified']} tasks")
+    return out
 
 
 def _command(r: dict) -> str:
@@ -381,12 +405,11 @@ def markdown(r: dict) -> str:
             f"{x['detail']}: {x['outcome']}" + (f" at command {x['stop_command']}"
                                                  if x["stop_command"] is not None else "")
             for x in rows if x["kind"] == "named_drift"), ""]
-        met = r["false_certificates"] == 0 and r["violations"] == 0
+        met = not missed(r)
         lines += ["Targets: 0 false certificates, 0 motions inside a margin on the true arm."
                   + ("" if met else " **Missed.**"), ""]
     else:
-        met = (r["false_certificates"] == 0 and (r["coverage"] or 0) >= 0.9
-               and r["nominal_certified"] == 0 and r["violations"] == 0)
+        met = not missed(r)
         lines += ["Targets: 0 false certificates, coverage >= 0.9, the nominal IK certified for "
                   "no rack task, 0 motions inside a margin." + ("" if met else " **Missed.**"), ""]
     return "\n".join(lines)
