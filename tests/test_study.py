@@ -29,6 +29,25 @@ def items(n: int) -> list[dict]:
     return [{"trial": i, "x": i + 1} for i in range(n)]
 
 
+def sized(shared: dict, item: dict) -> dict:
+    return {"trial": item["trial"], "value": len(shared) * 100 + item["x"]}
+
+
+@pytest.mark.parametrize("shared", [{}, {"a": 1, "b": [2, 3]}])
+def test_local_workers_give_the_in_process_results(tmp_path, shared):
+    """Two local Dask workers: the same results as in process, whatever ``shared`` holds
+    (an empty dict too), and the set-up map in order."""
+    here = run_trials(sized, shared, items(5), tmp_path / "a.jsonl", IN_PROCESS,
+                      lambda s: None, "toy")
+    from safelearn.bench.study import Study
+
+    with Study(StudyOptions(workers=2)) as study:
+        there = study.run_trials(sized, shared, items(5), tmp_path / "b.jsonl", "toy")
+        mapped = study.map(sized, shared, items(20))
+    assert there == here
+    assert [r["trial"] for r in mapped] == list(range(20))
+
+
 def test_trial_seeds_are_stable_and_distinct():
     seeds = {trial_seed(m, s, i) for m in range(3) for s in range(3) for i in range(50)}
     assert len(seeds) == 3 * 3 * 50

@@ -277,7 +277,8 @@ class Study:
         collision model goes to many maps)."""
         got = self._scattered.get(id(shared))
         if got is None or got[0] is not shared:
-            got = (shared, self.client.scatter(shared, broadcast=True, hash=False))
+            # in a list: a dict given alone would be scattered as one future per key
+            got = (shared, self.client.scatter([shared], broadcast=True, hash=False)[0])
             self._scattered[id(shared)] = got
         return got[1]
 
@@ -358,7 +359,7 @@ class Study:
         from distributed import as_completed
 
         client = self.client
-        shared_f = client.scatter(shared, broadcast=True, hash=False)
+        shared_f = self._sent(shared)
         futures = {client.submit(_task, fn, shared_f, it, pure=False,  # in their order
                                  priority=len(todo) - k): int(it["trial"])
                    for k, it in enumerate(todo)}
