@@ -23,6 +23,27 @@ from ..robot import DEG, MM, Robot, rpy_matrix
 #: Folder of the shipped scene files (``--scene NAME`` looks here).
 SCENES_DIR = data_dir("scenes")
 OBSTACLE_SHAPES = ("box", "cylinder", "capsule", "sphere")
+#: every key a scene file may hold, by section (docs/scenes.md documents each one; a test
+#: holds the two to the same keys); ``shape`` is any shape of ``tool.shapes`` or
+#: ``obstacles``, with its kind's own size keys in ``shape:<kind>``
+SCENE_KEYS: dict[str, frozenset[str]] = {
+    "scene": frozenset({"name", "description", "base", "margin_mm", "drift_prior", "tool",
+                        "obstacles", "rack", "risk_zones", "home_deg", "tasks"}),
+    "base": frozenset({"xyz_mm", "rpy_deg"}),
+    "drift_prior": frozenset({"encoder_deg", "twist_deg", "length_mm", "transmission_deg",
+                              "tool_mm", "sigmas", "measurement_mm"}),
+    "tool": frozenset({"tcp_mm", "shapes"}),
+    "shape": frozenset({"name", "shape", "xyz_mm", "rpy_deg"}),
+    "shape:box": frozenset({"size_mm"}),
+    "shape:sphere": frozenset({"radius_mm"}),
+    "shape:cylinder": frozenset({"radius_mm", "length_mm"}),
+    "shape:capsule": frozenset({"radius_mm", "length_mm"}),
+    "rack": frozenset({"front_mm", "slots", "pitch_mm", "card_mm", "clearance_mm", "depth_mm",
+                       "height_mm", "wall_mm"}),
+    "tasks": frozenset({"depth_mm", "margin_mm", "lateral_tol_mm", "angular_tol_deg",
+                        "card_side"}),
+    "risk_zones": frozenset({"name", "obstacles", "margin_mm"}),
+}
 
 
 @dataclass(frozen=True, eq=False)
@@ -201,8 +222,7 @@ def _shape(item: object, path: Path, where: str) -> Shape:
     kind = s.string("shape")
     if kind not in OBSTACLE_SHAPES:
         raise s.error("shape", f"unknown shape {kind!r}; expected one of {list(OBSTACLE_SHAPES)}")
-    keys = {"box": {"size_mm"}, "sphere": {"radius_mm"}}.get(kind, {"radius_mm", "length_mm"})
-    s.check_keys({"name", "shape", "xyz_mm", "rpy_deg"} | keys)
+    s.check_keys(set(SCENE_KEYS["shape"] | SCENE_KEYS[f"shape:{kind}"]))
     if kind == "box":
         size = tuple(s.vector("size_mm", 3, low=0.1, high=1e5) * MM)
     elif kind == "sphere":
@@ -229,12 +249,12 @@ def tool_text(tool: np.ndarray) -> str:
 
 
 def load_scene(name_or_path: str | Path) -> Scene:
-    """Read and validate a scene YAML (see scenes/station_rack.yaml for the format)."""
+    """Read and validate a scene YAML (docs/scenes.md; scenes/station_rack.yaml is an
+    example)."""
     path = resolve_scene_path(name_or_path)
     data = load_yaml_mapping(path)
     f = Fields(data, path)
-    f.check_keys({"name", "description", "base", "margin_mm", "drift_prior", "tool",
-                  "obstacles", "rack", "risk_zones", "home_deg", "tasks"})
+    f.check_keys(set(SCENE_KEYS["scene"]))
     homes = {}
     hf = f.sub("home_deg", required=False)
     if hf is not None:  # robot name -> joint vector in deg
@@ -243,15 +263,14 @@ def load_scene(name_or_path: str | Path) -> Scene:
     base = np.eye(4)
     b = f.sub("base", required=False)
     if b is not None:
-        b.check_keys({"xyz_mm", "rpy_deg"})
+        b.check_keys(set(SCENE_KEYS["base"]))
         base[:3, :3] = rpy_matrix(b.vector("rpy_deg", 3, [0, 0, 0], low=-360, high=360) * DEG)
         base[:3, 3] = b.vector("xyz_mm", 3, [0, 0, 0], low=-1e5, high=1e5) * MM
     margin = f.number("margin_mm", 10.0, low=0.0, high=1000.0) * MM
     prior = DriftPrior()
     p = f.sub("drift_prior", required=False)
     if p is not None:
-        p.check_keys({"encoder_deg", "twist_deg", "length_mm", "transmission_deg", "tool_mm",
-                      "sigmas", "measurement_mm"})
+        p.check_keys(set(SCENE_KEYS["drift_prior"]))
         prior = DriftPrior(encoder=p.number("encoder_deg", 0.5, low=0, high=10) * DEG,
                            twist=p.number("twist_deg", 0.3, low=0, high=10) * DEG,
                            length=p.number("length_mm", 2.0, low=0, high=100) * MM,
@@ -260,7 +279,7 @@ def load_scene(name_or_path: str | Path) -> Scene:
                            sigmas=p.number("sigmas", 3.0, low=0, high=10),
                            measurement=p.number("measurement_mm", 0.1, low=0, high=100) * MM)
     t = f.sub("tool")
-    t.check_keys({"tcp_mm", "shapes"})
+    t.check_keys(set(SCENE_KEYS["tool"]))
     tcp = t.vector("tcp_mm", 3, low=-2000, high=2000) * MM
     tool_raw = t.data.get("shapes") or []
     if not isinstance(tool_raw, list):
@@ -273,8 +292,7 @@ def load_scene(name_or_path: str | Path) -> Scene:
     rack = None
     r = f.sub("rack", required=False)
     if r is not None:
-        r.check_keys({"front_mm", "slots", "pitch_mm", "card_mm", "clearance_mm", "depth_mm",
-                      "height_mm", "wall_mm"})
+        r.check_keys(set(SCENE_KEYS["rack"]))
         slots = r.number("slots", low=1, high=64)
         if slots != int(slots):
             raise r.error("slots", "must be an integer")
@@ -295,8 +313,7 @@ def load_scene(name_or_path: str | Path) -> Scene:
     if tf is not None:
         if rack is None:
             raise f.error("tasks", "card tasks need a rack")
-        tf.check_keys({"depth_mm", "margin_mm", "lateral_tol_mm", "angular_tol_deg",
-                       "card_side"})
+        tf.check_keys(set(SCENE_KEYS["tasks"]))
         card_tool = next((t for t in tool_shapes if t.name == "card"), None)
         if card_tool is None:
             raise f.error("tasks", "card tasks need a tool shape named 'card'")
@@ -319,7 +336,7 @@ def load_scene(name_or_path: str | Path) -> Scene:
         raise f.error("obstacles", f"duplicate obstacle names {sorted(dup)}")
     zones = []
     for zf in f.mappings("risk_zones", "zones"):
-        zf.check_keys({"name", "obstacles", "margin_mm"})
+        zf.check_keys(set(SCENE_KEYS["risk_zones"]))
         members = zf.data.get("obstacles")
         if not isinstance(members, list) or not all(isinstance(m, str) for m in members):
             raise zf.error("obstacles", "must be a list of obstacle names (a trailing * matches "
