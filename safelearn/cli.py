@@ -61,13 +61,12 @@ def _cmd_fk(args: argparse.Namespace) -> int:
     from .csvio import read_joints, write_poses
     from .deformation import load_deformation
     from .robot import load_robot
+    from .safety.scene import load_scene, tool_text
 
     robot = load_robot(args.robot)
     robot.check_spherical_wrist()
     where = "the robot's own"
     if args.scene:
-        from .safety.scene import load_scene
-
         robot = load_scene(args.scene).mission_robot(robot)
         where = f"scene {args.scene}"
     q = read_joints(args.joints)
@@ -82,14 +81,9 @@ def _cmd_fk(args: argparse.Namespace) -> int:
     out = write_poses(args.out, T, tool)
     print(f"wrote {len(q)} poses of {robot.name}"
           f"{' (drifted by ' + str(args.deformation) + ')' if args.deformation else ''} to {out}"
-          f"; tool point {_tool_text(tool)} ({where}), written on its first line")
+          f"; tool point {tool_text(tool)} ({where}), written on its first line")
     return 0
 
-
-def _tool_text(tool: np.ndarray) -> str:
-    from .safety.scene import tool_text
-
-    return tool_text(tool)
 
 
 def _cmd_urdf(args: argparse.Namespace) -> int:
@@ -192,7 +186,7 @@ def _cmd_ik(args: argparse.Namespace) -> int:
     from .ik import OK
     from .model_io import load_model
     from .robot import load_robot
-    from .safety.scene import TOOL_MATCH_M, load_scene
+    from .safety.scene import TOOL_MATCH_M, load_scene, tool_text
 
     robot = load_robot(args.robot) if args.robot else None
     model = load_model(args.run_dir, robot)
@@ -201,9 +195,9 @@ def _cmd_ik(args: argparse.Namespace) -> int:
         load_scene(args.scene).check_tool(tool, f"the model in {args.run_dir}")
     said = read_pose_tool(args.poses)
     if said is not None and np.abs(said - tool).max() >= TOOL_MATCH_M:
-        raise InputError(args.poses, "line 1", f"poses of the tool point {_tool_text(said)}, "
+        raise InputError(args.poses, "line 1", f"poses of the tool point {tool_text(said)}, "
                          f"but the model in {args.run_dir} was learned for "
-                         f"{_tool_text(tool)}: make the poses for that tool (fk --scene) or "
+                         f"{tool_text(tool)}: make the poses for that tool (fk --scene) or "
                          "use a model learned with this one")
     T = read_poses(args.poses)
     sol = model.solve(T)
@@ -212,7 +206,7 @@ def _cmd_ik(args: argparse.Namespace) -> int:
     told = "as the pose file says" if said is not None else \
         "the pose file does not say which: its poses are taken to be of it"
     print(f"solved {int(sol.ok.sum())}/{len(T)} poses ok; wrote {args.out}; the model's tool "
-          f"point {_tool_text(tool)} ({told})")
+          f"point {tool_text(tool)} ({told})")
     return 0
 
 

@@ -183,10 +183,7 @@ def _task(fn: Callable[[Any, Any], Any], shared: Any, item: Any) -> Any:
     """``fn(shared, item)`` with the BLAS on one thread, wherever it runs: its sums then
     come out in one order, so results are the same bit for bit in this process and on
     any worker."""
-    from threadpoolctl import threadpool_limits
-
-    with threadpool_limits(limits=1):
-        return fn(shared, item)
+    return _chunk(fn, shared, [item])[0]
 
 
 def _chunk(fn: Callable[[Any, Any], Any], shared: Any, items: list) -> list:

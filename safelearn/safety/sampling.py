@@ -216,8 +216,9 @@ EPS_INFORMATION = 1e-8  # regularises Phi^T Phi of a design that does not determ
 
 
 def _pair_surplus_each(model: CollisionModel, pairs: dict) -> dict[int, np.ndarray]:
-    """:func:`_pair_surplus` of every ``pairs[i] = (theta_i, nu_i)`` in one batch (one call
-    of the model, split over its pool when it has one). -> {i: (n_i, m_i)}"""
+    """The surplus (m) of every arm pose ``theta_i`` (n_i, 3) with every wrist ``nu_i``
+    (m_i, 3), for every ``pairs[i] = (theta_i, nu_i)``, in one batch (one call of the
+    model, split over its pool when it has one). -> {i: (n_i, m_i)}"""
     rows = [np.concatenate([np.repeat(t, len(n), axis=0), np.tile(n, (len(t), 1))], axis=1)
             for t, n in pairs.values()]
     if not rows:
@@ -232,9 +233,7 @@ def _pair_surplus_each(model: CollisionModel, pairs: dict) -> dict[int, np.ndarr
 
 def _pair_surplus(model: CollisionModel, theta: np.ndarray, nu: np.ndarray) -> np.ndarray:
     """Surplus (m) of every arm pose ``theta`` (n, 3) with every wrist ``nu`` (m, 3). (n, m)"""
-    q = np.concatenate([np.repeat(theta, len(nu), axis=0), np.tile(nu, (len(theta), 1))],
-                       axis=1)
-    return model.surplus(q).reshape(len(theta), len(nu))
+    return _pair_surplus_each(model, {0: (theta, nu)})[0]
 
 
 def _respaced(nodes: tuple[np.ndarray, ...], nu: np.ndarray, S: np.ndarray,

@@ -402,27 +402,23 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
     # Each straight motion from target k-1 to k, and a detour where it is not free, is a
     # function of its ends and seed alone: with a pool they are worked out up front on its
     # workers, then used below wherever the arm does start from target k-1.
-    straight: dict[int, SegmentCheck] = {}
-    routes: dict[int, tuple[list, list] | None] = {}
+    ahead: dict[int, tuple[SegmentCheck, tuple[list, list] | None]] = {}
     if pool is not None:
         legs = [(targets[k - 1], targets[k], seed + k) for k in range(1, len(targets))]
-        for k, (check, route) in enumerate(pool.map(_leg_piece, model, legs), start=1):
-            straight[k] = check
-            if not check.free:
-                routes[k] = route
+        ahead = dict(enumerate(pool.map(_leg_piece, model, legs), start=1))
     commands, sample_of, segments = [targets[0]], [-1], []
     detours, unreached = 0, []
     for k in range(1, len(targets)):
         qa, qb = commands[-1], targets[k]
-        ahead = np.array_equal(qa, targets[k - 1])  # worked out up front
-        check = straight[k] if ahead and k in straight else model.validate_segment(qa, qb)
+        # worked out up front, where the arm does start from target k-1
+        known = ahead.get(k) if np.array_equal(qa, targets[k - 1]) else None
+        check = known[0] if known else model.validate_segment(qa, qb)
         if check.free:
             commands.append(qb)
             sample_of.append(tags[k])
             segments.append(PlanSegment(len(commands) - 2, len(commands) - 1, False, check))
         else:
-            route = (routes[k] if ahead and k in routes
-                     else _detour_piece(model, (qa, qb, seed + k)))
+            route = known[1] if known else _detour_piece(model, (qa, qb, seed + k))
             if route is not None:
                 pts, checks = route
             else:
