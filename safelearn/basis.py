@@ -266,9 +266,68 @@ class TrigModel:
 
         (n, d) -> (n, m): sigma * sqrt(phi^T (Phi^T Phi)^-1 phi).
         """
-        phi, _ = self.design(s, self.degree, self.center)
-        lev = np.sqrt(np.einsum("np,pq,nq->n", phi, self.cov_factor, phi))
-        return lev[:, None] * np.asarray(sigma)[None, :]
+        return np.sqrt(self.query_leverage(s))[:, None] * np.asarray(sigma)[None, :]
+
+    def query_leverage(self, s: np.ndarray) -> np.ndarray:
+        """h(s) = phi(s)^T (Phi^T Phi)^-1 phi(s) at queries s (n, d) (the hat matrix's
+        diagonal extended off the knots). -> (n,)"""
+        s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
+        out = np.empty(len(s))
+        for i in range(0, len(s), CHUNK):
+            phi, _ = self.design(s[i:i + CHUNK], self.degree, self.center)
+            out[i:i + CHUNK] = np.einsum("np,pq,nq->n", phi, self.cov_factor, phi)
+        return out
+
+    def lebesgue(self, s: np.ndarray, knots: np.ndarray | None = None) -> np.ndarray:
+        """Lambda(s): the sum of the absolute weights the fit gives the knot values at
+        queries s (n, d) (its Lebesgue function: the most an error of 1 at every knot moves
+        the fitted value). Exact from the ``knots`` (N, d) the fit was made from; without
+        them (or when they are not the fit's: another count), the Cauchy-Schwarz bound
+        sqrt(N h(s)) (h the leverage). -> (n,)"""
+        s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
+        if knots is None or len(knots) != self.n_knots:
+            return np.sqrt(self.n_knots * self.query_leverage(s))
+        phik, _ = self.design(np.asarray(knots, float), self.degree, self.center)
+        W = np.linalg.pinv(phik)  # (p, N): fitted value at s = phi(s) W y (by SVD: the
+        # normal equations' inverse would lose condition^2 x eps)
+        out = np.empty(len(s))
+        for i in range(0, len(s), CHUNK):
+            phi, _ = self.design(s[i:i + CHUNK], self.degree, self.center)
+            out[i:i + CHUNK] = np.abs(phi @ W).sum(axis=1)
+        return out
+
+    def truncation(self, outputs: np.ndarray) -> np.ndarray:
+        """Estimate of the largest value, over all angles, of the part of each output that
+        the basis cannot represent (harmonics above the degree of an axis). -> (k,)
+
+        Along an axis of degree D >= 2 the harmonics of the function are taken to decay
+        geometrically: the ratio rho of the sizes (l1 norms of the coefficients, summed
+        over ``outputs``) of harmonics D and D - 1 along that axis, and the tail of
+        harmonics D + 1, D + 2, ... of an output is then at most its harmonic D times
+        rho / (1 - rho); the axes' tails add up. For the drifts this project models it
+        holds with room: a rigid chain has no harmonic above 1 (the tail is 0), and a
+        transmission error of amplitude a (rad) makes harmonic k about (a / 2)^(k - 1),
+        so the ratio of harmonics 2 and 1 (a / 2) overstates that of 3 and 2. ``inf``
+        when the harmonics do not decay (rho >= 1/2: the basis is too small to tell);
+        0 along axes of degree 1, whose fits show their truncation in the residual.
+        """
+        outputs = np.asarray(outputs)
+        sizes = [2 * k + 1 for k in self.degree]
+        C = np.abs(self.coef[:, outputs]).reshape(*sizes, len(outputs))
+        tail = np.zeros(len(outputs))
+        for j, D in enumerate(self.degree):
+            if D < 2:
+                continue
+            Cj = np.moveaxis(C, j, 0)
+            top = Cj[2 * D - 1:2 * D + 1].reshape(2, -1, len(outputs)).sum(axis=(0, 1))
+            below = Cj[2 * D - 3:2 * D - 1].reshape(2, -1, len(outputs)).sum(axis=(0, 1))
+            if top.sum() == 0.0:
+                continue
+            rho = top.sum() / below.sum() if below.sum() > 0 else np.inf
+            if rho >= 0.5:
+                return np.full(len(outputs), np.inf)
+            tail += top * rho / (1.0 - rho)
+        return tail
 
     # ------------------------------------------------- the representation protocol
     def noise_sigma(self, outputs: np.ndarray) -> float:
@@ -280,21 +339,31 @@ class TrigModel:
         return float(np.sqrt(np.mean(self.rms_fit[outputs] ** 2) * self.n_knots / extra))
 
     def error_estimate(self, s: np.ndarray, outputs: np.ndarray, rotation: bool = False,
-                       widen: bool = False) -> np.ndarray:
-        """Own error bound at ``s`` (n, d) on ``outputs``: 3 sigma of the measurement noise
-        propagated through the fit (norm over the outputs, sigma from the fit residual).
-        With ``rotation`` (the outputs are a rotation's nine elements) the noise moves the
+                       widen: bool = False, knots: np.ndarray | None = None) -> np.ndarray:
+        """Own error bound at ``s`` (n, d) on ``outputs`` (norm over the outputs), the sum of
+
+        - noise: 3 sigma of the measurement noise propagated through the fit (sigma from
+          the fit residual; 0 for an interpolating fit, whose residual is 0);
+        - truncation: what the fit makes of the part of the function beyond its degrees,
+          of size at most T (:meth:`truncation`) everywhere: T where it is not fitted,
+          plus what it puts into the fit at ``s``, at most Lambda(s) T with Lambda(s) the
+          Lebesgue function of the fit (:meth:`lebesgue`: exact from the fit's ``knots``
+          (N, d), else its bound sqrt(N h(s)) with h the leverage).
+
+        With ``rotation`` (the outputs are a rotation's nine elements) the error moves the
         fitted rotation by a small rotation, whose angle is the element norm / sqrt(2).
         ``widen`` is ignored: a fit has no filled knots. -> (n,). A rigid arm's functions
-        are represented exactly, so without noise the estimate is 0 and the evidence
-        (validation) carries the bound."""
+        are represented exactly and without noise the estimate is 0: the evidence
+        (validation) then carries the bound."""
         outputs = np.asarray(outputs)
         sigma = self.noise_sigma(outputs)
         s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
-        if sigma == 0.0:
+        tail = float(np.linalg.norm(self.truncation(outputs)))
+        if sigma == 0.0 and tail == 0.0:
             return np.zeros(len(s))
-        std = self.prediction_std(s, np.full(len(outputs), sigma))
-        return 3 * np.linalg.norm(std, axis=1) / (np.sqrt(2) if rotation else 1.0)
+        noise = 3 * sigma * np.sqrt(self.query_leverage(s) * len(outputs)) if sigma else 0.0
+        trunc = (1.0 + self.lebesgue(s, knots)) * tail if tail > 0 else 0.0
+        return (noise + trunc) / (np.sqrt(2) if rotation else 1.0)
 
     def leave_one_out(self, at: np.ndarray, y: np.ndarray, outputs: np.ndarray,
                       ) -> tuple[np.ndarray, np.ndarray]:

@@ -7,9 +7,14 @@ from the simulator's true drift):
           + e_own(q)   the model's own error estimate at the task's joints (see
                        representation.py): trig, 3 sigma of the measurement noise
                        through the fit's covariance (sigma from the fit residual when
-                       over-determined); PSOM, its estimated interpolation error,
-                       doubled where the sub-grid holds knots that were filled, not
-                       visited
+                       over-determined) plus the truncation term: the harmonics above
+                       the fit's degree, estimated from the decay of its coefficients,
+                       and what the fit makes of them at q (its Lebesgue function; an
+                       interpolating fit has no residual to show them); PSOM, its
+                       estimated interpolation error, doubled where the sub-grid holds
+                       knots that were filled, not visited. Orientation: the errors of
+                       Omega0 (F) and G add (Omega = Omega0^T G); position: F's wrist
+                       point plus the orientation term times |v| (the tool's lever)
           + e_read(q)  (position) the most one bad reading that passed the check of the
                        readings against each other could move the fit there: the largest
                        hat-matrix influence of a theta-grid reading at the task's joints
@@ -104,7 +109,7 @@ def validation_misfit(model: DecomposedIK, validation: list[Record]) -> tuple[fl
     return float(pos.max()), float(ori.max())
 
 
-POS, ALL9 = np.arange(3), np.arange(9)
+POS, OMEGA0, ALL9 = np.arange(3), np.arange(3, 12), np.arange(9)
 
 
 def _content_digest(doc: dict) -> str:
@@ -117,8 +122,9 @@ def error_bound(model: DecomposedIK, validation: list[Record], q: np.ndarray) ->
     """The bound of the module docstring at joint vectors ``q`` (k, 6) of one task.
 
     The model's own error terms come from its representations (representation.py):
-    ``error_estimate`` of F on the wrist point and of G on the nine rotation elements
-    (as an angle), both widened where the task's sub-grids hold filled knots.
+    ``error_estimate`` of F on the wrist point, and of F on Omega0's and G on the nine
+    rotation elements (as angles, added), all widened where the task's sub-grids hold
+    filled knots, trig fits exact on the knots they were fitted on.
     """
     e_pos, e_ori = validation_misfit(model, validation)
     terms = {"validation_pos_m": e_pos, "validation_ori_rad": e_ori,
@@ -127,9 +133,14 @@ def error_bound(model: DecomposedIK, validation: list[Record], q: np.ndarray) ->
     f, g = model.f_learned, model.g_learned
     near = bool(f.touches(q[:, :3], model.missing_theta).any()
                 or g.touches(q[:, 3:], model.missing_nu).any())
-    own_p = float(np.max(f.error_estimate(q[:, :3], POS, widen=near), initial=0.0))
-    own_o = float(np.max(g.error_estimate(q[:, 3:], ALL9, rotation=True, widen=near),
-                         initial=0.0))
+    kt, kn = model.knots_theta, model.knots_nu
+    own_p = float(np.max(f.error_estimate(q[:, :3], POS, widen=near, knots=kt), initial=0.0))
+    # Omega = Omega0(theta)^T G(nu): the angle of a product's error is at most the sum of
+    # its factors' (the geodesic distance is bi-invariant), Omega0 being F's nine elements
+    own_o = float(np.max(g.error_estimate(q[:, 3:], ALL9, rotation=True, widen=near, knots=kn)
+                         + f.error_estimate(q[:, :3], OMEGA0, rotation=True, widen=near,
+                                            knots=kt), initial=0.0))
+    lever = own_o * float(np.linalg.norm(model.v))  # that rotation error carries the tool
     read_p = 0.0
     checked = model.reading_loo_m is not None and model.reading_sigma_m is not None
     if checked:
@@ -138,9 +149,10 @@ def error_bound(model: DecomposedIK, validation: list[Record], q: np.ndarray) ->
             initial=0.0)) + 2 * (model.offset_reading_m or 0.0)  # v enters X* and X
     terms.update({"fit_sigma_pos_m": f.noise_sigma(POS), "fit_sigma_ori": g.noise_sigma(ALL9),
                   f"{f.error_label}_pos_m": own_p, f"{g.error_label}_ori_rad": own_o,
+                  "orientation_lever_pos_m": lever,
                   "filled_knots_nearby": near, "readings_checked": checked,
                   "undetected_reading_pos_m": read_p})
-    return ErrorBound(2 * e_pos + own_p + read_p, 2 * e_ori + own_o, terms)
+    return ErrorBound(2 * e_pos + own_p + lever + read_p, 2 * e_ori + own_o, terms)
 
 
 @dataclass(frozen=True, eq=False)

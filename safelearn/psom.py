@@ -190,7 +190,7 @@ class LocalPSOM:
         return float(np.percentile(np.linalg.norm(diff, axis=1), 95))
 
     def error_estimate(self, s: np.ndarray, outputs: np.ndarray, rotation: bool = False,
-                       widen: bool = False) -> np.ndarray:
+                       widen: bool = False, knots: np.ndarray | None = None) -> np.ndarray:
         """Own error bound at ``s`` (n, d) on ``outputs``: the interpolation error estimate,
         doubled with ``widen`` (the query depends on knots that were filled, not
         observed). An interpolation difference need not be a rotation, so with

@@ -27,9 +27,10 @@ class Representation(Protocol):
     - ``value(s, outputs)``: (n, d) rad -> (n, m) (or the ``outputs`` columns);
     - ``value_and_jacobian(s, outputs)``: also d value / d s, (n, m, d);
     - ``lower`` / ``upper`` (d,): the box it was learned on (searches stay in it);
-    - ``error_estimate(s, outputs, rotation, widen)``: its own error bound at each
-      query, norm over ``outputs``, (n,) (interpolation error for the PSOM, doubled with
-      ``widen``; 3 sigma of the propagated measurement noise for the trig basis); with
+    - ``error_estimate(s, outputs, rotation, widen, knots)``: its own error bound at
+      each query, norm over ``outputs``, (n,) (interpolation error for the PSOM, doubled
+      with ``widen``; for the trig basis 3 sigma of the propagated measurement noise plus
+      its truncation term, exact with the ``knots`` it was fitted on); with
       ``rotation`` the outputs are a rotation's nine elements and the bound is an angle;
     - ``noise_sigma(outputs)``: the measurement-noise std its fit residual shows (0 for
       an interpolating representation);
@@ -60,7 +61,7 @@ class Representation(Protocol):
                            ) -> tuple[np.ndarray, np.ndarray]: ...
 
     def error_estimate(self, s: np.ndarray, outputs: np.ndarray, rotation: bool = False,
-                       widen: bool = False) -> np.ndarray: ...
+                       widen: bool = False, knots: np.ndarray | None = None) -> np.ndarray: ...
 
     def noise_sigma(self, outputs: np.ndarray) -> float: ...
 

@@ -41,7 +41,7 @@ class _Exact:
     error_label: ClassVar[str] = "fit"  # the nominal IK's terms, as for a fit (all zero)
 
     def error_estimate(self, s: np.ndarray, outputs: np.ndarray, rotation: bool = False,
-                       widen: bool = False) -> np.ndarray:
+                       widen: bool = False, knots: np.ndarray | None = None) -> np.ndarray:
         return np.zeros(len(np.asarray(s).reshape(-1, 3)))
 
     def noise_sigma(self, outputs: np.ndarray) -> float:
