@@ -291,3 +291,45 @@ def test_a_model_whose_readings_were_not_checked_is_certified_for_nothing(run):
     cert = certify_task(model, "learned", robot, scene, task, validation)
     assert not cert.certified and any("not checked against each other" in r
                                       for r in cert.reasons)
+
+
+def _stl_rack_scene(tmp_path):  # noqa: ANN202
+    """station_rack with its rack as one STL per part (written with trimesh): the scene
+    file lists each part as a mesh obstacle named as the box it replaces."""
+    import trimesh
+
+    spec = yaml.safe_load((ROOT / "scenes" / "station_rack.yaml").read_text())
+    spec["name"] = "stl_rack"
+    spec["rack"]["geometry"] = "obstacles"
+    (tmp_path / "cad").mkdir()
+    for b in load_scene("station_rack").rack.boxes():  # drawn in mm, as CAD files are
+        T = b.pose.copy()
+        T[:3, 3] *= 1e3
+        trimesh.creation.box(extents=np.array(b.size) * 1e3, transform=T).export(
+            tmp_path / "cad" / f"{b.name}.stl")
+        spec["obstacles"].append({"name": b.name, "shape": "mesh", "file": f"cad/{b.name}.stl"})
+    path = tmp_path / "stl_rack.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    return path
+
+
+def test_a_rack_from_stl_files_certifies_as_the_box_rack(run, tmp_path):
+    """The run learned beside the box rack, certified, simulated and reported beside the same
+    rack made of STL meshes: the same certificates, their bounds equal and their
+    clearances within the meshes' float32 storage (1e-3 mm)."""
+    from safelearn import app
+
+    path = _stl_rack_scene(tmp_path)
+    stl = load_scene(path)
+    assert all(o.kind == "mesh" for o in stl.obstacles if o.name.startswith("rack_"))
+    boxes = app.certify(run, load_scene("station_rack"))
+    mesh = app.certify(run, stl)
+    assert mesh.summary.learned_certified == boxes.summary.learned_certified > 0
+    for a, b in zip(boxes.certificates, mesh.certificates, strict=True):
+        assert (a.task, a.model, a.status) == (b.task, b.model, b.status)
+        assert a.figures["bound_pos_mm"] == b.figures["bound_pos_mm"]
+        if np.isfinite(a.figures["min_surplus_mm"]):
+            assert abs(a.figures["min_surplus_mm"] - b.figures["min_surplus_mm"]) < 1e-3
+    sim = app.simulate(run, stl, load_deformation(GEOMETRIC), certification=mesh)
+    assert sim.summary.succeeded == sum(c.certified for c in mesh.of_model("learned"))
+    assert main(["report", str(run), "--scene", str(path), "--out", str(tmp_path / "r")]) == 0

@@ -44,9 +44,17 @@ def scene_figure(robot: Robot, scene: Scene, knots: np.ndarray, task_q: np.ndarr
     zone = {o for z in scene.risk_zones for o in z.obstacles}
     inv = np.linalg.inv(scene.base)
     for o in scene.obstacles:
-        if o.kind != "box" or o.name.startswith(("wall", "ceiling")):
+        if o.kind not in ("box", "mesh") or o.name.startswith(("wall", "ceiling")):
             continue  # the module's walls would hide the arm
         colour = "tab:red" if o.name in zone else "0.6"
+        if o.kind == "mesh":  # its triangles, lightly filled
+            from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+            P = inv @ o.pose
+            tri = o.mesh.vertices[o.mesh.faces] @ P[:3, :3].T + P[:3, 3]
+            ax.add_collection3d(Poly3DCollection(tri, facecolor=colour, alpha=0.25,
+                                                 edgecolor=colour, linewidth=0.2))
+            continue
         for e in _box_edges(np.array(o.size), inv @ o.pose):
             ax.plot(*e.T, color=colour, lw=0.6 if colour == "0.6" else 0.9)
 

@@ -29,6 +29,7 @@ import numpy as np
 
 from ..errors import SafelearnError
 from ..robot import N_JOINTS, Robot
+from .meshes import Mesh, winding
 from .scene import DriftPrior, Scene, Shape
 
 CAP = 0.25  # m: surpluses above this are reported as CAP (not computed exactly)
@@ -51,9 +52,11 @@ def _surplus_piece(model: CollisionModel, piece: tuple[np.ndarray, float]) -> np
     return model._evaluate(q, extra, None)[0]
 
 
-def _fcl_geometry(kind: str, size: tuple[float, ...]):  # noqa: ANN202
+def _fcl_geometry(kind: str, size: tuple[float, ...], mesh: Mesh | None = None):  # noqa: ANN202
     import fcl
 
+    if kind == "mesh":
+        return mesh.bvh()
     if kind == "box":
         return fcl.Box(*size)
     if kind == "sphere":
@@ -65,8 +68,10 @@ def _fcl_geometry(kind: str, size: tuple[float, ...]):  # noqa: ANN202
     raise ValueError(kind)
 
 
-def bounding_radius(kind: str, size: tuple[float, ...]) -> float:
+def bounding_radius(kind: str, size: tuple[float, ...], mesh: Mesh | None = None) -> float:
     """Radius of a sphere about the shape's origin that contains it."""
+    if kind == "mesh":
+        return mesh.radius()
     if kind == "box":
         return float(np.linalg.norm(size) / 2)
     if kind == "sphere":
@@ -163,13 +168,17 @@ class CollisionModel:
         inv_base = np.linalg.inv(scene.base)
         self.obstacles: list[Shape] = list(scene.obstacles)
         self._obs_pose = [inv_base @ o.pose for o in self.obstacles]  # in the robot base frame
-        self._obs_objects = [fcl.CollisionObject(_fcl_geometry(o.kind, o.size),
+        self._obs_objects = [fcl.CollisionObject(_fcl_geometry(o.kind, o.size, o.mesh),
                                                  fcl.Transform(P[:3, :3], P[:3, 3]))
                              for o, P in zip(self.obstacles, self._obs_pose, strict=True)]
-        self._obs_center = np.array([P[:3, 3] for P in self._obs_pose]).reshape(-1, 3)
-        self._obs_radius = np.array([bounding_radius(o.kind, o.size) for o in self.obstacles])
-        self._obs_half = [self._half_extent(o, P) for o, P in zip(self.obstacles, self._obs_pose,
-                                                                     strict=True)]
+        boxes = [self._aabb(o, P) for o, P in zip(self.obstacles, self._obs_pose, strict=True)]
+        self._obs_center = np.array([c for c, _ in boxes]).reshape(-1, 3)
+        self._obs_half = [h for _, h in boxes]
+        # a closed mesh is a solid: a body whose centre is inside it touches it (fcl measures
+        # to the surface only); the inverse poses take a body's centre into the mesh's frame
+        self._solid = {k: np.linalg.inv(P) for k, (o, P) in
+                       enumerate(zip(self.obstacles, self._obs_pose, strict=True))
+                       if o.mesh is not None and o.mesh.watertight}
         # pairs: (body, obstacle, required) and (body, body, required)
         # (the base, frame 0, stands on the scene: it is not checked against it)
         self.obstacle_pairs = [(i, k, scene.margin_of(o.name) + b.bound)
@@ -201,12 +210,16 @@ class CollisionModel:
                                                       np.zeros(0)))
 
     @staticmethod
-    def _half_extent(o: Shape, P: np.ndarray) -> np.ndarray:
-        """Half extents of the axis-aligned box around an obstacle (for culling)."""
+    def _aabb(o: Shape, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Centre and half extents of an axis-aligned box around an obstacle at pose ``P``
+        (for culling)."""
+        if o.kind == "mesh":
+            v = o.mesh.vertices @ P[:3, :3].T + P[:3, 3]
+            lo, hi = v.min(axis=0), v.max(axis=0)
+            return (lo + hi) / 2, (hi - lo) / 2
         if o.kind == "box":
-            return np.abs(P[:3, :3]) @ (np.array(o.size) / 2)
-        r = bounding_radius(o.kind, o.size)
-        return np.full(3, r)
+            return P[:3, 3], np.abs(P[:3, :3]) @ (np.array(o.size) / 2)
+        return P[:3, 3], np.full(3, bounding_radius(o.kind, o.size))
 
     def _max_levers(self) -> np.ndarray:
         """R_j (6,): upper bound of the distance of any body point from the axis of joint j."""
@@ -230,8 +243,10 @@ class CollisionModel:
         for b in self.bodies:
             h.update(f"{b.name}:{b.frame}:{b.radius!r}:{b.bound!r}:{b.tool}".encode())
             h.update(np.ascontiguousarray(b.pose, float).tobytes())
-        for P in self._obs_pose:
+        for o, P in zip(self.obstacles, self._obs_pose, strict=True):
             h.update(np.ascontiguousarray(P, float).tobytes())
+            if o.mesh is not None:
+                h.update(np.ascontiguousarray(o.mesh.vertices, float).tobytes())
         h.update(repr((self.obstacle_pairs, self.self_pairs)).encode())
         return h.hexdigest()
 
@@ -319,6 +334,8 @@ class CollisionModel:
             if c < n_obs:
                 dist = self._distance(self._objects[oi[c]], P[m, oi[c]],
                                       self._obs_objects[ok[c]], req_fcl)
+                if dist > 0 and ok[c] in self._solid and self._inside(ok[c], P[m, oi[c]]):
+                    dist = 0.0
             else:
                 a, b = si[c - n_obs], sj[c - n_obs]
                 self._place(self._objects[b], P[m, b])
@@ -326,6 +343,11 @@ class CollisionModel:
             surplus[m] = min(surplus[m], dist - req[c])
             clearance[m] = min(clearance[m], dist)
         return surplus, clearance
+
+    def _inside(self, k: int, T: np.ndarray) -> bool:
+        """Whether a body at pose ``T`` has its origin inside the closed mesh obstacle k."""
+        p = self._solid[k][:3, :3] @ T[:3, 3] + self._solid[k][:3, 3]
+        return bool(winding(self.obstacles[k].mesh, p[None])[0] > 0.5)
 
     def _place(self, obj, T: np.ndarray) -> None:  # noqa: ANN001
         obj.setTransform(self._fcl.Transform(T[:3, :3], T[:3, 3]))
@@ -346,8 +368,10 @@ class CollisionModel:
         for m in range(P.shape[0]):
             for i in range(len(self.bodies)):
                 for k in ks:
-                    out[m] = min(out[m], self._distance(self._objects[i], P[m, i],
-                                                        self._obs_objects[k], req))
+                    d = self._distance(self._objects[i], P[m, i], self._obs_objects[k], req)
+                    if d > 0 and k in self._solid and self._inside(k, P[m, i]):
+                        d = 0.0
+                    out[m] = min(out[m], d)
         return out
 
     # ------------------------------------------------------------ motion

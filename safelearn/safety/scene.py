@@ -19,10 +19,12 @@ from ..errors import InputError, SafelearnError
 from ..fileio import Fields, load_yaml_mapping, resolve_named
 from ..resources import data_dir
 from ..robot import DEG, MM, Robot, rpy_matrix
+from .meshes import Mesh, load_mesh_parts
 
 #: Folder of the shipped scene files (``--scene NAME`` looks here).
 SCENES_DIR = data_dir("scenes")
-OBSTACLE_SHAPES = ("box", "cylinder", "capsule", "sphere")
+OBSTACLE_SHAPES = ("box", "cylinder", "capsule", "sphere", "mesh")
+TOOL_SHAPES = ("box", "cylinder", "capsule", "sphere")
 #: every key a scene file may hold, by section (docs/scenes.md documents each one; a test
 #: holds the two to the same keys); ``shape`` is any shape of ``tool.shapes`` or
 #: ``obstacles``, with its kind's own size keys in ``shape:<kind>``
@@ -38,8 +40,9 @@ SCENE_KEYS: dict[str, frozenset[str]] = {
     "shape:sphere": frozenset({"radius_mm"}),
     "shape:cylinder": frozenset({"radius_mm", "length_mm"}),
     "shape:capsule": frozenset({"radius_mm", "length_mm"}),
+    "shape:mesh": frozenset({"file", "scale"}),
     "rack": frozenset({"front_mm", "slots", "pitch_mm", "card_mm", "clearance_mm", "depth_mm",
-                       "height_mm", "wall_mm"}),
+                       "height_mm", "wall_mm", "geometry"}),
     "tasks": frozenset({"depth_mm", "margin_mm", "lateral_tol_mm", "angular_tol_deg",
                         "card_side"}),
     "risk_zones": frozenset({"name", "obstacles", "margin_mm"}),
@@ -49,12 +52,14 @@ SCENE_KEYS: dict[str, frozenset[str]] = {
 @dataclass(frozen=True, eq=False)
 class Shape:
     """A primitive: ``kind`` box (size = x, y, z) | cylinder/capsule (radius, length along
-    local z) | sphere (radius); ``pose`` (4, 4) in its parent frame; metres."""
+    local z) | sphere (radius) | mesh (``mesh`` its triangles, size = its bounding box's
+    extent); ``pose`` (4, 4) in its parent frame; metres."""
 
     name: str
     kind: str
     size: tuple[float, ...]
     pose: np.ndarray = field(repr=False)
+    mesh: Mesh | None = field(default=None, repr=False)
 
 
 @dataclass(frozen=True)
@@ -215,14 +220,29 @@ def resolve_scene_path(name_or_path: str | Path) -> Path:
     return resolve_named(name_or_path, SCENES_DIR, "scene")
 
 
-def _shape(item: object, path: Path, where: str) -> Shape:
+def _shapes(item: object, path: Path, where: str, kinds: tuple[str, ...] = OBSTACLE_SHAPES,
+            ) -> list[Shape]:
+    """The shape of one entry (a mesh file of several named bodies: one per body)."""
     if not isinstance(item, dict):
         raise InputError(path, where, "must be a mapping")
     s = Fields(item, path, f"{where}.")
     kind = s.string("shape")
-    if kind not in OBSTACLE_SHAPES:
-        raise s.error("shape", f"unknown shape {kind!r}; expected one of {list(OBSTACLE_SHAPES)}")
+    if kind not in kinds:
+        raise s.error("shape", f"unknown shape {kind!r}; expected one of {list(kinds)}")
     s.check_keys(set(SCENE_KEYS["shape"] | SCENE_KEYS[f"shape:{kind}"]))
+    pose = np.eye(4)
+    pose[:3, :3] = rpy_matrix(s.vector("rpy_deg", 3, [0, 0, 0], low=-360, high=360) * DEG)
+    pose[:3, 3] = s.vector("xyz_mm", 3, [0, 0, 0], low=-1e5, high=1e5) * MM
+    name = s.string("name")
+    if kind == "mesh":
+        parts = load_mesh_parts(s.string("file"), path, f"{where}.file",
+                                s.number("scale", 1.0, low=1e-6, high=1e6))
+        return [Shape(name if part is None else f"{name}_{part}", "mesh",
+                      tuple(float(x) for x in m.extent), pose, m) for part, m in parts]
+    return [_primitive(s, kind, name, pose)]
+
+
+def _primitive(s: Fields, kind: str, name: str, pose: np.ndarray) -> Shape:
     if kind == "box":
         size = tuple(s.vector("size_mm", 3, low=0.1, high=1e5) * MM)
     elif kind == "sphere":
@@ -230,10 +250,7 @@ def _shape(item: object, path: Path, where: str) -> Shape:
     else:
         size = (s.number("radius_mm", low=0.1, high=1e5) * MM,
                 s.number("length_mm", low=0.0, high=1e5) * MM)
-    pose = np.eye(4)
-    pose[:3, :3] = rpy_matrix(s.vector("rpy_deg", 3, [0, 0, 0], low=-360, high=360) * DEG)
-    pose[:3, 3] = s.vector("xyz_mm", 3, [0, 0, 0], low=-1e5, high=1e5) * MM
-    return Shape(s.string("name"), kind, size, pose)
+    return Shape(name, kind, size, pose)
 
 
 # m: a tool point this far from another is another tool (a gripper against the bare
@@ -284,11 +301,12 @@ def load_scene(name_or_path: str | Path) -> Scene:
     tool_raw = t.data.get("shapes") or []
     if not isinstance(tool_raw, list):
         raise t.error("shapes", "must be a list of shapes")
-    tool_shapes = tuple(_shape(x, path, f"tool.shapes[{i}]") for i, x in enumerate(tool_raw))
+    tool_shapes = tuple(sh for i, x in enumerate(tool_raw)
+                        for sh in _shapes(x, path, f"tool.shapes[{i}]", TOOL_SHAPES))
     raw = f.data.get("obstacles") or []
     if not isinstance(raw, list):
         raise f.error("obstacles", "must be a list of shapes")
-    obstacles = [_shape(x, path, f"obstacles[{i}]") for i, x in enumerate(raw)]
+    obstacles = [sh for i, x in enumerate(raw) for sh in _shapes(x, path, f"obstacles[{i}]")]
     rack = None
     r = f.sub("rack", required=False)
     if r is not None:
@@ -307,7 +325,20 @@ def load_scene(name_or_path: str | Path) -> Scene:
             raise r.error("pitch_mm", "slot pitch must exceed the slot width (card + 2 clearance)")
         if card[1] > rack.depth or card[2] > rack.height:
             raise r.error("card_mm", "the card must fit the rack's depth and height")
-        obstacles += rack.boxes()
+        geometry = r.string("geometry", "boxes")
+        if geometry not in ("boxes", "obstacles"):
+            raise r.error("geometry", "must be 'boxes' (the rack drawn from these figures) or "
+                          "'obstacles' (its parts are among the obstacles, named rack_*)")
+        if geometry == "boxes":
+            obstacles += rack.boxes()
+        else:  # a CAD rack: the guides a card task may touch must be there by their names
+            have = {o.name for o in obstacles}
+            need = [b.name for b in rack.boxes() if b.name.startswith("rack_guide_")]
+            missing = [n for n in need if n not in have]
+            if missing:
+                raise r.error("geometry", f"the rack's parts come from the obstacles, but "
+                              f"{', '.join(missing[:3])}{' ...' if len(missing) > 3 else ''} "
+                              f"(the guides beside the {rack.slots} slots) are not among them")
     tasks = NO_TASKS
     tf = f.sub("tasks", required=False)
     if tf is not None:
@@ -353,7 +384,12 @@ def load_scene(name_or_path: str | Path) -> Scene:
                            "and 'other obstacles' name the rest of the scene in reports)")
         zones.append(RiskZone(zname, tuple(chosen),
                               zf.number("margin_mm", low=0.0, high=1000.0) * MM))
-    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    h = hashlib.sha256(path.read_bytes())
+    for o in obstacles:  # a mesh file changed is another scene
+        if o.mesh is not None:
+            h.update(np.ascontiguousarray(o.mesh.vertices).tobytes())
+            h.update(np.ascontiguousarray(o.mesh.faces).tobytes())
+    digest = h.hexdigest()
     return Scene(name=f.string("name"), base=base, margin=margin, obstacles=tuple(obstacles),
                  tool_shapes=tool_shapes, tcp=tcp, risk_zones=tuple(zones), prior=prior,
                  rack=rack, homes=homes, tasks=tasks, source=path, digest=digest)

@@ -1,0 +1,161 @@
+"""Mesh obstacles: triangle meshes from CAD files (STL, OBJ, PLY, GLB) through trimesh.
+
+A scene obstacle ``{shape: mesh, file: PATH, scale: S}`` is read here (the path relative
+to the scene file; the file's coordinates are millimetres times ``scale``, so a mesh
+drawn in metres takes ``scale: 1000``), checked (readable, triangles, finite, a size
+between MIN_EXTENT and MAX_EXTENT, which catches a wrong unit), and kept as vertices and
+faces in metres. A file holding several named bodies (a GLB scene, an OBJ with objects)
+gives one obstacle per body, named ``<name>_<body>``: a CAD rack exported with its parts
+named ``back``, ``guide_3``, ... becomes the obstacles ``rack_back``, ``rack_guide_3``.
+
+fcl measures distances to a mesh's surface: a body wholly inside a closed mesh would be
+at a positive distance. For a watertight mesh the collision model therefore also asks
+whether a body's centre lies inside (the generalised winding number, :func:`winding`),
+and counts that as contact.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..robot import MM
+
+MESH_SUFFIXES = (".stl", ".obj", ".ply", ".glb", ".gltf", ".off")
+MIN_EXTENT = 1.0 * MM  # m: a mesh smaller than this is in other units than assumed
+MAX_EXTENT = 50.0  # m
+MAX_FACES = 200_000
+
+
+@dataclass(frozen=True, eq=False)
+class Mesh:
+    """A triangle mesh in its obstacle's frame: ``vertices`` (V, 3) m, ``faces`` (F, 3)
+    vertex indices; ``watertight``: closed and consistently oriented (a solid whose
+    inside counts as contact); ``source``: the file it came from."""
+
+    vertices: np.ndarray = field(repr=False)
+    faces: np.ndarray = field(repr=False)
+    watertight: bool
+    source: str
+
+    @property
+    def extent(self) -> np.ndarray:
+        """Size of its axis-aligned bounding box (3,) m."""
+        return self.vertices.max(axis=0) - self.vertices.min(axis=0)
+
+    def radius(self) -> float:
+        """Radius of a sphere about the frame's origin that holds the mesh (m)."""
+        return float(np.linalg.norm(self.vertices, axis=1).max())
+
+    def bvh(self):  # noqa: ANN201
+        """The python-fcl BVH model of the surface."""
+        import fcl
+
+        model = fcl.BVHModel()
+        model.beginModel(len(self.vertices), len(self.faces))
+        model.addSubModel(np.ascontiguousarray(self.vertices, float),
+                          np.ascontiguousarray(self.faces, np.int32))
+        model.endModel()
+        return model
+
+
+def winding(mesh: Mesh, points: np.ndarray) -> np.ndarray:
+    """Generalised winding number of a closed mesh at ``points`` (n, 3) (in the mesh's
+    frame): about 1 inside, 0 outside (the solid angles of the triangles seen from the
+    point, over 4 pi; Jacobson et al. 2013). -> (n,)"""
+    points = np.asarray(points, float).reshape(-1, 3)
+    tri = mesh.vertices[mesh.faces]  # (F, 3, 3)
+    out = np.empty(len(points))
+    for i, p in enumerate(points):
+        a, b, c = (tri[:, k] - p for k in range(3))
+        la, lb, lc = (np.linalg.norm(x, axis=1) for x in (a, b, c))
+        det = np.einsum("ij,ij->i", a, np.cross(b, c))
+        den = (la * lb * lc + np.einsum("ij,ij->i", a, b) * lc
+               + np.einsum("ij,ij->i", b, c) * la + np.einsum("ij,ij->i", c, a) * lb)
+        out[i] = np.sum(2 * np.arctan2(det, den)) / (4 * np.pi)
+    return out
+
+
+def _checked(m, path: Path, where: str, scale: float, label: str) -> Mesh:  # noqa: ANN001
+    """A trimesh.Trimesh checked and turned into a Mesh in metres (errors name the scene
+    file ``path`` and its entry ``where``)."""
+    v = np.asarray(m.vertices, float) * scale * MM
+    f = np.asarray(m.faces, np.int64)
+    if len(f) == 0 or len(v) < 3:
+        raise InputError(path, where, f"{label} holds no triangles")
+    if not np.isfinite(v).all():
+        raise InputError(path, where, f"{label} has vertices that are not finite")
+    if len(f) > MAX_FACES:
+        raise InputError(path, where, f"{label} has {len(f)} triangles (at most {MAX_FACES}: "
+                         "simplify it)")
+    size = float((v.max(axis=0) - v.min(axis=0)).max())
+    if size < MIN_EXTENT:
+        raise InputError(path, where, f"{label} is {size / MM:.3g} mm across with scale "
+                         f"{scale:g} (coordinates read as mm x scale): drawn in metres? set "
+                         "scale: 1000")
+    if size > MAX_EXTENT:
+        raise InputError(path, where, f"{label} is {size:.3g} m across with scale {scale:g} "
+                         "(coordinates read as mm x scale): drawn in other units? set scale")
+    return Mesh(v, f, bool(m.is_watertight and m.is_winding_consistent), str(label))
+
+
+def load_mesh_parts(file: str, scene_file: Path, where: str, scale: float = 1.0,
+                    ) -> list[tuple[str | None, Mesh]]:
+    """The bodies of a mesh file ``file`` (relative to the scene file's folder; errors
+    name ``scene_file`` and its entry ``where``): [(None, mesh)]
+    for a single body, [(body name, mesh), ...] for a file of named bodies (each placed
+    where the file puts it). Every failure is an InputError naming the file."""
+    import trimesh
+
+    path = Path(file) if Path(file).is_absolute() else Path(scene_file).parent / file
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise InputError(scene_file, where, f"mesh file {file!r}: expected one of "
+                         f"{', '.join(MESH_SUFFIXES)}")
+    if not path.is_file():
+        raise InputError(scene_file, where, f"mesh file {file!r} not found (looked for {path})")
+    try:
+        loaded = trimesh.load(path, process=True)
+    except Exception as exc:  # noqa: BLE001 - trimesh raises many kinds: one line for all
+        raise InputError(scene_file, where, f"mesh file {file!r} cannot be read: "
+                         f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
+                         ) from None
+    if isinstance(loaded, trimesh.Scene):
+        parts = []
+        for node in loaded.graph.nodes_geometry:
+            T, gname = loaded.graph[node]
+            g = loaded.geometry[gname]
+            if not isinstance(g, trimesh.Trimesh):
+                continue
+            parts.append((str(node), _checked(g.copy().apply_transform(T), scene_file, where, scale,
+                                              f"body {node!r} of {file!r}")))
+        if not parts:
+            raise InputError(scene_file, where, f"mesh file {file!r} holds no triangle mesh")
+        names = [n for n, _ in parts]
+        if len(set(names)) != len(names):
+            raise InputError(scene_file, where, f"mesh file {file!r} names two bodies alike")
+        return parts if len(parts) > 1 else [(None, parts[0][1])]
+    if not isinstance(loaded, trimesh.Trimesh):
+        raise InputError(scene_file, where, f"mesh file {file!r} holds no triangle mesh")
+    return [(None, _checked(loaded, scene_file, where, scale, f"mesh {file!r}"))]
+
+
+def export_shapes(shapes: list, path: str | Path, prefix: str = "") -> Path:
+    """Write box shapes (scene.Shape, module frame) as one mesh file of named bodies (GLB:
+    metres, so a scene reads it with ``scale: 1000``), each body named after its shape
+    without ``prefix``: how the shipped CAD rack was made from the box rack
+    (scripts/make_rack_mesh.py)."""
+    import trimesh
+
+    out = trimesh.Scene()
+    for sh in shapes:
+        if sh.kind != "box":
+            raise ValueError(f"only boxes are exported, not {sh.kind} ({sh.name})")
+        name = sh.name.removeprefix(prefix)
+        out.add_geometry(trimesh.creation.box(extents=sh.size, transform=sh.pose),
+                         node_name=name, geom_name=name)
+    path = Path(path)
+    out.export(path)
+    return path
