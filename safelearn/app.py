@@ -561,7 +561,8 @@ class DemoResult(JsonResult):
 
 
 def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
-         progress: Callable[[int, int], None] | None = print_progress) -> DemoResult:
+         progress: Callable[[int, int], None] | None = print_progress,
+         scene: str | Path = "station_rack") -> DemoResult:
     """The whole mission on the shipped default scenario.
 
     A drifted PUMA 560 (robots/puma560_drift_transmission.yaml: encoder offsets, gear
@@ -569,11 +570,14 @@ def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
     scenes/station_rack.yaml without going near the card rack; the learned IK (and the
     nominal one) is certified for the card tasks; the certified tasks insert and extract
     a card in every slot of the simulated arm; the report is written. ``say`` receives
-    the lines to show.
+    the lines to show. ``scene``: another scene with card tasks (a file or a shipped name).
     """
     out = Path(out)
     robot = load_robot("puma560")
-    scene = load_scene("station_rack")
+    scene = load_scene(scene)
+    if not scene.has_tasks:
+        raise SafelearnError(f"scene {scene.name} has no card tasks: the mission needs a rack "
+                             "with tasks")
     drift = load_deformation(data_path("robots", "puma560_drift_transmission.yaml"))
     if out.exists():
         shutil.rmtree(out)

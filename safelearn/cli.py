@@ -25,7 +25,8 @@ units and formats:
                 base frame)
   solution CSV: q1_rad,...,q6_rad,status  (status ok, or a word saying why not)
   --robot NAME|PATH: a shipped robot (puma560, station_arm) or a robot YAML
-  --scene NAME|PATH: a shipped scene (open, station_rack) or a scene YAML
+  --scene NAME|PATH: a shipped scene (bare, open, station_rack, station_rack_cad)
+                or a scene YAML
   --deformation NAME|PATH: a shipped drift (puma560_drift_geometric,
                 puma560_drift_transmission) or a deformation YAML; its keys, all
                 optional: joint_offsets_deg, transmission {amplitude_deg, phase_deg},
@@ -290,7 +291,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from . import app
 
-    app.demo(Path(args.out), seed=args.seed, say=print)
+    app.demo(Path(args.out), seed=args.seed, say=print, scene=args.scene)
     return 0
 
 
@@ -514,6 +515,9 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=_formatter, epilog=UNITS)
     p.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
+    p.add_argument("--scene", default="station_rack",
+                   help="the scene of the mission, with card tasks (default station_rack; "
+                        "station_rack_cad: the same rack from a CAD mesh)")
     p.set_defaults(func=_cmd_demo)
     return parser
 

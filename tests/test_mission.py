@@ -333,3 +333,22 @@ def test_a_rack_from_stl_files_certifies_as_the_box_rack(run, tmp_path):
     sim = app.simulate(run, stl, load_deformation(GEOMETRIC), certification=mesh)
     assert sim.summary.succeeded == sum(c.certified for c in mesh.of_model("learned"))
     assert main(["report", str(run), "--scene", str(path), "--out", str(tmp_path / "r")]) == 0
+
+
+def test_the_demo_needs_a_scene_with_card_tasks(tmp_path, capsys):
+    assert main(["demo", "--scene", "open", "--out", str(tmp_path / "d")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "scene open has no card tasks" in err[0]
+    assert not (tmp_path / "d").exists()
+
+
+@pytest.mark.slow
+def test_the_mission_beside_the_cad_rack(tmp_path):
+    """The whole demo beside the rack from CAD: planned, relearned, every task certified
+    and succeeded, the true arm outside every margin (make bench measures it too)."""
+    from safelearn import app
+
+    result = app.demo(tmp_path / "cad", scene="station_rack_cad", progress=None)
+    assert result.certification.summary.learned_certified == 16
+    assert result.simulation.summary.succeeded == 16
+    assert all(r.violations == 0 for r in result.relearn.risk_zones_true_arm.values())
