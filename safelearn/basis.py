@@ -344,11 +344,16 @@ class TrigModel:
 
         - noise: 3 sigma of the measurement noise propagated through the fit (sigma from
           the fit residual; 0 for an interpolating fit, whose residual is 0);
-        - truncation: what the fit makes of the part of the function beyond its degrees,
-          of size at most T (:meth:`truncation`) everywhere: T where it is not fitted,
-          plus what it puts into the fit at ``s``, at most Lambda(s) T with Lambda(s) the
-          Lebesgue function of the fit (:meth:`lebesgue`: exact from the fit's ``knots``
-          (N, d), else its bound sqrt(N h(s)) with h the leverage).
+        - truncation, for an interpolating fit (as many knots as coefficients, or fewer
+          independent ones: no residual to show what the basis misses): what the fit
+          makes of the part of the function beyond its degrees, of size at most T
+          (:meth:`truncation`) everywhere: T where it is not fitted, plus what it puts
+          into the fit at ``s``, at most Lambda(s) T with Lambda(s) the Lebesgue function
+          of the fit (:meth:`lebesgue`: exact from the fit's ``knots`` (N, d), else its
+          bound sqrt(N h(s)) with h the leverage). An over-determined fit shows its
+          truncation in its residual, hence in sigma; its coefficients, moreover, carry
+          the noise in combinations the knots hardly see (large, cancelling harmonics on
+          a box smaller than the period), which would make T meaningless there.
 
         With ``rotation`` (the outputs are a rotation's nine elements) the error moves the
         fitted rotation by a small rotation, whose angle is the element norm / sqrt(2).
@@ -358,7 +363,8 @@ class TrigModel:
         outputs = np.asarray(outputs)
         sigma = self.noise_sigma(outputs)
         s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
-        tail = float(np.linalg.norm(self.truncation(outputs)))
+        interpolating = self.n_knots <= self.coef.shape[0]
+        tail = float(np.linalg.norm(self.truncation(outputs))) if interpolating else 0.0
         if sigma == 0.0 and tail == 0.0:
             return np.zeros(len(s))
         noise = 3 * sigma * np.sqrt(self.query_leverage(s) * len(outputs)) if sigma else 0.0

@@ -110,3 +110,21 @@ def test_own_error_bounds_the_drifted_arms_functions(puma, scale, rng):
                 true = np.linalg.norm(err[:, out], axis=1) / (np.sqrt(2) if rot else 1)
                 est = fit.error_estimate(s, out, rotation=rot, knots=knots)
                 assert true.max() > 0 and np.all(true <= est), (scale, part, (true / est).max())
+
+
+def test_an_over_determined_fit_shows_its_truncation_in_its_residual(puma, rng):
+    """With more knots than coefficients the own error is 3 sigma of the residual through
+    the fit, whatever its coefficients (noise makes them large and cancelling on a box
+    smaller than the period): no truncation term is added to it."""
+    lo, hi = puma.ws_lower[:3], puma.ws_upper[:3]
+    knots = rng.uniform(lo, hi, (229, 3))
+    q = np.tile((puma.ws_lower + puma.ws_upper) / 2, (len(knots), 1))
+    q[:, :3] = knots
+    y = puma.frames(q)[:, 4, :3, 3] + rng.normal(0, 5e-5, (len(knots), 3))
+    fit = TrigModel.fit(knots, y, 2, lo, hi)
+    s = rng.uniform(lo, hi, (50, 3))
+    out = np.arange(3)
+    noise = 3 * fit.noise_sigma(out) * np.sqrt(fit.query_leverage(s) * 3)
+    assert np.allclose(fit.error_estimate(s, out, knots=knots), noise)
+    # what the coefficients' decay would say is the noise's, not the function's
+    assert np.linalg.norm(fit.truncation(out)) > 10 * noise.max()
