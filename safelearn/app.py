@@ -25,7 +25,7 @@ from typing import NoReturn
 import numpy as np
 
 from .arm import Noise, SimulatedArm
-from .campaign import JOURNAL, STOPPED, execute_plan, print_progress, read_journal, remeasure
+from .campaign import JOURNAL, STOPPED, execute_plan, read_journal, remeasure
 from .certificates import CertificationResult, certify_models, forward_pose, run_digests
 from .deformation import Deformation, load_deformation
 from .errors import OutlierReading, ProtectiveStop, SafelearnError, SafetyViolation
@@ -37,6 +37,7 @@ from .learners.fitting import check_repeats
 from .model_io import load_model, save_model
 from .planning import RelearnOptions, campaign_plan, costs_text, learner_for
 from .probe import Belief, ProbeRefused, belief_of, probe_dir, probe_plan
+from .progress import Progress, phase
 from .records import Record
 from .report.render import write_report
 from .resources import data_path
@@ -163,7 +164,9 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     model on ``n_check`` random free poses of the drifted arm (0: no check).
 
     ``robot``: the nominal robot; ``scene`` (default: the plan's, or ``open``) gives the
-    tool and the obstacles; ``progress(done, total)`` is called after every command.
+    tool and the obstacles; ``progress``: a :class:`~safelearn.progress.Progress` (each
+    phase announced, with its counter and time left), or ``f(done, total)`` called after
+    every command.
     A resume is refused with another drift, noise or seed than the journal's unless
     ``accept_changes``; the simulated arm rests where the journal left it (``arm_at``
     ``journal``) or at ``home`` (it was homed meanwhile), and is brought back onto the
@@ -223,10 +226,11 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         camp.stages.append((pdir, pplan))
         if main_j is None:
             try:
-                precords = execute_plan(arm, pplan, pdir, resume=probe_j is not None,
-                                        progress=progress, run_info=run_info,
-                                        accept_changes=accept_changes,
-                                        model=CollisionModel(mrobot, scene))
+                with phase(progress, "probe", len(pplan.commands), "movements") as tick:
+                    precords = execute_plan(arm, pplan, pdir, resume=probe_j is not None,
+                                            progress=tick, run_info=run_info,
+                                            accept_changes=accept_changes,
+                                            model=CollisionModel(mrobot, scene))
             except ProtectiveStop as stop:
                 camp.halt(stop)
         else:
@@ -245,7 +249,8 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         write_atomic(pdir / "belief.json", json.dumps(belief.to_json(), indent=2) + "\n")
     if plan is None:
         plan = campaign_plan(robot, bscene, options, belief=believed if probing else None,
-                             spent=0 if pplan is None else len(pplan.commands))
+                             spent=0 if pplan is None else len(pplan.commands),
+                             progress=progress if isinstance(progress, Progress) else None)
         plan.meta["belief"] = probing
         run_dir.mkdir(parents=True, exist_ok=True)
         plan.save(own_plan)
@@ -254,13 +259,15 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     t1 = time.perf_counter()
     collision = CollisionModel(believed, bscene)
     try:
-        records = execute_plan(arm, plan, run_dir, resume=resume, progress=progress,
-                               run_info=run_info, accept_changes=accept_changes,
-                               model=collision, robot=believed)
+        with phase(progress, "campaign", len(plan.commands), "movements") as tick:
+            records = execute_plan(arm, plan, run_dir, resume=resume, progress=tick,
+                                   run_info=run_info, accept_changes=accept_changes,
+                                   model=collision, robot=believed)
     except ProtectiveStop as stop:
         camp.halt(stop)
     t2 = time.perf_counter()
-    model, remeasured = camp.fit(plan, records, collision, believed)
+    with phase(progress, "fitting the model (every reading checked against the others)"):
+        model, remeasured = camp.fit(plan, records, collision, believed)
     t3 = time.perf_counter()
     save_model(model, run_dir)
     cfg = model.config
@@ -269,9 +276,11 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     zones = zones or None
     checks = {}
     if n_check:
-        checks = {"simulated_check": scene_check(model, arm, scene, n_check, options.seed),
-                  "nominal_check": scene_check(nominal_ik(mrobot), arm, scene, n_check,
-                                               options.seed)}
+        with phase(progress, f"checking the learned and the nominal IK on {n_check} free "
+                   "poses of the drifted arm"):
+            checks = {"simulated_check": scene_check(model, arm, scene, n_check, options.seed),
+                      "nominal_check": scene_check(nominal_ik(mrobot), arm, scene, n_check,
+                                                   options.seed)}
     summary = RelearnSummary(
         robot=robot.name, scene=scene.name, method="decomposed", basis=cfg.basis,
         degree=cfg.degree, residual=cfg.residual, orientation=cfg.orientation,
@@ -479,22 +488,25 @@ def _check_campaign(run_dir: Path) -> None:
 
 
 def certify(run_dir: str | Path, scene: Scene, tasks: list[str] | None = None,
-            ) -> CertificationResult:
+            progress: Progress | None = None) -> CertificationResult:
     """Certificates of the run's learned model and of the nominal model for the scene's card
     tasks (all, or those named), with their joint paths and the digests of the files they
     were made from; ``.save(CERT.json)`` writes CERT.json and CERT.txt."""
     model, validation = load_run(run_dir, scene)
     robot = scene.mission_robot(load_robot(model.robot.name))
     chosen = select_tasks(scene, tasks)
-    return certify_models({"learned": model, "nominal": nominal_ik(robot)}, robot, scene,
-                          chosen, validation, run_dir=str(run_dir),
-                          digests=run_digests(run_dir, scene, robot))
+    with phase(progress, "certifying the learned and the nominal IK", 2 * len(chosen),
+               "tasks") as tick:
+        return certify_models({"learned": model, "nominal": nominal_ik(robot)}, robot, scene,
+                              chosen, validation, run_dir=str(run_dir),
+                              digests=run_digests(run_dir, scene, robot), progress=tick)
 
 
 def simulate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
              tasks: list[str] | None = None,
              certification: CertificationResult | None = None,
-             faults: list[Fault] | None = None) -> SimulationResult:
+             faults: list[Fault] | None = None,
+             progress: Progress | None = None) -> SimulationResult:
     """Run the learned joints of each task on the simulated drifted arm: exactly the joint
     paths of ``certification`` (refused when its digests are not those of the run, the
     scene and the robot given), or, without one, of certificates made now.
@@ -515,37 +527,56 @@ def simulate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
     if missing:
         raise SafelearnError(f"the certificates hold no learned certificate for {missing}: "
                              "certify those tasks first")
-    results: list[TaskRun] = []
+    results: list[_Simulated] = []
     sent = 0
     noise = scene.prior.sigmas * np.sqrt(3.0) * scene.prior.measurement
-    for t in chosen:
-        cert = by_task[t.name]
-        if len(cert.q) != len(t.poses):
-            raise SafelearnError(f"the certificate of {t.name} holds {len(cert.q)} joint "
-                                 f"vectors, the task has {len(t.poses)} waypoints")
-        b_pos, b_ori = cert.figures.get("bound_pos_mm"), cert.figures.get("bound_ori_rad")
-        watch = None
-        if np.all(np.isfinite(cert.q)) and b_pos is not None and np.isfinite(b_pos) and \
-                b_ori is not None and np.isfinite(b_ori):
-            watch = Watch(forward_pose(model, cert.q), b_pos * 1e-3 + noise, b_ori)
-        run = simulate_task(t, cert.q, robot, scene, deformation, faults=faults, start=sent,
-                            watch=watch)
-        # the waypoints sent: all, or up to the one the task stopped at (a stalled one was
-        # sent too, it was not answered)
-        sent += len(cert.q) if run.stopped_at is None else run.stopped_at + 1
-        results.append(replace(run, certified=cert.certified))
+    with phase(progress, "running the tasks on the simulated drifted arm", len(chosen),
+               "tasks") as tick:
+        for t in chosen:
+            results.append(_simulated(t, by_task[t.name], model, robot, scene, deformation,
+                                      faults, sent, noise))
+            sent += results[-1].sent
+            tick(len(results))
     source = None if deformation is None or deformation.source is None else \
         str(deformation.source)
-    return SimulationResult.of(str(run_dir), scene.name, source, results)
+    return SimulationResult.of(str(run_dir), scene.name, source,
+                               [r.run for r in results])
+
+
+@dataclass(frozen=True)
+class _Simulated:
+    run: TaskRun
+    sent: int  # waypoints sent
+
+
+def _simulated(t, cert, model, robot, scene, deformation, faults, sent,  # noqa: ANN001
+               noise: float) -> _Simulated:
+    """One task of :func:`simulate`, watched; the waypoints it sent."""
+    if len(cert.q) != len(t.poses):
+        raise SafelearnError(f"the certificate of {t.name} holds {len(cert.q)} joint "
+                             f"vectors, the task has {len(t.poses)} waypoints")
+    b_pos, b_ori = cert.figures.get("bound_pos_mm"), cert.figures.get("bound_ori_rad")
+    watch = None
+    if np.all(np.isfinite(cert.q)) and b_pos is not None and np.isfinite(b_pos) and \
+            b_ori is not None and np.isfinite(b_ori):
+        watch = Watch(forward_pose(model, cert.q), b_pos * 1e-3 + noise, b_ori)
+    run = simulate_task(t, cert.q, robot, scene, deformation, faults=faults, start=sent,
+                        watch=watch)
+    # the waypoints sent: all, or up to the one the task stopped at (a stalled one was
+    # sent too, it was not answered)
+    return _Simulated(replace(run, certified=cert.certified),
+                      len(cert.q) if run.stopped_at is None else run.stopped_at + 1)
 
 
 # ------------------------------------------------------------------ report
-def report(run_dir: str | Path, out: str | Path, scene: Scene | None = None) -> Path:
+def report(run_dir: str | Path, out: str | Path, scene: Scene | None = None,
+           progress: Progress | None = None) -> Path:
     """report.html (figures embedded), report.md and report.json of a run in ``out``, from
     RUN_DIR's summary.json, journal, cert.json and (when present) sim.json; in ``scene``
     (default: the one the run was learned in, by the file it records, else by name),
     whose tool must be the model's."""
-    return write_report(run_dir, out, scene)
+    with phase(progress, "writing the report (figures)"):
+        return write_report(run_dir, out, scene)
 
 
 # ------------------------------------------------------------------ demo
@@ -561,7 +592,7 @@ class DemoResult(JsonResult):
 
 
 def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
-         progress: Callable[[int, int], None] | None = print_progress,
+         progress: Progress | None = None,
          scene: str | Path = "station_rack") -> DemoResult:
     """The whole mission on the shipped default scenario.
 
@@ -602,14 +633,14 @@ def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
         f"mm (max {learned.pos_max_mm:.2e}), orientation {learned.ori_mean_rad:.2e} rad "
         f"(max {learned.ori_max_rad:.2e}), {learned.unreachable} unreachable")
     say("2/4 certifying the card tasks ...")
-    cert = certify(out, scene)
+    cert = certify(out, scene, progress=progress)
     cert.save(out / "cert.json")
     s = cert.summary
     say(f"    learned IK: {s.learned_certified}/{s.tasks} tasks certified; nominal IK: "
         f"{s.nominal_certified}/{s.tasks}")
     say("3/4 inserting and extracting a card in every slot of the simulated drifted arm ...")
     done = [c.task for c in cert.of_model("learned") if c.certified]
-    sim = simulate(out, scene, drift, done, cert) if done else None
+    sim = simulate(out, scene, drift, done, cert, progress=progress) if done else None
     if sim:
         sim.save(out / "sim.json")
         m = sim.summary
@@ -619,6 +650,6 @@ def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
     else:
         say("    no task certified: nothing is sent near the rack")
     say("4/4 writing the report ...")
-    page = report(out, out / "report")
+    page = report(out, out / "report", progress=progress)
     say(f"results in {out}/ (model, plan, journal, summary, cert, sim); report: {page}")
     return DemoResult(summary, cert, sim, str(page))

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 from collections.abc import Callable
 from contextlib import nullcontext
 from dataclasses import dataclass, field
@@ -404,18 +403,3 @@ def _append(fh, line: str) -> None:  # noqa: ANN001
     fh.write(line)
     fh.flush()
     os.fsync(fh.fileno())
-
-
-def print_progress(done: int, total: int) -> None:
-    """A one-line progress bar on stderr (a line per quarter when stderr is not a terminal)."""
-    if not sys.stderr.isatty():
-        if done == total or done % max(1, total // 4) == 0:
-            sys.stderr.write(f"  commands {done}/{total}\n")
-        return
-    if done == total or done % max(1, total // 50) == 0:
-        width = 30
-        fill = int(width * done / total)
-        sys.stderr.write(f"\r  commands [{'#' * fill}{'.' * (width - fill)}] {done}/{total}")
-        if done == total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()

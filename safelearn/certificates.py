@@ -359,11 +359,17 @@ def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, tas
 
 def certify_models(models: dict[str, DecomposedIK], robot: Robot, scene: Scene,
                    tasks: list[CardTask], validation: list[Record],
-                   run_dir: str = "", digests: dict | None = None) -> CertificationResult:
+                   run_dir: str = "", digests: dict | None = None,
+                   progress=None) -> CertificationResult:  # noqa: ANN001
     """Certificates of each named model (``learned``, ``nominal``) for every task;
-    ``digests`` name the files they were made from (model, journal, scene, robot)."""
-    certs = [certify_task(m, name, robot, scene, t, validation)
-             for name, m in models.items() for t in tasks]
+    ``digests`` name the files they were made from (model, journal, scene, robot);
+    ``progress(done)`` after each certificate."""
+    certs = []
+    for name, m in models.items():
+        for t in tasks:
+            certs.append(certify_task(m, name, robot, scene, t, validation))
+            if progress is not None:
+                progress(len(certs))
     return CertificationResult.of(run_dir, scene.name, robot.name, len(validation), certs,
                                   digests)
 

@@ -109,10 +109,10 @@ def _cmd_urdf(args: argparse.Namespace) -> int:
 
 def _cmd_relearn(args: argparse.Namespace) -> int:
     from . import app
-    from .campaign import print_progress
     from .deformation import load_deformation
     from .faults import parse_fault
     from .planning import RelearnOptions
+    from .progress import Progress
     from .robot import load_robot
     from .safety.scene import load_scene
 
@@ -125,7 +125,7 @@ def _cmd_relearn(args: argparse.Namespace) -> int:
                              seed=args.seed, probe=not args.no_probe)
     scene = load_scene(args.scene) if args.scene else None  # default: the plan's, or open
     summary = app.relearn(robot, drift, options, args.out, scene=scene, plan_path=args.plan,
-                          resume=args.resume, progress=print_progress,
+                          resume=args.resume, progress=Progress(),
                           accept_changes=args.accept_changes, arm_at=args.arm_at,
                           faults=[parse_fault(f) for f in args.fault or []])
     print(summary.text())
@@ -135,8 +135,8 @@ def _cmd_relearn(args: argparse.Namespace) -> int:
 
 def _cmd_plan(args: argparse.Namespace) -> int:
     from . import app
-    from .campaign import print_progress
     from .planning import RelearnOptions, costs_text
+    from .progress import Progress
     from .robot import load_robot
     from .safety.scene import load_scene
 
@@ -145,7 +145,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     scene = load_scene(args.scene)
     options = RelearnOptions(basis=args.basis, degree=args.degree, knots=args.knots,
                              residual=args.residual, seed=args.seed)
-    plan = app.plan(robot, scene, options, progress=print_progress)
+    plan = app.plan(robot, scene, options, progress=Progress())
     plan.save(args.out)
     print(f"plan for {robot.name} in {scene.name}: {plan.summary.text()}")
     print(f"movements: {costs_text(plan.meta['movements'])}")
@@ -155,9 +155,10 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 
 def _cmd_certify(args: argparse.Namespace) -> int:
     from . import app
+    from .progress import Progress
     from .safety.scene import load_scene
 
-    result = app.certify(args.run_dir, load_scene(args.scene), args.tasks)
+    result = app.certify(args.run_dir, load_scene(args.scene), args.tasks, progress=Progress())
     json_path, txt = result.save(args.out)
     print(result.text())
     print(f"wrote {json_path} and {txt}")
@@ -169,12 +170,14 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from .certificates import CertificationResult
     from .deformation import load_deformation
     from .faults import parse_fault
+    from .progress import Progress
     from .safety.scene import load_scene
 
     cert = CertificationResult.load(args.cert) if args.cert else None
     result = app.simulate(args.run_dir, load_scene(args.scene),
                           load_deformation(args.deformation), args.task, certification=cert,
-                          faults=[parse_fault(f) for f in args.fault or []])
+                          faults=[parse_fault(f) for f in args.fault or []],
+                          progress=Progress())
     result.save(args.out)
     print(result.text())
     print(f"wrote {args.out}")
@@ -277,21 +280,23 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 def _cmd_report(args: argparse.Namespace) -> int:
     from . import app
+    from .progress import Progress
 
     scene = None
     if args.scene:
         from .safety.scene import load_scene
 
         scene = load_scene(args.scene)
-    page = app.report(args.run_dir, args.out, scene)
+    page = app.report(args.run_dir, args.out, scene, progress=Progress())
     print(f"wrote {page} (and report.md, report.json, figures) in {args.out}")
     return 0
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     from . import app
+    from .progress import Progress
 
-    app.demo(Path(args.out), seed=args.seed, say=print, scene=args.scene)
+    app.demo(Path(args.out), seed=args.seed, say=print, scene=args.scene, progress=Progress())
     return 0
 
 

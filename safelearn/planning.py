@@ -17,6 +17,7 @@ import numpy as np
 from .basis import TrigModel
 from .errors import SafelearnError
 from .learners import DecomposedConfig, DecomposedLearner
+from .progress import phase
 from .records import Sample
 from .robot import Robot
 from .safety.collision import CollisionModel
@@ -174,18 +175,11 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
                       validation, belief, pool)
 
 
-def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
-               progress, auto_knots: bool, max_knots: int, validation: int,  # noqa: ANN001
-               belief: Robot | None, pool=None,  # noqa: ANN001
-               ) -> tuple[TraversalPlan, SamplePlan]:
-    """make_plan once its configuration is chosen (grown here where the fit would be
-    ill-determined, with ``auto_knots``)."""
-    t0 = time.perf_counter()
-    mrobot = scene.mission_robot(robot) if belief is None else belief
-    mrobot.check_spherical_wrist()
-    cfg = campaign_config(config)
-    model = CollisionModel(mrobot, scene)
-    model.pool = pool
+def _safe_knots(mrobot: Robot, cfg: DecomposedConfig, model: CollisionModel,
+                auto_knots: bool, max_knots: int) -> tuple[SamplePlan, DecomposedConfig]:
+    """The safe samples of the campaign's grids, and the configuration they were planned
+    for (grown where unsafe knots would leave a trig fit ill-determined, with
+    ``auto_knots``)."""
     while True:
         learner = DecomposedLearner(mrobot, cfg)
         sp = plan_samples(learner.theta_nodes, learner.nu_nodes, model,
@@ -209,6 +203,23 @@ def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
                 f"{cfg.degree} ill-determined (condition numbers theta {conds['theta']:.3g}, "
                 f"nu {conds['nu']:.3g}): use more knots or a lower degree")
         cfg = _grown(cfg, conds)
+    return sp, cfg
+
+
+def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
+               progress, auto_knots: bool, max_knots: int, validation: int,  # noqa: ANN001
+               belief: Robot | None, pool=None,  # noqa: ANN001
+               ) -> tuple[TraversalPlan, SamplePlan]:
+    """make_plan once its configuration is chosen (grown here where the fit would be
+    ill-determined, with ``auto_knots``)."""
+    t0 = time.perf_counter()
+    mrobot = scene.mission_robot(robot) if belief is None else belief
+    mrobot.check_spherical_wrist()
+    cfg = campaign_config(config)
+    model = CollisionModel(mrobot, scene)
+    model.pool = pool
+    with phase(progress, "planning: choosing safe knots"):
+        sp, cfg = _safe_knots(mrobot, cfg, model, auto_knots, max_knots)
     certifying = scene.has_tasks
     twice = read_twice(sp, cfg.degree) if cfg.basis == "trig" and certifying else []
     samples = sp.samples() + twice + (validation_samples(model, validation, seed)
@@ -228,8 +239,10 @@ def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
             "moved_knots": sp.moves(),
             "sample_plan": sp.summary()}
     shapes = {"nu": cfg.nu_counts, "theta": cfg.theta_counts}
-    plan = build_plan(model, samples, mrobot.home, seed, scene.name, scene.digest, meta,
-                      progress=progress, grid_shapes=shapes, pool=pool)
+    with phase(progress, "planning: certifying every motion (conservative advancement, "
+               "OMPL detours)", len(samples) + 1, "motions") as tick:
+        plan = build_plan(model, samples, mrobot.home, seed, scene.name, scene.digest, meta,
+                          progress=tick, grid_shapes=shapes, pool=pool)
     seen = {int(i) for i in plan.sample_of if i >= 0}
     if plan.meta["unreached_samples"]:  # every theta knot's wrist observed at theta0?
         wrists = {tuple(np.round(samples[i].q[3:], 9)) for i in seen if samples[i].role == "nu"}
