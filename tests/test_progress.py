@@ -24,7 +24,7 @@ def test_a_long_phase_announces_itself_and_says_the_time_left(monkeypatch):
     monkeypatch.setattr(pg, "ANNOUNCE_S", 0.05)
     out = io.StringIO()
     p = Progress(out, tty=False)
-    with p.phase("planning", 40, "motions") as tick:
+    with p.phase("planning", 40, "motions"):
         time.sleep(0.2)
         for k in range(1, 41):
             p(k, 40)  # the object itself moves the current phase's counter
