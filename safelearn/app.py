@@ -255,6 +255,9 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         run_dir.mkdir(parents=True, exist_ok=True)
         plan.save(own_plan)
     _check_plan_belief(plan, scene, believed, bscene, probing)
+    if plan_path is not None and not own_plan.exists():  # the run holds the plan it ran
+        run_dir.mkdir(parents=True, exist_ok=True)
+        plan.save(own_plan)
     camp.stages.append((run_dir, plan))
     t1 = time.perf_counter()
     collision = CollisionModel(believed, bscene)
@@ -570,13 +573,13 @@ def _simulated(t, cert, model, robot, scene, deformation, faults, sent,  # noqa:
 
 # ------------------------------------------------------------------ report
 def report(run_dir: str | Path, out: str | Path, scene: Scene | None = None,
-           progress: Progress | None = None) -> Path:
+           progress: Progress | None = None, command: str | None = None) -> Path:
     """report.html (figures embedded), report.md and report.json of a run in ``out``, from
     RUN_DIR's summary.json, journal, cert.json and (when present) sim.json; in ``scene``
     (default: the one the run was learned in, by the file it records, else by name),
-    whose tool must be the model's."""
-    with phase(progress, "writing the report (figures)"):
-        return write_report(run_dir, out, scene)
+    whose tool must be the model's; ``command``: what made it (shown in the report)."""
+    with phase(progress, "writing the report (figures, the 3-D view)"):
+        return write_report(run_dir, out, scene, command)
 
 
 # ------------------------------------------------------------------ demo
@@ -650,6 +653,7 @@ def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
     else:
         say("    no task certified: nothing is sent near the rack")
     say("4/4 writing the report ...")
-    page = report(out, out / "report", progress=progress)
+    page = report(out, out / "report", progress=progress,
+                  command=f"safelearn demo --out {out} --seed {seed} --scene {scene.name}")
     say(f"results in {out}/ (model, plan, journal, summary, cert, sim); report: {page}")
     return DemoResult(summary, cert, sim, str(page))

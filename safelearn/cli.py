@@ -287,7 +287,9 @@ def _cmd_report(args: argparse.Namespace) -> int:
         from .safety.scene import load_scene
 
         scene = load_scene(args.scene)
-    page = app.report(args.run_dir, args.out, scene, progress=Progress())
+    command = f"safelearn report {args.run_dir} --out {args.out}" + (
+        f" --scene {args.scene}" if args.scene else "")
+    page = app.report(args.run_dir, args.out, scene, progress=Progress(), command=command)
     print(f"wrote {page} (and report.md, report.json, figures) in {args.out}")
     return 0
 

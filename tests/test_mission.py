@@ -124,11 +124,23 @@ def test_report_numbers_equal_the_json(run, tmp_path):
     rl = numbers["relearned"]
     assert f"| relearned | {rl['pos_mean_mm']:.4g} | {rl['ori_mean_rad']:.4g} |" in md
     assert rl["pos_mean_mm"] == summary["simulated_check"]["pos_mean_mm"]
+    nominal = [c for c in numbers["certificates"] if c["model"] == "nominal"]
+    assert nominal and not any(c["status"] == "certified" for c in nominal)
     for cert in numbers["certificates"]:
-        assert f"| {cert['task']} | {cert['model']} | {cert['status']} | " \
-               f"{cert['figures']['bound_pos_mm']:.3g} |" in md
+        row = f"| {cert['task']} | {cert['model']} | {cert['status']} | " \
+              f"{cert['figures']['bound_pos_mm']:.3g} |"
+        assert (row in md) == (cert["model"] == "learned")  # the nominal refusals: one row
+    assert md.count(f"| all {len(nominal)} tasks | nominal | refused ({len(nominal)}) |") == 1
+    assert re.search(r"^Made \d{4}-\d\d-\d\d \d\d:\d\d UTC by safelearn [\d.]+: "
+                     rf"`safelearn report {re.escape(str(run))} --out ", md, re.M)
     page = (out / "report.html").read_text()
-    assert page.count("data:image/png;base64,") == 2 and "<table>" in page
+    assert page.count("<figure><img") == 2 and "<table>" in page
+    # the interactive view opens offline: plotly.js inlined, no script fetched from anywhere
+    assert "Plotly.newPlot" in page and "<script src=" not in page and len(page) > 3e6
+    assert 'class="pass">certified' in page and 'class="fail">refused' in page
+    assert "learning knots" in page
+    assert (run / "plan.json").exists()  # the run holds the plan it ran, given or its own
+    assert ("tool point along the OMPL detours" in page) == (c["detours"] > 0)
 
 
 def test_any_run_reported_in_the_scene_it_was_learned_in_or_another(run, tmp_path, capsys):
@@ -161,6 +173,7 @@ def test_any_run_reported_in_the_scene_it_was_learned_in_or_another(run, tmp_pat
     assert len(err) == 1 and "give it with --scene" in err[0]
     assert main(["report", str(copy), "--scene", "station_rack", "--out",
                  str(tmp_path / "r3")]) == 0
+    capsys.readouterr()
     assert main(["report", str(copy), "--scene", "bare", "--out", str(tmp_path / "r4")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "scene bare holds its tool at (0, 0, 0) mm" in err[0]

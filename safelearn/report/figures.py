@@ -79,8 +79,10 @@ def scene_figure(robot: Robot, scene: Scene, knots: np.ndarray, task_q: np.ndarr
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")
     ax.view_init(elev=22, azim=-60)
-    ax.set_title(f"{scene.name}: the arm at 40 learning knots (grey) and at the inserted card "
-                 "tasks (blue); rack red, deck and stowage grey", fontsize=10)
+    shown = min(40, len(knots))
+    ax.set_title(f"{scene.name}: the arm at {shown} of its {len(knots)} learning knots (grey) "
+                 f"and at the {len(task_q)} inserted card tasks (blue);\nrisk zones red, other "
+                 "obstacles grey (walls and ceiling not drawn)", fontsize=10)
     fig.tight_layout()
     return _png(fig)
 

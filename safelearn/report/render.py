@@ -12,6 +12,7 @@ import base64
 import html
 import json
 import re
+import time
 from pathlib import Path
 
 import numpy as np
@@ -23,8 +24,15 @@ from ..fileio import Fields, load_json_object, write_atomic
 from ..model_io import load_model
 from ..robot import load_robot
 from ..safety.scene import Scene, load_scene
+from ..safety.traversal import load_plan
 from ..tasks import SimulationResult
 from .figures import error_figure, scene_figure
+from .interactive import scene_view, view_html
+
+#: the benchmark curves of the error figure, in words
+CURVES = {"decomposed": "decomposed, Local PSOM (the paper's setting, geometric drift)",
+          "transmission_psom_residual": "decomposed, residual PSOM, with gear error",
+          "transmission_trig2": "decomposed, trig basis of degree 2, with gear error"}
 
 REPORTS_DIR = Path(__file__).resolve().parents[2] / "reports"  # the source tree's benchmarks
 CERT, SIM = "cert.json", "sim.json"
@@ -61,9 +69,10 @@ def learned_scene(run_dir: Path, summary: dict) -> Scene:
                              f"found or has changed ({exc}): give it with --scene") from None
 
 
-def gather(run_dir: Path, scene: Scene | None = None) -> tuple[dict, dict]:
-    """(the report's numbers, the figures as PNG bytes), in ``scene`` (default: the one
-    the run was learned in), whose tool must be the model's."""
+def gather(run_dir: Path, scene: Scene | None = None) -> tuple[dict, dict, object]:
+    """(the report's numbers, the figures as PNG bytes, the interactive 3-D view: a plotly
+    Figure), in ``scene`` (default: the one the run was learned in), whose tool must be
+    the model's."""
     path = run_dir / "summary.json"
     summary = load_json_object(path)
     if "scene" not in summary:
@@ -87,8 +96,9 @@ def gather(run_dir: Path, scene: Scene | None = None) -> tuple[dict, dict]:
                          f"is in {scene.name!r}")
     records = read_journal(run_dir / JOURNAL).records
     knots = np.array([r.q for r in records if r.role in ("theta", "nu")])
-    task_q = np.array([c.q[-1] for c in (cert.of_model("learned") if cert else [])
-                       if c.task.startswith("insert") and len(c.q)]).reshape(-1, 6)
+    inserted = [c for c in (cert.of_model("learned") if cert else [])
+                if c.task.startswith("insert") and len(c.q)]
+    task_q = np.array([c.q[-1] for c in inserted]).reshape(-1, 6)
     check = f.sub("simulated_check")
     chk = {k: check.number(k) for k in ("pos_mean_mm", "ori_mean_rad", "pos_max_mm",
                                          "ori_max_rad")}
@@ -115,21 +125,27 @@ def gather(run_dir: Path, scene: Scene | None = None) -> tuple[dict, dict]:
     tables = REPORTS_DIR / "paper_tables.json"
     if tables.exists():
         t = json.loads(tables.read_text())
-        for key in ("decomposed", "transmission_psom_residual", "transmission_trig2"):
+        for key, words in CURVES.items():
             if key in t:
-                curves[key] = [(r.get("total_movements", r["movements"]), r["pos_mean_mm"])
-                               for r in t[key]]
+                curves[words] = [(r.get("total_movements", r["movements"]), r["pos_mean_mm"])
+                                 for r in t[key]]
     figs = {"scene": scene_figure(robot, scene, knots, task_q),
             "error": error_figure(curves, (numbers["campaign"]["movements"],
                                            chk["pos_mean_mm"]),
                                   nominal["pos_mean_mm"] if nominal else float("nan"))}
-    return numbers, figs
+    plan = load_plan(run_dir / "plan.json") if (run_dir / "plan.json").exists() else None
+    view = scene_view(robot, scene, knots, task_q, plan, [c.task for c in inserted])
+    return numbers, figs, view
 
 
 def markdown(n: dict) -> str:
     c = n["campaign"]
+    made = n.get("made") or {}
     lines = [f"# safelearn report: {n['robot']} in {n['scene']}", "",
-             f"Run: `{n['run_dir']}`", "", "## Campaign", "",
+             f"Run: `{n['run_dir']}`", ""]
+    if made:
+        lines += [f"Made {made['date']} by safelearn {made['version']}: `{made['command']}`", ""]
+    lines += ["## Campaign", "",
              "| movements | observations | via points | knots | unsafe knots | left out/filled "
              "(theta, nu) | detours | wrist changes | min clearance mm | planning s |",
              "|---|---|---|---|---|---|---|---|---|---|",
@@ -168,19 +184,29 @@ def markdown(n: dict) -> str:
               "reasons |", "|---|---|---|---|---|---|---|---|---|"]
     for cert in n["certificates"]:
         f = cert["figures"]
+        if cert["model"] == "nominal" and cert["status"] == "refused" and \
+                not s["nominal_certified"]:
+            continue  # every task refused for the nominal IK: one row below
         lines.append(f"| {cert['task']} | {cert['model']} | {cert['status']} | "
                      f"{f['bound_pos_mm']:.3g} | {f['bound_ori_rad']:.3g} | "
                      f"{f['lateral_tol_mm']:.3g} | {f['angular_tol_rad']:.3g} | "
                      f"{f['min_surplus_mm']:.3g} | {'; '.join(cert['reasons']) or '-'} |")
+    nominal = [c for c in n["certificates"] if c["model"] == "nominal"]
+    if nominal and not s["nominal_certified"]:
+        b = [c["figures"]["bound_pos_mm"] for c in nominal]
+        first = nominal[0]["reasons"][0] if nominal[0]["reasons"] else "-"
+        lines.append(f"| all {len(nominal)} tasks | nominal | refused ({len(nominal)}) | "
+                     f"{min(b):.3g} to {max(b):.3g} | - | - | - | - | e.g. {first} |")
     return _simulation_md(n, lines)
 
 
 def _simulation_md(n: dict, lines: list[str]) -> str:
     if n["simulation"]:
         sm = n["simulation"]
+        worst = max((r["lateral_mm"] for r in n["simulation_results"]), default=float("nan"))
         lines += ["", "## Card tasks on the drifted arm (simulation)", "",
                   f"{sm['succeeded']}/{sm['tasks']} succeeded, {sm['false_certificates']} false "
-                  "certificates.", "",
+                  f"certificates; worst lateral error {worst:.3g} mm.", "",
                   "| task | success | lateral mm | angular rad | card to guides mm |",
                   "|---|---|---|---|---|"]
         for r in n["simulation_results"]:
@@ -190,9 +216,18 @@ def _simulation_md(n: dict, lines: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_report(run_dir: str | Path, out: str | Path, scene: Scene | None = None) -> Path:
+def write_report(run_dir: str | Path, out: str | Path, scene: Scene | None = None,
+                 command: str | None = None) -> Path:
+    """report.html (the interactive 3-D view with plotly.js inlined, the figures, the
+    tables with pass/fail colours), report.md and report.json in ``out``; ``command``:
+    what made it, shown with the date and safelearn's version."""
+    from .. import __version__
+
     run_dir, out = Path(run_dir), Path(out)
-    numbers, figs = gather(run_dir, scene)
+    numbers, figs, view = gather(run_dir, scene)
+    numbers["made"] = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+                       "version": __version__,
+                       "command": command or f"safelearn report {run_dir} --out {out}"}
     md = markdown(numbers)
     out.mkdir(parents=True, exist_ok=True)
     write_atomic(out / "report.json", json.dumps(numbers, indent=1) + "\n")
@@ -205,10 +240,24 @@ def write_report(run_dir: str | Path, out: str | Path, scene: Scene | None = Non
     page = ("<!doctype html><html><head><meta charset='utf-8'><title>safelearn report</title>"
             "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}"
             "table{border-collapse:collapse;font-size:12px}td,th{border:1px solid #ccc;"
-            "padding:2px 6px}img{max-width:100%}</style></head><body>"
-            f"{body}{imgs}</body></html>\n")
+            "padding:2px 6px}img{max-width:100%}td.pass{background:#d8f0d8}"
+            "td.fail{background:#f6d3d3}</style></head><body>"
+            f"{body}<h2>The scene in 3-D</h2>{view_html(view)}"
+            "<h2>Figures (for print)</h2>"
+            f"{imgs}</body></html>\n")
     write_atomic(out / "report.html", page)
     return out / "report.html"
+
+
+PASS = {"certified", "yes", "success"}
+
+
+def _verdict(cell: str) -> str:
+    """A table cell's pass/fail class: certified or succeeded green, refused or failed red."""
+    word = cell.split(" ")[0]
+    if word in PASS:
+        return ' class="pass"'
+    return ' class="fail"' if word in ("refused", "no", "FAILURE") else ""
 
 
 def _md_to_html(md: str) -> str:
@@ -220,8 +269,8 @@ def _md_to_html(md: str) -> str:
             rows = [r for r in table if not set(r.replace("|", "").strip()) <= {"-"}]
             cells = [[html.escape(c.strip()) for c in r.strip("|").split("|")] for r in rows]
             head = "".join(f"<th>{c}</th>" for c in cells[0])
-            body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>"
-                           for r in cells[1:])
+            body = "".join("<tr>" + "".join(f"<td{_verdict(c)}>{c}</td>" for c in r)
+                           + "</tr>" for r in cells[1:])
             out.append(f"<table><tr>{head}</tr>{body}</table>")
             table.clear()
 
