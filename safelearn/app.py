@@ -27,7 +27,7 @@ import numpy as np
 from .arm import Noise, SimulatedArm
 from .campaign import JOURNAL, STOPPED, execute_plan, read_journal, remeasure
 from .certificates import CertificationResult, certify_models, forward_pose, run_digests
-from .deformation import Deformation, load_deformation
+from .deformation import Deformation, load_deformation, sample_deformation
 from .errors import OutlierReading, ProtectiveStop, SafelearnError, SafetyViolation
 from .evaluation import ErrorCheck, scene_check
 from .faults import Fault, FaultyArm
@@ -47,6 +47,7 @@ from .safety.collision import CollisionModel
 from .safety.monitor import Envelope, Stop
 from .safety.scene import Scene, load_scene
 from .safety.traversal import PlanSummary, TraversalPlan, load_plan
+from .scene_check import require_scene
 from .tasks import SimulationResult, TaskRun, Watch, select_tasks, simulate_task
 
 Say = Callable[[str], None]
@@ -175,6 +176,8 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     """
     if arm_at not in ("journal", "home"):
         raise SafelearnError(f"arm_at must be 'journal' or 'home', got {arm_at!r}")
+    if plan_path is None and not resume and scene is not None:
+        require_scene(robot, scene)  # can it do the scene's work at all? before anything
     run_dir = Path(run_dir)
     t0 = time.perf_counter()
     own_plan = run_dir / "plan.json"
@@ -451,6 +454,7 @@ def plan(robot: Robot, scene: Scene, options: RelearnOptions | None = None,
     it; without ``options.knots`` the knots per axis grow from the fewest the basis needs
     until the trig fit on the safe knots is well determined."""
     options = RelearnOptions() if options is None else options
+    require_scene(robot, scene)
     return campaign_plan(robot, scene, options, progress=progress)
 
 
@@ -583,6 +587,9 @@ def report(run_dir: str | Path, out: str | Path, scene: Scene | None = None,
 
 
 # ------------------------------------------------------------------ demo
+#: each shipped robot's station: the scene ``demo --robot NAME`` runs the mission in
+DEMO_SCENES = {"puma560": "station_rack", "station_arm": "station_arm_rack"}
+
 @dataclass(frozen=True)
 class DemoResult(JsonResult):
     """The demo's results: the relearning summary, the certificates, the simulation of the
@@ -596,7 +603,7 @@ class DemoResult(JsonResult):
 
 def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
          progress: Progress | None = None,
-         scene: str | Path = "station_rack") -> DemoResult:
+         scene: str | Path | None = None, robot: str = "puma560") -> DemoResult:
     """The whole mission on the shipped default scenario.
 
     A drifted PUMA 560 (robots/puma560_drift_transmission.yaml: encoder offsets, gear
@@ -604,17 +611,34 @@ def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
     scenes/station_rack.yaml without going near the card rack; the learned IK (and the
     nominal one) is certified for the card tasks; the certified tasks insert and extract
     a card in every slot of the simulated arm; the report is written. ``say`` receives
-    the lines to show. ``scene``: another scene with card tasks (a file or a shipped name).
+    the lines to show. ``scene``: another scene with card tasks (a file or a shipped name;
+    default the robot's station, DEMO_SCENES); ``robot``: another robot (shipped or a
+    file), whose drift is then drawn from the deformation prior with ``seed`` (and written
+    to OUT/drift.yaml).
     """
     out = Path(out)
-    robot = load_robot("puma560")
+    robot = load_robot(robot)
+    if scene is None:
+        if robot.name not in DEMO_SCENES:
+            raise SafelearnError(f"no shipped station for robot {robot.name!r} (there are "
+                                 f"{sorted(DEMO_SCENES)}): give --scene")
+        scene = DEMO_SCENES[robot.name]
     scene = load_scene(scene)
     if not scene.has_tasks:
         raise SafelearnError(f"scene {scene.name} has no card tasks: the mission needs a rack "
                              "with tasks")
-    drift = load_deformation(data_path("robots", "puma560_drift_transmission.yaml"))
+    require_scene(robot, scene)
     if out.exists():
         shutil.rmtree(out)
+    if robot.name == "puma560":
+        drift = load_deformation(data_path("robots", "puma560_drift_transmission.yaml"))
+    else:  # any other robot: a drift of the prior, kept with the run
+        import yaml
+
+        out.mkdir(parents=True)
+        drawn = sample_deformation(np.random.default_rng(seed), tool=scene.tcp)
+        write_atomic(out / "drift.yaml", yaml.safe_dump(drawn.to_dict(), sort_keys=False))
+        drift = load_deformation(out / "drift.yaml")
     say(f"1/4 relearning {robot.name} drifted by {drift.source.name} in scene {scene.name} "
         "(safe knots, certified motions) ...")
     summary = relearn(robot, drift, RelearnOptions(seed=seed), out, scene=scene,
@@ -654,6 +678,7 @@ def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
         say("    no task certified: nothing is sent near the rack")
     say("4/4 writing the report ...")
     page = report(out, out / "report", progress=progress,
-                  command=f"safelearn demo --out {out} --seed {seed} --scene {scene.name}")
+                  command=f"safelearn demo --out {out} --seed {seed} --robot {robot.name} "
+                          f"--scene {scene.name}")
     say(f"results in {out}/ (model, plan, journal, summary, cert, sim); report: {page}")
     return DemoResult(summary, cert, sim, str(page))

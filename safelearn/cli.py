@@ -25,8 +25,8 @@ units and formats:
                 base frame)
   solution CSV: q1_rad,...,q6_rad,status  (status ok, or a word saying why not)
   --robot NAME|PATH: a shipped robot (puma560, station_arm) or a robot YAML
-  --scene NAME|PATH: a shipped scene (bare, open, station_rack, station_rack_cad)
-                or a scene YAML
+  --scene NAME|PATH: a shipped scene (bare, open, station_rack, station_rack_cad,
+                station_arm_rack) or a scene YAML
   --deformation NAME|PATH: a shipped drift (puma560_drift_geometric,
                 puma560_drift_transmission) or a deformation YAML; its keys, all
                 optional: joint_offsets_deg, transmission {amplitude_deg, phase_deg},
@@ -298,7 +298,24 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from . import app
     from .progress import Progress
 
-    app.demo(Path(args.out), seed=args.seed, say=print, scene=args.scene, progress=Progress())
+    app.demo(Path(args.out), seed=args.seed, say=print, scene=args.scene, robot=args.robot,
+             progress=Progress())
+    return 0
+
+
+def _cmd_check_scene(args: argparse.Namespace) -> int:
+    from .errors import SafelearnError
+    from .robot import load_robot
+    from .safety.scene import load_scene
+    from .scene_check import check_scene
+
+    robot = load_robot(args.robot)
+    robot.check_spherical_wrist()
+    result = check_scene(robot, load_scene(args.scene))
+    print(result.text())
+    if not result.ok:
+        raise SafelearnError(f"{robot.name} cannot do the work of scene {args.scene} "
+                             f"({result.first_problem()})")
     return 0
 
 
@@ -522,10 +539,22 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=_formatter, epilog=UNITS)
     p.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
-    p.add_argument("--scene", default="station_rack",
-                   help="the scene of the mission, with card tasks (default station_rack; "
-                        "station_rack_cad: the same rack from a CAD mesh)")
+    p.add_argument("--robot", default="puma560",
+                   help="the arm (default puma560; station_arm: a floor-mounted arm with "
+                        "offsets, in its own station; another robot file needs --scene, and "
+                        "its drift is drawn from the prior with --seed)")
+    p.add_argument("--scene", default=None,
+                   help="the scene of the mission, with card tasks (default: the robot's "
+                        "station, station_rack for puma560, station_arm_rack for station_arm; "
+                        "station_rack_cad: the PUMA's rack from a CAD mesh)")
     p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("check-scene", help="can a robot do a scene's work? home and every "
+                       "card task checked before anything moves, and what to move if not",
+                       formatter_class=_formatter, epilog=UNITS)
+    p.add_argument("scene", help="the scene (a shipped name or a YAML)")
+    p.add_argument("--robot", default="puma560", help="the robot (default puma560)")
+    p.set_defaults(func=_cmd_check_scene)
     return parser
 
 

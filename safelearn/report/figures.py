@@ -58,7 +58,19 @@ def scene_figure(robot: Robot, scene: Scene, knots: np.ndarray, task_q: np.ndarr
         for e in _box_edges(np.array(o.size), inv @ o.pose):
             ax.plot(*e.T, color=colour, lw=0.6 if colour == "0.6" else 0.9)
 
-    ax.plot([0, 0], [0, 0], [-0.67, 0], color="k", lw=3)  # the pedestal
+    for sh in robot.shapes:  # the arm's base (frame 0): its bounding box's edges
+        if sh.frame == 0:
+            from ..safety.collision import bounding_radius
+
+            r = bounding_radius(sh.kind, sh.size)
+            extent = np.array(sh.size if sh.kind == "box" else
+                              (2 * sh.size[0], 2 * sh.size[0], sh.size[1]) if len(sh.size) > 1
+                              else (2 * r,) * 3)
+            for e in _box_edges(extent, sh.pose):
+                ax.plot(*e.T, color="k", lw=1.2)
+
+    drawn = [np.zeros((1, 3))] + [(inv @ o.pose)[None, :3, 3] for o in scene.obstacles
+                                  if o.name in zone]
 
     def sticks(q: np.ndarray, colour: str, alpha: float, lw: float) -> None:
         F = robot.frames(q)
@@ -66,15 +78,19 @@ def scene_figure(robot: Robot, scene: Scene, knots: np.ndarray, task_q: np.ndarr
         for k in range(len(q)):
             pts = np.vstack([F[k, [0, 2, 3, 4, 6], :3, 3], T[k, :3, 3]])
             ax.plot(*pts.T, color=colour, alpha=alpha, lw=lw)
+            drawn.append(pts)
 
     if len(knots):
         pick = np.random.default_rng(0).choice(len(knots), min(40, len(knots)), replace=False)
         sticks(knots[pick], "0.45", 0.35, 0.8)
     if len(task_q):
         sticks(task_q, "tab:blue", 0.9, 1.6)
-    ax.set_xlim(-0.9, 0.9)
-    ax.set_ylim(-0.7, 1.0)
-    ax.set_zlim(-0.7, 0.9)
+    pts = np.vstack(drawn)  # the view holds the arm, its knots and the risk zones
+    lo, hi = pts.min(axis=0) - 0.15, pts.max(axis=0) + 0.15
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_zlim(lo[2], hi[2])
+    ax.set_box_aspect(hi - lo)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")

@@ -84,8 +84,13 @@ def scene_view(robot: Robot, scene: Scene, knots: np.ndarray, task_q: np.ndarray
             hoverinfo="text", legendgroup=group,
             visible="legendonly" if o.name.startswith(HIDDEN) else True))
         shown.add(group)
-    fig.add_trace(_line(np.array([[0, 0, -0.67], [0, 0, 0]]), "pedestal", "black", 8,
-                        "arm"))
+    for k, sh in enumerate(b for b in robot.shapes if b.frame == 0):  # the arm's base
+        v, f = _triangles(sh)
+        w = v @ sh.pose[:3, :3].T + sh.pose[:3, 3]
+        fig.add_trace(go.Mesh3d(x=w[:, 0], y=w[:, 1], z=w[:, 2], i=f[:, 0], j=f[:, 1],
+                                k=f[:, 2], name=f"the arm's base ({sh.name})", color="#333333",
+                                opacity=0.9, flatshading=True, legendgroup="base",
+                                showlegend=k == 0, hovertext=sh.name, hoverinfo="text"))
     if len(knots):
         pick = np.random.default_rng(0).choice(len(knots), min(60, len(knots)), replace=False)
         fig.add_trace(_line(_sticks(robot, knots[np.sort(pick)]),

@@ -19,7 +19,7 @@ workspace_deg:
   upper: [60, 70, 20, 90, 100, 100]
 home_deg: [0, 0, -30, 0, 60, 0]
 collision:
-  - {name: base, link: 0, shape: cylinder, radius_mm: 200, length_mm: 300, xyz_mm: [0, 0, 150]}
+  - {name: base, link: 0, shape: cylinder, radius_mm: 200, length_mm: 200, xyz_mm: [0, 0, 100]}
   - {name: turret, link: 1, shape: box, size_mm: [300, 250, 300], xyz_mm: [-100, 120, 0]}
   - {name: upper_arm, link: 2, shape: capsule, radius_mm: 90, length_mm: 600,
      xyz_mm: [-300, 0, 0], rpy_deg: [0, 90, 0]}

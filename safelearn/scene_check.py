@@ -1,0 +1,172 @@
+"""Can this robot do this scene's work? ``safelearn check-scene SCENE --robot R``.
+
+Before anything moves: the home pose is inside the limits and free with the scene's margin
+(and the prior's drift bound), and every waypoint of every card task is reached by the
+nominal IK inside the robot's workspace box (the box a campaign learns the IK over: a task
+outside it cannot be certified), away from the singularities the certificates refuse, and
+collision-free with the task margin for an exactly known tool (a certificate then adds
+the learned model's bound). Where a task fails, the rack is tried shifted along x, y and z
+(50 mm steps, up to 400 mm) and the smallest shift that makes every task pass is given as
+what to move. ``plan`` and ``relearn`` run the check first (without the search).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .certificates import MIN_SIN_Q5, MIN_WRIST_SV
+from .errors import SafelearnError
+from .fileio import JsonResult
+from .learners.solving import nominal_ik
+from .robot import DEG, MM, Robot
+from .safety.collision import CollisionModel
+from .safety.scene import Scene
+from .tasks import card_tasks, task_collision_model
+
+SHIFTS_MM = (50, 100, 150, 200, 250, 300, 350, 400)
+
+
+@dataclass(frozen=True)
+class TaskCheck(JsonResult):
+    """One task: ``ok``, or ``problem`` (the first thing that fails, in words)."""
+
+    task: str
+    ok: bool
+    problem: str = ""
+
+
+@dataclass(frozen=True)
+class SceneCheck(JsonResult):
+    """The check of a robot in a scene: ``home_ok`` / ``home_problem``, each task's
+    :class:`TaskCheck`, and ``suggestion``: what to move (None when all is well or nothing
+    was searched)."""
+
+    scene: str
+    robot: str
+    home_ok: bool
+    home_problem: str
+    tasks: tuple[TaskCheck, ...]
+    suggestion: str | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.home_ok and all(t.ok for t in self.tasks)
+
+    def text(self) -> str:
+        lines = [f"{self.robot} in scene {self.scene}: home "
+                 + ("ok" if self.home_ok else f"REFUSED: {self.home_problem}")]
+        bad = [t for t in self.tasks if not t.ok]
+        if self.tasks:
+            lines.append(f"card tasks: {len(self.tasks) - len(bad)}/{len(self.tasks)} reachable "
+                         "inside the workspace box, away from singularities and collision-free")
+        lines += [f"  {t.task}: {t.problem}" for t in bad]
+        if self.suggestion:
+            lines.append(f"what to move: {self.suggestion}")
+        return "\n".join(lines)
+
+    def first_problem(self) -> str:
+        if not self.home_ok:
+            return f"the home pose of {self.robot}: {self.home_problem}"
+        t = next(t for t in self.tasks if not t.ok)
+        return f"{t.task}: {t.problem}"
+
+
+def _home(robot: Robot, scene: Scene) -> tuple[bool, str]:
+    home = robot.home
+    if not robot.within_limits(home[None])[0]:
+        return False, "outside the joint limits"
+    model = CollisionModel(robot, scene)
+    if model.is_free(home[None])[0]:
+        return True, ""
+    names = [o.name for o in scene.obstacles]
+    dist = {n: float(model.near_obstacle(home[None], (n,))[0]) for n in names}
+    near = min(dist, key=dist.get) if dist else None
+    if near is not None and dist[near] < scene.margin_of(near) + 0.1:
+        return False, (f"not free with the margin: {dist[near] * 1e3:.0f} mm from {near} "
+                       "(choose another home_deg for this robot)")
+    return False, "not free with the margin (the arm against itself): choose another home_deg"
+
+
+def _task(robot: Robot, scene: Scene, task, ik) -> TaskCheck:  # noqa: ANN001
+    sol = ik.solve(task.poses)
+    q = sol.q
+    bad = np.flatnonzero(~sol.ok)
+    if bad.size:
+        return TaskCheck(task.name, False, f"{bad.size} of {len(q)} waypoints unreachable inside "
+                         f"the workspace box (first: waypoint {bad[0]})")
+    if not robot.within_limits(q).all():
+        return TaskCheck(task.name, False, "a waypoint is outside the joint limits")
+    sin5 = float(np.abs(np.sin(q[:, 4])).min())
+    if sin5 < MIN_SIN_Q5:
+        return TaskCheck(task.name, False, f"near the wrist singularity (|sin q5| = {sin5:.3f})")
+    _, J = ik.nominal_f.value_and_jacobian(q[:, :3], np.arange(3))
+    sv = float(np.linalg.svd(J, compute_uv=False)[:, -1].min())
+    if sv < MIN_WRIST_SV:
+        return TaskCheck(task.name, False, f"near a shoulder/elbow singularity (sigma_min = "
+                         f"{sv:.3f} m/rad)")
+    cm = task_collision_model(robot, scene, task, tool_bound=0.0, tool_pose=robot.fk)
+    checks = [cm.validate_segment(a, b) for a, b in zip(q[:-1], q[1:], strict=True)]
+    if not all(c.free for c in checks):
+        worst = min(c.min_surplus for c in checks)
+        return TaskCheck(task.name, False, f"the path comes {-worst * 1e3:.1f} mm inside the task "
+                         "margin (plus the links' drift bound) of the scene")
+    return TaskCheck(task.name, True)
+
+
+def _tasks(robot: Robot, scene: Scene) -> list[TaskCheck]:
+    ik = nominal_ik(robot)
+    return [_task(robot, scene, t, ik) for t in card_tasks(scene)]
+
+
+def _shifted(scene: Scene, shift: np.ndarray) -> Scene:
+    """The scene with its rack (boxes, or the rack_* obstacles) moved by ``shift`` (3,) m."""
+    rack = replace(scene.rack, front=scene.rack.front + shift)
+    moved = []
+    for o in scene.obstacles:
+        if o.name.startswith("rack_"):
+            P = o.pose.copy()
+            P[:3, 3] += shift
+            o = replace(o, pose=P)
+        moved.append(o)
+    return replace(scene, rack=rack, obstacles=tuple(moved))
+
+
+def check_scene(robot: Robot, scene: Scene, suggest: bool = True) -> SceneCheck:
+    """The check of the module docstring for the nominal ``robot`` (its own, not yet the
+    scene's mission robot) in ``scene``; with ``suggest``, the search for what to move."""
+    mrobot = scene.mission_robot(robot)
+    home_ok, home_problem = _home(mrobot, scene)
+    tasks = _tasks(mrobot, scene)
+    suggestion = None
+    if suggest and not all(t.ok for t in tasks):
+        suggestion = _suggest(mrobot, scene)
+    return SceneCheck(scene.name, robot.name, home_ok, home_problem, tuple(tasks), suggestion)
+
+
+def _suggest(robot: Robot, scene: Scene) -> str:
+    for mm in SHIFTS_MM:
+        for axis in range(3):
+            for sign in (1, -1):
+                shift = np.zeros(3)
+                shift[axis] = sign * mm * MM
+                if all(t.ok for t in _tasks(robot, _shifted(scene, shift))):
+                    to = (scene.rack.front + shift) / MM
+                    return (f"move the rack {sign * mm:+d} mm along {'xyz'[axis]} (front_mm "
+                            f"[{to[0]:.0f}, {to[1]:.0f}, {to[2]:.0f}]) and every task passes")
+    mid = (robot.ws_lower + robot.ws_upper) / 2
+    tip = (scene.base @ robot.fk(mid[None])[0])[:3, 3] / MM
+    return (f"no shift of the rack up to {SHIFTS_MM[-1]} mm along one axis makes every task "
+            f"pass: place the slots where the arm reaches inside its workspace box (its tool "
+            f"point at the box's middle, q = {np.round(mid / DEG).astype(int).tolist()} deg, is "
+            f"at [{tip[0]:.0f}, {tip[1]:.0f}, {tip[2]:.0f}] mm in the module)")
+
+
+def require_scene(robot: Robot, scene: Scene) -> None:
+    """Refuse (one line) a robot that cannot do the scene's work, before anything moves."""
+    c = check_scene(robot, scene, suggest=False)
+    if not c.ok:
+        raise SafelearnError(f"{robot.name} in scene {scene.name}: {c.first_problem()} "
+                             f"(`safelearn check-scene {scene.name} --robot {robot.name}` says "
+                             "what to move)")

@@ -1,0 +1,73 @@
+"""check-scene: can a robot do a scene's work, and what to move if not; every robot has a
+station where it can."""
+
+import re
+
+import numpy as np
+import pytest
+import yaml
+from conftest import ROOT
+
+from safelearn.app import DEMO_SCENES
+from safelearn.cli import main
+from safelearn.robot import MM, load_robot
+from safelearn.safety.scene import load_scene
+from safelearn.scene_check import _shifted, check_scene
+
+
+@pytest.mark.parametrize("robot", sorted(DEMO_SCENES))
+def test_every_shipped_robot_has_a_station_where_it_can_work(robot, capsys):
+    assert main(["check-scene", DEMO_SCENES[robot], "--robot", robot]) == 0
+    out = capsys.readouterr().out
+    assert "home ok" in out and "card tasks: 16/16 reachable" in out
+
+
+def test_a_robot_in_a_station_not_its_own_is_refused_before_anything_moves(tmp_path, capsys):
+    """station_arm in the PUMA's module: out of reach; plan refuses in one line and names
+    check-scene, which lists every task and says what to move."""
+    assert main(["plan", "--robot", "station_arm", "--scene", "station_rack", "--out",
+                 str(tmp_path / "p.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "station_arm in scene station_rack" in err[0]
+    assert "safelearn check-scene station_rack --robot station_arm" in err[0]
+    assert not (tmp_path / "p.json").exists()
+
+
+def test_what_to_move_is_a_shift_that_works(tmp_path):
+    """The rack of station_arm_rack raised by 300 mm: tasks fail, and the shift the check
+    proposes makes every task pass again."""
+    spec = yaml.safe_load((ROOT / "scenes" / "station_arm_rack.yaml").read_text())
+    spec["rack"]["front_mm"][2] += 300
+    path = tmp_path / "high.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    robot, scene = load_robot("station_arm"), load_scene(path)
+    c = check_scene(robot, scene)
+    assert not c.ok and c.home_ok and any(not t.ok for t in c.tasks)
+    assert c.suggestion.startswith("move the rack ")
+    mm, axis = c.suggestion.split()[3], c.suggestion.split()[6]
+    shift = np.zeros(3)
+    shift["xyz".index(axis)] = float(mm) * MM
+    assert check_scene(robot, _shifted(scene, shift), suggest=False).ok
+
+
+def test_demo_of_a_robot_without_a_station_needs_a_scene(tmp_path, capsys):
+    spec = yaml.safe_load((ROOT / "robots" / "puma560.yaml").read_text())
+    spec["name"] = "my_arm"
+    path = tmp_path / "my_arm.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    assert main(["demo", "--robot", str(path), "--out", str(tmp_path / "d")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no shipped station for robot 'my_arm'" in err[0]
+
+
+@pytest.mark.slow
+def test_the_station_arm_mission(tmp_path):
+    """demo --robot station_arm: planned, relearned, every task certified and succeeded."""
+    from safelearn import app
+
+    r = app.demo(tmp_path / "sa", robot="station_arm")
+    assert r.certification.summary.learned_certified == 16
+    assert r.simulation.summary.succeeded == 16
+    page = (tmp_path / "sa" / "report" / "report.html").read_text()
+    assert "station_arm_rack: drag to turn" in page  # its own scene and knots in its report
+    assert re.search(r"arm at \d+ of its \d+ learning knots", page)
