@@ -188,6 +188,11 @@ class TrigModel:
         return V, np.stack([D[j] for j in range(d)], axis=-1)
 
     @cached_property
+    def _weights(self) -> dict[bytes, np.ndarray]:
+        """The fit's weights of the knot values, by knot set (see :meth:`lebesgue`)."""
+        return {}
+
+    @cached_property
     def _uniform_3d(self) -> bool:
         return self.dim_in == 3 and len(set(self.degree)) == 1
 
@@ -287,9 +292,12 @@ class TrigModel:
         s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
         if knots is None or len(knots) != self.n_knots:
             return np.sqrt(self.n_knots * self.query_leverage(s))
-        phik, _ = self.design(np.asarray(knots, float), self.degree, self.center)
-        W = np.linalg.pinv(phik)  # (p, N): fitted value at s = phi(s) W y (by SVD: the
-        # normal equations' inverse would lose condition^2 x eps)
+        knots = np.ascontiguousarray(knots, float)
+        W = self._weights.get(knots.tobytes())
+        if W is None:  # (p, N): fitted value at s = phi(s) W y (by SVD: the normal
+            # equations' inverse would lose condition^2 x eps); kept per knot set
+            phik, _ = self.design(knots, self.degree, self.center)
+            W = self._weights[knots.tobytes()] = np.linalg.pinv(phik)
         out = np.empty(len(s))
         for i in range(0, len(s), CHUNK):
             phi, _ = self.design(s[i:i + CHUNK], self.degree, self.center)

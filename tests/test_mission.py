@@ -345,7 +345,14 @@ def test_a_rack_from_stl_files_certifies_as_the_box_rack(run, tmp_path):
             assert abs(a.figures["min_surplus_mm"] - b.figures["min_surplus_mm"]) < 1e-3
     sim = app.simulate(run, stl, load_deformation(GEOMETRIC), certification=mesh)
     assert sim.summary.succeeded == sum(c.certified for c in mesh.of_model("learned"))
-    assert main(["report", str(run), "--scene", str(path), "--out", str(tmp_path / "r")]) == 0
+    import shutil
+
+    copy = tmp_path / "run"  # reported beside the STL rack, with its certificates
+    shutil.copytree(run, copy)
+    (copy / "sim.json").unlink(missing_ok=True)
+    mesh = app.certify(copy, stl)
+    mesh.save(copy / "cert.json")
+    assert main(["report", str(copy), "--scene", str(path), "--out", str(tmp_path / "r")]) == 0
 
 
 def test_the_demo_needs_a_scene_with_card_tasks(tmp_path, capsys):
