@@ -41,7 +41,7 @@ from .progress import Progress, phase
 from .records import Record
 from .report.render import write_report
 from .resources import data_path
-from .robot import Robot, load_robot
+from .robot import DEG, MM, Robot, load_robot
 from .safety.audit import ZoneDistance, zone_and_other_distances
 from .safety.collision import CollisionModel
 from .safety.monitor import Envelope, Stop
@@ -49,6 +49,8 @@ from .safety.scene import Scene, load_scene
 from .safety.traversal import PlanSummary, TraversalPlan, load_plan
 from .scene_check import require_scene
 from .tasks import SimulationResult, TaskRun, Watch, select_tasks, simulate_task
+from .workspace import WorkspaceResult
+from .workspace import certify_workspace as workspace_certificates
 
 Say = Callable[[str], None]
 DEFAULT_SCENE = "open"  # the arm on its deck
@@ -507,6 +509,29 @@ def certify(run_dir: str | Path, scene: Scene, tasks: list[str] | None = None,
         return certify_models({"learned": model, "nominal": nominal_ik(robot)}, robot, scene,
                               chosen, validation, run_dir=str(run_dir),
                               digests=run_digests(run_dir, scene, robot), progress=tick)
+
+
+def certify_workspace(run_dir: str | Path, scene: Scene, offset_mm: float = 1.0,
+                      angle_deg: float = 0.1, progress: Progress | None = None,
+                      ) -> WorkspaceResult:
+    """Region certificates of the run's learned model and of the nominal model over the
+    scene's rack workspace (workspace.py): every slot's insertion line widened by
+    ``offset_mm`` in x and z and ``angle_deg`` about each tool axis, in cells; with the
+    digests of the files they were made from; ``.save(WS.json)``."""
+    if not 0 <= offset_mm <= 20 or not 0 <= angle_deg <= 5:
+        raise SafelearnError("--offset-mm must be within 0-20 and --angle-deg within 0-5")
+    model, validation = load_run(run_dir, scene)
+    robot = scene.mission_robot(load_robot(model.robot.name))
+    if not scene.has_tasks:
+        raise SafelearnError(f"scene {scene.name} has no rack with tasks: no workspace to "
+                             "certify")
+    with phase(progress, "certifying the workspace (learned and nominal IK)",
+               2 * scene.rack.slots, "slot regions") as tick:
+        return workspace_certificates({"learned": model, "nominal": nominal_ik(robot)},
+                                      robot, scene, validation, offset_mm * MM,
+                                      angle_deg * DEG, run_dir=str(run_dir),
+                                      digests=run_digests(run_dir, scene, robot),
+                                      progress=tick)
 
 
 def simulate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,

@@ -155,9 +155,19 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 
 def _cmd_certify(args: argparse.Namespace) -> int:
     from . import app
+    from .errors import SafelearnError
     from .progress import Progress
     from .safety.scene import load_scene
 
+    if args.workspace:
+        if args.tasks:
+            raise SafelearnError("--workspace certifies the whole workspace: give no --tasks")
+        ws = app.certify_workspace(args.run_dir, load_scene(args.scene), progress=Progress(),
+                                   offset_mm=args.offset_mm, angle_deg=args.angle_deg)
+        ws.save(args.out)
+        print(ws.text())
+        print(f"wrote {args.out}")
+        return 0
     result = app.certify(args.run_dir, load_scene(args.scene), args.tasks, progress=Progress())
     json_path, txt = result.save(args.out)
     print(result.text())
@@ -435,7 +445,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run_dir", help="RUN_DIR written by `safelearn relearn`")
     p.add_argument("--scene", required=True, help="scene name or YAML path")
     p.add_argument("--tasks", nargs="+", help="task names (default: all), e.g. insert_slot3")
-    p.add_argument("--out", required=True, help="CERT.json to write")
+    p.add_argument("--workspace", action="store_true",
+                   help="certify the rack's whole workspace instead, cell by cell: every "
+                        "slot's insertion line widened by --offset-mm and --angle-deg "
+                        "(writes WS.json)")
+    p.add_argument("--offset-mm", type=float, default=1.0,
+                   help="with --workspace: how far off a slot may be, in x and z (default 1)")
+    p.add_argument("--angle-deg", type=float, default=0.1,
+                   help="with --workspace: how far the tool may turn about each axis "
+                        "(default 0.1)")
+    p.add_argument("--out", required=True, help="CERT.json (or WS.json) to write")
     p.set_defaults(func=_cmd_certify)
 
     p = sub.add_parser("simulate", help="rehearse card tasks on the simulated drifted arm",

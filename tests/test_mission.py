@@ -8,12 +8,9 @@ import pytest
 import yaml
 from conftest import ROOT
 
-from safelearn.app import relearn
 from safelearn.cli import main
 from safelearn.deformation import load_deformation
 from safelearn.errors import InputError
-from safelearn.learners import DecomposedConfig
-from safelearn.planning import RelearnOptions, make_plan
 from safelearn.robot import load_robot
 from safelearn.safety.scene import load_scene
 from safelearn.tasks import card_tasks
@@ -22,16 +19,9 @@ GEOMETRIC = ROOT / "robots" / "puma560_drift_geometric.yaml"
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    """A small campaign in the station: 4 knots per axis, degree 1 (exact for this drift)."""
-    root = tmp_path_factory.mktemp("mission")
-    scene = load_scene("station_rack")
-    plan, _ = make_plan(load_robot("puma560"), scene, DecomposedConfig(4, 4, "trig", 1), seed=1)
-    plan.save(root / "plan.json")
-    relearn(load_robot("puma560"), load_deformation(GEOMETRIC),
-            RelearnOptions(basis="trig", degree=1, knots=4), root / "run", scene=scene,
-            plan_path=root / "plan.json", n_check=100)
-    return root / "run"
+def run(station_run):
+    """A small campaign in the station (conftest.station_run)."""
+    return station_run
 
 
 def test_tasks_of_the_rack():

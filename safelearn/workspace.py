@@ -1,0 +1,329 @@
+"""Region certificates: the learned IK certified over a risk zone's whole workspace, cell by
+cell, not only at the listed tasks. ``safelearn certify RUN --scene S --workspace``.
+
+The workspace of the rack (its risk zone) is, by default, every tool pose a card task of
+one of its slots can use: the slot's insertion line, from the approach pose to full depth
+(the tool point moving along +y), widened by ``offset`` in x and z (a slot a millimetre
+off) and by ``angle`` about every axis of the tool (a rotation vector r, the pose
+R0 exp(r)). Each slot's region is covered by cells, boxes in the six local coordinates
+(dx, dy, dz in the module's axes, m; r, rad), first one per STEP of the insertion line.
+
+A cell is certified when, at its samples (its 64 corners and its centre):
+
+- every pose is solved (status ok), inside the joint limits, away from the singularities
+  the task certificates refuse, on one branch;
+- the task certificate's error bound (certificates.error_bound) at the samples' joints,
+  plus its spread over the cell (the largest bound minus the centre's, once more: the
+  bound is a smooth function of the joints, which move little inside a cell) is within
+  the tasks' tolerances; and
+- the swept cell is clear: at the centre's joints, the task collision model (the task
+  margin, the bound for the gripper and card, the prior's for the links, no check of the
+  card against its own slot's guides) keeps its clearance plus D, the farthest any body
+  point gets over the cell from where it is at the centre (:func:`swept_reach`).
+
+A cell that fails is split along its widest coordinate (scaled by the region's extent)
+up to ``depth`` times; the certified fraction of a region is the certified cells'
+volume over the region's. The bound of a cell is for the IK's answers there: the error
+of an answer is the forward error of the model at its joints.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .certificates import (
+    MIN_SIN_Q5,
+    MIN_WRIST_SV,
+    TOOL_EXTENT,
+    _content_digest,
+    error_bound,
+    forward_pose,
+)
+from .fileio import JsonResult, write_atomic
+from .learners import DecomposedIK
+from .records import Record
+from .robot import DEG, MM, Robot
+from .safety.scene import Scene
+from .tasks import STEP, card_tasks, task_collision_model
+
+OFFSET = 1.0 * MM  # m: a slot this far off in x and z is in the default workspace
+ANGLE = 0.1 * DEG  # rad: and the tool turned this much about any of its axes
+DEPTH = 3  # times a failing cell may be split
+CORNERS = np.array(np.meshgrid(*[[-1.0, 1.0]] * 6, indexing="ij")).reshape(6, -1).T
+
+
+@dataclass(frozen=True, eq=False)
+class Region:
+    """The workspace of one slot: the pose ``center`` (4, 4) in the robot's base frame (the
+    tool pose at the middle of the insertion line), ``half`` (6,) the half extents of the
+    local coordinates (dx, dy, dz m in the module's axes, r rad), ``axes`` (3, 3) the
+    module's axes in the base frame; the task's tolerances, its guides and its zone."""
+
+    name: str
+    zone: str
+    slot: int
+    center: np.ndarray
+    half: np.ndarray
+    axes: np.ndarray
+    lateral_tol: float
+    angular_tol: float
+    guides: tuple[str, str]
+
+    def poses(self, u: np.ndarray) -> np.ndarray:
+        """Tool poses at local coordinates u (n, 6). -> (n, 4, 4), base frame."""
+        u = np.atleast_2d(u)
+        T = np.tile(np.eye(4), (len(u), 1, 1))
+        T[:, :3, :3] = self.center[:3, :3] @ Rotation.from_rotvec(u[:, 3:]).as_matrix()
+        T[:, :3, 3] = self.center[:3, 3] + u[:, :3] @ self.axes.T
+        return T
+
+    def local(self, T: np.ndarray) -> np.ndarray:
+        """Local coordinates of tool poses T (n, 4, 4). -> (n, 6)"""
+        T = np.asarray(T).reshape(-1, 4, 4)
+        d = (T[:, :3, 3] - self.center[:3, 3]) @ self.axes
+        r = Rotation.from_matrix(np.swapaxes(self.center[:3, :3], -1, -2) @ T[:, :3, :3])
+        return np.hstack([d, r.as_rotvec()])
+
+
+def default_regions(scene: Scene, offset: float = OFFSET, angle: float = ANGLE,
+                    ) -> list[Region]:
+    """One region per slot of the scene's rack (its risk zone): the insertion line of the
+    slot's card task, widened by ``offset`` (m) and ``angle`` (rad)."""
+    tasks = [t for t in card_tasks(scene) if t.kind == "insert"]
+    zone = next((z.name for z in scene.risk_zones
+                 if any(o.startswith("rack_") for o in z.obstacles)), "rack")
+    axes = np.linalg.inv(scene.base)[:3, :3]  # module axes in the base frame
+    out = []
+    for t in tasks:
+        first, last = t.poses[0], t.poses[-1]
+        center = first.copy()
+        center[:3, 3] = (first[:3, 3] + last[:3, 3]) / 2
+        length = float(np.linalg.norm(last[:3, 3] - first[:3, 3]))
+        half = np.array([offset, length / 2, offset, angle, angle, angle])
+        out.append(Region(f"slot{t.slot}", zone, t.slot, center, half, axes, t.lateral_tol,
+                          t.angular_tol, t.guides))
+    return out
+
+
+@dataclass(frozen=True)
+class Cell(JsonResult):
+    """A box [lo, hi] (6,) of a region's local coordinates, its status (``certified`` or
+    ``refused``), the reasons, the bound over it (mm, rad), the smallest clearance surplus
+    of its swept volume (mm) and how many times it was split."""
+
+    region: str
+    lo: list
+    hi: list
+    status: str
+    reasons: list
+    bound_pos_mm: float
+    bound_ori_rad: float
+    surplus_mm: float
+    split: int
+
+    @property
+    def certified(self) -> bool:
+        return self.status == "certified"
+
+    def volume(self, half: np.ndarray) -> float:
+        """Its volume as a fraction of its region's (whose box is [-half, half])."""
+        return float(np.prod((np.array(self.hi) - np.array(self.lo)) / (2 * half)))
+
+    def holds(self, u: np.ndarray) -> np.ndarray:
+        """Whether local coordinates u (n, 6) lie in it. -> (n,)"""
+        u = np.atleast_2d(u)
+        return np.all((u >= np.array(self.lo) - 1e-12) & (u <= np.array(self.hi) + 1e-12),
+                      axis=1)
+
+
+def _samples(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """The corners and the centre of a cell. -> (65, 6)"""
+    mid, half = (lo + hi) / 2, (hi - lo) / 2
+    return np.vstack([mid, mid + CORNERS * half])
+
+
+def check_cell(model: DecomposedIK, robot: Robot, scene: Scene, region: Region,
+               validation: list[Record], lo: np.ndarray, hi: np.ndarray,
+               split: int = 0) -> Cell:
+    """The conditions of the module docstring for the cell [lo, hi] of ``region``."""
+    u = _samples(lo, hi)
+    sol = model.solve(region.poses(u))
+    q = sol.q
+    reasons = []
+    nan = float("nan")
+    if not sol.ok.all():
+        reasons.append(f"{int((~sol.ok).sum())} of {len(q)} samples unreachable for the model")
+        return Cell(region.name, lo.tolist(), hi.tolist(), "refused", reasons, nan, nan, nan,
+                    split)
+    if not robot.within_limits(q).all():
+        reasons.append("a sample is outside the joint limits")
+    sin5 = float(np.abs(np.sin(q[:, 4])).min())
+    if sin5 < MIN_SIN_Q5:
+        reasons.append(f"near the wrist singularity (|sin q5| = {sin5:.3f})")
+    _, J = model.nominal_f.value_and_jacobian(q[:, :3], np.arange(3))
+    if float(np.linalg.svd(J, compute_uv=False)[:, -1].min()) < MIN_WRIST_SV:
+        reasons.append("near a shoulder/elbow singularity")
+    if len(np.unique(sol.branch, axis=0)) > 1:
+        reasons.append("the cell spans two branches of the IK")
+    every = error_bound(model, validation, q)
+    centre = error_bound(model, validation, q[:1])
+    pos = every.position + (every.position - centre.position)
+    ori = every.orientation + (every.orientation - centre.orientation)
+    if not pos <= region.lateral_tol:
+        reasons.append(f"position bound {pos * 1e3:.3g} mm exceeds the lateral tolerance "
+                       f"{region.lateral_tol * 1e3:.3g} mm")
+    if not ori <= region.angular_tol:
+        reasons.append(f"orientation bound {ori:.3g} rad exceeds the angular tolerance "
+                       f"{region.angular_tol:.3g} rad")
+    surplus = nan
+    if np.isfinite(pos) and np.isfinite(ori):
+        task = _RegionTask(region.guides)
+        cm = task_collision_model(robot, scene, task, tool_bound=pos + ori * TOOL_EXTENT,
+                                  tool_pose=lambda x: forward_pose(model, x))
+        sweep = swept_reach(cm, q)
+        surplus = float(cm.surplus(q[:1], extra=sweep)[0])
+        if surplus < 0:
+            reasons.append(f"the swept cell comes closer than margin + bound to the scene "
+                           f"(surplus {surplus * 1e3:.2f} mm with a sweep of {sweep * 1e3:.2f} "
+                           "mm)")
+    return Cell(region.name, lo.tolist(), hi.tolist(), "refused" if reasons else "certified",
+                reasons, pos * 1e3, ori, surplus * 1e3, split)
+
+
+def swept_reach(cm, q: np.ndarray) -> float:  # noqa: ANN001
+    """How far any body point gets, over a cell, from where it is at the cell's centre:
+    q (m, 6) the joints at the centre (row 0) and the corners. Each body's bounding
+    sphere is moved by its centre's displacement plus its radius times its rotation, the
+    largest over the corners (a body's pose is, to first order, affine in the joints over
+    a cell this small, so its extremes are at the corners), plus the second-order term
+    R (sum_j dq_j)^2 / 8 with R the largest lever (m)."""
+    P = cm.body_poses(q)  # (m, B, 4, 4)
+    d = np.linalg.norm(P[:, :, :3, 3] - P[:1, :, :3, 3], axis=2)  # (m, B)
+    cos = (np.einsum("mbij,bij->mb", P[:, :, :3, :3], P[0, :, :3, :3]) - 1) / 2
+    turn = np.arccos(np.clip(cos, -1.0, 1.0))
+    move = d + turn * cm._radii[None]
+    dq = float(np.sum(q.max(axis=0) - q.min(axis=0)))
+    return float(move.max() + cm.max_lever.max() * dq**2 / 8)
+
+
+@dataclass(frozen=True)
+class _RegionTask:
+    """What task_collision_model needs of a task: the guides its card may touch."""
+
+    guides: tuple[str, str]
+
+
+def _curable(model: DecomposedIK, robot: Robot, scene: Scene, region: Region,
+             validation: list[Record], lo: np.ndarray, hi: np.ndarray) -> bool:
+    """Whether smaller cells could pass: the cell's centre alone passes (a cell of no size)."""
+    mid = (lo + hi) / 2
+    return check_cell(model, robot, scene, region, validation, mid, mid).certified
+
+
+def _split(lo: np.ndarray, hi: np.ndarray, half: np.ndarray,
+           ) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """The two halves of a cell along its widest coordinate (scaled by the region's)."""
+    k = int(np.argmax((hi - lo) / (2 * half)))
+    mid = (lo[k] + hi[k]) / 2
+    hi_a, lo_b = hi.copy(), lo.copy()
+    hi_a[k], lo_b[k] = mid, mid
+    return (lo, hi_a), (lo_b, hi)
+
+
+def certify_region(model: DecomposedIK, robot: Robot, scene: Scene, region: Region,
+                   validation: list[Record], step: float = STEP, depth: int = DEPTH,
+                   ) -> list[Cell]:
+    """The region's cells: first one per ``step`` (m) of the insertion line, each failing
+    one split up to ``depth`` times."""
+    n = max(1, int(round(2 * region.half[1] / step)))
+    edges = np.linspace(-region.half[1], region.half[1], n + 1)
+    todo = []
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        lo, hi = -region.half.copy(), region.half.copy()
+        lo[1], hi[1] = a, b
+        todo.append((lo, hi, 0))
+    out = []
+    while todo:
+        lo, hi, k = todo.pop(0)
+        cell = check_cell(model, robot, scene, region, validation, lo, hi, k)
+        if cell.certified or k >= depth or not _curable(model, robot, scene, region,
+                                                         validation, lo, hi):
+            out.append(cell)
+            continue
+        for a, b in _split(lo, hi, region.half):
+            todo.append((a, b, k + 1))
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class WorkspaceResult(JsonResult):
+    """What ``certify --workspace`` writes (WS.json): per model, the cells of every region
+    and the certified fraction per region and per zone; the regions' definition; digests
+    of the files it was made from (as task certificates)."""
+
+    run_dir: str
+    scene: str
+    robot: str
+    offset_mm: float
+    angle_deg: float
+    regions: list
+    cells: dict
+    fractions: dict
+    seconds: float
+    digests: dict = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        out = super().to_json()
+        out["digest"] = _content_digest(out)
+        return out
+
+    def save(self, path) -> None:  # noqa: ANN001
+        import json
+
+        write_atomic(path, json.dumps(self.to_json(), indent=1) + "\n")
+
+    def text(self) -> str:
+        lines = []
+        for name, f in self.fractions.items():
+            zones = ", ".join(f"{z} {100 * v:.1f}%" for z, v in f["zones"].items())
+            cells = self.cells[name]
+            good = sum(c["status"] == "certified" for c in cells)
+            lines.append(f"{name} IK: {zones} of the workspace certified ({good} of "
+                         f"{len(cells)} cells)")
+        return "\n".join(lines)
+
+
+def certify_workspace(models: dict[str, DecomposedIK], robot: Robot, scene: Scene,
+                      validation: list[Record], offset: float = OFFSET, angle: float = ANGLE,
+                      run_dir: str = "", digests: dict | None = None,
+                      progress=None) -> WorkspaceResult:  # noqa: ANN001
+    """The region certificates of each named model over the scene's default workspace;
+    ``progress(done)`` after each region."""
+    t0 = time.perf_counter()
+    regions = default_regions(scene, offset, angle)
+    cells, fractions, done = {}, {}, 0
+    for name, model in models.items():
+        per = {}
+        allc = []
+        for r in regions:
+            cs = certify_region(model, robot, scene, r, validation)
+            per[r.name] = float(sum(c.volume(r.half) for c in cs if c.certified))
+            allc += [c.to_json() for c in cs]
+            done += 1
+            if progress is not None:
+                progress(done)
+        zones = {}
+        for r in regions:
+            zones.setdefault(r.zone, []).append(per[r.name])
+        fractions[name] = {"regions": per, "zones": {z: float(np.mean(v))
+                                                      for z, v in zones.items()}}
+        cells[name] = allc
+    spec = [{"name": r.name, "zone": r.zone, "slot": r.slot,
+             "center": np.round(r.center, 12).tolist(), "half": r.half.tolist()}
+            for r in regions]
+    return WorkspaceResult(run_dir, scene.name, robot.name, offset / MM, angle / DEG, spec,
+                           cells, fractions, time.perf_counter() - t0, dict(digests or {}))

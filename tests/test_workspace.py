@@ -1,0 +1,123 @@
+"""Region certificates: the rack's workspace in cells, each certified over its whole
+volume; the bounds hold at random poses inside, the sweep covers the bodies' motion."""
+
+import json
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+from safelearn import app
+from safelearn.cli import main
+from safelearn.deformation import load_deformation
+from safelearn.learners.solving import nominal_ik
+from safelearn.robot import load_robot
+from safelearn.rotation import geodesic
+from safelearn.safety.scene import load_scene
+from safelearn.tasks import card_tasks, task_collision_model
+from safelearn.workspace import (
+    _RegionTask,
+    certify_region,
+    default_regions,
+    swept_reach,
+)
+
+GEOMETRIC = ROOT / "robots" / "puma560_drift_geometric.yaml"
+
+
+@pytest.fixture(scope="module")
+def learned(station_run):
+    scene = load_scene("station_rack")
+    model, validation = app.load_run(station_run, scene)
+    return model, validation, scene.mission_robot(load_robot("puma560")), scene
+
+
+def test_every_task_of_a_slot_lies_in_its_region():
+    scene = load_scene("station_rack")
+    regions = {r.slot: r for r in default_regions(scene)}
+    assert len(regions) == scene.rack.slots
+    for t in card_tasks(scene):
+        r = regions[t.slot]
+        u = r.local(t.poses)
+        assert np.all(np.abs(u) <= r.half + 1e-9), t.name
+        assert np.allclose(r.poses(u), t.poses, atol=1e-12)  # coordinates and back
+
+
+def test_learned_cells_certified_nominal_refused_without_splitting(learned):
+    model, validation, robot, scene = learned
+    region = default_regions(scene)[2]
+    cells = certify_region(model, robot, scene, region, validation)
+    assert all(c.certified for c in cells)
+    assert sum(c.volume(region.half) for c in cells) == pytest.approx(1.0)
+    nominal = certify_region(nominal_ik(robot), robot, scene, region, validation)
+    assert not any(c.certified for c in nominal)
+    assert all(c.split == 0 for c in nominal)  # its bound is the validation's: no cure
+    assert "position bound" in nominal[0].reasons[0]
+
+
+def test_a_cells_bound_holds_at_random_poses_inside_it(learned, rng):
+    """The true error of the IK's answers (the drifted arm's pose at the answer's joints
+    against the pose asked for) at random poses of certified cells is within their bound."""
+    model, validation, robot, scene = learned
+    drift = load_deformation(GEOMETRIC)
+    for region in default_regions(scene)[::3]:
+        for cell in certify_region(model, robot, scene, region, validation)[::4]:
+            assert cell.certified
+            u = rng.uniform(cell.lo, cell.hi, (40, 6))
+            T = region.poses(u)
+            sol = model.solve(T)
+            true = drift.fk(robot, sol.q)
+            pos = np.linalg.norm(true[:, :3, 3] - T[:, :3, 3], axis=1)
+            ori = geodesic(true[:, :3, :3], T[:, :3, :3])
+            assert pos.max() * 1e3 <= cell.bound_pos_mm and ori.max() <= cell.bound_ori_rad
+
+
+def test_the_sweep_covers_every_body_inside_the_cell(learned, rng):
+    """No body's bounding sphere gets farther from where it is at the cell's centre than
+    swept_reach says, at random poses inside the cell."""
+    model, validation, robot, scene = learned
+    region = default_regions(scene)[5]
+    lo, hi = -region.half.copy(), region.half.copy()
+    lo[1], hi[1] = 0.01, 0.015
+    mid = (lo + hi) / 2
+    corners = np.vstack([mid, mid + np.array(np.meshgrid(*[[-1, 1]] * 6, indexing="ij"))
+                         .reshape(6, -1).T * (hi - lo) / 2])
+    q = model.solve(region.poses(corners)).q
+    cm = task_collision_model(robot, scene, _RegionTask(region.guides), 0.0)
+    reach = swept_reach(cm, q)
+    qi = model.solve(region.poses(rng.uniform(lo, hi, (200, 6)))).q
+    P0, P = cm.body_poses(q[:1])[0], cm.body_poses(qi)
+    move = np.linalg.norm(P[:, :, :3, 3] - P0[None, :, :3, 3], axis=2)
+    turn = geodesic(P[:, :, :3, :3].reshape(-1, 3, 3),
+                    np.broadcast_to(P0[None, :, :3, :3], P[:, :, :3, :3].shape).reshape(-1, 3, 3)
+                    ).reshape(move.shape)
+    assert np.all(move + turn * cm._radii[None] <= reach) and reach < 0.02
+
+
+def test_a_cell_too_close_to_the_rack_is_split_then_certified_or_refused(learned):
+    """A cell whose sweep fails is split (up to the depth) while its centre passes."""
+    model, validation, robot, scene = learned
+    region = default_regions(scene, offset=0.004, angle=0.004)[4]
+    cells = certify_region(model, robot, scene, region, validation, step=0.03, depth=2)
+    assert max(c.split for c in cells) >= 1
+    for c in cells:
+        if not c.certified:
+            assert c.reasons
+
+
+def test_certify_workspace_from_the_command_line(station_run, tmp_path, capsys):
+    out = tmp_path / "ws.json"
+    assert main(["certify", str(station_run), "--scene", "station_rack", "--workspace",
+                 "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "learned IK: rack 100.0% of the workspace certified" in text
+    assert "nominal IK: rack 0.0%" in text
+    doc = json.loads(out.read_text())
+    assert doc["digests"]["scene"] == load_scene("station_rack").digest
+    assert {c["status"] for c in doc["cells"]["learned"]} == {"certified"}
+    assert main(["certify", str(station_run), "--scene", "station_rack", "--workspace",
+                 "--tasks", "insert_slot0", "--out", str(out)]) == 2
+    assert main(["certify", str(station_run), "--scene", "station_rack", "--workspace",
+                 "--offset-mm", "50", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and "--offset-mm must be within" in err[1]
