@@ -245,10 +245,11 @@ def _study(args: argparse.Namespace):  # noqa: ANN202
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import campaign, certify, compare, paper, reliability, workers
+    from .bench import campaign, certify, compare, paper, reliability, workers, workspace
 
     names = {"paper": paper.run, "compare": compare.run, "campaign": campaign.run,
-             "certify": certify.run, "reliability": reliability.run, "workers": workers.run}
+             "certify": certify.run, "reliability": reliability.run, "workers": workers.run,
+             "workspace": workspace.run}
     if args.name == "all":  # each in a process of its own, as its "Reproduce with" command
         import subprocess
 
@@ -283,6 +284,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             kwargs = {"study": study}
         elif name == "workers":
             kwargs = {"trials": args.trials, "workers": args.workers, "seed": args.seed}
+        elif name == "workspace":
+            kwargs = {"seed": args.seed}
         names[name](Path(args.out), say=print, quick=args.quick, **kwargs)
     print(f"reports in {args.out}")
     return 0
@@ -526,10 +529,12 @@ def build_parser() -> argparse.ArgumentParser:
                                    "reliability: mutated inputs, killed campaigns, random "
                                    "scenes. workers: one certify study in this process and "
                                    "on --workers N Dask workers (same results? how much "
-                                   "faster?). Studies run their trials on Dask with "
+                                   "faster?). workspace: the rack's workspace certified for "
+                                   "the demo's run, checked with random tasks and poses on "
+                                   "the true arm. Studies run their trials on Dask with "
                                    "--workers/--scheduler and resume with --resume.")
-    p.add_argument("name", help="paper, compare, campaign, certify, reliability, workers, or "
-                                "all")
+    p.add_argument("name", help="paper, compare, campaign, certify, reliability, workers, "
+                                "workspace, or all")
     p.add_argument("--trials", type=int, help="certify: number of random drifts (default "
                                               "100); workers: of its study (default 8)")
     p.add_argument("--faults", action="store_true",
