@@ -26,7 +26,13 @@ import numpy as np
 
 from .arm import Noise, SimulatedArm
 from .campaign import JOURNAL, STOPPED, execute_plan, read_journal, remeasure
-from .certificates import CertificationResult, certify_models, forward_pose, run_digests
+from .certificates import (
+    Certificate,
+    CertificationResult,
+    certify_models,
+    forward_pose,
+    run_digests,
+)
 from .deformation import Deformation, load_deformation, sample_deformation
 from .errors import OutlierReading, ProtectiveStop, SafelearnError, SafetyViolation
 from .evaluation import ErrorCheck, scene_check
@@ -48,8 +54,8 @@ from .safety.monitor import Envelope, Stop
 from .safety.scene import Scene, load_scene
 from .safety.traversal import PlanSummary, TraversalPlan, load_plan
 from .scene_check import require_scene
-from .tasks import SimulationResult, TaskRun, Watch, select_tasks, simulate_task
-from .workspace import WorkspaceResult
+from .tasks import CardTask, SimulationResult, TaskRun, Watch, select_tasks, simulate_task
+from .workspace import WorkspaceResult, member_certificate
 from .workspace import certify_workspace as workspace_certificates
 
 Say = Callable[[str], None]
@@ -497,18 +503,29 @@ def _check_campaign(run_dir: Path) -> None:
 
 
 def certify(run_dir: str | Path, scene: Scene, tasks: list[str] | None = None,
-            progress: Progress | None = None) -> CertificationResult:
+            progress: Progress | None = None,
+            workspace: WorkspaceResult | None = None) -> CertificationResult:
     """Certificates of the run's learned model and of the nominal model for the scene's card
     tasks (all, or those named), with their joint paths and the digests of the files they
-    were made from; ``.save(CERT.json)`` writes CERT.json and CERT.txt."""
+    were made from; ``.save(CERT.json)`` writes CERT.json and CERT.txt. With ``workspace``
+    (a WS.json of this run and scene), a task whose every waypoint lies in its certified
+    cells is certified by that membership; the others as before."""
     model, validation = load_run(run_dir, scene)
     robot = scene.mission_robot(load_robot(model.robot.name))
     chosen = select_tasks(scene, tasks)
+    digests = run_digests(run_dir, scene, robot)
+    membership = None
+    if workspace is not None:
+        workspace.check_digests(digests)
+
+        def membership(name: str, m: DecomposedIK, task: CardTask) -> Certificate | None:
+            return member_certificate(workspace, name, m, task)
+
     with phase(progress, "certifying the learned and the nominal IK", 2 * len(chosen),
                "tasks") as tick:
         return certify_models({"learned": model, "nominal": nominal_ik(robot)}, robot, scene,
-                              chosen, validation, run_dir=str(run_dir),
-                              digests=run_digests(run_dir, scene, robot), progress=tick)
+                              chosen, validation, run_dir=str(run_dir), digests=digests,
+                              progress=tick, membership=membership)
 
 
 def certify_workspace(run_dir: str | Path, scene: Scene, offset_mm: float = 1.0,

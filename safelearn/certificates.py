@@ -155,6 +155,17 @@ def error_bound(model: DecomposedIK, validation: list[Record], q: np.ndarray) ->
     return ErrorBound(2 * e_pos + own_p + lever + read_p, 2 * e_ori + own_o, terms)
 
 
+def check_digests(made: dict, current: dict, where: str) -> None:
+    """Refuse (one line) what was made for other files: every digest in ``current`` (model,
+    journal, scene, robot: SHA-256) must be the one in ``made``."""
+    for key, value in current.items():
+        if made.get(key) != value:
+            have = made.get(key)
+            raise SafelearnError(
+                f"{where} was made for another {key} than the one given (digest "
+                f"{(have or 'none')[:12]}, now {value[:12]}): certify again")
+
+
 @dataclass(frozen=True, eq=False)
 class Certificate:
     """``certified`` or ``refused`` for one task and one model, with the reasons and the
@@ -178,7 +189,8 @@ class Certificate:
 
     def text(self) -> str:
         f = self.figures
-        head = (f"{self.task:<16} {self.model:<8} {self.status.upper():<10} bound "
+        by = " by the workspace" if f.get("certified_by") == "workspace" else ""
+        head = (f"{self.task:<16} {self.model:<8} {(self.status + by).upper():<10} bound "
                 f"{f['bound_pos_mm']:.3g} mm / {f['bound_ori_rad']:.2g} rad (tol "
                 f"{f['lateral_tol_mm']:.3g} mm / {f['angular_tol_rad']:.2g} rad)")
         return head + "".join(f"\n    - {r}" for r in self.reasons)
@@ -225,12 +237,7 @@ class CertificationResult(JsonResult):
     def check_digests(self, current: dict, where: str = "the certificate") -> None:
         """Refuse to act on certificates made for other files: every digest in ``current``
         (model, journal, scene, robot: SHA-256) must be the one they were made with."""
-        for key, value in current.items():
-            if self.digests.get(key) != value:
-                have = self.digests.get(key)
-                raise SafelearnError(
-                    f"{where} was made for another {key} than the one given (digest "
-                    f"{(have or 'none')[:12]}, now {value[:12]}): certify again")
+        check_digests(self.digests, current, where)
 
     def of_model(self, name: str) -> list[Certificate]:
         return [c for c in self.certificates if c.model == name]
@@ -360,14 +367,20 @@ def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, tas
 def certify_models(models: dict[str, DecomposedIK], robot: Robot, scene: Scene,
                    tasks: list[CardTask], validation: list[Record],
                    run_dir: str = "", digests: dict | None = None,
-                   progress=None) -> CertificationResult:  # noqa: ANN001
+                   progress=None, membership=None) -> CertificationResult:  # noqa: ANN001
     """Certificates of each named model (``learned``, ``nominal``) for every task;
     ``digests`` name the files they were made from (model, journal, scene, robot);
-    ``progress(done)`` after each certificate."""
+    ``progress(done)`` after each certificate. ``membership(name, model, task)``: a
+    certificate from the certified workspace (workspace.py), or None; a task it does not
+    certify is certified on its own. Each certificate's ``certified_by`` says which."""
     certs = []
     for name, m in models.items():
         for t in tasks:
-            certs.append(certify_task(m, name, robot, scene, t, validation))
+            c = membership(name, m, t) if membership is not None else None
+            if c is None:
+                c = certify_task(m, name, robot, scene, t, validation)
+                c.figures["certified_by"] = "task"
+            certs.append(c)
             if progress is not None:
                 progress(len(certs))
     return CertificationResult.of(run_dir, scene.name, robot.name, len(validation), certs,

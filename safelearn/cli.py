@@ -168,7 +168,13 @@ def _cmd_certify(args: argparse.Namespace) -> int:
         print(ws.text())
         print(f"wrote {args.out}")
         return 0
-    result = app.certify(args.run_dir, load_scene(args.scene), args.tasks, progress=Progress())
+    ws = None
+    if args.ws:
+        from .workspace import load_workspace
+
+        ws = load_workspace(args.ws)
+    result = app.certify(args.run_dir, load_scene(args.scene), args.tasks, progress=Progress(),
+                         workspace=ws)
     json_path, txt = result.save(args.out)
     print(result.text())
     print(f"wrote {json_path} and {txt}")
@@ -457,6 +463,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--angle-deg", type=float, default=0.1,
                    help="with --workspace: how far the tool may turn about each axis "
                         "(default 0.1)")
+    p.add_argument("--ws", help="WS.json of this run (certify --workspace): a task whose "
+                                "every waypoint lies in its certified cells is certified by "
+                                "that membership (each certificate says which way)")
     p.add_argument("--out", required=True, help="CERT.json (or WS.json) to write")
     p.set_defaults(func=_cmd_certify)
 

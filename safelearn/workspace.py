@@ -36,10 +36,13 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .certificates import (
+    MAX_JOINT_STEP,
     MIN_SIN_Q5,
     MIN_WRIST_SV,
     TOOL_EXTENT,
+    Certificate,
     _content_digest,
+    check_digests,
     error_bound,
     forward_pose,
 )
@@ -281,6 +284,10 @@ class WorkspaceResult(JsonResult):
         out["digest"] = _content_digest(out)
         return out
 
+    def check_digests(self, current: dict, where: str = "WS.json") -> None:
+        """Refuse them when made for other files (model, journal, scene, robot)."""
+        check_digests(self.digests, current, where)
+
     def save(self, path) -> None:  # noqa: ANN001
         import json
 
@@ -295,6 +302,75 @@ class WorkspaceResult(JsonResult):
             lines.append(f"{name} IK: {zones} of the workspace certified ({good} of "
                          f"{len(cells)} cells)")
         return "\n".join(lines)
+
+
+def load_workspace(path) -> WorkspaceResult:  # noqa: ANN001
+    """Read and validate a WS.json (refused when it does not match its digest)."""
+    from .fileio import Fields, load_json_object
+
+    f = Fields(load_json_object(path), path)
+    if f.string("digest") != _content_digest(f.data):
+        raise f.error("digest", "the workspace certificates do not match their digest "
+                      "(altered or damaged): certify the workspace again")
+    regions = []
+    for rf in f.mappings("regions", "regions", required=True):
+        mats = {}
+        for key, shape in (("center", (4, 4)), ("axes", (3, 3))):
+            try:
+                m = np.array(rf.data.get(key), dtype=float)
+            except (TypeError, ValueError):
+                m = np.zeros(0)
+            if m.shape != shape or not np.isfinite(m).all():
+                raise rf.error(key, f"must be a {shape[0]} x {shape[1]} matrix")
+            mats[key] = m.tolist()
+        regions.append({"name": rf.string("name"), "zone": rf.string("zone"),
+                        "slot": int(rf.number("slot", low=0, high=64)), **mats,
+                        "half": rf.vector("half", 6, low=0, high=1).tolist()})
+    cf = f.sub("cells")
+    cells = {}
+    for model in cf.data:
+        rows = []
+        for c in cf.mappings(model, "cells", required=True):
+            if c.string("status") not in ("certified", "refused"):
+                raise c.error("status", "must be 'certified' or 'refused'")
+            lo, hi = c.vector("lo", 6, low=-1, high=1), c.vector("hi", 6, low=-1, high=1)
+            if np.any(lo > hi):
+                raise c.error("lo", "must not exceed hi")
+            row = dict(c.data)
+            if row["status"] == "certified":
+                row["bound_pos_mm"] = c.number("bound_pos_mm", low=0)
+                row["bound_ori_rad"] = c.number("bound_ori_rad", low=0)
+            rows.append(row)
+        cells[model] = rows
+    digests = {}
+    if f.has("digests"):
+        df = f.sub("digests")
+        digests = {k: df.string(k) for k in df.data}
+    return WorkspaceResult(f.data.get("run_dir", ""), f.string("scene"), f.string("robot"),
+                           f.number("offset_mm", low=0), f.number("angle_deg", low=0),
+                           regions, cells, dict(f.data.get("fractions") or {}),
+                           f.number("seconds", low=0), digests)
+
+
+def region_of(spec: dict) -> Region:
+    """A region of a WS.json (its geometry; tolerances and guides are the scene's)."""
+    return Region(spec["name"], spec["zone"], spec["slot"], np.array(spec["center"]),
+                  np.array(spec["half"]), np.array(spec["axes"]), 0.0, 0.0, ("", ""))
+
+
+def cells_holding(ws: WorkspaceResult, model: str, poses: np.ndarray) -> list[dict | None]:
+    """For each tool pose (n, 4, 4) of the base frame: the certified cell of ``model`` that
+    holds it (in any region), or None."""
+    out: list[dict | None] = [None] * len(poses)
+    for spec in ws.regions:
+        r = region_of(spec)
+        cells = [c for c in ws.cells.get(model, []) if c["region"] == r.name and
+                 c["status"] == "certified"]
+        for i, u in enumerate(r.local(poses)):
+            if out[i] is None:
+                out[i] = next((c for c in cells if np.all(u >= np.array(c["lo"]) - 1e-9)
+                               and np.all(u <= np.array(c["hi"]) + 1e-9)), None)
+    return out
 
 
 def certify_workspace(models: dict[str, DecomposedIK], robot: Robot, scene: Scene,
@@ -322,8 +398,52 @@ def certify_workspace(models: dict[str, DecomposedIK], robot: Robot, scene: Scen
         fractions[name] = {"regions": per, "zones": {z: float(np.mean(v))
                                                       for z, v in zones.items()}}
         cells[name] = allc
-    spec = [{"name": r.name, "zone": r.zone, "slot": r.slot,
-             "center": np.round(r.center, 12).tolist(), "half": r.half.tolist()}
-            for r in regions]
+    spec = [{"name": r.name, "zone": r.zone, "slot": r.slot, "center": r.center.tolist(),
+             "axes": r.axes.tolist(), "half": r.half.tolist()} for r in regions]
     return WorkspaceResult(run_dir, scene.name, robot.name, offset / MM, angle / DEG, spec,
                            cells, fractions, time.perf_counter() - t0, dict(digests or {}))
+
+
+def member_certificate(ws: WorkspaceResult, name: str, model: DecomposedIK, task,  # noqa: ANN001
+                       ) -> Certificate | None:
+    """The certificate of ``task`` for the model ``name`` by membership: every waypoint in a
+    certified cell of the workspace, solved, and its joint path continuous on one branch;
+    its bound the largest of its cells'. None when it is not (certify it on its own)."""
+    held = cells_holding(ws, name, task.poses)
+    if any(c is None for c in held):
+        return None
+    sol = model.solve(task.poses)
+    q = sol.q
+    step = float(np.abs(np.diff(q, axis=0)).max()) if len(q) > 1 else 0.0
+    if not sol.ok.all() or step > MAX_JOINT_STEP or len(np.unique(sol.branch, axis=0)) > 1:
+        return None
+    figures = {"bound_pos_mm": max(c["bound_pos_mm"] for c in held),
+               "bound_ori_rad": max(c["bound_ori_rad"] for c in held),
+               "lateral_tol_mm": task.lateral_tol * 1e3, "angular_tol_rad": task.angular_tol,
+               "min_surplus_mm": min(c["surplus_mm"] for c in held),
+               "max_joint_step_rad": step, "cells": len({(c["region"], tuple(c["lo"]))
+                                                         for c in held}),
+               "certified_by": "workspace"}
+    return Certificate(task.name, name, "certified", (), figures, q)
+
+
+def certified_map(ws: WorkspaceResult, model: str, bins: int = 21) -> tuple[list, np.ndarray]:
+    """The certified fraction of each slot's region in ``bins`` slabs along its insertion
+    line (the share of the slab's volume in certified cells): (region names, (regions,
+    bins) array), for the report's map."""
+    names, rows = [], []
+    for spec in ws.regions:
+        half = np.array(spec["half"])
+        edges = np.linspace(-half[1], half[1], bins + 1)
+        row = np.zeros(bins)
+        for c in ws.cells.get(model, []):
+            if c["region"] != spec["name"] or c["status"] != "certified":
+                continue
+            lo, hi = np.array(c["lo"]), np.array(c["hi"])
+            rest = np.prod(np.delete(hi - lo, 1) / np.delete(2 * half, 1))
+            overlap = np.clip(np.minimum(hi[1], edges[1:]) - np.maximum(lo[1], edges[:-1]),
+                              0, None)
+            row += rest * overlap / np.diff(edges)
+        names.append(spec["name"])
+        rows.append(np.clip(row, 0, 1))
+    return names, np.array(rows)

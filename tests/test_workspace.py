@@ -121,3 +121,62 @@ def test_certify_workspace_from_the_command_line(station_run, tmp_path, capsys):
                  "--offset-mm", "50", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2 and "--offset-mm must be within" in err[1]
+
+
+def test_ws_json_read_back_and_its_damage_refused(station_run, tmp_path, capsys):
+    from safelearn.errors import InputError
+    from safelearn.workspace import load_workspace
+
+    out = tmp_path / "ws.json"
+    assert main(["certify", str(station_run), "--scene", "station_rack", "--workspace",
+                 "--out", str(out)]) == 0
+    ws = load_workspace(out)
+    assert ws.fractions["learned"]["zones"]["rack"] == 1.0
+    doc = json.loads(out.read_text())
+    doc["cells"]["nominal"][0]["status"] = "certified"  # an edited cell
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match="do not match their digest"):
+        load_workspace(bad)
+    doc = json.loads(out.read_text())
+    doc["regions"][0]["center"] = [[1, 0], [0, 1]]
+    from safelearn.certificates import _content_digest
+
+    doc["digest"] = _content_digest(doc)
+    bad.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match=r"regions\[0\].center: must be a 4 x 4 matrix"):
+        load_workspace(bad)
+
+
+def test_tasks_certified_by_membership_and_the_report_map(station_run, tmp_path, capsys):
+    """With the run's WS.json, every card task lies in certified cells and is certified by
+    that membership (its bound the cells'); the nominal IK's are certified on their own
+    (refused); another scene's WS.json is refused; the report draws the map."""
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(station_run, run)
+    for name in ("cert.json", "cert.txt", "sim.json"):
+        (run / name).unlink(missing_ok=True)
+    ws = run / "ws.json"
+    assert main(["certify", str(run), "--scene", "station_rack", "--workspace", "--out",
+                 str(ws)]) == 0
+    assert main(["certify", str(run), "--scene", "station_rack", "--ws", str(ws), "--out",
+                 str(run / "cert.json")]) == 0
+    certs = json.loads((run / "cert.json").read_text())["certificates"]
+    learned = [c for c in certs if c["model"] == "learned"]
+    assert all(c["status"] == "certified" and c["figures"]["certified_by"] == "workspace"
+               for c in learned)
+    assert all(c["figures"]["bound_pos_mm"] <= c["figures"]["lateral_tol_mm"] for c in learned)
+    assert all(c["figures"]["certified_by"] == "task" and c["status"] == "refused"
+               for c in certs if c["model"] == "nominal")
+    assert "CERTIFIED BY THE WORKSPACE" in capsys.readouterr().out
+    assert main(["certify", str(run), "--scene", "station_rack_cad", "--ws", str(ws),
+                 "--out", str(tmp_path / "c.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "WS.json was made for another" in err[0]
+    assert main(["report", str(run), "--out", str(tmp_path / "r")]) == 0
+    md = (tmp_path / "r" / "report.md").read_text()
+    assert "| learned | 100.0% certified |" in md and "| nominal | 0.0% certified |" in md
+    assert (tmp_path / "r" / "workspace.png").exists()
+    assert "The rack's workspace, certified" in (tmp_path / "r" / "report.html").read_text()

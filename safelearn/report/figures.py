@@ -127,3 +127,28 @@ def error_figure(curves: dict[str, list[tuple[int, float]]], run_point: tuple[in
     ax.legend(fontsize=7)
     fig.tight_layout()
     return _png(fig)
+
+
+def workspace_figure(maps: dict[str, tuple[list, np.ndarray]], offset_mm: float,
+                     angle_deg: float) -> bytes:
+    """The certified map of the rack's workspace: per model, each slot's region (rows) along
+    its insertion line (columns, approach to full depth), coloured by the certified share."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(maps), figsize=(5 * len(maps), 3.6), squeeze=False)
+    im = None
+    for ax, (model, (names, grid)) in zip(axes[0], maps.items(), strict=True):
+        im = ax.imshow(grid, aspect="auto", cmap="RdYlGn", vmin=0, vmax=1,
+                       extent=(0, 1, len(names) - 0.5, -0.5))
+        ax.set_yticks(range(len(names)), names)
+        ax.set_xticks([0, 1], ["approach", "full depth"])
+        for label, ha in zip(ax.get_xticklabels(), ("left", "right"), strict=True):
+            label.set_horizontalalignment(ha)
+        ax.set_title(f"{model} IK: {100 * grid.mean():.1f}% certified", fontsize=10)
+    fig.colorbar(im, ax=axes[0].tolist(), label="share of the slab certified")
+    fig.suptitle(f"the rack's workspace: each slot's insertion line, {offset_mm:g} mm off, "
+                 f"{angle_deg:g} deg turned", fontsize=10)
+    return _png(fig)

@@ -159,3 +159,24 @@ def view_html(fig, include_plotlyjs: bool = True) -> str:  # noqa: ANN001
 
     return pio.to_html(fig, include_plotlyjs=include_plotlyjs, full_html=False,
                        config={"displaylogo": False, "responsive": True})
+
+
+def workspace_view(maps: dict[str, dict]):  # noqa: ANN201
+    """The certified map as plotly heatmaps, one per model: ``maps`` model -> {"regions":
+    names, "share": (regions, bins)} (report.json's ``workspace.map``)."""
+    import plotly.graph_objects as go
+    from plotly.subplots import make_subplots
+
+    fig = make_subplots(rows=1, cols=len(maps), subplot_titles=[
+        f"{m} IK: {100 * np.mean(v['share']):.1f}% certified" for m, v in maps.items()])
+    for k, (model, v) in enumerate(maps.items(), start=1):
+        share = np.array(v["share"])
+        x = np.linspace(0, 100, share.shape[1])
+        fig.add_trace(go.Heatmap(z=share, x=x, y=v["regions"], zmin=0, zmax=1,
+                                 colorscale="RdYlGn", showscale=k == 1, name=model,
+                                 hovertemplate="%{y}, %{x:.0f}% of the line: "
+                                               "%{z:.2f} certified<extra></extra>"), 1, k)
+        fig.update_xaxes(title_text="along the insertion line (% from approach to full depth)",
+                         row=1, col=k)
+    fig.update_layout(height=380, margin={"l": 40, "r": 10, "t": 40, "b": 40})
+    return fig

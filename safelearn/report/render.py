@@ -26,8 +26,9 @@ from ..robot import load_robot
 from ..safety.scene import Scene, load_scene
 from ..safety.traversal import load_plan
 from ..tasks import SimulationResult
-from .figures import error_figure, scene_figure
-from .interactive import scene_view, view_html
+from ..workspace import certified_map, load_workspace
+from .figures import error_figure, scene_figure, workspace_figure
+from .interactive import scene_view, view_html, workspace_view
 
 #: the benchmark curves of the error figure, in words
 CURVES = {"decomposed": "decomposed, Local PSOM (the paper's setting, geometric drift)",
@@ -35,7 +36,7 @@ CURVES = {"decomposed": "decomposed, Local PSOM (the paper's setting, geometric 
           "transmission_trig2": "decomposed, trig basis of degree 2, with gear error"}
 
 REPORTS_DIR = Path(__file__).resolve().parents[2] / "reports"  # the source tree's benchmarks
-CERT, SIM = "cert.json", "sim.json"
+CERT, SIM, WS = "cert.json", "sim.json", "ws.json"
 
 
 def _campaign(f: Fields) -> dict:
@@ -90,6 +91,10 @@ def gather(run_dir: Path, scene: Scene | None = None) -> tuple[dict, dict, objec
         if cert.scene != scene.name or cert.robot != robot.name:
             raise InputError(run_dir / CERT, "scene", f"certifies {cert.robot!r} in scene "
                              f"{cert.scene!r}, but the run is {robot.name!r} in {scene.name!r}")
+    ws = None
+    if (run_dir / WS).exists():  # the region certificates, drawn as a map
+        ws = load_workspace(run_dir / WS)
+        ws.check_digests(run_digests(run_dir, scene, robot), f"{run_dir / WS}")
     sim = SimulationResult.load(run_dir / SIM) if (run_dir / SIM).exists() else None
     if sim is not None and sim.scene != scene.name:
         raise InputError(run_dir / SIM, "scene", f"simulates scene {sim.scene!r}, but the run "
@@ -118,6 +123,9 @@ def gather(run_dir: Path, scene: Scene | None = None) -> tuple[dict, dict, objec
         "certify_summary": None if cert is None else cert.summary.to_json(),
         "simulation": None if sim is None else sim.summary.to_json(),
         "simulation_results": None if sim is None else [r.to_json() for r in sim.results],
+        "workspace": None if ws is None else {"fractions": ws.fractions,
+                                              "offset_mm": ws.offset_mm,
+                                              "angle_deg": ws.angle_deg},
     }
     for c in numbers["certificates"]:
         c.pop("q_rad")  # the joints are drawn, not tabled
@@ -133,6 +141,11 @@ def gather(run_dir: Path, scene: Scene | None = None) -> tuple[dict, dict, objec
             "error": error_figure(curves, (numbers["campaign"]["movements"],
                                            chk["pos_mean_mm"]),
                                   nominal["pos_mean_mm"] if nominal else float("nan"))}
+    if ws is not None:
+        maps = {m: certified_map(ws, m) for m in ws.cells}
+        figs["workspace"] = workspace_figure(maps, ws.offset_mm, ws.angle_deg)
+        numbers["workspace"]["map"] = {m: {"regions": names, "share": grid.tolist()}
+                                       for m, (names, grid) in maps.items()}
     plan = load_plan(run_dir / "plan.json") if (run_dir / "plan.json").exists() else None
     view = scene_view(robot, scene, knots, task_q, plan, [c.task for c in inserted])
     return numbers, figs, view
@@ -200,7 +213,22 @@ def markdown(n: dict) -> str:
     return _simulation_md(n, lines)
 
 
+def _workspace_md(n: dict, lines: list[str]) -> None:
+    w = n.get("workspace")
+    if not w:
+        return
+    lines += ["", "## The rack's workspace (region certificates)", "",
+              f"Every slot's insertion line, {w['offset_mm']:g} mm off in x and z and "
+              f"{w['angle_deg']:g} deg about each tool axis, in cells (the map below).", "",
+              "| IK | " + " | ".join(w["fractions"]["learned"]["zones"]) + " |",
+              "|---|" + "---|" * len(w["fractions"]["learned"]["zones"])]
+    for model, f in w["fractions"].items():
+        lines.append(f"| {model} | " + " | ".join(f"{100 * v:.1f}% certified"
+                                                 for v in f["zones"].values()) + " |")
+
+
 def _simulation_md(n: dict, lines: list[str]) -> str:
+    _workspace_md(n, lines)
     if n["simulation"]:
         sm = n["simulation"]
         worst = max((r["lateral_mm"] for r in n["simulation_results"]), default=float("nan"))
@@ -243,6 +271,9 @@ def write_report(run_dir: str | Path, out: str | Path, scene: Scene | None = Non
             "padding:2px 6px}img{max-width:100%}td.pass{background:#d8f0d8}"
             "td.fail{background:#f6d3d3}</style></head><body>"
             f"{body}<h2>The scene in 3-D</h2>{view_html(view)}"
+            + (f"<h2>The rack's workspace, certified</h2>"
+               f"{view_html(workspace_view(numbers['workspace']['map']), False)}"
+               if numbers.get("workspace") else "") +
             "<h2>Figures (for print)</h2>"
             f"{imgs}</body></html>\n")
     write_atomic(out / "report.html", page)
