@@ -1,12 +1,13 @@
 """Region certificates: the learned IK certified over a risk zone's whole workspace, cell by
 cell, not only at the listed tasks. ``safelearn certify RUN --scene S --workspace``.
 
-The workspace of the rack (its risk zone) is, by default, every tool pose a card task of
-one of its slots can use: the slot's insertion line, from the approach pose to full depth
-(the tool point moving along +y), widened by ``offset`` in x and z (a slot a millimetre
-off) and by ``angle`` about every axis of the tool (a rotation vector r, the pose
-R0 exp(r)). Each slot's region is covered by cells, boxes in the six local coordinates
-(dx, dy, dz in the module's axes, m; r, rad), first one per STEP of the insertion line.
+The workspace of the rack (its risk zone) is every tool pose a card task of one of its
+slots can use: the slot's insertion line, from the approach pose to full depth (the tool
+point moving along +y), widened by ``offset`` in x and z (a slot a millimetre off) and by
+``angle`` about every axis of the tool (a rotation vector r, the pose R0 exp(r)); beside
+it, any region a risk zone writes in the scene (``workspace:``, :func:`scene_regions`).
+Each region is covered by cells, boxes in the six local coordinates (dx, dy, dz in the
+module's axes, m; r, rad), first about STEP long along each position axis.
 
 A cell is certified when, at its samples (its 64 corners and its centre):
 
@@ -109,6 +110,23 @@ def default_regions(scene: Scene, offset: float = OFFSET, angle: float = ANGLE,
         half = np.array([offset, length / 2, offset, angle, angle, angle])
         out.append(Region(f"slot{t.slot}", zone, t.slot, center, half, axes, t.lateral_tol,
                           t.angular_tol, t.guides))
+    return out
+
+
+def scene_regions(scene: Scene) -> list[Region]:
+    """The workspaces the scene's risk zones write (``workspace:``), as regions: the
+    tool point in the box, the tool turned within the cone (a box of rotation vectors
+    that holds it), the card tasks' tolerances, every obstacle checked."""
+    inv = np.linalg.inv(scene.base)
+    out = []
+    for z in scene.risk_zones:
+        w = z.workspace
+        if w is None:
+            continue
+        half = np.concatenate([w.size / 2, [w.cone] * 3])
+        out.append(Region(f"{z.name}_workspace", z.name, -1, inv @ w.center, half,
+                          inv[:3, :3], scene.tasks.lateral_tol, scene.tasks.angular_tol,
+                          ("", "")))
     return out
 
 
@@ -240,14 +258,16 @@ def _split(lo: np.ndarray, hi: np.ndarray, half: np.ndarray,
 def certify_region(model: DecomposedIK, robot: Robot, scene: Scene, region: Region,
                    validation: list[Record], step: float = STEP, depth: int = DEPTH,
                    ) -> list[Cell]:
-    """The region's cells: first one per ``step`` (m) of the insertion line, each failing
-    one split up to ``depth`` times."""
-    n = max(1, int(round(2 * region.half[1] / step)))
-    edges = np.linspace(-region.half[1], region.half[1], n + 1)
+    """The region's cells: first about ``step`` (m) long along each position axis (for a
+    slot, one per step of its insertion line), each failing one split up to ``depth``
+    times."""
+    counts = [max(1, int(np.ceil(2 * h / step - 1e-9))) for h in region.half[:3]]
     todo = []
-    for a, b in zip(edges[:-1], edges[1:], strict=True):
+    for index in np.ndindex(*counts):  # cells of about ``step`` along each position axis
         lo, hi = -region.half.copy(), region.half.copy()
-        lo[1], hi[1] = a, b
+        for k, (i, n) in enumerate(zip(index, counts, strict=True)):
+            edges = np.linspace(-region.half[k], region.half[k], n + 1)
+            lo[k], hi[k] = edges[i], edges[i + 1]
         todo.append((lo, hi, 0))
     out = []
     while todo:
@@ -380,7 +400,7 @@ def certify_workspace(models: dict[str, DecomposedIK], robot: Robot, scene: Scen
     """The region certificates of each named model over the scene's default workspace;
     ``progress(done)`` after each region."""
     t0 = time.perf_counter()
-    regions = default_regions(scene, offset, angle)
+    regions = default_regions(scene, offset, angle) + scene_regions(scene)
     cells, fractions, done = {}, {}, 0
     for name, model in models.items():
         per = {}

@@ -180,3 +180,38 @@ def test_tasks_certified_by_membership_and_the_report_map(station_run, tmp_path,
     assert "| learned | 100.0% certified |" in md and "| nominal | 0.0% certified |" in md
     assert (tmp_path / "r" / "workspace.png").exists()
     assert "The rack's workspace, certified" in (tmp_path / "r" / "report.html").read_text()
+
+
+def test_a_workspace_written_in_the_scene_is_certified_beside_the_slots(learned, tmp_path):
+    """A risk zone's own workspace (a box of tool points before slot 3, the tool turned
+    within 0.2 deg) becomes a region of the zone, certified cell by cell; one without the
+    tasks' tolerances, or with a key misspelled, is refused in one line."""
+    import yaml
+
+    from safelearn.errors import InputError
+    from safelearn.workspace import certify_workspace, scene_regions
+
+    model, validation, robot, _ = learned
+    spec = yaml.safe_load((ROOT / "scenes" / "station_rack.yaml").read_text())
+    scene0 = load_scene("station_rack")
+    t = next(t for t in card_tasks(scene0) if t.name == "insert_slot3")
+    p = (scene0.base @ t.poses[0])[:3, 3] * 1e3 - np.array([0, 30, 0])
+    spec["risk_zones"][0]["workspace"] = {"xyz_mm": p.tolist(), "size_mm": [10, 10, 10],
+                                          "rpy_deg": [-90, 0, 0], "cone_deg": 0.2}
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    scene = load_scene(path)
+    (region,) = scene_regions(scene)
+    assert region.name == "rack_workspace" and np.allclose(
+        region.poses(np.zeros((1, 6)))[0, :3, :3], t.poses[0, :3, :3], atol=1e-12)
+    ws = certify_workspace({"learned": model}, robot, scene, validation)
+    assert ws.fractions["learned"]["regions"]["rack_workspace"] == pytest.approx(1.0)
+    assert len(ws.regions) == scene.rack.slots + 1
+    spec["risk_zones"][0]["workspace"]["cone"] = 1
+    path.write_text(yaml.safe_dump(spec))
+    with pytest.raises(InputError, match=r"risk_zones\[0\].workspace.cone: unknown key"):
+        load_scene(path)
+    del spec["risk_zones"][0]["workspace"]["cone"], spec["tasks"]
+    path.write_text(yaml.safe_dump(spec))
+    with pytest.raises(InputError, match="needs a rack with tasks"):
+        load_scene(path)

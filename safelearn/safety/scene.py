@@ -45,7 +45,8 @@ SCENE_KEYS: dict[str, frozenset[str]] = {
                        "height_mm", "wall_mm", "geometry"}),
     "tasks": frozenset({"depth_mm", "margin_mm", "lateral_tol_mm", "angular_tol_deg",
                         "card_side"}),
-    "risk_zones": frozenset({"name", "obstacles", "margin_mm"}),
+    "risk_zones": frozenset({"name", "obstacles", "margin_mm", "workspace"}),
+    "workspace": frozenset({"xyz_mm", "size_mm", "rpy_deg", "cone_deg"}),
 }
 
 
@@ -62,13 +63,26 @@ class Shape:
     mesh: Mesh | None = field(default=None, repr=False)
 
 
+@dataclass(frozen=True, eq=False)
+class ZoneWorkspace:
+    """Tool poses a risk zone's tasks may use, written in the scene: the tool point within
+    the box ``size`` (3,) m about the pose ``center`` (4, 4, module frame), the tool turned
+    by at most ``cone`` rad from the centre's orientation."""
+
+    center: np.ndarray
+    size: np.ndarray
+    cone: float
+
+
 @dataclass(frozen=True)
 class RiskZone:
-    """Obstacles (by name) that need ``margin`` (m) instead of the global one."""
+    """Obstacles (by name) that need ``margin`` (m) instead of the global one; optionally
+    the ``workspace`` its tasks use (certify --workspace)."""
 
     name: str
     obstacles: tuple[str, ...]
     margin: float
+    workspace: ZoneWorkspace | None = None
 
 
 @dataclass(frozen=True)
@@ -382,8 +396,20 @@ def load_scene(name_or_path: str | Path) -> Scene:
         if zname in {z.name for z in zones} or zname in ("self", "other obstacles"):
             raise zf.error("name", f"{zname!r} is taken (zone names are unique, and 'self' "
                            "and 'other obstacles' name the rest of the scene in reports)")
+        ws = None
+        wf = zf.sub("workspace", required=False)
+        if wf is not None:
+            if tasks is NO_TASKS:
+                raise wf.error("xyz_mm", "a zone's workspace takes the card tasks' "
+                               "tolerances: the scene needs a rack with tasks")
+            wf.check_keys(set(SCENE_KEYS["workspace"]))
+            center = np.eye(4)
+            center[:3, :3] = rpy_matrix(wf.vector("rpy_deg", 3, low=-360, high=360) * DEG)
+            center[:3, 3] = wf.vector("xyz_mm", 3, low=-1e5, high=1e5) * MM
+            ws = ZoneWorkspace(center, wf.vector("size_mm", 3, low=0.0, high=2000) * MM,
+                               wf.number("cone_deg", 0.0, low=0.0, high=10.0) * DEG)
         zones.append(RiskZone(zname, tuple(chosen),
-                              zf.number("margin_mm", low=0.0, high=1000.0) * MM))
+                              zf.number("margin_mm", low=0.0, high=1000.0) * MM, ws))
     h = hashlib.sha256(path.read_bytes())
     for o in obstacles:  # a mesh file changed is another scene
         if o.mesh is not None:
