@@ -535,13 +535,17 @@ def certify_workspace(run_dir: str | Path, scene: Scene, offset_mm: float = 1.0,
     scene's rack workspace (workspace.py): every slot's insertion line widened by
     ``offset_mm`` in x and z and ``angle_deg`` about each tool axis, in cells; with the
     digests of the files they were made from; ``.save(WS.json)``."""
-    if not 0 <= offset_mm <= 20 or not 0 <= angle_deg <= 5:
-        raise SafelearnError("--offset-mm must be within 0-20 and --angle-deg within 0-5")
-    model, validation = load_run(run_dir, scene)
-    robot = scene.mission_robot(load_robot(model.robot.name))
     if not scene.has_tasks:
         raise SafelearnError(f"scene {scene.name} has no rack with tasks: no workspace to "
                              "certify")
+    clearance = scene.rack.clearance / MM
+    if not 0 <= offset_mm <= clearance or not 0 <= angle_deg <= 5:
+        # further off, the card would cut into its own slot's guides, which a card task is
+        # not checked against (its tolerances are meant to keep it clear of them)
+        raise SafelearnError(f"--offset-mm must be within 0-{clearance:g} (the slot's "
+                             "clearance) and --angle-deg within 0-5")
+    model, validation = load_run(run_dir, scene)
+    robot = scene.mission_robot(load_robot(model.robot.name))
     with phase(progress, "certifying the workspace (learned and nominal IK)",
                2 * scene.rack.slots, "slot regions") as tick:
         return workspace_certificates({"learned": model, "nominal": nominal_ik(robot)},

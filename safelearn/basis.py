@@ -352,8 +352,9 @@ class TrigModel:
 
         - noise: 3 sigma of the measurement noise propagated through the fit (sigma from
           the fit residual; 0 for an interpolating fit, whose residual is 0);
-        - truncation, for an interpolating fit (as many knots as coefficients, or fewer
-          independent ones: no residual to show what the basis misses): what the fit
+        - truncation, for an interpolating fit (no more distinct knots than coefficients:
+          no residual to show what the basis misses; infinite when an axis has degree 1,
+          whose coefficients show no decay to estimate it by): what the fit
           makes of the part of the function beyond its degrees, of size at most T
           (:meth:`truncation`) everywhere: T where it is not fitted, plus what it puts
           into the fit at ``s``, at most Lambda(s) T with Lambda(s) the Lebesgue function
@@ -371,8 +372,14 @@ class TrigModel:
         outputs = np.asarray(outputs)
         sigma = self.noise_sigma(outputs)
         s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
-        interpolating = self.n_knots <= self.coef.shape[0]
-        tail = float(np.linalg.norm(self.truncation(outputs))) if interpolating else 0.0
+        # interpolating: no more distinct knots than coefficients (a knot read twice adds a
+        # reading, not a place where the basis could be seen to miss)
+        distinct = self.n_knots if knots is None else len(np.unique(
+            np.round(np.asarray(knots, float), 12), axis=0))
+        tail = 0.0
+        if distinct <= self.coef.shape[0]:  # a degree-1 axis shows no decay to go by
+            tail = (float(np.linalg.norm(self.truncation(outputs))) if min(self.degree) >= 2
+                    else np.inf)
         if sigma == 0.0 and tail == 0.0:
             return np.zeros(len(s))
         noise = 3 * sigma * np.sqrt(self.query_leverage(s) * len(outputs)) if sigma else 0.0

@@ -160,8 +160,9 @@ def _cmd_certify(args: argparse.Namespace) -> int:
     from .safety.scene import load_scene
 
     if args.workspace:
-        if args.tasks:
-            raise SafelearnError("--workspace certifies the whole workspace: give no --tasks")
+        if args.tasks or args.ws:
+            raise SafelearnError("--workspace certifies the whole workspace: give no --tasks "
+                                 "and no --ws")
         ws = app.certify_workspace(args.run_dir, load_scene(args.scene), progress=Progress(),
                                    offset_mm=args.offset_mm, angle_deg=args.angle_deg)
         ws.save(args.out)

@@ -59,6 +59,8 @@ class Progress:
                                   "[{elapsed}<{remaining}]" if total else None)
         else:
             def announce() -> None:
+                if state.get("over"):
+                    return  # the phase ended as the timer fired
                 n = state["total"]
                 size = f" ({state['done']}/{n} {unit} so far)" if n else ""
                 state["announced"] = True
@@ -97,6 +99,7 @@ class Progress:
             ok = True
         finally:
             self._tick = previous
+            state["over"] = True
             if timer is not None:
                 timer.cancel()
             spent = _clock(time.perf_counter() - t0)

@@ -20,7 +20,8 @@ A cell is certified when, at its samples (its 64 corners and its centre):
 - the swept cell is clear: at the centre's joints, the task collision model (the task
   margin, the bound for the gripper and card, the prior's for the links, no check of the
   card against its own slot's guides) keeps its clearance plus D, the farthest any body
-  point gets over the cell from where it is at the centre (:func:`swept_reach`).
+  point gets over the cell from where it is at the centre (:func:`swept_reach`), and the
+  arm keeps its clearance from itself plus 2 D (two of its bodies closing in).
 
 A cell that fails is split along its widest coordinate (scaled by the region's extent)
 up to ``depth`` times; the certified fraction of a region is the certified cells'
@@ -151,8 +152,10 @@ class Cell(JsonResult):
         return self.status == "certified"
 
     def volume(self, half: np.ndarray) -> float:
-        """Its volume as a fraction of its region's (whose box is [-half, half])."""
-        return float(np.prod((np.array(self.hi) - np.array(self.lo)) / (2 * half)))
+        """Its volume as a fraction of its region's (whose box is [-half, half]; over the
+        coordinates the region is wide in)."""
+        wide = np.asarray(half) > 0
+        return float(np.prod(((np.array(self.hi) - np.array(self.lo)) / (2 * half))[wide]))
 
     def holds(self, u: np.ndarray) -> np.ndarray:
         """Whether local coordinates u (n, 6) lie in it. -> (n,)"""
@@ -190,6 +193,9 @@ def check_cell(model: DecomposedIK, robot: Robot, scene: Scene, region: Region,
         reasons.append("near a shoulder/elbow singularity")
     if len(np.unique(sol.branch, axis=0)) > 1:
         reasons.append("the cell spans two branches of the IK")
+    if model.reading_loo_m is None and model.f_learned.kind != "nominal":
+        reasons.append("the model's readings were not checked against each other: one bad "
+                       "reading could be in it unseen; relearn with the trig basis")
     every = error_bound(model, validation, q)
     centre = error_bound(model, validation, q[:1])
     pos = every.position + (every.position - centre.position)
@@ -207,6 +213,11 @@ def check_cell(model: DecomposedIK, robot: Robot, scene: Scene, region: Region,
                                   tool_pose=lambda x: forward_pose(model, x))
         sweep = swept_reach(cm, q)
         surplus = float(cm.surplus(q[:1], extra=sweep)[0])
+        # twice for the arm against itself: two of its bodies may each move that far
+        # towards the other (the scene's obstacles stand still)
+        alone = _self_model(robot, scene)
+        if alone.self_pairs:
+            surplus = min(surplus, float(alone.surplus(q[:1], extra=2 * sweep)[0]))
         if surplus < 0:
             reasons.append(f"the swept cell comes closer than margin + bound to the scene "
                            f"(surplus {surplus * 1e3:.2f} mm with a sweep of {sweep * 1e3:.2f} "
@@ -231,6 +242,15 @@ def swept_reach(cm, q: np.ndarray) -> float:  # noqa: ANN001
     return float(move.max() + cm.max_lever.max() * dq**2 / 8)
 
 
+def _self_model(robot: Robot, scene: Scene):  # noqa: ANN202
+    """The arm against itself only (the scene without its obstacles), with the task margin."""
+    from dataclasses import replace
+
+    from .safety.collision import CollisionModel
+
+    return CollisionModel(robot, replace(scene, obstacles=(), margin=scene.tasks.margin))
+
+
 @dataclass(frozen=True)
 class _RegionTask:
     """What task_collision_model needs of a task: the guides its card may touch."""
@@ -247,8 +267,11 @@ def _curable(model: DecomposedIK, robot: Robot, scene: Scene, region: Region,
 
 def _split(lo: np.ndarray, hi: np.ndarray, half: np.ndarray,
            ) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
-    """The two halves of a cell along its widest coordinate (scaled by the region's)."""
-    k = int(np.argmax((hi - lo) / (2 * half)))
+    """The two halves of a cell along the coordinate that moves the card most over it (its
+    width in m, a rotation's times TOOL_EXTENT), among those the region is wide in."""
+    reach = (hi - lo) * np.array([1.0, 1.0, 1.0, TOOL_EXTENT, TOOL_EXTENT, TOOL_EXTENT])
+    reach[half <= 0] = -1.0
+    k = int(np.argmax(reach))
     mid = (lo[k] + hi[k]) / 2
     hi_a, lo_b = hi.copy(), lo.copy()
     hi_a[k], lo_b[k] = mid, mid
@@ -344,7 +367,7 @@ def load_workspace(path) -> WorkspaceResult:  # noqa: ANN001
                 raise rf.error(key, f"must be a {shape[0]} x {shape[1]} matrix")
             mats[key] = m.tolist()
         regions.append({"name": rf.string("name"), "zone": rf.string("zone"),
-                        "slot": int(rf.number("slot", low=0, high=64)), **mats,
+                        "slot": int(rf.number("slot", low=-1, high=64)), **mats,
                         "half": rf.vector("half", 6, low=0, high=1).tolist()})
     cf = f.sub("cells")
     cells = {}
@@ -357,19 +380,36 @@ def load_workspace(path) -> WorkspaceResult:  # noqa: ANN001
             if np.any(lo > hi):
                 raise c.error("lo", "must not exceed hi")
             row = dict(c.data)
+            if c.string("region") not in {r["name"] for r in regions}:
+                raise c.error("region", f"names no region of the file ({row['region']!r})")
             if row["status"] == "certified":
                 row["bound_pos_mm"] = c.number("bound_pos_mm", low=0)
                 row["bound_ori_rad"] = c.number("bound_ori_rad", low=0)
+                row["surplus_mm"] = c.number("surplus_mm", low=0)
             rows.append(row)
         cells[model] = rows
     digests = {}
     if f.has("digests"):
         df = f.sub("digests")
         digests = {k: df.string(k) for k in df.data}
+    fractions = {m: _fractions(regions, rows) for m, rows in cells.items()}  # not trusted
     return WorkspaceResult(f.data.get("run_dir", ""), f.string("scene"), f.string("robot"),
                            f.number("offset_mm", low=0), f.number("angle_deg", low=0),
-                           regions, cells, dict(f.data.get("fractions") or {}),
-                           f.number("seconds", low=0), digests)
+                           regions, cells, fractions, f.number("seconds", low=0), digests)
+
+
+def _fractions(regions: list[dict], cells: list[dict]) -> dict:
+    """The certified share of each region (cells' volumes) and its mean per zone."""
+    per = {}
+    for spec in regions:
+        half = np.array(spec["half"])
+        per[spec["name"]] = float(sum(
+            Cell(c["region"], c["lo"], c["hi"], c["status"], [], 0.0, 0.0, 0.0, 0).volume(half)
+            for c in cells if c["region"] == spec["name"] and c["status"] == "certified"))
+    zones: dict[str, list] = {}
+    for spec in regions:
+        zones.setdefault(spec["zone"], []).append(per[spec["name"]])
+    return {"regions": per, "zones": {z: float(np.mean(v)) for z, v in zones.items()}}
 
 
 def region_of(spec: dict) -> Region:
@@ -378,11 +418,15 @@ def region_of(spec: dict) -> Region:
                   np.array(spec["half"]), np.array(spec["axes"]), 0.0, 0.0, ("", ""))
 
 
-def cells_holding(ws: WorkspaceResult, model: str, poses: np.ndarray) -> list[dict | None]:
+def cells_holding(ws: WorkspaceResult, model: str, poses: np.ndarray,
+                  slot: int | None = None) -> list[dict | None]:
     """For each tool pose (n, 4, 4) of the base frame: the certified cell of ``model`` that
-    holds it (in any region), or None."""
+    holds it (in the regions of ``slot`` and of the zones' own workspaces; any region when
+    None), or None."""
     out: list[dict | None] = [None] * len(poses)
     for spec in ws.regions:
+        if slot is not None and spec["slot"] not in (slot, -1):
+            continue  # another slot's cells left out other guides
         r = region_of(spec)
         cells = [c for c in ws.cells.get(model, []) if c["region"] == r.name and
                  c["status"] == "certified"]
@@ -401,25 +445,18 @@ def certify_workspace(models: dict[str, DecomposedIK], robot: Robot, scene: Scen
     ``progress(done)`` after each region."""
     t0 = time.perf_counter()
     regions = default_regions(scene, offset, angle) + scene_regions(scene)
+    spec = [{"name": r.name, "zone": r.zone, "slot": r.slot, "center": r.center.tolist(),
+             "axes": r.axes.tolist(), "half": r.half.tolist()} for r in regions]
     cells, fractions, done = {}, {}, 0
     for name, model in models.items():
-        per = {}
-        allc = []
+        cells[name] = []
         for r in regions:
-            cs = certify_region(model, robot, scene, r, validation)
-            per[r.name] = float(sum(c.volume(r.half) for c in cs if c.certified))
-            allc += [c.to_json() for c in cs]
+            cells[name] += [c.to_json() for c in certify_region(model, robot, scene, r,
+                                                                validation)]
             done += 1
             if progress is not None:
                 progress(done)
-        zones = {}
-        for r in regions:
-            zones.setdefault(r.zone, []).append(per[r.name])
-        fractions[name] = {"regions": per, "zones": {z: float(np.mean(v))
-                                                      for z, v in zones.items()}}
-        cells[name] = allc
-    spec = [{"name": r.name, "zone": r.zone, "slot": r.slot, "center": r.center.tolist(),
-             "axes": r.axes.tolist(), "half": r.half.tolist()} for r in regions]
+        fractions[name] = _fractions(spec, cells[name])
     return WorkspaceResult(run_dir, scene.name, robot.name, offset / MM, angle / DEG, spec,
                            cells, fractions, time.perf_counter() - t0, dict(digests or {}))
 
@@ -429,8 +466,10 @@ def member_certificate(ws: WorkspaceResult, name: str, model: DecomposedIK, task
     """The certificate of ``task`` for the model ``name`` by membership: every waypoint in a
     certified cell of the workspace, solved, and its joint path continuous on one branch;
     its bound the largest of its cells'. None when it is not (certify it on its own)."""
-    held = cells_holding(ws, name, task.poses)
-    if any(c is None for c in held):
+    held = cells_holding(ws, name, task.poses, task.slot)
+    if any(c is None for c in held) or any(
+            c["bound_pos_mm"] > task.lateral_tol * 1e3 or c["bound_ori_rad"] > task.angular_tol
+            for c in held):
         return None
     sol = model.solve(task.poses)
     q = sol.q

@@ -128,3 +128,33 @@ def test_an_over_determined_fit_shows_its_truncation_in_its_residual(puma, rng):
     assert np.allclose(fit.error_estimate(s, out, knots=knots), noise)
     # what the coefficients' decay would say is the noise's, not the function's
     assert np.linalg.norm(fit.truncation(out)) > 10 * noise.max()
+
+
+def test_knots_read_twice_leave_a_fit_interpolating(rng):
+    """Every knot of a 5^3 grid read twice: 250 readings, but no more places than the 125
+    coefficients: the residual shows only the repeats, the truncation term stays."""
+    lo, hi = np.full(3, -1.7), np.full(3, 1.7)
+    knots = _grid(lo, hi)
+    twice = np.vstack([knots, knots])
+
+    def f(x):  # noqa: ANN001, ANN202
+        return (np.cos(x[:, 0]) + 0.01 * np.cos(3 * x[:, 0] + 0.3) + 1e-4 * np.cos(
+            4 * x[:, 1]) + 0.02 * np.cos(2 * x[:, 0]))[:, None]
+
+    fit = TrigModel.fit(twice, f(twice), 2, lo, hi)
+    s = rng.uniform(lo, hi, (2000, 3))
+    true = np.abs(fit.value(s) - f(s))[:, 0]
+    est = fit.error_estimate(s, np.arange(1), knots=twice)
+    assert true.max() > 1e-4 and np.all(true <= est)
+
+
+def test_an_interpolating_fit_of_degree_1_has_no_estimate(rng):
+    """3 knots per axis at degree 1: exact for a rigid chain, but nothing in the readings
+    tells whether the arm is one: the own error is infinite (no certificate rests on it)."""
+    lo, hi = np.full(3, -1.0), np.full(3, 1.0)
+    knots = _grid(lo, hi, 3)
+    fit = TrigModel.fit(knots, np.cos(knots[:, :1]), 1, lo, hi)
+    assert np.isinf(fit.error_estimate(knots[:2], np.arange(1), knots=knots)).all()
+    over = _grid(lo, hi, 4)  # a knot per axis more: the residual speaks
+    fit = TrigModel.fit(over, np.cos(over[:, :1]), 1, lo, hi)
+    assert np.isfinite(fit.error_estimate(over[:2], np.arange(1), knots=over)).all()

@@ -85,6 +85,15 @@ def test_a_body_inside_a_closed_mesh_touches_it(tmp_path, puma):
         card = [i for i, b in enumerate(cm.bodies) if b.name == "tool_card"]
         out[name] = cm.clearance(q, bodies=card)[0]
     assert out["solid"] == 0.0 and out["sheet"] > 0.05
+    inverted = trimesh.creation.box(extents=(600, 600, 600))  # faces turned inwards
+    inverted.invert()
+    inverted.export(tmp_path / "inverted.stl")
+    scene = load_scene(_scene(tmp_path, [{"name": "inverted", "shape": "mesh",
+                                          "file": "inverted.stl",
+                                          "xyz_mm": [float(x) for x in centre]}],
+                              name="inverted"))
+    cm = CollisionModel(puma.replace(tool=scene.tcp), scene, self_collision=False)
+    assert cm.clearance(q, bodies=[card])[0] == 0.0
 
 
 def test_named_bodies_become_obstacles_and_the_cad_rack_is_the_box_rack(puma, rng):
@@ -118,6 +127,7 @@ def test_a_mesh_file_changed_is_another_scene(tmp_path):
     ("huge", "drawn in other units"),
     ("tool", "unknown shape 'mesh'"),
     ("guides", "rack_guide_0, rack_guide_1, rack_guide_2 ... .*are not among them"),
+    ("misplaced", "obstacle rack_guide_0 is 10 mm from where the rack's figures"),
 ])
 def test_bad_meshes_are_refused_in_one_line(tmp_path, capsys, case, message):
     ob = {"name": "m", "shape": "mesh", "file": "m.stl", "xyz_mm": [800, 0, 0]}
@@ -133,10 +143,15 @@ def test_bad_meshes_are_refused_in_one_line(tmp_path, capsys, case, message):
         message = message.replace("scale 1 ", "scale 0.001 ")
     if case == "huge":
         ob["scale"] = 1000
-    if case == "guides":
+    obstacles = [ob]
+    if case in ("guides", "misplaced"):
         rack = dict(yaml.safe_load((ROOT / "scenes" / "station_rack.yaml").read_text())["rack"],
                     geometry="obstacles")
-    path = _scene(tmp_path, [ob], rack=rack)
+    if case == "misplaced":  # the CAD rack, its figures 10 mm off along x
+        obstacles = [{"name": "rack", "shape": "mesh", "file": str(
+            ROOT / "scenes" / "station_rack_cad.glb"), "scale": 1000}]
+        rack["front_mm"] = [rack["front_mm"][0] + 10, *rack["front_mm"][1:]]
+    path = _scene(tmp_path, obstacles, rack=rack)
     if case == "tool":
         spec = yaml.safe_load(path.read_text())
         spec["tool"]["shapes"].append(ob)

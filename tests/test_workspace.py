@@ -18,6 +18,7 @@ from safelearn.tasks import card_tasks, task_collision_model
 from safelearn.workspace import (
     _RegionTask,
     certify_region,
+    check_cell,
     default_regions,
     swept_reach,
 )
@@ -118,9 +119,22 @@ def test_certify_workspace_from_the_command_line(station_run, tmp_path, capsys):
     assert main(["certify", str(station_run), "--scene", "station_rack", "--workspace",
                  "--tasks", "insert_slot0", "--out", str(out)]) == 2
     assert main(["certify", str(station_run), "--scene", "station_rack", "--workspace",
-                 "--offset-mm", "50", "--out", str(out)]) == 2
+                 "--offset-mm", "1.5", "--out", str(out)]) == 2  # beyond the slot's play
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 2 and "--offset-mm must be within" in err[1]
+    assert len(err) == 2 and "--offset-mm must be within 0-1 (the slot's clearance)" in err[1]
+
+
+def test_a_model_whose_readings_nothing_checked_certifies_no_cell(learned):
+    """As for tasks (a Local PSOM has no redundancy to check its readings by)."""
+    from dataclasses import replace
+
+    model, validation, robot, scene = learned
+    region = default_regions(scene)[0]
+    lo, hi = -region.half, region.half.copy()
+    hi[1] = lo[1] + 0.005
+    cell = check_cell(replace(model, reading_loo_m=None), robot, scene, region, validation,
+                      lo, hi)
+    assert not cell.certified and "not checked against each other" in " ".join(cell.reasons)
 
 
 def test_ws_json_read_back_and_its_damage_refused(station_run, tmp_path, capsys):
@@ -207,6 +221,10 @@ def test_a_workspace_written_in_the_scene_is_certified_beside_the_slots(learned,
     ws = certify_workspace({"learned": model}, robot, scene, validation)
     assert ws.fractions["learned"]["regions"]["rack_workspace"] == pytest.approx(1.0)
     assert len(ws.regions) == scene.rack.slots + 1
+    from safelearn.workspace import load_workspace
+
+    ws.save(tmp_path / "ws.json")  # read back, the zone's own region (slot -1) too
+    assert load_workspace(tmp_path / "ws.json").fractions == ws.fractions
     spec["risk_zones"][0]["workspace"]["cone"] = 1
     path.write_text(yaml.safe_dump(spec))
     with pytest.raises(InputError, match=r"risk_zones\[0\].workspace.cone: unknown key"):

@@ -347,7 +347,8 @@ class CollisionModel:
     def _inside(self, k: int, T: np.ndarray) -> bool:
         """Whether a body at pose ``T`` has its origin inside the closed mesh obstacle k."""
         p = self._solid[k][:3, :3] @ T[:3, 3] + self._solid[k][:3, 3]
-        return bool(winding(self.obstacles[k].mesh, p[None])[0] > 0.5)
+        # |w|: a closed mesh whose faces turn inwards winds -1 around its inside
+        return bool(abs(winding(self.obstacles[k].mesh, p[None])[0]) > 0.5)
 
     def _place(self, obj, T: np.ndarray) -> None:  # noqa: ANN001
         obj.setTransform(self._fcl.Transform(T[:3, :3], T[:3, 3]))

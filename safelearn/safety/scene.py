@@ -229,6 +229,18 @@ class Scene:
         return m
 
 
+def _aabb(o: Shape) -> tuple[np.ndarray, np.ndarray]:
+    """Axis-aligned box (lower, upper) (3,) m around a box or mesh shape in its parent."""
+    if o.kind == "mesh":
+        v = o.mesh.vertices @ o.pose[:3, :3].T + o.pose[:3, 3]
+    else:
+        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1)
+                            for sz in (-1, 1)]) * (np.array(o.size[:3]) / 2 if o.kind == "box"
+                                                   else max(o.size))
+        v = corners @ o.pose[:3, :3].T + o.pose[:3, 3]
+    return v.min(axis=0), v.max(axis=0)
+
+
 def resolve_scene_path(name_or_path: str | Path) -> Path:
     """``station_rack`` -> scenes/station_rack.yaml; an existing path is used as is."""
     return resolve_named(name_or_path, SCENES_DIR, "scene")
@@ -353,6 +365,19 @@ def load_scene(name_or_path: str | Path) -> Scene:
                 raise r.error("geometry", f"the rack's parts come from the obstacles, but "
                               f"{', '.join(missing[:3])}{' ...' if len(missing) > 3 else ''} "
                               f"(the guides beside the {rack.slots} slots) are not among them")
+            # a card task is not checked against its slot's guides: they must be where the
+            # rack's figures (which place the tasks) put them
+            by_name = {o.name: o for o in obstacles}
+            for b in rack.boxes():
+                if b.name in need:
+                    lo, hi = _aabb(by_name[b.name])
+                    want_lo, want_hi = _aabb(b)
+                    off = float(max(np.abs(lo - want_lo).max(), np.abs(hi - want_hi).max()))
+                    if off > rack.clearance / 2:
+                        raise r.error("geometry", f"obstacle {b.name} is {off / MM:.3g} mm "
+                                      "from where the rack's figures (front_mm, pitch_mm, "
+                                      "card_mm, clearance_mm, ...) put that guide: the slots' "
+                                      "tasks would not match the rack")
     tasks = NO_TASKS
     tf = f.sub("tasks", required=False)
     if tf is not None:
