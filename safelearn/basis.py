@@ -317,11 +317,18 @@ class TrigModel:
         transmission error of amplitude a (rad) makes harmonic k about (a / 2)^(k - 1),
         so the ratio of harmonics 2 and 1 (a / 2) overstates that of 3 and 2. ``inf``
         when the harmonics do not decay (rho >= 1/2: the basis is too small to tell);
-        0 along axes of degree 1, whose fits show their truncation in the residual.
+        0 along axes of degree 1 (see :meth:`error_estimate`). Each coefficient counts
+        less 3 sigma of its noise.
         """
         outputs = np.asarray(outputs)
         sizes = [2 * k + 1 for k in self.degree]
-        C = np.abs(self.coef[:, outputs]).reshape(*sizes, len(outputs))
+        # each coefficient less 3 sigma of its noise (the fit's residual through its
+        # covariance): what noise puts into the coefficients (large, cancelling harmonics
+        # on a box smaller than the period) is not the function's; 0 for an interpolation
+        noise = 3 * self.noise_sigma(outputs) * np.sqrt(np.clip(np.diag(self.cov_factor), 0,
+                                                                None))
+        C = np.clip(np.abs(self.coef[:, outputs]) - noise[:, None], 0, None)
+        C = C.reshape(*sizes, len(outputs))
         tail = np.zeros(len(outputs))
         for j, D in enumerate(self.degree):
             if D < 2:
@@ -352,17 +359,16 @@ class TrigModel:
 
         - noise: 3 sigma of the measurement noise propagated through the fit (sigma from
           the fit residual; 0 for an interpolating fit, whose residual is 0);
-        - truncation, for an interpolating fit (no more distinct knots than coefficients:
-          no residual to show what the basis misses; infinite when an axis has degree 1,
-          whose coefficients show no decay to estimate it by): what the fit
-          makes of the part of the function beyond its degrees, of size at most T
-          (:meth:`truncation`) everywhere: T where it is not fitted, plus what it puts
-          into the fit at ``s``, at most Lambda(s) T with Lambda(s) the Lebesgue function
-          of the fit (:meth:`lebesgue`: exact from the fit's ``knots`` (N, d), else its
-          bound sqrt(N h(s)) with h the leverage). An over-determined fit shows its
-          truncation in its residual, hence in sigma; its coefficients, moreover, carry
-          the noise in combinations the knots hardly see (large, cancelling harmonics on
-          a box smaller than the period), which would make T meaningless there.
+        - truncation: what the fit makes of the part of the function beyond its degrees,
+          of size at most T (:meth:`truncation`, from the coefficients less their noise)
+          everywhere: T where it is not fitted, plus what it puts into the fit at ``s``,
+          at most Lambda(s) T with Lambda(s) the Lebesgue function of the fit
+          (:meth:`lebesgue`: exact from the fit's ``knots`` (N, d), else its bound
+          sqrt(N h(s)) with h the leverage). The residual of an over-determined fit
+          shows its truncation only on average (a systematic error is not noise), hence
+          the term for every fit. A fit with an axis of degree 1 has no decay to go by:
+          an interpolating one (no more distinct knots than coefficients) gets an
+          infinite term, an over-determined one the residual's alone.
 
         With ``rotation`` (the outputs are a rotation's nine elements) the error moves the
         fitted rotation by a small rotation, whose angle is the element norm / sqrt(2).
@@ -376,10 +382,10 @@ class TrigModel:
         # reading, not a place where the basis could be seen to miss)
         distinct = self.n_knots if knots is None else len(np.unique(
             np.round(np.asarray(knots, float), 12), axis=0))
-        tail = 0.0
-        if distinct <= self.coef.shape[0]:  # a degree-1 axis shows no decay to go by
-            tail = (float(np.linalg.norm(self.truncation(outputs))) if min(self.degree) >= 2
-                    else np.inf)
+        if min(self.degree) >= 2:
+            tail = float(np.linalg.norm(self.truncation(outputs)))
+        else:  # a degree-1 axis shows no decay to go by: only a residual can show it
+            tail = np.inf if distinct <= self.coef.shape[0] else 0.0
         if sigma == 0.0 and tail == 0.0:
             return np.zeros(len(s))
         noise = 3 * sigma * np.sqrt(self.query_leverage(s) * len(outputs)) if sigma else 0.0

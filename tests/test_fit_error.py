@@ -112,10 +112,10 @@ def test_own_error_bounds_the_drifted_arms_functions(puma, scale, rng):
                 assert true.max() > 0 and np.all(true <= est), (scale, part, (true / est).max())
 
 
-def test_an_over_determined_fit_shows_its_truncation_in_its_residual(puma, rng):
-    """With more knots than coefficients the own error is 3 sigma of the residual through
-    the fit, whatever its coefficients (noise makes them large and cancelling on a box
-    smaller than the period): no truncation term is added to it."""
+def test_noise_does_not_pass_for_truncation(puma, rng):
+    """An over-determined fit of noisy readings: its coefficients carry the noise in large
+    cancelling harmonics, which the truncation term leaves out (each coefficient less 3
+    sigma of its noise): the own error stays the noise's order."""
     lo, hi = puma.ws_lower[:3], puma.ws_upper[:3]
     knots = rng.uniform(lo, hi, (229, 3))
     q = np.tile((puma.ws_lower + puma.ws_upper) / 2, (len(knots), 1))
@@ -125,9 +125,28 @@ def test_an_over_determined_fit_shows_its_truncation_in_its_residual(puma, rng):
     s = rng.uniform(lo, hi, (50, 3))
     out = np.arange(3)
     noise = 3 * fit.noise_sigma(out) * np.sqrt(fit.query_leverage(s) * 3)
-    assert np.allclose(fit.error_estimate(s, out, knots=knots), noise)
-    # what the coefficients' decay would say is the noise's, not the function's
-    assert np.linalg.norm(fit.truncation(out)) > 10 * noise.max()
+    est = fit.error_estimate(s, out, knots=knots)
+    assert np.all(est >= noise) and np.all(est <= 2 * noise)
+
+
+def test_an_over_determined_fit_is_bounded_where_its_residual_is_not(rng):
+    """Degree 2 on 6^3 knots (a knot per axis more than the coefficients need), noise-free
+    harmonics 3 and 4: the residual's term alone is exceeded at many points (a systematic
+    error is not noise); with the truncation term, nowhere."""
+    lo, hi = np.full(3, -1.7), np.full(3, 1.7)
+    knots = _grid(lo, hi, 6)
+
+    def f(x):  # noqa: ANN001, ANN202
+        return (np.cos(x[:, 0]) + 0.05 * np.cos(2 * x[:, 0]) + 0.005 * np.cos(3 * x[:, 0] + 0.4)
+                + 5e-4 * np.cos(4 * x[:, 1]) + 0.3 * np.sin(x[:, 2]))[:, None]
+
+    fit = TrigModel.fit(knots, f(knots), 2, lo, hi)
+    s = rng.uniform(lo, hi, (4000, 3))
+    true = np.abs(fit.value(s) - f(s))[:, 0]
+    sigma = fit.noise_sigma(np.arange(1))
+    residual_only = 3 * sigma * np.sqrt(fit.query_leverage(s))
+    assert np.mean(true > residual_only) > 0.05
+    assert np.all(true <= fit.error_estimate(s, np.arange(1), knots=knots))
 
 
 def test_knots_read_twice_leave_a_fit_interpolating(rng):
