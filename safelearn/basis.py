@@ -378,13 +378,13 @@ class TrigModel:
         outputs = np.asarray(outputs)
         sigma = self.noise_sigma(outputs)
         s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
-        # interpolating: no more distinct knots than coefficients (a knot read twice adds a
-        # reading, not a place where the basis could be seen to miss)
-        distinct = self.n_knots if knots is None else len(np.unique(
-            np.round(np.asarray(knots, float), 12), axis=0))
         if min(self.degree) >= 2:
             tail = float(np.linalg.norm(self.truncation(outputs)))
-        else:  # a degree-1 axis shows no decay to go by: only a residual can show it
+        else:  # a degree-1 axis shows no decay to go by: only a residual can show it, when
+            # there are more distinct knots than coefficients (a knot read twice adds a
+            # reading, not a place where the basis could be seen to miss)
+            distinct = self.n_knots if knots is None else len(np.unique(
+                np.round(np.asarray(knots, float), 12), axis=0))
             tail = np.inf if distinct <= self.coef.shape[0] else 0.0
         if sigma == 0.0 and tail == 0.0:
             return np.zeros(len(s))

@@ -120,7 +120,7 @@ def _tasks(robot: Robot, scene: Scene) -> list[TaskCheck]:
     return [_task(robot, scene, t, ik) for t in card_tasks(scene)]
 
 
-def _shifted(scene: Scene, shift: np.ndarray) -> Scene:
+def rack_shifted(scene: Scene, shift: np.ndarray) -> Scene:
     """The scene with its rack (boxes, or the rack_* obstacles) moved by ``shift`` (3,) m."""
     rack = replace(scene.rack, front=scene.rack.front + shift)
     moved = []
@@ -151,7 +151,7 @@ def _suggest(robot: Robot, scene: Scene) -> str:
             for sign in (1, -1):
                 shift = np.zeros(3)
                 shift[axis] = sign * mm * MM
-                if all(t.ok for t in _tasks(robot, _shifted(scene, shift))):
+                if all(t.ok for t in _tasks(robot, rack_shifted(scene, shift))):
                     to = (scene.rack.front + shift) / MM
                     return (f"move the rack {sign * mm:+d} mm along {'xyz'[axis]} (front_mm "
                             f"[{to[0]:.0f}, {to[1]:.0f}, {to[2]:.0f}]) and every task passes")

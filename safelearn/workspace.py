@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -157,12 +158,6 @@ class Cell(JsonResult):
         wide = np.asarray(half) > 0
         return float(np.prod(((np.array(self.hi) - np.array(self.lo)) / (2 * half))[wide]))
 
-    def holds(self, u: np.ndarray) -> np.ndarray:
-        """Whether local coordinates u (n, 6) lie in it. -> (n,)"""
-        u = np.atleast_2d(u)
-        return np.all((u >= np.array(self.lo) - 1e-12) & (u <= np.array(self.hi) + 1e-12),
-                      axis=1)
-
 
 def _samples(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """The corners and the centre of a cell. -> (65, 6)"""
@@ -242,8 +237,10 @@ def swept_reach(cm, q: np.ndarray) -> float:  # noqa: ANN001
     return float(move.max() + cm.max_lever.max() * dq**2 / 8)
 
 
+@lru_cache(maxsize=4)
 def _self_model(robot: Robot, scene: Scene):  # noqa: ANN202
-    """The arm against itself only (the scene without its obstacles), with the task margin."""
+    """The arm against itself only (the scene without its obstacles), with the task margin;
+    one per robot and scene (they are compared by identity), not one per cell."""
     from dataclasses import replace
 
     from .safety.collision import CollisionModel

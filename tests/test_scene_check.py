@@ -12,7 +12,7 @@ from safelearn.app import DEMO_SCENES
 from safelearn.cli import main
 from safelearn.robot import MM, load_robot
 from safelearn.safety.scene import load_scene
-from safelearn.scene_check import _shifted, check_scene
+from safelearn.scene_check import check_scene, rack_shifted
 
 
 @pytest.mark.parametrize("robot", sorted(DEMO_SCENES))
@@ -47,7 +47,7 @@ def test_what_to_move_is_a_shift_that_works(tmp_path):
     mm, axis = c.suggestion.split()[3], c.suggestion.split()[6]
     shift = np.zeros(3)
     shift["xyz".index(axis)] = float(mm) * MM
-    assert check_scene(robot, _shifted(scene, shift), suggest=False).ok
+    assert check_scene(robot, rack_shifted(scene, shift), suggest=False).ok
 
 
 def test_demo_of_a_robot_without_a_station_needs_a_scene(tmp_path, capsys):

@@ -36,9 +36,9 @@ from ..resources import data_path
 from ..robot import load_robot
 from ..rotation import geodesic
 from ..safety.scene import load_scene
-from ..scene_check import _shifted
+from ..scene_check import rack_shifted
 from ..tasks import STEP, CardTask, card_lever, simulate_task
-from ..workspace import default_regions
+from ..workspace import cells_holding, default_regions
 
 TARGET_FRACTION, TARGET_S = 0.95, 300.0
 
@@ -51,21 +51,12 @@ def _cells(ws, name: str) -> dict[str, list[dict]]:  # noqa: ANN001
     return out
 
 
-def _inside(cells: list[dict], u: np.ndarray) -> np.ndarray:
-    """Index of a certified cell holding each local point u (n, 6), -1 where none. (n,)"""
-    out = np.full(len(u), -1)
-    for k, c in enumerate(cells):
-        hit = np.all((u >= np.array(c["lo"]) - 1e-12) & (u <= np.array(c["hi"]) + 1e-12),
-                     axis=1) & (out < 0)
-        out[hit] = k
-    return out
-
-
-def random_tasks(regions, cells, scene, rng, n: int, lever: float,  # noqa: ANN001
+def random_tasks(regions, ws, scene, rng, n: int, lever: float,  # noqa: ANN001
                  ) -> list[tuple]:
-    """``n`` random insertions inside certified cells: (region, shift (3,) m in the module,
-    CardTask) each. The shift moves the slot (and the task); the tool's rotation and the
-    depth are drawn inside the region."""
+    """``n`` random insertions inside the learned IK's certified cells of ``ws`` (those a
+    task is certified by membership in): (region, shift (3,) m in the module, CardTask)
+    each. The shift moves the slot (and the task); the tool's rotation and the depth are
+    drawn inside the region."""
     spec = scene.tasks
     out = []
     while len(out) < n:
@@ -81,7 +72,7 @@ def random_tasks(regions, cells, scene, rng, n: int, lever: float,  # noqa: ANN0
         u[:, 0], u[:, 2] = d[0], d[2]
         u[:, 1] = y0 + np.arange(count) * STEP
         u[:, 3:] = rot
-        if np.any(_inside(cells.get(r.name, []), u) < 0):
+        if any(c is None for c in cells_holding(ws, "learned", r.poses(u), r.slot)):
             continue  # only tasks the certified cells hold
         depths = -0.020 + np.arange(count) * STEP
         task = CardTask(f"random_slot{r.slot}", r.slot, "insert", r.poses(u), depths,
@@ -113,9 +104,9 @@ def run(out: Path, say, quick: bool = False, seed: int = 0) -> dict:  # noqa: AN
     cells = _cells(ws, "learned")
     # random tasks inside certified cells, on the true arm
     failed, worst_lat = [], 0.0
-    chosen = random_tasks(regions, cells, scene, rng, tasks_n, card_lever(scene))
+    chosen = random_tasks(regions, ws, scene, rng, tasks_n, card_lever(scene))
     for k, (_, shift, task) in enumerate(chosen):
-        moved = _shifted(scene, shift)
+        moved = rack_shifted(scene, shift)
         sol = model.solve(task.poses)
         if not sol.ok.all():
             failed.append(f"task {k}: unreachable")

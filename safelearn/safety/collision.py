@@ -30,7 +30,7 @@ import numpy as np
 from ..errors import SafelearnError
 from ..robot import N_JOINTS, Robot
 from .meshes import Mesh, winding
-from .scene import DriftPrior, Scene, Shape
+from .scene import DriftPrior, Scene, Shape, shape_bounds
 
 CAP = 0.25  # m: surpluses above this are reported as CAP (not computed exactly)
 SPLIT = 2048  # configurations: a larger batch is split over the model's pool, when it has one
@@ -68,10 +68,8 @@ def _fcl_geometry(kind: str, size: tuple[float, ...], mesh: Mesh | None = None):
     raise ValueError(kind)
 
 
-def bounding_radius(kind: str, size: tuple[float, ...], mesh: Mesh | None = None) -> float:
-    """Radius of a sphere about the shape's origin that contains it."""
-    if kind == "mesh":
-        return mesh.radius()
+def bounding_radius(kind: str, size: tuple[float, ...]) -> float:
+    """Radius of a sphere about the shape's origin that contains it (a primitive)."""
     if kind == "box":
         return float(np.linalg.norm(size) / 2)
     if kind == "sphere":
@@ -213,12 +211,9 @@ class CollisionModel:
     def _aabb(o: Shape, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Centre and half extents of an axis-aligned box around an obstacle at pose ``P``
         (for culling)."""
-        if o.kind == "mesh":
-            v = o.mesh.vertices @ P[:3, :3].T + P[:3, 3]
-            lo, hi = v.min(axis=0), v.max(axis=0)
+        if o.kind in ("box", "mesh"):
+            lo, hi = shape_bounds(o, P)
             return (lo + hi) / 2, (hi - lo) / 2
-        if o.kind == "box":
-            return P[:3, 3], np.abs(P[:3, :3]) @ (np.array(o.size) / 2)
         return P[:3, 3], np.full(3, bounding_radius(o.kind, o.size))
 
     def _max_levers(self) -> np.ndarray:
@@ -332,10 +327,7 @@ class CollisionModel:
             if bound[m, c] >= surplus[m] or (decide and surplus[m] < 0.0):
                 continue  # cannot lower this configuration's minimum (or its sign) any more
             if c < n_obs:
-                dist = self._distance(self._objects[oi[c]], P[m, oi[c]],
-                                      self._obs_objects[ok[c]], req_fcl)
-                if dist > 0 and ok[c] in self._solid and self._inside(ok[c], P[m, oi[c]]):
-                    dist = 0.0
+                dist = self._to_obstacle(oi[c], P[m, oi[c]], ok[c], req_fcl)
             else:
                 a, b = si[c - n_obs], sj[c - n_obs]
                 self._place(self._objects[b], P[m, b])
@@ -344,11 +336,16 @@ class CollisionModel:
             clearance[m] = min(clearance[m], dist)
         return surplus, clearance
 
-    def _inside(self, k: int, T: np.ndarray) -> bool:
-        """Whether a body at pose ``T`` has its origin inside the closed mesh obstacle k."""
-        p = self._solid[k][:3, :3] @ T[:3, 3] + self._solid[k][:3, 3]
-        # |w|: a closed mesh whose faces turn inwards winds -1 around its inside
-        return bool(abs(winding(self.obstacles[k].mesh, p[None])[0]) > 0.5)
+    def _to_obstacle(self, i: int, T: np.ndarray, k: int, req) -> float:  # noqa: ANN001
+        """Distance of body i at pose ``T`` to obstacle k: fcl's to its surface, and 0 when
+        the body's origin is inside a closed mesh obstacle (a solid)."""
+        d = self._distance(self._objects[i], T, self._obs_objects[k], req)
+        if d > 0 and k in self._solid:
+            p = self._solid[k][:3, :3] @ T[:3, 3] + self._solid[k][:3, 3]
+            # |w|: a closed mesh whose faces turn inwards winds -1 around its inside
+            if abs(winding(self.obstacles[k].mesh, p[None])[0]) > 0.5:
+                return 0.0
+        return d
 
     def _place(self, obj, T: np.ndarray) -> None:  # noqa: ANN001
         obj.setTransform(self._fcl.Transform(T[:3, :3], T[:3, 3]))
@@ -369,10 +366,7 @@ class CollisionModel:
         for m in range(P.shape[0]):
             for i in range(len(self.bodies)):
                 for k in ks:
-                    d = self._distance(self._objects[i], P[m, i], self._obs_objects[k], req)
-                    if d > 0 and k in self._solid and self._inside(k, P[m, i]):
-                        d = 0.0
-                    out[m] = min(out[m], d)
+                    out[m] = min(out[m], self._to_obstacle(i, P[m, i], k, req))
         return out
 
     # ------------------------------------------------------------ motion

@@ -46,10 +46,6 @@ class Mesh:
         """Size of its axis-aligned bounding box (3,) m."""
         return self.vertices.max(axis=0) - self.vertices.min(axis=0)
 
-    def radius(self) -> float:
-        """Radius of a sphere about the frame's origin that holds the mesh (m)."""
-        return float(np.linalg.norm(self.vertices, axis=1).max())
-
     def bvh(self):  # noqa: ANN201
         """The python-fcl BVH model of the surface."""
         import fcl

@@ -229,16 +229,17 @@ class Scene:
         return m
 
 
-def _aabb(o: Shape) -> tuple[np.ndarray, np.ndarray]:
-    """Axis-aligned box (lower, upper) (3,) m around a box or mesh shape in its parent."""
+def shape_bounds(o: Shape, pose: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The axis-aligned box (lower, upper) (3,) m around a box or a mesh shape at ``pose``
+    (4, 4; default its own pose, in its parent frame): exact for both."""
+    P = o.pose if pose is None else pose
     if o.kind == "mesh":
-        v = o.mesh.vertices @ o.pose[:3, :3].T + o.pose[:3, 3]
-    else:
-        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1)
-                            for sz in (-1, 1)]) * (np.array(o.size[:3]) / 2 if o.kind == "box"
-                                                   else max(o.size))
-        v = corners @ o.pose[:3, :3].T + o.pose[:3, 3]
-    return v.min(axis=0), v.max(axis=0)
+        v = o.mesh.vertices @ P[:3, :3].T + P[:3, 3]
+        return v.min(axis=0), v.max(axis=0)
+    if o.kind != "box":
+        raise ValueError(f"shape_bounds takes boxes and meshes, not {o.kind}")
+    half = np.abs(P[:3, :3]) @ (np.asarray(o.size, float) / 2)
+    return P[:3, 3] - half, P[:3, 3] + half
 
 
 def resolve_scene_path(name_or_path: str | Path) -> Path:
@@ -370,8 +371,11 @@ def load_scene(name_or_path: str | Path) -> Scene:
             by_name = {o.name: o for o in obstacles}
             for b in rack.boxes():
                 if b.name in need:
-                    lo, hi = _aabb(by_name[b.name])
-                    want_lo, want_hi = _aabb(b)
+                    if by_name[b.name].kind not in ("box", "mesh"):
+                        raise r.error("geometry", f"obstacle {b.name} must be a box or a mesh "
+                                      "(a guide of the rack)")
+                    lo, hi = shape_bounds(by_name[b.name])
+                    want_lo, want_hi = shape_bounds(b)
                     off = float(max(np.abs(lo - want_lo).max(), np.abs(hi - want_hi).max()))
                     if off > rack.clearance / 2:
                         raise r.error("geometry", f"obstacle {b.name} is {off / MM:.3g} mm "
