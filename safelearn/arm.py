@@ -167,6 +167,21 @@ class SimulatedArm:
         for _ in range(n):
             self._draw_noise(self.rng)
 
+    def change_drift(self, deformation: Deformation | None) -> None:
+        """From now on the arm is drifted by ``deformation`` (simulation: a jump or a creep
+        of the real arm during its work; the noise stream and the movement count go on)."""
+        real = self.robot if deformation is None else deformation.apply(self.robot)
+        real.check_spherical_wrist()
+        self.deformation, self._real = deformation, real
+
+    def replay(self, q: np.ndarray) -> None:
+        """Count a movement to ``q`` that an earlier run made and journaled (its reading is
+        the journal's): the noise stream and the movement count advance as if it had been
+        made now, and the arm rests there."""
+        self._q = check_command(self.robot, q).copy()
+        self._draw_noise(self.rng)
+        self._movements += 1
+
     def move_many(self, Q: np.ndarray) -> list[Observation]:
         """Visit the rows of ``Q`` (n, 6) in order, one movement each."""
         return [self.move(q) for q in np.asarray(Q, dtype=float).reshape(-1, N_JOINTS)]

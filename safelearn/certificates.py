@@ -118,15 +118,18 @@ def _content_digest(doc: dict) -> str:
     return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
 
 
-def error_bound(model: DecomposedIK, validation: list[Record], q: np.ndarray) -> ErrorBound:
-    """The bound of the module docstring at joint vectors ``q`` (k, 6) of one task.
+def error_bound(model: DecomposedIK, validation: list[Record], q: np.ndarray,
+                evidence: tuple[float, float] | None = None) -> ErrorBound:
+    """The bound of the module docstring at joint vectors ``q`` (k, 6) of one task
+    (``evidence``: the validation misfit (m, rad) to use instead of the model's own at
+    ``validation``: that of the model a correction was added to, online.py).
 
     The model's own error terms come from its representations (representation.py):
     ``error_estimate`` of F on the wrist point, and of F on Omega0's and G on the nine
     rotation elements (as angles, added), all widened where the task's sub-grids hold
     filled knots, trig fits exact on the knots they were fitted on.
     """
-    e_pos, e_ori = validation_misfit(model, validation)
+    e_pos, e_ori = validation_misfit(model, validation) if evidence is None else evidence
     terms = {"validation_pos_m": e_pos, "validation_ori_rad": e_ori,
              "validation_moves": len(validation),
              "validation_poses": len({r.knot for r in validation})}
@@ -312,10 +315,20 @@ class CertificationResult(JsonResult):
 
 
 def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, task: CardTask,
-                 validation: list[Record]) -> Certificate:
-    """Check every condition of the module docstring; all failures are reported."""
+                 validation: list[Record], offset: np.ndarray | None = None,
+                 extra: tuple[float, float, dict] | None = None,
+                 evidence: tuple[float, float] | None = None) -> Certificate:
+    """Check every condition of the module docstring; all failures are reported.
+
+    ``offset`` (6,) rad: the model's joints are the commanded ones plus this (an on-line
+    correction of encoder offsets, online.py): the model is solved and bounded at its own
+    joints, the arm commanded (limits, collision, the certificate's ``q``) at those less
+    the offset. ``extra``: (position m, orientation rad, terms) added to the bound (what
+    that correction may be off by); ``evidence``: see :func:`error_bound`."""
     sol = model.solve(task.poses)
-    q = sol.q
+    shift = np.zeros(6) if offset is None else np.asarray(offset, float)
+    at = sol.q  # the model's own joints: its error terms and singularities are there
+    q = at - shift
     reasons = []
     bad = np.flatnonzero(~sol.ok)
     if bad.size:
@@ -323,8 +336,8 @@ def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, tas
                        f"(first: waypoint {bad[0]})")
     if not robot.within_limits(q).all():
         reasons.append("a waypoint is outside the joint limits")
-    sin5 = float(np.abs(np.sin(q[:, 4])).min())
-    _, J = model.nominal_f.value_and_jacobian(q[:, :3], np.arange(3))
+    sin5 = float(np.abs(np.sin(at[:, 4])).min())
+    _, J = model.nominal_f.value_and_jacobian(at[:, :3], np.arange(3))
     sv = float(np.linalg.svd(J, compute_uv=False)[:, -1].min())
     if sin5 < MIN_SIN_Q5:
         reasons.append(f"near the wrist singularity (|sin q5| = {sin5:.3f} < {MIN_SIN_Q5})")
@@ -334,7 +347,10 @@ def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, tas
     if step > MAX_JOINT_STEP or len(np.unique(sol.branch, axis=0)) > 1:
         reasons.append(f"the joint path is not continuous (largest step {step:.3f} rad, "
                        f"{len(np.unique(sol.branch, axis=0))} branches)")
-    bound = error_bound(model, validation, q)
+    bound = error_bound(model, validation, at, evidence)
+    if extra is not None:
+        bound = ErrorBound(bound.position + extra[0], bound.orientation + extra[1],
+                           {**bound.terms, **extra[2]})
     if model.reading_loo_m is None and model.f_learned.kind != "nominal":
         reasons.append(f"the model's readings were not checked against each other (a "
                        f"{model.f_learned.kind} fit has no redundancy to check them by): one "
@@ -349,7 +365,7 @@ def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, tas
     if np.isfinite(bound.position) and np.isfinite(bound.orientation) and not bad.size:
         cm = task_collision_model(robot, scene, task,
                                   tool_bound=bound.position + bound.orientation * TOOL_EXTENT,
-                                  tool_pose=lambda x: forward_pose(model, x))
+                                  tool_pose=lambda x: forward_pose(model, x + shift))
         checks = [cm.validate_segment(a, b) for a, b in zip(q[:-1], q[1:], strict=True)]
         surplus = float(min(c.min_surplus for c in checks))
         if not all(c.free for c in checks):

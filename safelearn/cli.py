@@ -323,6 +323,42 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _creep(spec: str) -> tuple[int, float]:
+    """``JOINT:DEG_PER_CYCLE`` -> (0-based joint, rad per cycle)."""
+    from .errors import InputError
+    from .robot import DEG
+
+    try:
+        joint, rate = spec.split(":")
+        j, r = int(joint), float(rate)
+        if not 1 <= j <= 6 or not np.isfinite(r):
+            raise ValueError
+    except ValueError:
+        raise InputError(None, "--creep", f"{spec!r}: expected JOINT:DEG_PER_CYCLE, JOINT "
+                         "1-6 and a finite rate in degrees per cycle") from None
+    return j - 1, r * DEG
+
+
+def _cmd_operate(args: argparse.Namespace) -> int:
+    from .deformation import load_deformation
+    from .faults import parse_fault
+    from .operate import OperateOptions, operate
+    from .safety.scene import load_scene
+
+    options = OperateOptions(
+        cycles=args.cycles, noise_mm=args.noise_mm, seed=args.seed,
+        change=load_deformation(args.change) if args.change else None,
+        at_cycle=args.at_cycle, creep=tuple(_creep(c) for c in args.creep or []),
+        faults=tuple(parse_fault(f) for f in args.fault or []), update=not args.no_update)
+    from .progress import Progress
+
+    summary = operate(args.run_dir, load_scene(args.scene), load_deformation(args.deformation),
+                      options, args.out, resume=args.resume, progress=Progress())
+    print(summary.text())
+    print(f"wrote {args.out}/summary.json, journal.jsonl, series.npz and operate.png")
+    return 0
+
+
 def _cmd_check_scene(args: argparse.Namespace) -> int:
     from .errors import SafelearnError
     from .robot import load_robot
@@ -582,6 +618,47 @@ def build_parser() -> argparse.ArgumentParser:
                         "station, station_rack for puma560, station_arm_rack for station_arm; "
                         "station_rack_cad: the PUMA's rack from a CAD mesh)")
     p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("operate", help="normal work with on-line relearning and drift-change "
+                       "detection", formatter_class=_formatter, epilog=UNITS,
+                       description="Run work cycles (each: the scene's card tasks, from home "
+                                   "and back) on the simulated arm with the learned model of "
+                                   "RUN_DIR, each task only on a valid certificate. Every "
+                                   "reading is checked against the prior, the tracked model "
+                                   "(a gate), the certificate (the watch) and a CUSUM of the "
+                                   "innovations; one that passes updates the model's on-line "
+                                   "correction (joint offsets and tool, recursive least "
+                                   "squares with forgetting). A flag withdraws every "
+                                   "certificate, brings the arm home the way it came and runs "
+                                   "a short targeted campaign (the probe's certified poses) "
+                                   "that fits the correction again and certifies the tasks "
+                                   "again. Journaled; --resume continues an interrupted run.")
+    p.add_argument("run_dir", help="RUN_DIR written by `safelearn relearn` (trig basis)")
+    p.add_argument("--scene", required=True, help="scene name or YAML path (with card tasks)")
+    p.add_argument("--deformation", required=True,
+                   help="deformation NAME or YAML of the real arm at the start")
+    p.add_argument("--cycles", type=int, required=True, help="work cycles to run")
+    p.add_argument("--noise-mm", type=float, default=0.0,
+                   help="std of the simulated position reading noise, mm (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
+    p.add_argument("--change", metavar="D2",
+                   help="from --at-cycle on the arm is drifted by this deformation (a jump: "
+                        "an encoder slip, a tool change)")
+    p.add_argument("--at-cycle", type=int, metavar="K", help="the cycle of --change (0-based)")
+    p.add_argument("--creep", action="append", metavar="JOINT:DEG_PER_CYCLE",
+                   help="that joint's encoder offset grows this much every cycle (repeatable)")
+    p.add_argument("--fault", action="append", metavar="SPEC",
+                   help="inject a fault into the simulated arm (repeatable): "
+                        "outlier:CMD:DX,DY,DZ, slip:CMD:JOINT:DEG, stall:CMD; CMD counts this "
+                        "run's movements from 0")
+    p.add_argument("--no-update", action="store_true",
+                   help="do not absorb the readings of work (the correction changes only by "
+                        "the targeted campaigns): what the detector alone does")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run journaled in OUT (its readings are replayed, then the "
+                        "arm goes on); the same options are required")
+    p.add_argument("--out", required=True, help="OPS_DIR to write")
+    p.set_defaults(func=_cmd_operate)
 
     p = sub.add_parser("check-scene", help="can a robot do a scene's work? home and every "
                        "card task checked before anything moves, and what to move if not",

@@ -223,16 +223,17 @@ def card_tasks(scene: Scene) -> list[CardTask]:
 
 
 def task_collision_model(robot: Robot, scene: Scene, task: CardTask, tool_bound: float,
-                         tool_pose=None) -> CollisionModel:  # noqa: ANN001
+                         tool_pose=None, own_slot: bool = False) -> CollisionModel:  # noqa: ANN001
     """The collision model for a task: the task margin everywhere (the rack is the goal
     now); the arm's links where the nominal model puts them, with the prior's drift
     bound; the gripper and card where ``tool_pose`` (n, 6) -> (n, 4, 4) (the learned
     model's tool-point pose) puts them, with ``tool_bound``; and no check of the card
-    against the guides of its own slot."""
+    against the guides of its own slot (with ``own_slot``, those too: a motion between
+    tasks)."""
     tscene = replace(scene, margin=scene.tasks.margin,
                      risk_zones=tuple(replace(z, margin=scene.tasks.margin)
                                       for z in scene.risk_zones))
-    exclude = frozenset(("tool_card", g) for g in task.guides)
+    exclude = frozenset() if own_slot else frozenset(("tool_card", g) for g in task.guides)
     frame6 = None
     if tool_pose is not None:
         to_flange = np.eye(4)

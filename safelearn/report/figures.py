@@ -152,3 +152,44 @@ def workspace_figure(maps: dict[str, tuple[list, np.ndarray]], offset_mm: float,
     fig.suptitle(f"the rack's workspace: each slot's insertion line, {offset_mm:g} mm off, "
                  f"{angle_deg:g} deg turned", fontsize=10)
     return _png(fig)
+
+
+def operate_figure(summary, series: np.ndarray, threshold: float) -> bytes:  # noqa: ANN001
+    """``safelearn operate``'s picture: the model's error on the true arm (mean and max over
+    the workspace poses, mean at the tasks, mm) and the CUSUM statistic of the work
+    readings against movements, with its threshold, the detections and the targeted
+    campaigns. ``series`` (n, 4): movement, statistic, innovation, kind."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True)
+    pts = summary.error_over_time
+    mv = [p["movement"] for p in pts]
+    ax.plot(mv, np.maximum([p["error_mm"] for p in pts], 1e-9), "o-", ms=3, lw=1,
+            label="mean over the workspace poses")
+    ax.plot(mv, np.maximum([p["error_max_mm"] for p in pts], 1e-9), "-", lw=1,
+            color="tab:orange", label="max over the workspace poses")
+    ax.plot(mv, np.maximum([p["task_error_mm"] for p in pts], 1e-9), "s-", ms=3, lw=1,
+            color="tab:green", label="mean at the tasks")
+    ax.set_yscale("log")
+    ax.set_ylabel("model's position error\non the true arm (mm)")
+    ax.grid(True, which="both", alpha=0.3)
+    work = series[:, 3] <= 1
+    bx.plot(series[work, 0], series[work, 1], lw=0.8, label="CUSUM of the innovations")
+    bx.axhline(threshold, color="tab:red", ls="--", lw=1, label=f"threshold {threshold:.1f}")
+    for c in summary.targeted_campaigns:
+        for a in (ax, bx):
+            a.axvspan(c["movement"], c["movement"] + c["movements"], color="tab:purple",
+                      alpha=0.25, lw=0)
+    for d in summary.detections:
+        for a in (ax, bx):
+            a.axvline(d.movement, color="k", lw=0.8, ls=":")
+    bx.set_xlabel("movements (dotted: detections; shaded: targeted campaigns)")
+    bx.set_ylabel("statistic (sigmas)")
+    bx.grid(True, alpha=0.3)
+    ax.legend(fontsize=7)
+    bx.legend(fontsize=7)
+    fig.tight_layout()
+    return _png(fig)

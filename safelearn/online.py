@@ -1,0 +1,472 @@
+"""On-line relearning during normal work (the end of section 3 of the paper), as a correction.
+
+Every movement of normal work, at any (theta, nu), shows the tool pose. The learned
+functions F and G are left as the campaign fitted them and what changes afterwards is
+tracked as a *correction* of nine numbers: ``delta`` (6,) rad added to the commanded joints
+before the learned functions (an encoder offset, a slip: what creeps or jumps in a joint)
+and ``dv`` (3,) m added to the tool vector v (a tool change). With Omega = Omega0^T G the
+learned model at commanded joints q then predicts
+
+    T(q) = forward_pose(model with v + dv, q + delta)
+
+A change of this form is exact for the decomposition: G absorbs the frame of theta0 and
+F(theta + delta) is the arm's theta-function with that encoder offset (up to the gear error's
+slope times delta). What it cannot represent (a bent link) shows in the residuals, which
+the detector watches.
+
+- :class:`Tracker`: recursive Gauss-Newton on the correction with exponential forgetting
+  (an effective window of ``WINDOW`` readings, so that a creeping drift is tracked), in
+  information form, each reading whitened by the noise model (``noise_scales``); the
+  forgetting is stabilised: the information never falls below the prior's (Kulhavy's
+  stabilised forgetting), so directions the work does not excite stay where they were
+  instead of winding up.
+- :class:`Cusum`: Crosier's multivariate CUSUM on the whitened innovations (the reading
+  less the tracker's prediction before the reading is absorbed), calibrated on the noise
+  model (:func:`calibrate`): a persistent innovation larger than ``CUSUM_K`` sigma (what
+  the tracker does not follow) raises it; a single innovation beyond ``GATE`` is not
+  absorbed at all.
+- :func:`fit_correction`: the batch fit of a short targeted campaign's readings, each
+  checked against the fit of the others (leave-one-out), and whether the fit explains
+  them (else the change is not of this form: a full campaign is needed).
+- :func:`correction_bound`: what a correction may be off by at a task's joints, for its
+  certificate (added to the learned model's own bound).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+from scipy.stats import chi2
+
+from .certificates import forward_pose
+from .errors import SafelearnError
+from .learners import DecomposedIK
+from .safety.scene import DriftPrior
+
+N_PARAMS = 9
+#: an orientation reading counts as two position readings this far apart (m): the
+#: orientation's noise model is the position's over this lever
+ORI_LEVER = 0.1
+#: effective window of the forgetting (readings, a work cycle of the station is about 350):
+#: the tracker estimates the correction and its rate from about this many readings, so a
+#: steady creep is followed without lag and a change of rate within a few windows
+WINDOW = 500
+#: the CUSUM's reference (sigmas of a whitened innovation): a persistent bias below it is
+#: what the tracker is left to follow, one above it accumulates to an alarm
+CUSUM_K = 0.25
+#: false-alarm rate the threshold is calibrated for, per reading, under the noise model
+FALSE_ALARM_RATE = 1e-5
+#: a single innovation beyond this (norm of the six whitened components) is not absorbed:
+#: its probability under the noise model is 1e-9
+GATE = float(np.sqrt(chi2.ppf(1.0 - 1e-9, 6)))
+#: a leave-one-out residual of a targeted campaign's reading beyond this (whitened, norm
+#: of six) is a bad reading (probability 1e-7 under the noise model, as OUTLIER_SIGMAS
+#: for three components in learners/fitting.py)
+OUTLIER6 = float(np.sqrt(chi2.ppf(1.0 - 1e-7, 6)))
+#: 99.73 % quantile of the norm of six whitened components: what noise hides of a bad
+#: reading in its residual
+HIDE6 = float(np.sqrt(chi2.ppf(0.9973, 6)))
+#: finite-difference step of the correction's Jacobian (rad, m)
+FD_STEP = 1e-6
+
+
+@dataclass(frozen=True, eq=False)
+class Correction:
+    """``delta`` (6,) rad added to the commanded joints, ``dv`` (3,) m added to the tool
+    vector of a learned model (see the module docstring)."""
+
+    delta: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    dv: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    @property
+    def vector(self) -> np.ndarray:
+        return np.concatenate([self.delta, self.dv])
+
+    @classmethod
+    def of(cls, c: np.ndarray) -> Correction:
+        c = np.asarray(c, float)
+        return cls(c[:6].copy(), c[6:9].copy())
+
+    def to_json(self) -> dict:
+        return {"delta_deg": np.degrees(self.delta).tolist(), "dv_mm": (self.dv * 1e3).tolist()}
+
+
+def corrected(model: DecomposedIK, corr: Correction) -> DecomposedIK:
+    """The learned model with the corrected tool vector (its joints are shifted by the
+    caller: solve, then subtract ``corr.delta``; predict at ``q + corr.delta``)."""
+    return replace(model, v=model.v + corr.dv)
+
+
+def predict(model: DecomposedIK, corr: Correction, q: np.ndarray) -> np.ndarray:
+    """The corrected model's tool pose at commanded joints q (n, 6) -> (n, 4, 4)."""
+    q = np.asarray(q, float).reshape(-1, 6)
+    return forward_pose(corrected(model, corr), q + corr.delta)
+
+
+def residuals(T: np.ndarray, position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """Readings less predictions: position (3) m, then the rotation vector (3) rad of
+    R_read R_pred^T. T (n, 4, 4), position (n, 3), rotation (n, 3, 3) -> (n, 6)."""
+    T = np.asarray(T).reshape(-1, 4, 4)
+    dR = np.asarray(rotation).reshape(-1, 3, 3) @ np.swapaxes(T[:, :3, :3], 1, 2)
+    return np.concatenate([np.asarray(position).reshape(-1, 3) - T[:, :3, 3],
+                           Rotation.from_matrix(dR).as_rotvec()], axis=1)
+
+
+def noise_scales(sigma_m: float) -> np.ndarray:
+    """The noise model of a reading's six residual components: ``sigma_m`` (m) per
+    position axis, sigma_m / ORI_LEVER (rad) per rotation axis. (6,)"""
+    return np.concatenate([np.full(3, sigma_m), np.full(3, sigma_m / ORI_LEVER)])
+
+
+def jacobian(model: DecomposedIK, corr: Correction, q: np.ndarray) -> np.ndarray:
+    """d(prediction)/d(correction) at commanded joints q (n, 6), in the residual's
+    components (position m, rotation vector rad), by central differences. -> (n, 6, 9)"""
+    q = np.asarray(q, float).reshape(-1, 6)
+    n, c0 = len(q), corr.vector
+    steps = np.concatenate([np.eye(N_PARAMS), -np.eye(N_PARAMS)]) * FD_STEP
+    Ts = []
+    for dc in steps:  # 18 batched predictions
+        Ts.append(predict(model, Correction.of(c0 + dc), q))
+    base = predict(model, corr, q)
+    J = np.empty((n, 6, N_PARAMS))
+    for k in range(N_PARAMS):
+        up = residuals(base, Ts[k][:, :3, 3], Ts[k][:, :3, :3])
+        down = residuals(base, Ts[k + N_PARAMS][:, :3, 3], Ts[k + N_PARAMS][:, :3, :3])
+        J[:, :, k] = (up - down) / (2 * FD_STEP)
+    return J
+
+
+def prior_information(prior: DriftPrior, scales: np.ndarray) -> np.ndarray:
+    """The prior's information on the correction, in whitened units: an encoder's sigma for
+    each joint offset, the tool's for dv. (9, 9)"""
+    sig = np.concatenate([np.full(6, prior.encoder), np.full(3, prior.tool)])
+    return np.diag(1.0 / sig**2)
+
+
+#: readings whose influence the tracker keeps (each weighed by the forgetting since): older
+#: ones are bounded together by the largest of them (their weight lambda^HISTORY ~ 0.2 %)
+HISTORY = 6 * WINDOW
+#: the prior on the correction's rate (per reading): the prior's sigma over this many readings
+RATE_READINGS = 10_000
+
+
+@dataclass(eq=False)
+class Tracker:
+    """Recursive Gauss-Newton estimate of the correction and of its rate (module
+    docstring): the state ``x`` (18,) is the correction c now (9) and its change per
+    reading (9), a local linear trend, so that a steady creep is followed without the lag
+    of plain forgetting; ``info`` (18, 18) its information (the readings whitened), moved
+    on by one reading before each one is absorbed (c += rate) and forgotten by the factor
+    lambda = 1 - 1/window, stabilised by the prior's ``info0`` (18, 18) towards ``ref``
+    (the last correction fitted from a campaign, rate 0). For the one-bad-reading term it
+    keeps the last HISTORY work readings' whitened Jacobians ``H`` with their ages (each
+    off by at most the gate, unseen), and the influence ``ref_G`` (n, 9, 6) of each reading
+    the starting correction was fitted from on it, with how far each may be off unseen
+    (``ref_off``: its leave-one-out residual plus what noise hides); ``Wref`` (18, 18) is
+    the weight the estimate gives the starting point (d x / d ref = info^-1 Wref).
+
+    Where the work does not tell (``weak`` (9, m): directions of c that the work's
+    readings hardly excite), the stabilisation holds the estimate at the starting point
+    with the information its own readings had there: the work then does not move what it
+    cannot see (noise would, and spoil the model away from the work)."""
+
+    x: np.ndarray
+    info: np.ndarray
+    info0: np.ndarray
+    ref: np.ndarray
+    window: int = WINDOW
+    absorbed: int = 0
+    H: list = field(default_factory=list)
+    off: list = field(default_factory=list)
+    born: list = field(default_factory=list)
+    evicted: float = 0.0  # the largest |H| * off of the readings no longer kept
+    ref_G: np.ndarray = field(default_factory=lambda: np.zeros((0, 9, 6)))
+    ref_off: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    Wref: np.ndarray | None = None
+
+    @classmethod
+    def start(cls, c: np.ndarray, info: np.ndarray, info0: np.ndarray,
+              window: int = WINDOW, H: np.ndarray | None = None,
+              off: np.ndarray | None = None, weak: np.ndarray | None = None) -> Tracker:
+        """From a correction ``c`` with information ``info`` (9, 9) (made of the readings of
+        whitened Jacobians ``H`` (n, 6, 9), each off by at most ``off`` (n,) unseen), rate
+        0 known as well as the prior knows it; ``info0`` (9, 9) the prior's on c, ``weak``
+        (class docstring)."""
+        info = np.asarray(info, float)
+        z = np.zeros((N_PARAMS, N_PARAMS))
+        hold = info0.copy()
+        if weak is not None and weak.shape[1]:
+            # what the starting readings knew of the weak directions (their marginal
+            # information, lifted: never more than they had)
+            P = np.linalg.inv(info)
+            hold = hold + weak @ np.linalg.inv(weak.T @ P @ weak) @ weak.T
+        rate0 = info0 * RATE_READINGS**2
+        full0 = np.block([[hold, z], [z, rate0]])
+        full = np.block([[info, z], [z, rate0]])
+        x = np.concatenate([np.asarray(c, float), np.zeros(N_PARAMS)])
+        t = cls(x, full, full0, x.copy(), window, Wref=full.copy())
+        if H is not None and len(H):
+            t.ref_G = np.linalg.inv(info) @ np.swapaxes(np.asarray(H, float), 1, 2)
+            t.ref_off = np.asarray(off, float)
+        return t
+
+    @property
+    def c(self) -> np.ndarray:
+        return self.x[:N_PARAMS]
+
+    @property
+    def rate(self) -> np.ndarray:
+        """The correction's change per reading (9,)."""
+        return self.x[N_PARAMS:]
+
+    @property
+    def correction(self) -> Correction:
+        return Correction.of(self.c)
+
+    @property
+    def lam(self) -> float:
+        return 1.0 - 1.0 / self.window
+
+    @property
+    def cov(self) -> np.ndarray:
+        """The covariance of c (9, 9)."""
+        return np.linalg.inv(self.info)[:N_PARAMS, :N_PARAMS]
+
+    def update(self, H: np.ndarray, e: np.ndarray) -> None:
+        """Absorb one reading: H (6, 9) and the innovation e (6,) (at the correction before
+        this reading's step), both whitened. A reading is absorbed only within the gate."""
+        lam = self.lam
+        Fi = np.eye(2 * N_PARAMS)
+        Fi[:N_PARAMS, N_PARAMS:] = -np.eye(N_PARAMS)  # the inverse of one step's transition
+        self.x = np.concatenate([self.c + self.rate, self.rate])
+        self.ref = np.concatenate([self.ref[:N_PARAMS] + self.ref[N_PARAMS:],
+                                   self.ref[N_PARAMS:]])
+        Hx = np.concatenate([H, np.zeros_like(H)], axis=1)              # (6, 18)
+        self.info = lam * (Fi.T @ self.info @ Fi) + (1.0 - lam) * self.info0 + Hx.T @ Hx
+        self.Wref = lam * (Fi.T @ self.Wref @ Fi) + (1.0 - lam) * self.info0
+        e = e - H @ self.rate  # the innovation against the stepped prediction
+        step = Hx.T @ e + (1.0 - lam) * self.info0 @ (self.ref - self.x)
+        self.x = self.x + np.linalg.solve(self.info, step)
+        self.absorbed += 1
+        self.H.append(np.array(H, float))
+        self.off.append(GATE)
+        self.born.append(self.absorbed)
+        self._trim()
+
+    def _trim(self) -> None:
+        while len(self.H) > HISTORY:
+            H, off = self.H.pop(0), self.off.pop(0)
+            self.born.pop(0)
+            self.evicted = max(self.evicted, float(np.linalg.norm(H, 2)) * off)
+
+    def bad_reading(self, J: np.ndarray) -> tuple[float, float]:
+        """The most one reading in the estimate, off by what it could be unseen, moves the
+        prediction at joints whose prediction Jacobian is J (k, 6, 9) (position m,
+        orientation rad). Reading i, k readings ago, moved the state by P lambda^k
+        (F^-k)^T [H_i 0]^T d (the linearised least squares with forgetting; F the one-step
+        transition), so c by the first nine rows: P_cc - k P_cr of H_i^T d."""
+        P = np.linalg.inv(self.info)
+        pos = ori = 0.0
+        if self.H:
+            Hs = np.array(self.H)                                       # (N, 6, 9)
+            age = self.absorbed - np.array(self.born, float)            # (N,)
+            M = P[:N_PARAMS, :N_PARAMS][None] - age[:, None, None] * P[:N_PARAMS,
+                                                                         N_PARAMS:][None]
+            w = self.lam ** age * np.array(self.off)
+            B = (M @ np.swapaxes(Hs, 1, 2)) * w[:, None, None]          # (N, 9, 6)
+            G = np.einsum("kai,nib->knab", J, B)                        # (k, N, 6, 6)
+            # the Frobenius norm bounds the spectral one (and costs no SVD per pair)
+            pos = float(np.sqrt((G[:, :, :3] ** 2).sum(axis=(2, 3))).max())
+            ori = float(np.sqrt((G[:, :, 3:] ** 2).sum(axis=(2, 3))).max())
+        if len(self.ref_G):  # the starting readings, through the weight on the start
+            M = (P @ self.Wref)[:N_PARAMS, :N_PARAMS]
+            B = (M @ self.ref_G) * self.ref_off[:, None, None]          # (n, 9, 6)
+            G = np.einsum("kai,nib->knab", J, B)
+            pos = max(pos, float(np.sqrt((G[:, :, :3] ** 2).sum(axis=(2, 3))).max()))
+            ori = max(ori, float(np.sqrt((G[:, :, 3:] ** 2).sum(axis=(2, 3))).max()))
+        if self.evicted:  # older readings: weighed by at most lambda^HISTORY (times their age)
+            tail = self.lam ** HISTORY * self.evicted * (1.0 + HISTORY)
+            Pn = float(np.linalg.norm(P[:N_PARAMS], 2))
+            pos += tail * Pn * float(np.linalg.norm(J[:, :3], 2, axis=(1, 2)).max())
+            ori += tail * Pn * float(np.linalg.norm(J[:, 3:], 2, axis=(1, 2)).max())
+        return pos, ori
+
+
+@dataclass(eq=False)
+class Cusum:
+    """Crosier's multivariate CUSUM on whitened innovations z (6,): S = (S + z)(1 - k / C)
+    when C = |S + z| > k, else 0; the statistic is |S|, an alarm when it exceeds ``h``."""
+
+    k: float
+    h: float
+    S: np.ndarray = field(default_factory=lambda: np.zeros(6))
+
+    @property
+    def statistic(self) -> float:
+        return float(np.linalg.norm(self.S))
+
+    def step(self, z: np.ndarray) -> float:
+        s = self.S + z
+        c = float(np.linalg.norm(s))
+        self.S = s * (1.0 - self.k / c) if c > self.k else np.zeros_like(s)
+        return self.statistic
+
+    def reset(self) -> None:
+        self.S = np.zeros_like(self.S)
+
+
+def cusum_run(z: np.ndarray, k: float) -> np.ndarray:
+    """The statistic of :class:`Cusum` over many independent chains at once: z (steps,
+    chains, d) -> (steps, chains)."""
+    S = np.zeros(z.shape[1:])
+    out = np.empty(z.shape[:2])
+    for t in range(len(z)):
+        s = S + z[t]
+        c = np.linalg.norm(s, axis=1)
+        S = np.where((c > k)[:, None], s * (1.0 - k / np.maximum(c, 1e-300))[:, None], 0.0)
+        out[t] = np.linalg.norm(S, axis=1)
+    return out
+
+
+@lru_cache(maxsize=4)
+def calibrate(k: float = CUSUM_K, rate: float = FALSE_ALARM_RATE, d: int = 6,
+              chains: int = 400, steps: int = 5000, seed: int = 0) -> float:
+    """The threshold h of :class:`Cusum` whose false-alarm rate per reading is ``rate``
+    under the noise model (whitened innovations N(0, I_d)), by Monte-Carlo: the largest
+    statistic of each of ``chains`` chains of ``steps`` readings (the first 200 dropped,
+    the start), and h the quantile that leaves ``rate * steps`` of the chains above it
+    (a chain's maximum exceeds h about ``rate * steps`` times as often as one reading).
+    Fixed seed: the same h every run."""
+    z = np.random.default_rng(seed).standard_normal((steps, chains, d))
+    peak = cusum_run(z, k)[200:].max(axis=0)
+    return float(np.quantile(peak, 1.0 - min(0.5, rate * (steps - 200))))
+
+
+# ------------------------------------------------------------------ the batch fit
+@dataclass(frozen=True, eq=False)
+class CorrectionFit:
+    """The correction fitted from a targeted campaign: ``correction``, ``info`` (9, 9) its
+    information (whitened), ``rms`` the RMS of the whitened residuals, ``worst`` the
+    largest whitened leave-one-out residual (norm of six), ``loo`` (n,) those residuals,
+    ``H`` (n, 6, 9) the readings' whitened Jacobians, ``explained``: the fit accounts for
+    the readings (else ``reason``)."""
+
+    correction: Correction
+    info: np.ndarray
+    rms: float
+    worst: float
+    loo: np.ndarray
+    H: np.ndarray
+    explained: bool
+    reason: str = ""
+
+
+def fit_correction(model: DecomposedIK, start: Correction, q: np.ndarray,
+                   position: np.ndarray, rotation: np.ndarray, scales: np.ndarray,
+                   info0: np.ndarray, iterations: int = 8) -> CorrectionFit:
+    """Gauss-Newton fit of the correction to readings at commanded joints q (n, 6)
+    (positions (n, 3), rotations (n, 3, 3)) from ``start``, with the prior's information
+    ``info0`` as a weak pull towards ``start``. A reading whose leave-one-out residual is
+    beyond OUTLIER6 of what the noise explains, or residuals whose mean square is
+    beyond the chi-square's 99.9 % quantile, mean the fit does not explain the readings."""
+    c = start.vector.copy()
+    n = len(q)
+    for _ in range(iterations):
+        corr = Correction.of(c)
+        H = jacobian(model, corr, q) / scales[None, :, None]              # (n, 6, 9)
+        e = residuals(predict(model, corr, q), position, rotation) / scales  # (n, 6)
+        A = np.einsum("nik,nil->kl", H, H) + info0
+        g = np.einsum("nik,ni->k", H, e) + info0 @ (start.vector - c)
+        dc = np.linalg.solve(A, g)
+        c = c + dc
+        if np.abs(dc).max() < 1e-12:
+            break
+    corr = Correction.of(c)
+    H = jacobian(model, corr, q) / scales[None, :, None]
+    e = residuals(predict(model, corr, q), position, rotation) / scales
+    info = np.einsum("nik,nil->kl", H, H) + info0
+    cov = np.linalg.inv(info)
+    # leave-one-out residual of each reading (a 6-vector block): (I - H_i C H_i^T)^-1 e_i
+    Hi = np.einsum("nik,kl->nil", H, cov)
+    hat = np.einsum("nil,njl->nij", Hi, H)                                 # (n, 6, 6)
+    loo_vec = np.linalg.solve(np.eye(6)[None] - hat, e[:, :, None])[..., 0]
+    loo = np.linalg.norm(loo_vec, axis=1)
+    rms = float(np.sqrt(np.mean(e**2)))
+    limit_rms = float(np.sqrt(chi2.ppf(0.999, 6 * n - N_PARAMS) / (6 * n)))
+    lev = np.linalg.eigvalsh((hat + np.swapaxes(hat, 1, 2)) / 2)[:, -1]
+    tau = OUTLIER6 / np.sqrt(np.maximum(1.0 - lev, 1e-12))
+    reason = ""
+    if (loo > tau).any():
+        w = int(np.argmax(loo / tau))
+        reason = (f"reading {w} is {loo[w]:.1f} sigma from the fit of the others (at most "
+                  f"{tau[w]:.1f})")
+    elif rms > limit_rms:
+        reason = (f"the readings are {rms:.2f} sigma from the fit on average (at most "
+                  f"{limit_rms:.2f} for noise): the change is not a joint offset or a tool "
+                  "change")
+    return CorrectionFit(corr, info, rms, float(loo.max(initial=0.0)), loo, H,
+                         not reason, reason)
+
+
+def correction_bound(tracker: Tracker, model: DecomposedIK, q: np.ndarray,
+                     allowance: tuple[float, float] = (0.0, 0.0),
+                     ) -> tuple[float, float, dict]:
+    """What the tracked correction may be off by at commanded joints q (k, 6), for a
+    certificate: 3 sigma of its estimate (the tracker's information, whitened) through the
+    prediction's Jacobian, plus the most one reading in it that was off unseen moves the
+    prediction there (:meth:`Tracker.bad_reading`), plus ``allowance`` (m, rad): what the
+    executed correction may trail the tracker by and the persistent innovation the
+    detector lets pass. -> (position m, orientation rad, terms)."""
+    J = jacobian(model, tracker.correction, q)                    # (k, 6, 9) m or rad per c
+    cov = tracker.cov
+    jp, jo = J[:, :3], J[:, 3:]
+    var_p = np.linalg.eigvalsh(jp @ cov @ np.swapaxes(jp, 1, 2))[:, -1]
+    var_o = np.linalg.eigvalsh(jo @ cov @ np.swapaxes(jo, 1, 2))[:, -1]
+    stat_p = 3.0 * float(np.sqrt(max(var_p.max(), 0.0)))
+    stat_o = 3.0 * float(np.sqrt(max(var_o.max(), 0.0)))
+    read_p, read_o = tracker.bad_reading(J)
+    # the arm goes on creeping while the task runs: the tracked rate over its readings
+    dr = J @ tracker.rate * len(q)                                # (k, 6)
+    rate_p = float(np.linalg.norm(dr[:, :3], axis=1).max())
+    rate_o = float(np.linalg.norm(dr[:, 3:], axis=1).max())
+    pos = stat_p + read_p + rate_p + allowance[0]
+    ori = stat_o + read_o + rate_o + allowance[1]
+    return pos, ori, {"correction_stat_pos_m": stat_p, "correction_reading_pos_m": read_p,
+                      "correction_rate_pos_m": rate_p, "correction_allowance_m": allowance[0],
+                      "correction_ori_rad": ori}
+
+
+def fit_tracker(fit: CorrectionFit, info0: np.ndarray, weak: np.ndarray | None = None,
+                window: int = WINDOW) -> Tracker:
+    """A tracker started from a targeted campaign's fit: its readings are the estimate's,
+    each off unseen by at most its leave-one-out residual plus what noise hides (HIDE6)."""
+    return Tracker.start(fit.correction.vector, fit.info, info0, window, H=fit.H,
+                         off=fit.loo + HIDE6, weak=weak)
+
+
+#: a direction of the correction whose information per work reading is below this share of
+#: the best excited one's is one the work hardly tells (Tracker's ``weak``)
+EXCITED = 1e-3
+
+
+def weak_directions(model: DecomposedIK, q: np.ndarray, scales: np.ndarray) -> np.ndarray:
+    """The directions of the correction (9, m) that readings at the work's joints q (n, 6)
+    hardly excite: eigenvectors of their whitened information below EXCITED of the
+    largest."""
+    H = jacobian(model, Correction(), q) / scales[None, :, None]
+    w, V = np.linalg.eigh(np.einsum("nik,nil->kl", H, H))
+    return V[:, w < EXCITED * w.max()]
+
+
+def check_model(model: DecomposedIK) -> None:
+    """Only a plain trig model (not residual, not a PSOM) is corrected on-line."""
+    if model.config.basis != "trig" or model.config.residual:
+        raise SafelearnError("on-line relearning corrects a plain trig model (relearn with "
+                             "--basis trig, without --residual); a Local PSOM is "
+                             "campaign-only")
+    if model.reading_sigma_m is None:
+        raise SafelearnError("the model's readings were not checked against each other: it "
+                             "has no noise model to watch readings by")

@@ -1,0 +1,806 @@
+"""``safelearn operate``: months of normal work, relearning on-line (online.py).
+
+Each work cycle starts and ends at home and runs the scene's card tasks in order, each only
+on a valid certificate. Every reading (at each waypoint and at every point of a motion
+between tasks) is checked, in this order, before the next command:
+
+1. against the prior's envelope around the nominal model (the scene's monitor): outside,
+   the arm is beyond what the mission allows for at all: a protective stop (exit 3);
+2. the innovation (the reading less the tracked model's prediction, whitened by the noise
+   model) against the gate (online.GATE): beyond it, the reading is not absorbed;
+3. at a task's waypoint, against the certified prediction within the certificate's bound
+   plus the reading's noise (the watch of ``simulate``);
+4. the CUSUM of the innovations against its calibrated threshold.
+
+A reading that passes updates the tracked correction (unless ``--no-update``). One that
+fails 2-4 is a *detection*: every certificate is withdrawn, the arm goes back home along
+the joints it came by (loop-erased: the real arm has just passed through them), and a
+short targeted campaign runs: the probe's certified plan (RUN_DIR/probe/plan.json, far
+from every obstacle, certified with the prior's bound), whose readings fit the correction
+again (online.fit_correction). When the fit explains them, every task is certified again
+with the new correction (its own error term added) and the work goes on; when it does not,
+the change is not an offset or a tool change: the tasks stay refused (a full campaign,
+``safelearn relearn``, is needed).
+
+A task's certificate is also made again, before the task, when the tracked correction has
+moved its predicted waypoints by more than REISSUE_M: a creeping drift is followed by the
+commands, not only by the estimate.
+
+The run journals every movement (OPS_DIR/journal.jsonl, fsync'ed) and resumes from it: the
+readings journaled are replayed through the same logic (everything is a function of the
+readings and the options), then the arm goes on. OPS_DIR/summary.json
+(:class:`OperateSummary`), series.npz (per movement: the CUSUM statistic, the innovation's
+size, the kind of movement) and operate.png (error and statistic against movements).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .app import load_run
+from .arm import Noise, Observation, SimulatedArm
+from .campaign import STOPPED
+from .certificates import TOOL_EXTENT, Certificate, certify_task, run_digests, validation_misfit
+from .deformation import Deformation
+from .errors import InputError, ProtectiveStop, SafelearnError
+from .faults import Fault, FaultyArm, acting, slip
+from .fileio import JsonResult, write_atomic
+from .learners import DecomposedIK
+from .online import (
+    CUSUM_K,
+    FALSE_ALARM_RATE,
+    GATE,
+    HIDE6,
+    WINDOW,
+    Correction,
+    Cusum,
+    Tracker,
+    calibrate,
+    check_model,
+    corrected,
+    correction_bound,
+    fit_correction,
+    fit_tracker,
+    jacobian,
+    noise_scales,
+    predict,
+    prior_information,
+    residuals,
+    weak_directions,
+)
+from .probe import probe_dir, probe_plan
+from .progress import Progress, phase
+from .robot import DEG, Robot, load_robot
+from .rotation import geodesic
+from .safety.monitor import Envelope, Stop
+from .safety.scene import Scene
+from .safety.traversal import PlanningFailed, load_plan, plan_detour
+from .tasks import CardTask, TaskRun, card_tasks, simulate_task, task_collision_model
+
+FORMAT = "safelearn-operate"
+JOURNAL = "journal.jsonl"
+#: a task is certified again, before it runs, when the tracked correction has moved its
+#: predicted tool point by more than this (m; the orientation by this over ORI_LEVER)
+REISSUE_M = 2e-5
+#: joint vectors this close (rad) are one place of the path (the retreat's loop erasure)
+SAME_Q = 1e-6
+#: the orientation's threshold of the same (rad)
+REISSUE_RAD = 2e-5
+#: each pose of the targeted campaign is read this many times (a bad reading then shows
+#: against its twins, and each moves the fit a third as much)
+READS = 3
+#: random joint vectors of the workspace box the model's error is measured at
+EVAL_POSES = 500
+KINDS = ("work", "transit", "retreat", "relearn")
+
+
+@dataclass(frozen=True)
+class OperateOptions:
+    """What ``safelearn operate`` runs: ``cycles`` work cycles; the simulated arm's
+    reading noise ``noise_mm`` and ``seed``; from cycle ``at_cycle`` on the arm is drifted
+    by ``change`` (a jump); ``creep`` ((joint 0-5, rad per cycle), ...): that joint's
+    encoder offset grows every cycle; ``faults`` rehearsed (CMD counts this run's
+    movements); ``update``: absorb the readings of work (off: the correction changes only
+    by the targeted campaigns)."""
+
+    cycles: int
+    noise_mm: float = 0.0
+    seed: int = 0
+    change: Deformation | None = None
+    at_cycle: int | None = None
+    creep: tuple[tuple[int, float], ...] = ()
+    faults: tuple[Fault, ...] = ()
+    update: bool = True
+
+    def __post_init__(self) -> None:
+        if self.cycles < 1:
+            raise SafelearnError("--cycles must be at least 1")
+        if (self.change is None) != (self.at_cycle is None):
+            raise SafelearnError("--change and --at-cycle go together")
+        if self.at_cycle is not None and not 0 <= self.at_cycle < self.cycles:
+            raise SafelearnError(f"--at-cycle must be within 0-{self.cycles - 1}")
+        for j, _ in self.creep:
+            if not 0 <= j < 6:
+                raise SafelearnError("--creep JOINT must be 1-6")
+
+    def run(self, deformation: Deformation | None) -> dict:
+        """What the journal's header holds of this run: a resume must be the same run."""
+        return {"deformation": None if deformation is None else deformation.digest(),
+                "change": None if self.change is None else self.change.digest(),
+                "at_cycle": self.at_cycle, "creep": [[j, r] for j, r in self.creep],
+                "noise_mm": self.noise_mm, "seed": self.seed, "update": self.update}
+
+    def drift_at(self, base: Deformation | None, cycle: int,
+                 part: float = 0.0) -> Deformation | None:
+        """The simulated arm's drift during ``cycle``, ``part`` (0-1) of the way through it
+        (a creep grows steadily: by the task, not by the cycle)."""
+        d = self.change if self.change is not None and cycle >= self.at_cycle else base
+        t = cycle + part
+        if not self.creep or t == 0:
+            return d
+        d = Deformation() if d is None else d
+        offsets = d.joint_offsets.copy()
+        for j, rate in self.creep:
+            offsets[j] += rate * t
+        return replace(d, joint_offsets=offsets)
+
+
+@dataclass(frozen=True)
+class Detection(JsonResult):
+    """A flag: at ``movement`` (this run's count) in ``cycle``, by ``test`` (gate, watch or
+    cusum) with its ``statistic`` (whitened: the innovation's size for the gate, the
+    CUSUM's for cusum; the watch's distance over its bound); ``cause`` as the simulation
+    knows it (change: the arm differs from what the model was last fitted to; fault: an
+    injected fault acts; none: a false alarm) and ``readings_after_change`` (readings
+    since the change began, None without one)."""
+
+    movement: int
+    cycle: int
+    test: str
+    statistic: float
+    cause: str
+    readings_after_change: int | None
+    reason: str
+
+
+@dataclass(frozen=True)
+class OperateSummary(JsonResult):
+    """OPS_DIR/summary.json (see the module docstring): counts, the detections, the model's
+    error on the true arm over time (``error_over_time``: per cycle end and after each
+    targeted campaign, mean and max position error (mm) at EVAL_POSES random joint vectors
+    of the workspace and mean at the tasks' certified joints) and at the end."""
+
+    run_dir: str
+    scene: str
+    cycles: int
+    movements: int
+    work_movements: int
+    relearning_movements: int
+    readings_absorbed: int
+    detections: tuple[Detection, ...]
+    false_alarms: int
+    tasks_executed: int
+    tasks_refused: int
+    tasks_on_withdrawn_certificates: int
+    tasks_stopped: int
+    failed_tasks: int
+    contacts: int
+    worst_lateral_mm: float
+    final_error_mm: float
+    final_error_max_mm: float
+    final_task_error_mm: float
+    error_over_time: tuple[dict, ...]
+    certificates_withdrawn: int
+    certificates_reissued: int
+    targeted_campaigns: tuple[dict, ...]
+    relearn_needed: str | None
+    correction: dict
+    cusum_threshold: float
+    cusum_reference: float
+    gate: float
+    noise_model_mm: float
+    design_false_alarms_per_1000: float
+    options: dict = field(default_factory=dict)
+
+    def text(self) -> str:
+        d = self.detections
+        first = (f"; first at movement {d[0].movement} (cycle {d[0].cycle}, {d[0].test}, "
+                 f"{d[0].readings_after_change} readings after the change)"
+                 if d and d[0].readings_after_change is not None else "")
+        lines = [
+            f"{self.cycles} work cycles in {self.scene}: {self.movements} movements "
+            f"({self.work_movements} of work, {self.relearning_movements} retreating and "
+            f"relearning)",
+            f"tasks: {self.tasks_executed} executed, {self.tasks_refused} refused, "
+            f"{self.tasks_stopped} stopped by a check, {self.failed_tasks} failed in simulation, "
+            f"{self.tasks_on_withdrawn_certificates} on a withdrawn certificate; worst lateral "
+            f"error {self.worst_lateral_mm:.3g} mm",
+            f"detections: {len(d)} ({self.false_alarms} false alarms){first}",
+            f"certificates withdrawn {self.certificates_withdrawn}, made again "
+            f"{self.certificates_reissued}; targeted campaigns {len(self.targeted_campaigns)} "
+            f"({sum(c['movements'] for c in self.targeted_campaigns)} movements)",
+            f"model error on the true arm at the end: mean {self.final_error_mm:.3g} mm, max "
+            f"{self.final_error_max_mm:.3g} mm over {EVAL_POSES} workspace poses; "
+            f"{self.final_task_error_mm:.3g} mm at the tasks",
+        ]
+        if self.relearn_needed:
+            lines.append(f"RELEARN NEEDED: {self.relearn_needed}")
+        return "\n".join(lines)
+
+
+class _Journal:
+    """The movements of a run (OPS_DIR/journal.jsonl): a header, then one line per movement
+    ``{m, q, position, rotation}``, each fsync'ed before the next command."""
+
+    def __init__(self, path: Path, header: dict, resume: bool) -> None:
+        self.path = path
+        self.lines: list[dict] = []
+        if path.exists() and not resume:
+            raise SafelearnError(f"{path.parent} already holds a run: continue it with "
+                                 "--resume, or give another --out")
+        if (path.parent / STOPPED).exists():
+            raise SafelearnError(f"{path.parent}: the run was stopped (see {STOPPED}); it is "
+                                 "not resumed")
+        if path.exists():
+            self.lines = self._read(header)
+        else:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_atomic(path, json.dumps(header) + "\n")
+        self.fh = open(path, "a", encoding="utf-8")  # noqa: SIM115 - kept for the run
+
+    def _read(self, header: dict) -> list[dict]:
+        text = self.path.read_text(encoding="utf-8")
+        rows = text.split("\n")
+        torn = not text.endswith("\n")
+        body = rows[:-1] if not torn else rows
+        try:
+            head = json.loads(body[0]) if body and body[0] else None
+        except json.JSONDecodeError:
+            head = None
+        if head is None:  # cut in its header: nothing of the run was made
+            write_atomic(self.path, json.dumps(header) + "\n")
+            return []
+        if head.get("format") != FORMAT:
+            raise InputError(self.path, "line 1", f"not a {FORMAT} journal")
+        for key in ("model", "run"):
+            if head.get(key) != header[key]:
+                raise InputError(self.path, f"header.{key}", "the journal was written for "
+                                 f"another {key} than the one given: resume with the same")
+        out = []
+        for i, row in enumerate(body[1:], start=2):
+            last = i == len(body)
+            try:
+                obj = json.loads(row)
+                q = np.array(obj["q"], float).reshape(6)
+                pos = np.array(obj["position"], float).reshape(3)
+                rot = np.array(obj["rotation"], float).reshape(3, 3)
+                if obj["m"] != len(out) or not (np.isfinite(q).all() and np.isfinite(pos).all()
+                                                and np.isfinite(rot).all()):
+                    raise ValueError
+            except (ValueError, KeyError, TypeError, json.JSONDecodeError):
+                if last and torn:  # the last line was being written: it never happened
+                    break
+                raise InputError(self.path, f"line {i}", "not a movement line of this "
+                                 "journal (damaged): it is refused") from None
+            out.append({"q": q, "position": pos, "rotation": rot})
+        if torn:  # drop the torn tail so that the next line starts clean
+            good = "\n".join(body[:len(out) + 1]) + "\n"
+            write_atomic(self.path, good)
+        return out
+
+    def append(self, m: int, obs: Observation) -> None:
+        line = {"m": m, "q": [float(x) for x in obs.q],
+                "position": [float(x) for x in obs.position],
+                "rotation": [float(x) for x in np.asarray(obs.rotation).ravel()]}
+        self.fh.write(json.dumps(line) + "\n")
+        self.fh.flush()
+        os.fsync(self.fh.fileno())
+
+    def close(self) -> None:
+        self.fh.close()
+
+
+class _Arm:
+    """The simulated arm behind the journal: movements journaled earlier are replayed (their
+    readings the journal's), the others made and journaled."""
+
+    def __init__(self, sim: SimulatedArm, faults: list[Fault], journal: _Journal) -> None:
+        self.sim, self.journal = sim, journal
+        self.arm = FaultyArm(sim, faults) if faults else sim
+
+    @property
+    def movements(self) -> int:
+        return self.sim.movements
+
+    def move(self, q: np.ndarray) -> Observation:
+        k = self.sim.movements
+        if k < len(self.journal.lines):
+            rec = self.journal.lines[k]
+            if np.abs(rec["q"] - q).max() > 1e-9:
+                raise InputError(self.journal.path, f"line {k + 2}", "movement {k} went to "
+                                 "other joints than this run commands: the journal is of "
+                                 "another run")
+            self.sim.replay(q)
+            return Observation(np.asarray(q, float).copy(), rec["position"], rec["rotation"], k)
+        obs = self.arm.move(q)
+        self.journal.append(k, obs)
+        return obs
+
+
+@dataclass(eq=False)
+class _Checked:
+    """What the checks of one reading found: ``test`` None when it passed."""
+
+    test: str | None
+    statistic: float
+    z: float
+    reason: str = ""
+
+
+class _Operation:
+    """The state of one run of :func:`operate` (module docstring)."""
+
+    def __init__(self, run_dir: Path, model: DecomposedIK, validation: list, robot: Robot,
+                 scene: Scene, deformation: Deformation | None, options: OperateOptions,
+                 arm: _Arm) -> None:
+        self.run_dir, self.model, self.validation = run_dir, model, validation
+        self.robot, self.scene, self.base, self.opt, self.arm = (robot, scene, deformation,
+                                                                 options, arm)
+        self.tasks = card_tasks(scene)
+        if not self.tasks:
+            raise SafelearnError(f"scene {scene.name} has no card tasks: there is no work to do")
+        self.sigma = float(model.reading_sigma_m)
+        self.scales = noise_scales(self.sigma)
+        self.info0 = prior_information(scene.prior, self.scales)
+        self.envelope = Envelope.from_prior(robot, scene.prior)
+        self.watch_noise = scene.prior.sigmas * np.sqrt(3.0) * scene.prior.measurement
+        self.h = calibrate()
+        self.cusum = Cusum(CUSUM_K, self.h)
+        # what a certificate made with the tracked correction allows for: the executed
+        # correction trails the tracker by up to REISSUE_*, and the tracker trails the arm by
+        # a persistent innovation of up to CUSUM_K sigma (more accumulates to an alarm)
+        self.allowance = (REISSUE_M + CUSUM_K * self.scales[0],
+                          REISSUE_RAD + CUSUM_K * self.scales[3])
+        self.probe = self._probe()
+        self.weak = None  # set from the base certificates' joints below
+        self.tracker = self._start_tracker()
+        self.evidence = validation_misfit(model, validation)
+        self.inserted: int | None = None  # the slot whose card is in (an insert done)
+        self.certs: dict[str, Certificate] = {}
+        self.cert_corr: dict[str, Correction] = {}
+        self.withdrawn = False
+        self.relearn_needed: str | None = None
+        self.home = robot.home.copy()
+        self.q_now = self.home.copy()
+        self.since_home: list[np.ndarray] = [self.home.copy()]
+        self.drift = deformation
+        self.fitted_drift = deformation  # what the model (and its correction) was fitted to
+        self.change_since: int | None = None
+        self.rng_eval = np.random.default_rng(0)
+        self.eval_q = self.rng_eval.uniform(robot.ws_lower, robot.ws_upper, (EVAL_POSES, 6))
+        self.transits: dict[bytes, list[np.ndarray] | None] = {}
+        self.models: dict[bytes, DecomposedIK] = {}
+        self.series: list[tuple[int, float, float, int]] = []
+        self.detections: list[Detection] = []
+        self.errors: list[dict] = []
+        self.campaigns: list[dict] = []
+        self.runs: list[TaskRun] = []
+        self.last: tuple[CardTask, Certificate] | None = None  # the last task run, for home
+        self.count = {"executed": 0, "refused": 0, "withdrawn_exec": 0, "stopped": 0,
+                      "withdrawn": 0, "reissued": 0, "work": 0, "relearn": 0, "absorbed": 0}
+        for t in self.tasks:
+            self._certify(t, base=True)
+        work = [c.q for c in self.certs.values() if c.certified]
+        if work:  # what the work's readings can tell of the correction
+            self.weak = weak_directions(model, np.vstack(work), self.scales)
+            self.tracker = self._start_tracker()
+
+    # ------------------------------------------------------------ set-up
+    def _probe(self):  # noqa: ANN202
+        """The targeted campaign's plan: the run's probe plan, else one made now."""
+        path = probe_dir(self.run_dir) / "plan.json"
+        if path.exists():
+            plan = load_plan(path)
+        else:
+            plan = probe_plan(self.robot, self.scene, self.opt.seed)
+        if np.abs(plan.commands[0] - self.robot.home).max() > 1e-9 or \
+                np.abs(plan.commands[-1] - self.robot.home).max() > 1e-9:
+            raise SafelearnError(f"{path}: the probe's plan does not start and end at home")
+        return plan
+
+    def _start_tracker(self) -> Tracker:
+        """The correction is 0 for the arm the model was fitted to, as far as the campaign's
+        validation readings tell: their whitened information plus the prior's, each
+        reading off unseen by at most its residual plus what noise hides."""
+        zero = Correction()
+        if not self.validation:
+            return Tracker.start(zero.vector, self.info0, self.info0, WINDOW, weak=self.weak)
+        q = np.array([r.q for r in self.validation])
+        H = jacobian(self.model, zero, q) / self.scales[None, :, None]
+        e = residuals(predict(self.model, zero, q), np.array([r.position for r in
+                                                              self.validation]),
+                      np.array([r.rotation for r in self.validation])) / self.scales
+        return Tracker.start(zero.vector, np.einsum("nik,nil->kl", H, H) + self.info0,
+                             self.info0, WINDOW, H=H,
+                             off=np.linalg.norm(e, axis=1) + HIDE6, weak=self.weak)
+
+    def _model(self, corr: Correction) -> DecomposedIK:
+        key = corr.vector.tobytes()
+        m = self.models.get(key)
+        if m is None:
+            if len(self.models) > 4:
+                self.models.clear()
+            m = self.models[key] = corrected(self.model, corr)
+        return m
+
+    # ------------------------------------------------------------ certificates
+    def _certify(self, task: CardTask, base: bool = False) -> Certificate:
+        """The task's certificate with the tracked correction and its error term
+        (``base``: the campaign's model as it was fitted, with no correction term)."""
+        corr = Correction() if base else self.tracker.correction
+        extra = None
+        m = self._model(corr)
+        if not base:
+            sol = m.solve(task.poses)
+            extra = correction_bound(self.tracker, self.model, sol.q - corr.delta,
+                                     self.allowance)
+        # the campaign's validation readings are evidence of the model as fitted, against
+        # the arm as it was then; what changed since is the correction's term
+        cert = certify_task(m, "learned", self.robot, self.scene, task, self.validation,
+                            offset=None if base else corr.delta, extra=extra,
+                            evidence=self.evidence)
+        self.certs[task.name], self.cert_corr[task.name] = cert, corr
+        return cert
+
+    def _current(self, task: CardTask) -> Certificate | None:
+        """The task's certificate to run it on, made again first when the tracked correction
+        has moved away from the one it was made with; None: refused."""
+        if self.relearn_needed or self.withdrawn:
+            return None
+        cert = self.certs.get(task.name)
+        if cert is not None and self.opt.update and len(cert.q):
+            was, now = self.cert_corr[task.name], self.tracker.correction
+            a, b = predict(self.model, was, cert.q), predict(self.model, now, cert.q)
+            moved = float(np.linalg.norm(a[:, :3, 3] - b[:, :3, 3], axis=1).max())
+            turned = float(geodesic(a[:, :3, :3], b[:, :3, :3]).max())
+            if moved > REISSUE_M or turned > REISSUE_RAD:
+                cert = self._certify(task)
+                self.count["reissued"] += 1
+        return cert if cert is not None and cert.certified else None
+
+    def _withdraw(self) -> None:
+        self.count["withdrawn"] += sum(c.certified for c in self.certs.values())
+        self.withdrawn = True
+
+    # ------------------------------------------------------------ motions
+    def _transit(self, a: np.ndarray, b: np.ndarray, task: CardTask,
+                 cert: Certificate) -> list[np.ndarray] | None:
+        """Certified motion a -> b between tasks (the card kept clear of every guide, its
+        own slot's too, with the task margin and the certificate's bound): the joints to
+        command after a, or None."""
+        if np.abs(a - b).max() <= SAME_Q:
+            return []
+        # within the slot its card is in (an insert's end to its extract's start), the card
+        # is not checked against that slot's guides, as along the task itself
+        inside = task.kind == "extract" and self.inserted == task.slot
+        key = a.tobytes() + b.tobytes() + cert.q.tobytes() + bytes([inside])
+        if key in self.transits:
+            return self.transits[key]
+        f = cert.figures
+        corr = self.cert_corr[task.name]
+        cm = task_collision_model(
+            self.robot, self.scene, task,
+            tool_bound=f["bound_pos_mm"] * 1e-3 + f["bound_ori_rad"] * TOOL_EXTENT,
+            tool_pose=lambda x: predict(self.model, corr, x), own_slot=not inside)
+        path: list[np.ndarray] | None
+        if cm.validate_segment(a, b).free:
+            path = [b]
+        else:
+            try:
+                path = [np.asarray(p, float) for p in plan_detour(cm, a, b, self.opt.seed)[1:]]
+            except PlanningFailed:
+                path = None
+        self.transits[key] = path
+        return path
+
+    def _move(self, q: np.ndarray, kind: str) -> Observation:
+        obs = self.arm.move(q)
+        self.q_now = np.asarray(q, float).copy()
+        self.count["work" if kind in ("work", "transit") else "relearn"] += 1
+        if kind in ("retreat", "relearn"):  # read against the prior alone, not absorbed
+            self.series.append((self.arm.movements - 1, self.cusum.statistic, np.nan,
+                                KINDS.index(kind)))
+        dev = self.envelope.check(self.robot, obs, q)
+        if not dev.inside:
+            raise _HardStop(Stop.of(self.arm.movements - 1, dev))
+        return obs
+
+    def _check(self, obs: Observation, P0: np.ndarray, J0: np.ndarray, c0: np.ndarray,
+               watch: tuple[np.ndarray, float, float] | None) -> _Checked:
+        """Checks 2-4 of the module docstring on one reading (P0 (4, 4) and J0 (6, 9): the
+        tracked prediction and its Jacobian at c0, linearised for the task's readings)."""
+        e = residuals(P0[None], obs.position[None], obs.rotation[None])[0] - J0 @ (
+            self.tracker.c - c0)
+        z = e / self.scales
+        zn = float(np.linalg.norm(z))
+        if not np.isfinite(zn) or zn > GATE:
+            return _Checked("gate", zn, zn, f"the reading is {zn:.1f} sigma from the tracked "
+                            f"model's prediction (gate {GATE:.1f})")
+        if watch is not None:
+            T, b_pos, b_ori = watch
+            dpos = float(np.linalg.norm(obs.position - T[:3, 3]))
+            dori = float(geodesic(obs.rotation[None], T[None, :3, :3])[0])
+            if dpos > b_pos or dori > b_ori:
+                return _Checked("watch", max(dpos / b_pos, dori / b_ori), zn,
+                                f"the reading is {dpos * 1e3:.3f} mm / {dori:.2g} rad from the "
+                                f"certified prediction (at most {b_pos * 1e3:.3f} mm / "
+                                f"{b_ori:.2g} rad)")
+        stat = self.cusum.step(z)
+        if stat > self.h:
+            return _Checked("cusum", stat, zn, f"the CUSUM of the innovations reached "
+                            f"{stat:.1f} (threshold {self.h:.1f})")
+        if self.opt.update:
+            H = J0 / self.scales[:, None]
+            self.tracker.update(H, z)
+            self.count["absorbed"] += 1
+        return _Checked(None, stat, zn)
+
+    def _run(self, Q: np.ndarray, kinds: list[str], cycle: int,
+             watch: tuple[np.ndarray, float, float] | None = None,
+             first_watched: int = 0) -> tuple[int, _Checked | None]:
+        """Command the rows of Q (n, 6), each read and checked; -> how many were made and the
+        failed check (None: all passed)."""
+        if not len(Q):
+            return 0, None
+        c0 = self.tracker.c.copy()
+        corr0 = Correction.of(c0)
+        P0 = predict(self.model, corr0, Q)
+        J0 = jacobian(self.model, corr0, Q)
+        for i, q in enumerate(Q):
+            obs = self._move(q, kinds[i])
+            self.since_home.append(np.asarray(q, float).copy())
+            w = None
+            if watch is not None and i >= first_watched:
+                T, bp, bo = watch
+                w = (T[i - first_watched], bp, bo)
+            chk = self._check(obs, P0[i], J0[i], c0, w)
+            self.series.append((self.arm.movements - 1, self.cusum.statistic, chk.z,
+                                KINDS.index(kinds[i])))
+            if chk.test is not None:
+                return i + 1, chk
+        return len(Q), None
+
+    # ------------------------------------------------------------ detection, relearning
+    def _detected(self, chk: _Checked, cycle: int) -> None:
+        m = self.arm.movements - 1
+        faults = list(self.opt.faults)
+        changed = self.change_since is not None
+        since = [f.at for f in faults if f.at <= m and (f.kind == "slip" or f.at == m)]
+        cause = "change" if changed else ("fault" if acting(faults, m) else "none")
+        after = (m - self.change_since + 1 if changed else
+                 m - min(since) + 1 if since and cause == "fault" else None)
+        self.detections.append(Detection(m, cycle, chk.test, chk.statistic, cause, after,
+                                         chk.reason))
+        self._withdraw()
+        self._retreat()
+        self._relearn(cycle)
+
+    def _retreat(self) -> None:
+        """Home along the joints the arm came by since it left home, loop-erased."""
+        path: list[np.ndarray] = []
+        for q in self.since_home:
+            same = next((i for i, p in enumerate(path) if np.abs(p - q).max() <= SAME_Q), None)
+            if same is None:
+                path.append(q)
+            else:
+                del path[same + 1:]
+        for q in reversed(path[:-1]):
+            self._move(q, "retreat")
+        self.since_home, self.last, self.inserted = [self.home.copy()], None, None
+
+    def _relearn(self, cycle: int) -> None:
+        """The targeted campaign (module docstring) from home."""
+        start = self.arm.movements
+        plan = self.probe
+        reps = np.where(plan.sample_of[1:] >= 0, READS, 1)
+        obs = [self._move(q, "relearn") for q in np.repeat(plan.commands[1:], reps, axis=0)]
+        q = np.array([o.q for o in obs])
+        fit = fit_correction(self.model, self.tracker.correction, q,
+                             np.array([o.position for o in obs]),
+                             np.array([o.rotation for o in obs]), self.scales, self.info0)
+        self.campaigns.append({"movement": start, "cycle": cycle,
+                               "movements": self.arm.movements - start,
+                               "explained": fit.explained, "reason": fit.reason,
+                               "rms_sigma": fit.rms, "worst_loo_sigma": fit.worst,
+                               "correction": fit.correction.to_json()})
+        self.since_home, self.last = [self.home.copy()], None
+        if not fit.explained:
+            self.relearn_needed = (f"the targeted campaign at movement {start} does not explain "
+                                   f"its readings ({fit.reason}): relearn with `safelearn "
+                                   "relearn`")
+            return
+        self.tracker = fit_tracker(fit, self.info0, self.weak)
+        self.cusum.reset()
+        self.fitted_drift, self.change_since = self.drift, None
+        self.withdrawn = False
+        for t in self.tasks:
+            self._certify(t)
+            self.count["reissued"] += 1
+        self._measure(cycle, "targeted campaign")
+
+    # ------------------------------------------------------------ work
+    def _task(self, task: CardTask, cycle: int) -> None:
+        cert = self._current(task)
+        if cert is not None and task.kind == "insert":  # only with its way out certified
+            out = next((t for t in self.tasks if t.kind == "extract" and t.slot == task.slot),
+                       None)
+            if out is not None and self._current(out) is None:
+                cert = None
+        via = None if cert is None else self._transit(self.q_now, cert.q[0], task, cert)
+        if via is None:
+            self.count["refused"] += 1
+            if self.inserted is not None:  # the card is in: out the way it went in
+                self._retreat()
+            return
+        if self.withdrawn:  # never reached: the certificates were withdrawn above
+            self.count["withdrawn_exec"] += 1
+        self.count["executed"] += 1
+        corr = self.cert_corr[task.name]
+        T = predict(self.model, corr, cert.q)
+        f = cert.figures
+        watch = (T, f["bound_pos_mm"] * 1e-3 + self.watch_noise, f["bound_ori_rad"])
+        Q = np.vstack([np.array(via[:-1]).reshape(-1, 6), cert.q])
+        n_via = len(Q) - len(cert.q)
+        kinds = ["transit"] * n_via + ["work"] * len(cert.q)
+        first = self.arm.movements + n_via
+        made, chk = self._run(Q, kinds, cycle, watch, n_via)
+        done = made - n_via
+        if done > 0:
+            run = simulate_task(task, cert.q[:done], self.robot, self.scene, self.drift,
+                                faults=list(self.opt.faults), start=first)
+            if chk is not None:
+                run = replace(run, stopped_at=done - 1, stop_reason=chk.reason)
+            self.runs.append(replace(run, certified=True))
+        if chk is not None:
+            self.count["stopped"] += 1
+            self._detected(chk, cycle)
+        else:
+            self.last = (task, cert)
+            self.inserted = task.slot if task.kind == "insert" else None
+
+    def _home(self, cycle: int) -> None:
+        if np.abs(self.q_now - self.home).max() <= SAME_Q:
+            return
+        via = self._transit(self.q_now, self.home, *self.last) if self.last else None
+        if via is None:  # back the way it came (the real arm has just been there)
+            self._retreat()
+            return
+        made, chk = self._run(np.array(via).reshape(-1, 6), ["transit"] * len(via), cycle)
+        if chk is not None:
+            self._detected(chk, cycle)
+        self.since_home, self.last = [self.home.copy()], None
+
+    def cycle(self, cycle: int) -> None:
+        for i, t in enumerate(self.tasks):
+            self._drift(self.opt.drift_at(self.base, cycle, i / len(self.tasks)))
+            self._task(t, cycle)
+        self._home(cycle)
+        self._measure(cycle, "cycle end")
+
+    def _drift(self, drift: Deformation | None) -> None:
+        """The simulated arm is drifted by ``drift`` from now on."""
+        if _digest(drift) == _digest(self.drift):
+            return
+        self.arm.sim.change_drift(drift)
+        self.drift = drift
+        if self.change_since is None and _digest(drift) != _digest(self.fitted_drift):
+            self.change_since = self.arm.movements
+
+    def _measure(self, cycle: int, when: str) -> None:
+        """The model's position error on the true arm now (mm): mean and max over the
+        workspace poses, mean at the tasks' certified joints."""
+        corr = self.tracker.correction
+        real = self.robot if self.drift is None else self.drift.apply(self.robot)
+        slipped = slip(list(self.opt.faults), self.arm.movements)  # a rehearsed slip, since
+
+        def err(q: np.ndarray) -> np.ndarray:
+            q_sent = q + slipped
+            qr = q_sent if self.drift is None else self.drift.real_joints(q_sent)
+            return np.linalg.norm(predict(self.model, corr, q)[:, :3, 3]
+                                  - real.fk(qr)[:, :3, 3], axis=1) * 1e3
+
+        e = err(self.eval_q)
+        tq = np.vstack([c.q for c in self.certs.values() if len(c.q)])
+        self.errors.append({"movement": self.arm.movements, "cycle": cycle, "when": when,
+                            "error_mm": float(e.mean()), "error_max_mm": float(e.max()),
+                            "task_error_mm": float(err(tq).mean())})
+
+    def summary(self, scene: Scene) -> OperateSummary:
+        last = self.errors[-1]
+        lat = [r.lateral_mm for r in self.runs]
+        return OperateSummary(
+            run_dir=str(self.run_dir), scene=scene.name, cycles=self.opt.cycles,
+            movements=self.arm.movements, work_movements=self.count["work"],
+            relearning_movements=self.count["relearn"],
+            readings_absorbed=self.count["absorbed"],
+            detections=tuple(self.detections),
+            false_alarms=sum(d.cause == "none" for d in self.detections),
+            tasks_executed=self.count["executed"], tasks_refused=self.count["refused"],
+            tasks_on_withdrawn_certificates=self.count["withdrawn_exec"],
+            tasks_stopped=self.count["stopped"],
+            failed_tasks=sum(_failed(r) for r in self.runs),
+            contacts=sum(bool(r.contact) for r in self.runs),
+            worst_lateral_mm=float(max(lat, default=0.0)),
+            final_error_mm=last["error_mm"], final_error_max_mm=last["error_max_mm"],
+            final_task_error_mm=last["task_error_mm"], error_over_time=tuple(self.errors),
+            certificates_withdrawn=self.count["withdrawn"],
+            certificates_reissued=self.count["reissued"],
+            targeted_campaigns=tuple(self.campaigns), relearn_needed=self.relearn_needed,
+            correction=self.tracker.correction.to_json(), cusum_threshold=self.h,
+            cusum_reference=CUSUM_K, gate=GATE, noise_model_mm=self.sigma * 1e3,
+            design_false_alarms_per_1000=FALSE_ALARM_RATE * 1000,
+            options={"cycles": self.opt.cycles, "noise_mm": self.opt.noise_mm,
+                     "seed": self.opt.seed, "at_cycle": self.opt.at_cycle,
+                     "creep_deg_per_cycle": [[j + 1, r / DEG] for j, r in self.opt.creep],
+                     "update": self.opt.update})
+
+
+def _failed(run: TaskRun) -> bool:
+    """A task failed in simulation: it touched something, or it was completed outside its
+    tolerances (a task stopped by a check is not failed for where it stopped: the card had
+    not gone further)."""
+    return bool(run.contact) or (run.stopped_at is None and not run.success)
+
+
+class _HardStop(ProtectiveStop):
+    """A reading outside the prior's envelope: the arm is beyond what the mission allows."""
+
+
+def _digest(d: Deformation | None) -> str | None:
+    return None if d is None else d.digest()
+
+
+def operate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
+            options: OperateOptions, out: str | Path, resume: bool = False,
+            progress: Progress | None = None) -> OperateSummary:
+    """Run ``options.cycles`` work cycles of ``scene``'s card tasks on the simulated arm
+    drifted by ``deformation`` with the learned model of ``run_dir``, relearning on-line
+    (module docstring); OPS_DIR ``out`` gets journal.jsonl, summary.json, series.npz and
+    operate.png. ``resume``: continue the run journaled in ``out``."""
+    run_dir, out = Path(run_dir), Path(out)
+    model, validation = load_run(run_dir, scene)
+    check_model(model)
+    robot = scene.mission_robot(load_robot(model.robot.name))
+    header = {"format": FORMAT, "version": 1,
+              "model": run_digests(run_dir, scene, robot)["model"],
+              "run": options.run(deformation)}
+    journal = _Journal(out / JOURNAL, header, resume)
+    try:
+        sim = SimulatedArm(robot, deformation, Noise(position_mm=options.noise_mm),
+                           rng=np.random.default_rng(options.seed), at=robot.home)
+        arm = _Arm(sim, list(options.faults), journal)
+        op = _Operation(run_dir, model, validation, robot, scene, deformation, options, arm)
+        with phase(progress, "working (card tasks, on-line relearning)", options.cycles,
+                   "cycles") as tick:
+            for c in range(options.cycles):
+                op.cycle(c)
+                tick(c + 1)
+        summary = op.summary(scene)
+    except _HardStop as stop:
+        write_atomic(out / STOPPED, json.dumps(stop.stop.to_json()) + "\n")
+        raise
+    finally:
+        journal.close()
+    write_atomic(out / "summary.json", json.dumps(summary.to_json(), indent=1) + "\n")
+    series = np.array(op.series, float).reshape(-1, 4)
+    np.savez(out / "series.npz", movement=series[:, 0], statistic=series[:, 1],
+             innovation=series[:, 2], kind=series[:, 3], threshold=op.h)
+    from .report.figures import operate_figure
+
+    (out / "operate.png").write_bytes(operate_figure(summary, series, op.h))
+    return summary

@@ -1,0 +1,212 @@
+"""The on-line correction (safelearn/online.py): its exactness, the tracker, the CUSUM, the
+targeted campaign's fit and the one-bad-reading term, on the nominal model (exact)."""
+
+import numpy as np
+import pytest
+
+from safelearn.arm import Noise, SimulatedArm
+from safelearn.deformation import Deformation
+from safelearn.learners import nominal_ik
+from safelearn.online import (
+    GATE,
+    WINDOW,
+    Correction,
+    Cusum,
+    Tracker,
+    calibrate,
+    cusum_run,
+    fit_correction,
+    jacobian,
+    noise_scales,
+    predict,
+    prior_information,
+    residuals,
+)
+from safelearn.robot import DEG, MM
+from safelearn.safety.scene import DriftPrior
+
+SIGMA = 0.1 * MM
+SCALES = noise_scales(SIGMA)
+INFO0 = prior_information(DriftPrior(), SCALES)
+
+
+@pytest.fixture(scope="module")
+def model(puma):
+    return nominal_ik(puma)
+
+
+def _poses(robot, rng, n):
+    return rng.uniform(robot.ws_lower, robot.ws_upper, (n, 6))
+
+
+def _drifted(robot, delta, dv):
+    return Deformation(joint_offsets=np.asarray(delta, float),
+                       tool=np.asarray(robot.tool, float) + dv)
+
+
+def test_a_correction_is_exact_for_joint_offsets_and_a_tool_change(puma, model, rng):
+    delta = rng.normal(0, 0.5 * DEG, 6)
+    dv = rng.normal(0, 2 * MM, 3)
+    q = _poses(puma, rng, 50)
+    arm = SimulatedArm(puma, _drifted(puma, delta, dv))
+    T = predict(model, Correction(delta, dv), q)
+    true = arm.true_pose(q)
+    assert np.abs(T[:, :3, 3] - true[:, :3, 3]).max() < 1e-12
+    assert np.abs(T[:, :3, :3] - true[:, :3, :3]).max() < 1e-12
+    # and the uncorrected model is millimetres off: the test can fail
+    assert np.abs(predict(model, Correction(), q)[:, :3, 3] - true[:, :3, 3]).max() > 1e-3
+
+
+def test_the_jacobian_is_the_derivative(puma, model, rng):
+    corr = Correction(rng.normal(0, 0.3 * DEG, 6), rng.normal(0, 1 * MM, 3))
+    q = _poses(puma, rng, 20)
+    J = jacobian(model, corr, q)
+    base = predict(model, corr, q)
+    for _ in range(3):
+        dc = rng.normal(0, 1e-5, 9)
+        T = predict(model, Correction.of(corr.vector + dc), q)
+        lin = J @ dc
+        real = residuals(base, T[:, :3, 3], T[:, :3, :3])
+        assert np.abs(real - lin).max() < 1e-3 * np.abs(lin).max()
+
+
+def _readings(robot, drift, q, noise_mm=0.0, seed=0):
+    arm = SimulatedArm(robot, drift, Noise(position_mm=noise_mm), np.random.default_rng(seed))
+    obs = [arm.move(x) for x in q]
+    return np.array([o.position for o in obs]), np.array([o.rotation for o in obs])
+
+
+def _feed(tracker, model, q, X, R):
+    """Absorb readings one at a time (each linearised at the tracker's correction)."""
+    for i in range(len(q)):
+        corr = tracker.correction
+        H = jacobian(model, corr, q[i:i + 1])[0] / SCALES[:, None]
+        e = residuals(predict(model, corr, q[i:i + 1]), X[i:i + 1], R[i:i + 1])[0] / SCALES
+        tracker.update(H, e)
+
+
+def test_the_tracker_finds_a_constant_offset(puma, model, rng):
+    """What changed since the last fit (small: one reading's linearisation is then exact to
+    the square of it)."""
+    delta = np.array([0.0, 0.03, -0.02, 0.01, 0.0, 0.02]) * DEG
+    dv = np.array([0.0, 0.0, 0.1]) * MM
+    q = _poses(puma, rng, 300)
+    X, R = _readings(puma, _drifted(puma, delta, dv), q)
+    t = Tracker.start(np.zeros(9), INFO0, INFO0)  # started from the prior's knowledge
+    _feed(t, model, q, X, R)
+    assert np.abs(t.c - np.concatenate([delta, dv])).max() < 1e-8
+    assert np.abs(t.rate).max() < 1e-9  # a constant is no creep
+
+
+def test_the_tracker_follows_a_creep_without_the_lag_of_plain_forgetting(puma, model, rng):
+    """A joint offset growing by r per reading: the trend state follows it; plain
+    exponential forgetting would lag by about r * WINDOW."""
+    r = 0.02 * DEG / 350  # 0.02 deg per work cycle of about 350 readings
+    n = 4 * WINDOW
+    q = _poses(puma, rng, n)
+    t = Tracker.start(np.zeros(9), INFO0 * 1e3, INFO0)
+    for i in range(n):
+        d = np.zeros(6)
+        d[1] = r * (i + 1)
+        X, R = _readings(puma, _drifted(puma, d, np.zeros(3)), q[i:i + 1])
+        _feed(t, model, q[i:i + 1], X, R)
+    lag = abs(t.c[1] - r * n)
+    assert lag < 0.02 * r * WINDOW
+    assert t.rate[1] == pytest.approx(r, rel=0.02)
+
+
+def test_what_the_work_does_not_excite_stays_where_it_was(puma, model, rng):
+    """Readings at one small place excite few directions; with those held (``weak``) the
+    noise of many readings there does not move the others."""
+    from safelearn.online import weak_directions
+
+    q0 = _poses(puma, rng, 1)
+    q = q0 + rng.normal(0, 1e-3, (600, 6))
+    weak = weak_directions(model, q, SCALES)
+    assert 0 < weak.shape[1] < 9
+    X, R = _readings(puma, None, q, noise_mm=0.1, seed=3)
+    start_info = INFO0 + np.eye(9) * 1e10  # the start knew the correction well
+    held = Tracker.start(np.zeros(9), start_info, INFO0, weak=weak)
+    free = Tracker.start(np.zeros(9), start_info, INFO0)
+    _feed(held, model, q, X, R)
+    _feed(free, model, q, X, R)
+    moved_held = np.abs(weak.T @ held.c).max()
+    moved_free = np.abs(weak.T @ free.c).max()
+    assert moved_held < 0.1 * moved_free
+
+
+def test_the_bad_reading_term_bounds_what_one_reading_does(puma, model, rng):
+    """Two trackers on the same readings but one, off by the gate in the worst direction
+    we try: their predictions at other joints differ by at most the term."""
+    q = _poses(puma, rng, 120)
+    X, R = _readings(puma, None, q, noise_mm=0.1, seed=5)
+    qt = _poses(puma, rng, 5)
+    for bad in (10, 60, 119):
+        a = Tracker.start(np.zeros(9), INFO0 * 1e4, INFO0)
+        b = Tracker.start(np.zeros(9), INFO0 * 1e4, INFO0)
+        for i in range(len(q)):
+            corr_a, corr_b = a.correction, b.correction
+            Ha = jacobian(model, corr_a, q[i:i + 1])[0] / SCALES[:, None]
+            Hb = jacobian(model, corr_b, q[i:i + 1])[0] / SCALES[:, None]
+            ea = residuals(predict(model, corr_a, q[i:i + 1]), X[i:i + 1], R[i:i + 1])[0]
+            eb = residuals(predict(model, corr_b, q[i:i + 1]), X[i:i + 1], R[i:i + 1])[0]
+            ea, eb = ea / SCALES, eb / SCALES
+            if i == bad:
+                u = np.zeros(6)
+                u[0] = GATE  # a reading off by the gate along x
+                eb = eb + u
+            a.update(Ha, ea)
+            b.update(Hb, eb)
+        J = jacobian(model, b.correction, qt)
+        pos, ori = b.bad_reading(J)
+        diff = predict(model, a.correction, qt)[:, :3, 3] - predict(model, b.correction,
+                                                                       qt)[:, :3, 3]
+        assert np.linalg.norm(diff, axis=1).max() <= pos * 1.01
+        assert pos > 0 and ori > 0
+
+
+def test_the_cusum_false_alarm_rate_is_what_it_was_calibrated_for():
+    k = 0.25
+    h = calibrate()
+    assert h == calibrate()  # fixed seed: the same threshold every run
+    z = np.random.default_rng(99).standard_normal((4000, 300, 6))  # not the calibration's
+    peak = cusum_run(z, k)[200:].max(axis=0)
+    # the share of chains with an alarm is the calibrated 1e-5 per reading x 3800 readings
+    share = float(np.mean(peak > h))
+    assert share <= 3 * 1e-5 * 3800
+    # a persistent shift of one sigma (no noise) grows the statistic by 1 - k a reading
+    shift = np.zeros(6)
+    shift[0] = 1.0
+    c = Cusum(k, h)
+    n = next(i for i in range(1, 1000) if c.step(shift) > h)
+    assert n == int(np.ceil(h / (1 - k) + 1e-9)) or n == int(np.ceil(h / (1 - k))) + 1
+
+
+def _probe_like(robot, rng, n=30):
+    return _poses(robot, rng, n)
+
+
+def test_the_targeted_fit_recovers_the_correction(puma, model, rng):
+    delta = np.array([0.1, 0.3, -0.2, 0.05, 0.0, 0.2]) * DEG
+    dv = np.array([0.5, 0.0, 1.0]) * MM
+    q = _probe_like(puma, rng)
+    X, R = _readings(puma, _drifted(puma, delta, dv), q)
+    fit = fit_correction(model, Correction(), q, X, R, SCALES, INFO0 * 1e-6)
+    assert fit.explained
+    assert np.abs(fit.correction.vector - np.concatenate([delta, dv])).max() < 1e-9
+
+
+def test_the_targeted_fit_refuses_a_bad_reading_and_a_change_of_another_form(puma, model,
+                                                                             rng):
+    q = _probe_like(puma, rng)
+    X, R = _readings(puma, None, q, noise_mm=0.05, seed=2)
+    fit = fit_correction(model, Correction(), q, X, R, SCALES, INFO0)
+    assert fit.explained, fit.reason
+    Xb = X.copy()
+    Xb[7] += [2 * MM, 0, 0]
+    fit = fit_correction(model, Correction(), q, Xb, R, SCALES, INFO0)
+    assert not fit.explained and "reading 7" in fit.reason
+    bent = Deformation(da=np.array([0, 3, 0, 0, 0, 0]) * MM)  # a link 3 mm longer
+    Xc, Rc = _readings(puma, bent, q, noise_mm=0.05, seed=2)
+    fit = fit_correction(model, Correction(), q, Xc, Rc, SCALES, INFO0)
+    assert not fit.explained
