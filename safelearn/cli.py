@@ -252,11 +252,11 @@ def _study(args: argparse.Namespace):  # noqa: ANN202
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import campaign, certify, compare, paper, reliability, workers, workspace
+    from .bench import campaign, certify, compare, operate, paper, reliability, workers, workspace
 
     names = {"paper": paper.run, "compare": compare.run, "campaign": campaign.run,
              "certify": certify.run, "reliability": reliability.run, "workers": workers.run,
-             "workspace": workspace.run}
+             "workspace": workspace.run, "operate": operate.run}
     if args.name == "all":  # each in a process of its own, as its "Reproduce with" command
         import subprocess
 
@@ -293,6 +293,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             kwargs = {"trials": args.trials, "workers": args.workers, "seed": args.seed}
         elif name == "workspace":
             kwargs = {"seed": args.seed}
+        elif name == "operate":
+            kwargs = {"seed": args.seed, "study": _study(args)}
         names[name](Path(args.out), say=print, quick=args.quick, **kwargs)
     print(f"reports in {args.out}")
     return 0
@@ -577,10 +579,13 @@ def build_parser() -> argparse.ArgumentParser:
                                    "on --workers N Dask workers (same results? how much "
                                    "faster?). workspace: the rack's workspace certified for "
                                    "the demo's run, checked with random tasks and poses on "
-                                   "the true arm. Studies run their trials on Dask with "
+                                   "the true arm. operate: work cycles with on-line "
+                                   "relearning: no change, a slip, a tool change, a creep "
+                                   "(with and without the update), false alarms under the "
+                                   "noise model. Studies run their trials on Dask with "
                                    "--workers/--scheduler and resume with --resume.")
     p.add_argument("name", help="paper, compare, campaign, certify, reliability, workers, "
-                                "workspace, or all")
+                                "workspace, operate, or all")
     p.add_argument("--trials", type=int, help="certify: number of random drifts (default "
                                               "100); workers: of its study (default 8)")
     p.add_argument("--faults", action="store_true",

@@ -105,11 +105,10 @@ def test_the_tracker_follows_a_creep_without_the_lag_of_plain_forgetting(puma, m
     n = 4 * WINDOW
     q = _poses(puma, rng, n)
     t = Tracker.start(np.zeros(9), INFO0 * 1e3, INFO0)
-    for i in range(n):
-        d = np.zeros(6)
-        d[1] = r * (i + 1)
-        X, R = _readings(puma, _drifted(puma, d, np.zeros(3)), q[i:i + 1])
-        _feed(t, model, q[i:i + 1], X, R)
+    D = np.zeros((n, 6))
+    D[:, 1] = r * np.arange(1, n + 1)
+    T = puma.fk(q + D)  # reading i of the arm offset by D[i] (an encoder offset, exact)
+    _feed(t, model, q, T[:, :3, 3], T[:, :3, :3])
     lag = abs(t.c[1] - r * n)
     assert lag < 0.02 * r * WINDOW
     assert t.rate[1] == pytest.approx(r, rel=0.02)

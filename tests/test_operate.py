@@ -1,0 +1,197 @@
+"""``safelearn operate``: normal work with on-line relearning, detection, the targeted
+campaign, the journal and its resume, faults and bad input (safelearn/operate.py)."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+from conftest import ROOT
+
+from safelearn.cli import main
+from safelearn.deformation import load_deformation
+from safelearn.errors import InputError, ProtectiveStop, SafelearnError
+from safelearn.faults import ArmStalled, parse_fault
+from safelearn.operate import JOURNAL, OperateOptions, operate
+from safelearn.probe import probe_dir, probe_plan
+from safelearn.robot import DEG, load_robot
+from safelearn.safety.scene import load_scene
+
+GEOMETRIC = ROOT / "robots" / "puma560_drift_geometric.yaml"
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return load_scene("station_rack")
+
+
+@pytest.fixture(scope="module")
+def run(station_run, tmp_path_factory, scene):
+    """The small station campaign (conftest) with a probe plan for the targeted campaigns
+    (the campaign ran with --plan, without a probe)."""
+    root = tmp_path_factory.mktemp("operate") / "run"
+    shutil.copytree(station_run, root)
+    plan = probe_plan(scene.mission_robot(load_robot("puma560")), scene, 0)
+    probe_dir(root).mkdir(exist_ok=True)
+    plan.save(probe_dir(root) / "plan.json")
+    return root
+
+
+@pytest.fixture(scope="module")
+def slipped(tmp_path_factory):
+    """The geometric drift after a 0.3 deg encoder slip on joint 2."""
+    d = load_deformation(GEOMETRIC)
+    off = d.joint_offsets.copy()
+    off[1] += 0.3 * DEG
+    from dataclasses import replace
+
+    path = tmp_path_factory.mktemp("drifts") / "slip2.yaml"
+    replace(d, joint_offsets=off).save(path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def jump(run, scene, slipped, tmp_path_factory):
+    """3 cycles, the slip from cycle 1 on."""
+    out = tmp_path_factory.mktemp("ops") / "jump"
+    opt = OperateOptions(cycles=3, seed=1, change=load_deformation(slipped), at_cycle=1)
+    return operate(run, scene, load_deformation(GEOMETRIC), opt, out), out
+
+
+def test_work_without_a_change(run, scene, tmp_path):
+    out = tmp_path / "ops"
+    s = operate(run, scene, load_deformation(GEOMETRIC), OperateOptions(cycles=2, seed=1,
+                                                                        noise_mm=0.02), out)
+    assert s.detections == () and s.false_alarms == 0
+    assert s.tasks_executed == 32 and s.tasks_refused == 0 and s.failed_tasks == 0
+    assert s.tasks_on_withdrawn_certificates == 0 and s.contacts == 0
+    assert s.relearning_movements == 0 and s.readings_absorbed == s.work_movements
+    lines = (out / JOURNAL).read_text().splitlines()
+    assert json.loads(lines[0])["format"] == "safelearn-operate"
+    assert [json.loads(x)["m"] for x in lines[1:]] == list(range(s.movements))
+    doc = json.loads((out / "summary.json").read_text())
+    assert doc["movements"] == s.movements and len(doc["error_over_time"]) == 2
+    assert (out / "operate.png").stat().st_size > 10_000
+    assert np.load(out / "series.npz")["movement"].shape == (s.movements,)
+
+
+def test_a_jump_is_detected_withdrawn_and_relearned(jump):
+    s, _ = jump
+    assert len(s.detections) == 1
+    d = s.detections[0]
+    assert d.cause == "change" and d.cycle == 1 and d.readings_after_change == 1
+    assert d.test in ("gate", "watch")
+    assert s.false_alarms == 0 and s.tasks_on_withdrawn_certificates == 0
+    assert s.failed_tasks == 0 and s.contacts == 0
+    assert s.certificates_withdrawn == 16 and s.certificates_reissued >= 16
+    camp = s.targeted_campaigns[0]
+    assert camp["explained"] and camp["movements"] <= 150
+    # the slip is what the targeted campaign found, and the model is back
+    assert camp["correction"]["delta_deg"][1] == pytest.approx(0.3, abs=1e-3)
+    assert s.final_error_mm <= 0.01 and s.final_task_error_mm <= 0.01
+    # the work went on after it: all but the stopped task ran, none refused
+    assert s.tasks_stopped == 1 and s.tasks_executed == 48 - 1 and s.tasks_refused == 1
+
+
+def test_tasks_are_not_run_on_withdrawn_certificates(jump):
+    """Between the detection and the new certificates only the retreat and the targeted
+    campaign move the arm (series kinds 2 and 3)."""
+    s, out = jump
+    series = np.load(out / "series.npz")
+    d = s.detections[0].movement
+    camp = s.targeted_campaigns[0]
+    kinds = series["kind"][(series["movement"] > d)
+                           & (series["movement"] < camp["movement"] + camp["movements"])]
+    assert len(kinds) and set(kinds.tolist()) <= {2.0, 3.0}
+
+
+def test_an_interrupted_run_resumes_without_losing_or_repeating(run, scene, slipped, jump,
+                                                                 tmp_path):
+    whole, _ = jump
+    out = tmp_path / "ops"
+    opt = OperateOptions(cycles=3, seed=1, change=load_deformation(slipped), at_cycle=1)
+    stall = OperateOptions(cycles=3, seed=1, change=load_deformation(slipped), at_cycle=1,
+                           faults=(parse_fault("stall:700"),))
+    with pytest.raises(ArmStalled):
+        operate(run, scene, load_deformation(GEOMETRIC), stall, out)
+    with open(out / JOURNAL, "a") as fh:  # a torn last line: it never happened
+        fh.write('{"m": 700, "q": [0.1, 0.2')
+    with pytest.raises(SafelearnError, match="--resume"):
+        operate(run, scene, load_deformation(GEOMETRIC), opt, out)
+    s = operate(run, scene, load_deformation(GEOMETRIC), opt, out, resume=True)
+    assert s.movements == whole.movements
+    assert s.final_error_mm == pytest.approx(whole.final_error_mm, rel=1e-9)
+    assert [d.movement for d in s.detections] == [d.movement for d in whole.detections]
+    ms = [json.loads(x)["m"] for x in (out / JOURNAL).read_text().splitlines()[1:]]
+    assert ms == list(range(s.movements))
+    # another run's options are refused
+    with pytest.raises(InputError, match="another run"):
+        operate(run, scene, load_deformation(GEOMETRIC), OperateOptions(cycles=3, seed=2),
+                out, resume=True)
+
+
+def test_a_bad_reading_is_caught_and_never_certified(run, scene, tmp_path):
+    """A 2 mm outlier in work is a detection (a fault), relearned, and the work goes on; one
+    inside the targeted campaign makes its fit refuse: no task runs on it."""
+    out = tmp_path / "a"
+    opt = OperateOptions(cycles=2, seed=1, faults=(parse_fault("outlier:100:2,0,0"),))
+    s = operate(run, scene, load_deformation(GEOMETRIC), opt, out)
+    assert [d.cause for d in s.detections] == ["fault"] and s.detections[0].movement == 100
+    assert s.targeted_campaigns[0]["explained"] and s.failed_tasks == 0
+    assert s.relearn_needed is None and s.tasks_stopped == 1
+    assert s.tasks_executed + s.tasks_refused == 32 and s.tasks_refused <= 1
+    start = s.targeted_campaigns[0]["movement"]
+    bad = OperateOptions(cycles=2, seed=1, faults=(parse_fault("outlier:100:2,0,0"),
+                                                   parse_fault(f"outlier:{start + 10}:3,0,0")))
+    s2 = operate(run, scene, load_deformation(GEOMETRIC), bad, tmp_path / "b")
+    camp = s2.targeted_campaigns[0]
+    assert not camp["explained"] and "reading" in camp["reason"]
+    assert s2.relearn_needed and s2.failed_tasks == 0
+    # nothing moved after that campaign: every later task refused
+    assert s2.movements == camp["movement"] + camp["movements"]
+    assert s2.tasks_executed + s2.tasks_refused == 32 and s2.tasks_refused >= 32 - 5
+
+
+def test_a_change_beyond_the_prior_stops_the_arm(run, scene, tmp_path):
+    d = load_deformation(GEOMETRIC)
+    off = d.joint_offsets.copy()
+    off[1] += 5 * DEG
+    from dataclasses import replace
+
+    path = tmp_path / "far.yaml"
+    replace(d, joint_offsets=off).save(path)
+    out = tmp_path / "ops"
+    opt = OperateOptions(cycles=2, seed=1, change=load_deformation(path), at_cycle=1)
+    with pytest.raises(ProtectiveStop):
+        operate(run, scene, d, opt, out)
+    assert (out / "STOPPED").exists()
+    with pytest.raises(SafelearnError, match="stopped"):
+        operate(run, scene, d, opt, out, resume=True)
+
+
+def test_the_command_line(run, tmp_path, capsys, slipped):
+    out = tmp_path / "ops"
+    assert main(["operate", str(run), "--scene", "station_rack", "--deformation",
+                 str(GEOMETRIC), "--cycles", "1", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "1 work cycles" in text and "detections: 0" in text
+    bad = [
+        ["--creep", "9:0.1"],  # no such joint
+        ["--creep", "2:x"],
+        ["--change", str(slipped)],  # without --at-cycle
+        ["--change", str(slipped), "--at-cycle", "5"],  # beyond the cycles
+        ["--fault", "slip:1"],
+    ]
+    for extra in bad:
+        code = main(["operate", str(run), "--scene", "station_rack", "--deformation",
+                     str(GEOMETRIC), "--cycles", "2", "--out", str(tmp_path / "x"), *extra])
+        err = capsys.readouterr().err
+        assert code == 2 and len(err.strip().splitlines()) == 1, (extra, err)
+    # a damaged journal line is refused in one line
+    lines = (out / JOURNAL).read_text().splitlines()
+    lines[3] = "not json"
+    (out / JOURNAL).write_text("\n".join(lines) + "\n")
+    code = main(["operate", str(run), "--scene", "station_rack", "--deformation",
+                 str(GEOMETRIC), "--cycles", "1", "--resume", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 2 and "line 4" in err and len(err.strip().splitlines()) == 1
