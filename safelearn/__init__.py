@@ -12,6 +12,8 @@ The public API (what a mission-prep script needs; everything else is internal)::
     cert = sl.certify("run", scene)                   # task certificates
     sim = sl.simulate("run", scene, drift, certification=cert)
     sl.write_report("run", "run/report")
+    ops = sl.operate("run", scene, drift, sl.OperateOptions(cycles=10), "ops")
+                                                      # work, relearning on-line
 
 Names are imported on first use, so ``import safelearn`` stays light.
 """
@@ -38,6 +40,7 @@ _EXPORTS = {
     "SimulationResult": "tasks",
     "PlanSummary": "safety.traversal", "TraversalPlan": "safety.traversal",
     "write_report": "report.render",
+    "operate": "operate", "OperateOptions": "operate", "OperateSummary": "operate",
     "SafelearnError": "errors", "InputError": "errors",
 }
 

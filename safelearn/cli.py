@@ -357,7 +357,8 @@ def _cmd_operate(args: argparse.Namespace) -> int:
     summary = operate(args.run_dir, load_scene(args.scene), load_deformation(args.deformation),
                       options, args.out, resume=args.resume, progress=Progress())
     print(summary.text())
-    print(f"wrote {args.out}/summary.json, journal.jsonl, series.npz and operate.png")
+    print(f"wrote {args.out}/summary.json, report.md, operate.png, series.npz and "
+          "journal.jsonl")
     return 0
 
 

@@ -182,7 +182,7 @@ class Tracker:
     H: list = field(default_factory=list)
     off: list = field(default_factory=list)
     born: list = field(default_factory=list)
-    evicted: float = 0.0  # the largest |H| * off of the readings no longer kept
+    evicted: float = 0.0  # the largest ``off`` of the readings no longer kept
     ref_G: np.ndarray = field(default_factory=lambda: np.zeros((0, 9, 6)))
     ref_off: np.ndarray = field(default_factory=lambda: np.zeros(0))
     Wref: np.ndarray | None = None
@@ -258,9 +258,10 @@ class Tracker:
 
     def _trim(self) -> None:
         while len(self.H) > HISTORY:
-            H, off = self.H.pop(0), self.off.pop(0)
+            self.H.pop(0)
             self.born.pop(0)
-            self.evicted = max(self.evicted, float(np.linalg.norm(H, 2)) * off)
+            off = self.off.pop(0)
+            self.evicted = max(self.evicted, float(off))
 
     def bad_reading(self, J: np.ndarray) -> tuple[float, float]:
         """The most one reading in the estimate, off by what it could be unseen, moves the
@@ -287,11 +288,21 @@ class Tracker:
             G = np.einsum("kai,nib->knab", J, B)
             pos = max(pos, float(np.sqrt((G[:, :, :3] ** 2).sum(axis=(2, 3))).max()))
             ori = max(ori, float(np.sqrt((G[:, :, 3:] ** 2).sum(axis=(2, 3))).max()))
-        if self.evicted:  # older readings: weighed by at most lambda^HISTORY (times their age)
-            tail = self.lam ** HISTORY * self.evicted * (1.0 + HISTORY)
-            Pn = float(np.linalg.norm(P[:N_PARAMS], 2))
-            pos += tail * Pn * float(np.linalg.norm(J[:, :3], 2, axis=(1, 2)).max())
-            ori += tail * Pn * float(np.linalg.norm(J[:, 3:], 2, axis=(1, 2)).max())
+        if self.evicted:
+            # a reading k readings ago has, in the information now, a weight of at least
+            # lambda^k of its own (the forgetting is all that took it away), so it moves the
+            # state by at most lambda^(k/2) d in the metric of the information: the
+            # prediction by lambda^(k/2) d sqrt(lambda_max(J P_cc J^T)), k >= HISTORY
+            tail = self.lam ** (HISTORY / 2) * self.evicted
+            Pc = P[:N_PARAMS, :N_PARAMS]
+            for part, rows in ((0, slice(0, 3)), (1, slice(3, 6))):
+                Jr = J[:, rows]
+                sd = float(np.sqrt(max(np.linalg.eigvalsh(Jr @ Pc @ np.swapaxes(Jr, 1, 2))[
+                    :, -1].max(), 0.0)))
+                if part == 0:
+                    pos = max(pos, tail * sd)
+                else:
+                    ori = max(ori, tail * sd)
         return pos, ori
 
 

@@ -803,4 +803,33 @@ def operate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
     from .report.figures import operate_figure
 
     (out / "operate.png").write_bytes(operate_figure(summary, series, op.h))
+    write_atomic(out / "report.md", report_md(summary))
     return summary
+
+
+def report_md(s: OperateSummary) -> str:
+    """OPS_DIR/report.md: the run in words, its figure, the detections and the targeted
+    campaigns."""
+    lines = ["# Work with on-line relearning", "", f"Run `{s.run_dir}` in `{s.scene}`, "
+             f"options {json.dumps(s.options)}.", "", "```", s.text(), "```", "",
+             "![error and detection statistic against movements](operate.png)", "",
+             f"Detector: CUSUM reference {s.cusum_reference:g} sigma, threshold "
+             f"{s.cusum_threshold:.1f}, gate {s.gate:.1f} sigma, noise model "
+             f"{s.noise_model_mm:g} mm (designed for {s.design_false_alarms_per_1000:g} "
+             "false alarms per 1,000 readings).", ""]
+    if s.detections:
+        lines += ["| movement | cycle | test | statistic | cause | readings after the change "
+                  "| why |", "|---|---|---|---|---|---|---|"]
+        lines += [f"| {d.movement} | {d.cycle} | {d.test} | {d.statistic:.3g} | {d.cause} | "
+                  f"{'-' if d.readings_after_change is None else d.readings_after_change} | "
+                  f"{d.reason} |" for d in s.detections]
+        lines.append("")
+    if s.targeted_campaigns:
+        lines += ["| targeted campaign at movement | movements | explained | correction: "
+                  "joint offsets deg, tool mm |", "|---|---|---|---|"]
+        lines += [f"| {c['movement']} | {c['movements']} | "
+                  f"{'yes' if c['explained'] else 'NO: ' + c['reason']} | "
+                  f"{', '.join(f'{x:.4f}' for x in c['correction']['delta_deg'])}; "
+                  f"{', '.join(f'{x:.4f}' for x in c['correction']['dv_mm'])} |"
+                  for c in s.targeted_campaigns]
+    return "\n".join(lines) + "\n"

@@ -72,6 +72,7 @@ def test_work_without_a_change(run, scene, tmp_path):
     doc = json.loads((out / "summary.json").read_text())
     assert doc["movements"] == s.movements and len(doc["error_over_time"]) == 2
     assert (out / "operate.png").stat().st_size > 10_000
+    assert "0 false alarms" in (out / "report.md").read_text()
     assert np.load(out / "series.npz")["movement"].shape == (s.movements,)
 
 
@@ -195,3 +196,23 @@ def test_the_command_line(run, tmp_path, capsys, slipped):
                  str(GEOMETRIC), "--cycles", "1", "--resume", "--out", str(out)])
     err = capsys.readouterr().err
     assert code == 2 and "line 4" in err and len(err.strip().splitlines()) == 1
+
+
+def test_the_bench_report_says_what_it_misses(jump):
+    """bench operate's rows and targets, on the jump run (a slip): met; with a failed task
+    or a late detection, MISSED where it is printed."""
+    from safelearn.bench import operate as bench
+
+    s, _ = jump
+    r = {"name": "slip", "summary": bench.row(s), "command": "safelearn operate ...",
+         "item": {}}
+    assert bench.missed(r) == []
+    result = {"quick": True, "seed": 0, "ran_on": "this process", "bases": [
+        {"name": "clean", "movements": 1, "noise_mm": 0.0, "seed": 0}], "scenarios": [r]}
+    assert "| slip |" in bench.markdown(result) and "MISSED" not in bench.markdown(result)
+    bad = {**r, "summary": {**r["summary"], "failed_tasks": 1}}
+    late = dict(r["summary"]["detections"][0], readings_after_change=21)
+    late = {**r, "summary": {**r["summary"], "detections": [late]}}
+    assert any("failed" in m for m in bench.missed(bad))
+    assert any("after 21 readings" in m for m in bench.missed(late))
+    assert "**MISSED" in bench.markdown({**result, "scenarios": [bad]})
