@@ -348,7 +348,7 @@ def _cmd_operate(args: argparse.Namespace) -> int:
     from .safety.scene import load_scene
 
     options = OperateOptions(
-        cycles=args.cycles, noise_mm=args.noise_mm, seed=args.seed,
+        cycles=args.cycles, noise_mm=args.noise_mm, noise_rad=args.noise_rad, seed=args.seed,
         change=load_deformation(args.change) if args.change else None,
         at_cycle=args.at_cycle, creep=tuple(_creep(c) for c in args.creep or []),
         faults=tuple(parse_fault(f) for f in args.fault or []), update=not args.no_update)
@@ -646,6 +646,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cycles", type=int, required=True, help="work cycles to run")
     p.add_argument("--noise-mm", type=float, default=0.0,
                    help="std of the simulated position reading noise, mm (default 0)")
+    p.add_argument("--noise-rad", type=float, default=0.0,
+                   help="std of the simulated orientation reading noise per axis, rad "
+                        "(default 0)")
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--change", metavar="D2",
                    help="from --at-cycle on the arm is drifted by this deformation (a jump: "

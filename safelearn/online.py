@@ -44,6 +44,7 @@ from scipy.stats import chi2
 from .certificates import forward_pose
 from .errors import SafelearnError
 from .learners import DecomposedIK
+from .learners.fitting import CHI3_997
 from .safety.scene import DriftPrior
 
 N_PARAMS = 9
@@ -252,7 +253,9 @@ class Tracker:
         self.x = self.x + np.linalg.solve(self.info, step)
         self.absorbed += 1
         self.H.append(np.array(H, float))
-        self.off.append(GATE)
+        # within the gate a reading may hide up to the gate plus what the noise of a good
+        # one takes of it
+        self.off.append(GATE + HIDE6)
         self.born.append(self.absorbed)
         self._trim()
 
@@ -363,7 +366,8 @@ class CorrectionFit:
     information (whitened), ``rms`` the RMS of the whitened residuals, ``worst`` the
     largest whitened leave-one-out residual (norm of six), ``loo`` (n,) those residuals,
     ``H`` (n, 6, 9) the readings' whitened Jacobians, ``explained``: the fit accounts for
-    the readings (else ``reason``)."""
+    the readings (else ``reason``); ``evidence`` (m, rad): how far the poses' mean readings
+    are from the fit beyond what their noise explains (fit_correction)."""
 
     correction: Correction
     info: np.ndarray
@@ -373,16 +377,23 @@ class CorrectionFit:
     H: np.ndarray
     explained: bool
     reason: str = ""
+    evidence: tuple[float, float] = (0.0, 0.0)
 
 
 def fit_correction(model: DecomposedIK, start: Correction, q: np.ndarray,
                    position: np.ndarray, rotation: np.ndarray, scales: np.ndarray,
-                   info0: np.ndarray, iterations: int = 8) -> CorrectionFit:
+                   info0: np.ndarray, pose: np.ndarray | None = None,
+                   iterations: int = 8) -> CorrectionFit:
     """Gauss-Newton fit of the correction to readings at commanded joints q (n, 6)
     (positions (n, 3), rotations (n, 3, 3)) from ``start``, with the prior's information
     ``info0`` as a weak pull towards ``start``. A reading whose leave-one-out residual is
-    beyond OUTLIER6 of what the noise explains, or residuals whose mean square is
-    beyond the chi-square's 99.9 % quantile, mean the fit does not explain the readings."""
+    beyond OUTLIER6 of what the noise model explains means the fit does not explain the
+    readings; so does a lack of fit: with ``pose`` (n,) (the readings of one pose share
+    its index, read several times) the noise is measured from the scatter of each pose's
+    readings (at least POS_FLOOR / ORI_FLOOR) and the poses' mean residuals must be within
+    the chi-square's 99.9 % quantile of it (else the change is not of the correction's
+    form); their excess over what that noise explains (CHI3_997 sigma) is ``evidence``.
+    Without ``pose``, the residuals' mean square against the noise model's."""
     c = start.vector.copy()
     n = len(q)
     for _ in range(iterations):
@@ -409,17 +420,51 @@ def fit_correction(model: DecomposedIK, start: Correction, q: np.ndarray,
     limit_rms = float(np.sqrt(chi2.ppf(0.999, 6 * n - N_PARAMS) / (6 * n)))
     lev = np.linalg.eigvalsh((hat + np.swapaxes(hat, 1, 2)) / 2)[:, -1]
     tau = OUTLIER6 / np.sqrt(np.maximum(1.0 - lev, 1e-12))
-    reason = ""
+    reason, evidence = "", (0.0, 0.0)
+    lack = None
+    if pose is not None:
+        lack, evidence, limit = _lack_of_fit(e * scales, np.asarray(pose))
     if (loo > tau).any():
         w = int(np.argmax(loo / tau))
         reason = (f"reading {w} is {loo[w]:.1f} sigma from the fit of the others (at most "
                   f"{tau[w]:.1f})")
-    elif rms > limit_rms:
+    elif lack is not None and lack > limit:
+        reason = (f"the poses' mean readings are {np.sqrt(lack / limit):.2f} times as far "
+                  "from the fit as their measured noise allows: the change is not a joint "
+                  "offset or a tool change")
+    elif lack is None and rms > limit_rms:
         reason = (f"the readings are {rms:.2f} sigma from the fit on average (at most "
                   f"{limit_rms:.2f} for noise): the change is not a joint offset or a tool "
                   "change")
     return CorrectionFit(corr, info, rms, float(loo.max(initial=0.0)), loo, H,
-                         not reason, reason)
+                         not reason, reason, evidence)
+
+
+#: the least noise (per axis) a targeted campaign's repeated readings are taken to have:
+#: what the learned model itself may be off by at a pose (m, rad), far below the noise model
+POS_FLOOR, ORI_FLOOR = 1e-6, 1e-5
+
+
+def _lack_of_fit(e: np.ndarray, pose: np.ndarray) -> tuple[float, tuple[float, float], float]:
+    """For residuals e (n, 6) (m, rad) of readings grouped by ``pose``: the chi-square of
+    the poses' mean residuals against the noise their own scatter shows, its 99.9 %
+    quantile, and the largest excess (m, rad) of a pose's mean over CHI3_997 sigma."""
+    keys, inv, counts = np.unique(pose, return_inverse=True, return_counts=True)
+    means = np.zeros((len(keys), 6))
+    np.add.at(means, inv, e)
+    means /= counts[:, None]
+    dev = e - means[inv]
+    dof = max(int(len(e) - len(keys)), 1)
+    sig_p = max(POS_FLOOR, float(np.sqrt((dev[:, :3] ** 2).sum() / (3 * dof))))
+    sig_o = max(ORI_FLOOR, float(np.sqrt((dev[:, 3:] ** 2).sum() / (3 * dof))))
+    k = counts[:, None].astype(float)
+    stat = float((means[:, :3] ** 2 * k).sum() / sig_p**2
+                  + (means[:, 3:] ** 2 * k).sum() / sig_o**2)
+    limit = float(chi2.ppf(0.999, max(6 * len(keys) - N_PARAMS, 1)))
+    ex_p = np.linalg.norm(means[:, :3], axis=1) - CHI3_997 * sig_p / np.sqrt(k[:, 0])
+    ex_o = np.linalg.norm(means[:, 3:], axis=1) - CHI3_997 * sig_o / np.sqrt(k[:, 0])
+    return stat, (float(max(ex_p.max(initial=0.0), 0.0)),
+                  float(max(ex_o.max(initial=0.0), 0.0))), limit
 
 
 def correction_bound(tracker: Tracker, model: DecomposedIK, q: np.ndarray,

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import json
 import os
+from collections import deque
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -48,7 +49,7 @@ from .campaign import STOPPED
 from .certificates import TOOL_EXTENT, Certificate, certify_task, run_digests, validation_misfit
 from .deformation import Deformation
 from .errors import InputError, ProtectiveStop, SafelearnError
-from .faults import Fault, FaultyArm, acting, slip
+from .faults import Fault, FaultyArm, slip
 from .fileio import JsonResult, write_atomic
 from .learners import DecomposedIK
 from .online import (
@@ -56,6 +57,7 @@ from .online import (
     FALSE_ALARM_RATE,
     GATE,
     HIDE6,
+    ORI_LEVER,
     WINDOW,
     Correction,
     Cusum,
@@ -77,6 +79,8 @@ from .probe import probe_dir, probe_plan
 from .progress import Progress, phase
 from .robot import DEG, Robot, load_robot
 from .rotation import geodesic
+from .safety.audit import real_scene
+from .safety.collision import CollisionModel
 from .safety.monitor import Envelope, Stop
 from .safety.scene import Scene
 from .safety.traversal import PlanningFailed, load_plan, plan_detour
@@ -94,6 +98,9 @@ REISSUE_RAD = 2e-5
 #: each pose of the targeted campaign is read this many times (a bad reading then shows
 #: against its twins, and each moves the fit a third as much)
 READS = 3
+#: readings away from the tasks' waypoints whose deviations are the evidence a motion between
+#: tasks is certified with (about two work cycles of them)
+AWAY = 64
 #: random joint vectors of the workspace box the model's error is measured at
 EVAL_POSES = 500
 KINDS = ("work", "transit", "retreat", "relearn")
@@ -102,7 +109,8 @@ KINDS = ("work", "transit", "retreat", "relearn")
 @dataclass(frozen=True)
 class OperateOptions:
     """What ``safelearn operate`` runs: ``cycles`` work cycles; the simulated arm's
-    reading noise ``noise_mm`` and ``seed``; from cycle ``at_cycle`` on the arm is drifted
+    reading noise ``noise_mm`` (per position axis) and ``noise_rad`` (per rotation axis)
+    and ``seed``; from cycle ``at_cycle`` on the arm is drifted
     by ``change`` (a jump); ``creep`` ((joint 0-5, rad per cycle), ...): that joint's
     encoder offset grows every cycle; ``faults`` rehearsed (CMD counts this run's
     movements); ``update``: absorb the readings of work (off: the correction changes only
@@ -110,6 +118,7 @@ class OperateOptions:
 
     cycles: int
     noise_mm: float = 0.0
+    noise_rad: float = 0.0
     seed: int = 0
     change: Deformation | None = None
     at_cycle: int | None = None
@@ -133,7 +142,12 @@ class OperateOptions:
         return {"deformation": None if deformation is None else deformation.digest(),
                 "change": None if self.change is None else self.change.digest(),
                 "at_cycle": self.at_cycle, "creep": [[j, r] for j, r in self.creep],
-                "noise_mm": self.noise_mm, "seed": self.seed, "update": self.update}
+                "noise_mm": self.noise_mm, "noise_rad": self.noise_rad, "seed": self.seed,
+                "update": self.update,
+                # the faults rehearsed, but a stall: the arm not answering is what a resume
+                # waits past
+                "faults": [[f.kind, f.at, [float(x) for x in f.value]] for f in self.faults
+                           if f.kind != "stall"]}
 
     def drift_at(self, base: Deformation | None, cycle: int,
                  part: float = 0.0) -> Deformation | None:
@@ -190,6 +204,8 @@ class OperateSummary(JsonResult):
     tasks_stopped: int
     failed_tasks: int
     contacts: int
+    contacts_between_tasks: int
+    min_clearance_between_tasks_mm: float
     worst_lateral_mm: float
     final_error_mm: float
     final_error_max_mm: float
@@ -255,17 +271,17 @@ class _Journal:
 
     def _read(self, header: dict) -> list[dict]:
         text = self.path.read_text(encoding="utf-8")
+        if "\n" not in text:  # cut in its header: nothing of the run was made
+            write_atomic(self.path, json.dumps(header) + "\n")
+            return []
         rows = text.split("\n")
         torn = not text.endswith("\n")
         body = rows[:-1] if not torn else rows
         try:
-            head = json.loads(body[0]) if body and body[0] else None
+            head = json.loads(body[0])
         except json.JSONDecodeError:
             head = None
-        if head is None:  # cut in its header: nothing of the run was made
-            write_atomic(self.path, json.dumps(header) + "\n")
-            return []
-        if head.get("format") != FORMAT:
+        if not isinstance(head, dict) or head.get("format") != FORMAT:
             raise InputError(self.path, "line 1", f"not a {FORMAT} journal")
         for key in ("model", "run"):
             if head.get(key) != header[key]:
@@ -322,7 +338,7 @@ class _Arm:
         if k < len(self.journal.lines):
             rec = self.journal.lines[k]
             if np.abs(rec["q"] - q).max() > 1e-9:
-                raise InputError(self.journal.path, f"line {k + 2}", "movement {k} went to "
+                raise InputError(self.journal.path, f"line {k + 2}", f"movement {k} went to "
                                  "other joints than this run commands: the journal is of "
                                  "another run")
             self.sim.replay(q)
@@ -369,15 +385,27 @@ class _Operation:
         self.probe = self._probe()
         self.weak = None  # set from the base certificates' joints below
         self.tracker = self._start_tracker()
-        self.evidence = validation_misfit(model, validation)
-        self.inserted: int | None = None  # the slot whose card is in (an insert done)
+        self.evidence = self.base_evidence = validation_misfit(model, validation)
+        # the card is in a slot: (task, certificate, waypoint) of the path it is on
+        self.inside: tuple[CardTask, Certificate, int] | None = None
+        # deviations of the readings away from the tasks' waypoints from the certified
+        # model's (m, position plus orientation over the tool's extent), the latest ones
+        self.away: deque[float] = deque(maxlen=AWAY)
+        self.dev_now = 0.0  # the last reading's deviation (m, as _deviation)
+        self.dev_parts = (0.0, 0.0)  # and its parts (m, rad)
+        self.watch_noise_rad = self.watch_noise / ORI_LEVER
+        self.clear_other = float("inf")
+        self._real_key: object = ()
+        self._real_model = None
+        self.fitted_at = 0  # the movement the correction was last fitted at
+        self.events: list[tuple[str, int]] = []  # withdrawn / certified, at movement
+        self.started: list[int] = []  # the movement each executed task started at
         self.certs: dict[str, Certificate] = {}
         self.cert_corr: dict[str, Correction] = {}
         self.withdrawn = False
         self.relearn_needed: str | None = None
         self.home = robot.home.copy()
         self.q_now = self.home.copy()
-        self.since_home: list[np.ndarray] = [self.home.copy()]
         self.drift = deformation
         self.fitted_drift = deformation  # what the model (and its correction) was fitted to
         self.change_since: int | None = None
@@ -391,8 +419,9 @@ class _Operation:
         self.campaigns: list[dict] = []
         self.runs: list[TaskRun] = []
         self.last: tuple[CardTask, Certificate] | None = None  # the last task run, for home
-        self.count = {"executed": 0, "refused": 0, "withdrawn_exec": 0, "stopped": 0,
-                      "withdrawn": 0, "reissued": 0, "work": 0, "relearn": 0, "absorbed": 0}
+        self.count = {"executed": 0, "refused": 0, "stopped": 0, "withdrawn": 0,
+                      "reissued": 0, "work": 0, "relearn": 0, "absorbed": 0,
+                      "contacts_other": 0}
         for t in self.tasks:
             self._certify(t, base=True)
         work = [c.q for c in self.certs.values() if c.certified]
@@ -473,30 +502,59 @@ class _Operation:
                 self.count["reissued"] += 1
         return cert if cert is not None and cert.certified else None
 
-    def _withdraw(self) -> None:
+    def _withdraw(self, m: int) -> None:
         self.count["withdrawn"] += sum(c.certified for c in self.certs.values())
         self.withdrawn = True
+        self.events.append(("withdrawn", m))
+
+    def on_withdrawn(self) -> int:
+        """Tasks started while the certificates were withdrawn, counted from the events and
+        the tasks' start movements (not from the check that refuses them)."""
+        spans, open_at = [], None
+        for kind, m in self.events:
+            if kind == "withdrawn" and open_at is None:
+                open_at = m
+            elif kind == "certified" and open_at is not None:
+                spans.append((open_at, m))
+                open_at = None
+        if open_at is not None:
+            spans.append((open_at, np.inf))
+        return sum(any(a < s < b for a, b in spans) for s in self.started)
 
     # ------------------------------------------------------------ motions
+    def _tool_bound(self, cert: Certificate, evidence: float = 0.0) -> float:
+        """How far the gripper and card may be from where the certified model puts them
+        (m): the certificate's bound (its orientation part over the tool's extent), plus
+        twice ``evidence``: what readings away from the task's joints showed of the model
+        (the factor 2 of the validation term: from where it was seen to where it is used)."""
+        f = cert.figures
+        return f["bound_pos_mm"] * 1e-3 + f["bound_ori_rad"] * TOOL_EXTENT + 2.0 * evidence
+
+    def _model_for(self, task: CardTask, cert: Certificate, bound: float,
+                   own_slot: bool) -> CollisionModel:
+        corr = self.cert_corr[task.name]
+        return task_collision_model(self.robot, self.scene, task, tool_bound=bound,
+                                    tool_pose=lambda x: predict(self.model, corr, x),
+                                    own_slot=own_slot)
+
     def _transit(self, a: np.ndarray, b: np.ndarray, task: CardTask,
                  cert: Certificate) -> list[np.ndarray] | None:
         """Certified motion a -> b between tasks (the card kept clear of every guide, its
-        own slot's too, with the task margin and the certificate's bound): the joints to
-        command after a, or None."""
+        own slot's too, with the task margin and the certificate's bound plus twice the
+        largest deviation the readings away from the tasks showed): the joints to command
+        after a, or None."""
         if np.abs(a - b).max() <= SAME_Q:
             return []
         # within the slot its card is in (an insert's end to its extract's start), the card
         # is not checked against that slot's guides, as along the task itself
-        inside = task.kind == "extract" and self.inserted == task.slot
-        key = a.tobytes() + b.tobytes() + cert.q.tobytes() + bytes([inside])
+        inside = task.kind == "extract" and self.inside is not None and \
+            self.inside[0].slot == task.slot
+        bound = self._tool_bound(cert, max(self.away, default=0.0))
+        key = a.tobytes() + b.tobytes() + cert.q.tobytes() + bytes([inside]) + \
+            np.float64(bound).tobytes()
         if key in self.transits:
             return self.transits[key]
-        f = cert.figures
-        corr = self.cert_corr[task.name]
-        cm = task_collision_model(
-            self.robot, self.scene, task,
-            tool_bound=f["bound_pos_mm"] * 1e-3 + f["bound_ori_rad"] * TOOL_EXTENT,
-            tool_pose=lambda x: predict(self.model, corr, x), own_slot=not inside)
+        cm = self._model_for(task, cert, bound, own_slot=not inside)
         path: list[np.ndarray] | None
         if cm.validate_segment(a, b).free:
             path = [b]
@@ -509,9 +567,15 @@ class _Operation:
         return path
 
     def _move(self, q: np.ndarray, kind: str) -> Observation:
+        """Command q; the reading against the prior's envelope (outside: a protective stop);
+        the real arm's clearance along the motion (simulation: contacts are counted)."""
+        start = self.q_now.copy()
+        k = self.arm.movements
         obs = self.arm.move(q)
         self.q_now = np.asarray(q, float).copy()
         self.count["work" if kind in ("work", "transit") else "relearn"] += 1
+        if kind != "work":  # a task's own path is simulated with the task (simulate_task)
+            self._clearance(start, self.q_now, k)
         if kind in ("retreat", "relearn"):  # read against the prior alone, not absorbed
             self.series.append((self.arm.movements - 1, self.cusum.statistic, np.nan,
                                 KINDS.index(kind)))
@@ -519,6 +583,22 @@ class _Operation:
         if not dev.inside:
             raise _HardStop(Stop.of(self.arm.movements - 1, dev))
         return obs
+
+    def _clearance(self, qa: np.ndarray, qb: np.ndarray, k: int) -> None:
+        """The real arm's (simulation) smallest distance to everything along qa -> qb,
+        with the card and gripper at the real tool; a contact is counted."""
+        key = _digest(self.drift)
+        if self._real_key != key:
+            real = self.robot if self.drift is None else self.drift.apply(self.robot)
+            self._real_model = CollisionModel(real, real_scene(self.scene, self.drift))
+            self._real_key = key
+        t = np.linspace(0.0, 1.0, 9)[:, None]
+        path = qa + t * (qb - qa) + slip(list(self.opt.faults), k)
+        qr = path if self.drift is None else self.drift.real_joints(path)
+        d = float(self._real_model.clearance(qr).min())
+        self.clear_other = min(self.clear_other, d)
+        if d <= 0:
+            self.count["contacts_other"] += 1
 
     def _check(self, obs: Observation, P0: np.ndarray, J0: np.ndarray, c0: np.ndarray,
                watch: tuple[np.ndarray, float, float] | None) -> _Checked:
@@ -550,24 +630,33 @@ class _Operation:
             self.count["absorbed"] += 1
         return _Checked(None, stat, zn)
 
-    def _run(self, Q: np.ndarray, kinds: list[str], cycle: int,
-             watch: tuple[np.ndarray, float, float] | None = None,
+    def _run(self, Q: np.ndarray, kinds: list[str], cycle: int, task: CardTask,
+             cert: Certificate, watch: tuple[np.ndarray, float, float] | None = None,
              first_watched: int = 0) -> tuple[int, _Checked | None]:
-        """Command the rows of Q (n, 6), each read and checked; -> how many were made and the
-        failed check (None: all passed)."""
+        """Command the rows of Q (n, 6) for ``task`` (the motions before its path, then its
+        waypoints from ``first_watched`` on), each read and checked; -> how many were made
+        and the failed check (None: all passed). Each reading's deviation from the
+        certified model's prediction is kept: away from the task's waypoints it is the
+        evidence the next motions between tasks are certified with."""
         if not len(Q):
             return 0, None
         c0 = self.tracker.c.copy()
         corr0 = Correction.of(c0)
         P0 = predict(self.model, corr0, Q)
         J0 = jacobian(self.model, corr0, Q)
+        Pe = predict(self.model, self.cert_corr[task.name], Q)  # what the certificate says
         for i, q in enumerate(Q):
             obs = self._move(q, kinds[i])
-            self.since_home.append(np.asarray(q, float).copy())
+            self.dev_parts = _parts(obs, Pe[i])
+            self.dev_now = self.dev_parts[0] + TOOL_EXTENT * self.dev_parts[1]
             w = None
             if watch is not None and i >= first_watched:
                 T, bp, bo = watch
                 w = (T[i - first_watched], bp, bo)
+                depth = task.depth[i - first_watched]
+                self.inside = (task, cert, i - first_watched) if depth > 0 else None
+            else:
+                self.away.append(self.dev_now)
             chk = self._check(obs, P0[i], J0[i], c0, w)
             self.series.append((self.arm.movements - 1, self.cusum.statistic, chk.z,
                                 KINDS.index(kinds[i])))
@@ -576,32 +665,91 @@ class _Operation:
         return len(Q), None
 
     # ------------------------------------------------------------ detection, relearning
-    def _detected(self, chk: _Checked, cycle: int) -> None:
+    def _detected(self, chk: _Checked, cycle: int, task: CardTask,
+                  cert: Certificate) -> None:
         m = self.arm.movements - 1
         faults = list(self.opt.faults)
-        changed = self.change_since is not None
-        since = [f.at for f in faults if f.at <= m and (f.kind == "slip" or f.at == m)]
-        cause = "change" if changed else ("fault" if acting(faults, m) else "none")
-        after = (m - self.change_since + 1 if changed else
-                 m - min(since) + 1 if since and cause == "fault" else None)
+        # a rehearsed fault acting now (an outlier here, a slip since and not yet relearned)
+        acting_now = [f for f in faults if (f.kind == "outlier" and f.at == m) or (
+            f.kind == "slip" and self.fitted_at <= f.at <= m)]
+        cause = "fault" if acting_now else ("change" if self.change_since is not None
+                                            else "none")
+        after = (m - min(f.at for f in acting_now) + 1 if acting_now else
+                 m - self.change_since + 1 if self.change_since is not None else None)
         self.detections.append(Detection(m, cycle, chk.test, chk.statistic, cause, after,
                                          chk.reason))
-        self._withdraw()
-        self._retreat()
+        self._withdraw(m)
+        self._read_again(task)
+        self._way_out(task, cert)
+        home_at = self.arm.movements
         self._relearn(cycle)
+        self.campaigns[-1]["way_home"] = home_at - m - 1  # the movements back home
 
-    def _retreat(self) -> None:
-        """Home along the joints the arm came by since it left home, loop-erased."""
+    def _read_again(self, task: CardTask) -> None:
+        """Two more readings where the arm stopped (it is not moved): how far off the model
+        is there is the median of the three (one bad reading does not decide it)."""
+        T = predict(self.model, self.cert_corr[task.name], self.q_now[None])[0]
+        parts = [self.dev_parts] + [_parts(self._move(self.q_now, "retreat"), T)
+                                    for _ in range(2)]
+        self.dev_parts = (float(np.median([p[0] for p in parts])),
+                          float(np.median([p[1] for p in parts])))
+        self.dev_now = self.dev_parts[0] + TOOL_EXTENT * self.dev_parts[1]
+
+    def _way_out(self, task: CardTask, cert: Certificate) -> None:
+        """Home from where the arm stopped: first, when the card is in a slot, out of it
+        along the shallower waypoints of the certified path it is on (in order of depth, to
+        its approach pose), then a motion home; each certified with the certificate's bound
+        plus twice the deviation the last reading showed (the model is that far off now),
+        each reading then held to that bound. Where no such motion is certified the arm is
+        stopped where it is (exit 3: it needs a hand)."""
+        bound = self._tool_bound(cert, max(self.dev_now, max(self.away, default=0.0)))
         path: list[np.ndarray] = []
-        for q in self.since_home:
-            same = next((i for i, p in enumerate(path) if np.abs(p - q).max() <= SAME_Q), None)
-            if same is None:
-                path.append(q)
-            else:
-                del path[same + 1:]
-        for q in reversed(path[:-1]):
-            self._move(q, "retreat")
-        self.since_home, self.last, self.inserted = [self.home.copy()], None, None
+        if self.inside is not None:
+            t_in, c_in, w = self.inside
+            order = sorted((i for i in range(len(c_in.q)) if t_in.depth[i] < t_in.depth[w]),
+                           key=lambda i: -t_in.depth[i])
+            path = [c_in.q[i] for i in order]
+            # the card need not be checked against its own slot's guides (as along the task)
+            # only while the model, off by what the readings there showed, keeps it inside
+            # the slot's play with room for a reading's noise
+            f = c_in.figures
+            lateral = f["bound_pos_mm"] * 1e-3 + self.dev_parts[0]
+            turn = f["bound_ori_rad"] + self.dev_parts[1]
+            within = lateral + turn * t_in.lever <= self.scene.rack.clearance - 3 * self.sigma
+            cm = self._model_for(t_in, c_in, self._tool_bound(c_in, self.dev_now),
+                                 own_slot=not within)
+            at = self.q_now
+            for q in path:
+                if not cm.validate_segment(at, q).free:
+                    self._stuck(f"the way out of slot {t_in.slot} could not be certified with "
+                                f"the model {self.dev_now * 1e3:.2f} mm off")
+                at = q
+            task, cert = t_in, c_in
+        home = self._model_for(task, cert, bound, own_slot=True)
+        start = path[-1] if path else self.q_now
+        if home.validate_segment(start, self.home).free:
+            leg = [self.home]
+        else:
+            try:
+                leg = [np.asarray(p, float) for p in plan_detour(home, start, self.home,
+                                                                 self.opt.seed)[1:]]
+            except PlanningFailed:
+                self._stuck("no motion home could be certified with the model "
+                            f"{self.dev_now * 1e3:.2f} mm off")
+        Pe = predict(self.model, self.cert_corr[task.name], np.array(path + leg))
+        limit = bound + self.watch_noise
+        for q, T in zip(path + leg, Pe, strict=True):
+            obs = self._move(q, "retreat")
+            if _deviation(obs, T) > limit:
+                self._stuck(f"a reading on the way home is {_deviation(obs, T) * 1e3:.2f} mm "
+                            f"from the certified model's prediction (at most "
+                            f"{limit * 1e3:.2f} mm)")
+        self.inside, self.last = None, None
+
+    def _stuck(self, reason: str) -> None:
+        """Stop the arm where it is: nothing certified to move it (exit 3)."""
+        raise _HardStop(Stop(self.arm.movements, reason, self.dev_now * 1e3, float("nan"),
+                             float("nan"), float("nan")))
 
     def _relearn(self, cycle: int) -> None:
         """The targeted campaign (module docstring) from home."""
@@ -612,13 +760,17 @@ class _Operation:
         q = np.array([o.q for o in obs])
         fit = fit_correction(self.model, self.tracker.correction, q,
                              np.array([o.position for o in obs]),
-                             np.array([o.rotation for o in obs]), self.scales, self.info0)
+                             np.array([o.rotation for o in obs]), self.scales, self.info0,
+                             pose=np.repeat(np.arange(len(reps)), reps))
         self.campaigns.append({"movement": start, "cycle": cycle,
                                "movements": self.arm.movements - start,
                                "explained": fit.explained, "reason": fit.reason,
                                "rms_sigma": fit.rms, "worst_loo_sigma": fit.worst,
+                               "evidence_mm": fit.evidence[0] * 1e3,
+                               "evidence_rad": fit.evidence[1],
                                "correction": fit.correction.to_json()})
-        self.since_home, self.last = [self.home.copy()], None
+        self.last, self.inside = None, None
+        self.away.clear()
         if not fit.explained:
             self.relearn_needed = (f"the targeted campaign at movement {start} does not explain "
                                    f"its readings ({fit.reason}): relearn with `safelearn "
@@ -626,12 +778,20 @@ class _Operation:
             return
         self.tracker = fit_tracker(fit, self.info0, self.weak)
         self.cusum.reset()
+        # the evidence of the certificates: the campaign's validation of the model as fitted,
+        # and how far the targeted campaign's poses are from the correction beyond noise
+        self.evidence = (max(self.base_evidence[0], fit.evidence[0]),
+                         max(self.base_evidence[1], fit.evidence[1]))
         self.fitted_drift, self.change_since = self.drift, None
+        self.fitted_at = self.arm.movements
         self.withdrawn = False
         for t in self.tasks:
             self._certify(t)
             self.count["reissued"] += 1
+        self.events.append(("certified", self.arm.movements))
         self._measure(cycle, "targeted campaign")
+        self.campaigns[-1]["error_after_mm"] = self.errors[-1]["error_mm"]
+        self.campaigns[-1]["task_error_after_mm"] = self.errors[-1]["task_error_mm"]
 
     # ------------------------------------------------------------ work
     def _task(self, task: CardTask, cycle: int) -> None:
@@ -644,21 +804,25 @@ class _Operation:
         via = None if cert is None else self._transit(self.q_now, cert.q[0], task, cert)
         if via is None:
             self.count["refused"] += 1
-            if self.inserted is not None:  # the card is in: out the way it went in
-                self._retreat()
+            if self.inside is not None:  # the card is in: out along its path, and home
+                self._way_out(*self.inside[:2])
             return
-        if self.withdrawn:  # never reached: the certificates were withdrawn above
-            self.count["withdrawn_exec"] += 1
         self.count["executed"] += 1
+        self.started.append(self.arm.movements)
         corr = self.cert_corr[task.name]
         T = predict(self.model, corr, cert.q)
         f = cert.figures
-        watch = (T, f["bound_pos_mm"] * 1e-3 + self.watch_noise, f["bound_ori_rad"])
+        watch = (T, f["bound_pos_mm"] * 1e-3 + self.watch_noise,
+                 f["bound_ori_rad"] + self.watch_noise_rad)
         Q = np.vstack([np.array(via[:-1]).reshape(-1, 6), cert.q])
         n_via = len(Q) - len(cert.q)
         kinds = ["transit"] * n_via + ["work"] * len(cert.q)
         first = self.arm.movements + n_via
-        made, chk = self._run(Q, kinds, cycle, watch, n_via)
+        # the motion onto the path's first waypoint is a motion between tasks: its clearance
+        # on the real arm is checked with the others (_move); the path with the task
+        if n_via == 0 and np.abs(self.q_now - cert.q[0]).max() > SAME_Q:
+            self._clearance(self.q_now, cert.q[0], self.arm.movements)
+        made, chk = self._run(Q, kinds, cycle, task, cert, watch, n_via)
         done = made - n_via
         if done > 0:
             run = simulate_task(task, cert.q[:done], self.robot, self.scene, self.drift,
@@ -668,22 +832,27 @@ class _Operation:
             self.runs.append(replace(run, certified=True))
         if chk is not None:
             self.count["stopped"] += 1
-            self._detected(chk, cycle)
+            self._detected(chk, cycle, task, cert)
         else:
             self.last = (task, cert)
-            self.inserted = task.slot if task.kind == "insert" else None
 
     def _home(self, cycle: int) -> None:
         if np.abs(self.q_now - self.home).max() <= SAME_Q:
             return
-        via = self._transit(self.q_now, self.home, *self.last) if self.last else None
-        if via is None:  # back the way it came (the real arm has just been there)
-            self._retreat()
+        if self.inside is not None:  # a card left in: out along its path, and home
+            self._way_out(*self.inside[:2])
             return
-        made, chk = self._run(np.array(via).reshape(-1, 6), ["transit"] * len(via), cycle)
+        via = self._transit(self.q_now, self.home, *self.last) if self.last else None
+        if via is None:
+            if self.last is None:
+                self._stuck("the arm is away from home with no certified motion back")
+            self._way_out(*self.last)
+            return
+        made, chk = self._run(np.array(via).reshape(-1, 6), ["transit"] * len(via), cycle,
+                              *self.last)
         if chk is not None:
-            self._detected(chk, cycle)
-        self.since_home, self.last = [self.home.copy()], None
+            self._detected(chk, cycle, *self.last)
+        self.last = None
 
     def cycle(self, cycle: int) -> None:
         for i, t in enumerate(self.tasks):
@@ -731,10 +900,12 @@ class _Operation:
             detections=tuple(self.detections),
             false_alarms=sum(d.cause == "none" for d in self.detections),
             tasks_executed=self.count["executed"], tasks_refused=self.count["refused"],
-            tasks_on_withdrawn_certificates=self.count["withdrawn_exec"],
+            tasks_on_withdrawn_certificates=self.on_withdrawn(),
             tasks_stopped=self.count["stopped"],
             failed_tasks=sum(_failed(r) for r in self.runs),
             contacts=sum(bool(r.contact) for r in self.runs),
+            contacts_between_tasks=self.count["contacts_other"],
+            min_clearance_between_tasks_mm=float(self.clear_other * 1e3),
             worst_lateral_mm=float(max(lat, default=0.0)),
             final_error_mm=last["error_mm"], final_error_max_mm=last["error_max_mm"],
             final_task_error_mm=last["task_error_mm"], error_over_time=tuple(self.errors),
@@ -779,10 +950,11 @@ def operate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
     header = {"format": FORMAT, "version": 1,
               "model": run_digests(run_dir, scene, robot)["model"],
               "run": options.run(deformation)}
-    journal = _Journal(out / JOURNAL, header, resume)
+    sim = SimulatedArm(robot, deformation, Noise(position_mm=options.noise_mm,
+                                                 orientation_rad=options.noise_rad),
+                       rng=np.random.default_rng(options.seed), at=robot.home)
+    journal = _Journal(out / JOURNAL, header, resume)  # only once the options are good
     try:
-        sim = SimulatedArm(robot, deformation, Noise(position_mm=options.noise_mm),
-                           rng=np.random.default_rng(options.seed), at=robot.home)
         arm = _Arm(sim, list(options.faults), journal)
         op = _Operation(run_dir, model, validation, robot, scene, deformation, options, arm)
         with phase(progress, "working (card tasks, on-line relearning)", options.cycles,
@@ -833,3 +1005,16 @@ def report_md(s: OperateSummary) -> str:
                   f"{', '.join(f'{x:.4f}' for x in c['correction']['dv_mm'])} |"
                   for c in s.targeted_campaigns]
     return "\n".join(lines) + "\n"
+
+
+def _deviation(obs: Observation, T: np.ndarray) -> float:
+    """How far a reading is from a predicted pose T (4, 4): the tool point's distance plus
+    the turn over the tool's extent (m), the gripper's and card's farthest point's."""
+    return float(np.linalg.norm(obs.position - T[:3, 3])
+                 + TOOL_EXTENT * geodesic(obs.rotation[None], T[None, :3, :3])[0])
+
+
+def _parts(obs: Observation, T: np.ndarray) -> tuple[float, float]:
+    """How far a reading is from a predicted pose T (4, 4): position (m), turn (rad)."""
+    return (float(np.linalg.norm(obs.position - T[:3, 3])),
+            float(geodesic(obs.rotation[None], T[None, :3, :3])[0]))

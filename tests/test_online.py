@@ -134,34 +134,70 @@ def test_what_the_work_does_not_excite_stays_where_it_was(puma, model, rng):
     assert moved_held < 0.1 * moved_free
 
 
-def test_the_bad_reading_term_bounds_what_one_reading_does(puma, model, rng):
-    """Two trackers on the same readings but one, off by the gate in the worst direction
-    we try: their predictions at other joints differ by at most the term."""
+def _pair(model, q, X, R, start, bad, d):
+    """Two trackers from ``start`` (a function making one) on the same readings but reading
+    ``bad``, off by d (6,) (whitened) in the second."""
+    a, b = start(), start()
+    for i in range(len(q)):
+        for t, extra in ((a, 0.0), (b, d if i == bad else 0.0)):
+            corr = t.correction
+            H = jacobian(model, corr, q[i:i + 1])[0] / SCALES[:, None]
+            e = residuals(predict(model, corr, q[i:i + 1]), X[i:i + 1], R[i:i + 1])[0]
+            t.update(H, e / SCALES + extra)
+    return a, b
+
+
+def _moved(model, a, b, qt):
+    Ta, Tb = predict(model, a.correction, qt), predict(model, b.correction, qt)
+    pos = np.linalg.norm(Ta[:, :3, 3] - Tb[:, :3, 3], axis=1).max()
+    dR = np.swapaxes(Ta[:, :3, :3], 1, 2) @ Tb[:, :3, :3]
+    ori = np.arccos(np.clip((np.trace(dR, axis1=1, axis2=2) - 1) / 2, -1, 1)).max()
+    return pos, ori
+
+
+def test_the_bad_reading_term_bounds_what_one_work_reading_does(puma, model, rng):
+    """Two trackers on the same readings but one, off by the most a reading within the
+    gate can hide (GATE + HIDE6) in random directions: their predictions at other joints
+    differ by at most the term, in position and in orientation."""
+    from safelearn.online import HIDE6
+
     q = _poses(puma, rng, 120)
     X, R = _readings(puma, None, q, noise_mm=0.1, seed=5)
     qt = _poses(puma, rng, 5)
     for bad in (10, 60, 119):
-        a = Tracker.start(np.zeros(9), INFO0 * 1e4, INFO0)
-        b = Tracker.start(np.zeros(9), INFO0 * 1e4, INFO0)
-        for i in range(len(q)):
-            corr_a, corr_b = a.correction, b.correction
-            Ha = jacobian(model, corr_a, q[i:i + 1])[0] / SCALES[:, None]
-            Hb = jacobian(model, corr_b, q[i:i + 1])[0] / SCALES[:, None]
-            ea = residuals(predict(model, corr_a, q[i:i + 1]), X[i:i + 1], R[i:i + 1])[0]
-            eb = residuals(predict(model, corr_b, q[i:i + 1]), X[i:i + 1], R[i:i + 1])[0]
-            ea, eb = ea / SCALES, eb / SCALES
-            if i == bad:
-                u = np.zeros(6)
-                u[0] = GATE  # a reading off by the gate along x
-                eb = eb + u
-            a.update(Ha, ea)
-            b.update(Hb, eb)
-        J = jacobian(model, b.correction, qt)
-        pos, ori = b.bad_reading(J)
-        diff = predict(model, a.correction, qt)[:, :3, 3] - predict(model, b.correction,
-                                                                       qt)[:, :3, 3]
-        assert np.linalg.norm(diff, axis=1).max() <= pos * 1.01
-        assert pos > 0 and ori > 0
+        u = rng.normal(size=6)
+        d = u / np.linalg.norm(u) * (GATE + HIDE6)
+        a, b = _pair(model, q, X, R, lambda: Tracker.start(np.zeros(9), INFO0 * 1e4, INFO0),
+                     bad, d)
+        pos, ori = b.bad_reading(jacobian(model, b.correction, qt))
+        mp, mo = _moved(model, a, b, qt)
+        assert 0 < mp <= pos * 1.01 and 0 < mo <= ori * 1.01
+
+
+def test_the_bad_reading_term_covers_the_readings_the_start_was_fitted_from(puma, model,
+                                                                            rng):
+    """A targeted campaign's reading off by its leave-one-out residual plus what noise hides
+    moves its fit; through the tracker started from it, the prediction at other joints
+    moves by at most the term (the start's readings, ref_G and Wref)."""
+    from safelearn.online import HIDE6, fit_tracker
+
+    qf = _poses(puma, rng, 40)
+    Xf, Rf = _readings(puma, None, qf, noise_mm=0.1, seed=7)
+    good = fit_correction(model, Correction(), qf, Xf, Rf, SCALES, INFO0)
+    k = 13
+    u = rng.normal(size=3)
+    Xb = Xf.copy()
+    Xb[k] += u / np.linalg.norm(u) * (good.loo[k] + HIDE6) * SIGMA
+    bad = fit_correction(model, Correction(), qf, Xb, Rf, SCALES, INFO0)
+    q = _poses(puma, rng, 200)
+    X, R = _readings(puma, None, q, noise_mm=0.1, seed=8)
+    ta, tb = fit_tracker(good, INFO0), fit_tracker(bad, INFO0)
+    for t in (ta, tb):
+        _feed(t, model, q, X, R)
+    qt = _poses(puma, rng, 5)
+    pos, _ = tb.bad_reading(jacobian(model, tb.correction, qt))
+    mp, _ = _moved(model, ta, tb, qt)
+    assert 0 < mp <= pos * 1.01
 
 
 def test_the_cusum_false_alarm_rate_is_what_it_was_calibrated_for():

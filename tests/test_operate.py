@@ -81,12 +81,13 @@ def test_a_jump_is_detected_withdrawn_and_relearned(jump):
     assert len(s.detections) == 1
     d = s.detections[0]
     assert d.cause == "change" and d.cycle == 1 and d.readings_after_change == 1
-    assert d.test in ("gate", "watch")
+    assert d.test == "gate"  # the tracked model's gate, before the certificate's watch
     assert s.false_alarms == 0 and s.tasks_on_withdrawn_certificates == 0
     assert s.failed_tasks == 0 and s.contacts == 0
     assert s.certificates_withdrawn == 16 and s.certificates_reissued >= 16
     camp = s.targeted_campaigns[0]
-    assert camp["explained"] and camp["movements"] <= 150
+    assert camp["explained"] and camp["movements"] + camp["way_home"] <= 150
+    assert camp["error_after_mm"] <= 0.01
     # the slip is what the targeted campaign found, and the model is back
     assert camp["correction"]["delta_deg"][1] == pytest.approx(0.3, abs=1e-3)
     assert s.final_error_mm <= 0.01 and s.final_task_error_mm <= 0.01
@@ -216,3 +217,55 @@ def test_the_bench_report_says_what_it_misses(jump):
     assert any("failed" in m for m in bench.missed(bad))
     assert any("after 21 readings" in m for m in bench.missed(late))
     assert "**MISSED" in bench.markdown({**result, "scenarios": [bad]})
+
+
+def test_a_small_slip_is_caught_by_the_cusum(run, scene, tmp_path):
+    """0.02 deg on joint 2 moves the tool a few tenths of a millimetre: within the gate and
+    the watch, but the CUSUM of the innovations flags it within a few dozen readings."""
+    opt = OperateOptions(cycles=2, seed=1, faults=(parse_fault("slip:60:2:0.02"),),
+                         update=False)  # the detector alone (the update would follow it)
+    s = operate(run, scene, load_deformation(GEOMETRIC), opt, tmp_path / "ops")
+    d = s.detections[0]
+    assert d.test == "cusum" and d.cause == "fault" and d.readings_after_change <= 40
+    assert s.failed_tasks == 0 and s.contacts == 0 and s.contacts_between_tasks == 0
+    camp = s.targeted_campaigns[0]
+    assert camp["explained"]
+    assert camp["correction"]["delta_deg"][1] == pytest.approx(0.02, abs=2e-3)
+
+
+def test_a_slip_inside_a_slot_stops_the_arm_there(run, scene, tmp_path):
+    """The way out of a slot is certified with the model as far off as the reading showed:
+    4 mm off, the card's own guides are in the way, nothing is sent, exit 3."""
+    opt = OperateOptions(cycles=1, seed=1)
+    steady = tmp_path / "steady"
+    operate(run, scene, load_deformation(GEOMETRIC), opt, steady)
+    series = np.load(steady / "series.npz")
+    first = int(series["movement"][series["kind"] == 0][0])  # insert_slot0's first waypoint
+    inside = first + 15  # 15 steps of 5 mm from 20 mm before the slot: 55 mm in
+    out = tmp_path / "ops"
+    bad = OperateOptions(cycles=1, seed=1, faults=(parse_fault(f"slip:{inside}:2:0.3"),))
+    with pytest.raises(ProtectiveStop, match="way out of slot 0"):
+        operate(run, scene, load_deformation(GEOMETRIC), bad, out)
+    assert "way out" in (out / "STOPPED").read_text()
+    rows = [json.loads(x) for x in (out / JOURNAL).read_text().splitlines()[1:]]
+    # after the reading that flagged it, only two readings more where it stood: no motion
+    assert len(rows) == inside + 3
+    assert rows[-1]["q"] == rows[-2]["q"] == rows[-3]["q"]
+
+
+def test_a_change_of_another_form_is_refused_not_relearned(run, scene, tmp_path):
+    """A link's twist changed by 0.2 deg: no joint offset or tool change explains it, so the
+    targeted campaign refuses it and no task runs after it (a full campaign is needed)."""
+    from dataclasses import replace
+
+    d = load_deformation(GEOMETRIC)
+    bent = replace(d, dalpha=d.dalpha + np.array([0, 0, 0.2, 0, 0, 0]) * DEG)
+    path = tmp_path / "bent.yaml"
+    bent.save(path)
+    opt = OperateOptions(cycles=2, seed=1, change=load_deformation(path), at_cycle=1)
+    s = operate(run, scene, d, opt, tmp_path / "ops")
+    assert s.detections[0].cause == "change"
+    camp = s.targeted_campaigns[0]
+    assert not camp["explained"] and s.relearn_needed
+    assert s.movements == camp["movement"] + camp["movements"]  # nothing moved after it
+    assert s.failed_tasks == 0 and s.contacts == 0 and s.contacts_between_tasks == 0

@@ -29,6 +29,8 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
+
 from ..app import relearn
 from ..deformation import load_deformation
 from ..planning import RelearnOptions
@@ -54,7 +56,7 @@ def scenarios(quick: bool) -> list[dict]:
     rows = [
         {"name": "steady", "base": "noisy", "cycles": n, "noise_mm": NOISE},
         {"name": "noise_model", "base": "clean", "cycles": n if quick else LONG,
-         "noise_mm": 0.1, "update": False},
+         "noise_mm": 0.1, "noise_rad": 1e-3, "update": False},
         {"name": "slip", "base": "clean", "cycles": jump, "noise_mm": NOISE,
          "change": f"{DRIFT}_slip2", "at_cycle": at},
         {"name": "tool", "base": "clean", "cycles": jump, "noise_mm": NOISE,
@@ -72,6 +74,8 @@ def command(item: dict, base_dir: str) -> str:
     """The ``safelearn operate`` command of a scenario."""
     cmd = (f"safelearn operate {base_dir} --scene station_rack --deformation {DRIFT} "
            f"--cycles {item['cycles']} --noise-mm {item['noise_mm']:g} --seed {item['seed']}")
+    if item.get("noise_rad"):
+        cmd += f" --noise-rad {item['noise_rad']:g}"
     if item.get("change"):
         cmd += f" --change {item['change']} --at-cycle {item['at_cycle']}"
     for j, r in item.get("creep", []):
@@ -102,7 +106,8 @@ def scenario(shared: dict, item: dict) -> dict:
     if out.exists():
         shutil.rmtree(out)
     opt = OperateOptions(
-        cycles=item["cycles"], noise_mm=item["noise_mm"], seed=item["seed"],
+        cycles=item["cycles"], noise_mm=item["noise_mm"],
+        noise_rad=item.get("noise_rad", 0.0), seed=item["seed"],
         change=load_deformation(item["change"]) if item.get("change") else None,
         at_cycle=item.get("at_cycle"),
         creep=tuple((j - 1, r * DEG) for j, r in item.get("creep", [])),
@@ -121,7 +126,9 @@ def row(s) -> dict:  # noqa: ANN001 - an OperateSummary
     doc["readings"] = s.work_movements
     doc["max_task_error_mm"] = max(e["task_error_mm"] for e in s.error_over_time)
     doc["max_error_mm"] = max(e["error_mm"] for e in s.error_over_time)
-    doc["relearning_per_campaign"] = [c["movements"] for c in s.targeted_campaigns]
+    # what each flag cost: the way home and the targeted campaign
+    doc["relearning_per_campaign"] = [c["movements"] + c.get("way_home", 0)
+                                      for c in s.targeted_campaigns]
     return doc
 
 
@@ -181,11 +188,14 @@ def missed(r: dict) -> list[str]:
         elif first["readings_after_change"] > DETECT_READINGS:
             out.append(f"detected after {first['readings_after_change']} readings > "
                        f"{DETECT_READINGS}")
-        moves = sum(r["summary"]["relearning_per_campaign"])
+    if name in ("slip", "tool"):  # the noisy base's model is not that good to begin with
+        camp = s["targeted_campaigns"][0] if s["targeted_campaigns"] else None
+        moves = s["relearning_per_campaign"][0] if camp else 0
         if moves > RELEARN_MOVES:
-            out.append(f"{moves} relearning movements > {RELEARN_MOVES}")
-        if s["final_error_mm"] > BACK_MM:
-            out.append(f"the model {s['final_error_mm']:.3g} mm > {BACK_MM} mm at the end")
+            out.append(f"{moves} movements to relearn > {RELEARN_MOVES}")
+        back = camp.get("error_after_mm", np.inf) if camp else np.inf
+        if back > BACK_MM:
+            out.append(f"the model {back:.3g} mm after relearning > {BACK_MM} mm")
         if s["tasks_refused"] > 1:
             out.append(f"{s['tasks_refused']} tasks refused after relearning")
     if name == "creep":  # followed on-line; a short targeted campaign is allowed, a full one not
@@ -223,15 +233,19 @@ def markdown(result: dict) -> str:
         "of the workspace and at the tasks' joints; worst: the largest over the run.", "",
         "| scenario | cycles | movements (work + relearning) | detections (false) | first "
         "detection: readings after the change | tasks run / refused / stopped / failed / "
-        "on withdrawn | targeted campaigns (movements) | error at the end mm: workspace "
-        "mean / max, tasks | worst over the run: workspace / tasks mm | worst lateral mm | "
-        "target |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "on withdrawn | targeted campaigns (movements, with the way home) | model after "
+        "the first: workspace / tasks mm | error at the end mm: workspace mean / max, "
+        "tasks | worst over the run: workspace / tasks mm | contacts (tasks / between) | "
+        "worst lateral mm | target |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         s = r["summary"]
         det = s["detections"]
         first_det = next((d for d in det if d["readings_after_change"] is not None), None)
+        camp = s["targeted_campaigns"][0] if s["targeted_campaigns"] else None
+        after = (f"{camp['error_after_mm']:.3g} / {camp['task_error_after_mm']:.3g}"
+                 if camp and "error_after_mm" in camp else "-")
         miss = missed(r)
         lines.append(
             f"| {r['name']} | {s['cycles']} | {s['movements']} ({s['work_movements']} + "
@@ -241,9 +255,10 @@ def markdown(result: dict) -> str:
             + f" | {s['tasks_executed']} / {s['tasks_refused']} / {s['tasks_stopped']} / "
             f"{s['failed_tasks']} / {s['tasks_on_withdrawn_certificates']} | "
             f"{len(s['targeted_campaigns'])} ({sum(s['relearning_per_campaign'])}) | "
-            f"{s['final_error_mm']:.3g} / {s['final_error_max_mm']:.3g}, "
+            f"{after} | {s['final_error_mm']:.3g} / {s['final_error_max_mm']:.3g}, "
             f"{s['final_task_error_mm']:.3g} | {s['max_error_mm']:.3g} / "
-            f"{s['max_task_error_mm']:.3g} | {s['worst_lateral_mm']:.3g} | "
+            f"{s['max_task_error_mm']:.3g} | {s['contacts']} / "
+            f"{s['contacts_between_tasks']} | {s['worst_lateral_mm']:.3g} | "
             + ("met" if not miss else "**MISSED: " + "; ".join(miss) + "**") + " |")
     nm = next((r for r in rows if r["name"] == "noise_model"), None)
     if nm:
@@ -266,13 +281,24 @@ def markdown(result: dict) -> str:
     lines += ["", "Figures: `operate_slip.png` (the slip: the detection, the targeted "
               "campaign, the error before and after) and `operate_creep.png` (the creep "
               "followed by the update).", "",
+              "Targets (the issue's): no detection without a change; a jump detected within "
+              f"{DETECT_READINGS} readings, no task on a withdrawn certificate, none failed, "
+              f"the model back to {BACK_MM} mm (workspace mean, just after the targeted "
+              f"campaign) within {RELEARN_MOVES} movements (the way home and the campaign), "
+              "at most the stopped task refused; a creep followed without a full campaign, "
+              "the error at the tasks within the 0.5 mm budget; without the update, the "
+              "creep flagged. `slip_noisy_base` is held to the detection and safety targets "
+              "only: its base model is 0.03 mm off over the workspace to begin with.", "",
               "What limits it: the certificates made with a correction add its own term "
               "(3 sigma of the estimate, the most one reading in it could do, what the "
-              "executed correction and the detector let pass) to the campaign's bound; on "
+              "executed correction and the detector let pass, and how far the targeted "
+              "campaign's poses are from it beyond their noise) to the campaign's bound; on "
               "the noisy base the campaign's bound alone is 0.45 mm of the 0.5 mm "
-              "tolerance, so after a change its tasks stay refused "
-              "(`slip_noisy_base`) until a full campaign. The work excites few directions "
-              "of the correction: the others are held where the last campaign put them, so "
-              "a creep the work cannot see is not followed away from the rack (the "
-              "workspace error of `creep` grows while the tasks' stays small)."]
+              "tolerance, so after a change its tasks stay refused until a full campaign. "
+              "The work excites few directions of the correction: the others are held where "
+              "the last campaign put them, so a creep the work cannot see is not followed "
+              "away from the rack (the workspace error of `creep` grows while the tasks' "
+              "stays small) until the readings there flag it and a targeted campaign "
+              "refits it; motions between tasks are certified with twice the deviation the "
+              "readings away from the tasks showed."]
     return "\n".join(lines) + "\n"

@@ -156,9 +156,10 @@ def workspace_figure(maps: dict[str, tuple[list, np.ndarray]], offset_mm: float,
 
 def operate_figure(summary, series: np.ndarray, threshold: float) -> bytes:  # noqa: ANN001
     """``safelearn operate``'s picture: the model's error on the true arm (mean and max over
-    the workspace poses, mean at the tasks, mm) and the CUSUM statistic of the work
-    readings against movements, with its threshold, the detections and the targeted
-    campaigns. ``series`` (n, 4): movement, statistic, innovation, kind."""
+    the workspace poses, mean at the tasks, mm) and, against movements, the size of each
+    work reading's innovation with the gate and their CUSUM with its threshold, the
+    detections and the targeted campaigns. ``series`` (n, 4): movement, statistic,
+    innovation, kind."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -177,8 +178,14 @@ def operate_figure(summary, series: np.ndarray, threshold: float) -> bytes:  # n
     ax.set_ylabel("model's position error\non the true arm (mm)")
     ax.grid(True, which="both", alpha=0.3)
     work = series[:, 3] <= 1
+    bx.plot(series[work, 0], series[work, 2], lw=0.5, color="0.65",
+            label="size of each innovation")
     bx.plot(series[work, 0], series[work, 1], lw=0.8, label="CUSUM of the innovations")
     bx.axhline(threshold, color="tab:red", ls="--", lw=1, label=f"threshold {threshold:.1f}")
+    bx.axhline(summary.gate, color="0.3", ls=":", lw=1, label=f"gate {summary.gate:.1f}")
+    bx.set_yscale("symlog", linthresh=1.0)
+    top = np.nanmax(series[work, 1:3], initial=threshold) if work.any() else threshold
+    bx.set_ylim(0.0, 1.5 * max(top, threshold))
     for c in summary.targeted_campaigns:
         for a in (ax, bx):
             a.axvspan(c["movement"], c["movement"] + c["movements"], color="tab:purple",
