@@ -387,13 +387,15 @@ def fit_correction(model: DecomposedIK, start: Correction, q: np.ndarray,
     """Gauss-Newton fit of the correction to readings at commanded joints q (n, 6)
     (positions (n, 3), rotations (n, 3, 3)) from ``start``, with the prior's information
     ``info0`` as a weak pull towards ``start``. A reading whose leave-one-out residual is
-    beyond OUTLIER6 of what the noise model explains means the fit does not explain the
-    readings; so does a lack of fit: with ``pose`` (n,) (the readings of one pose share
+    beyond OUTLIER6 of what the noise model explains, or residuals whose mean square is
+    beyond the chi-square's 99.9 % quantile of it, mean the fit does not explain the
+    readings (the change is not of the correction's form). What a smaller change of
+    another form leaves is ``evidence``: with ``pose`` (n,) (the readings of one pose share
     its index, read several times) the noise is measured from the scatter of each pose's
-    readings (at least POS_FLOOR / ORI_FLOOR) and the poses' mean residuals must be within
-    the chi-square's 99.9 % quantile of it (else the change is not of the correction's
-    form); their excess over what that noise explains (CHI3_997 sigma) is ``evidence``.
-    Without ``pose``, the residuals' mean square against the noise model's."""
+    readings (at least POS_FLOOR / ORI_FLOOR), and the largest excess of a pose's mean
+    residual over what that noise explains (CHI3_997 sigma) is the fit's evidence (m,
+    rad), for the certificates (an encoder slip's approximation, the gear error's slope
+    times the slip, stays below it; a link's twist does not)."""
     c = start.vector.copy()
     n = len(q)
     for _ in range(iterations):
@@ -420,19 +422,13 @@ def fit_correction(model: DecomposedIK, start: Correction, q: np.ndarray,
     limit_rms = float(np.sqrt(chi2.ppf(0.999, 6 * n - N_PARAMS) / (6 * n)))
     lev = np.linalg.eigvalsh((hat + np.swapaxes(hat, 1, 2)) / 2)[:, -1]
     tau = OUTLIER6 / np.sqrt(np.maximum(1.0 - lev, 1e-12))
-    reason, evidence = "", (0.0, 0.0)
-    lack = None
-    if pose is not None:
-        lack, evidence, limit = _lack_of_fit(e * scales, np.asarray(pose))
+    reason = ""
+    evidence = _excess(e * scales, np.asarray(pose)) if pose is not None else (0.0, 0.0)
     if (loo > tau).any():
         w = int(np.argmax(loo / tau))
         reason = (f"reading {w} is {loo[w]:.1f} sigma from the fit of the others (at most "
                   f"{tau[w]:.1f})")
-    elif lack is not None and lack > limit:
-        reason = (f"the poses' mean readings are {np.sqrt(lack / limit):.2f} times as far "
-                  "from the fit as their measured noise allows: the change is not a joint "
-                  "offset or a tool change")
-    elif lack is None and rms > limit_rms:
+    elif rms > limit_rms:
         reason = (f"the readings are {rms:.2f} sigma from the fit on average (at most "
                   f"{limit_rms:.2f} for noise): the change is not a joint offset or a tool "
                   "change")
@@ -445,10 +441,10 @@ def fit_correction(model: DecomposedIK, start: Correction, q: np.ndarray,
 POS_FLOOR, ORI_FLOOR = 1e-6, 1e-5
 
 
-def _lack_of_fit(e: np.ndarray, pose: np.ndarray) -> tuple[float, tuple[float, float], float]:
-    """For residuals e (n, 6) (m, rad) of readings grouped by ``pose``: the chi-square of
-    the poses' mean residuals against the noise their own scatter shows, its 99.9 %
-    quantile, and the largest excess (m, rad) of a pose's mean over CHI3_997 sigma."""
+def _excess(e: np.ndarray, pose: np.ndarray) -> tuple[float, float]:
+    """For residuals e (n, 6) (m, rad) of readings grouped by ``pose``: the largest excess
+    (m, rad) of a pose's mean residual over CHI3_997 sigma of the noise the poses' own
+    scatter shows."""
     keys, inv, counts = np.unique(pose, return_inverse=True, return_counts=True)
     means = np.zeros((len(keys), 6))
     np.add.at(means, inv, e)
@@ -458,13 +454,9 @@ def _lack_of_fit(e: np.ndarray, pose: np.ndarray) -> tuple[float, tuple[float, f
     sig_p = max(POS_FLOOR, float(np.sqrt((dev[:, :3] ** 2).sum() / (3 * dof))))
     sig_o = max(ORI_FLOOR, float(np.sqrt((dev[:, 3:] ** 2).sum() / (3 * dof))))
     k = counts[:, None].astype(float)
-    stat = float((means[:, :3] ** 2 * k).sum() / sig_p**2
-                  + (means[:, 3:] ** 2 * k).sum() / sig_o**2)
-    limit = float(chi2.ppf(0.999, max(6 * len(keys) - N_PARAMS, 1)))
     ex_p = np.linalg.norm(means[:, :3], axis=1) - CHI3_997 * sig_p / np.sqrt(k[:, 0])
     ex_o = np.linalg.norm(means[:, 3:], axis=1) - CHI3_997 * sig_o / np.sqrt(k[:, 0])
-    return stat, (float(max(ex_p.max(initial=0.0), 0.0)),
-                  float(max(ex_o.max(initial=0.0), 0.0))), limit
+    return (float(max(ex_p.max(initial=0.0), 0.0)), float(max(ex_o.max(initial=0.0), 0.0)))
 
 
 def correction_bound(tracker: Tracker, model: DecomposedIK, q: np.ndarray,
