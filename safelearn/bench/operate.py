@@ -267,7 +267,8 @@ def markdown(result: dict) -> str:
         upper = 3.0 / n * 1000  # 95 % upper bound of a rate with no event in n trials
         rate = s["false_alarms"] / n * 1000
         lines += ["", f"False alarms under the noise model (`noise_model`: readings with "
-                  f"the scene's sigma of {s['noise_model_mm']:g} mm): {s['false_alarms']} in "
+                  f"its sigmas, {s['noise_model_mm']:g} mm and {nm['item'].get('noise_rad', 0):g}"
+                  f" rad per axis, the detector alone): {s['false_alarms']} in "
                   f"{n:,} work readings, {rate:.3g} per 1,000"
                   + (f" (95 % upper bound {upper:.2g} per 1,000)" if not s["false_alarms"]
                      else "")
