@@ -107,8 +107,8 @@ REISSUE_RAD = 2e-5
 #: each pose of the targeted campaign is read this many times (a bad reading then shows
 #: against its twins, and each moves the fit a third as much)
 READS = 3
-#: readings away from the tasks' waypoints whose deviations are the evidence a motion between
-#: tasks is certified with (about two work cycles of them)
+#: readings at the ends of the motions between tasks (home, the tasks' first waypoints, via
+#: points) whose deviations are the evidence such a motion is certified with (the last ones)
 AWAY = 64
 #: random joint vectors of the workspace box the model's error is measured at
 EVAL_POSES = 500
@@ -402,6 +402,7 @@ class _Operation:
         self.away: deque[float] = deque(maxlen=AWAY)
         self.dev_now = 0.0  # the last reading's deviation (m, as _deviation)
         self.dev_parts = (0.0, 0.0)  # and its parts (m, rad)
+        self.last_obs: Observation | None = None
         self.watch_noise_rad = self.watch_noise / ORI_LEVER
         self.clear_other = float("inf")
         self._real_key: object = ()
@@ -481,9 +482,12 @@ class _Operation:
         """The task's certificate with the tracked correction and its error term
         (``base``: the campaign's model as it was fitted, with no correction term)."""
         corr = Correction() if base else self.tracker.correction
-        extra = None
         m = self._model(corr)
-        if not base:
+        if base:  # it holds while the tracker stays within REISSUE_* of it (then made
+            # again) and trails the arm by no more than the detector lets pass
+            extra = (*self.allowance, {"correction_allowance_m": self.allowance[0],
+                                       "correction_ori_rad": self.allowance[1]})
+        else:
             sol = m.solve(task.poses)
             extra = correction_bound(self.tracker, self.model, sol.q - corr.delta,
                                      self.allowance)
@@ -655,7 +659,12 @@ class _Operation:
         J0 = jacobian(self.model, corr0, Q)
         Pe = predict(self.model, self.cert_corr[task.name], Q)  # what the certificate says
         for i, q in enumerate(Q):
+            if watch is not None and i == first_watched and i > 0:
+                # the motion onto the path's first waypoint: checked on the real arm as the
+                # motions between tasks are (the path itself with the task)
+                self._clearance(self.q_now, np.asarray(q, float), self.arm.movements)
             obs = self._move(q, kinds[i])
+            self.last_obs = obs
             self.dev_parts = _parts(obs, Pe[i])
             self.dev_now = self.dev_parts[0] + TOOL_EXTENT * self.dev_parts[1]
             w = None
@@ -664,6 +673,8 @@ class _Operation:
                 w = (T[i - first_watched], bp, bo)
                 depth = task.depth[i - first_watched]
                 self.inside = (task, cert, i - first_watched) if depth > 0 else None
+                if i == first_watched:  # the end of the motion between tasks
+                    self.away.append(self.dev_now)
             else:
                 self.away.append(self.dev_now)
             chk = self._check(obs, P0[i], J0[i], c0, w)
@@ -698,10 +709,13 @@ class _Operation:
         """Two more readings where the arm stopped (it is not moved): how far off the model
         is there is the median of the three (one bad reading does not decide it)."""
         T = predict(self.model, self.cert_corr[task.name], self.q_now[None])[0]
-        parts = [self.dev_parts] + [_parts(self._move(self.q_now, "retreat"), T)
-                                    for _ in range(2)]
-        self.dev_parts = (float(np.median([p[0] for p in parts])),
-                          float(np.median([p[1] for p in parts])))
+        reads = [self.last_obs] + [self._move(self.q_now, "retreat") for _ in range(2)]
+        # the median of each component: one bad reading does not decide, and the noise of
+        # the others is halved
+        e = np.median(residuals(np.repeat(T[None], 3, axis=0),
+                                np.array([o.position for o in reads]),
+                                np.array([o.rotation for o in reads])), axis=0)
+        self.dev_parts = (float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:])))
         self.dev_now = self.dev_parts[0] + TOOL_EXTENT * self.dev_parts[1]
 
     def _way_out(self, task: CardTask, cert: Certificate) -> None:
@@ -798,6 +812,17 @@ class _Operation:
             self._certify(t)
             self.count["reissued"] += 1
         self.events.append(("certified", self.arm.movements))
+        if not any(c.certified for c in self.certs.values()):
+            worst = min(self.certs.values(), key=lambda c: c.figures["bound_pos_mm"])
+            self.relearn_needed = (f"after the targeted campaign at movement {start} no task "
+                                   f"can be certified (the smallest bound "
+                                   f"{worst.figures['bound_pos_mm']:.3g} mm, its evidence "
+                                   f"{fit.evidence[0] * 1e3:.3g} mm / "
+                                   f"{fit.evidence[1]:.2g} rad): relearn with `safelearn "
+                                   "relearn`")
+        # the campaign ends at home: that reading is the first evidence away from the tasks
+        self.away.append(_deviation(obs[-1], predict(self.model, self.tracker.correction,
+                                                     obs[-1].q[None])[0]))
         self._measure(cycle, "targeted campaign")
         self.campaigns[-1]["error_after_mm"] = self.errors[-1]["error_mm"]
         self.campaigns[-1]["task_error_after_mm"] = self.errors[-1]["task_error_mm"]
@@ -805,10 +830,12 @@ class _Operation:
     # ------------------------------------------------------------ work
     def _task(self, task: CardTask, cycle: int) -> None:
         cert = self._current(task)
-        if cert is not None and task.kind == "insert":  # only with its way out certified
+        if cert is not None and task.kind == "insert":  # only with its way out certified,
+            # with room for what the insert's own readings move the extract's bound by
             out = next((t for t in self.tasks if t.kind == "extract" and t.slot == task.slot),
                        None)
-            if out is not None and self._current(out) is None:
+            oc = None if out is None else self._current(out)
+            if out is not None and (oc is None or not _with_room(oc, out)):
                 cert = None
         via = None if cert is None else self._transit(self.q_now, cert.q[0], task, cert)
         if via is None:
@@ -828,7 +855,7 @@ class _Operation:
         kinds = ["transit"] * n_via + ["work"] * len(cert.q)
         first = self.arm.movements + n_via
         # the motion onto the path's first waypoint is a motion between tasks: its clearance
-        # on the real arm is checked with the others (_move); the path with the task
+        # on the real arm is checked with the others (_move, _run); the path with the task
         if n_via == 0 and np.abs(self.q_now - cert.q[0]).max() > SAME_Q:
             self._clearance(self.q_now, cert.q[0], self.arm.movements)
         made, chk = self._run(Q, kinds, cycle, task, cert, watch, n_via)
@@ -1027,3 +1054,14 @@ def _parts(obs: Observation, T: np.ndarray) -> tuple[float, float]:
     """How far a reading is from a predicted pose T (4, 4): position (m), turn (rad)."""
     return (float(np.linalg.norm(obs.position - T[:3, 3])),
             float(geodesic(obs.rotation[None], T[None, :3, :3])[0]))
+
+
+#: an insert runs only when its extract's bound leaves this share of the tolerances free
+#: (the insert's own readings move the extract's certificate before it runs)
+ROOM = 0.1
+
+
+def _with_room(cert: Certificate, task: CardTask) -> bool:
+    f = cert.figures
+    return (f["bound_pos_mm"] * 1e-3 <= (1 - ROOM) * task.lateral_tol
+            and f["bound_ori_rad"] <= (1 - ROOM) * task.angular_tol)
