@@ -830,12 +830,12 @@ class _Operation:
     # ------------------------------------------------------------ work
     def _task(self, task: CardTask, cycle: int) -> None:
         cert = self._current(task)
-        if cert is not None and task.kind == "insert":  # only with its way out certified,
-            # with room for what the insert's own readings move the extract's bound by
+        if cert is not None and task.kind == "insert":  # only with its way out certified
+            # (should the insert's readings move the extract's certificate out of reach, the
+            # card comes out along the insert's path: _way_out)
             out = next((t for t in self.tasks if t.kind == "extract" and t.slot == task.slot),
                        None)
-            oc = None if out is None else self._current(out)
-            if out is not None and (oc is None or not _with_room(oc, out)):
+            if out is not None and self._current(out) is None:
                 cert = None
         via = None if cert is None else self._transit(self.q_now, cert.q[0], task, cert)
         if via is None:
@@ -1055,13 +1055,3 @@ def _parts(obs: Observation, T: np.ndarray) -> tuple[float, float]:
     return (float(np.linalg.norm(obs.position - T[:3, 3])),
             float(geodesic(obs.rotation[None], T[None, :3, :3])[0]))
 
-
-#: an insert runs only when its extract's bound leaves this share of the tolerances free
-#: (the insert's own readings move the extract's certificate before it runs)
-ROOM = 0.1
-
-
-def _with_room(cert: Certificate, task: CardTask) -> bool:
-    f = cert.figures
-    return (f["bound_pos_mm"] * 1e-3 <= (1 - ROOM) * task.lateral_tol
-            and f["bound_ori_rad"] <= (1 - ROOM) * task.angular_tol)

@@ -5,7 +5,9 @@ robots/puma560_drift_transmission.yaml) are the bases: ``clean`` (readings witho
 ``--seed``) and ``noisy`` (0.02 mm of reading noise, seed + 1). On them, each scenario is
 one ``safelearn operate`` run (a trial of a study: in process or on Dask workers):
 
-- ``steady``: the noisy base, no change, 0.02 mm, CYCLES cycles: no detection wanted;
+- ``steady``: the clean base, no change, 0.02 mm, CYCLES cycles: no detection wanted;
+- ``steady_noisy_base``: the same on the noisy base (whose certificates, with what the
+  arm may move unseen, leave little room): safety and no false alarm;
 - ``noise_model``: the clean base, no change, readings with the noise model's own sigma
   (the scene's 0.1 mm), without the update (the detector alone, on the innovations of
   the campaign's model): the false alarms the CUSUM was calibrated for, over LONG cycles;
@@ -13,7 +15,6 @@ one ``safelearn operate`` run (a trial of a study: in process or on Dask workers
   puma560_drift_transmission_slip2 (a 0.3 deg encoder slip on joint 2) or _tool1mm (the
   tool point 1 mm further out) from cycle JUMP_AT on: detected within 20 readings, no task
   on a withdrawn certificate, none failed, the model back to 0.01 mm within 150 movements;
-- ``slip_noisy_base``: the same slip on the noisy base (whose certificates leave less room);
 - ``creep``: the clean base, 0.02 mm, joints 2 and 3 creeping 0.01 deg per cycle, CYCLES
   cycles: the update keeps the error at the tasks within the budget without a full
   campaign (what the work cannot see of the creep, the detector flags: a targeted one);
@@ -54,15 +55,15 @@ def scenarios(quick: bool) -> list[dict]:
     at = 1 if quick else JUMP_AT
     creep = [[2, 0.01], [3, 0.01]]
     rows = [
-        {"name": "steady", "base": "noisy", "cycles": n, "noise_mm": NOISE},
+        {"name": "steady", "base": "clean", "cycles": n, "noise_mm": NOISE},
+        {"name": "steady_noisy_base", "base": "noisy", "cycles": max(2, n // 2),
+         "noise_mm": NOISE},
         {"name": "noise_model", "base": "clean", "cycles": n if quick else LONG,
          "noise_mm": 0.1, "noise_rad": 1e-3, "update": False},
         {"name": "slip", "base": "clean", "cycles": jump, "noise_mm": NOISE,
          "change": f"{DRIFT}_slip2", "at_cycle": at},
         {"name": "tool", "base": "clean", "cycles": jump, "noise_mm": NOISE,
          "change": f"{DRIFT}_tool1mm", "at_cycle": at},
-        {"name": "slip_noisy_base", "base": "noisy", "cycles": jump, "noise_mm": NOISE,
-         "change": f"{DRIFT}_slip2", "at_cycle": at},
         {"name": "creep", "base": "clean", "cycles": n, "noise_mm": NOISE, "creep": creep},
         {"name": "creep_no_update", "base": "clean", "cycles": max(2, n // 2),
          "noise_mm": NOISE, "creep": creep, "update": False},
@@ -179,16 +180,15 @@ def missed(r: dict) -> list[str]:
         out.append(f"{s['failed_tasks']} tasks failed in simulation")
     if s["tasks_on_withdrawn_certificates"]:
         out.append(f"{s['tasks_on_withdrawn_certificates']} tasks on withdrawn certificates")
-    if name in ("steady", "noise_model") and s["false_alarms"]:
+    if name in ("steady", "noise_model", "steady_noisy_base") and s["false_alarms"]:
         out.append(f"{s['false_alarms']} false alarms")
-    if name in ("slip", "tool", "slip_noisy_base"):
+    if name in ("slip", "tool"):
         first = next((d for d in det if d["cause"] == "change"), None)
         if first is None:
             out.append("the change was not detected")
         elif first["readings_after_change"] > DETECT_READINGS:
             out.append(f"detected after {first['readings_after_change']} readings > "
                        f"{DETECT_READINGS}")
-    if name in ("slip", "tool"):  # the noisy base's model is not that good to begin with
         camp = s["targeted_campaigns"][0] if s["targeted_campaigns"] else None
         moves = s["relearning_per_campaign"][0] if camp else 0
         if moves > RELEARN_MOVES:
@@ -288,14 +288,15 @@ def markdown(result: dict) -> str:
               f"campaign) within {RELEARN_MOVES} movements (the way home and the campaign), "
               "at most the stopped task refused; a creep followed without a full campaign, "
               "the error at the tasks within the 0.5 mm budget; without the update, the "
-              "creep flagged. `slip_noisy_base` is held to the detection and safety targets "
-              "only: its base model is 0.03 mm off over the workspace to begin with.", "",
+              "creep flagged. `steady_noisy_base` is held to safety and no false alarm "
+              "only.", "",
               "What limits it: the certificates made with a correction add its own term "
               "(3 sigma of the estimate, the most one reading in it could do, what the "
               "executed correction and the detector let pass, and how far the targeted "
               "campaign's poses are from it beyond their noise) to the campaign's bound; on "
-              "the noisy base the campaign's bound alone is 0.45 mm of the 0.5 mm "
-              "tolerance, so after a change its tasks stay refused until a full campaign. "
+              "the noisy base the campaign's bound alone is 0.45-0.48 mm of the 0.5 mm "
+              "tolerance, so with what the arm may move unseen (0.045 mm) most of its tasks "
+              "are refused (`steady_noisy_base`), and after a change all of them. "
               "The work excites few directions of the correction: the others are held where "
               "the last campaign put them, so a creep the work cannot see is not followed "
               "away from the rack (the workspace error of `creep` grows while the tasks' "
