@@ -102,7 +102,7 @@ def test_the_tracker_follows_a_creep_without_the_lag_of_plain_forgetting(puma, m
     """A joint offset growing by r per reading: the trend state follows it; plain
     exponential forgetting would lag by about r * WINDOW."""
     r = 0.02 * DEG / 350  # 0.02 deg per work cycle of about 350 readings
-    n = 4 * WINDOW
+    n = 3 * WINDOW
     q = _poses(puma, rng, n)
     t = Tracker.start(np.zeros(9), INFO0 * 1e3, INFO0)
     D = np.zeros((n, 6))

@@ -233,13 +233,10 @@ def test_a_small_slip_is_caught_by_the_cusum(run, scene, tmp_path):
     assert camp["correction"]["delta_deg"][1] == pytest.approx(0.02, abs=2e-3)
 
 
-def test_a_slip_inside_a_slot_stops_the_arm_there(run, scene, tmp_path):
+def test_a_slip_inside_a_slot_stops_the_arm_there(run, scene, jump, tmp_path):
     """The way out of a slot is certified with the model as far off as the reading showed:
     4 mm off, the card's own guides are in the way, nothing is sent, exit 3."""
-    opt = OperateOptions(cycles=1, seed=1)
-    steady = tmp_path / "steady"
-    operate(run, scene, load_deformation(GEOMETRIC), opt, steady)
-    series = np.load(steady / "series.npz")
+    series = np.load(jump[1] / "series.npz")  # its first cycle is a run without a change
     first = int(series["movement"][series["kind"] == 0][0])  # insert_slot0's first waypoint
     inside = first + 15  # 15 steps of 5 mm from 20 mm before the slot: 55 mm in
     out = tmp_path / "ops"
