@@ -15,11 +15,13 @@ slope times delta). What it cannot represent (a bent link) shows in the residual
 the detector watches.
 
 - :class:`Tracker`: recursive Gauss-Newton on the correction with exponential forgetting
-  (an effective window of ``WINDOW`` readings, so that a creeping drift is tracked), in
-  information form, each reading whitened by the noise model (``noise_scales``); the
-  forgetting is stabilised: the information never falls below the prior's (Kulhavy's
-  stabilised forgetting), so directions the work does not excite stay where they were
-  instead of winding up.
+  (an effective window of ``WINDOW`` readings) and the correction's rate in the state
+  (a local linear trend, so that a steady creep is followed without lag), in information
+  form, each reading whitened by the noise model (``noise_scales``); the forgetting is
+  stabilised (Kulhavy's stabilised forgetting): the information never falls below the
+  prior's, and in the directions the work hardly excites (``weak_directions``) below what
+  the last campaign knew there, so those stay where it put them instead of winding up or
+  wandering with the noise of the work's readings.
 - :class:`Cusum`: Crosier's multivariate CUSUM on the whitened innovations (the reading
   less the tracker's prediction before the reading is absorbed), calibrated on the noise
   model (:func:`calibrate`): a persistent innovation larger than ``CUSUM_K`` sigma (what
@@ -27,7 +29,8 @@ the detector watches.
   absorbed at all.
 - :func:`fit_correction`: the batch fit of a short targeted campaign's readings, each
   checked against the fit of the others (leave-one-out), and whether the fit explains
-  them (else the change is not of this form: a full campaign is needed).
+  them (else the change is not of this form: a full campaign is needed); the misfit its
+  repeated readings' noise does not explain is its evidence for the certificates.
 - :func:`correction_bound`: what a correction may be off by at a task's joints, for its
   certificate (added to the learned model's own bound).
 """
