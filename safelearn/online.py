@@ -143,9 +143,9 @@ def jacobian(model: DecomposedIK, corr: Correction, q: np.ndarray) -> np.ndarray
     return J
 
 
-def prior_information(prior: DriftPrior, scales: np.ndarray) -> np.ndarray:
-    """The prior's information on the correction, in whitened units: an encoder's sigma for
-    each joint offset, the tool's for dv. (9, 9)"""
+def prior_information(prior: DriftPrior) -> np.ndarray:
+    """The prior's information on the correction (the readings whitened, the correction in
+    rad and m): an encoder's sigma for each joint offset, the tool's for dv. (9, 9)"""
     sig = np.concatenate([np.full(6, prior.encoder), np.full(3, prior.tool)])
     return np.diag(1.0 / sig**2)
 

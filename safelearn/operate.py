@@ -381,7 +381,7 @@ class _Operation:
             raise SafelearnError(f"scene {scene.name} has no card tasks: there is no work to do")
         self.sigma = float(model.reading_sigma_m)
         self.scales = noise_scales(self.sigma)
-        self.info0 = prior_information(scene.prior, self.scales)
+        self.info0 = prior_information(scene.prior)
         self.envelope = Envelope.from_prior(robot, scene.prior)
         self.watch_noise = scene.prior.sigmas * np.sqrt(3.0) * scene.prior.measurement
         self.h = calibrate()
@@ -393,15 +393,13 @@ class _Operation:
                           REISSUE_RAD + CUSUM_K * self.scales[3])
         self.probe = self._probe()
         self.weak = None  # set from the base certificates' joints below
-        self.tracker = self._start_tracker()
         self.evidence = self.base_evidence = validation_misfit(model, validation)
         # the card is in a slot: (task, certificate, waypoint) of the path it is on
         self.inside: tuple[CardTask, Certificate, int] | None = None
         # deviations of the readings away from the tasks' waypoints from the certified
         # model's (m, position plus orientation over the tool's extent), the latest ones
         self.away: deque[float] = deque(maxlen=AWAY)
-        self.dev_now = 0.0  # the last reading's deviation (m, as _deviation)
-        self.dev_parts = (0.0, 0.0)  # and its parts (m, rad)
+        self.dev_parts = (0.0, 0.0)  # the last reading's deviation: position m, turn rad
         self.last_obs: Observation | None = None
         self.watch_noise_rad = self.watch_noise / ORI_LEVER
         self.clear_other = float("inf")
@@ -419,8 +417,8 @@ class _Operation:
         self.drift = deformation
         self.fitted_drift = deformation  # what the model (and its correction) was fitted to
         self.change_since: int | None = None
-        self.rng_eval = np.random.default_rng(0)
-        self.eval_q = self.rng_eval.uniform(robot.ws_lower, robot.ws_upper, (EVAL_POSES, 6))
+        self.eval_q = np.random.default_rng(0).uniform(robot.ws_lower, robot.ws_upper,
+                                                       (EVAL_POSES, 6))
         self.transits: dict[bytes, list[np.ndarray] | None] = {}
         self.models: dict[bytes, DecomposedIK] = {}
         self.series: list[tuple[int, float, float, int]] = []
@@ -437,7 +435,7 @@ class _Operation:
         work = [c.q for c in self.certs.values() if c.certified]
         if work:  # what the work's readings can tell of the correction
             self.weak = weak_directions(model, np.vstack(work), self.scales)
-            self.tracker = self._start_tracker()
+        self.tracker = self._start_tracker()
 
     # ------------------------------------------------------------ set-up
     def _probe(self):  # noqa: ANN202
@@ -659,14 +657,14 @@ class _Operation:
         J0 = jacobian(self.model, corr0, Q)
         Pe = predict(self.model, self.cert_corr[task.name], Q)  # what the certificate says
         for i, q in enumerate(Q):
-            if watch is not None and i == first_watched and i > 0:
+            if watch is not None and i == first_watched and \
+                    np.abs(self.q_now - q).max() > SAME_Q:
                 # the motion onto the path's first waypoint: checked on the real arm as the
                 # motions between tasks are (the path itself with the task)
                 self._clearance(self.q_now, np.asarray(q, float), self.arm.movements)
             obs = self._move(q, kinds[i])
             self.last_obs = obs
             self.dev_parts = _parts(obs, Pe[i])
-            self.dev_now = self.dev_parts[0] + TOOL_EXTENT * self.dev_parts[1]
             w = None
             if watch is not None and i >= first_watched:
                 T, bp, bo = watch
@@ -674,9 +672,9 @@ class _Operation:
                 depth = task.depth[i - first_watched]
                 self.inside = (task, cert, i - first_watched) if depth > 0 else None
                 if i == first_watched:  # the end of the motion between tasks
-                    self.away.append(self.dev_now)
+                    self.away.append(_combined(self.dev_parts))
             else:
-                self.away.append(self.dev_now)
+                self.away.append(_combined(self.dev_parts))
             chk = self._check(obs, P0[i], J0[i], c0, w)
             self.series.append((self.arm.movements - 1, self.cusum.statistic, chk.z,
                                 KINDS.index(kinds[i])))
@@ -716,7 +714,6 @@ class _Operation:
                                 np.array([o.position for o in reads]),
                                 np.array([o.rotation for o in reads])), axis=0)
         self.dev_parts = (float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:])))
-        self.dev_now = self.dev_parts[0] + TOOL_EXTENT * self.dev_parts[1]
 
     def _way_out(self, task: CardTask, cert: Certificate) -> None:
         """Home from where the arm stopped: first, when the card is in a slot, out of it
@@ -725,7 +722,8 @@ class _Operation:
         plus twice the deviation the last reading showed (the model is that far off now),
         each reading then held to that bound. Where no such motion is certified the arm is
         stopped where it is (exit 3: it needs a hand)."""
-        bound = self._tool_bound(cert, max(self.dev_now, max(self.away, default=0.0)))
+        off = _combined(self.dev_parts)  # how far off the model is where the arm stopped
+        bound = self._tool_bound(cert, max(off, max(self.away, default=0.0)))
         path: list[np.ndarray] = []
         if self.inside is not None:
             t_in, c_in, w = self.inside
@@ -739,13 +737,12 @@ class _Operation:
             lateral = f["bound_pos_mm"] * 1e-3 + self.dev_parts[0]
             turn = f["bound_ori_rad"] + self.dev_parts[1]
             within = lateral + turn * t_in.lever <= self.scene.rack.clearance - 3 * self.sigma
-            cm = self._model_for(t_in, c_in, self._tool_bound(c_in, self.dev_now),
-                                 own_slot=not within)
+            cm = self._model_for(t_in, c_in, self._tool_bound(c_in, off), own_slot=not within)
             at = self.q_now
             for q in path:
                 if not cm.validate_segment(at, q).free:
                     self._stuck(f"the way out of slot {t_in.slot} could not be certified with "
-                                f"the model {self.dev_now * 1e3:.2f} mm off")
+                                f"the model {off * 1e3:.2f} mm off")
                 at = q
             task, cert = t_in, c_in
         home = self._model_for(task, cert, bound, own_slot=True)
@@ -757,8 +754,8 @@ class _Operation:
                 leg = [np.asarray(p, float) for p in plan_detour(home, start, self.home,
                                                                  self.opt.seed)[1:]]
             except PlanningFailed:
-                self._stuck("no motion home could be certified with the model "
-                            f"{self.dev_now * 1e3:.2f} mm off")
+                self._stuck(f"no motion home could be certified with the model {off * 1e3:.2f}"
+                            " mm off")
         Pe = predict(self.model, self.cert_corr[task.name], np.array(path + leg))
         limit = bound + self.watch_noise
         for q, T in zip(path + leg, Pe, strict=True):
@@ -771,8 +768,8 @@ class _Operation:
 
     def _stuck(self, reason: str) -> None:
         """Stop the arm where it is: nothing certified to move it (exit 3)."""
-        raise _HardStop(Stop(self.arm.movements, reason, self.dev_now * 1e3, float("nan"),
-                             float("nan"), float("nan")))
+        raise _HardStop(Stop(self.arm.movements, reason, _combined(self.dev_parts) * 1e3,
+                             float("nan"), float("nan"), float("nan")))
 
     def _relearn(self, cycle: int) -> None:
         """The targeted campaign (module docstring) from home."""
@@ -854,10 +851,6 @@ class _Operation:
         n_via = len(Q) - len(cert.q)
         kinds = ["transit"] * n_via + ["work"] * len(cert.q)
         first = self.arm.movements + n_via
-        # the motion onto the path's first waypoint is a motion between tasks: its clearance
-        # on the real arm is checked with the others (_move, _run); the path with the task
-        if n_via == 0 and np.abs(self.q_now - cert.q[0]).max() > SAME_Q:
-            self._clearance(self.q_now, cert.q[0], self.arm.movements)
         made, chk = self._run(Q, kinds, cycle, task, cert, watch, n_via)
         done = made - n_via
         if done > 0:
@@ -1046,8 +1039,12 @@ def report_md(s: OperateSummary) -> str:
 def _deviation(obs: Observation, T: np.ndarray) -> float:
     """How far a reading is from a predicted pose T (4, 4): the tool point's distance plus
     the turn over the tool's extent (m), the gripper's and card's farthest point's."""
-    return float(np.linalg.norm(obs.position - T[:3, 3])
-                 + TOOL_EXTENT * geodesic(obs.rotation[None], T[None, :3, :3])[0])
+    return _combined(_parts(obs, T))
+
+
+def _combined(parts: tuple[float, float]) -> float:
+    """A deviation's position (m) plus its turn (rad) over the tool's extent (m)."""
+    return parts[0] + TOOL_EXTENT * parts[1]
 
 
 def _parts(obs: Observation, T: np.ndarray) -> tuple[float, float]:

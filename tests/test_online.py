@@ -27,7 +27,7 @@ from safelearn.safety.scene import DriftPrior
 
 SIGMA = 0.1 * MM
 SCALES = noise_scales(SIGMA)
-INFO0 = prior_information(DriftPrior(), SCALES)
+INFO0 = prior_information(DriftPrior())
 
 
 @pytest.fixture(scope="module")
