@@ -41,7 +41,14 @@ from .fileio import JsonResult, load_json_object, write_atomic
 from .learners import DecomposedIK, nominal_ik
 from .learners.fitting import check_repeats
 from .model_io import load_model, save_model
-from .planning import RelearnOptions, campaign_plan, costs_text, learner_for
+from .planning import (
+    Probed,
+    RelearnOptions,
+    campaign_plan,
+    costs_text,
+    learner_for,
+    probe_candidates,
+)
 from .probe import Belief, ProbeRefused, belief_of, probe_dir, probe_plan
 from .progress import Progress, phase
 from .records import Record
@@ -209,7 +216,8 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         raise SafelearnError(f"{pdir} exists: this run started with the probe; resume it "
                              "without --no-probe")
     if probing:
-        pplan = _probe_plan(pdir, mrobot, scene, options.seed, resume)
+        pplan = _probe_plan(pdir, robot, mrobot, scene, options, resume,
+                            progress if isinstance(progress, Progress) else None)
         if options.budget is not None and plan is None:  # before anything moves
             replace(options, budget=options.budget - len(pplan.commands)).knots_per_axis()
     main_j = read_journal(run_dir / JOURNAL) if resume and (run_dir / JOURNAL).exists() \
@@ -261,7 +269,8 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     if plan is None:
         plan = campaign_plan(robot, bscene, options, belief=believed if probing else None,
                              spent=0 if pplan is None else len(pplan.commands),
-                             progress=progress if isinstance(progress, Progress) else None)
+                             progress=progress if isinstance(progress, Progress) else None,
+                             probed=None if pplan is None else probed_knots(pplan))
         plan.meta["belief"] = probing
         run_dir.mkdir(parents=True, exist_ok=True)
         plan.save(own_plan)
@@ -280,8 +289,10 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     except ProtectiveStop as stop:
         camp.halt(stop)
     t2 = time.perf_counter()
+    # the knots the probe read are readings of the campaign's fit too
+    extra = [] if pplan is None else _probe_knot_readings(pplan, plan, precords)
     with phase(progress, "fitting the model (every reading checked against the others)"):
-        model, remeasured = camp.fit(plan, records, collision, believed)
+        model, remeasured = camp.fit(plan, records, collision, believed, extra)
     t3 = time.perf_counter()
     save_model(model, run_dir)
     cfg = model.config
@@ -299,7 +310,7 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         robot=robot.name, scene=scene.name, method="decomposed", basis=cfg.basis,
         degree=cfg.degree, residual=cfg.residual, orientation=cfg.orientation,
         knots_per_axis={"theta": list(cfg.theta_counts), "nu": list(cfg.nu_counts)},
-        movements=camp.movements(), observations=len(records),
+        movements=camp.movements(), observations=len(records) + len(extra),
         via_points=int(np.sum(plan.sample_of < 0)), movements_this_run=arm.movements,
         knots_left_out_or_filled={"theta": len(model.missing_theta),
                                   "nu": len(model.missing_nu)},
@@ -323,21 +334,59 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     return summary
 
 
-def _probe_plan(pdir: Path, mrobot: Robot, scene: Scene, seed: int,
-                resume: bool) -> TraversalPlan:
-    """The probe's plan: RUN_DIR/probe/plan.json when resuming, else a new one (saved)."""
+def _probe_plan(pdir: Path, robot: Robot, mrobot: Robot, scene: Scene,
+                options: RelearnOptions, resume: bool,
+                progress: Progress | None = None) -> TraversalPlan:
+    """The probe's plan: RUN_DIR/probe/plan.json when resuming, else a new one (saved),
+    which reads the knots of a trig campaign where they are free enough (planned for the
+    prior: planning.probe_candidates)."""
     if resume and (pdir / "plan.json").exists():
         pplan = load_plan(pdir / "plan.json")
     else:
         if (pdir / JOURNAL).exists():
             raise SafelearnError(f"{pdir / JOURNAL} exists: use --resume to continue it, or "
                                  "another --out")
-        pplan = probe_plan(mrobot, scene, seed)
+        cand = probe_candidates(robot, scene, options, progress)
+        pplan = probe_plan(mrobot, scene, options.seed,
+                           knots=None if cand is None else list(cand.samples),
+                           meta=None if cand is None else {"knots": {
+                               "theta0": [float(x) for x in cand.theta0],
+                               "grids": list(cand.grids)}})
         pdir.mkdir(parents=True, exist_ok=True)
         pplan.save(pdir / "plan.json")
     if pplan.scene_digest != scene.digest:
         raise SafelearnError(f"the probe was planned for another scene than {scene.name!r}")
     return pplan
+
+
+def probed_knots(pplan: TraversalPlan) -> Probed | None:
+    """The campaign's knots the probe's plan reads (None: it reads none)."""
+    knots = pplan.meta.get("knots")
+    if not isinstance(knots, dict):
+        return None
+    try:
+        theta0 = np.array(knots["theta0"], dtype=float)
+        grids = tuple(int(x) for x in knots["grids"])
+    except (KeyError, TypeError, ValueError):
+        theta0, grids = np.zeros(0), ()
+    if theta0.shape != (3,) or len(grids) != 2:
+        raise SafelearnError("the probe's plan names the campaign's knots but not their "
+                             "theta0 and grids")
+    seen = sorted({int(i) for i in pplan.sample_of if i >= 0})
+    return Probed(theta0, tuple(pplan.samples[i] for i in seen
+                                if pplan.samples[i].role in ("theta", "nu")), grids)
+
+
+def _probe_knot_readings(pplan: TraversalPlan, plan: TraversalPlan,
+                         precords: list[Record]) -> list[Record]:
+    """The probe's readings of the knots the campaign's plan counts as read by it
+    (``plan.meta["probed"]``), in the probe's order."""
+    read = {(str(r), int(k)) for r, k in plan.meta.get("probed") or []}
+    out = [r for r in precords if (r.role, r.knot) in read]
+    if len(out) != len(read):
+        raise SafelearnError("the campaign's plan counts knots as read by the probe that its "
+                             "journal does not hold: plan the campaign again")
+    return out
 
 
 def _check_plan_belief(plan: TraversalPlan, scene: Scene, believed: Robot, bscene: Scene,
@@ -414,17 +463,21 @@ class _Campaign:
             raise ProtectiveStop(stop.stop, stopped) from None
 
     def fit(self, plan: TraversalPlan, records: list[Record], collision: CollisionModel,
-            believed: Robot) -> tuple[DecomposedIK, int]:
+            believed: Robot, extra: list[Record] | None = None) -> tuple[DecomposedIK, int]:
         """Fit the campaign's records; a reading that disagrees with the others is measured
         again (a motion certified with ``collision``, a movement, journaled) and replaces
         the old one (the worst first; the fit cannot always tell a bad reading from its
         partners, so each flagged one may be measured again in turn); when every flagged
         reading has been measured again and some still disagree, or after MAX_REMEASURES,
         the campaign stops (exit 3, no model). Returns the model and how many readings
-        were measured again."""
+        were measured again. ``extra``: the probe's readings of knots (after ``records`` in
+        the fit's numbering), measured again the same way."""
         learner = learner_for(plan, self.robot, self.scene)
-        done = {i for i, _ in read_journal(self.run_dir / JOURNAL).remeasures}
-        records = list(records)
+        journal = read_journal(self.run_dir / JOURNAL)
+        done = {i for i, _ in journal.remeasures}
+        extra = list(extra or [])
+        n = len(records)
+        records = list(records) + journal.readings(extra)[len(journal.records):]
         while True:
             try:
                 model = learner.fit(records)
@@ -436,7 +489,7 @@ class _Campaign:
                 if todo and len(done) < MAX_REMEASURES:  # the worst not yet measured again
                     try:
                         records[todo[0]] = remeasure(self.arm, plan, self.run_dir, todo[0],
-                                                     collision, believed)
+                                                     collision, believed, extra)
                     except ProtectiveStop as stop:
                         self.halt(stop)
                     done.add(todo[0])
@@ -446,7 +499,8 @@ class _Campaign:
                        "the campaign stops")
                 final = OutlierReading(exc.knot, exc.residual_m, exc.threshold_m, exc.record,
                                        exc.role, why, exc.flagged)
-                m = int(np.flatnonzero(plan.sample_of >= 0)[exc.record])
+                m = (int(np.flatnonzero(plan.sample_of >= 0)[exc.record]) if exc.record < n
+                     else len(plan.commands) - 1)  # a probe's reading: after the plan
                 self.stopped(Stop(command=m, reason=str(final),
                                   deviation_mm=exc.residual_m * 1e3,
                                   bound_mm=exc.threshold_m * 1e3, deviation_rad=float("nan"),

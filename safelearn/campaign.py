@@ -75,10 +75,19 @@ class Journal:
     stop_q: np.ndarray | None = None
     remeasures: list[tuple[int, Record]] = field(default_factory=list)
 
-    def readings(self) -> list[Record]:
-        """The records, each reading measured again replaced by its new reading."""
-        out = list(self.records)
+    def readings(self, extra: list[Record] | None = None) -> list[Record]:
+        """The records, then the ``extra`` readings the fit took from elsewhere (the knots
+        the probe read, numbered after the records; without them, only the records), each
+        reading measured again replaced by its new reading (one of another knot than the
+        reading it replaces: InputError)."""
+        out = list(self.records) + list(extra or [])
         for i, r in self.remeasures:
+            if extra is None and i >= len(self.records):
+                continue
+            if i >= len(out) or (r.role, r.knot) != (out[i].role, out[i].knot) or \
+                    np.abs(r.q - out[i].q).max() > 1e-12:
+                raise InputError(JOURNAL, "remeasure", f"reading {i} measured again is not "
+                                 "a reading of the fit's")
             out[i] = r
         return out
 
@@ -160,14 +169,13 @@ def read_journal(path: str | Path, plan_digest: str | None = None) -> Journal:
             if isinstance(obj, dict) and obj.get("type") == "remeasure":  # a reading again
                 i = obj.get("i")
                 if obj.get("m") != last or last != header.get("commands", 0) - 1 or \
-                        isinstance(i, bool) or not isinstance(i, int) or \
-                        not 0 <= i < len(records):
+                        isinstance(i, bool) or not isinstance(i, int) or not 0 <= i:
                     raise ValueError("a remeasure line needs m (the plan's last command) and "
-                                     "i (a reading before it)")
+                                     "i (a reading of the fit's)")
                 rec = _parse_record(obj)
-                was = records[i]
-                if (rec.role, rec.knot) != (was.role, was.knot) or np.abs(rec.q - was.q).max() \
-                        > 1e-12:
+                was = records[i] if i < len(records) else None  # else a probe's (readings)
+                if was is not None and ((rec.role, rec.knot) != (was.role, was.knot) or
+                                        np.abs(rec.q - was.q).max() > 1e-12):
                     raise ValueError(f"the remeasure of reading {i} is not of its knot")
                 remeasures.append((i, rec))
                 continue
@@ -335,18 +343,21 @@ def _reenter(arm, plan: TraversalPlan, last: int, model: CollisionModel | None, 
 
 
 def remeasure(arm, plan: TraversalPlan, run_dir: str | Path, index: int,  # noqa: ANN001
-              model: CollisionModel, robot: Robot | None = None) -> Record:
-    """Measure reading ``index`` of a finished campaign again: the arm is read, brought to
-    the reading's joints along a motion certified with ``model`` (straight or an OMPL
-    detour, journaled as ``reentry`` lines), and read there once more (a movement); the
-    new reading is watched like any other and journaled as a ``remeasure`` line. Its
-    noise comes from a stream of its own (the plan's readings keep theirs)."""
+              model: CollisionModel, robot: Robot | None = None,
+              extra: list[Record] | None = None) -> Record:
+    """Measure reading ``index`` of a finished campaign again (of its readings, then the
+    ``extra`` ones the fit took from the probe: Journal.readings): the arm is read,
+    brought to the reading's joints along a motion certified with ``model`` (straight or
+    an OMPL detour, journaled as ``reentry`` lines), and read there once more (a
+    movement); the new reading is watched like any other and journaled as a
+    ``remeasure`` line. Its noise comes from a stream of its own (the plan's readings
+    keep theirs)."""
     robot = arm.robot if robot is None else robot
     path = Path(run_dir) / JOURNAL
     journal = read_journal(path, plan.digest())
     if journal.stop is not None or journal.last != len(plan.commands) - 1:
         raise SafelearnError(f"{path}: a reading is measured again only after the whole plan")
-    was = journal.readings()[index]
+    was = journal.readings(extra)[index]
     off_plan = getattr(arm, "off_plan", None)
     with open(path, "a", encoding="utf-8") as fh:
         _reenter(arm, plan, journal.last, model, fh, robot, target=was.q)

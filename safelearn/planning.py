@@ -148,7 +148,8 @@ def validation_samples(model: CollisionModel, count: int, seed: int,
 def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 0,
               progress=None, auto_knots: bool = False,  # noqa: ANN001
               max_knots: int = 8, validation: int = 8, belief: Robot | None = None,
-              pool=None) -> tuple[TraversalPlan, SamplePlan]:  # noqa: ANN001
+              pool=None, probed: Probed | None = None,  # noqa: ANN001
+              ) -> tuple[TraversalPlan, SamplePlan]:
     """Choose safe samples (and ``validation`` validation movements) and certify their
     traversal (robot: the nominal robot).
 
@@ -164,7 +165,10 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
     mission robot to plan for when it is known better than nominal (the probe's
     calibrated robot, probe.py; its bound is then ``scene.prior``). ``pool``: a study's
     (bench/study.py), whose workers compute the large batches of clearances and the
-    motions and detours: the same plan, sooner.
+    motions and detours: the same plan, sooner. ``probed``: the knots the probe read
+    already (:class:`Probed`): the nu-grid is planned at its theta0, they are not visited
+    again (a trig fit takes each where the probe read it), and ``plan.meta["probed"]``
+    lists them for the fit.
     """
     if auto_knots and config.basis == "trig" and scene.has_tasks:
         # a knot more per axis in the theta grid than the fit needs: fewer readings than
@@ -172,24 +176,29 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
         # tighter bound on what one bad reading that passed the check can do
         config = replace(config, n_theta=min(max(config.theta_counts) + 1, max_knots))
     return _make_plan(robot, scene, config, seed, progress, auto_knots, max_knots,
-                      validation, belief, pool)
+                      validation, belief, pool, probed)
 
 
 def _safe_knots(mrobot: Robot, cfg: DecomposedConfig, model: CollisionModel,
-                auto_knots: bool, max_knots: int) -> tuple[SamplePlan, DecomposedConfig]:
+                auto_knots: bool, max_knots: int, probed: Probed | None = None,
+                ) -> tuple[SamplePlan, DecomposedConfig]:
     """The safe samples of the campaign's grids, and the configuration they were planned
     for (grown where unsafe knots would leave a trig fit ill-determined, with
-    ``auto_knots``)."""
+    ``auto_knots``); the knots ``probed`` read already in their places."""
+    theta0 = None if probed is None else probed.theta0
     while True:
         learner = DecomposedLearner(mrobot, cfg)
         sp = plan_samples(learner.theta_nodes, learner.nu_nodes, model,
-                          degree=cfg.degree if cfg.basis == "trig" else None, respace=True)
+                          degree=cfg.degree if cfg.basis == "trig" else None, respace=True,
+                          theta0=theta0)
+        if probed is not None and cfg.basis == "trig":
+            sp = probed.placed(sp)
         if cfg.basis != "trig":
             if len(sp.moved("theta")):  # a PSOM's grid respaced: learned over its new box
                 cfg = replace(cfg, theta_box=sp.theta_box)
                 learner = DecomposedLearner(mrobot, cfg)
                 sp = plan_samples(learner.theta_nodes, learner.nu_nodes, model,
-                                  respace=False)
+                                  respace=False, theta0=theta0)
             break
         lo, hi = mrobot.ws_lower, mrobot.ws_upper
         conds = {g: trig_condition(sp, cfg.degree, lo[sl], hi[sl], g)
@@ -208,7 +217,7 @@ def _safe_knots(mrobot: Robot, cfg: DecomposedConfig, model: CollisionModel,
 
 def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
                progress, auto_knots: bool, max_knots: int, validation: int,  # noqa: ANN001
-               belief: Robot | None, pool=None,  # noqa: ANN001
+               belief: Robot | None, pool=None, probed: Probed | None = None,  # noqa: ANN001
                ) -> tuple[TraversalPlan, SamplePlan]:
     """make_plan once its configuration is chosen (grown here where the fit would be
     ill-determined, with ``auto_knots``)."""
@@ -219,12 +228,15 @@ def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
     model = CollisionModel(mrobot, scene)
     model.pool = pool
     with phase(progress, "planning: choosing safe knots"):
-        sp, cfg = _safe_knots(mrobot, cfg, model, auto_knots, max_knots)
+        sp, cfg = _safe_knots(mrobot, cfg, model, auto_knots, max_knots, probed)
     certifying = scene.has_tasks
     twice = read_twice(sp, cfg.degree) if cfg.basis == "trig" and certifying else []
-    samples = sp.samples() + twice + (validation_samples(model, validation, seed)
-                                      if certifying else [])
-    if not any(s.role == "nu" for s in samples) or not any(s.role == "theta" for s in samples):
+    read = set() if probed is None else probed.read(sp)  # by the probe: not visited again
+    done = [s for s in sp.samples() if (s.role, s.knot) in read]
+    samples = [s for s in sp.samples() if (s.role, s.knot) not in read] + twice + (
+        validation_samples(model, validation, seed) if certifying else [])
+    if not any(s.role == "nu" for s in samples + done) or \
+            not any(s.role == "theta" for s in samples + done):
         raise SafelearnError("no safe knot left in one of the grids: the scene leaves the "
                              "workspace no room to learn")
     fit_cond = ({g: trig_condition(sp, cfg.degree, mrobot.ws_lower[sl], mrobot.ws_upper[sl], g)
@@ -236,6 +248,7 @@ def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
             "unsafe_theta": [int(i) for i in np.flatnonzero(~sp.theta_safe)],
             "unsafe_nu": [int(i) for i in np.flatnonzero(~sp.nu_safe)],
             "read_twice_theta": [s.knot for s in twice],
+            "probed": [[s.role, s.knot] for s in done],
             "moved_knots": sp.moves(),
             "sample_plan": sp.summary()}
     shapes = {"nu": cfg.nu_counts, "theta": cfg.theta_counts}
@@ -244,17 +257,18 @@ def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
         plan = build_plan(model, samples, mrobot.home, seed, scene.name, scene.digest, meta,
                           progress=tick, grid_shapes=shapes, pool=pool)
     seen = {int(i) for i in plan.sample_of if i >= 0}
+    observed = [samples[i] for i in sorted(seen)] + done  # the probe's knots too
     if plan.meta["unreached_samples"]:  # every theta knot's wrist observed at theta0?
-        wrists = {tuple(np.round(samples[i].q[3:], 9)) for i in seen if samples[i].role == "nu"}
-        if any(tuple(np.round(samples[i].q[3:], 9)) not in wrists for i in seen
-               if samples[i].role == "theta"):
+        wrists = {tuple(np.round(s.q[3:], 9)) for s in observed if s.role == "nu"}
+        if any(tuple(np.round(s.q[3:], 9)) not in wrists for s in observed
+               if s.role == "theta"):
             raise SafelearnError("a nu knot no certified motion reaches is the wrist of theta "
                                  "knots that were reached: their Omega^0 cannot be learned; "
                                  "use other knots or another seed")
     if plan.meta["unreached_samples"] and cfg.basis == "trig":  # still well determined?
         lo, hi = mrobot.ws_lower, mrobot.ws_upper
         for g, sl in (("theta", slice(0, 3)), ("nu", slice(3, 6))):
-            knots = np.array([samples[i].q[sl] for i in seen if samples[i].role == g])
+            knots = np.array([s.q[sl] for s in observed if s.role == g])
             cond = design_condition(knots.reshape(-1, 3), cfg.degree, lo[sl], hi[sl])
             if cond > MAX_PLAN_CONDITION:
                 n = max(cfg.theta_counts + cfg.nu_counts)
@@ -263,12 +277,13 @@ def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
                                          "nu": cond if g == "nu" else 0.0})
                     return _make_plan(robot, scene, replace(
                         config, n_theta=grown.n_theta, n_nu=grown.n_nu), seed, progress,
-                        auto_knots, max_knots, validation, belief, pool)
+                        auto_knots, max_knots, validation, belief, pool, probed)
                 raise SafelearnError(
                     f"{len(plan.meta['unreached_samples'])} knots no certified motion reaches "
                     f"leave the trig fit of the {g}-grid ill-determined (condition number "
                     f"{cond:.3g}): use other knots or another seed")
     plan.meta["movements"] = movement_costs(plan)
+    plan.meta["movements"]["from_probe"] = len(done)  # read by the probe (not commands)
     plan.summary = replace(plan.summary, planning_s=time.perf_counter() - t0,  # both parts
                            knots_per_axis=max(cfg.theta_counts + cfg.nu_counts),
                            fit_condition=fit_cond, knots_total=sp.summary()["knots_total"],
@@ -290,22 +305,27 @@ def _grown(cfg: DecomposedConfig, conds: dict) -> DecomposedConfig:
 
 def movement_costs(plan: TraversalPlan) -> dict:
     """What each part of a plan costs in movements: {nu, theta, theta_again (second
-    readings), validation, via_points, home (out and back)}; they add up to its commands."""
+    readings), validation, via_points, home (out and back)}; they add up to its commands
+    (make_plan adds ``from_probe``: the knots the probe read, which the plan does not
+    visit; they are the probe's movements)."""
     seen = [plan.samples[i] for i in plan.sample_of if i >= 0]
     roles = [s.role for s in seen]
     theta = sum(r == "theta" for r in roles)
-    distinct = len({s.knot for s in seen if s.role == "theta"})
-    return {"nu": sum(r in ("nu", "omega0", "dx") for r in roles), "theta": distinct,
-            "theta_again": theta - distinct, "validation": sum(r == "validation" for r in roles),
+    probed = {int(k) for r, k in plan.meta.get("probed") or [] if r == "theta"}
+    first = len({s.knot for s in seen if s.role == "theta"} - probed)  # first readings
+    return {"nu": sum(r in ("nu", "omega0", "dx") for r in roles), "theta": first,
+            "theta_again": theta - first, "validation": sum(r == "validation" for r in roles),
             "via_points": int(np.sum(plan.sample_of < 0)) - 2, "home": 2}
 
 
 def costs_text(costs: dict) -> str:
     """One line of what each part of a plan costs (``movement_costs``)."""
     again = f" (+{costs['theta_again']} read again)" if costs.get("theta_again") else ""
+    probe = (f"; {costs['from_probe']} knots read by the probe" if costs.get("from_probe")
+             else "")
     return (f"nu-grid {costs['nu']}, theta-grid {costs['theta']}{again}, validation "
             f"{costs['validation']}, via points {costs['via_points']}, home and back "
-            f"{costs['home']}")
+            f"{costs['home']}{probe}")
 
 
 def learner_for(plan: TraversalPlan, robot: Robot, scene: Scene) -> DecomposedLearner:
@@ -325,19 +345,77 @@ def learner_for(plan: TraversalPlan, robot: Robot, scene: Scene) -> DecomposedLe
 
 def campaign_plan(robot: Robot, scene: Scene, options: RelearnOptions,
                   progress=None, belief: Robot | None = None,  # noqa: ANN001
-                  spent: int = 0) -> TraversalPlan:
+                  spent: int = 0, probed: Probed | None = None) -> TraversalPlan:
     """The plan of a campaign: with a budget, the most knots whose plan fits it; with
     knots, exactly those; otherwise from the fewest the basis needs up, until the trig fit
-    on the safe knots is well determined. ``belief``: see :func:`make_plan`; ``spent``:
-    movements the budget already paid for (the probe's)."""
+    on the safe knots is well determined. ``belief``, ``probed``: see :func:`make_plan`;
+    ``spent``: movements the budget already paid for (the probe's)."""
     if options.budget is not None:
-        return budget_plan(robot, scene, options, belief, spent)
+        return budget_plan(robot, scene, options, belief, spent, probed)
     return make_plan(robot, scene, options.learner_config(), options.seed, progress=progress,
-                     auto_knots=options.knots is None, belief=belief)[0]
+                     auto_knots=options.knots is None, belief=belief, probed=probed)[0]
+
+
+def probe_candidates(robot: Robot, scene: Scene, options: RelearnOptions,
+                     progress=None) -> Probed | None:  # noqa: ANN001
+    """The knots a trig campaign would read, planned for the scene's prior (the belief
+    is not known yet), as the probe's candidate poses (probe.py): a probe reading at one
+    of them is a reading of that knot, and the campaign after the probe does not visit it
+    again. None for a PSOM (its knots must sit on the grid the belief decides)."""
+    if options.basis != "trig":
+        return None
+    mrobot = scene.mission_robot(robot)
+    cfg = campaign_config(options.learner_config(options.knots_per_axis()
+                                                 if options.budget is not None else None))
+    if options.knots is None and options.budget is None and scene.has_tasks:
+        cfg = replace(cfg, n_theta=max(cfg.theta_counts) + 1)  # as make_plan's auto knots
+    with phase(progress, "planning the probe: the knots safe with the prior"):
+        sp, _ = _safe_knots(mrobot, cfg, CollisionModel(mrobot, scene),
+                            auto_knots=options.knots is None and options.budget is None,
+                            max_knots=8)
+    return Probed(sp.theta0, tuple(sp.samples()), (len(sp.theta_knots), len(sp.nu_knots)))
+
+
+@dataclass(frozen=True, eq=False)
+class Probed:
+    """Knots the probe reads (or read): the nu-grid's ``theta0`` (3,) rad and the
+    ``samples`` (role theta or nu, their knot, their joints)."""
+
+    theta0: np.ndarray
+    samples: tuple[Sample, ...]
+    grids: tuple[int, int]  # the number of theta and nu knots they were planned with
+
+    def placed(self, sp: SamplePlan) -> SamplePlan:
+        """``sp`` (planned at the same theta0, with grids of the same size) with each theta
+        knot the probe read moved to where it was read, with its wrist, when that wrist is a
+        nu knot read at theta0 and no other knot is there (a trig fit takes its knots
+        anywhere)."""
+        if not np.allclose(sp.theta0, self.theta0, atol=1e-12) or \
+                (len(sp.theta_knots), len(sp.nu_knots)) != tuple(self.grids):
+            return sp
+        theta, wrist, safe = sp.theta_knots.copy(), sp.theta_wrist.copy(), sp.theta_safe.copy()
+        nus = sp.nu_knots[sp.nu_safe]
+        for s in self.samples:
+            k = s.knot
+            if s.role != "theta" or not 0 <= k < len(theta):
+                continue
+            others = np.delete(theta[safe], np.flatnonzero(np.flatnonzero(safe) == k), axis=0)
+            if not np.abs(nus - s.q[3:]).max(axis=1).min(initial=np.inf) <= 1e-12 or \
+                    (np.abs(others - s.q[:3]).max(axis=1) <= 1e-9).any():
+                continue
+            theta[k], wrist[k], safe[k] = s.q[:3], s.q[3:], True
+        return replace(sp, theta_knots=theta, theta_wrist=wrist, theta_safe=safe)
+
+    def read(self, sp: SamplePlan) -> set[tuple[str, int]]:
+        """The knots of ``sp`` the probe read, exactly where ``sp`` has them."""
+        where = {(s.role, s.knot): s.q for s in sp.samples()}
+        return {(s.role, s.knot) for s in self.samples if (s.role, s.knot) in where
+                and np.abs(where[(s.role, s.knot)] - s.q).max() <= 1e-12}
 
 
 def budget_plan(robot: Robot, scene: Scene, options: RelearnOptions,
-                belief: Robot | None = None, spent: int = 0) -> TraversalPlan:
+                belief: Robot | None = None, spent: int = 0,
+                probed: Probed | None = None) -> TraversalPlan:
     """The plan with the most knots per axis whose movements (observations, validation
     movements, via points, home), with the ``spent`` ones before it, fit
     ``options.budget``."""
@@ -346,7 +424,7 @@ def budget_plan(robot: Robot, scene: Scene, options: RelearnOptions,
     while n >= options.min_knots:
         try:
             plan, _ = make_plan(robot, scene, options.learner_config(n), options.seed,
-                                belief=belief)
+                                belief=belief, probed=probed)
         except SafelearnError:
             plan = None  # e.g. too few safe knots for the fit: fewer knots will not help
             break

@@ -60,41 +60,54 @@ class ProbeRefused(SafetyStop):
 
 
 def probe_samples(model: CollisionModel, seed: int, count: int = PROBE_POSES,
-                  ) -> list[Sample]:
+                  knots: list[Sample] | None = None) -> list[Sample]:
     """``count`` poses free by PROBE_SLACK beyond the prior's requirement, spread over the
     workspace (greedy farthest point in joint space, scaled by the workspace's range,
-    from the pose nearest home)."""
+    from the pose nearest home). The campaign's ``knots`` that are that free come first
+    (a reading there is a reading of the knot: the campaign does not visit it again,
+    planning.Probed); random poses complete them where they are too few."""
     robot = model.robot
     rng = np.random.default_rng(seed + 777)
     span = robot.ws_upper - robot.ws_lower
-    pool = np.zeros((0, 6))
+    mine: list[Sample] = []
+    if knots:
+        q = np.array([s.q for s in knots])
+        mine = [s for s, ok in zip(knots, model.surplus(q, extra=PROBE_SLACK) >= 0,
+                                   strict=True) if ok]
+    pool = np.array([s.q for s in mine]).reshape(-1, 6)
     for _ in range(20):
-        q = rng.uniform(robot.ws_lower, robot.ws_upper, (40 * count, 6))
-        pool = np.vstack([pool, q[model.surplus(q, extra=PROBE_SLACK) >= 0]])
         if len(pool) >= 10 * count:
             break
+        q = rng.uniform(robot.ws_lower, robot.ws_upper, (40 * count, 6))
+        pool = np.vstack([pool, q[model.surplus(q, extra=PROBE_SLACK) >= 0]])
     if len(pool) < count:
         raise ProbeRefused(f"the scene leaves only {len(pool)} probe poses "
                            f"{PROBE_SLACK * 1e3:.0f} mm clear of what the prior requires")
     u = (pool - robot.ws_lower) / span
-    chosen = [int(np.argmin(np.abs(pool - robot.home).sum(axis=1)))]
+    knot = np.arange(len(pool)) < len(mine)
+    start = np.abs(pool - robot.home).sum(axis=1)
+    chosen = [int(np.argmin(np.where(knot, start, np.inf) if knot.any() else start))]
     d = np.linalg.norm(u - u[chosen[0]], axis=1)
-    while len(chosen) < count:
-        k = int(np.argmax(d))
+    while len(chosen) < count:  # the knots first while they last, then random poses
+        left = knot & (d > 0)
+        k = int(np.argmax(np.where(left, d, -np.inf) if left.any() else d))
         chosen.append(k)
         d = np.minimum(d, np.linalg.norm(u - u[k], axis=1))
-    return [Sample(PROBE, i, pool[k]) for i, k in enumerate(chosen)]
+    return [mine[k] if k < len(mine) else Sample(PROBE, i, pool[k])
+            for i, k in enumerate(chosen)]
 
 
-def probe_plan(mrobot: Robot, scene: Scene, seed: int) -> TraversalPlan:
+def probe_plan(mrobot: Robot, scene: Scene, seed: int, knots: list[Sample] | None = None,
+               meta: dict | None = None) -> TraversalPlan:
     """The probe's certified traversal (home, the probe poses, home), within PROBE_BUDGET
     movements where 24 poses allow it: the last chosen poses are dropped (detours cost
-    via points) until it fits."""
+    via points) until it fits. ``knots``: the campaign's, read first (probe_samples);
+    ``meta``: what the campaign needs to know of them (planning.Probed)."""
     model = CollisionModel(mrobot, scene)
-    samples = probe_samples(model, seed)
+    samples = probe_samples(model, seed, knots=knots)
     while True:
         plan = build_plan(model, samples, mrobot.home, seed, scene.name, scene.digest,
-                          {"probe": True})
+                          {"probe": True, **(meta or {})})
         if len(plan.commands) <= PROBE_BUDGET or len(samples) <= 24:
             return plan
         samples = samples[:-1]

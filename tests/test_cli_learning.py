@@ -35,8 +35,12 @@ def test_relearn_writes_run_dir(run_dir):
     probe = summary["probe_movements"]  # the probe's, journaled in RUN_DIR/probe/
     assert read_journal(run_dir / "probe" / "journal.jsonl").last + 1 == probe > 0
     assert last + 1 == summary["movements"] - probe == header["commands"] and not torn
-    assert len(records) == summary["observations"] == header["samples"]
-    assert summary["movements"] == summary["observations"] + summary["via_points"] + probe
+    # the probe's readings of the campaign's knots are observations the campaign did not
+    # repeat: the fit takes them from the probe's journal
+    reused = summary["movement_costs"]["from_probe"]
+    assert reused > 0 and len(records) + reused == summary["observations"]
+    assert len(records) == header["samples"]
+    assert summary["movements"] == len(records) + summary["via_points"] + probe
 
 
 def test_ik_solves_drifted_poses(run_dir, tmp_path):
@@ -139,7 +143,8 @@ def test_relearn_in_the_bare_scene_is_the_papers_setting(tmp_path, monkeypatch):
     plan = json.loads((out / "plan.json").read_text())
     assert summary["probe_movements"] == 0 and not (out / "probe").exists()
     assert plan["meta"]["movements"] == {"nu": 27, "theta": 27, "theta_again": 0,
-                                         "validation": 0, "via_points": 0, "home": 2}
+                                         "validation": 0, "via_points": 0, "home": 2,
+                                         "from_probe": 0}
     assert summary["movements"] == sum(plan["meta"]["movements"].values()) == 56
     assert summary["simulated_check"]["unreachable"] == 0
     assert summary["simulated_check"]["pos_mean_mm"] < 1e-5  # exact up to the solver's tol

@@ -180,6 +180,11 @@ def test_omPL_detour_when_the_straight_segment_collides(tmp_path):
     assert len(first) == len(again) and all(np.array_equal(a, b) for a, b in
                                             zip(first, again, strict=True))
     assert len(other) >= 3
+    # every via point is needed: skipping any one of them is not a certified motion (a via
+    # point is a movement; OMPL's smoothing adds waypoints the arm does not need)
+    for pts in (first, other):
+        assert all(not model.validate_segment(a, b).free
+                   for a, b in zip(pts[:-2], pts[2:], strict=True))
 
 
 def test_small_station_plan(small_plan, station_model):

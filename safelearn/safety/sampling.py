@@ -105,7 +105,8 @@ class SamplePlan:
 
 def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray, ...],
                  model: CollisionModel, degree: int | None = None,
-                 respace: bool | None = None) -> SamplePlan:
+                 respace: bool | None = None, theta0: np.ndarray | None = None,
+                 ) -> SamplePlan:
     """Choose theta0 and the per-knot wrist poses (see the module docstring).
 
     ``theta_nodes`` / ``nu_nodes``: the node positions (rad) of each axis of the
@@ -114,19 +115,21 @@ def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray
     degree of the fit (unsafe knots are then moved, see the module docstring; None:
     a grid that must stay a grid, e.g. a PSOM's); ``respace`` (default: with a
     ``degree``): move a mostly unsafe end plane of the theta grid inward first (a grid
-    stays a grid: its box shrinks, see ``theta_box``).
+    stays a grid: its box shrinks, see ``theta_box``); ``theta0`` (3,) rad: the arm pose
+    of the nu-grid when it is already decided (the probe read knots there, probe.py).
     """
     robot = model.robot
     theta = full_grid(theta_nodes)
     nu = full_grid(nu_nodes)
     centre = (robot.ws_lower[:3] + robot.ws_upper[:3]) / 2
-    rows = np.vstack([theta, centre[None]])
+    rows = np.vstack([theta, (centre if theta0 is None else np.asarray(theta0, float))[None]])
     S = _pair_surplus(model, rows, nu)  # surplus of (theta row, nu knot)
     free = S >= KNOT_SLACK
     # theta0: most nu knots free, then the largest smallest surplus over them
     score = [(int(free[r].sum()), float(S[r][free[r]].min()) if free[r].any() else -np.inf)
              for r in range(len(rows))]
-    r0 = max(range(len(rows)), key=lambda r: score[r])
+    r0 = (max(range(len(rows)), key=lambda r: score[r]) if theta0 is None
+          else len(rows) - 1)
     theta0, nu_safe, nu_surplus = rows[r0], free[r0], S[r0]
     S_theta = S[:len(theta)]
     theta_meant, nu_meant = theta.copy(), nu.copy()

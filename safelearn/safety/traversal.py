@@ -274,6 +274,7 @@ def certified_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed
         path = og.PathGeometric(ss.getSolutionPath())
         pts = [np.array(list(s[0:6])) for s in path.getStates()]
         pts[0], pts[-1] = np.array(qa, float), np.array(qb, float)
+        pts = _shortcut(model, pts)
         checks = []
         for a, b in zip(pts[:-1], pts[1:], strict=True):
             checks.append(model.validate_segment(a, b))
@@ -283,6 +284,20 @@ def certified_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed
             return pts, checks
     raise PlanningFailed(f"no certified detour found between {np.round(qa, 3).tolist()} and "
                          f"{np.round(qb, 3).tolist()}")
+
+
+def _shortcut(model: CollisionModel, pts: list[np.ndarray]) -> list[np.ndarray]:
+    """The detour's waypoints with every one the arm can skip left out: from each kept
+    waypoint, straight to the furthest later one whose straight motion is certified free
+    (OMPL's simplification smooths its path with splines, which adds waypoints, and
+    checks states at its own resolution; every via point is a movement of the plan)."""
+    out, i = [pts[0]], 0
+    while i < len(pts) - 1:
+        j = next(j for j in range(len(pts) - 1, i, -1)
+                 if j == i + 1 or model.validate_segment(pts[i], pts[j]).free)
+        out.append(pts[j])
+        i = j
+    return out
 
 
 # ------------------------------------------------------------------ the plan
@@ -408,17 +423,25 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
         ahead = dict(enumerate(pool.map(_leg_piece, model, legs), start=1))
     commands, sample_of, segments = [targets[0]], [-1], []
     detours, unreached = 0, []
-    for k in range(1, len(targets)):
+    # (target index, postponed): a sample no detour reaches from where the arm is goes
+    # last, before home, and is tried again from there; only then by way of home
+    work = [(k, False) for k in range(1, len(targets))]
+    while work:
+        k, late = work.pop(0)
         qa, qb = commands[-1], targets[k]
         # worked out up front, where the arm does start from target k-1
-        known = ahead.get(k) if np.array_equal(qa, targets[k - 1]) else None
+        known = ahead.get(k) if not late and np.array_equal(qa, targets[k - 1]) else None
         check = known[0] if known else model.validate_segment(qa, qb)
         if check.free:
             commands.append(qb)
             sample_of.append(tags[k])
             segments.append(PlanSegment(len(commands) - 2, len(commands) - 1, False, check))
         else:
-            route = known[1] if known else _detour_piece(model, (qa, qb, seed + k))
+            route = known[1] if known else _detour_piece(
+                model, (qa, qb, seed + k + (LATE_SEED if late else 0)))
+            if route is None and tags[k] >= 0 and not late and len(work) > 1:
+                work.insert(len(work) - 1, (k, True))
+                continue
             if route is not None:
                 pts, checks = route
             else:
@@ -437,7 +460,7 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
                 commands.append(p)
                 sample_of.append(tags[k] if j == len(pts) - 1 else -1)
                 segments.append(PlanSegment(len(commands) - 2, len(commands) - 1, True, c))
-        if progress is not None:
+        if progress is not None and not late:
             progress(k, len(targets) - 1)
     commands = np.array(commands)
     meta = dict(meta or {})
@@ -494,6 +517,7 @@ def _via_home(model: CollisionModel, commands: list[np.ndarray], qb: np.ndarray,
     return back + fwd[1:]
 
 
+LATE_SEED = 1_000_003  # the seed of a postponed sample's detour: its own stream
 RETRACE = 3  # retraced commands from which a detour home is tried (beyond: straight only)
 
 
