@@ -83,5 +83,6 @@ def test_a_bad_probe_reading_of_a_knot_is_measured_again(tmp_path):
     after = read_journal(out / "journal.jsonl")
     assert len(after.records) == len(j.records)
     assert [i for i, _ in after.remeasures] == [i for i, _ in j.remeasures]
-    assert len(after.reentries) == len(j.reentries) + again.movements_this_run
+    new = after.reentries[len(j.reentries):]  # the arm read where it rests, then moved
+    assert new[0][2] and sum(not read for _, _, read in new) == again.movements_this_run
     assert again.measured_again == 1 and again.simulated_check.pos_max_mm < 1e-6
