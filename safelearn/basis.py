@@ -14,11 +14,13 @@ no complete grid is needed.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from functools import cached_property
 from typing import ClassVar
 
 import numpy as np
+from scipy import optimize
 
 from .errors import FitError
 from .fileio import Fields, NpzArrays
@@ -49,6 +51,44 @@ def axis_features(u: np.ndarray, degree: int) -> tuple[np.ndarray, np.ndarray]:
         F[:, 2 * k - 1], F[:, 2 * k] = c, s
         dF[:, 2 * k - 1], dF[:, 2 * k] = -k * s, k * c
     return F, dF
+
+
+@functools.lru_cache(maxsize=64)
+def _fekete_unit(n: int, degree: int, width: float) -> tuple[float, ...]:
+    """fekete_nodes on [0, 1] for an interval ``width`` rad wide (cached)."""
+    def design(t: np.ndarray) -> np.ndarray:  # (n, n): the basis at the nodes
+        return axis_features(width * (t - 0.5), degree)[0]
+
+    half = (n - 2) // 2  # the interior nodes come in mirrored pairs (and the middle one)
+
+    def nodes(z: np.ndarray) -> np.ndarray:
+        inner = np.sort(np.clip(z, 1e-6, 0.5 - 1e-6))
+        mid = [0.5] if n % 2 else []
+        return np.concatenate([[0.0], inner, mid, 1.0 - inner[::-1], [1.0]])
+
+    def cost(z: np.ndarray) -> float:
+        sign, logdet = np.linalg.slogdet(design(nodes(z)))
+        return -logdet if sign != 0 else 1e9
+
+    z0 = np.linspace(0.0, 1.0, n)[1:1 + half]
+    if half:
+        z0 = optimize.minimize(cost, z0, method="Nelder-Mead",
+                               options={"xatol": 1e-12, "fatol": 1e-14, "maxiter": 4000}).x
+    return tuple(float(x) for x in nodes(np.asarray(z0)))
+
+
+def fekete_nodes(lower: float, upper: float, n: int, degree: int) -> np.ndarray:
+    """The n = 2 degree + 1 nodes on [lower, upper] rad (ends included) that interpolate
+    the trig basis of ``degree`` with the largest determinant (Fekete points): their
+    Lagrange functions never exceed 1 in magnitude, so an interpolating fit spreads no
+    reading's noise beyond its own anywhere in the interval (equidistant nodes reach 1.4
+    times its variance near the ends of a 115 deg axis, three times at a box's corner).
+    Any other n: equidistant (a least-squares fit on more nodes spreads its readings
+    well enough evenly spaced). -> (n,) rad, increasing."""
+    if n != 2 * degree + 1 or n < 3:
+        return np.linspace(lower, upper, n)
+    t = np.array(_fekete_unit(n, degree, round(float(upper - lower), 12)))
+    return lower + (upper - lower) * t
 
 
 @dataclass(frozen=True, eq=False)

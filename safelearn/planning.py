@@ -82,7 +82,8 @@ class RelearnOptions:
         """The decomposed learner's configuration (``knots`` per axis overrides)."""
         n = self.knots_per_axis() if knots is None else knots
         return DecomposedConfig(n_theta=n, n_nu=n, basis=self.basis, degree=self.degree,
-                                residual=self.residual, orientation=self.orientation)
+                                residual=self.residual, orientation=self.orientation,
+                                spacing="fekete" if self.basis == "trig" else "equidistant")
 
 
 VALIDATION_REPEATS = 3  # readings per validation pose (noise of their mean: sigma / sqrt(3))
@@ -127,6 +128,58 @@ def read_twice(sp: SamplePlan, degree: int) -> list[Sample]:
         return []
     h = TrigModel.design_leverage(np.array([s.q[:3] for s in samples]), (degree,) * 3)
     return [s for s, lev in zip(samples, h, strict=True) if lev > REPEAT_LEVERAGE]
+
+
+#: the theta fit's noise over the workspace: readings are added (each a second reading of
+#: a knot) until the 99th percentile of its prediction variance over NOISE_POSES random
+#: free workspace poses is at most NOISE_V99 times a reading's (its noise at most twice a
+#: reading's there: where the knots could not go, next to the unsafe parts, the fit
+#: extrapolates and spreads their noise), at most NOISE_READS of them
+NOISE_V99 = 4.0
+NOISE_POSES = 2000
+NOISE_READS = 30
+
+
+def read_for_noise(sp: SamplePlan, degree: int, model: CollisionModel, seed: int,
+                   already: list[Sample]) -> list[Sample]:
+    """Readings of theta knots added (greedily, the knot that lowers the prediction
+    variance most where it is largest: the top 2 % of the poses) until the 99th percentile
+    of the trig fit's prediction variance phi^T (Phi^T Phi)^-1 phi over NOISE_POSES random
+    free workspace poses is at most NOISE_V99, at most NOISE_READS; ``already``: the
+    second readings planned for other reasons. Known from the knots alone, before any move.
+    """
+    robot = model.robot
+    theta = [s for s in sp.samples() if s.role == "theta"]
+    deg = (degree,) * 3
+    if len(theta) < TrigModel.n_coefficients(deg):
+        return []
+    rng = np.random.default_rng(seed + 4242)
+    pts = np.zeros((0, 6))
+    for _ in range(20):
+        q = rng.uniform(robot.ws_lower, robot.ws_upper, (2 * NOISE_POSES, 6))
+        pts = np.vstack([pts, q[model.clearance(q) > 0.0]])
+        if len(pts) >= NOISE_POSES:
+            break
+    P = TrigModel.design(np.array([s.q[:3] for s in theta]), deg, np.zeros(3))[0]
+    Ps = TrigModel.design(pts[:NOISE_POSES, :3], deg, np.zeros(3))[0]
+    where = {s.knot: i for i, s in enumerate(theta)}
+    w = np.ones(len(theta))
+    for s in already:
+        if s.role == "theta" and s.knot in where:
+            w[where[s.knot]] += 1
+    out: list[Sample] = []
+    while len(out) < NOISE_READS:
+        M = np.linalg.pinv((P * w[:, None]).T @ P)
+        v = np.einsum("ij,jk,ik->i", Ps, M, Ps)
+        if np.percentile(v, 99) <= NOISE_V99:
+            break
+        top = np.argsort(-v)[:max(1, len(v) // 50)]
+        A = Ps[top] @ M @ P.T  # each reading's influence at those poses
+        h = np.einsum("ij,jk,ik->i", P, M, P)
+        i = int(np.argmax((A**2 / (1.0 + h[None, :])).sum(axis=0)))  # a reading more at i
+        w[i] += 1
+        out.append(theta[i])
+    return out
 
 
 def validation_samples(model: CollisionModel, count: int, seed: int,
@@ -231,6 +284,8 @@ def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
         sp, cfg = _safe_knots(mrobot, cfg, model, auto_knots, max_knots, probed)
     certifying = scene.has_tasks
     twice = read_twice(sp, cfg.degree) if cfg.basis == "trig" and certifying else []
+    if cfg.basis == "trig":  # where the fit would spread the readings' noise most
+        twice += read_for_noise(sp, cfg.degree, model, seed, twice)
     read = set() if probed is None else probed.read(sp)  # by the probe: not visited again
     done = [s for s in sp.samples() if (s.role, s.knot) in read]
     samples = [s for s in sp.samples() if (s.role, s.knot) not in read] + twice + (

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..basis import fekete_nodes
 from ..errors import FitError, SafelearnError
 from ..grid import grid_nodes
 from ..robot import Robot
@@ -13,6 +14,7 @@ from ..rotation import components
 
 BASES = ("psom", "trig")
 DX_MODES = ("three", "grid")
+SPACINGS = ("equidistant", "chebyshev", "fekete")
 
 
 @dataclass(frozen=True)
@@ -25,7 +27,9 @@ class DecomposedConfig:
     PSOM sub-grid size; ``residual``: learn deviations from the nominal model;
     ``orientation``: ``paper5`` or ``matrix9`` (see rotation.py); ``dx``: ``three``
     (the paper's three observations) or ``grid`` (also every nu-grid observation,
-    which shares theta0); ``spacing``: ``equidistant`` or ``chebyshev`` nodes;
+    which shares theta0); ``spacing``: ``equidistant``, ``chebyshev`` or ``fekete``
+    nodes (a trig basis's: its Fekete points where an axis has 2 degree + 1 knots,
+    basis.fekete_nodes, else equidistant; a campaign's trig fit uses them);
     tolerances in mm and orientation-element norm (None: TOL_FLOOR, raised for a
     PSOM to its estimated interpolation error); ``fill_missing``: a PSOM grid with
     knots that were not visited (unsafe) is completed by extrapolation from the
@@ -63,6 +67,9 @@ class DecomposedConfig:
     def __post_init__(self) -> None:
         if self.basis not in BASES:
             raise SafelearnError(f"unknown basis {self.basis!r}; expected one of {BASES}")
+        if self.spacing not in SPACINGS or (self.spacing == "fekete" and self.basis != "trig"):
+            raise SafelearnError(f"unknown spacing {self.spacing!r} for basis {self.basis!r}; "
+                                 f"expected one of {SPACINGS} (fekete: trig only)")
         if self.dx not in DX_MODES:
             raise SafelearnError(f"unknown dx mode {self.dx!r}; expected one of {DX_MODES}")
         components(self.orientation)
@@ -93,13 +100,17 @@ class DecomposedConfig:
         (or ``theta_box``)."""
         lo, hi = (robot.ws_lower[:3], robot.ws_upper[:3]) if self.theta_box is None else \
             self.theta_box
-        return tuple(grid_nodes(lo[j], hi[j], self.theta_counts[j], self.spacing)
-                     for j in range(3))
+        return tuple(self._nodes(lo[j], hi[j], self.theta_counts[j]) for j in range(3))
 
     def nu_nodes(self, robot: Robot) -> tuple[np.ndarray, ...]:
         """Node positions (rad) of each axis of the nu-grid over the robot's workspace."""
-        return tuple(grid_nodes(robot.ws_lower[j], robot.ws_upper[j], self.nu_counts[j - 3],
-                                self.spacing) for j in range(3, 6))
+        return tuple(self._nodes(robot.ws_lower[j], robot.ws_upper[j], self.nu_counts[j - 3])
+                     for j in range(3, 6))
+
+    def _nodes(self, lower: float, upper: float, n: int) -> np.ndarray:
+        if self.spacing == "fekete":  # the trig fit's best interpolation nodes
+            return fekete_nodes(lower, upper, n, self.degree)
+        return grid_nodes(lower, upper, n, self.spacing)
 
 
 def _counts(n: int | tuple[int, int, int]) -> tuple[int, int, int]:
