@@ -202,7 +202,7 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
               progress=None, auto_knots: bool = False,  # noqa: ANN001
               max_knots: int = 8, validation: int = 8, belief: Robot | None = None,
               pool=None, probed: Probed | None = None,  # noqa: ANN001
-              ) -> tuple[TraversalPlan, SamplePlan]:
+              noisy: bool = False) -> tuple[TraversalPlan, SamplePlan]:
     """Choose safe samples (and ``validation`` validation movements) and certify their
     traversal (robot: the nominal robot).
 
@@ -221,7 +221,9 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
     motions and detours: the same plan, sooner. ``probed``: the knots the probe read
     already (:class:`Probed`): the nu-grid is planned at its theta0, they are not visited
     again (a trig fit takes each where the probe read it), and ``plan.meta["probed"]``
-    lists them for the fit.
+    lists them for the fit. ``noisy``: the arm's readings are noisy (``--noise-mm``):
+    readings are added where the trig fit would spread their noise most
+    (:func:`read_for_noise`).
     """
     if auto_knots and config.basis == "trig" and scene.has_tasks:
         # a knot more per axis in the theta grid than the fit needs: fewer readings than
@@ -229,7 +231,7 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
         # tighter bound on what one bad reading that passed the check can do
         config = replace(config, n_theta=min(max(config.theta_counts) + 1, max_knots))
     return _make_plan(robot, scene, config, seed, progress, auto_knots, max_knots,
-                      validation, belief, pool, probed)
+                      validation, belief, pool, probed, noisy)
 
 
 def _safe_knots(mrobot: Robot, cfg: DecomposedConfig, model: CollisionModel,
@@ -271,7 +273,7 @@ def _safe_knots(mrobot: Robot, cfg: DecomposedConfig, model: CollisionModel,
 def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
                progress, auto_knots: bool, max_knots: int, validation: int,  # noqa: ANN001
                belief: Robot | None, pool=None, probed: Probed | None = None,  # noqa: ANN001
-               ) -> tuple[TraversalPlan, SamplePlan]:
+               noisy: bool = False) -> tuple[TraversalPlan, SamplePlan]:
     """make_plan once its configuration is chosen (grown here where the fit would be
     ill-determined, with ``auto_knots``)."""
     t0 = time.perf_counter()
@@ -284,7 +286,7 @@ def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
         sp, cfg = _safe_knots(mrobot, cfg, model, auto_knots, max_knots, probed)
     certifying = scene.has_tasks
     twice = read_twice(sp, cfg.degree) if cfg.basis == "trig" and certifying else []
-    if cfg.basis == "trig":  # where the fit would spread the readings' noise most
+    if cfg.basis == "trig" and noisy:  # where the fit would spread their noise most
         twice += read_for_noise(sp, cfg.degree, model, seed, twice)
     read = set() if probed is None else probed.read(sp)  # by the probe: not visited again
     done = [s for s in sp.samples() if (s.role, s.knot) in read]
@@ -332,7 +334,7 @@ def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
                                          "nu": cond if g == "nu" else 0.0})
                     return _make_plan(robot, scene, replace(
                         config, n_theta=grown.n_theta, n_nu=grown.n_nu), seed, progress,
-                        auto_knots, max_knots, validation, belief, pool, probed)
+                        auto_knots, max_knots, validation, belief, pool, probed, noisy)
                 raise SafelearnError(
                     f"{len(plan.meta['unreached_samples'])} knots no certified motion reaches "
                     f"leave the trig fit of the {g}-grid ill-determined (condition number "
@@ -408,7 +410,8 @@ def campaign_plan(robot: Robot, scene: Scene, options: RelearnOptions,
     if options.budget is not None:
         return budget_plan(robot, scene, options, belief, spent, probed)
     return make_plan(robot, scene, options.learner_config(), options.seed, progress=progress,
-                     auto_knots=options.knots is None, belief=belief, probed=probed)[0]
+                     auto_knots=options.knots is None, belief=belief, probed=probed,
+                     noisy=options.noise_mm > 0)[0]
 
 
 def probe_candidates(robot: Robot, scene: Scene, options: RelearnOptions,
@@ -479,7 +482,7 @@ def budget_plan(robot: Robot, scene: Scene, options: RelearnOptions,
     while n >= options.min_knots:
         try:
             plan, _ = make_plan(robot, scene, options.learner_config(n), options.seed,
-                                belief=belief, probed=probed)
+                                belief=belief, probed=probed, noisy=options.noise_mm > 0)
         except SafelearnError:
             plan = None  # e.g. too few safe knots for the fit: fewer knots will not help
             break
