@@ -440,7 +440,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--orientation", default="paper5", choices=["paper5", "matrix9"],
                    help="rotation elements used by the orientation search (default paper5)")
     p.add_argument("--noise-mm", type=float, default=0.0,
-                   help="std of the simulated position measurement noise, mm (default 0)")
+                   help="std of the simulated position measurement noise, mm (default 0); "
+                        "with noise the plan reads again the theta knots where the fit "
+                        "would spread it most (at most 30 readings)")
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--out", required=True, help="RUN_DIR to write")
     p.add_argument("--resume", action="store_true",
