@@ -217,7 +217,9 @@ def markdown(result: dict) -> str:
              "rack' = those within 0.15 m of the rack. Movements: probe + nu-grid + theta "
              "knots + their second readings + validation + via points + home (out and "
              "back); second readings and validation are made only where there are tasks to "
-             "certify.", "",
+             "certify, and readings where the fit would spread the noise most only with "
+             "--noise-mm (in 'again'); the knots the probe read count in its movements, not "
+             "again in the campaign's.", "",
              "| scene | method | drift | noise mm | movements (probe + nu + theta + again + "
              "validation + via + home) | unsafe knots | pos mean mm | pos p99 mm | pos max mm "
              "| ori mean / max rad | unreachable | near rack pos / ori | closest the drifted "
