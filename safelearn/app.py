@@ -48,6 +48,7 @@ from .planning import (
     costs_text,
     learner_for,
     probe_candidates,
+    probed_of,
 )
 from .probe import Belief, ProbeRefused, belief_of, probe_dir, probe_plan
 from .progress import Progress, phase
@@ -217,9 +218,8 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
                              "without --no-probe")
     if probing:
         pplan = _probe_plan(pdir, robot, mrobot, scene, options, resume,
-                            progress if isinstance(progress, Progress) else None)
-        if options.budget is not None and plan is None:  # before anything moves
-            replace(options, budget=options.budget - len(pplan.commands)).knots_per_axis()
+                            progress if isinstance(progress, Progress) else None,
+                            check_budget=plan is None)
     main_j = read_journal(run_dir / JOURNAL) if resume and (run_dir / JOURNAL).exists() \
         else None
     probe_j = read_journal(pdir / JOURNAL) if probing and resume and \
@@ -275,6 +275,7 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         run_dir.mkdir(parents=True, exist_ok=True)
         plan.save(own_plan)
     _check_plan_belief(plan, scene, believed, bscene, probing)
+    probed_of(plan)  # the knots it counts as the probe's: refused here, before anything moves
     if plan_path is not None and not own_plan.exists():  # the run holds the plan it ran
         run_dir.mkdir(parents=True, exist_ok=True)
         plan.save(own_plan)
@@ -336,10 +337,13 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
 
 def _probe_plan(pdir: Path, robot: Robot, mrobot: Robot, scene: Scene,
                 options: RelearnOptions, resume: bool,
-                progress: Progress | None = None) -> TraversalPlan:
+                progress: Progress | None = None, check_budget: bool = True,
+                ) -> TraversalPlan:
     """The probe's plan: RUN_DIR/probe/plan.json when resuming, else a new one (saved),
     which reads the knots of a trig campaign where they are free enough (planned for the
-    prior: planning.probe_candidates)."""
+    prior: planning.probe_candidates). With ``check_budget``, a ``--budget`` the probe
+    leaves too little of for the fewest knots is refused before anything is saved or moves
+    (the knots the probe reads are movements the campaign does not make)."""
     if resume and (pdir / "plan.json").exists():
         pplan = load_plan(pdir / "plan.json")
     else:
@@ -352,6 +356,10 @@ def _probe_plan(pdir: Path, robot: Robot, mrobot: Robot, scene: Scene,
                            meta=None if cand is None else {"knots": {
                                "theta0": [float(x) for x in cand.theta0],
                                "grids": list(cand.grids)}})
+        if options.budget is not None and check_budget:
+            probed = probed_knots(pplan)
+            spent = len(pplan.commands) - (0 if probed is None else len(probed.samples))
+            replace(options, budget=options.budget - spent).knots_per_axis()
         pdir.mkdir(parents=True, exist_ok=True)
         pplan.save(pdir / "plan.json")
     if pplan.scene_digest != scene.digest:
@@ -381,7 +389,7 @@ def _probe_knot_readings(pplan: TraversalPlan, plan: TraversalPlan,
                          precords: list[Record]) -> list[Record]:
     """The probe's readings of the knots the campaign's plan counts as read by it
     (``plan.meta["probed"]``), in the probe's order."""
-    read = {(str(r), int(k)) for r, k in plan.meta.get("probed") or []}
+    read = probed_of(plan)
     out = [r for r in precords if (r.role, r.knot) in read]
     if len(out) != len(read):
         raise SafelearnError("the campaign's plan counts knots as read by the probe that its "

@@ -79,10 +79,13 @@ def _fekete_unit(n: int, degree: int, width: float) -> tuple[float, ...]:
 
 def fekete_nodes(lower: float, upper: float, n: int, degree: int) -> np.ndarray:
     """The n = 2 degree + 1 nodes on [lower, upper] rad (ends included) that interpolate
-    the trig basis of ``degree`` with the largest determinant (Fekete points): their
-    Lagrange functions never exceed 1 in magnitude, so an interpolating fit spreads no
-    reading's noise beyond its own anywhere in the interval (equidistant nodes reach 1.4
-    times its variance near the ends of a 115 deg axis, three times at a box's corner).
+    the trig basis of ``degree`` with the largest determinant among those with both ends
+    (Fekete points of the interval): on intervals up to 280 deg (every axis of the shipped
+    arms) their Lagrange functions do not exceed 1 in magnitude for degree 2, so an
+    interpolating fit spreads no reading's noise beyond its own anywhere in the interval
+    (equidistant nodes reach 1.4 times its variance near the ends of a 115 deg axis, three
+    times at a box's corner); on wider intervals the ends cost that (degree 2 at 320 deg:
+    1.2).
     Any other n: equidistant (a least-squares fit on more nodes spreads its readings
     well enough evenly spaced). -> (n,) rad, increasing."""
     if n != 2 * degree + 1 or n < 3:

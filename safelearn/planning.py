@@ -368,11 +368,24 @@ def movement_costs(plan: TraversalPlan) -> dict:
     seen = [plan.samples[i] for i in plan.sample_of if i >= 0]
     roles = [s.role for s in seen]
     theta = sum(r == "theta" for r in roles)
-    probed = {int(k) for r, k in plan.meta.get("probed") or [] if r == "theta"}
+    probed = {k for r, k in probed_of(plan) if r == "theta"}
     first = len({s.knot for s in seen if s.role == "theta"} - probed)  # first readings
     return {"nu": sum(r in ("nu", "omega0", "dx") for r in roles), "theta": first,
             "theta_again": theta - first, "validation": sum(r == "validation" for r in roles),
             "via_points": int(np.sum(plan.sample_of < 0)) - 2, "home": 2}
+
+
+def probed_of(plan: TraversalPlan) -> set[tuple[str, int]]:
+    """The knots ``plan`` counts as read by the probe (``meta.probed``: [role, knot] pairs,
+    role theta or nu); a malformed list is refused in one line."""
+    raw = plan.meta.get("probed") or []
+    ok = isinstance(raw, list) and all(
+        isinstance(x, list) and len(x) == 2 and x[0] in ("theta", "nu")
+        and isinstance(x[1], int) and not isinstance(x[1], bool) and x[1] >= 0 for x in raw)
+    if not ok:
+        raise SafelearnError("the plan's meta.probed must list [role, knot] pairs (role theta "
+                             "or nu, knot a whole number >= 0): plan the campaign again")
+    return {(str(r), int(k)) for r, k in raw}
 
 
 def costs_text(costs: dict) -> str:

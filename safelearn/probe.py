@@ -46,6 +46,11 @@ from .safety.traversal import TraversalPlan, build_plan
 PROBE_POSES = 28  # calibration identifies 24 parameters; 28 poses give 168 residuals
 PROBE_BUDGET = 40  # movements the probe may cost (home, poses, via points, home)
 PROBE_SLACK = 0.05  # m of clearance beyond what the prior requires, at every probe pose
+#: of the probe's poses this many are random free poses even where the campaign's knots
+#: would do: the knots alone (the nu-grid at one theta0, the theta knots on a few wrists)
+#: leave the calibration unable to tell the wrist's offsets from the arm's, and the bound
+#: it supports twice as loose (51.7 against 25.1 mm in the open scene)
+PROBE_RANDOM = 4
 PROBE = "probe"  # RUN_DIR/probe/: the probe's plan and journal
 
 
@@ -65,7 +70,8 @@ def probe_samples(model: CollisionModel, seed: int, count: int = PROBE_POSES,
     workspace (greedy farthest point in joint space, scaled by the workspace's range,
     from the pose nearest home). The campaign's ``knots`` that are that free come first
     (a reading there is a reading of the knot: the campaign does not visit it again,
-    planning.Probed); random poses complete them where they are too few."""
+    planning.Probed), with PROBE_RANDOM random poses chosen right after the first pose;
+    random poses also complete them where they are too few."""
     robot = model.robot
     rng = np.random.default_rng(seed + 777)
     span = robot.ws_upper - robot.ws_lower
@@ -75,8 +81,8 @@ def probe_samples(model: CollisionModel, seed: int, count: int = PROBE_POSES,
         mine = [s for s, ok in zip(knots, model.surplus(q, extra=PROBE_SLACK) >= 0,
                                    strict=True) if ok]
     pool = np.array([s.q for s in mine]).reshape(-1, 6)
-    for _ in range(20):
-        if len(pool) >= 10 * count:
+    for _ in range(20):  # random free poses, as many as before whatever the knots
+        if len(pool) - len(mine) >= 10 * count:
             break
         q = rng.uniform(robot.ws_lower, robot.ws_upper, (40 * count, 6))
         pool = np.vstack([pool, q[model.surplus(q, extra=PROBE_SLACK) >= 0]])
@@ -88,11 +94,17 @@ def probe_samples(model: CollisionModel, seed: int, count: int = PROBE_POSES,
     start = np.abs(pool - robot.home).sum(axis=1)
     chosen = [int(np.argmin(np.where(knot, start, np.inf) if knot.any() else start))]
     d = np.linalg.norm(u - u[chosen[0]], axis=1)
-    while len(chosen) < count:  # the knots first while they last, then random poses
-        left = knot & (d > 0)
-        k = int(np.argmax(np.where(left, d, -np.inf) if left.any() else d))
+
+    def pick(allowed: np.ndarray) -> None:  # the farthest of the allowed from those chosen
+        k = int(np.argmax(np.where(allowed & (d > 0), d, -np.inf)))
         chosen.append(k)
-        d = np.minimum(d, np.linalg.norm(u - u[k], axis=1))
+        d[:] = np.minimum(d, np.linalg.norm(u - u[k], axis=1))
+
+    if knot.any():  # a few random poses second (the budget drops the last chosen), then
+        while len(chosen) < min(1 + PROBE_RANDOM, count) and (~knot).any():  # the knots
+            pick(~knot)
+    while len(chosen) < count:  # the knots while they last, then random poses
+        pick(knot if (knot & (d > 0)).any() else np.ones(len(pool), bool))
     return [mine[k] if k < len(mine) else Sample(PROBE, i, pool[k])
             for i, k in enumerate(chosen)]
 

@@ -60,7 +60,7 @@ def test_the_probe_reads_knots_the_campaign_does_not_repeat(clean):
 
 
 def test_a_bad_probe_reading_of_a_knot_is_measured_again(tmp_path):
-    """A 2 mm outlier on a nu knot the probe read (inside every envelope): the fit's check of
+    """A 1 mm outlier on a nu knot the probe read (inside every envelope): the fit's check of
     the readings at theta0 flags it, the campaign measures it again after its plan (a
     remeasure line numbered after its own readings) and the model is exact; the resume of
     the finished run reads the same."""
@@ -70,7 +70,7 @@ def test_a_bad_probe_reading_of_a_knot_is_measured_again(tmp_path):
     m = next(m for m, i in enumerate(pplan.sample_of) if i >= 0 and
              pplan.samples[i].role == "nu")
     out = tmp_path / "bad"
-    summary = _run(out, [f"outlier:{m}:0,2,0"])
+    summary = _run(out, [f"outlier:{m}:0,1,0"])
     assert summary.measured_again == 1
     j = read_journal(out / "journal.jsonl")
     assert [i for i, _ in j.remeasures] and all(i >= len(j.records) for i, _ in j.remeasures)
@@ -79,10 +79,41 @@ def test_a_bad_probe_reading_of_a_knot_is_measured_again(tmp_path):
     assert s["observations"] == 54
     # the resume of the finished run: no reading taken or measured again (the arm, left
     # at the knot measured again, only goes back to the plan's end along a certified motion)
-    again = _run(out, [f"outlier:{m}:0,2,0"], resume=True)
+    again = _run(out, [f"outlier:{m}:0,1,0"], resume=True)
     after = read_journal(out / "journal.jsonl")
     assert len(after.records) == len(j.records)
     assert [i for i, _ in after.remeasures] == [i for i, _ in j.remeasures]
     new = after.reentries[len(j.reentries):]  # the arm read where it rests, then moved
     assert new[0][2] and sum(not read for _, _, read in new) == again.movements_this_run
     assert again.measured_again == 1 and again.simulated_check.pos_max_mm < 1e-6
+
+
+def test_a_budget_counts_the_probes_knots_once(clean, tmp_path):
+    """A --budget the whole run fits is not refused for the movements the probe's knots
+    would have cost the campaign (each is read once, by the probe)."""
+    from safelearn.cli import main
+
+    _, summary = clean
+    out = tmp_path / "budget"
+    assert main(["relearn", "--scene", "open", "--deformation", "puma560_drift_geometric",
+                 "--degree", "1", "--budget", str(summary.movements), "--out", str(out)]) == 0
+    got = json.loads((out / "summary.json").read_text())
+    assert got["movements"] <= summary.movements and got["movement_costs"]["from_probe"] > 0
+
+
+def test_a_malformed_probed_list_is_one_line(clean, tmp_path, capsys):
+    import shutil
+
+    from safelearn.cli import main
+
+    out = tmp_path / "copy"
+    shutil.copytree(clean[0], out)
+    plan = json.loads((out / "plan.json").read_text())
+    plan["meta"]["probed"] = [["nu"]]
+    (out / "plan.json").write_text(json.dumps(plan))
+    assert main(["relearn", "--scene", "open", "--deformation", "puma560_drift_geometric",
+                 "--degree", "1", "--knots", "3", "--out", str(out), "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "movements" not in err  # refused before anything moves
+    lines = [x for x in err.splitlines() if "error" in x]
+    assert len(lines) == 1 and "meta.probed" in lines[0]

@@ -100,6 +100,10 @@ def gather(run_dir: Path, scene: Scene | None = None) -> tuple[dict, dict, objec
         raise InputError(run_dir / SIM, "scene", f"simulates scene {sim.scene!r}, but the run "
                          f"is in {scene.name!r}")
     records = read_journal(run_dir / JOURNAL).records
+    probe = run_dir / "probe" / JOURNAL  # the knots the probe read are the run's knots too
+    if probe.exists():
+        records = records + [r for r in read_journal(probe).records
+                             if r.role in ("theta", "nu")]
     knots = np.array([r.q for r in records if r.role in ("theta", "nu")])
     inserted = [c for c in (cert.of_model("learned") if cert else [])
                 if c.task.startswith("insert") and len(c.q)]
