@@ -100,7 +100,7 @@ def probe_samples(model: CollisionModel, seed: int, count: int = PROBE_POSES,
         chosen.append(k)
         d[:] = np.minimum(d, np.linalg.norm(u - u[k], axis=1))
 
-    if knot.any():  # a few random poses second (the budget drops the last chosen), then
+    if knot.any():  # a few random poses second (they stay when the budget drops some), then
         while len(chosen) < min(1 + PROBE_RANDOM, count) and (~knot).any():  # the knots
             pick(~knot)
     while len(chosen) < count:  # the knots while they last, then random poses
@@ -112,17 +112,32 @@ def probe_samples(model: CollisionModel, seed: int, count: int = PROBE_POSES,
 def probe_plan(mrobot: Robot, scene: Scene, seed: int, knots: list[Sample] | None = None,
                meta: dict | None = None) -> TraversalPlan:
     """The probe's certified traversal (home, the probe poses, home), within PROBE_BUDGET
-    movements where 24 poses allow it: the last chosen poses are dropped (detours cost
-    via points) until it fits. ``knots``: the campaign's, read first (probe_samples);
+    movements where 24 poses allow it: the poses that cost the most via points to reach
+    are dropped until it fits (where 24 of the campaign's knots do not fit, the probe is of
+    random poses, as without them). ``knots``: the campaign's, read first (probe_samples);
     ``meta``: what the campaign needs to know of them (planning.Probed)."""
     model = CollisionModel(mrobot, scene)
     samples = probe_samples(model, seed, knots=knots)
     while True:
         plan = build_plan(model, samples, mrobot.home, seed, scene.name, scene.digest,
                           {"probe": True, **(meta or {})})
-        if len(plan.commands) <= PROBE_BUDGET or len(samples) <= 24:
+        if len(plan.commands) <= PROBE_BUDGET:
             return plan
-        samples = samples[:-1]
+        if len(samples) <= 24:  # the knots cost too many detours: the probe of random poses
+            return plan if not knots else probe_plan(mrobot, scene, seed)
+        # drop the knot that cost the most via points to reach (the last one on a tie; the
+        # random poses stay while knots are left: the calibration needs them)
+        via = np.zeros(len(samples), int)
+        run = 0
+        for i in plan.sample_of[1:]:
+            if i < 0:
+                run += 1
+            else:
+                via[i], run = via[i] + run, 0
+        mine = np.array([x.role != PROBE for x in samples])
+        via = np.where(mine, via, -1) if mine.any() else via
+        drop = int(len(samples) - 1 - np.argmax(via[::-1]))
+        samples = samples[:drop] + samples[drop + 1:]
 
 
 @dataclass(frozen=True)
