@@ -92,6 +92,7 @@ VALIDATION_REPEATS = 3  # readings per validation pose (noise of their mean: sig
 #: a second reading can (two readings of leverage h each have h / (1 + h) <= 1/2)
 REPEAT_LEVERAGE = 0.9
 MAX_PLAN_CONDITION = 1e8  # a fit this ill-conditioned would amplify noise 1e8-fold
+MAX_KNOTS = 8  # per axis: the most an automatic grid grows to
 
 
 def campaign_config(config: DecomposedConfig) -> DecomposedConfig:
@@ -148,20 +149,14 @@ def read_for_noise(sp: SamplePlan, degree: int, model: CollisionModel, seed: int
     free workspace poses is at most NOISE_V99, at most NOISE_READS; ``already``: the
     second readings planned for other reasons. Known from the knots alone, before any move.
     """
-    robot = model.robot
     theta = [s for s in sp.samples() if s.role == "theta"]
     deg = (degree,) * 3
     if len(theta) < TrigModel.n_coefficients(deg):
         return []
-    rng = np.random.default_rng(seed + 4242)
-    pts = np.zeros((0, 6))
-    for _ in range(20):
-        q = rng.uniform(robot.ws_lower, robot.ws_upper, (2 * NOISE_POSES, 6))
-        pts = np.vstack([pts, q[model.clearance(q) > 0.0]])
-        if len(pts) >= NOISE_POSES:
-            break
+    pts = _free_poses(model, np.random.default_rng(seed + 4242), NOISE_POSES,
+                      2 * NOISE_POSES, 20, lambda q: model.clearance(q) > 0.0)
     P = TrigModel.design(np.array([s.q[:3] for s in theta]), deg, np.zeros(3))[0]
-    Ps = TrigModel.design(pts[:NOISE_POSES, :3], deg, np.zeros(3))[0]
+    Ps = TrigModel.design(pts[:, :3], deg, np.zeros(3))[0]
     where = {s.knot: i for i, s in enumerate(theta)}
     w = np.ones(len(theta))
     for s in already:
@@ -182,25 +177,33 @@ def read_for_noise(sp: SamplePlan, degree: int, model: CollisionModel, seed: int
     return out
 
 
+def _free_poses(model: CollisionModel, rng: np.random.Generator, count: int, batch: int,
+                rounds: int, free) -> np.ndarray:  # noqa: ANN001
+    """Up to ``count`` random workspace poses (k, 6) rad that ``free(q) -> (n,) bool``
+    keeps, drawn ``batch`` at a time for at most ``rounds`` draws."""
+    robot = model.robot
+    out = np.zeros((0, 6))
+    for _ in range(rounds):
+        q = rng.uniform(robot.ws_lower, robot.ws_upper, (batch, 6))
+        out = np.vstack([out, q[free(q)]])
+        if len(out) >= count:
+            break
+    return out[:count]
+
+
 def validation_samples(model: CollisionModel, count: int, seed: int,
                        repeats: int = VALIDATION_REPEATS) -> list[Sample]:
     """``count`` validation poses, each visited ``repeats`` times in a row (a movement
     each, so that the certifier can average the readings): random workspace poses free
     with the margin (and the knots' slack), evidence of the learned model's error."""
-    robot = model.robot
-    rng = np.random.default_rng(seed + 12345)
-    out: list[np.ndarray] = []
-    for _ in range(50):
-        q = rng.uniform(robot.ws_lower, robot.ws_upper, (8 * count, 6))
-        out += list(q[model.surplus(q) >= KNOT_SLACK])
-        if len(out) >= count:
-            break
-    return [Sample("validation", i, x) for i, x in enumerate(out[:count]) for _ in range(repeats)]
+    out = _free_poses(model, np.random.default_rng(seed + 12345), count, 8 * count, 50,
+                      lambda q: model.surplus(q) >= KNOT_SLACK)
+    return [Sample("validation", i, x) for i, x in enumerate(out) for _ in range(repeats)]
 
 
 def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 0,
               progress=None, auto_knots: bool = False,  # noqa: ANN001
-              max_knots: int = 8, validation: int = 8, belief: Robot | None = None,
+              max_knots: int = MAX_KNOTS, validation: int = 8, belief: Robot | None = None,
               pool=None, probed: Probed | None = None,  # noqa: ANN001
               noisy: bool = False) -> tuple[TraversalPlan, SamplePlan]:
     """Choose safe samples (and ``validation`` validation movements) and certify their
@@ -225,13 +228,20 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
     readings are added where the trig fit would spread their noise most
     (:func:`read_for_noise`).
     """
-    if auto_knots and config.basis == "trig" and scene.has_tasks:
-        # a knot more per axis in the theta grid than the fit needs: fewer readings than
-        # reading every knot twice (when there are as many knots as coefficients), and a
-        # tighter bound on what one bad reading that passed the check can do
-        config = replace(config, n_theta=min(max(config.theta_counts) + 1, max_knots))
+    if auto_knots:
+        config = _auto_theta(config, scene, max_knots)
     return _make_plan(robot, scene, config, seed, progress, auto_knots, max_knots,
                       validation, belief, pool, probed, noisy)
+
+
+def _auto_theta(config: DecomposedConfig, scene: Scene, max_knots: int) -> DecomposedConfig:
+    """The automatic theta grid of a trig fit in a scene with tasks: a knot more per axis
+    than the fit needs (fewer readings than reading every knot twice, when there are as
+    many knots as coefficients, and a tighter bound on what one bad reading that passed
+    the check can do)."""
+    if config.basis == "trig" and scene.has_tasks:
+        return replace(config, n_theta=min(max(config.theta_counts) + 1, max_knots))
+    return config
 
 
 def _safe_knots(mrobot: Robot, cfg: DecomposedConfig, model: CollisionModel,
@@ -289,8 +299,9 @@ def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
     if cfg.basis == "trig" and noisy:  # where the fit would spread their noise most
         twice += read_for_noise(sp, cfg.degree, model, seed, twice)
     read = set() if probed is None else probed.read(sp)  # by the probe: not visited again
-    done = [s for s in sp.samples() if (s.role, s.knot) in read]
-    samples = [s for s in sp.samples() if (s.role, s.knot) not in read] + twice + (
+    planned = sp.samples()
+    done = [s for s in planned if (s.role, s.knot) in read]
+    samples = [s for s in planned if (s.role, s.knot) not in read] + twice + (
         validation_samples(model, validation, seed) if certifying else [])
     if not any(s.role == "nu" for s in samples + done) or \
             not any(s.role == "theta" for s in samples + done):
@@ -436,14 +447,13 @@ def probe_candidates(robot: Robot, scene: Scene, options: RelearnOptions,
     if options.basis != "trig":
         return None
     mrobot = scene.mission_robot(robot)
+    auto = options.knots is None and options.budget is None  # as campaign_plan's
     cfg = campaign_config(options.learner_config(options.knots_per_axis()
                                                  if options.budget is not None else None))
-    if options.knots is None and options.budget is None and scene.has_tasks:
-        cfg = replace(cfg, n_theta=max(cfg.theta_counts) + 1)  # as make_plan's auto knots
+    cfg = _auto_theta(cfg, scene, MAX_KNOTS) if auto else cfg
     with phase(progress, "planning the probe: the knots safe with the prior"):
-        sp, _ = _safe_knots(mrobot, cfg, CollisionModel(mrobot, scene),
-                            auto_knots=options.knots is None and options.budget is None,
-                            max_knots=8)
+        sp, _ = _safe_knots(mrobot, cfg, CollisionModel(mrobot, scene), auto_knots=auto,
+                            max_knots=MAX_KNOTS)
     return Probed(sp.theta0, tuple(sp.samples()), (len(sp.theta_knots), len(sp.nu_knots)))
 
 
@@ -470,9 +480,10 @@ class Probed:
             k = s.knot
             if s.role != "theta" or not 0 <= k < len(theta):
                 continue
-            others = np.delete(theta[safe], np.flatnonzero(np.flatnonzero(safe) == k), axis=0)
+            others = safe.copy()
+            others[k] = False
             if not np.abs(nus - s.q[3:]).max(axis=1).min(initial=np.inf) <= 1e-12 or \
-                    (np.abs(others - s.q[:3]).max(axis=1) <= 1e-9).any():
+                    (np.abs(theta[others] - s.q[:3]).max(axis=1) <= 1e-9).any():
                 continue
             theta[k], wrist[k], safe[k] = s.q[:3], s.q[3:], True
         return replace(sp, theta_knots=theta, theta_wrist=wrist, theta_safe=safe)
