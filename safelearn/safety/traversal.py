@@ -274,30 +274,33 @@ def certified_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed
         path = og.PathGeometric(ss.getSolutionPath())
         pts = [np.array(list(s[0:6])) for s in path.getStates()]
         pts[0], pts[-1] = np.array(qa, float), np.array(qb, float)
-        pts = _shortcut(model, pts)
-        checks = []
-        for a, b in zip(pts[:-1], pts[1:], strict=True):
-            checks.append(model.validate_segment(a, b))
-            if not checks[-1].free:
-                break
-        else:
+        pts, checks = _shortcut(model, pts)
+        if all(c.free for c in checks):
             return pts, checks
     raise PlanningFailed(f"no certified detour found between {np.round(qa, 3).tolist()} and "
                          f"{np.round(qb, 3).tolist()}")
 
 
-def _shortcut(model: CollisionModel, pts: list[np.ndarray]) -> list[np.ndarray]:
+def _shortcut(model: CollisionModel, pts: list[np.ndarray],
+              ) -> tuple[list[np.ndarray], list[SegmentCheck]]:
     """The detour's waypoints with every one the arm can skip left out: from each kept
     waypoint, straight to the furthest later one whose straight motion is certified free
     (OMPL's simplification smooths its path with splines, which adds waypoints, and
-    checks states at its own resolution; every via point is a movement of the plan)."""
-    out, i = [pts[0]], 0
+    checks states at its own resolution; every via point is a movement of the plan), and
+    the certification of each piece kept, as travelled; it stops at the first piece that
+    is not free (the detour is then not certified)."""
+    out, checks, i = [pts[0]], [], 0
     while i < len(pts) - 1:
-        j = next(j for j in range(len(pts) - 1, i, -1)
-                 if j == i + 1 or model.validate_segment(pts[i], pts[j]).free)
+        for j in range(len(pts) - 1, i, -1):
+            check = model.validate_segment(pts[i], pts[j])
+            if check.free or j == i + 1:
+                break
         out.append(pts[j])
+        checks.append(check)
+        if not check.free:
+            break
         i = j
-    return out
+    return out, checks
 
 
 # ------------------------------------------------------------------ the plan
