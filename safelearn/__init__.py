@@ -30,7 +30,7 @@ _EXPORTS = {
     "load_robot": "robot", "Robot": "robot",
     "load_scene": "safety.scene", "Scene": "safety.scene",
     "load_deformation": "deformation", "Deformation": "deformation",
-    "SimulatedArm": "arm", "Arm": "arm", "Observation": "arm", "Noise": "arm",
+    "SimulatedArm": "sim.arm", "Arm": "arm", "Observation": "arm", "Noise": "sim.arm",
     "RelearnOptions": "planning",
     "relearn": "app", "plan": "app", "certify": "app", "simulate": "app", "demo": "app",
     "RelearnSummary": "app",

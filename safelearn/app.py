@@ -24,7 +24,6 @@ from typing import NoReturn
 
 import numpy as np
 
-from .arm import Noise, SimulatedArm
 from .campaign import JOURNAL, STOPPED, execute_plan, read_journal, remeasure
 from .certificates import (
     Certificate,
@@ -35,8 +34,6 @@ from .certificates import (
 )
 from .deformation import Deformation, load_deformation, sample_deformation
 from .errors import OutlierReading, ProtectiveStop, SafelearnError, SafetyViolation
-from .evaluation import ErrorCheck, scene_check
-from .faults import Fault, FaultyArm
 from .fileio import JsonResult, load_json_object, write_atomic
 from .learners import DecomposedIK, nominal_ik
 from .learners.fitting import check_repeats
@@ -56,13 +53,17 @@ from .records import Record
 from .report.render import write_report
 from .resources import data_path
 from .robot import DEG, MM, Robot, load_robot
-from .safety.audit import ZoneDistance, zone_and_other_distances
 from .safety.collision import CollisionModel
 from .safety.monitor import Envelope, Stop
 from .safety.scene import Scene, load_scene
 from .safety.traversal import PlanSummary, TraversalPlan, load_plan
 from .scene_check import require_scene
-from .tasks import CardTask, SimulationResult, TaskRun, Watch, select_tasks, simulate_task
+from .sim.arm import Noise, SimulatedArm
+from .sim.audit import ZoneDistance, zone_and_other_distances
+from .sim.evaluation import ErrorCheck, workspace_check
+from .sim.faults import Fault, FaultyArm
+from .sim.tasks import simulate_task
+from .tasks import CardTask, SimulationResult, TaskRun, Watch, select_tasks
 from .workspace import WorkspaceResult, member_certificate
 from .workspace import certify_workspace as workspace_certificates
 
@@ -304,8 +305,8 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     if n_check:
         with phase(progress, f"checking the learned and the nominal IK on {n_check} free "
                    "poses of the drifted arm"):
-            checks = {"simulated_check": scene_check(model, arm, scene, n_check, options.seed),
-                      "nominal_check": scene_check(nominal_ik(mrobot), arm, scene, n_check,
+            checks = {"simulated_check": workspace_check(model, arm, scene, n_check, options.seed),
+                      "nominal_check": workspace_check(nominal_ik(mrobot), arm, scene, n_check,
                                                    options.seed)}
     summary = RelearnSummary(
         robot=robot.name, scene=scene.name, method="decomposed", basis=cfg.basis,

@@ -110,11 +110,11 @@ def _cmd_urdf(args: argparse.Namespace) -> int:
 def _cmd_relearn(args: argparse.Namespace) -> int:
     from . import app
     from .deformation import load_deformation
-    from .faults import parse_fault
     from .planning import RelearnOptions
     from .progress import Progress
     from .robot import load_robot
     from .safety.scene import load_scene
+    from .sim.faults import parse_fault
 
     robot = load_robot(args.robot)
     robot.check_spherical_wrist()
@@ -186,9 +186,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from . import app
     from .certificates import CertificationResult
     from .deformation import load_deformation
-    from .faults import parse_fault
     from .progress import Progress
     from .safety.scene import load_scene
+    from .sim.faults import parse_fault
 
     cert = CertificationResult.load(args.cert) if args.cert else None
     result = app.simulate(args.run_dir, load_scene(args.scene),
@@ -343,9 +343,9 @@ def _creep(spec: str) -> tuple[int, float]:
 
 def _cmd_operate(args: argparse.Namespace) -> int:
     from .deformation import load_deformation
-    from .faults import parse_fault
     from .operate import OperateOptions, operate
     from .safety.scene import load_scene
+    from .sim.faults import parse_fault
 
     options = OperateOptions(
         cycles=args.cycles, noise_mm=args.noise_mm, noise_rad=args.noise_rad, seed=args.seed,

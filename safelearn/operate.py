@@ -53,12 +53,11 @@ from pathlib import Path
 import numpy as np
 
 from .app import load_run
-from .arm import Noise, Observation, SimulatedArm
+from .arm import Observation
 from .campaign import STOPPED
 from .certificates import TOOL_EXTENT, Certificate, certify_task, run_digests, validation_misfit
 from .deformation import Deformation
 from .errors import InputError, ProtectiveStop, SafelearnError
-from .faults import Fault, FaultyArm, slip
 from .fileio import JsonResult, write_atomic
 from .learners import DecomposedIK
 from .online import (
@@ -88,12 +87,15 @@ from .probe import probe_dir, probe_plan
 from .progress import Progress, phase
 from .robot import DEG, Robot, load_robot
 from .rotation import geodesic
-from .safety.audit import real_scene
 from .safety.collision import CollisionModel
 from .safety.monitor import Envelope, Stop
 from .safety.scene import Scene
 from .safety.traversal import PlanningFailed, load_plan, plan_detour
-from .tasks import CardTask, TaskRun, card_tasks, simulate_task, task_collision_model
+from .sim.arm import Noise, SimulatedArm
+from .sim.audit import real_scene
+from .sim.faults import Fault, FaultyArm, slip
+from .sim.tasks import simulate_task
+from .tasks import CardTask, TaskRun, card_tasks, task_collision_model
 
 FORMAT = "safelearn-operate"
 JOURNAL = "journal.jsonl"

@@ -1,5 +1,6 @@
 """The layering that docs/architecture.md states: every import points to the same or a lower
-layer, every module has a layer, and there is no import circle."""
+layer, every module has a layer, there is no import circle, and nothing below the application
+layer imports the simulated world (``sim/``)."""
 
 import ast
 import re
@@ -28,12 +29,13 @@ def module_name(path: Path) -> str:
     return ".".join(parts)
 
 
-def imports_of(path: Path) -> set[str]:
-    """Every safelearn module imported by ``path``, at module level or inside functions."""
+def imports_of(path: Path, source: str | None = None) -> set[str]:
+    """Every safelearn module imported by ``path`` (its text, or ``source`` in its place), at
+    module level or inside functions."""
     name = module_name(path)
     package = name.split(".") if path.name == "__init__.py" else name.split(".")[:-1]
     out = set()
-    for node in ast.walk(ast.parse(path.read_text())):
+    for node in ast.walk(ast.parse(path.read_text() if source is None else source)):
         if isinstance(node, ast.ImportFrom):
             if node.level:
                 base = package[:len(package) - node.level + 1]
@@ -99,3 +101,40 @@ def test_the_walk_sees_imports():
     g = graph()
     assert "robot" in g["deformation"] and "representation" in g["learners.solving"]
     assert "app" in g["cli"] and "records" in g["safety.sampling"]
+
+
+def sim_leaks(g: dict[str, set[str]], layers: dict[str, int]) -> list[str]:
+    """Imports of the simulated world (``sim`` and ``sim.*``) by a module below the
+    application layer: the controller must see the world only through the Arm protocol
+    (it holds the true drift)."""
+    app = layers["app"]
+    return [f"{m} imports {t}" for m, targets in sorted(g.items())
+            if not (m == "sim" or m.startswith("sim.")) and layers.get(m, app) < app
+            for t in sorted(targets) if t == "sim" or t.startswith("sim.")]
+
+
+def test_nothing_below_the_application_imports_the_simulated_world():
+    layers, g = declared_layers(), graph()
+    assert not sim_leaks(g, layers)
+    assert layers["sim.arm"] < layers["app"] <= layers["operate"], "sim sits under the application"
+    users = {m for m, targets in g.items() if not m.startswith("sim")
+             and any(t.startswith("sim") for t in targets)}
+    assert users and all(layers[m] >= layers["app"] for m in users), users
+
+
+def test_the_sim_rule_can_fail():
+    """Mutation checks: a planner that reached for the true drift, in its source or in the
+    graph, is caught (and so is one that imports the package ``sim`` itself)."""
+    layers = declared_layers()
+    src = (PACKAGE / "planning.py").read_text()
+    mutated = graph()
+    mutated["planning"] = imports_of(PACKAGE / "planning.py",
+                                     src + "\nfrom .sim.arm import SimulatedArm\n")
+    assert sim_leaks(mutated, layers) == ["planning imports sim.arm"]
+    mutated = graph()
+    mutated["safety.monitor"] = mutated["safety.monitor"] | {"sim"}
+    assert sim_leaks(mutated, layers) == ["safety.monitor imports sim"]
+    mutated = graph()
+    mutated["tasks"] = imports_of(PACKAGE / "tasks.py", (PACKAGE / "tasks.py").read_text()
+                                  + "\nfrom safelearn.sim import faults\n")
+    assert sim_leaks(mutated, layers) == ["tasks imports sim.faults"]

@@ -3,11 +3,11 @@
 import numpy as np
 
 from safelearn.analytic import analytic_ik
-from safelearn.arm import SimulatedArm
 from safelearn.baselines import calibrate, pinocchio_dls
 from safelearn.deformation import sample_deformation
 from safelearn.records import Record, Sample
 from safelearn.robot import load_robot
+from safelearn.sim.arm import SimulatedArm
 
 TOOL = np.array([0.01, -0.02, 0.12])
 

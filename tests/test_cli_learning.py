@@ -150,10 +150,10 @@ def test_relearn_in_the_bare_scene_is_the_papers_setting(tmp_path, monkeypatch):
     assert summary["simulated_check"]["pos_mean_mm"] < 1e-5  # exact up to the solver's tol
     # poses where the five paper elements hold a false minimum of the wrist search (near
     # q5 = 0 only q4 + q6 is seen; one search stops at the q4 limit): all nine decide
-    from safelearn.arm import SimulatedArm
     from safelearn.learners.solving import DecomposedIK
     from safelearn.model_io import load_model
     from safelearn.safety.scene import load_scene
+    from safelearn.sim.arm import SimulatedArm
 
     model = load_model(out)
     robot = load_scene("bare").mission_robot(load_robot("puma560"))

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
-from safelearn.arm import SimulatedArm
 from safelearn.deformation import load_deformation, sample_deformation
 from safelearn.errors import FitError, InputError
 from safelearn.ik import pose_errors
@@ -16,6 +15,7 @@ from safelearn.learners.standard import StandardLearner
 from safelearn.model_io import load_model, save_model
 from safelearn.records import run_samples
 from safelearn.robot import load_robot
+from safelearn.sim.arm import SimulatedArm
 
 
 def learn(robot, drift, **cfg):

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 from conftest import ROOT
 
-from safelearn.arm import Arm, Noise, SimulatedArm
+from safelearn.arm import Arm
 from safelearn.deformation import Deformation, load_deformation, sample_deformation
 from safelearn.errors import InputError, InvalidMotion, OutsideJointLimits
+from safelearn.sim.arm import Noise, SimulatedArm
 
 DEG = np.pi / 180
 

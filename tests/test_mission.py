@@ -224,7 +224,7 @@ def test_simulate_runs_the_certified_joints_and_refuses_other_files(run, tmp_pat
                  str(GEOMETRIC), "--task", "insert_slot4", "--cert", str(cert), "--out",
                  str(out)]) == 0
     # the joints run are the certificate's: the same result as simulating them directly
-    from safelearn.tasks import simulate_task
+    from safelearn.sim.tasks import simulate_task
 
     scene = load_scene("station_rack")
     task = next(t for t in card_tasks(scene) if t.name == "insert_slot4")

@@ -8,7 +8,7 @@ import pytest
 import yaml
 from conftest import ROOT
 
-from safelearn.arm import Observation, SimulatedArm
+from safelearn.arm import Observation
 from safelearn.campaign import execute_plan, read_journal
 from safelearn.cli import main
 from safelearn.deformation import load_deformation
@@ -16,10 +16,11 @@ from safelearn.errors import ProtectiveStop
 from safelearn.learners import DecomposedConfig
 from safelearn.planning import make_plan
 from safelearn.robot import load_robot
-from safelearn.safety.audit import real_scene, true_distances
 from safelearn.safety.collision import drift_bound
 from safelearn.safety.monitor import Envelope
 from safelearn.safety.scene import load_scene
+from safelearn.sim.arm import SimulatedArm
+from safelearn.sim.audit import real_scene, true_distances
 
 
 @pytest.fixture(scope="module")
@@ -296,8 +297,8 @@ def test_violations_are_counted_and_block_certification(station, tmp_path, capsy
     d = true_distances(robot, scene, None, np.repeat(q, 2, axis=0))
     if all(v.violations == 0 for v in d.values()):  # find a pose that is inside a margin
         qs = np.random.default_rng(3).uniform(robot.lower, robot.upper, (400, 6))
-        from safelearn.safety.audit import real_scene
         from safelearn.safety.collision import CollisionModel
+        from safelearn.sim.audit import real_scene
 
         near = CollisionModel(robot, real_scene(scene, None)).clearance(qs) < 0.005
         q = qs[near][:1]
@@ -330,10 +331,10 @@ def test_a_reading_that_disagrees_with_the_others_is_not_learned_from(plan_path,
     """A 2.4 mm error in one theta-grid reading (inside the 69 mm envelope) is found by the
     leave-one-out check: nothing is learned, relearn would exit 3. The same campaign without
     the bad reading, and with 0.05 mm noise on every reading, learns."""
-    from safelearn.arm import Noise
     from safelearn.errors import OutlierReading
     from safelearn.planning import learner_for
     from safelearn.safety.traversal import load_plan
+    from safelearn.sim.arm import Noise
 
     scene, robot = station
     plan = load_plan(plan_path)

@@ -4,7 +4,6 @@ targeted campaign's fit and the one-bad-reading term, on the nominal model (exac
 import numpy as np
 import pytest
 
-from safelearn.arm import Noise, SimulatedArm
 from safelearn.deformation import Deformation
 from safelearn.learners import nominal_ik
 from safelearn.online import (
@@ -24,6 +23,7 @@ from safelearn.online import (
 )
 from safelearn.robot import DEG, MM
 from safelearn.safety.scene import DriftPrior
+from safelearn.sim.arm import Noise, SimulatedArm
 
 SIGMA = 0.1 * MM
 SCALES = noise_scales(SIGMA)

@@ -11,11 +11,11 @@ from conftest import ROOT
 from safelearn.cli import main
 from safelearn.deformation import load_deformation
 from safelearn.errors import InputError, ProtectiveStop, SafelearnError
-from safelearn.faults import ArmStalled, parse_fault
 from safelearn.operate import JOURNAL, OperateOptions, operate
 from safelearn.probe import probe_dir, probe_plan
 from safelearn.robot import DEG, load_robot
 from safelearn.safety.scene import load_scene
+from safelearn.sim.faults import ArmStalled, parse_fault
 
 GEOMETRIC = ROOT / "robots" / "puma560_drift_geometric.yaml"
 

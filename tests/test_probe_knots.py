@@ -20,7 +20,7 @@ GEOMETRIC = data_path("robots", "puma560_drift_geometric.yaml")
 
 
 def _run(out, faults=None, resume=False):
-    from safelearn.faults import parse_fault
+    from safelearn.sim.faults import parse_fault
 
     return relearn(load_robot("puma560"), load_deformation(GEOMETRIC),
                    RelearnOptions(degree=1, knots=3), out, scene=load_scene("open"),

@@ -9,7 +9,6 @@ import pytest
 import yaml
 from conftest import ROOT
 
-from safelearn.arm import SimulatedArm
 from safelearn.campaign import UnsafePlan, execute_plan
 from safelearn.deformation import load_deformation
 from safelearn.errors import InputError
@@ -17,7 +16,6 @@ from safelearn.learners import DecomposedConfig
 from safelearn.planning import learner_for, make_plan
 from safelearn.records import Sample
 from safelearn.robot import load_robot
-from safelearn.safety.audit import executed_path, risk_zone_distances
 from safelearn.safety.collision import CAP, CollisionModel
 from safelearn.safety.scene import load_scene
 from safelearn.safety.traversal import (
@@ -28,6 +26,8 @@ from safelearn.safety.traversal import (
     serpentine,
     travel,
 )
+from safelearn.sim.arm import SimulatedArm
+from safelearn.sim.audit import executed_path, risk_zone_distances
 
 STATION = yaml.safe_load((ROOT / "scenes" / "station_rack.yaml").read_text())
 

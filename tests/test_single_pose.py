@@ -6,7 +6,6 @@ import pytest
 
 from safelearn import basis
 from safelearn.analytic import ClosedForm, analytic_ik, wrap_into
-from safelearn.arm import SimulatedArm
 from safelearn.basis import TrigModel
 from safelearn.bench.peers import dh_fk
 from safelearn.deformation import load_deformation, sample_deformation
@@ -16,6 +15,7 @@ from safelearn.learners import DecomposedConfig, DecomposedLearner, nominal_ik, 
 from safelearn.records import run_samples
 from safelearn.robot import ROBOTS_DIR, load_robot
 from safelearn.rotation import nearest_rotation, project_so3
+from safelearn.sim.arm import SimulatedArm
 
 TOOL = np.array([0.0, 0.0, 0.12])
 

@@ -28,9 +28,9 @@ from ..fileio import JsonResult
 from ..learners import DecomposedConfig
 from ..planning import RelearnOptions, make_plan
 from ..robot import ROBOTS_DIR, load_robot
-from ..safety.audit import executed_path
 from ..safety.collision import CollisionModel
 from ..safety.scene import load_scene
+from ..sim.audit import executed_path
 from .study import StudyOptions, check_journal, run_trials
 
 

@@ -51,13 +51,13 @@ from .. import app
 from ..basis import TrigModel
 from ..deformation import Deformation, sample_deformation
 from ..errors import SafelearnError, SafetyStop
-from ..faults import Fault
 from ..fileio import JsonResult
 from ..learners import DecomposedConfig
 from ..planning import RelearnOptions, make_plan
 from ..robot import DEG, MM, load_robot
 from ..safety.scene import load_scene
 from ..safety.traversal import TraversalPlan, load_plan
+from ..sim.faults import Fault
 from .study import Study, StudyOptions, check_journal, trial_seed
 
 LEVERAGE_KNOTS = 8  # outlier_leverage draws among this many highest-leverage readings

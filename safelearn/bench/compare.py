@@ -23,15 +23,15 @@ from pathlib import Path
 
 import numpy as np
 
-from ..arm import Noise, SimulatedArm
 from ..baselines import calibrate
 from ..deformation import sample_deformation
-from ..evaluation import evaluate
 from ..fileio import JsonResult
 from ..learners import DecomposedConfig, DecomposedLearner, nominal_ik
 from ..learners.standard import StandardLearner
 from ..records import Record, Sample, run_samples
 from ..robot import load_robot
+from ..sim.arm import Noise, SimulatedArm
+from ..sim.evaluation import evaluate
 from . import speed
 from .study import StudyOptions, check_journal, run_trials
 

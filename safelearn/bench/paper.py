@@ -17,14 +17,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ..arm import SimulatedArm
 from ..deformation import Deformation, load_deformation, sample_deformation
-from ..evaluation import ErrorCheck, evaluate
 from ..ik import ErrorStats
 from ..learners import DecomposedConfig, DecomposedLearner, nominal_ik
 from ..learners.standard import StandardLearner
 from ..records import run_samples
 from ..robot import ROBOTS_DIR, Robot, load_robot
+from ..sim.arm import SimulatedArm
+from ..sim.evaluation import ErrorCheck, evaluate
 
 #: the paper's Table 1 (standard) and Table 2 (decomposed): movements, pos mean/std mm,
 #: ori mean/std rad

@@ -127,11 +127,11 @@ def mutate_jsonl(text: str, rng: random.Random) -> str:
 
 def _journal(work: Path) -> Path:
     """A real journal of a small campaign."""
-    from ..arm import SimulatedArm
     from ..campaign import execute_plan
     from ..robot import load_robot
     from ..safety.scene import load_scene
     from ..safety.traversal import load_plan
+    from ..sim.arm import SimulatedArm
 
     plan = load_plan(work / "plan.json")
     robot = load_scene("open").mission_robot(load_robot("puma560"))
@@ -155,7 +155,7 @@ def formats(work: Path) -> dict[str, tuple[Path, Callable, Callable]]:
     robot = load_robot("puma560")
     plan, _ = make_plan(robot, load_scene("open"), DecomposedConfig(4, 4, "trig", 1))
     plan_path = plan.save(work / "plan.json")
-    from ..arm import SimulatedArm
+    from ..sim.arm import SimulatedArm
 
     learner = DecomposedLearner(robot, DecomposedConfig(3, 3, "trig", 1))
     model = learner.fit(run_samples(SimulatedArm(robot), learner.samples()))
@@ -288,10 +288,10 @@ def scene_case(shared: dict, item: dict) -> dict:
 
     from ..records import Sample
     from ..robot import load_robot
-    from ..safety.audit import executed_path
     from ..safety.collision import CollisionModel
     from ..safety.scene import SCENES_DIR, load_scene
     from ..safety.traversal import PlanningFailed, build_plan
+    from ..sim.audit import executed_path
 
     seed = int(item["seed"])
     rng = np.random.default_rng(seed)

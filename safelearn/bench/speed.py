@@ -23,7 +23,6 @@ from contextlib import contextmanager
 import numpy as np
 
 from ..analytic import analytic_ik
-from ..arm import SimulatedArm
 from ..baselines import pinocchio_dls
 from ..deformation import Deformation, load_deformation, sample_deformation
 from ..ik import pose_errors
@@ -32,6 +31,7 @@ from ..learners.standard import StandardLearner
 from ..pinocchio_model import PinocchioModel
 from ..records import run_samples
 from ..robot import ROBOTS_DIR, Robot, load_robot
+from ..sim.arm import SimulatedArm
 from .peers import Peer, dh_fk, rtb_ik_lm, trac_ik
 
 TOOL = np.array([0.0, 0.0, 0.12])

@@ -37,7 +37,8 @@ from ..robot import load_robot
 from ..rotation import geodesic
 from ..safety.scene import load_scene
 from ..scene_check import rack_shifted
-from ..tasks import STEP, CardTask, card_lever, simulate_task
+from ..sim.tasks import simulate_task
+from ..tasks import STEP, CardTask, card_lever
 from ..workspace import cells_holding, default_regions
 
 TARGET_FRACTION, TARGET_S = 0.95, 300.0

@@ -12,8 +12,8 @@ import numpy as np
 from ..deformation import Deformation
 from ..fileio import JsonResult
 from ..robot import Robot
-from .collision import CAP, CollisionModel
-from .scene import DriftPrior, Scene
+from ..safety.collision import CAP, CollisionModel
+from ..safety.scene import DriftPrior, Scene
 
 NO_PRIOR = DriftPrior(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .arm import Observation
-from .errors import InputError, SafetyStop
-from .robot import DEG, MM, N_JOINTS
+from ..arm import Observation
+from ..errors import InputError, SafetyStop
+from ..robot import DEG, MM, N_JOINTS
 
 KINDS = ("outlier", "slip", "stall")
 

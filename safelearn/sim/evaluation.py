@@ -11,11 +11,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ..fileio import JsonResult
+from ..ik import ErrorStats, pose_errors
+from ..safety.collision import CollisionModel
+from ..safety.scene import Scene
 from .arm import SimulatedArm
-from .fileio import JsonResult
-from .ik import ErrorStats, pose_errors
-from .safety.collision import CollisionModel
-from .safety.scene import Scene
 
 NEAR_RISK_ZONE = 0.15  # m: poses this close to a risk zone are also evaluated apart
 
@@ -66,7 +66,7 @@ def evaluate(model, arm: SimulatedArm, q_test: np.ndarray) -> ErrorCheck:  # noq
                       queries_per_s=len(q_test) / dt, pos_p99_mm=float(np.percentile(pos, 99)))
 
 
-def scene_check(model, arm: SimulatedArm, scene: Scene, n: int, seed: int,  # noqa: ANN001
+def workspace_check(model, arm: SimulatedArm, scene: Scene, n: int, seed: int,  # noqa: ANN001
                 ) -> ErrorCheck:
     """IK error on ``n`` random collision-free workspace poses of the true arm, and on those of
     them near the risk zones (within NEAR_RISK_ZONE)."""
