@@ -55,6 +55,7 @@ from .resources import data_path
 from .robot import DEG, MM, Robot, load_robot
 from .safety.collision import CollisionModel
 from .safety.monitor import Envelope, Stop
+from .safety.plan_meta import ProbeKnots
 from .safety.scene import Scene, load_scene
 from .safety.traversal import PlanSummary, TraversalPlan, load_plan
 from .scene_check import require_scene
@@ -212,7 +213,7 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     # a plan given by the user is run as certified (with the prior); our own starts with
     # the probe unless told not to, or unless there is nothing around the arm to probe for
     probing = plan_path is None and (options.probe and bool(scene.obstacles) if plan is None
-                                     else bool(plan.meta.get("belief")))
+                                     else plan.meta.belief)
     pdir, pplan = probe_dir(run_dir), None
     if resume and not probing and plan_path is None and (pdir / JOURNAL).exists():
         raise SafelearnError(f"{pdir} exists: this run started with the probe; resume it "
@@ -272,7 +273,7 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
                              spent=0 if pplan is None else len(pplan.commands),
                              progress=progress if isinstance(progress, Progress) else None,
                              probed=None if pplan is None else probed_knots(pplan))
-        plan.meta["belief"] = probing
+        plan.meta = replace(plan.meta, belief=probing)
         run_dir.mkdir(parents=True, exist_ok=True)
         plan.save(own_plan)
     _check_plan_belief(plan, scene, believed, bscene, probing)
@@ -322,7 +323,7 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         g_condition=model.g_learned.diagnostics().get("condition"),
         tolerances={"position_mm": model.tolerances[0], "orientation": model.tolerances[1]},
         measured_again=remeasured, probe_movements=0 if pplan is None else len(pplan.commands),
-        movement_costs=plan.meta.get("movements"),
+        movement_costs=plan.meta.movements,
         probe=belief, risk_zones_true_arm=zones, others_true_arm=others, **checks,
         scene_file=None if scene.source is None else str(Path(scene.source).resolve()),
         scene_digest=scene.digest)
@@ -354,9 +355,9 @@ def _probe_plan(pdir: Path, robot: Robot, mrobot: Robot, scene: Scene,
         cand = probe_candidates(robot, scene, options, progress)
         pplan = probe_plan(mrobot, scene, options.seed,
                            knots=None if cand is None else list(cand.samples),
-                           meta=None if cand is None else {"knots": {
-                               "theta0": [float(x) for x in cand.theta0],
-                               "grids": list(cand.grids)}})
+                           knots_meta=None if cand is None else ProbeKnots(
+                               (float(cand.theta0[0]), float(cand.theta0[1]),
+                                float(cand.theta0[2])), (int(cand.grids[0]), int(cand.grids[1]))))
         if options.budget is not None and check_budget:
             probed = probed_knots(pplan)
             spent = len(pplan.commands) - (0 if probed is None else len(probed.samples))
@@ -370,17 +371,10 @@ def _probe_plan(pdir: Path, robot: Robot, mrobot: Robot, scene: Scene,
 
 def probed_knots(pplan: TraversalPlan) -> Probed | None:
     """The campaign's knots the probe's plan reads (None: it reads none)."""
-    knots = pplan.meta.get("knots")
-    if not isinstance(knots, dict):
+    knots = pplan.meta.knots  # validated where the plan was read
+    if knots is None:
         return None
-    try:
-        theta0 = np.array(knots["theta0"], dtype=float)
-        grids = tuple(int(x) for x in knots["grids"])
-    except (KeyError, TypeError, ValueError):
-        theta0, grids = np.zeros(0), ()
-    if theta0.shape != (3,) or len(grids) != 2:
-        raise SafelearnError("the probe's plan names the campaign's knots but not their "
-                             "theta0 and grids")
+    theta0, grids = np.array(knots.theta0, dtype=float), knots.grids
     seen = sorted({int(i) for i in pplan.sample_of if i >= 0})
     return Probed(theta0, tuple(pplan.samples[i] for i in seen
                                 if pplan.samples[i].role in ("theta", "nu")), grids)
@@ -389,7 +383,7 @@ def probed_knots(pplan: TraversalPlan) -> Probed | None:
 def _probe_knot_readings(pplan: TraversalPlan, plan: TraversalPlan,
                          precords: list[Record]) -> list[Record]:
     """The probe's readings of the knots the campaign's plan counts as read by it
-    (``plan.meta["probed"]``), in the probe's order."""
+    (``plan.meta.probed``), in the probe's order."""
     read = probed_of(plan)
     out = [r for r in precords if (r.role, r.knot) in read]
     if len(out) != len(read):

@@ -148,7 +148,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     plan = app.plan(robot, scene, options, progress=Progress())
     plan.save(args.out)
     print(f"plan for {robot.name} in {scene.name}: {plan.summary.text()}")
-    print(f"movements: {costs_text(plan.meta['movements'])}")
+    if plan.meta.movements:
+        print(f"movements: {costs_text(plan.meta.movements)}")
     print(f"wrote {args.out}")
     return 0
 

@@ -21,6 +21,7 @@ from .progress import phase
 from .records import Sample
 from .robot import Robot
 from .safety.collision import CollisionModel
+from .safety.plan_meta import PlanMeta
 from .safety.sampling import KNOT_SLACK, SamplePlan, plan_samples
 from .safety.scene import Scene
 from .safety.traversal import TraversalPlan, build_plan
@@ -212,7 +213,7 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
     What a certificate needs is paid for only in a scene with tasks to certify: the
     validation movements and the second reading of each theta knot of leverage >
     REPEAT_LEVERAGE (elsewhere a reading the others cannot check leaves the model
-    certified for nothing, certificates.py). ``plan.meta["movements"]`` says what each
+    certified for nothing, certificates.py). ``plan.meta.movements`` says what each
     part costs.
 
     With the trig basis the fit must stay well determined on the safe knots alone
@@ -223,7 +224,7 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
     (bench/study.py), whose workers compute the large batches of clearances and the
     motions and detours: the same plan, sooner. ``probed``: the knots the probe read
     already (:class:`Probed`): the nu-grid is planned at its theta0, they are not visited
-    again (a trig fit takes each where the probe read it), and ``plan.meta["probed"]``
+    again (a trig fit takes each where the probe read it), and ``plan.meta.probed``
     lists them for the fit. ``noisy``: the arm's readings are noisy (``--noise-mm``):
     readings are added where the trig fit would spread their noise most
     (:func:`read_for_noise`).
@@ -310,15 +311,15 @@ def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
     fit_cond = ({g: trig_condition(sp, cfg.degree, mrobot.ws_lower[sl], mrobot.ws_upper[sl], g)
                  for g, sl in (("theta", slice(0, 3)), ("nu", slice(3, 6)))}
                 if cfg.basis == "trig" else None)
-    meta = {"fit_condition": fit_cond, "config": {k: (list(v) if isinstance(v, tuple) else v)
-                       for k, v in asdict(cfg).items()},
-            "theta0": [float(x) for x in sp.theta0],
-            "unsafe_theta": [int(i) for i in np.flatnonzero(~sp.theta_safe)],
-            "unsafe_nu": [int(i) for i in np.flatnonzero(~sp.nu_safe)],
-            "read_twice_theta": [s.knot for s in twice],
-            "probed": [[s.role, s.knot] for s in done],
-            "moved_knots": sp.moves(),
-            "sample_plan": sp.summary()}
+    meta = PlanMeta(
+        fit_condition=None if fit_cond is None else {g: float(c) for g, c in fit_cond.items()},
+        config={k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
+        theta0=(float(sp.theta0[0]), float(sp.theta0[1]), float(sp.theta0[2])),
+        unsafe_theta=tuple(int(i) for i in np.flatnonzero(~sp.theta_safe)),
+        unsafe_nu=tuple(int(i) for i in np.flatnonzero(~sp.nu_safe)),
+        read_twice_theta=tuple(int(s.knot) for s in twice),
+        probed=tuple((s.role, int(s.knot)) for s in done),
+        moved_knots=sp.moves(), sample_plan=sp.summary())
     shapes = {"nu": cfg.nu_counts, "theta": cfg.theta_counts}
     with phase(progress, "planning: certifying every motion (conservative advancement, "
                "OMPL detours)", len(samples) + 1, "motions") as tick:
@@ -326,14 +327,14 @@ def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
                           progress=tick, grid_shapes=shapes, pool=pool)
     seen = {int(i) for i in plan.sample_of if i >= 0}
     observed = [samples[i] for i in sorted(seen)] + done  # the probe's knots too
-    if plan.meta["unreached_samples"]:  # every theta knot's wrist observed at theta0?
+    if plan.meta.unreached_samples:  # every theta knot's wrist observed at theta0?
         wrists = {tuple(np.round(s.q[3:], 9)) for s in observed if s.role == "nu"}
         if any(tuple(np.round(s.q[3:], 9)) not in wrists for s in observed
                if s.role == "theta"):
             raise SafelearnError("a nu knot no certified motion reaches is the wrist of theta "
                                  "knots that were reached: their Omega^0 cannot be learned; "
                                  "use other knots or another seed")
-    if plan.meta["unreached_samples"] and cfg.basis == "trig":  # still well determined?
+    if plan.meta.unreached_samples and cfg.basis == "trig":  # still well determined?
         lo, hi = mrobot.ws_lower, mrobot.ws_upper
         for g, sl in (("theta", slice(0, 3)), ("nu", slice(3, 6))):
             knots = np.array([s.q[sl] for s in observed if s.role == g])
@@ -347,11 +348,11 @@ def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
                         config, n_theta=grown.n_theta, n_nu=grown.n_nu), seed, progress,
                         auto_knots, max_knots, validation, belief, pool, probed, noisy)
                 raise SafelearnError(
-                    f"{len(plan.meta['unreached_samples'])} knots no certified motion reaches "
+                    f"{len(plan.meta.unreached_samples)} knots no certified motion reaches "
                     f"leave the trig fit of the {g}-grid ill-determined (condition number "
                     f"{cond:.3g}): use other knots or another seed")
-    plan.meta["movements"] = movement_costs(plan)
-    plan.meta["movements"]["from_probe"] = len(done)  # read by the probe (not commands)
+    plan.meta = replace(plan.meta, movements={  # from_probe: read by the probe, not commands
+        **movement_costs(plan), "from_probe": len(done)})
     plan.summary = replace(plan.summary, planning_s=time.perf_counter() - t0,  # both parts
                            knots_per_axis=max(cfg.theta_counts + cfg.nu_counts),
                            fit_condition=fit_cond, knots_total=sp.summary()["knots_total"],
@@ -387,16 +388,9 @@ def movement_costs(plan: TraversalPlan) -> dict:
 
 
 def probed_of(plan: TraversalPlan) -> set[tuple[str, int]]:
-    """The knots ``plan`` counts as read by the probe (``meta.probed``: [role, knot] pairs,
-    role theta or nu); a malformed list is refused in one line."""
-    raw = plan.meta.get("probed") or []
-    ok = isinstance(raw, list) and all(
-        isinstance(x, list) and len(x) == 2 and x[0] in ("theta", "nu")
-        and isinstance(x[1], int) and not isinstance(x[1], bool) and x[1] >= 0 for x in raw)
-    if not ok:
-        raise SafelearnError("the plan's meta.probed must list [role, knot] pairs (role theta "
-                             "or nu, knot a whole number >= 0): plan the campaign again")
-    return {(str(r), int(k)) for r, k in raw}
+    """The knots ``plan`` counts as read by the probe (``meta.probed``: (role, knot) pairs,
+    role theta or nu, validated where the plan was read)."""
+    return set(plan.meta.probed)
 
 
 def costs_text(costs: dict) -> str:
@@ -411,7 +405,10 @@ def costs_text(costs: dict) -> str:
 
 def learner_for(plan: TraversalPlan, robot: Robot, scene: Scene) -> DecomposedLearner:
     """The learner that fits the records of ``plan``."""
-    raw = dict(plan.meta.get("config") or {})
+    if plan.meta.config is None or plan.meta.theta0 is None:
+        raise SafelearnError("the plan names no learner configuration and theta0 (meta.config, "
+                             "meta.theta0): it is no campaign's plan")
+    raw = dict(plan.meta.config)
     for k in ("n_theta", "n_nu"):
         if isinstance(raw.get(k), list):
             raw[k] = tuple(raw[k])
@@ -421,7 +418,7 @@ def learner_for(plan: TraversalPlan, robot: Robot, scene: Scene) -> DecomposedLe
         raise SafelearnError(f"the plan's learner configuration is not valid: {exc}") from None
     cfg = replace(cfg, measurement_m=scene.prior.measurement)  # readings checked together
     return DecomposedLearner(scene.mission_robot(robot), cfg,
-                             theta0=np.array(plan.meta["theta0"], float))
+                             theta0=np.array(plan.meta.theta0, float))
 
 
 def campaign_plan(robot: Robot, scene: Scene, options: RelearnOptions,

@@ -40,6 +40,7 @@ from .robot import Robot
 from .rotation import geodesic
 from .safety.collision import CollisionModel
 from .safety.monitor import Envelope
+from .safety.plan_meta import PlanMeta, ProbeKnots
 from .safety.scene import DriftPrior, Scene
 from .safety.traversal import TraversalPlan, build_plan
 
@@ -110,17 +111,17 @@ def probe_samples(model: CollisionModel, seed: int, count: int = PROBE_POSES,
 
 
 def probe_plan(mrobot: Robot, scene: Scene, seed: int, knots: list[Sample] | None = None,
-               meta: dict | None = None) -> TraversalPlan:
+               knots_meta: ProbeKnots | None = None) -> TraversalPlan:
     """The probe's certified traversal (home, the probe poses, home), within PROBE_BUDGET
     movements where 24 poses allow it: the poses that cost the most via points to reach
     are dropped until it fits (where 24 of the campaign's knots do not fit, the probe is of
     random poses, as without them). ``knots``: the campaign's, read first (probe_samples);
-    ``meta``: what the campaign needs to know of them (planning.Probed)."""
+    ``knots_meta``: what the campaign needs to know of them (planning.Probed)."""
     model = CollisionModel(mrobot, scene)
     samples = probe_samples(model, seed, knots=knots)
     while True:
         plan = build_plan(model, samples, mrobot.home, seed, scene.name, scene.digest,
-                          {"probe": True, **(meta or {})})
+                          PlanMeta(probe=True, knots=knots_meta))
         if len(plan.commands) <= PROBE_BUDGET:
             return plan
         if len(samples) <= 24:  # the knots cost too many detours: the probe of random poses

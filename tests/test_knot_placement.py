@@ -85,7 +85,7 @@ def test_a_psom_grid_is_learned_over_its_safe_part_and_searched_over_the_workspa
     robot, scene = load_robot("puma560"), load_scene("open")
     opts = RelearnOptions(basis="psom", residual=True, knots=4)
     plan, sp = make_plan(robot, scene, opts.learner_config(), 0)
-    box = np.array(plan.meta["config"]["theta_box"])
+    box = np.array(plan.meta.config["theta_box"])
     ws = scene.mission_robot(robot)
     assert box[0, 1] > ws.ws_lower[1] + 0.05  # q2 = -215 deg is unsafe with the gripper
     assert np.allclose(box[:, [0, 2]], [ws.ws_lower[[0, 2]], ws.ws_upper[[0, 2]]])

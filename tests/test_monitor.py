@@ -505,9 +505,9 @@ def test_knots_the_fit_leans_on_are_read_twice(station):
 
     plan, _ = make_plan(load_robot("puma560"), station[0], DecomposedConfig(3, 3, "trig", 1),
                         seed=2)
-    assert plan.meta["movements"]["theta_again"] == plan.meta["movements"]["theta"] == 27
+    assert plan.meta.movements["theta_again"] == plan.meta.movements["theta"] == 27
     theta = [s for s in plan.samples if s.role == "theta"]
-    twice = plan.meta["read_twice_theta"]
+    twice = plan.meta.read_twice_theta
     knots = [s.knot for s in theta]
     assert twice and all(knots.count(k) == 2 for k in twice)
     assert len(knots) == len(set(knots)) + len(twice)

@@ -40,12 +40,12 @@ def test_the_probe_reads_knots_the_campaign_does_not_repeat(clean):
     read = [pplan.samples[i] for i in sorted({int(i) for i in pplan.sample_of if i >= 0})]
     knots = [s for s in read if s.role in ("theta", "nu")]
     assert len(knots) >= 20  # most of the probe's poses are knots in the open
-    probed = {(r, k) for r, k in plan.meta["probed"]}
+    probed = set(plan.meta.probed)
     assert probed == {(s.role, s.knot) for s in knots}
     visited = [plan.samples[i] for i in plan.sample_of if i >= 0]
     assert not probed & {(s.role, s.knot) for s in visited}  # none read twice (no tasks)
     # the campaign's joints of those knots are where the probe read them
-    nu0 = np.array(plan.meta["theta0"])
+    nu0 = np.array(plan.meta.theta0)
     for s in knots:
         assert s.role == "theta" or np.allclose(s.q[:3], nu0, atol=1e-12)
     # every knot read exactly once over probe and campaign: 27 + 27 for degree 1 on 3

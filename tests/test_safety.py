@@ -204,7 +204,7 @@ def test_small_station_plan(small_plan, station_model):
     # every knot is visited where it went (a moved one at its new place, safe)
     went = {x.knot: x.q[:3] for x in plan.samples if x.role == "theta"}
     assert all(np.allclose(went[i], sp.theta_knots[i]) for i in went)
-    assert {m["knot"] for m in plan.meta["moved_knots"]["theta"]} == set(sp.moved("theta"))
+    assert {m["knot"] for m in plan.meta.moved_knots["theta"]} == set(sp.moved("theta"))
     # every theta knot's wrist is a nu knot observed at theta0
     nus = {tuple(np.round(x.q[3:], 12)) for x in plan.samples if x.role == "nu"}
     assert all(tuple(np.round(x.q[3:], 12)) in nus for x in plan.samples if x.role == "theta")
@@ -237,6 +237,71 @@ def test_plan_round_trip_and_tampering(small_plan, tmp_path):
     (tmp_path / "bad2.json").write_text(json.dumps(data))
     with pytest.raises(InputError, match="certified"):
         load_plan(tmp_path / "bad2.json")
+
+
+#: for each field of a plan's meta, an edit of the right type (so that only the digest can
+#: refuse it) and one of the wrong type (refused naming the field, digest or not)
+META_EDITS = {
+    "probe": (lambda v: not v, "yes"),
+    "knots": (lambda v: {"theta0": [0.0, 0.1, 0.2], "grids": [4, 4]}, {"theta0": [0.0]}),
+    "fit_condition": (lambda v: {**v, "theta": v["theta"] * 2}, {"theta": "big"}),
+    "config": (lambda v: {**v, "degree": v["degree"] + 1}, [1, 2]),
+    "theta0": (lambda v: [v[0] + 1e-9, v[1], v[2]], [0.0, 1.0]),
+    "unsafe_theta": (lambda v: v + [63], [-1]),
+    "unsafe_nu": (lambda v: v + [63], [1.5]),
+    "read_twice_theta": (lambda v: v[1:] if v else [0], "0"),
+    "probed": (lambda v: v + [["theta", 5]], [["nu"]]),
+    "moved_knots": (lambda v: {**v, "theta": []}, []),
+    "sample_plan": (lambda v: {**v, "knots_unsafe": v["knots_unsafe"] + 1}, 3),
+    "unreached_samples": (lambda v: v + [2], {"k": 2}),
+    "movements": (lambda v: {**v, "via_points": v["via_points"] - 1}, {"teleports": 1}),
+    "belief": (lambda v: not v, 1),
+}
+
+
+def test_every_field_of_a_plans_meta_is_inside_its_digest(small_plan, tmp_path):
+    """An edited plan.json meta (the learner's configuration, theta0, the probe's knots, the
+    belief...) is refused like an edited command: by the digest where the edit is well-formed,
+    by the field's own check (naming meta.KEY) where it is not, even with the digest made
+    again; an unknown key is refused; every field of PlanMeta has its edit here."""
+    from dataclasses import fields
+
+    from safelearn.safety.plan_meta import PlanMeta
+    from safelearn.safety.traversal import TraversalPlan
+
+    plan = small_plan[0]
+    path = plan.save(tmp_path / "plan.json")
+    data = json.loads(path.read_text())
+    assert set(data["meta"]) == {f.name for f in fields(PlanMeta)} == set(META_EDITS)
+    assert load_plan(path).meta == plan.meta
+    for key, (good, bad) in META_EDITS.items():
+        edited = json.loads(path.read_text())
+        edited["meta"][key] = good(edited["meta"][key])
+        assert edited["meta"][key] != data["meta"][key], key
+        (tmp_path / "e.json").write_text(json.dumps(edited))
+        with pytest.raises(InputError, match="digest"):
+            load_plan(tmp_path / "e.json")
+        edited["meta"][key] = bad
+        (tmp_path / "e.json").write_text(json.dumps(edited))
+        with pytest.raises(InputError, match=f"meta.{key}"):
+            load_plan(tmp_path / "e.json")
+    # the digest made again over a well-formed edit: the plan loads, and says what it says
+    edited = json.loads(path.read_text())
+    edited["meta"]["belief"] = not edited["meta"]["belief"]
+    again = TraversalPlan(**{**vars(load_plan(path)),
+                             "meta": PlanMeta.from_json(edited["meta"])})
+    assert again.digest() != plan.digest()
+    assert load_plan(again.save(tmp_path / "again.json")).meta.belief == edited["meta"]["belief"]
+    edited = json.loads(path.read_text())
+    edited["meta"]["note"] = "hello"
+    (tmp_path / "e.json").write_text(json.dumps(edited))
+    with pytest.raises(InputError, match="meta.note"):
+        load_plan(tmp_path / "e.json")
+    old = json.loads(path.read_text())
+    old["version"] = 1  # a plan whose meta was outside its digest: planned again
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    with pytest.raises(InputError, match="plan it again"):
+        load_plan(tmp_path / "old.json")
 
 
 def test_executor_refuses_other_robot_and_uncertified_plans(small_plan, tmp_path):

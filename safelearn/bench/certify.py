@@ -193,7 +193,7 @@ def named_drifts(scene) -> list[tuple[str, Deformation]]:  # noqa: ANN001
 def leverage_commands(plan: TraversalPlan) -> list[int]:
     """The commands of the LEVERAGE_KNOTS theta-grid readings with the highest leverage in
     the plan's trig fit (every reading of the plan counted)."""
-    cfg = plan.meta["config"]
+    cfg = plan.meta.config or {}
     m_theta = [m for m, i in enumerate(plan.sample_of) if i >= 0
                and plan.samples[i].role == "theta"]
     theta = np.array([plan.samples[plan.sample_of[m]].q[:3] for m in m_theta])

@@ -120,7 +120,7 @@ def _plan_traces(fig, robot: Robot, plan: TraversalPlan) -> None:  # noqa: ANN00
     """Moved knots (meant -> went, at the wrist centre) and the detours' tool paths."""
     import plotly.graph_objects as go
 
-    moved = (plan.meta.get("moved_knots") or {}).get("theta") or []
+    moved = (plan.meta.moved_knots or {}).get("theta") or []
     if moved:
         mid = (robot.ws_lower + robot.ws_upper) / 2
         q = np.tile(mid, (2 * len(moved), 1))

@@ -7,7 +7,8 @@ segment between consecutive commands is certified free with the margin
 with OMPL RRTConnect in the 6-D joint space bounded by the hardware limits,
 simplified, and certified again segment by segment. The plan starts and ends
 at the home pose. It is JSON, deterministic for a seed, and carries a digest
-over its commands and the robot and scene it was made for.
+over its commands, samples, envelope and metadata (:class:`PlanMeta`) and the robot and
+scene it was made for.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import ClassVar
 
@@ -26,9 +27,10 @@ from ..fileio import Fields, JsonResult, as_vector, load_json_object, write_atom
 from ..records import ROLES, Sample
 from .collision import CollisionModel, SegmentCheck
 from .monitor import Envelope
+from .plan_meta import PlanMeta
 
 FORMAT = "safelearn-plan"
-VERSION = 1
+VERSION = 2  # 2: the metadata inside the digest (a version-1 plan is planned again)
 
 
 class PlanningFailed(SafelearnError):
@@ -336,10 +338,11 @@ class TraversalPlan:
     segments: list[PlanSegment]
     summary: PlanSummary
     envelope: Envelope
-    meta: dict = field(default_factory=dict)
+    meta: PlanMeta = field(default_factory=PlanMeta)
 
     def digest(self) -> str:
-        """SHA-256 over the commands, the samples and the robot and scene digests."""
+        """SHA-256 over the commands, the samples, the envelope, the metadata and the robot
+        and scene digests."""
         h = hashlib.sha256()
         h.update(f"{self.robot_digest}:{self.scene_digest}:".encode())
         e = self.envelope
@@ -349,6 +352,7 @@ class TraversalPlan:
         for s in self.samples:
             h.update(f"{s.role}:{s.knot}:".encode())
             h.update(np.asarray(s.q, dtype="<f8").tobytes())
+        h.update(self.meta.digest_text().encode())
         return h.hexdigest()
 
     def to_json(self) -> dict:
@@ -356,7 +360,7 @@ class TraversalPlan:
             "format": FORMAT, "version": VERSION,
             "robot": {"name": self.robot_name, "digest": self.robot_digest},
             "scene": {"name": self.scene_name, "digest": self.scene_digest},
-            "seed": self.seed, "meta": self.meta, "summary": self.summary.to_json(),
+            "seed": self.seed, "meta": self.meta.to_json(), "summary": self.summary.to_json(),
             "envelope": self.envelope.to_json(),
             "samples": [{"role": s.role, "knot": s.knot, "q": [float(x) for x in s.q]}
                         for s in self.samples],
@@ -392,12 +396,12 @@ def _detour_piece(model: CollisionModel, leg: tuple) -> tuple[list, list] | None
 
 
 def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, seed: int,
-               scene_name: str, scene_digest: str, meta: dict | None = None,
+               scene_name: str, scene_digest: str, meta: PlanMeta | None = None,
                progress=None, grid_shapes: dict | None = None,  # noqa: ANN001
                pool=None) -> TraversalPlan:  # noqa: ANN001
     """Order the samples (nu-grid first, then theta-grid), certify every motion, detour
     where needed, from and back to ``home``. A sample no certified detour reaches is left
-    out (listed in ``meta["unreached_samples"]``); the next one is tried from where the
+    out (listed in ``meta.unreached_samples``); the next one is tried from where the
     arm is. ``pool`` (a study's, bench/study.py) works out the motions and detours on its
     workers: the same plan."""
     t0 = time.perf_counter()
@@ -466,8 +470,7 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
         if progress is not None and not late:
             progress(k, len(targets) - 1)
     commands = np.array(commands)
-    meta = dict(meta or {})
-    meta["unreached_samples"] = unreached
+    meta = replace(meta or PlanMeta(), unreached_samples=tuple(int(k) for k in unreached))
     summary = PlanSummary(
         detours=detours, via_points=int(np.sum(np.array(sample_of) < 0)) - 2,
         min_clearance_m=float(min(g.check.min_clearance for g in segments)),
@@ -529,8 +532,12 @@ def load_plan(path: str | Path) -> TraversalPlan:
     path = Path(path)
     data = load_json_object(path)
     f = Fields(data, path)
-    if f.string("format") != FORMAT or f.number("version") != VERSION:
-        raise InputError(path, "format", f"not a {FORMAT} version {VERSION} file")
+    if f.string("format") != FORMAT:
+        raise InputError(path, "format", f"not a {FORMAT} file")
+    if f.number("version") != VERSION:
+        raise InputError(path, "version", f"a {FORMAT} file of version {data.get('version')}, "
+                         f"not {VERSION} (version 1 left its metadata outside the digest): "
+                         "plan it again")
     rf, sf = f.sub("robot"), f.sub("scene")
     raw_samples = data.get("samples")
     if not isinstance(raw_samples, list) or not raw_samples:
@@ -556,8 +563,7 @@ def load_plan(path: str | Path) -> TraversalPlan:
     raw_segs = data.get("segments")
     if not isinstance(raw_segs, list):
         raise f.error("segments", "must be a list of certified segments")
-    if not isinstance(data.get("meta") or {}, dict):
-        raise f.error("meta", "must be an object")
+    meta = PlanMeta.from_json(data.get("meta"), path)
     summary = PlanSummary.from_json(f.sub("summary"))
     for i, g in enumerate(raw_segs):
         gf = Fields(g if isinstance(g, dict) else {}, path, f"segments[{i}].")
@@ -571,7 +577,7 @@ def load_plan(path: str | Path) -> TraversalPlan:
                          seed=int(f.number("seed")), samples=samples, commands=commands,
                          sample_of=np.array(so), segments=segs,
                          summary=summary, envelope=Envelope.from_json(f.sub("envelope")),
-                         meta=data.get("meta") or {})
+                         meta=meta)
     if f.string("digest") != plan.digest():
         raise f.error("digest", "the plan's contents do not match its digest (altered or "
                       "damaged)")
