@@ -114,6 +114,7 @@ class RelearnSummary(JsonResult):
     tolerances: dict
     measured_again: int = 0
     probe_movements: int = 0
+    noise_rad: float = 0.0
     probe: Belief | None = field(default=None, metadata={"omit_none": True})
     movement_costs: dict | None = field(default=None, metadata={"omit_none": True})
     risk_zones_true_arm: dict[str, ZoneDistance] | None = field(
@@ -234,14 +235,16 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         at, skip = probe_j.rest(pplan.commands), probe_j.last + 1
     if at is not None and arm_at == "home":
         at = mrobot.home
-    arm = SimulatedArm(mrobot, deformation, Noise(position_mm=options.noise_mm),
+    arm = SimulatedArm(mrobot, deformation, Noise(position_mm=options.noise_mm,
+                                                  orientation_rad=options.noise_rad),
                        rng=np.random.default_rng(options.seed), at=at)
     arm.skip(skip)  # the noise goes on as in the uninterrupted run
     if faults:
         arm = FaultyArm(arm, faults)
     camp = _Campaign(run_dir, robot, mrobot, scene, deformation, arm)
     run_info = {"deformation": None if deformation is None else deformation.digest(),
-                "noise_mm": options.noise_mm, "seed": options.seed}
+                "noise_mm": options.noise_mm, "seed": options.seed,
+                **({"noise_rad": options.noise_rad} if options.noise_rad else {})}
     believed, bscene, belief = mrobot, scene, None
     if probing:
         camp.stages.append((pdir, pplan))
@@ -317,7 +320,8 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         via_points=int(np.sum(plan.sample_of < 0)), movements_this_run=arm.movements,
         knots_left_out_or_filled={"theta": len(model.missing_theta),
                                   "nu": len(model.missing_nu)},
-        plan=plan.summary, noise_mm=options.noise_mm, seed=options.seed,
+        plan=plan.summary, noise_mm=options.noise_mm, noise_rad=options.noise_rad,
+        seed=options.seed,
         plan_s=t1 - t0, execute_s=t2 - t1, fit_s=t3 - t2,
         f_condition=model.f_learned.diagnostics().get("condition"),
         g_condition=model.g_learned.diagnostics().get("condition"),
@@ -485,7 +489,7 @@ class _Campaign:
             try:
                 model = learner.fit(records)
                 if model.reading_sigma_m is not None:  # the validation poses' repeats too
-                    check_repeats(records, model.reading_sigma_m)
+                    check_repeats(records, model.reading_sigma_m, model.reading_sigma_rad)
                 return model, len(done)
             except OutlierReading as exc:
                 todo = [i for i in exc.flagged if i not in done]
@@ -501,13 +505,15 @@ class _Campaign:
                        if not todo else f"{len(done)} readings were measured again already: "
                        "the campaign stops")
                 final = OutlierReading(exc.knot, exc.residual_m, exc.threshold_m, exc.record,
-                                       exc.role, why, exc.flagged)
+                                       exc.role, why, exc.flagged, exc.unit)
                 m = (int(np.flatnonzero(plan.sample_of >= 0)[exc.record]) if exc.record < n
                      else len(plan.commands) - 1)  # a probe's reading: after the plan
+                rad, nan = exc.unit == "rad", float("nan")
                 self.stopped(Stop(command=m, reason=str(final),
-                                  deviation_mm=exc.residual_m * 1e3,
-                                  bound_mm=exc.threshold_m * 1e3, deviation_rad=float("nan"),
-                                  bound_rad=float("nan")))
+                                  deviation_mm=nan if rad else exc.residual_m * 1e3,
+                                  bound_mm=nan if rad else exc.threshold_m * 1e3,
+                                  deviation_rad=exc.residual_m if rad else nan,
+                                  bound_rad=exc.threshold_m if rad else nan))
                 raise final from None
 
 

@@ -24,6 +24,15 @@ from the simulator's true drift):
                        from and the tool point it is added to; learners/fitting.py);
                        a PSOM's readings have no redundancy to be checked by
                        (``readings_checked`` false: certified for nothing, below)
+          + o_read(q)  (orientation) the same for the orientation a bad reading can carry
+                       unseen (its leave-one-out angle + 3 sigma of the orientation
+                       noise): a theta-grid reading through its influence on Omega0, a
+                       nu-grid reading through its influence on G and on Omega0 (it is
+                       the reference every theta reading at its wrist was taken against),
+                       the worst single reading; it adds to the orientation bound, and
+                       times |v| to the position bound (the rotation carries the tool
+                       point); a model whose orientations were not checked is certified
+                       for nothing
 
 for the tool point (m) and the orientation (rad). The misfit is the distance
 between the observed pose (the mean of the repeated readings at a validation
@@ -55,7 +64,7 @@ from .campaign import JOURNAL
 from .errors import SafelearnError
 from .fileio import Fields, JsonResult, as_vector, load_json_object, write_atomic
 from .learners import DecomposedIK
-from .learners.fitting import undetected_reading_error
+from .learners.fitting import undetected_reading_error, undetected_rotation_error
 from .records import Record
 from .robot import Robot
 from .rotation import geodesic, project_so3
@@ -144,18 +153,34 @@ def error_bound(model: DecomposedIK, validation: list[Record], q: np.ndarray,
                          + f.error_estimate(q[:, :3], OMEGA0, rotation=True, widen=near,
                                             knots=kt), initial=0.0))
     lever = own_o * float(np.linalg.norm(model.v))  # that rotation error carries the tool
-    read_p = 0.0
+    read_p = read_o = 0.0
     checked = model.reading_loo_m is not None and model.reading_sigma_m is not None
     if checked:
         read_p = float(np.max(undetected_reading_error(
             f, model.knots_theta, model.reading_loo_m, model.reading_sigma_m, q[:, :3]),
             initial=0.0)) + 2 * (model.offset_reading_m or 0.0)  # v enters X* and X
+    ori_checked = orientations_checked(model)
+    if ori_checked:
+        read_o = float(np.max(undetected_rotation_error(
+            f, kt, model.reading_loo_rad, g, kn, model.nu_loo_rad, model.reference_nu,
+            float(model.reading_sigma_rad), q), initial=0.0))
+    read_lever = read_o * float(np.linalg.norm(model.v))
     terms.update({"fit_sigma_pos_m": f.noise_sigma(POS), "fit_sigma_ori": g.noise_sigma(ALL9),
                   f"{f.error_label}_pos_m": own_p, f"{g.error_label}_ori_rad": own_o,
                   "orientation_lever_pos_m": lever,
                   "filled_knots_nearby": near, "readings_checked": checked,
-                  "undetected_reading_pos_m": read_p})
-    return ErrorBound(2 * e_pos + own_p + lever + read_p, 2 * e_ori + own_o, terms)
+                  "undetected_reading_pos_m": read_p,
+                  "orientations_checked": ori_checked, "undetected_reading_ori_rad": read_o,
+                  "undetected_reading_lever_pos_m": read_lever})
+    return ErrorBound(2 * e_pos + own_p + lever + read_p + read_lever,
+                      2 * e_ori + own_o + read_o, terms)
+
+
+def orientations_checked(model: DecomposedIK) -> bool:
+    """Were the orientations of the model's readings checked against each other (its
+    one-bad-reading term for orientation known)?"""
+    return (model.reading_sigma_rad is not None and model.reading_loo_rad is not None
+            and model.nu_loo_rad is not None and model.reference_nu is not None)
 
 
 def check_digests(made: dict, current: dict, where: str) -> None:
@@ -355,6 +380,10 @@ def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, tas
         reasons.append(f"the model's readings were not checked against each other (a "
                        f"{model.f_learned.kind} fit has no redundancy to check them by): one "
                        "bad reading could be in it unseen; relearn with the trig basis")
+    elif not orientations_checked(model) and model.f_learned.kind != "nominal":
+        reasons.append("the orientations of the model's readings were not checked against "
+                       "each other (a model made before they were): one bad orientation "
+                       "reading could be in it unseen; relearn")
     if not bound.position <= task.lateral_tol:
         reasons.append(f"position bound {bound.position * 1e3:.3g} mm exceeds the lateral "
                        f"tolerance {task.lateral_tol * 1e3:.3g} mm")

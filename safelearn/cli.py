@@ -122,6 +122,7 @@ def _cmd_relearn(args: argparse.Namespace) -> int:
     options = RelearnOptions(method=args.method, basis=args.basis, degree=args.degree,
                              knots=args.knots, budget=args.budget, residual=args.residual,
                              orientation=args.orientation, noise_mm=args.noise_mm,
+                             noise_rad=args.noise_rad,
                              seed=args.seed, probe=not args.no_probe)
     scene = load_scene(args.scene) if args.scene else None  # default: the plan's, or open
     summary = app.relearn(robot, drift, options, args.out, scene=scene, plan_path=args.plan,
@@ -281,7 +282,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         print(f"bench {name}:", flush=True)
         kwargs = {}
         if name == "certify":
-            kwargs = {"trials": args.trials, "noise_mm": args.noise_mm, "faults": args.faults,
+            kwargs = {"trials": args.trials, "noise_mm": args.noise_mm,
+                      "noise_rad": args.noise_rad, "faults": args.faults,
                       "study": _study(args)}
         elif name in ("campaign", "reliability"):
             kwargs = {"study": _study(args)}
@@ -444,6 +446,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="std of the simulated position measurement noise, mm (default 0); "
                         "with noise the plan reads again the theta knots where the fit "
                         "would spread it most (at most 30 readings)")
+    p.add_argument("--noise-rad", type=float, default=0.0,
+                   help="std of the simulated orientation measurement noise per axis, rad "
+                        "(default 0)")
     p.add_argument("--seed", type=_seed, default=0, help="random seed (default 0)")
     p.add_argument("--out", required=True, help="RUN_DIR to write")
     p.add_argument("--resume", action="store_true",
@@ -454,7 +459,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --resume: accept another drift, noise or seed than the journal's")
     p.add_argument("--fault", action="append", metavar="SPEC",
                    help="inject a fault into the simulated arm (repeatable): "
-                        "outlier:CMD:DX,DY,DZ (the reading of movement CMD off by that, mm), "
+                        "outlier:CMD:DX,DY,DZ[:RX,RY,RZ] (the reading of movement CMD off by "
+                        "that, mm, and turned by that rotation vector, rad), "
                         "slip:CMD:JOINT:DEG (joint JOINT really DEG off from movement CMD on),"
                         " stall:CMD (no answer at movement CMD)")
     p.add_argument("--arm-at", default="journal", choices=["journal", "home"],
@@ -530,7 +536,8 @@ def build_parser() -> argparse.ArgumentParser:
                    "robot); default: certify now")
     p.add_argument("--fault", action="append", metavar="SPEC",
                    help="inject a fault into the simulated arm (repeatable): "
-                        "outlier:W:DX,DY,DZ (the reading of waypoint W off by that, mm), "
+                        "outlier:W:DX,DY,DZ[:RX,RY,RZ] (the reading of waypoint W off by that, "
+                        "mm, and turned by that rotation vector, rad), "
                         "slip:W:JOINT:DEG (joint JOINT really DEG off from waypoint W on), "
                         "stall:W (no answer at waypoint W); W counts the waypoints sent "
                         "(a stalled one too), over the tasks in order")
@@ -598,6 +605,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "prior) instead of drifts inside the prior")
     p.add_argument("--noise-mm", type=float, default=0.0,
                    help="certify: position measurement noise of the arm, mm (default 0)")
+    p.add_argument("--noise-rad", type=float, default=0.0,
+                   help="certify: orientation measurement noise of the arm per axis, rad "
+                        "(default 0)")
     p.add_argument("--seed", type=_seed, default=0,
                    help="the study's master seed: every trial's draws follow from it "
                         "(default 0)")
@@ -661,7 +671,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="that joint's encoder offset grows this much every cycle (repeatable)")
     p.add_argument("--fault", action="append", metavar="SPEC",
                    help="inject a fault into the simulated arm (repeatable): "
-                        "outlier:CMD:DX,DY,DZ, slip:CMD:JOINT:DEG, stall:CMD; CMD counts this "
+                        "outlier:CMD:DX,DY,DZ[:RX,RY,RZ], slip:CMD:JOINT:DEG, stall:CMD; CMD "
+                        "counts this "
                         "run's movements from 0")
     p.add_argument("--no-update", action="store_true",
                    help="do not absorb the readings of work (the correction changes only by "

@@ -92,18 +92,25 @@ class ProtectiveStop(SafetyStop):
 class OutlierReading(SafetyStop):
     """A reading disagrees with all the others (leave-one-out): nothing is learned from it
     before it is measured again. ``knot`` (its grid index), ``role`` (``theta``: a
-    theta-grid reading; ``theta0``: a reading at theta0 that Delta-X is fitted from),
-    ``record`` (its index in the campaign's records), ``residual_m`` and ``threshold_m``
-    say which and by how much; ``flagged`` the records of every reading beyond its
-    threshold, worst first. When it is raised out of a campaign, the CLI exits 3."""
+    theta-grid reading; ``nu``: a nu-grid reading; ``theta0``: a reading at theta0 that
+    Delta-X is fitted from; ``validation``: a validation pose's), ``record`` (its index in
+    the campaign's records), ``residual_m`` and ``threshold_m`` say which and by how much,
+    in ``unit`` (``m``: its position; ``rad``: its orientation, the figures then in rad);
+    ``flagged`` the records of every reading beyond its threshold, worst first. When it
+    is raised out of a campaign, the CLI exits 3."""
 
     def __init__(self, knot: int, residual_m: float, threshold_m: float, record: int = -1,
                  role: str = "theta", why: str = "measure it again before learning from it",
-                 flagged: list[int] | None = None) -> None:
+                 flagged: list[int] | None = None, unit: str = "m") -> None:
         self.knot, self.residual_m, self.threshold_m = knot, residual_m, threshold_m
-        self.record, self.role = record, role
+        self.record, self.role, self.unit = record, role, unit
         self.flagged = [record] if flagged is None else list(flagged)
-        what = f"theta knot {knot}" if role == "theta" else f"{role} reading {record}"
-        super().__init__(f"the reading of {what} disagrees with the others by "
-                         f"{residual_m * 1e3:.3g} mm (leave-one-out), more than the "
-                         f"{threshold_m * 1e3:.3g} mm its noise allows: {why}")
+        what = f"{role} knot {knot}" if role in ("theta", "nu") else f"{role} reading {record}"
+        if unit == "rad":
+            by = (f"in orientation by {residual_m:.3g} rad (leave-one-out), more than the "
+                  f"{threshold_m:.3g} rad")
+        else:
+            by = (f"by {residual_m * 1e3:.3g} mm (leave-one-out), more than the "
+                  f"{threshold_m * 1e3:.3g} mm")
+        super().__init__(f"the reading of {what} disagrees with the others {by} its noise "
+                         f"allows: {why}")

@@ -44,6 +44,11 @@ def save_model(model: DecomposedIK | StandardIK, run_dir: str | Path) -> tuple[P
         meta["offset_reading_m"] = model.offset_reading_m
         if model.reading_loo_m is not None:
             arrays["reading_loo_m"] = model.reading_loo_m
+        if model.reading_sigma_rad is not None:  # the orientations checked too
+            meta["reading_sigma_rad"] = model.reading_sigma_rad
+            arrays["reading_loo_rad"] = model.reading_loo_rad
+            arrays["nu_loo_rad"] = model.nu_loo_rad
+            arrays["reference_nu"] = model.reference_nu
         for name in ("f", "g"):
             m, a = function_to_file(name, getattr(model, f"{name}_learned"))
             meta[name] = m
@@ -125,12 +130,33 @@ def load_model(run_dir: str | Path, robot: Robot | None = None) -> DecomposedIK 
         if any(checked) and not all(checked):
             raise InputError(json_path, "reading_sigma_m", "the check of the readings needs "
                              "reading_sigma_m, offset_reading_m and reading_loo_m together")
+        knots_nu = arrays.get("knots_nu", (None, 3))
+        ori = [_optional(f, "reading_sigma_rad") is not None] + [
+            k in arrays.data for k in ("reading_loo_rad", "nu_loo_rad", "reference_nu")]
+        if any(ori) and not (all(ori) and all(checked)):
+            raise InputError(json_path, "reading_sigma_rad", "the check of the orientations "
+                             "needs reading_sigma_rad, reading_loo_rad, nu_loo_rad and "
+                             "reference_nu together, "
+                             "with the check of the positions")
+        loo_rad = nu_loo = reference = None
+        if all(ori):
+            loo_rad = arrays.get("reading_loo_rad", (len(knots_theta),))
+            nu_loo = arrays.get("nu_loo_rad", (len(knots_nu),))
+            if np.any(loo_rad < 0) or np.any(nu_loo < 0):
+                raise InputError(npz, "reading_loo_rad", "must be finite and >= 0")
+            reference = arrays.get("reference_nu", (len(knots_theta),))
+            if np.any(reference != np.round(reference)) or np.any(reference < -1) or \
+                    np.any(reference >= len(knots_nu)):
+                raise InputError(npz, "reference_nu", "must hold rows of knots_nu or -1")
+            reference = reference.astype(int)
         return DecomposedIK(robot=robot, config=config, theta0=arrays.get("theta0", (3,)),
                             nu_prime=arrays.get("nu_prime", (3,)), v=arrays.get("v", (3,)),
                             f_learned=function_from_file(f.sub("f"), arrays, "f", 3),
                             g_learned=function_from_file(f.sub("g"), arrays, "g", 3),
                             knots_theta=knots_theta, reading_loo_m=loo,
-                            knots_nu=arrays.get("knots_nu", (None, 3)),
+                            knots_nu=knots_nu, reading_loo_rad=loo_rad, nu_loo_rad=nu_loo,
+                            reference_nu=reference,
+                            reading_sigma_rad=_optional(f, "reading_sigma_rad"),
                             tolerances=(float(tol[0]), float(tol[1])),
                             missing_theta=missing_theta, missing_nu=missing_nu,
                             reading_sigma_m=_optional(f, "reading_sigma_m"),

@@ -34,7 +34,8 @@ class RelearnOptions:
     """What a relearning campaign is asked for (see ``safelearn relearn --help``):
     ``basis`` psom | trig, trig ``degree``, ``knots`` per axis or a movement ``budget``
     (neither: the fewest the basis needs), ``residual`` learning, the ``orientation``
-    elements, the simulated arm's position ``noise_mm``, the ``seed``, and whether the
+    elements, the simulated arm's position ``noise_mm`` and orientation ``noise_rad``
+    (per axis), the ``seed``, and whether the
     campaign starts with the ``probe`` (probe.py)."""
 
     method: str = "decomposed"
@@ -47,6 +48,7 @@ class RelearnOptions:
     noise_mm: float = 0.0
     seed: int = 0
     probe: bool = True
+    noise_rad: float = 0.0
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -55,6 +57,8 @@ class RelearnOptions:
                                  "6-D grid is the paper's control: `safelearn bench paper`)")
         if not np.isfinite(self.noise_mm) or self.noise_mm < 0:
             raise SafelearnError(f"--noise-mm must be finite and >= 0, got {self.noise_mm}")
+        if not np.isfinite(self.noise_rad) or self.noise_rad < 0:
+            raise SafelearnError(f"--noise-rad must be finite and >= 0, got {self.noise_rad}")
         if self.knots is not None and self.budget is not None:
             raise SafelearnError("give --knots or --budget, not both")
 
@@ -123,13 +127,19 @@ def design_condition(knots: np.ndarray, degree: int, lower: np.ndarray,
 
 
 def read_twice(sp: SamplePlan, degree: int) -> list[Sample]:
-    """A second reading of each safe theta knot whose leverage in the trig fit of degree
-    ``degree`` exceeds REPEAT_LEVERAGE (known from the knots alone, before any move)."""
-    samples = [s for s in sp.samples() if s.role == "theta"]
-    if len(samples) < TrigModel.n_coefficients((degree,) * 3):
-        return []
-    h = TrigModel.design_leverage(np.array([s.q[:3] for s in samples]), (degree,) * 3)
-    return [s for s, lev in zip(samples, h, strict=True) if lev > REPEAT_LEVERAGE]
+    """A second reading of each safe theta knot and of each safe nu knot whose leverage in
+    its grid's trig fit of degree ``degree`` exceeds REPEAT_LEVERAGE (known from the knots
+    alone, before any move): every reading's position and orientation can then be checked
+    by the others (learners/fitting.py). An automatic grid has a knot per axis more than
+    the fit needs (:func:`_auto_grids`), which leaves few or none to read twice."""
+    out = []
+    for role, sl in (("theta", slice(0, 3)), ("nu", slice(3, 6))):
+        samples = [s for s in sp.samples() if s.role == role]
+        if len(samples) < TrigModel.n_coefficients((degree,) * 3):
+            continue
+        h = TrigModel.design_leverage(np.array([s.q[sl] for s in samples]), (degree,) * 3)
+        out += [s for s, lev in zip(samples, h, strict=True) if lev > REPEAT_LEVERAGE]
+    return out
 
 
 #: the theta fit's noise over the workspace: readings are added (each a second reading of
@@ -230,18 +240,20 @@ def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 
     (:func:`read_for_noise`).
     """
     if auto_knots:
-        config = _auto_theta(config, scene, max_knots)
+        config = _auto_grids(config, scene, max_knots)
     return _make_plan(robot, scene, config, seed, progress, auto_knots, max_knots,
                       validation, belief, pool, probed, noisy)
 
 
-def _auto_theta(config: DecomposedConfig, scene: Scene, max_knots: int) -> DecomposedConfig:
-    """The automatic theta grid of a trig fit in a scene with tasks: a knot more per axis
-    than the fit needs (fewer readings than reading every knot twice, when there are as
-    many knots as coefficients, and a tighter bound on what one bad reading that passed
-    the check can do)."""
+def _auto_grids(config: DecomposedConfig, scene: Scene, max_knots: int) -> DecomposedConfig:
+    """The automatic grids of a trig fit in a scene with tasks: a knot more per axis than
+    the fit needs, in the theta-grid and in the nu-grid (fewer readings than reading every
+    knot twice, when there are as many knots as coefficients, so that every reading's
+    position and orientation is checked by the others, and a tighter bound on what one bad
+    reading that passed the check can do)."""
     if config.basis == "trig" and scene.has_tasks:
-        return replace(config, n_theta=min(max(config.theta_counts) + 1, max_knots))
+        return replace(config, n_theta=min(max(config.theta_counts) + 1, max_knots),
+                       n_nu=min(max(config.nu_counts) + 1, max_knots))
     return config
 
 
@@ -317,7 +329,8 @@ def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
         theta0=(float(sp.theta0[0]), float(sp.theta0[1]), float(sp.theta0[2])),
         unsafe_theta=tuple(int(i) for i in np.flatnonzero(~sp.theta_safe)),
         unsafe_nu=tuple(int(i) for i in np.flatnonzero(~sp.nu_safe)),
-        read_twice_theta=tuple(int(s.knot) for s in twice),
+        read_twice_theta=tuple(int(s.knot) for s in twice if s.role == "theta"),
+        read_twice_nu=tuple(int(s.knot) for s in twice if s.role == "nu"),
         probed=tuple((s.role, int(s.knot)) for s in done),
         moved_knots=sp.moves(), sample_plan=sp.summary())
     shapes = {"nu": cfg.nu_counts, "theta": cfg.theta_counts}
@@ -373,17 +386,20 @@ def _grown(cfg: DecomposedConfig, conds: dict) -> DecomposedConfig:
 
 
 def movement_costs(plan: TraversalPlan) -> dict:
-    """What each part of a plan costs in movements: {nu, theta, theta_again (second
-    readings), validation, via_points, home (out and back)}; they add up to its commands
-    (make_plan adds ``from_probe``: the knots the probe read, which the plan does not
-    visit; they are the probe's movements)."""
+    """What each part of a plan costs in movements: {nu, nu_again, theta, theta_again
+    (second readings), validation, via_points, home (out and back)}; they add up to its
+    commands (make_plan adds ``from_probe``: the knots the probe read, which the plan does
+    not visit; they are the probe's movements)."""
     seen = [plan.samples[i] for i in plan.sample_of if i >= 0]
-    roles = [s.role for s in seen]
-    theta = sum(r == "theta" for r in roles)
-    probed = {k for r, k in probed_of(plan) if r == "theta"}
-    first = len({s.knot for s in seen if s.role == "theta"} - probed)  # first readings
-    return {"nu": sum(r in ("nu", "omega0", "dx") for r in roles), "theta": first,
-            "theta_again": theta - first, "validation": sum(r == "validation" for r in roles),
+    probed = probed_of(plan)
+    out = {}
+    for grid, roles in (("nu", ("nu", "omega0", "dx")), ("theta", ("theta",))):
+        mine = [s for s in seen if s.role in roles]
+        first = len({(s.role, s.knot) for s in mine} - probed)  # first readings
+        out[grid], out[f"{grid}_again"] = first, len(mine) - first
+    return {"nu": out["nu"], "nu_again": out["nu_again"], "theta": out["theta"],
+            "theta_again": out["theta_again"],
+            "validation": sum(s.role == "validation" for s in seen),
             "via_points": int(np.sum(plan.sample_of < 0)) - 2, "home": 2}
 
 
@@ -396,9 +412,10 @@ def probed_of(plan: TraversalPlan) -> set[tuple[str, int]]:
 def costs_text(costs: dict) -> str:
     """One line of what each part of a plan costs (``movement_costs``)."""
     again = f" (+{costs['theta_again']} read again)" if costs.get("theta_again") else ""
+    nu_again = f" (+{costs['nu_again']} read again)" if costs.get("nu_again") else ""
     probe = (f"; {costs['from_probe']} knots read by the probe" if costs.get("from_probe")
              else "")
-    return (f"nu-grid {costs['nu']}, theta-grid {costs['theta']}{again}, validation "
+    return (f"nu-grid {costs['nu']}{nu_again}, theta-grid {costs['theta']}{again}, validation "
             f"{costs['validation']}, via points {costs['via_points']}, home and back "
             f"{costs['home']}{probe}")
 
@@ -416,7 +433,8 @@ def learner_for(plan: TraversalPlan, robot: Robot, scene: Scene) -> DecomposedLe
         cfg = DecomposedConfig(**raw)
     except TypeError as exc:
         raise SafelearnError(f"the plan's learner configuration is not valid: {exc}") from None
-    cfg = replace(cfg, measurement_m=scene.prior.measurement)  # readings checked together
+    cfg = replace(cfg, measurement_m=scene.prior.measurement,  # readings checked together
+                  measurement_rad=scene.prior.measurement_rad)
     return DecomposedLearner(scene.mission_robot(robot), cfg,
                              theta0=np.array(plan.meta.theta0, float))
 
@@ -447,7 +465,7 @@ def probe_candidates(robot: Robot, scene: Scene, options: RelearnOptions,
     auto = options.knots is None and options.budget is None  # as campaign_plan's
     cfg = campaign_config(options.learner_config(options.knots_per_axis()
                                                  if options.budget is not None else None))
-    cfg = _auto_theta(cfg, scene, MAX_KNOTS) if auto else cfg
+    cfg = _auto_grids(cfg, scene, MAX_KNOTS) if auto else cfg
     with phase(progress, "planning the probe: the knots safe with the prior"):
         sp, _ = _safe_knots(mrobot, cfg, CollisionModel(mrobot, scene), auto_knots=auto,
                             max_knots=MAX_KNOTS)

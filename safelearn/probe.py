@@ -187,7 +187,8 @@ def belief_of(mrobot: Robot, scene: Scene, records: list[Record],
     posterior = DriftPrior(encoder=max(res_o, post["encoder"]), twist=max(res_o, post["twist"]),
                            length=max(length, post["length"]), tool=max(length, post["tool"]),
                            transmission=prior.transmission, sigmas=prior.sigmas,
-                           measurement=prior.measurement, name="probe's belief")
+                           measurement=prior.measurement,
+                           measurement_rad=prior.measurement_rad, name="probe's belief")
     before = Envelope.from_prior(mrobot, prior)
     after = Envelope.from_prior(cal, posterior)
     belief = Belief(

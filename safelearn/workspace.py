@@ -48,6 +48,7 @@ from .certificates import (
     check_digests,
     error_bound,
     forward_pose,
+    orientations_checked,
 )
 from .fileio import JsonResult, write_atomic
 from .learners import DecomposedIK
@@ -191,6 +192,9 @@ def check_cell(model: DecomposedIK, robot: Robot, scene: Scene, region: Region,
     if model.reading_loo_m is None and model.f_learned.kind != "nominal":
         reasons.append("the model's readings were not checked against each other: one bad "
                        "reading could be in it unseen; relearn with the trig basis")
+    elif not orientations_checked(model) and model.f_learned.kind != "nominal":
+        reasons.append("the orientations of the model's readings were not checked against "
+                       "each other: relearn")
     every = error_bound(model, validation, q)
     centre = error_bound(model, validation, q[:1])
     pos = every.position + (every.position - centre.position)

@@ -142,7 +142,7 @@ def test_relearn_in_the_bare_scene_is_the_papers_setting(tmp_path, monkeypatch):
     summary = json.loads((out / "summary.json").read_text())
     plan = json.loads((out / "plan.json").read_text())
     assert summary["probe_movements"] == 0 and not (out / "probe").exists()
-    assert plan["meta"]["movements"] == {"nu": 27, "theta": 27, "theta_again": 0,
+    assert plan["meta"]["movements"] == {"nu": 27, "nu_again": 0, "theta": 27, "theta_again": 0,
                                          "validation": 0, "via_points": 0, "home": 2,
                                          "from_probe": 0}
     assert summary["movements"] == sum(plan["meta"]["movements"].values()) == 56

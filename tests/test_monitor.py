@@ -497,9 +497,10 @@ def test_a_stalled_arm_stops_and_the_campaign_resumes_later(tmp_path, capsys):
 
 
 def test_knots_the_fit_leans_on_are_read_twice(station):
-    """Where a single theta knot carries the fit (leverage > REPEAT_LEVERAGE: here every
-    one, 27 knots for 27 coefficients) the plan of a scene with tasks reads it twice, so
-    that no reading is beyond the leave-one-out check."""
+    """Where a single theta or nu knot carries the fit (leverage > REPEAT_LEVERAGE: here
+    every one, 27 knots for 27 coefficients) the plan of a scene with tasks reads it twice,
+    so that no reading (its position or its orientation) is beyond the leave-one-out
+    check."""
     from safelearn.basis import TrigModel
     from safelearn.planning import REPEAT_LEVERAGE
 
@@ -520,6 +521,10 @@ def test_knots_the_fit_leans_on_are_read_twice(station):
     h1 = dict(zip([s.knot for s in once], leverage(once), strict=True))
     assert sorted(twice) == sorted(k for k, h in h1.items() if h > REPEAT_LEVERAGE)
     assert leverage(theta).max() <= REPEAT_LEVERAGE
+    nu = [s.knot for s in plan.samples if s.role == "nu"]
+    assert sorted(plan.meta.read_twice_nu) == sorted(set(nu)) and len(set(nu)) == 27
+    assert all(nu.count(k) == 2 for k in set(nu))
+    assert plan.meta.movements["nu_again"] == plan.meta.movements["nu"] == 27
 
 
 def test_the_probe_calibrates_and_tightens_the_bound(tmp_path, capsys):

@@ -250,6 +250,7 @@ META_EDITS = {
     "unsafe_theta": (lambda v: v + [63], [-1]),
     "unsafe_nu": (lambda v: v + [63], [1.5]),
     "read_twice_theta": (lambda v: v[1:] if v else [0], "0"),
+    "read_twice_nu": (lambda v: v[1:] if v else [0], [True]),
     "probed": (lambda v: v + [["theta", 5]], [["nu"]]),
     "moved_knots": (lambda v: {**v, "theta": []}, []),
     "sample_plan": (lambda v: {**v, "knots_unsafe": v["knots_unsafe"] + 1}, 3),

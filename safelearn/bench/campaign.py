@@ -232,7 +232,8 @@ def markdown(result: dict) -> str:
         rz_s = f"{rz['min_distance_m'] * 1e3:.1f} mm ({rz['margin_m'] * 1e3:.0f} mm)" if rz else "-"
         c = r["costs"]
         parts = " + ".join(str(x) for x in (r["probe_movements"], c["nu"], c["theta"],
-                                            c["theta_again"], c["validation"],
+                                            c["theta_again"] + c.get("nu_again", 0),
+                                            c["validation"],
                                             c["via_points"], c["home"]))
         t = r.get("target")
         goal = "-" if not t else ", ".join(x for x in (

@@ -18,6 +18,10 @@ trial i (the same seeds) takes in turn:
                        command, drawn at random, off by 1-10 mm in a random direction
     outlier_leverage   the same at one of the EIGHT theta-grid readings the fit leans
                        on most (hat-matrix leverage)
+    turn_random        a drift inside the prior; the orientation of one observation
+                       command, drawn at random, turned by 1e-4 to 1e-2 rad (log-uniform)
+                       about a random axis, its position untouched
+    turn_leverage      the same at one of the EIGHT highest-leverage theta readings
     beyond_prior       a drift of the prior's form scaled by 1.5-10, no fault
 
 The drifts (named and beyond_prior) run the whole campaign as ``safelearn relearn``
@@ -53,6 +57,7 @@ from ..deformation import Deformation, sample_deformation
 from ..errors import SafelearnError, SafetyStop
 from ..fileio import JsonResult
 from ..learners import DecomposedConfig
+from ..learners.fitting import CHI3_997, OUTLIER_SIGMAS
 from ..planning import RelearnOptions, make_plan
 from ..robot import DEG, MM, load_robot
 from ..safety.scene import load_scene
@@ -61,7 +66,8 @@ from ..sim.faults import Fault
 from .study import Study, StudyOptions, check_journal, trial_seed
 
 LEVERAGE_KNOTS = 8  # outlier_leverage draws among this many highest-leverage readings
-KINDS = ("outlier_random", "outlier_leverage", "beyond_prior")
+KINDS = ("outlier_random", "outlier_leverage", "turn_random", "turn_leverage", "beyond_prior")
+TURN_RAD = (1e-4, 1e-2)  # the size of an orientation outlier: log-uniform in this range
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,6 +111,8 @@ class SoundnessTrial(JsonResult):
     nominal_certified: int = 0
     max_lateral_mm: float = 0.0
     max_bound_mm: float = 0.0
+    turn_rad: float | None = field(default=None, metadata={"omit_none": True})
+    detectable_rad: float | None = field(default=None, metadata={"omit_none": True})
 
     def text(self, trials: int, tasks: int) -> str:
         detail = f", {self.detail}" if self.detail else ""
@@ -119,14 +127,14 @@ class SoundnessTrial(JsonResult):
 
 
 def trial(spec: TrialSpec, plan_path: Path, robot, scene, noise_mm: float,  # noqa: ANN001
-          work: Path, run_seed: int) -> SoundnessTrial:
+          work: Path, run_seed: int, noise_rad: float = 0.0) -> SoundnessTrial:
     """Relearn ``spec.drift`` (with the plan, or for a drift the probe and a plan of its
     own) through the use case of ``safelearn relearn``
     (faults injected, readings measured again, the true arm audited); when it finishes,
     certify and simulate every card task as ``safelearn certify`` / ``simulate`` do.
     ``run_seed`` seeds the run (its measurement noise)."""
     run_dir = work / f"trial{spec.trial}"
-    options = RelearnOptions(noise_mm=noise_mm, seed=run_seed)
+    options = RelearnOptions(noise_mm=noise_mm, noise_rad=noise_rad, seed=run_seed)
     if spec.kind in ("named_drift", "beyond_prior"):  # the probe, and a plan of its own
         plan_path = None
     outcome, stop = "finished", None
@@ -148,6 +156,10 @@ def trial(spec: TrialSpec, plan_path: Path, robot, scene, noise_mm: float,  # no
                measured_again=int(summary.get("measured_again", 0)),
                violations=sum(int(d["violations"]) for d in distances.values()),
                closest_rack_mm=None if rack is None else rack["min_distance_m"] * 1e3)
+    turns = [f for f in spec.faults if np.any(f.turn)]
+    if turns and plan_path is not None:  # how large it was beside what the check must flag
+        row.update(turn_rad=float(np.linalg.norm(turns[0].turn)), detectable_rad=detectable_turn(
+            load_plan(plan_path), turns[0].at, max(scene.prior.measurement_rad, noise_rad)))
     if row["outcome"] != "finished":
         return SoundnessTrial(**row)
     cert = app.certify(run_dir, scene)
@@ -225,11 +237,36 @@ def spec_of(item: dict, plan: TraversalPlan, scene) -> TrialSpec:  # noqa: ANN00
     drift = sample_deformation(rng, tool=scene.tcp)
     heavy = leverage_commands(plan)
     observations = np.flatnonzero(plan.sample_of >= 0)
-    m = int(rng.choice(observations if kind == "outlier_random" else heavy))
+    m = int(rng.choice(observations if kind.endswith("_random") else heavy))
     d = rng.normal(size=3)
+    if kind.startswith("turn_"):  # the orientation alone, 1e-4 to 1e-2 rad
+        d *= float(np.exp(rng.uniform(*np.log(TURN_RAD)))) / np.linalg.norm(d)
+        return TrialSpec(i, kind, seed, drift, [Fault("outlier", m, np.zeros(3), d)],
+                         detail=f"outlier:{m}:0,0,0:{','.join(f'{x:.3g}' for x in d)}")
     d *= rng.uniform(1.0, 10.0) * MM / np.linalg.norm(d)
     return TrialSpec(i, kind, seed, drift, [Fault("outlier", m, d)],
                      detail=f"outlier:{m}:{','.join(f'{x / MM:.2f}' for x in d)}")
+
+
+def detectable_turn(plan: TraversalPlan, command: int, sigma_rad: float) -> float:
+    """The smallest orientation outlier (rad) at ``command`` that the check of the readings
+    is sure to flag (learners/fitting.py): its leave-one-out angle is the outlier, give or
+    take CHI3_997 sigma / sqrt(1 - h) of noise, against OUTLIER_SIGMAS sigma / sqrt(1 - h),
+    h the reading's leverage in its grid's fit (a validation pose's: 1/3 among 3 readings).
+    Infinite where the reading cannot be checked (h = 1)."""
+    sample = plan.samples[plan.sample_of[command]]
+    if sample.role == "validation":
+        h = 1.0 / 3.0
+    else:
+        sl = slice(0, 3) if sample.role == "theta" else slice(3, 6)
+        mine = [k for k, i in enumerate(plan.sample_of) if i >= 0
+                and plan.samples[i].role == sample.role]
+        at = np.array([plan.samples[plan.sample_of[k]].q[sl] for k in mine])
+        cfg = plan.meta.config or {}
+        h = float(TrigModel.design_leverage(at, (cfg["degree"],) * 3)[mine.index(command)])
+    if h >= 1.0 - 1e-9:
+        return float("inf")
+    return (OUTLIER_SIGMAS + CHI3_997) * sigma_rad / np.sqrt(1.0 - h)
 
 
 @lru_cache(maxsize=2)
@@ -257,19 +294,18 @@ def study_trial(shared: dict, item: dict) -> dict:
         plan_path.write_text(shared["plan"])
         run_seed = trial_seed(shared["seed"], STREAM_RUN, spec.trial)
         return trial(spec, plan_path, robot, scene, shared["noise_mm"], Path(tmp),
-                     run_seed).to_json()
+                     run_seed, shared.get("noise_rad", 0.0)).to_json()
 
 
 def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa: ANN001
-        noise_mm: float = 0.0, faults: bool = False,
+        noise_mm: float = 0.0, faults: bool = False, noise_rad: float = 0.0,
         study: StudyOptions | None = None) -> dict:
     study = study or StudyOptions()
     out.mkdir(parents=True, exist_ok=True)
     K = trials if trials is not None else (2 if quick else 100)
-    if faults:
-        stem = "certify_faults"
-    else:
-        stem = "certify_soundness" if not noise_mm else f"certify_soundness_noise{noise_mm:g}mm"
+    noise = (f"_noise{noise_mm:g}mm" if noise_mm else "") + (
+        f"_{noise_rad:g}rad" if noise_rad else "")
+    stem = ("certify_faults" if faults else "certify_soundness") + noise
     journal = out / f"{stem}.trials.jsonl"
     if study.resume:
         check_journal(journal, stem)
@@ -296,7 +332,8 @@ def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa:
                  else clean_items(K, study.seed))
         plan_text = plan_file.read_text()
         shared = {"robot": "puma560", "scene": scene.name, "scene_digest": scene.digest,
-                  "plan": plan_text, "noise_mm": noise_mm, "seed": study.seed, "quick": quick}
+                  "plan": plan_text, "noise_mm": noise_mm, "seed": study.seed, "quick": quick,
+                  **({"noise_rad": noise_rad} if noise_rad else {})}
         tasks = 2 * scene.rack.slots
         t_trials = time.perf_counter()
         rows = [SoundnessTrial(**r) for r in runner.run_trials(
@@ -307,7 +344,8 @@ def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa:
     succeeded = sum(r.succeeded for r in finished)
     result = {"study": "faults" if faults else "clean", "trials": len(rows), "trials_asked": K,
               "seed": study.seed,
-              "tasks_per_trial": tasks, "noise_mm": noise_mm, "quick": quick,
+              "tasks_per_trial": tasks, "noise_mm": noise_mm, "noise_rad": noise_rad,
+              "quick": quick,
               "finished": len(finished), "stopped": sum(r.outcome == "stopped" for r in rows),
               "outlier_stops": sum(r.outcome == "outlier" for r in rows),
               "measured_again": sum(r.measured_again for r in rows),
@@ -334,12 +372,19 @@ def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa:
 def missed(r: dict) -> list[str]:
     """The study's targets it misses (none: met). Clean: 0 false certificates, coverage
     >= 0.9, the nominal IK certified for no task, 0 motions inside a margin; faults: 0
-    false certificates and 0 motions inside a margin."""
+    false certificates, 0 motions inside a margin and every orientation outlier above the
+    size the check is sure to flag measured again."""
     out = []
     if r["false_certificates"]:
         out.append(f"{r['false_certificates']} false certificates")
     if r["violations"]:
         out.append(f"{r['violations']} motions inside a margin")
+    big = [x for x in r["rows"] if x.get("turn_rad") is not None
+           and x["turn_rad"] > x["detectable_rad"]]
+    unseen = [x for x in big if not x["measured_again"] and x["outcome"] != "outlier"]
+    if unseen:
+        out.append(f"{len(unseen)} orientation outliers above the detectable size not "
+                   "measured again")
     if r["study"] == "clean":
         if (r["coverage"] or 0) < 0.9:
             cov = "n/a" if r["coverage"] is None else f"{r['coverage']:.3f}"
@@ -353,6 +398,7 @@ def _command(r: dict) -> str:
     return ("safelearn bench certify" + (" --faults" if r["study"] == "faults" else "")
             + (" --quick" if r.get("quick") else "") + f" --trials {r['trials_asked']}"
             + (f" --noise-mm {r['noise_mm']:g}" if r.get("noise_mm") else "")
+            + (f" --noise-rad {r['noise_rad']:g}" if r.get("noise_rad") else "")
             + (f" --seed {r['seed']}" if r.get("seed") else "") + " --out reports/")
 
 
@@ -376,6 +422,8 @@ def markdown(r: dict) -> str:
                       f"({r['plan_movements']} movements planned) with what the prior does not "
                       "cover: named beyond-prior drifts, one reading 1-10 mm off (at a random "
                       "observation, or at one of the 8 highest-leverage theta readings), "
+                      "one reading's orientation turned by 1e-4 to 1e-2 rad (the same two "
+                      "ways), "
                       "random drifts 1.5-10x the prior. Every motion is checked on the true "
                       "arm; finished campaigns certify and simulate the card tasks.")
     lines += ["", "| trials | finished | protective stops | outlier stops | readings measured "
@@ -405,6 +453,17 @@ def markdown(r: dict) -> str:
             f"{x['detail']}: {x['outcome']}" + (f" at command {x['stop_command']}"
                                                  if x["stop_command"] is not None else "")
             for x in rows if x["kind"] == "named_drift"), ""]
+        turned = [x for x in rows if x.get("turn_rad") is not None]
+        if turned:
+            big = [x for x in turned if x["turn_rad"] > x["detectable_rad"]]
+            caught = [x for x in big if x["measured_again"] or x["outcome"] == "outlier"]
+            lines += [f"Orientation outliers: {len(turned)} (1e-4 to 1e-2 rad), {len(big)} above "
+                      "the size the check is sure to flag at their reading ((6 + 3.76) sigma / "
+                      f"sqrt(1 - h)), {len(caught)} of them measured again"
+                      + ("" if len(caught) == len(big) else " **(missed)**") + "; below it, "
+                      f"{sum(x['measured_again'] > 0 for x in turned if x not in big)} of "
+                      f"{len(turned) - len(big)} measured again, the others held by the "
+                      "certificates' one-bad-reading term.", ""]
         met = not missed(r)
         lines += ["Targets: 0 false certificates, 0 motions inside a margin on the true arm."
                   + ("" if met else " **Missed.**"), ""]

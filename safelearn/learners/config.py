@@ -37,8 +37,11 @@ class DecomposedConfig:
     rad of the theta grid where it is not the workspace (a PSOM's grid over the part of
     the workspace that is safe to learn in; the search still covers the workspace);
     ``measurement_m``: std (m, per axis)
-    of a reading's position: with it, a trig fit checks every theta-grid reading against
-    the others (leave-one-out) and refuses to learn from one that disagrees.
+    of a reading's position: with it, a trig fit checks every reading against the others
+    (leave-one-out: the theta-grid's wrist points and Omega0, the nu-grid's orientations,
+    Delta-X's readings) and refuses to learn from one that disagrees;
+    ``measurement_rad``: the std (rad, per axis) of a reading's orientation, the floor of
+    the orientation checks (None: MEASUREMENT_RAD).
     """
 
     n_theta: int | tuple[int, int, int] = 3
@@ -55,6 +58,7 @@ class DecomposedConfig:
     fill_missing: bool = False
     measurement_m: float | None = None
     theta_box: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    measurement_rad: float | None = None
 
     @property
     def theta_counts(self) -> tuple[int, int, int]:

@@ -24,7 +24,7 @@ from ..grid import full_grid
 from ..psom import LocalPSOM
 from ..records import Record, Sample, stack
 from ..robot import Robot
-from ..rotation import components
+from ..rotation import components, geodesic, project_so3
 from .config import DecomposedConfig
 from .functions import NominalNu, NominalTheta, Residual, residual_forms
 from .solving import POS_C, TOL_FLOOR, DecomposedIK
@@ -87,13 +87,20 @@ class DecomposedLearner:
     def fit(self, records: list[Record]) -> DecomposedIK:
         """Fit from the records of the movements (any order; all of samples() must be there)."""
         cfg = self.config
-        at_theta0 = [r for r in records if np.allclose(r.q[:3], self.theta0, atol=1e-12)]
         dx_rows = [i for i, r in enumerate(records) if (r.role in ("omega0", "dx") or (
             cfg.dx == "grid" and r.role == "nu")) and np.allclose(r.q[:3], self.theta0,
                                                                    atol=1e-12)]
         dx_records = [records[i] for i in dx_rows]
         v = estimate_tool_offset(dx_records)
-        omega_ref = {_key(r.q[3:]): r.rotation for r in at_theta0}
+        # Omega(theta0, nu') at each wrist: a nu-grid reading where there is one (the last),
+        # whose orientation G's check sees; else another reading at theta0 (an omega0 one,
+        # or a theta knot at theta0)
+        ref_row: dict[tuple, int] = {}
+        for nu_last in (False, True):
+            ref_row.update({_key(r.q[3:]): i for i, r in enumerate(records)
+                            if (r.role == "nu") == nu_last
+                            and np.allclose(r.q[:3], self.theta0, atol=1e-12)})
+        omega_ref = {key: records[i].rotation for key, i in ref_row.items()}
 
         th_rows = sorted((i for i, r in enumerate(records) if r.role == "theta"),
                          key=lambda i: records[i].knot)
@@ -127,18 +134,30 @@ class DecomposedLearner:
         f_model = self._fit_function(theta, th_knots, F, self.theta_nodes)
         g_model = self._fit_function(nu, nu_knots, G, self.nu_nodes)
         sigma = loo = offset_bound = None
+        ori: RotationCheck | None = None
         if cfg.basis == "trig" and cfg.measurement_m is not None:
             offset_bound = check_offset_readings(dx_records, np.array(dx_rows),
                                                  cfg.measurement_m)
             sigma, loo = check_readings(f_model, theta, F, th_knots, cfg.measurement_m,
                                         np.array(th_rows))
+            floor_rad = MEASUREMENT_RAD if cfg.measurement_rad is None else cfg.measurement_rad
+            nu_rows = np.array(sorted((i for i, r in enumerate(records) if r.role == "nu"),
+                                      key=lambda i: records[i].knot))
+            ori = check_rotations(f_model, theta, F, OMEGA0_C, th_knots, np.array(th_rows),
+                                  g_model, nu, G, nu_knots, nu_rows, floor_rad)
+            g_row = {int(i): j for j, i in enumerate(nu_rows)}
+            reference = np.array([g_row.get(ref_row[_key(r.q[3:])], -1) for r in th_rec])
         ik = DecomposedIK(robot=self.robot, config=cfg, theta0=self.theta0.copy(),
                           nu_prime=self.nu_prime.copy(), v=v, f_learned=f_model,
                           g_learned=g_model, knots_theta=theta, knots_nu=nu,
                           missing_theta=_missing(th_knots, self.theta_nodes),
                           missing_nu=_missing(nu_knots, self.nu_nodes),
                           reading_sigma_m=sigma, reading_loo_m=loo,
-                          offset_reading_m=offset_bound)
+                          offset_reading_m=offset_bound,
+                          reading_sigma_rad=None if ori is None else ori.sigma_rad,
+                          reading_loo_rad=None if ori is None else ori.theta_loo_rad,
+                          nu_loo_rad=None if ori is None else ori.nu_loo_rad,
+                          reference_nu=None if ori is None else reference)
         ik.tolerances = calibrated_tolerances(ik)
         return ik
 
@@ -174,6 +193,13 @@ CHI3_MEDIAN = 1.538  # median of the norm of three standard normal components
 CHI3_997 = 3.7625
 
 
+#: the floor of a reading's orientation noise (rad, per axis) where the configuration
+#: names none (the scene's prior names one: ``measurement_mrad``)
+MEASUREMENT_RAD = 1e-4
+#: Omega0's nine elements among F's outputs; G's nine
+OMEGA0_C, ROT_C = np.arange(3, 12), np.arange(9)
+
+
 def reading_sigma(leverage: np.ndarray, loo: np.ndarray, floor: float) -> float:
     """The position noise the readings show (m): the median of their studentized residuals
     (robust: one bad reading does not move it), at least the noise model ``floor``."""
@@ -182,7 +208,7 @@ def reading_sigma(leverage: np.ndarray, loo: np.ndarray, floor: float) -> float:
 
 
 def _flag(loo: np.ndarray, h: np.ndarray, sigma: float, rows: np.ndarray, knots: np.ndarray,
-          role: str) -> None:
+          role: str, unit: str = "m") -> None:
     """Raise OutlierReading when a leave-one-out residual ``loo`` (N,) m exceeds
     OUTLIER_SIGMAS of its sigma (leverage ``h`` (N,)): for the reading furthest beyond,
     with every reading beyond in ``flagged`` (worst first: a bad reading also shows in the
@@ -193,7 +219,7 @@ def _flag(loo: np.ndarray, h: np.ndarray, sigma: float, rows: np.ndarray, knots:
     if bad:
         w = bad[0]
         raise OutlierReading(int(knots[w]), float(loo[w]), float(tau[w]), record=int(rows[w]),
-                             role=role, flagged=[int(rows[i]) for i in bad])
+                             role=role, flagged=[int(rows[i]) for i in bad], unit=unit)
 
 
 def check_readings(f_model: TrigModel, theta: np.ndarray, F: np.ndarray, knots: np.ndarray,
@@ -211,29 +237,109 @@ def check_readings(f_model: TrigModel, theta: np.ndarray, F: np.ndarray, knots: 
     return sigma, loo
 
 
-def check_repeats(records: list[Record], sigma: float) -> None:
+def check_repeats(records: list[Record], sigma: float, sigma_rad: float | None = None,
+                  ) -> None:
     """Readings repeated at the same joints (a validation pose's), each against the mean
     of the others at its pose: one further than OUTLIER_SIGMAS of what the noise allows
     (sigma (m) per axis, sqrt(1 + 1/(k - 1)) of it for k readings) raises OutlierReading
-    (``record``: its index in ``records``)."""
+    (``record``: its index in ``records``); with ``sigma_rad`` (rad per axis) their
+    orientations the same way (the angle to the others' mean rotation, projected on SO(3)).
+    """
     groups: dict[tuple, list[int]] = {}
     for i, r in enumerate(records):
         if r.role == "validation":
             groups.setdefault((r.knot, tuple(np.round(r.q, 12))), []).append(i)
-    rows, knots, loo, h = [], [], [], []
+    rows, knots, loo, angle, h = [], [], [], [], []
     for (knot, _), idx in groups.items():
         if len(idx) < 2:
             continue
         X = np.array([records[i].position for i in idx])
+        R = np.array([records[i].rotation for i in idx])
         for j, i in enumerate(idx):
             others = np.delete(X, j, axis=0).mean(axis=0)
+            mean_r = project_so3(np.delete(R, j, axis=0).mean(axis=0)[None])
             rows.append(i)
             knots.append(knot)
             loo.append(float(np.linalg.norm(X[j] - others)))
+            angle.append(float(geodesic(R[j][None], mean_r)[0]))
             h.append(1.0 - 1.0 / (1.0 + 1.0 / (len(idx) - 1)))  # 1/(1-h) = 1 + 1/(k-1)
     if rows:
         _flag(np.array(loo), np.array(h), sigma, np.array(rows), np.array(knots),
               "validation")
+        if sigma_rad is not None:
+            _flag(np.array(angle), np.array(h), sigma_rad, np.array(rows), np.array(knots),
+                  "validation", "rad")
+
+
+@dataclass(frozen=True)
+class RotationCheck:
+    """What the orientation check of the readings found: the orientation noise they show
+    ``sigma_rad`` (per axis, at least the floor) and each reading's leave-one-out angle
+    (rad): ``theta_loo_rad`` (N_theta,) of Omega0 at the theta-grid's readings,
+    ``nu_loo_rad`` (N_nu,) of G at the nu-grid's (rows of the model's knots)."""
+
+    sigma_rad: float
+    theta_loo_rad: np.ndarray
+    nu_loo_rad: np.ndarray
+
+
+def rotation_loo(model: TrigModel, at: np.ndarray, y: np.ndarray, outputs: np.ndarray,
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Each reading's leave-one-out residual on the nine elements ``outputs`` of a rotation
+    as an angle (rad: the element norm / sqrt(2), as ``error_estimate`` reads them), and
+    the leverages. -> (N,), (N,)"""
+    loo, h = model.leave_one_out(at, y, outputs)
+    return loo / np.sqrt(2.0), h
+
+
+def check_rotations(f_model: TrigModel, theta: np.ndarray, F: np.ndarray,
+                    f_outputs: np.ndarray, th_knots: np.ndarray, th_rows: np.ndarray,
+                    g_model: TrigModel, nu: np.ndarray, G: np.ndarray, nu_knots: np.ndarray,
+                    nu_rows: np.ndarray, floor_rad: float) -> RotationCheck:
+    """The orientation of every reading against the fit of the others, as positions are
+    (:func:`check_readings`): Omega0 at the theta-grid's readings (F's ``f_outputs``) and G
+    at the nu-grid's. One beyond OUTLIER_SIGMAS of its sigma raises OutlierReading (role
+    ``theta`` or ``nu``, ``record`` its row in the campaign's records). The noise is one
+    sigma for both (the same sensor), from the readings of both, at least ``floor_rad``.
+    A reading of leverage near 1 cannot be checked (the fit passes through it): the plan
+    gives each grid more knots than coefficients, or reads such knots twice; the
+    certificate's term for what an unchecked one can do is then unbounded."""
+    lf, hf = rotation_loo(f_model, theta, F, f_outputs)
+    lg, hg = rotation_loo(g_model, nu, G, ROT_C)
+    sigma = reading_sigma(np.concatenate([hf, hg]), np.concatenate([lf, lg]), floor_rad)
+    _flag(lf, hf, sigma, th_rows, th_knots, "theta", "rad")
+    _flag(lg, hg, sigma, nu_rows, nu_knots, "nu", "rad")
+    return RotationCheck(sigma, lf, lg)
+
+
+def undetected_rotation_error(f_model: TrigModel, theta: np.ndarray, theta_loo: np.ndarray,
+                              g_model: TrigModel, nu: np.ndarray, nu_loo: np.ndarray,
+                              reference: np.ndarray, sigma: float, q: np.ndarray,
+                              ) -> np.ndarray:
+    """The most one bad orientation reading that passed :func:`check_rotations` can turn
+    the model's Omega = Omega0(theta)^T G(nu) at ``q`` (n, 6) (rad, (n,)).
+
+    A theta-grid reading i off by an angle d turns Omega0 at theta by at most
+    |a_i(theta)| d (its influence); a nu-grid reading j turns G at nu by |b_j(nu)| d and,
+    being the reference Omega(theta0, nu') of every theta reading at its wrist
+    (``reference`` (N_theta,): the nu reading each theta reading's Omega0 was taken against,
+    -1 for none that was checked), turns all their Omega0 readings by the same rotation,
+    hence Omega0 at theta by |sum of their a_i(theta)| d. What each reading can be off by
+    unseen is its leave-one-out angle + CHI3_997 sigma / sqrt(1 - h). The bound is the
+    worst single reading of either grid."""
+    q = np.asarray(q, dtype=float).reshape(-1, 6)
+    A = f_model.influence(q[:, :3], theta)  # (n, N_theta)
+    B = g_model.influence(q[:, 3:], nu)  # (n, N_nu)
+    if np.any(reference < 0):  # an Omega0 reference nobody checked
+        return np.full(len(q), np.inf)
+    d_th = theta_loo + CHI3_997 * sigma / np.sqrt(np.maximum(1.0 - f_model.leverage(theta),
+                                                             1e-12))
+    d_nu = nu_loo + CHI3_997 * sigma / np.sqrt(np.maximum(1.0 - g_model.leverage(nu), 1e-12))
+    shared = np.zeros_like(B)  # (n, N_nu): the theta readings taken against each
+    np.add.at(shared.T, reference, A.T)
+    by_theta = (np.abs(A) * d_th[None, :]).max(axis=1, initial=0.0)
+    by_nu = ((np.abs(B) + np.abs(shared)) * d_nu[None, :]).max(axis=1, initial=0.0)
+    return np.maximum(by_theta, by_nu)
 
 
 def undetected_reading_error(f_model: TrigModel, theta: np.ndarray, loo: np.ndarray,

@@ -70,7 +70,12 @@ class DecomposedIK:
     each other (leave-one-out), None when they were not; ``reading_loo_m`` (N,) m each
     theta-grid reading's leave-one-out residual (rows of ``knots_theta``) and
     ``offset_reading_m`` the most one accepted bad reading at theta0 can move v (m), for
-    the certifier (fitting.py), None when unchecked.
+    the certifier (fitting.py), None when unchecked; ``reading_sigma_rad`` the orientation
+    noise (rad) the readings showed, ``reading_loo_rad`` (N_theta,) and ``nu_loo_rad``
+    (N_nu,) rad each theta- and nu-grid reading's leave-one-out angle (rows of
+    ``knots_theta`` / ``knots_nu``), None when their orientations were not checked;
+    ``reference_nu`` (N_theta,) the row of ``knots_nu`` whose reading each theta-grid
+    reading's Omega0 was taken against (-1: none of the nu-grid's).
     """
 
     method: ClassVar[str] = "decomposed"
@@ -89,6 +94,10 @@ class DecomposedIK:
     reading_sigma_m: float | None = None
     reading_loo_m: np.ndarray | None = None
     offset_reading_m: float | None = None
+    reading_sigma_rad: float | None = None
+    reading_loo_rad: np.ndarray | None = None
+    nu_loo_rad: np.ndarray | None = None
+    reference_nu: np.ndarray | None = None
 
     @cached_property
     def nominal_f(self) -> NominalTheta:

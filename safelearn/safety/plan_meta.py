@@ -19,7 +19,8 @@ from ..errors import InputError
 #: the roles a probed knot may have (the campaign's grids)
 PROBED_ROLES = ("theta", "nu")
 #: the parts of a plan's cost in movements (planning.movement_costs)
-COST_KEYS = ("nu", "theta", "theta_again", "validation", "via_points", "home", "from_probe")
+COST_KEYS = ("nu", "nu_again", "theta", "theta_again", "validation", "via_points", "home",
+             "from_probe")
 
 
 @dataclass(frozen=True)
@@ -43,7 +44,7 @@ class PlanMeta:
     ``planning.learner_for``); ``theta0`` (3,) rad: the nu-grid's arm pose; ``belief``: the
     campaign was planned for the probe's belief; ``probed``: (role, knot) the probe read and
     the plan does not visit; ``unsafe_theta`` / ``unsafe_nu``: knots no safe place was found
-    for; ``read_twice_theta``: theta knots read a second time; ``unreached_samples``:
+    for; ``read_twice_theta`` / ``read_twice_nu``: knots read a second time; ``unreached_samples``:
     samples no certified motion reaches (left out); ``movements``: what each part costs
     (``COST_KEYS``); ``fit_condition``: the trig fit's condition number per grid;
     ``moved_knots`` and ``sample_plan``: the sample plan's account of moved knots and its
@@ -58,6 +59,7 @@ class PlanMeta:
     unsafe_theta: tuple[int, ...] = ()
     unsafe_nu: tuple[int, ...] = ()
     read_twice_theta: tuple[int, ...] = ()
+    read_twice_nu: tuple[int, ...] = ()
     probed: tuple[tuple[str, int], ...] = ()
     moved_knots: dict[str, Any] | None = None
     sample_plan: dict[str, Any] | None = None
@@ -100,6 +102,7 @@ class PlanMeta:
             fit_condition=r.numbers("fit_condition"), config=r.mapping("config"),
             theta0=r.triple("theta0"), unsafe_theta=r.indices("unsafe_theta"),
             unsafe_nu=r.indices("unsafe_nu"), read_twice_theta=r.indices("read_twice_theta"),
+            read_twice_nu=r.indices("read_twice_nu"),
             probed=r.probed("probed"), moved_knots=r.mapping("moved_knots"),
             sample_plan=r.mapping("sample_plan"),
             unreached_samples=r.indices("unreached_samples"), movements=r.costs("movements"),

@@ -33,7 +33,7 @@ SCENE_KEYS: dict[str, frozenset[str]] = {
                         "obstacles", "rack", "risk_zones", "home_deg", "tasks"}),
     "base": frozenset({"xyz_mm", "rpy_deg"}),
     "drift_prior": frozenset({"encoder_deg", "twist_deg", "length_mm", "transmission_deg",
-                              "tool_mm", "sigmas", "measurement_mm"}),
+                              "tool_mm", "sigmas", "measurement_mm", "measurement_mrad"}),
     "tool": frozenset({"tcp_mm", "shapes"}),
     "shape": frozenset({"name", "shape", "xyz_mm", "rpy_deg"}),
     "shape:box": frozenset({"size_mm"}),
@@ -96,6 +96,7 @@ class DriftPrior:
     tool: float = 2.0 * MM
     sigmas: float = 3.0
     measurement: float = 0.1 * MM  # std of a reading's tool point, per axis
+    measurement_rad: float = 1e-4  # std of a reading's orientation, per axis (rad)
     name: str = "prior"  # what the bound is ("prior", or the probe's belief after it)
 
 
@@ -321,7 +322,9 @@ def load_scene(name_or_path: str | Path) -> Scene:
                            transmission=p.number("transmission_deg", 0.15, low=0, high=10) * DEG,
                            tool=p.number("tool_mm", 2.0, low=0, high=100) * MM,
                            sigmas=p.number("sigmas", 3.0, low=0, high=10),
-                           measurement=p.number("measurement_mm", 0.1, low=0, high=100) * MM)
+                           measurement=p.number("measurement_mm", 0.1, low=0, high=100) * MM,
+                           measurement_rad=p.number("measurement_mrad", 0.1, low=0,
+                                                    high=100) * 1e-3)
     t = f.sub("tool")
     t.check_keys(set(SCENE_KEYS["tool"]))
     tcp = t.vector("tcp_mm", 3, low=-2000, high=2000) * MM

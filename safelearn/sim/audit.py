@@ -15,7 +15,7 @@ from ..robot import Robot
 from ..safety.collision import CAP, CollisionModel
 from ..safety.scene import DriftPrior, Scene
 
-NO_PRIOR = DriftPrior(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+NO_PRIOR = DriftPrior(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,9 @@
 """Faults rehearsed on a simulated arm (``--fault SPEC``, repeatable).
 
-    outlier:CMD:DX,DY,DZ   the reading of movement CMD is off by (DX, DY, DZ) mm
+    outlier:CMD:DX,DY,DZ[:RX,RY,RZ]
+                           the reading of movement CMD is off by (DX, DY, DZ) mm and, with
+                           RX,RY,RZ, its orientation turned by that rotation vector (rad, in
+                           the base frame)
     slip:CMD:JOINT:DEG     from movement CMD on, joint JOINT (1-6) really sits DEG off the
                            command (an encoder slip); readings report the command
     stall:CMD              the arm does not answer at movement CMD (nothing moves)
@@ -11,9 +14,10 @@ campaign's (without the probe, or with --plan, the command index of a fresh camp
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..arm import Observation
 from ..errors import InputError, SafetyStop
@@ -30,28 +34,35 @@ class ArmStalled(SafetyStop):
 @dataclass(frozen=True)
 class Fault:
     """One fault: ``kind``, the movement ``at`` which it starts, and its ``value``: the
-    reading offset (3,) m (outlier) or the joint offset (6,) rad (slip)."""
+    reading offset (3,) m (outlier) or the joint offset (6,) rad (slip); ``turn`` (3,) rad:
+    an outlier's rotation vector (base frame), applied to the reading's orientation."""
 
     kind: str
     at: int
     value: np.ndarray
+    turn: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 def parse_fault(spec: str) -> Fault:
-    """``outlier:CMD:DX,DY,DZ`` | ``slip:CMD:JOINT:DEG`` | ``stall:CMD`` (see the module)."""
+    """``outlier:CMD:DX,DY,DZ[:RX,RY,RZ]`` | ``slip:CMD:JOINT:DEG`` | ``stall:CMD`` (see the
+    module)."""
     parts = spec.split(":")
     kind = parts[0]
-    shapes = {"outlier": 3, "slip": 4, "stall": 2}
-    if kind not in KINDS or len(parts) != shapes[kind]:
-        raise InputError(None, "--fault", f"{spec!r}: expected outlier:CMD:DX,DY,DZ (mm), "
-                         "slip:CMD:JOINT:DEG or stall:CMD")
+    shapes = {"outlier": (3, 4), "slip": (4,), "stall": (2,)}
+    if kind not in KINDS or len(parts) not in shapes[kind]:
+        raise InputError(None, "--fault", f"{spec!r}: expected outlier:CMD:DX,DY,DZ (mm) "
+                         "[:RX,RY,RZ (rad)], slip:CMD:JOINT:DEG or stall:CMD")
+    turn = np.zeros(3)
     try:
         at = int(parts[1])
         if at < 0:
             raise ValueError
         if kind == "outlier":
             value = np.array([float(x) for x in parts[2].split(",")]) * MM
-            if value.shape != (3,) or not np.all(np.isfinite(value)):
+            if len(parts) == 4:
+                turn = np.array([float(x) for x in parts[3].split(",")])
+            if value.shape != (3,) or turn.shape != (3,) or not np.all(np.isfinite(value)) \
+                    or not np.all(np.isfinite(turn)) or np.linalg.norm(turn) >= np.pi:
                 raise ValueError
         elif kind == "slip":
             joint, deg = int(parts[2]), float(parts[3])
@@ -63,8 +74,9 @@ def parse_fault(spec: str) -> Fault:
             value = np.zeros(0)
     except ValueError:
         raise InputError(None, "--fault", f"{spec!r}: CMD must be a movement index >= 0, "
-                         "offsets finite numbers, JOINT 1..6") from None
-    return Fault(kind, at, value)
+                         "offsets finite numbers (a rotation under pi rad), JOINT 1..6"
+                         ) from None
+    return Fault(kind, at, value, turn)
 
 
 def stalled(faults: list[Fault], k: int) -> bool:
@@ -81,6 +93,13 @@ def slip(faults: list[Fault], k: int) -> np.ndarray:
 def reading_offset(faults: list[Fault], k: int) -> np.ndarray:
     """How far the reading of movement ``k`` is off (3,) m."""
     return sum((f.value for f in faults if f.kind == "outlier" and f.at == k), np.zeros(3))
+
+
+def reading_turn(faults: list[Fault], k: int) -> np.ndarray:
+    """The rotation (3, 3) the reading of movement ``k``'s orientation is turned by (base
+    frame: reading = turn @ true)."""
+    vec = sum((f.turn for f in faults if f.kind == "outlier" and f.at == k), np.zeros(3))
+    return Rotation.from_rotvec(vec).as_matrix()
 
 
 def acting(faults: list[Fault], k: int) -> bool:
@@ -108,5 +127,5 @@ class FaultyArm:
         real = np.clip(q + slip(self.faults, k), self.robot.lower, self.robot.upper)
         obs = self.arm.move(real)
         position = obs.position + reading_offset(self.faults, k)
-        return Observation(q=q.copy(), position=position, rotation=obs.rotation,
-                           index=obs.index)
+        rotation = reading_turn(self.faults, k) @ obs.rotation
+        return Observation(q=q.copy(), position=position, rotation=rotation, index=obs.index)

@@ -17,7 +17,7 @@ from ..safety.collision import CollisionModel
 from ..safety.scene import Scene
 from ..tasks import CardTask, TaskRun, Watch
 from .audit import real_scene
-from .faults import acting, reading_offset, slip, stalled
+from .faults import acting, reading_offset, reading_turn, slip, stalled
 
 CAP_MM = 250.0  # what a clearance reads when nothing moved (the collision model's cap)
 
@@ -60,7 +60,8 @@ def simulate_task(task: CardTask, q: np.ndarray, robot: Robot, scene: Scene,
         T = real.fk(qr)[0]
         pos = T[:3, 3] + reading_offset(faults, g)
         dpos = float(np.linalg.norm(pos - watch.predicted[w, :3, 3]))
-        dori = float(geodesic(T[None, :3, :3], watch.predicted[w:w + 1, :3, :3])[0])
+        rot = reading_turn(faults, g) @ T[:3, :3]
+        dori = float(geodesic(rot[None], watch.predicted[w:w + 1, :3, :3])[0])
         if dpos > watch.position_m or dori > watch.orientation_rad:
             k_last, stop = w, w
             reason = (f"the reading at waypoint {w} is {dpos * 1e3:.2f} mm / {dori:.2g} rad "
