@@ -172,7 +172,8 @@ def test_relearn_measures_an_orientation_outlier_again_and_certifies_truly(
                  "puma560_drift_geometric", "--out", str(run), "--fault",
                  f"outlier:{m}:0,0,0:0.002,0,0"]) == 0
     s = json.loads((run / "summary.json").read_text())
-    assert s["measured_again"] >= 1
+    assert s["measured_again"] == 1  # the turned reading, first (a nu reading is the
+    # reference of the theta readings at its wrist: they disagree too, it is the cause)
     assert s["simulated_check"]["ori_max_rad"] < 1e-6  # the model as if nothing happened
     assert main(["certify", str(run), "--scene", "station_rack", "--out",
                  str(run / "cert.json")]) == 0
@@ -237,3 +238,11 @@ def test_a_turned_reference_stays_inside_the_composed_bound(puma, rng):
     alone = undetected_reading_error(model.g_learned, model.knots_nu, model.nu_loo_rad,
                                      model.reading_sigma_rad, q[:, 3:])
     assert np.any(moved > alone)
+    # turned by 2 mrad it is flagged (as a nu reading: G's check sees it; where the theta
+    # readings at its wrist are a part of the grid, they disagree too, and it still comes
+    # first: the station campaign below)
+    bad[j] = Record(r.role, r.knot, r.q, r.position,
+                    Rotation.from_rotvec([2e-3, 0.0, 0.0]).as_matrix() @ r.rotation)
+    with pytest.raises(OutlierReading) as info:
+        learner.fit(bad)
+    assert info.value.flagged[0] == j and info.value.role == "nu"

@@ -379,7 +379,7 @@ def missed(r: dict) -> list[str]:
         out.append(f"{r['false_certificates']} false certificates")
     if r["violations"]:
         out.append(f"{r['violations']} motions inside a margin")
-    big = [x for x in r["rows"] if x.get("turn_rad") is not None
+    big = [x for x in r.get("rows", ()) if x.get("turn_rad") is not None
            and x["turn_rad"] > x["detectable_rad"]]
     unseen = [x for x in big if not x["measured_again"] and x["outcome"] != "outlier"]
     if unseen:

@@ -143,10 +143,10 @@ class DecomposedLearner:
             floor_rad = MEASUREMENT_RAD if cfg.measurement_rad is None else cfg.measurement_rad
             nu_rows = np.array(sorted((i for i, r in enumerate(records) if r.role == "nu"),
                                       key=lambda i: records[i].knot))
-            ori = check_rotations(f_model, theta, F, OMEGA0_C, th_knots, np.array(th_rows),
-                                  g_model, nu, G, nu_knots, nu_rows, floor_rad)
             g_row = {int(i): j for j, i in enumerate(nu_rows)}
             reference = np.array([g_row.get(ref_row[_key(r.q[3:])], -1) for r in th_rec])
+            ori = check_rotations(f_model, theta, F, OMEGA0_C, th_knots, np.array(th_rows),
+                                  g_model, nu, G, nu_knots, nu_rows, floor_rad, reference)
         ik = DecomposedIK(robot=self.robot, config=cfg, theta0=self.theta0.copy(),
                           nu_prime=self.nu_prime.copy(), v=v, f_learned=f_model,
                           g_learned=g_model, knots_theta=theta, knots_nu=nu,
@@ -295,20 +295,44 @@ def rotation_loo(model: TrigModel, at: np.ndarray, y: np.ndarray, outputs: np.nd
 def check_rotations(f_model: TrigModel, theta: np.ndarray, F: np.ndarray,
                     f_outputs: np.ndarray, th_knots: np.ndarray, th_rows: np.ndarray,
                     g_model: TrigModel, nu: np.ndarray, G: np.ndarray, nu_knots: np.ndarray,
-                    nu_rows: np.ndarray, floor_rad: float) -> RotationCheck:
+                    nu_rows: np.ndarray, floor_rad: float,
+                    reference: np.ndarray | None = None) -> RotationCheck:
     """The orientation of every reading against the fit of the others, as positions are
     (:func:`check_readings`): Omega0 at the theta-grid's readings (F's ``f_outputs``) and G
     at the nu-grid's. One beyond OUTLIER_SIGMAS of its sigma raises OutlierReading (role
-    ``theta`` or ``nu``, ``record`` its row in the campaign's records). The noise is one
-    sigma for both (the same sensor), from the readings of both, at least ``floor_rad``.
-    A reading of leverage near 1 cannot be checked (the fit passes through it): the plan
-    gives each grid more knots than coefficients, or reads such knots twice; the
-    certificate's term for what an unchecked one can do is then unbounded."""
+    ``theta`` or ``nu``, ``record`` its row in the campaign's records), with every reading
+    beyond in ``flagged``, worst first, except that a nu reading that is the reference
+    (``reference`` (N_theta,): the row of ``nu`` each theta reading's Omega0 was taken
+    against, -1 none) of two or more flagged theta readings comes first: a bad reference
+    turns all their Omega0 alike, and they disagree with the others while it is the cause;
+    the reference of a single flagged theta reading comes after the readings beyond. The
+    noise is one sigma for both (the same sensor), from the readings of both, at least
+    ``floor_rad``. A reading of leverage near 1 cannot be checked (the fit passes through
+    it): the plan gives each grid more knots than coefficients, or reads such knots twice;
+    the certificate's term for what an unchecked one can do is then unbounded."""
     lf, hf = rotation_loo(f_model, theta, F, f_outputs)
     lg, hg = rotation_loo(g_model, nu, G, ROT_C)
     sigma = reading_sigma(np.concatenate([hf, hg]), np.concatenate([lf, lg]), floor_rad)
-    _flag(lf, hf, sigma, th_rows, th_knots, "theta", "rad")
-    _flag(lg, hg, sigma, nu_rows, nu_knots, "nu", "rad")
+    tf = OUTLIER_SIGMAS * sigma / np.sqrt(np.maximum(1.0 - hf, 1e-12))
+    tg = OUTLIER_SIGMAS * sigma / np.sqrt(np.maximum(1.0 - hg, 1e-12))
+    beyond = sorted([(lf[i] / tf[i], "theta", i) for i in np.flatnonzero(lf > tf)]
+                    + [(lg[j] / tg[j], "nu", j) for j in np.flatnonzero(lg > tg)],
+                    key=lambda x: -x[0])
+    if beyond:
+        refs = [] if reference is None else [int(reference[i]) for _, g, i in beyond
+                                             if g == "theta" and reference[i] >= 0]
+        shared = [j for j in dict.fromkeys(refs) if refs.count(j) >= 2]
+        single = [j for j in dict.fromkeys(refs) if refs.count(j) == 1]
+        order = ([("nu", j) for j in shared] + [(g, int(i)) for _, g, i in beyond
+                                                if not (g == "nu" and i in shared)])
+        order += [("nu", j) for j in single if ("nu", j) not in order]
+        role, w = order[0]
+        loo, tau, rows, knots = ((lf, tf, th_rows, th_knots) if role == "theta"
+                                 else (lg, tg, nu_rows, nu_knots))
+        raise OutlierReading(int(knots[w]), float(loo[w]), float(tau[w]),
+                             record=int(rows[w]), role=role, unit="rad",
+                             flagged=[int((th_rows if g == "theta" else nu_rows)[i])
+                                      for g, i in order])
     return RotationCheck(sigma, lf, lg)
 
 
