@@ -95,7 +95,7 @@ from .sim.arm import Noise, SimulatedArm
 from .sim.audit import real_scene
 from .sim.faults import Fault, FaultyArm, slip
 from .sim.tasks import simulate_task
-from .tasks import CardTask, TaskRun, card_tasks, task_collision_model
+from .tasks import CardTask, TaskRun, Watch, card_tasks, task_collision_model
 
 FORMAT = "safelearn-operate"
 JOURNAL = "journal.jsonl"
@@ -614,7 +614,7 @@ class _Operation:
             self.count["contacts_other"] += 1
 
     def _check(self, obs: Observation, P0: np.ndarray, J0: np.ndarray, c0: np.ndarray,
-               watch: tuple[np.ndarray, float, float] | None) -> _Checked:
+               watch: Watch | None, k: int = 0) -> _Checked:
         """Checks 2-4 of the module docstring on one reading (P0 (4, 4) and J0 (6, 9): the
         tracked prediction and its Jacobian at c0, linearised for the task's readings)."""
         e = residuals(P0[None], obs.position[None], obs.rotation[None])[0] - J0 @ (
@@ -624,15 +624,9 @@ class _Operation:
         if not np.isfinite(zn) or zn > GATE:
             return _Checked("gate", zn, zn, f"the reading is {zn:.1f} sigma from the tracked "
                             f"model's prediction (gate {GATE:.1f})")
-        if watch is not None:
-            T, b_pos, b_ori = watch
-            dpos = float(np.linalg.norm(obs.position - T[:3, 3]))
-            dori = float(geodesic(obs.rotation[None], T[None, :3, :3])[0])
-            if dpos > b_pos or dori > b_ori:
-                return _Checked("watch", max(dpos / b_pos, dori / b_ori), zn,
-                                f"the reading is {dpos * 1e3:.3f} mm / {dori:.2g} rad from the "
-                                f"certified prediction (at most {b_pos * 1e3:.3f} mm / "
-                                f"{b_ori:.2g} rad)")
+        breach = None if watch is None else watch.breach(k, obs.position, obs.rotation)
+        if breach is not None:
+            return _Checked("watch", breach[0], zn, breach[1])
         stat = self.cusum.step(z)
         if stat > self.h:
             return _Checked("cusum", stat, zn, f"the CUSUM of the innovations reached "
@@ -644,7 +638,7 @@ class _Operation:
         return _Checked(None, stat, zn)
 
     def _run(self, Q: np.ndarray, kinds: list[str], cycle: int, task: CardTask,
-             cert: Certificate, watch: tuple[np.ndarray, float, float] | None = None,
+             cert: Certificate, watch: Watch | None = None,
              first_watched: int = 0) -> tuple[int, _Checked | None]:
         """Command the rows of Q (n, 6) for ``task`` (the motions before its path, then its
         waypoints from ``first_watched`` on), each read and checked; -> how many were made
@@ -669,15 +663,14 @@ class _Operation:
             self.dev_parts = _parts(obs, Pe[i])
             w = None
             if watch is not None and i >= first_watched:
-                T, bp, bo = watch
-                w = (T[i - first_watched], bp, bo)
+                w = watch
                 depth = task.depth[i - first_watched]
                 self.inside = (task, cert, i - first_watched) if depth > 0 else None
                 if i == first_watched:  # the end of the motion between tasks
                     self.away.append(_combined(self.dev_parts))
             else:
                 self.away.append(_combined(self.dev_parts))
-            chk = self._check(obs, P0[i], J0[i], c0, w)
+            chk = self._check(obs, P0[i], J0[i], c0, w, i - first_watched)
             self.series.append((self.arm.movements - 1, self.cusum.statistic, chk.z,
                                 KINDS.index(kinds[i])))
             if chk.test is not None:
@@ -847,8 +840,8 @@ class _Operation:
         corr = self.cert_corr[task.name]
         T = predict(self.model, corr, cert.q)
         f = cert.figures
-        watch = (T, f["bound_pos_mm"] * 1e-3 + self.watch_noise,
-                 f["bound_ori_rad"] + self.watch_noise_rad)
+        watch = Watch(T, f["bound_pos_mm"] * 1e-3 + self.watch_noise,
+                      f["bound_ori_rad"] + self.watch_noise_rad)
         Q = np.vstack([np.array(via[:-1]).reshape(-1, 6), cert.q])
         n_via = len(Q) - len(cert.q)
         kinds = ["transit"] * n_via + ["work"] * len(cert.q)

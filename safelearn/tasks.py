@@ -20,6 +20,7 @@ import numpy as np
 from .errors import SafelearnError
 from .fileio import Fields, JsonResult, load_json_object, write_atomic
 from .robot import Robot
+from .rotation import geodesic
 from .safety.collision import CollisionModel
 from .safety.scene import NO_TASKS, Scene
 
@@ -248,8 +249,24 @@ class Watch:
     """What the executor expects at each waypoint of a task: the ``predicted`` tool poses
     (k, 4, 4) (the certified model's forward kinematics at the certified joints) and how
     far a reading may be from them: ``position_m`` (the certificate's bound plus 3 sigma
-    of a reading's noise) and ``orientation_rad``."""
+    of a reading's noise) and ``orientation_rad``. The one check of a task's readings,
+    for ``simulate`` and ``operate`` alike."""
 
     predicted: np.ndarray
     position_m: float
     orientation_rad: float
+
+    def breach(self, k: int, position: np.ndarray, rotation: np.ndarray, where: str = "",
+               ) -> tuple[float, str] | None:
+        """The reading at waypoint ``k`` (``position`` (3,) m, ``rotation`` (3, 3)) against
+        the prediction there: None inside the watch's bounds, else how far outside (the
+        larger of the two distances over its bound) and why (``where``: said after "the
+        reading")."""
+        dpos = float(np.linalg.norm(np.asarray(position) - self.predicted[k, :3, 3]))
+        dori = float(geodesic(np.asarray(rotation)[None], self.predicted[k:k + 1, :3, :3])[0])
+        if dpos <= self.position_m and dori <= self.orientation_rad:
+            return None
+        return (max(dpos / self.position_m, dori / self.orientation_rad),
+                f"the reading{where} is {dpos * 1e3:.3f} mm / {dori:.2g} rad from the "
+                f"certified model's prediction (at most {self.position_m * 1e3:.3f} mm / "
+                f"{self.orientation_rad:.2g} rad)")

@@ -58,15 +58,10 @@ def simulate_task(task: CardTask, q: np.ndarray, robot: Robot, scene: Scene,
         qr = q[w:w + 1] + slips[w]
         qr = qr if deformation is None else deformation.real_joints(qr)
         T = real.fk(qr)[0]
-        pos = T[:3, 3] + reading_offset(faults, g)
-        dpos = float(np.linalg.norm(pos - watch.predicted[w, :3, 3]))
-        rot = reading_turn(faults, g) @ T[:3, :3]
-        dori = float(geodesic(rot[None], watch.predicted[w:w + 1, :3, :3])[0])
-        if dpos > watch.position_m or dori > watch.orientation_rad:
-            k_last, stop = w, w
-            reason = (f"the reading at waypoint {w} is {dpos * 1e3:.2f} mm / {dori:.2g} rad "
-                      f"from the certified model's prediction (at most "
-                      f"{watch.position_m * 1e3:.2f} mm / {watch.orientation_rad:.2g} rad)")
+        breach = watch.breach(w, T[:3, 3] + reading_offset(faults, g),
+                              reading_turn(faults, g) @ T[:3, :3], f" at waypoint {w}")
+        if breach is not None:
+            k_last, stop, reason = w, w, breach[1]
             break
     qs, sl = q[:k_last + 1], slips[:k_last + 1]
     if len(qs) == 0:  # nothing moved
