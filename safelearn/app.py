@@ -280,7 +280,6 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         run_dir.mkdir(parents=True, exist_ok=True)
         plan.save(own_plan)
     _check_plan_belief(plan, scene, believed, bscene, probing)
-    probed_of(plan)  # the knots it counts as the probe's: refused here, before anything moves
     if plan_path is not None and not own_plan.exists():  # the run holds the plan it ran
         run_dir.mkdir(parents=True, exist_ok=True)
         plan.save(own_plan)

@@ -207,13 +207,24 @@ def reading_sigma(leverage: np.ndarray, loo: np.ndarray, floor: float) -> float:
     return max(floor, float(np.median(stud)) / CHI3_MEDIAN)
 
 
+def _per_reading(h: np.ndarray, sigma: float, k: float) -> np.ndarray:
+    """k sigma / sqrt(1 - h): k of a leave-one-out residual's noise at leverage ``h`` (N,)."""
+    return k * sigma / np.sqrt(np.maximum(1.0 - np.asarray(h), 1e-12))
+
+
+def _undetected(loo: np.ndarray, h: np.ndarray, sigma: float) -> np.ndarray:
+    """What a reading that passed its check can be off by (N,): its leave-one-out residual
+    plus CHI3_997 of the residual's noise."""
+    return loo + _per_reading(h, sigma, CHI3_997)
+
+
 def _flag(loo: np.ndarray, h: np.ndarray, sigma: float, rows: np.ndarray, knots: np.ndarray,
           role: str, unit: str = "m") -> None:
     """Raise OutlierReading when a leave-one-out residual ``loo`` (N,) m exceeds
     OUTLIER_SIGMAS of its sigma (leverage ``h`` (N,)): for the reading furthest beyond,
     with every reading beyond in ``flagged`` (worst first: a bad reading also shows in the
     residuals of the readings the fit cannot tell it from)."""
-    tau = OUTLIER_SIGMAS * sigma / np.sqrt(np.maximum(1.0 - h, 1e-12))
+    tau = _per_reading(h, sigma, OUTLIER_SIGMAS)
     order = np.argsort(-(loo / tau), kind="stable")
     bad = [int(i) for i in order if loo[i] > tau[i]]
     if bad:
@@ -313,8 +324,7 @@ def check_rotations(f_model: TrigModel, theta: np.ndarray, F: np.ndarray,
     lf, hf = rotation_loo(f_model, theta, F, f_outputs)
     lg, hg = rotation_loo(g_model, nu, G, ROT_C)
     sigma = reading_sigma(np.concatenate([hf, hg]), np.concatenate([lf, lg]), floor_rad)
-    tf = OUTLIER_SIGMAS * sigma / np.sqrt(np.maximum(1.0 - hf, 1e-12))
-    tg = OUTLIER_SIGMAS * sigma / np.sqrt(np.maximum(1.0 - hg, 1e-12))
+    tf, tg = _per_reading(hf, sigma, OUTLIER_SIGMAS), _per_reading(hg, sigma, OUTLIER_SIGMAS)
     beyond = sorted([(lf[i] / tf[i], "theta", i) for i in np.flatnonzero(lf > tf)]
                     + [(lg[j] / tg[j], "nu", j) for j in np.flatnonzero(lg > tg)],
                     key=lambda x: -x[0])
@@ -356,9 +366,8 @@ def undetected_rotation_error(f_model: TrigModel, theta: np.ndarray, theta_loo: 
     B = g_model.influence(q[:, 3:], nu)  # (n, N_nu)
     if np.any(reference < 0):  # an Omega0 reference nobody checked
         return np.full(len(q), np.inf)
-    d_th = theta_loo + CHI3_997 * sigma / np.sqrt(np.maximum(1.0 - f_model.leverage(theta),
-                                                             1e-12))
-    d_nu = nu_loo + CHI3_997 * sigma / np.sqrt(np.maximum(1.0 - g_model.leverage(nu), 1e-12))
+    d_th = _undetected(theta_loo, f_model.leverage(theta), sigma)
+    d_nu = _undetected(nu_loo, g_model.leverage(nu), sigma)
     shared = np.zeros_like(B)  # (n, N_nu): the theta readings taken against each
     np.add.at(shared.T, reference, A.T)
     by_theta = (np.abs(A) * d_th[None, :]).max(axis=1, initial=0.0)
@@ -379,7 +388,7 @@ def undetected_reading_error(f_model: TrigModel, theta: np.ndarray, loo: np.ndar
     """
     A = f_model.influence(s, theta)  # (n, N)
     h = f_model.leverage(theta)
-    d = loo + CHI3_997 * sigma / np.sqrt(np.maximum(1.0 - h, 1e-12))
+    d = _undetected(loo, h, sigma)
     return (np.abs(A) * d[None, :]).max(axis=1, initial=0.0)
 
 
@@ -402,7 +411,7 @@ def check_offset_readings(records: list[Record], rows: np.ndarray, floor: float,
     sigma = reading_sigma(h, loo, floor)
     _flag(loo, h, sigma, rows, np.array([r.knot for r in records]), "theta0")
     gain = np.linalg.norm(Mi[:, 3:, :], ord=2, axis=(1, 2))  # (n,) |dv| per |d|
-    d = loo + CHI3_997 * sigma / np.sqrt(np.maximum(1.0 - h, 1e-12))
+    d = _undetected(loo, h, sigma)
     return float(np.max(gain * d, initial=0.0))
 
 
