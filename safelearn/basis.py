@@ -21,6 +21,7 @@ from typing import ClassVar
 
 import numpy as np
 from scipy import optimize
+from scipy.stats import norm
 
 from .errors import FitError
 from .fileio import Fields, NpzArrays
@@ -92,6 +93,10 @@ def fekete_nodes(lower: float, upper: float, n: int, degree: int) -> np.ndarray:
         return np.linspace(lower, upper, n)
     t = np.array(_fekete_unit(n, degree, round(float(upper - lower), 12)))
     return lower + (upper - lower) * t
+
+
+#: the chance that noise alone passes one of a fit's coefficients off as a harmonic
+MASK_RISK = 1e-3
 
 
 @dataclass(frozen=True, eq=False)
@@ -361,14 +366,18 @@ class TrigModel:
         so the ratio of harmonics 2 and 1 (a / 2) overstates that of 3 and 2. ``inf``
         when the harmonics do not decay (rho >= 1/2: the basis is too small to tell);
         0 along axes of degree 1 (see :meth:`error_estimate`). Each coefficient counts
-        less 3 sigma of its noise.
+        less k sigma of its noise, k the two-sided normal quantile at MASK_RISK over all
+        the coefficients counted (a fit of 125 coefficients has hundreds: at a fixed 3
+        sigma about one of them would pass on noise alone, and on a box smaller than the
+        period a coefficient's noise is large).
         """
         outputs = np.asarray(outputs)
         sizes = [2 * k + 1 for k in self.degree]
-        # each coefficient less 3 sigma of its noise (the fit's residual through its
+        # each coefficient less k sigma of its noise (the fit's residual through its
         # covariance): what noise puts into the coefficients (large, cancelling harmonics
         # on a box smaller than the period) is not the function's; 0 for an interpolation
-        noise = 3 * self.noise_sigma(outputs) * np.sqrt(np.clip(np.diag(self.cov_factor), 0,
+        k = float(norm.isf(MASK_RISK / 2 / (self.coef.shape[0] * len(outputs))))
+        noise = k * self.noise_sigma(outputs) * np.sqrt(np.clip(np.diag(self.cov_factor), 0,
                                                                 None))
         C = np.clip(np.abs(self.coef[:, outputs]) - noise[:, None], 0, None)
         C = C.reshape(*sizes, len(outputs))
@@ -421,6 +430,19 @@ class TrigModel:
         outputs = np.asarray(outputs)
         sigma = self.noise_sigma(outputs)
         s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
+        trunc = self.truncation_error(s, outputs, rotation, knots)
+        if sigma == 0.0:
+            return trunc
+        noise = 3 * sigma * np.sqrt(self.query_leverage(s) * len(outputs))
+        return noise / (np.sqrt(2) if rotation else 1.0) + trunc
+
+    def truncation_error(self, s: np.ndarray, outputs: np.ndarray, rotation: bool = False,
+                         knots: np.ndarray | None = None) -> np.ndarray:
+        """The truncation term of :meth:`error_estimate` alone at ``s`` (n, d): (1 +
+        Lambda(s)) T, T the norm over ``outputs`` of :meth:`truncation` (an axis of degree
+        1: 0 when there are more distinct knots than coefficients, else inf). -> (n,)"""
+        outputs = np.asarray(outputs)
+        s = np.asarray(s, dtype=float).reshape(-1, self.dim_in)
         if min(self.degree) >= 2:
             tail = float(np.linalg.norm(self.truncation(outputs)))
         else:  # a degree-1 axis shows no decay to go by: only a residual can show it, when
@@ -429,11 +451,9 @@ class TrigModel:
             distinct = self.n_knots if knots is None else len(np.unique(
                 np.round(np.asarray(knots, float), 12), axis=0))
             tail = np.inf if distinct <= self.coef.shape[0] else 0.0
-        if sigma == 0.0 and tail == 0.0:
+        if tail == 0.0:
             return np.zeros(len(s))
-        noise = 3 * sigma * np.sqrt(self.query_leverage(s) * len(outputs)) if sigma else 0.0
-        trunc = (1.0 + self.lebesgue(s, knots)) * tail if tail > 0 else 0.0
-        return (noise + trunc) / (np.sqrt(2) if rotation else 1.0)
+        return (1.0 + self.lebesgue(s, knots)) * tail / (np.sqrt(2) if rotation else 1.0)
 
     def leave_one_out(self, at: np.ndarray, y: np.ndarray, outputs: np.ndarray,
                       ) -> tuple[np.ndarray, np.ndarray]:

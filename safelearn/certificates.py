@@ -1,54 +1,21 @@
 """Certificates: may the learned IK be used for a card task near the rack, and why.
 
-Error bound of a model at a task (built from what the arm can really gather, never
-from the simulator's true drift):
-
-    bound = 2 * (largest misfit at the validation poses)           evidence
-          + e_own(q)   the model's own error estimate at the task's joints (see
-                       representation.py): trig, 3 sigma of the measurement noise
-                       through the fit's covariance (sigma from the fit residual when
-                       over-determined) plus the truncation term: the harmonics above
-                       the fit's degree, estimated from the decay of its coefficients,
-                       and what the fit makes of them at q (its Lebesgue function; an
-                       interpolating fit has no residual to show them); PSOM, its
-                       estimated interpolation error, doubled where the sub-grid holds
-                       knots that were filled, not visited. Orientation: the errors of
-                       Omega0 (F) and G add (Omega = Omega0^T G); position: F's wrist
-                       point plus the orientation term times |v| (the tool's lever)
-          + e_read(q)  (position) the most one bad reading that passed the check of the
-                       readings against each other could move the fit there: the largest
-                       hat-matrix influence of a theta-grid reading at the task's joints
-                       times what that reading can be off undetected (its leave-one-out
-                       residual + 3 sigma of the noise), plus twice the same for
-                       Delta-X (an error of v moves the wrist points it was subtracted
-                       from and the tool point it is added to; learners/fitting.py);
-                       a PSOM's readings have no redundancy to be checked by
-                       (``readings_checked`` false: certified for nothing, below)
-          + o_read(q)  (orientation) the same for the orientation a bad reading can carry
-                       unseen (its leave-one-out angle + 3 sigma of the orientation
-                       noise): a theta-grid reading through its influence on Omega0, a
-                       nu-grid reading through its influence on G and on Omega0 (it is
-                       the reference every theta reading at its wrist was taken against),
-                       the worst single reading; it adds to the orientation bound, and
-                       times |v| to the position bound (the rotation carries the tool
-                       point); a model whose orientations were not checked is certified
-                       for nothing
-
-for the tool point (m) and the orientation (rad). The misfit is the distance
-between the observed pose (the mean of the repeated readings at a validation
-pose) and the model's forward prediction at the commanded joints (an IK answer
-is wrong exactly by the forward error at its joints). The factor 2 covers going
-from the validation sites to the task sites.
+The error bound of a model at a task is that of bounds.py (one statistical model of the
+readings: the noise they show through each fit, one bad reading that passed its check,
+the truncation of each fit, the tool's lever; validation a test of it; each
+certificate states the risk it stands for), built from what the arm can really gather,
+never from the simulator's true drift. An IK answer is wrong exactly by the forward
+error at its joints, so the bound is taken at the solved joints of every waypoint.
 
 A learned model whose readings were not checked against each other (a Local PSOM:
 an interpolation has no redundancy) is certified for nothing. A task is certified
 when every waypoint is solved (status ok), inside the joint
 limits and away from singularities, consecutive solutions form a continuous
-joint path on one branch, bound <= tolerances, and the whole joint path with the
-card attached keeps, in the collision model, the task margin plus the bound for
-the gripper and card (placed by the model's own forward kinematics, which knows
-the real tool) or the prior's drift bound for the arm's links (placed by the
-nominal model).
+joint path on one branch, the model passes its validation, bound <= tolerances, and
+the whole joint path with the card attached keeps, in the collision model, the task
+margin plus the bound for the gripper and card (placed by the model's own forward
+kinematics, which knows the real tool) or the prior's drift bound for the arm's links
+(placed by the nominal model).
 """
 
 from __future__ import annotations
@@ -60,14 +27,21 @@ from pathlib import Path
 
 import numpy as np
 
+from .bounds import (  # noqa: F401 - forward_pose, validation_misfit: the API's names
+    RISK_TASK,
+    ErrorBound,
+    error_bound,
+    forward_pose,
+    orientations_checked,
+    validation_misfit,
+)
 from .campaign import JOURNAL
 from .errors import SafelearnError
 from .fileio import Fields, JsonResult, as_vector, load_json_object, write_atomic
 from .learners import DecomposedIK
-from .learners.fitting import undetected_reading_error, undetected_rotation_error
 from .records import Record
 from .robot import Robot
-from .rotation import geodesic, project_so3
+from .rotation import geodesic
 from .safety.scene import Scene
 from .tasks import CardTask, task_collision_model
 
@@ -77,110 +51,10 @@ MIN_WRIST_SV = 0.05  # m/rad: smallest singular value of dX*/dtheta (shoulder/el
 TOOL_EXTENT = 0.25  # m: the gripper and card lie within this of the tool point
 
 
-def forward_pose(model: DecomposedIK, q: np.ndarray) -> np.ndarray:
-    """The learned model's forward kinematics: X = X*(theta) + Omega v with
-    Omega = Omega0(theta)^T G(nu). (n, 6) -> (n, 4, 4)."""
-    q = np.asarray(q, dtype=float).reshape(-1, 6)
-    F = model.f.value(q[:, :3])
-    omega0 = project_so3(F[:, 3:12].reshape(-1, 3, 3))
-    G = project_so3(model.g.value(q[:, 3:]).reshape(-1, 3, 3))
-    R = np.swapaxes(omega0, 1, 2) @ G
-    T = np.tile(np.eye(4), (len(q), 1, 1))
-    T[:, :3, :3] = R
-    T[:, :3, 3] = F[:, :3] + R @ model.v
-    return T
-
-
-@dataclass(frozen=True)
-class ErrorBound:
-    """Bound of the IK error at a task: ``position`` (m, tool point), ``orientation``
-    (rad), and the terms it was built from."""
-
-    position: float
-    orientation: float
-    terms: dict = field(default_factory=dict)
-
-
-def validation_misfit(model: DecomposedIK, validation: list[Record]) -> tuple[float, float]:
-    """Largest position (m) and orientation (rad) misfit over the validation poses, each
-    the mean of its repeated readings (rotations averaged and projected on SO(3))."""
-    if not validation:
-        return np.inf, np.inf
-    groups: dict[int, list[Record]] = {}
-    for r in validation:
-        groups.setdefault(r.knot, []).append(r)
-    q = np.array([g[0].q for g in groups.values()])
-    X = np.array([np.mean([r.position for r in g], axis=0) for g in groups.values()])
-    R = project_so3(np.array([np.mean([r.rotation for r in g], axis=0) for g in groups.values()]))
-    T = forward_pose(model, q)
-    pos = np.linalg.norm(X - T[:, :3, 3], axis=1)
-    ori = geodesic(R, T[:, :3, :3])
-    return float(pos.max()), float(ori.max())
-
-
-POS, OMEGA0, ALL9 = np.arange(3), np.arange(3, 12), np.arange(9)
-
-
 def _content_digest(doc: dict) -> str:
     """SHA-256 of a certification document without its own digest (canonical JSON)."""
     body = {k: v for k, v in doc.items() if k != "digest"}
     return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
-
-
-def error_bound(model: DecomposedIK, validation: list[Record], q: np.ndarray,
-                evidence: tuple[float, float] | None = None) -> ErrorBound:
-    """The bound of the module docstring at joint vectors ``q`` (k, 6) of one task
-    (``evidence``: the validation misfit (m, rad) to use instead of the model's own at
-    ``validation``: that of the model a correction was added to, online.py).
-
-    The model's own error terms come from its representations (representation.py):
-    ``error_estimate`` of F on the wrist point, and of F on Omega0's and G on the nine
-    rotation elements (as angles, added), all widened where the task's sub-grids hold
-    filled knots, trig fits exact on the knots they were fitted on.
-    """
-    e_pos, e_ori = validation_misfit(model, validation) if evidence is None else evidence
-    terms = {"validation_pos_m": e_pos, "validation_ori_rad": e_ori,
-             "validation_moves": len(validation),
-             "validation_poses": len({r.knot for r in validation})}
-    f, g = model.f_learned, model.g_learned
-    near = bool(f.touches(q[:, :3], model.missing_theta).any()
-                or g.touches(q[:, 3:], model.missing_nu).any())
-    kt, kn = model.knots_theta, model.knots_nu
-    own_p = float(np.max(f.error_estimate(q[:, :3], POS, widen=near, knots=kt), initial=0.0))
-    # Omega = Omega0(theta)^T G(nu): the angle of a product's error is at most the sum of
-    # its factors' (the geodesic distance is bi-invariant), Omega0 being F's nine elements
-    own_o = float(np.max(g.error_estimate(q[:, 3:], ALL9, rotation=True, widen=near, knots=kn)
-                         + f.error_estimate(q[:, :3], OMEGA0, rotation=True, widen=near,
-                                            knots=kt), initial=0.0))
-    lever = own_o * float(np.linalg.norm(model.v))  # that rotation error carries the tool
-    read_p = read_o = 0.0
-    checked = model.reading_loo_m is not None and model.reading_sigma_m is not None
-    if checked:
-        read_p = float(np.max(undetected_reading_error(
-            f, model.knots_theta, model.reading_loo_m, model.reading_sigma_m, q[:, :3]),
-            initial=0.0)) + 2 * (model.offset_reading_m or 0.0)  # v enters X* and X
-    ori_checked = orientations_checked(model)
-    if ori_checked:
-        read_o = float(np.max(undetected_rotation_error(
-            f, kt, model.reading_loo_rad, g, kn, model.nu_loo_rad, model.reference_nu,
-            float(model.reading_sigma_rad), q), initial=0.0))
-    read_lever = read_o * float(np.linalg.norm(model.v))
-    terms.update({"fit_sigma_pos_m": f.noise_sigma(POS), "fit_sigma_ori": g.noise_sigma(ALL9),
-                  f"{f.error_label}_pos_m": own_p, f"{g.error_label}_ori_rad": own_o,
-                  "orientation_lever_pos_m": lever,
-                  "filled_knots_nearby": near, "readings_checked": checked,
-                  "undetected_reading_pos_m": read_p,
-                  "orientations_checked": ori_checked, "undetected_reading_ori_rad": read_o,
-                  "undetected_reading_lever_pos_m": read_lever})
-    return ErrorBound(2 * e_pos + own_p + lever + read_p + read_lever,
-                      2 * e_ori + own_o + read_o, terms)
-
-
-def orientations_checked(model: DecomposedIK) -> bool:
-    """Were the orientations of the model's readings checked against each other (its
-    one-bad-reading term for orientation known)?"""
-    return (model.reading_sigma_rad is not None and model.reading_loo_rad is not None
-            and model.nu_loo_rad is not None and model.reference_nu is not None)
 
 
 def check_digests(made: dict, current: dict, where: str) -> None:
@@ -220,7 +94,8 @@ class Certificate:
         by = " by the workspace" if f.get("certified_by") == "workspace" else ""
         head = (f"{self.task:<16} {self.model:<8} {(self.status + by).upper():<10} bound "
                 f"{f['bound_pos_mm']:.3g} mm / {f['bound_ori_rad']:.2g} rad (tol "
-                f"{f['lateral_tol_mm']:.3g} mm / {f['angular_tol_rad']:.2g} rad)")
+                f"{f['lateral_tol_mm']:.3g} mm / {f['angular_tol_rad']:.2g} rad)"
+                + (f" risk {f['risk']:.0e}" if self.certified and f.get("risk") else ""))
         return head + "".join(f"\n    - {r}" for r in self.reasons)
 
 
@@ -339,6 +214,36 @@ class CertificationResult(JsonResult):
                       digests)
 
 
+#: points per segment between waypoints at which the certified path is bounded
+PATH_SUBSTEPS = 8
+
+
+def joint_path(q: np.ndarray, substeps: int = PATH_SUBSTEPS) -> np.ndarray:
+    """The joint-linear path through waypoints ``q`` (k, 6): ``substeps`` points per
+    segment from its start, then the last waypoint. -> ((k - 1) substeps + 1, 6)"""
+    t = np.linspace(0.0, 1.0, substeps + 1)[:-1]
+    return np.vstack([a + t[:, None] * (b - a) for a, b in zip(q[:-1], q[1:], strict=True)]
+                     + [q[-1:]])
+
+
+def path_deviation(model: DecomposedIK, dense: np.ndarray, poses: np.ndarray,
+                   substeps: int = PATH_SUBSTEPS) -> tuple[float, float]:
+    """How far the model's own tool path along ``dense`` (:func:`joint_path` of the
+    solved waypoints) leaves the task's: the straight line between consecutive goal
+    positions and each segment's start orientation (m, rad; at the waypoints, what
+    the solver left). The bound covers the model's error at each point; this, what its
+    joint path does between the goals."""
+    T = forward_pose(model, dense)
+    k = len(poses)
+    t = np.linspace(0.0, 1.0, substeps + 1)[:-1]
+    line = np.vstack([a + t[:, None] * (b - a) for a, b in
+                      zip(poses[:-1, :3, 3], poses[1:, :3, 3], strict=True)]
+                     + [poses[-1:, :3, 3]])
+    R = np.repeat(poses[:, :3, :3], [substeps] * (k - 1) + [1], axis=0)
+    return (float(np.linalg.norm(T[:, :3, 3] - line, axis=1).max()),
+            float(geodesic(R, T[:, :3, :3]).max()))
+
+
 def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, task: CardTask,
                  validation: list[Record], offset: np.ndarray | None = None,
                  extra: tuple[float, float, dict] | None = None,
@@ -372,7 +277,11 @@ def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, tas
     if step > MAX_JOINT_STEP or len(np.unique(sol.branch, axis=0)) > 1:
         reasons.append(f"the joint path is not continuous (largest step {step:.3f} rad, "
                        f"{len(np.unique(sol.branch, axis=0))} branches)")
-    bound = error_bound(model, validation, at, evidence)
+    dense = joint_path(at)  # the arm moves joint-linearly between the waypoints
+    bound = error_bound(model, validation, dense, evidence)
+    path_p, path_o = path_deviation(model, dense, task.poses)
+    bound = ErrorBound(bound.position + path_p, bound.orientation + path_o,
+                       {**bound.terms, "path_pos_m": path_p, "path_ori_rad": path_o})
     if extra is not None:
         bound = ErrorBound(bound.position + extra[0], bound.orientation + extra[1],
                            {**bound.terms, **extra[2]})
@@ -384,6 +293,8 @@ def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, tas
         reasons.append("the orientations of the model's readings were not checked against "
                        "each other (a model made before they were): one bad orientation "
                        "reading could be in it unseen; relearn")
+    if bound.terms.get("validation_passed") is False:
+        reasons.append(bound.terms["validation_reason"])
     if not bound.position <= task.lateral_tol:
         reasons.append(f"position bound {bound.position * 1e3:.3g} mm exceeds the lateral "
                        f"tolerance {task.lateral_tol * 1e3:.3g} mm")
@@ -404,7 +315,7 @@ def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, tas
                "lateral_tol_mm": task.lateral_tol * 1e3, "angular_tol_rad": task.angular_tol,
                "min_surplus_mm": surplus * 1e3, "min_abs_sin_q5": sin5,
                "min_wrist_sigma_m_per_rad": sv, "max_joint_step_rad": step,
-               "bound_terms": bound.terms}
+               "risk": bound.terms.get("risk"), "bound_terms": bound.terms}
     return Certificate(task.name, name, "refused" if reasons else "certified", tuple(reasons),
                        figures, q)
 

@@ -89,6 +89,12 @@ class ProtectiveStop(SafetyStop):
         super().__init__(stop.text())
 
 
+class NoisierThanDeclared(SafetyStop):
+    """The readings show more noise than the scene declares for its sensor (the margins
+    and the watches allow for the declared noise): nothing is learned from them. When it
+    is raised out of a campaign, the CLI exits 3."""
+
+
 class OutlierReading(SafetyStop):
     """A reading disagrees with all the others (leave-one-out): nothing is learned from it
     before it is measured again. ``knot`` (its grid index), ``role`` (``theta``: a

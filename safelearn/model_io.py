@@ -42,6 +42,9 @@ def save_model(model: DecomposedIK | StandardIK, run_dir: str | Path) -> tuple[P
         meta["tolerances"] = list(model.tolerances)
         meta["reading_sigma_m"] = model.reading_sigma_m
         meta["offset_reading_m"] = model.offset_reading_m
+        if model.offset_ss_m2 is not None:  # the noise the Delta-X readings show
+            meta["offset_noise"] = {"ss_m2": [float(x) for x in model.offset_ss_m2],
+                                    "dof": int(model.offset_dof)}
         if model.reading_loo_m is not None:
             arrays["reading_loo_m"] = model.reading_loo_m
         if model.reading_sigma_rad is not None:  # the orientations checked too
@@ -149,6 +152,14 @@ def load_model(run_dir: str | Path, robot: Robot | None = None) -> DecomposedIK 
                     np.any(reference >= len(knots_nu)):
                 raise InputError(npz, "reference_nu", "must hold rows of knots_nu or -1")
             reference = reference.astype(int)
+        offset_ss = offset_dof = None
+        if f.has("offset_noise"):  # absent in models made before it was kept
+            on = f.sub("offset_noise")
+            offset_ss = on.vector("ss_m2", 3, low=0)
+            offset_dof = on.number("dof", low=0)
+            if offset_dof != int(offset_dof):
+                raise on.error("dof", "must be a whole number")
+            offset_dof = int(offset_dof)
         return DecomposedIK(robot=robot, config=config, theta0=arrays.get("theta0", (3,)),
                             nu_prime=arrays.get("nu_prime", (3,)), v=arrays.get("v", (3,)),
                             f_learned=function_from_file(f.sub("f"), arrays, "f", 3),
@@ -160,7 +171,8 @@ def load_model(run_dir: str | Path, robot: Robot | None = None) -> DecomposedIK 
                             tolerances=(float(tol[0]), float(tol[1])),
                             missing_theta=missing_theta, missing_nu=missing_nu,
                             reading_sigma_m=_optional(f, "reading_sigma_m"),
-                            offset_reading_m=_optional(f, "offset_reading_m"))
+                            offset_reading_m=_optional(f, "offset_reading_m"),
+                            offset_ss_m2=offset_ss, offset_dof=offset_dof)
     if method == "standard":
         tol = meta.get("tolerance_mm")
         return StandardIK(robot=robot, psom=function_from_file(f.sub("p"), arrays, "p", 6),

@@ -285,7 +285,7 @@ def test_a_bad_reading_at_theta0_is_found_and_its_effect_bounded(puma, rng):
     recs = [Record("nu", j, q[j], T[j, :3, 3].copy(), T[j, :3, :3].copy()) for j in range(30)]
     rows = np.arange(100, 130)
     v0 = estimate_tool_offset(recs)
-    assert check_offset_readings(recs, rows, 1e-4) > 0
+    assert check_offset_readings(recs, rows, 1e-4)[0] > 0
     for size, caught in ((2e-3, True), (3e-4, False)):
         bad = list(recs)
         bad[7] = Record("nu", 7, q[7], T[7, :3, 3] + [size, 0, 0], T[7, :3, :3])

@@ -36,12 +36,15 @@ class DecomposedConfig:
     neighbours (a trig fit simply leaves them out); ``theta_box``: (lower (3), upper (3))
     rad of the theta grid where it is not the workspace (a PSOM's grid over the part of
     the workspace that is safe to learn in; the search still covers the workspace);
-    ``measurement_m``: std (m, per axis)
+    ``measurement_m``: the declared std (m, per axis)
     of a reading's position: with it, a trig fit checks every reading against the others
     (leave-one-out: the theta-grid's wrist points and Omega0, the nu-grid's orientations,
-    Delta-X's readings) and refuses to learn from one that disagrees;
-    ``measurement_rad``: the std (rad, per axis) of a reading's orientation, the floor of
-    the orientation checks (None: MEASUREMENT_RAD).
+    Delta-X's readings) at the noise they show, refuses to learn from one that disagrees,
+    and refuses readings noisier than declared (fitting.check_declared_noise);
+    ``measurement_rad``: the declared std (rad, per axis) of a reading's orientation (None:
+    not checked); ``resolution_m`` / ``resolution_rad``: the least noise a reading is
+    credited with, the floor of the noise the checks and the certificates measure (None:
+    fitting.RESOLUTION_M / RESOLUTION_RAD).
     """
 
     n_theta: int | tuple[int, int, int] = 3
@@ -59,6 +62,8 @@ class DecomposedConfig:
     measurement_m: float | None = None
     theta_box: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
     measurement_rad: float | None = None
+    resolution_m: float | None = None
+    resolution_rad: float | None = None
 
     @property
     def theta_counts(self) -> tuple[int, int, int]:

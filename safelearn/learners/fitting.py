@@ -17,9 +17,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.stats import chi2
 
 from ..basis import TrigModel
-from ..errors import FitError, OutlierReading
+from ..errors import FitError, NoisierThanDeclared, OutlierReading
 from ..grid import full_grid
 from ..psom import LocalPSOM
 from ..records import Record, Sample, stack
@@ -133,20 +134,21 @@ class DecomposedLearner:
         nu_knots = np.array([r.knot for r in nu_rec])
         f_model = self._fit_function(theta, th_knots, F, self.theta_nodes)
         g_model = self._fit_function(nu, nu_knots, G, self.nu_nodes)
-        sigma = loo = offset_bound = None
+        sigma = loo = offset_bound = offset_ss = offset_dof = None
         ori: RotationCheck | None = None
         if cfg.basis == "trig" and cfg.measurement_m is not None:
-            offset_bound = check_offset_readings(dx_records, np.array(dx_rows),
-                                                 cfg.measurement_m)
-            sigma, loo = check_readings(f_model, theta, F, th_knots, cfg.measurement_m,
+            floor_m, floor_rad = resolution(cfg)
+            offset_bound, offset_ss, offset_dof = check_offset_readings(
+                dx_records, np.array(dx_rows), floor_m)
+            sigma, loo = check_readings(f_model, theta, F, th_knots, floor_m,
                                         np.array(th_rows))
-            floor_rad = MEASUREMENT_RAD if cfg.measurement_rad is None else cfg.measurement_rad
             nu_rows = np.array(sorted((i for i, r in enumerate(records) if r.role == "nu"),
                                       key=lambda i: records[i].knot))
             g_row = {int(i): j for j, i in enumerate(nu_rows)}
             reference = np.array([g_row.get(ref_row[_key(r.q[3:])], -1) for r in th_rec])
             ori = check_rotations(f_model, theta, F, OMEGA0_C, th_knots, np.array(th_rows),
                                   g_model, nu, G, nu_knots, nu_rows, floor_rad, reference)
+            check_declared_noise(f_model, g_model, cfg.measurement_m, cfg.measurement_rad)
         ik = DecomposedIK(robot=self.robot, config=cfg, theta0=self.theta0.copy(),
                           nu_prime=self.nu_prime.copy(), v=v, f_learned=f_model,
                           g_learned=g_model, knots_theta=theta, knots_nu=nu,
@@ -157,7 +159,8 @@ class DecomposedLearner:
                           reading_sigma_rad=None if ori is None else ori.sigma_rad,
                           reading_loo_rad=None if ori is None else ori.theta_loo_rad,
                           nu_loo_rad=None if ori is None else ori.nu_loo_rad,
-                          reference_nu=None if ori is None else reference)
+                          reference_nu=None if ori is None else reference,
+                          offset_ss_m2=offset_ss, offset_dof=offset_dof)
         ik.tolerances = calibrated_tolerances(ik)
         return ik
 
@@ -193,9 +196,14 @@ CHI3_MEDIAN = 1.538  # median of the norm of three standard normal components
 CHI3_997 = 3.7625
 
 
-#: the floor of a reading's orientation noise (rad, per axis) where the configuration
+#: the declared orientation noise of a reading (rad, per axis) where the configuration
 #: names none (the scene's prior names one: ``measurement_mrad``)
 MEASUREMENT_RAD = 1e-4
+#: the least noise a reading is credited with (its resolution, per axis): the floor of the
+#: noise the checks and the certificates measure from the readings
+RESOLUTION_M, RESOLUTION_RAD = 1e-6, 1e-6
+#: readings noisier than declared, beyond this risk of a false alarm, stop the campaign
+RISK_NOISIER = 1e-3
 #: Omega0's nine elements among F's outputs; G's nine
 OMEGA0_C, ROT_C = np.arange(3, 12), np.arange(9)
 
@@ -212,10 +220,11 @@ def _per_reading(h: np.ndarray, sigma: float, k: float) -> np.ndarray:
     return k * sigma / np.sqrt(np.maximum(1.0 - np.asarray(h), 1e-12))
 
 
-def _undetected(loo: np.ndarray, h: np.ndarray, sigma: float) -> np.ndarray:
+def _undetected(loo: np.ndarray, h: np.ndarray, sigma: float, k: float = CHI3_997,
+                ) -> np.ndarray:
     """What a reading that passed its check can be off by (N,): its leave-one-out residual
-    plus CHI3_997 of the residual's noise."""
-    return loo + _per_reading(h, sigma, CHI3_997)
+    plus k (default CHI3_997) of the residual's noise."""
+    return loo + _per_reading(h, sigma, k)
 
 
 def _flag(loo: np.ndarray, h: np.ndarray, sigma: float, rows: np.ndarray, knots: np.ndarray,
@@ -231,6 +240,49 @@ def _flag(loo: np.ndarray, h: np.ndarray, sigma: float, rows: np.ndarray, knots:
         w = bad[0]
         raise OutlierReading(int(knots[w]), float(loo[w]), float(tau[w]), record=int(rows[w]),
                              role=role, flagged=[int(rows[i]) for i in bad], unit=unit)
+
+
+def resolution(cfg: DecomposedConfig) -> tuple[float, float]:
+    """The least noise a reading is credited with (m, rad per axis): the configuration's,
+    else RESOLUTION_M / RESOLUTION_RAD."""
+    return (RESOLUTION_M if cfg.resolution_m is None else cfg.resolution_m,
+            RESOLUTION_RAD if cfg.resolution_rad is None else cfg.resolution_rad)
+
+
+def noise_lower_limits(f_model: TrigModel, g_model: TrigModel, risk: float,
+                       ) -> tuple[float, float]:
+    """Lower confidence limits (at ``risk``) of the noise the fits' residuals show:
+    position (m, the largest axis's, F's) and orientation (rad per axis, G's: its readings
+    are the readings themselves); 0 where a fit has no residual."""
+    dof_f = f_model.n_knots - f_model.coef.shape[0]
+    dof_g = g_model.n_knots - g_model.coef.shape[0]
+    pos = rot = 0.0
+    if dof_f > 0:
+        ss = f_model.rms_fit[POS_C] ** 2 * f_model.n_knots
+        pos = float(np.sqrt(ss.max() / chi2.isf(risk / 3, dof_f)))
+    if dof_g > 0:  # nine elements carry twice a rotation vector's norm^2
+        ss = np.sum(g_model.rms_fit[ROT_C] ** 2) * g_model.n_knots / 2
+        rot = float(np.sqrt(ss / chi2.isf(risk, 3 * dof_g)))
+    return pos, rot
+
+
+def check_declared_noise(f_model: TrigModel, g_model: TrigModel, declared_m: float | None,
+                         declared_rad: float | None) -> None:
+    """Refuse readings that are noisier than the sensor was declared to be (the margins and
+    the watches allow for the declared noise): NoisierThanDeclared when the lower
+    confidence limit (RISK_NOISIER) of the noise they show exceeds it."""
+    pos, rot = noise_lower_limits(f_model, g_model, RISK_NOISIER)
+    if declared_m is not None and pos > declared_m:
+        raise NoisierThanDeclared(f"the readings are noisier than the scene declares: their "
+                                  f"position noise is at least {pos * 1e3:.3g} mm per axis, "
+                                  f"declared {declared_m * 1e3:.3g} mm (drift_prior."
+                                  "measurement_mm): the margins and watches do not allow "
+                                  "for it; check the sensor or declare its noise")
+    if declared_rad is not None and rot > declared_rad:
+        raise NoisierThanDeclared(f"the readings are noisier than the scene declares: their "
+                                  f"orientation noise is at least {rot * 1e3:.3g} mrad per "
+                                  f"axis, declared {declared_rad * 1e3:.3g} mrad (drift_prior."
+                                  "measurement_mrad): check the sensor or declare its noise")
 
 
 def check_readings(f_model: TrigModel, theta: np.ndarray, F: np.ndarray, knots: np.ndarray,
@@ -349,7 +401,7 @@ def check_rotations(f_model: TrigModel, theta: np.ndarray, F: np.ndarray,
 def undetected_rotation_error(f_model: TrigModel, theta: np.ndarray, theta_loo: np.ndarray,
                               g_model: TrigModel, nu: np.ndarray, nu_loo: np.ndarray,
                               reference: np.ndarray, sigma: float, q: np.ndarray,
-                              ) -> np.ndarray:
+                              k: float = CHI3_997) -> np.ndarray:
     """The most one bad orientation reading that passed :func:`check_rotations` can turn
     the model's Omega = Omega0(theta)^T G(nu) at ``q`` (n, 6) (rad, (n,)).
 
@@ -359,15 +411,16 @@ def undetected_rotation_error(f_model: TrigModel, theta: np.ndarray, theta_loo: 
     (``reference`` (N_theta,): the nu reading each theta reading's Omega0 was taken against,
     -1 for none that was checked), turns all their Omega0 readings by the same rotation,
     hence Omega0 at theta by |sum of their a_i(theta)| d. What each reading can be off by
-    unseen is its leave-one-out angle + CHI3_997 sigma / sqrt(1 - h). The bound is the
-    worst single reading of either grid."""
+    unseen is its leave-one-out angle + k sigma / sqrt(1 - h) (k: the quantile of that
+    noise's norm, CHI3_997 by default). The bound is the worst single reading of either
+    grid."""
     q = np.asarray(q, dtype=float).reshape(-1, 6)
     A = f_model.influence(q[:, :3], theta)  # (n, N_theta)
     B = g_model.influence(q[:, 3:], nu)  # (n, N_nu)
     if np.any(reference < 0):  # an Omega0 reference nobody checked
         return np.full(len(q), np.inf)
-    d_th = _undetected(theta_loo, f_model.leverage(theta), sigma)
-    d_nu = _undetected(nu_loo, g_model.leverage(nu), sigma)
+    d_th = _undetected(theta_loo, f_model.leverage(theta), sigma, k)
+    d_nu = _undetected(nu_loo, g_model.leverage(nu), sigma, k)
     shared = np.zeros_like(B)  # (n, N_nu): the theta readings taken against each
     np.add.at(shared.T, reference, A.T)
     by_theta = (np.abs(A) * d_th[None, :]).max(axis=1, initial=0.0)
@@ -393,11 +446,13 @@ def undetected_reading_error(f_model: TrigModel, theta: np.ndarray, loo: np.ndar
 
 
 def check_offset_readings(records: list[Record], rows: np.ndarray, floor: float,
-                          ) -> float:
+                          ) -> tuple[float, np.ndarray, int]:
     """The readings at theta0 that Delta-X is fitted from (X_i = X* + Omega_i v), each
     against the fit of the others (leave-one-out on the 3-vector); one beyond
     OUTLIER_SIGMAS of its sigma raises OutlierReading. Returns the most one accepted bad
-    reading can move v (m), as for :func:`undetected_reading_error`."""
+    reading can move v (m), as for :func:`undetected_reading_error`, the per-axis sums of
+    the squared residuals (3,) m^2 and their degrees of freedom (3 n - 6 over the axes:
+    n - 2 per axis)."""
     _, X, R = stack(records)
     n = len(records)
     A = np.concatenate([np.tile(np.eye(3), (n, 1, 1)), R], axis=2)  # (n, 3, 6)
@@ -412,7 +467,7 @@ def check_offset_readings(records: list[Record], rows: np.ndarray, floor: float,
     _flag(loo, h, sigma, rows, np.array([r.knot for r in records]), "theta0")
     gain = np.linalg.norm(Mi[:, 3:, :], ord=2, axis=(1, 2))  # (n,) |dv| per |d|
     d = _undetected(loo, h, sigma)
-    return float(np.max(gain * d, initial=0.0))
+    return float(np.max(gain * d, initial=0.0)), np.sum(e**2, axis=0), n - 2
 
 
 def _missing(knots: np.ndarray, nodes: tuple[np.ndarray, ...]) -> np.ndarray:

@@ -75,7 +75,10 @@ class DecomposedIK:
     (N_nu,) rad each theta- and nu-grid reading's leave-one-out angle (rows of
     ``knots_theta`` / ``knots_nu``), None when their orientations were not checked;
     ``reference_nu`` (N_theta,) the row of ``knots_nu`` whose reading each theta-grid
-    reading's Omega0 was taken against (-1: none of the nu-grid's).
+    reading's Omega0 was taken against (-1: none of the nu-grid's); ``offset_ss_m2`` (3,)
+    m^2 the per-axis sum of the squared residuals of the Delta-X fit and ``offset_dof`` its
+    degrees of freedom (readings whose noise shows there too, bounds.py), None when
+    unchecked.
     """
 
     method: ClassVar[str] = "decomposed"
@@ -98,6 +101,8 @@ class DecomposedIK:
     reading_loo_rad: np.ndarray | None = None
     nu_loo_rad: np.ndarray | None = None
     reference_nu: np.ndarray | None = None
+    offset_ss_m2: np.ndarray | None = None
+    offset_dof: int | None = None
 
     @cached_property
     def nominal_f(self) -> NominalTheta:

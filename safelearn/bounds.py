@@ -1,0 +1,356 @@
+"""The error bound of a learned model at joints: one statistical model, each term once.
+
+The model of a reading: the tool pose of the real arm plus noise, independent between
+readings, of zero mean; in position of std at most ``sigma`` per axis, in orientation a
+small rotation of std at most ``sigma_r`` per axis (isotropic); at most ONE reading of
+the campaign is biased (a bad reading) by any amount its check let pass. The learned
+functions are least-squares trig fits, linear in the readings: the value of F at theta
+is sum_i a_i(theta) y_i (``a_i`` the hat matrix's row, ``TrigModel.influence``), its
+noise variance sigma^2 h(theta) per axis (``h`` the leverage, ``query_leverage``).
+
+Position, at each joint vector q of a task (the tool point, m):
+
+    noise and one bad reading   max_i [ |a_i(q)| (l_i + s_i)
+                                        + k_p sigma_U sqrt(h(q) + a_i(q)^2 / (1 - h_i)) ]
+        exact for a linear fit: F(q) = F_-i(q) + a_i(q) l_i, with l_i reading i's
+        leave-one-out residual (what the others' fit F_-i predicts there, minus the
+        reading) and F_-i the fit without reading i, whose error at q is noise alone
+        when i is the bad reading, of variance sigma^2 (h(q) + a_i^2 / (1 - h_i))
+        (Sherman-Morrison). Whichever reading is the bad one (or none), its i is in the
+        max; s_i = T (1 + Lambda(x_i) / (1 - h_i)) is what truncation can put into l_i.
+        k_p: the 3-D Gaussian's quantile at RISK_POSITION / (waypoints of the task).
+    Delta-X                     2 dv: the most one accepted bad reading of the Delta-X
+                                readings moves v (it enters X* and X)
+    truncation                  (1 + Lambda(q)) T: the harmonics above the fit's degree
+                                (``TrigModel.truncation``, from the decay of the
+                                coefficients) and what the fit makes of them at q
+    lever                       |v| x the orientation bound (the rotation carries the tool)
+
+Orientation (rad), Omega = Omega0(theta)^T G(nu):
+
+    noise       k_o sigma_rU sqrt(h_G(nu) + h_F(theta) + sum_j (c_j^2 + 2 |c_j b_j(nu)|)):
+                G's fit, Omega0's fit, and the reference readings Omega(theta0, nu') the
+                Omega0 readings were taken against: a reference's noise is common to all
+                the readings taken against it (the fit passes it on whole, c_j(theta) the
+                sum of their weights, about 1 for a single reference; the residuals cannot
+                show it), and it is a nu-grid reading, of weight b_j in G: one linear
+                combination of independent readings' noise, its variance bounded so
+    one bad reading   the worst single reading (``undetected_rotation_error``): what it
+                can be off by unseen, its leave-one-out angle + k_o sigma_rU / sqrt(1 - h)
+    truncation  of G and of Omega0 as for position
+
+sigma_U, sigma_rU: the upper confidence limits of the noise the readings show (the
+residuals of the fits: F's and Delta-X's for position, per axis, the largest of the three
+(noise need not be isotropic); G's for orientation (its readings are the readings
+themselves; Omega0's carry their reference's noise too); chi-square with
+their degrees of freedom, at RISK_SIGMA), never less than the
+resolution a reading is credited with (the configuration's, fitting.resolution). An
+undetected bad reading or a truncation only inflates them.
+
+Validation is a test, not a term: at each validation pose the misfit of the mean of its
+readings must lie within the bound there (its noise terms at RISK_VALIDATION over the
+poses) plus the mean's own noise; a model that fails it is certified for nothing.
+
+Risk: the bound of one task fails with probability at most RISK_TASK (the noise events
+of position, orientation and the two sigmas, union bound), a campaign's certificates
+together at most RISK_SIGMA + tasks x (RISK_TASK - RISK_SIGMA). Assumptions the risk does
+not cover: the noise model above (independent, zero-mean, isotropic in orientation), at
+most one bad reading, and the harmonics' decay of the truncation term.
+
+A model whose functions are not trig fits (a Local PSOM, the nominal model) has no
+residual to measure its noise by: its own error estimate (``error_estimate``) is used,
+and its readings were not checked (its certificates are refused, certificates.py).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import chi2
+
+from .basis import TrigModel
+from .learners import DecomposedIK
+from .learners.fitting import resolution, undetected_rotation_error
+from .records import Record
+from .rotation import geodesic, project_so3
+
+#: per task, the probability that noise carries the true error past its bound
+RISK_TASK = 1e-3
+RISK_SIGMA = 2e-4  # the two noise estimates (position, orientation: half each); per campaign
+RISK_POSITION = 4e-4  # position noise and one bad reading, over a task's waypoints
+RISK_ORIENTATION = 2e-4  # orientation noise, over a task's waypoints
+RISK_ORIENTATION_READING = 2e-4  # what one bad orientation reading can hide in its noise
+#: false refusal of a good model by its validation, over the validation poses
+RISK_VALIDATION = 1e-3
+
+POS, OMEGA0, ALL9 = np.arange(3), np.arange(3, 12), np.arange(9)
+
+
+def chi3(risk: float) -> float:
+    """The norm of a 3-D standard Gaussian exceeds this with probability ``risk``."""
+    return float(np.sqrt(chi2.isf(risk, 3)))
+
+
+def forward_pose(model: DecomposedIK, q: np.ndarray) -> np.ndarray:
+    """The learned model's forward kinematics: X = X*(theta) + Omega v with
+    Omega = Omega0(theta)^T G(nu). (n, 6) -> (n, 4, 4)."""
+    q = np.asarray(q, dtype=float).reshape(-1, 6)
+    F = model.f.value(q[:, :3])
+    omega0 = project_so3(F[:, 3:12].reshape(-1, 3, 3))
+    G = project_so3(model.g.value(q[:, 3:]).reshape(-1, 3, 3))
+    R = np.swapaxes(omega0, 1, 2) @ G
+    T = np.tile(np.eye(4), (len(q), 1, 1))
+    T[:, :3, :3] = R
+    T[:, :3, 3] = F[:, :3] + R @ model.v
+    return T
+
+
+@dataclass(frozen=True)
+class ErrorBound:
+    """Bound of the IK error at a task: ``position`` (m, tool point), ``orientation``
+    (rad), and the terms it was built from."""
+
+    position: float
+    orientation: float
+    terms: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ReadingNoise:
+    """The noise the readings show: upper confidence limits ``position_m`` (per axis) and
+    ``rotation_rad`` (per axis), the point estimates ``fit_*`` and their degrees of
+    freedom. ``inf`` where a fit has no residual to show it (no more readings than
+    coefficients)."""
+
+    position_m: float
+    rotation_rad: float
+    fit_position_m: float
+    fit_rotation_rad: float
+    position_dof: int
+    rotation_dof: int
+
+
+def reading_noise(model: DecomposedIK) -> ReadingNoise | None:
+    """The noise of a trig model's readings from its fits' residuals (None: not trig)."""
+    f, g = model.f_learned, model.g_learned
+    if not (isinstance(f, TrigModel) and isinstance(g, TrigModel)):
+        return None
+    dof_f = f.n_knots - f.coef.shape[0]
+    dof_g = g.n_knots - g.coef.shape[0]
+    floor_m, floor_rad = resolution(model.config)
+    pos = fit_pos = np.inf
+    ss = f.rms_fit[POS] ** 2 * f.n_knots  # per axis: sigma^2 chi2(dof)
+    dof_p = max(dof_f, 0)
+    if model.offset_ss_m2 is not None and model.offset_dof:  # Delta-X's readings too
+        ss, dof_p = ss + model.offset_ss_m2, dof_p + int(model.offset_dof)
+    if dof_p > 0:
+        fit_pos = float(np.sqrt(ss.max() / dof_p))
+        pos = max(floor_m, float(np.sqrt(ss.max() / chi2.ppf(RISK_SIGMA / 2 / 3, dof_p))))
+    rot = fit_rot = np.inf
+    dof_r = 3 * max(dof_g, 0)
+    if dof_g > 0:  # G's readings are the readings themselves (Omega0's carry their
+        # reference's noise too); nine elements carry twice a rotation vector's norm^2
+        ss = np.sum(g.rms_fit[ALL9] ** 2) * g.n_knots / 2
+        fit_rot = float(np.sqrt(ss / dof_r))
+        rot = max(floor_rad, float(np.sqrt(ss / chi2.ppf(RISK_SIGMA / 2, dof_r))))
+    return ReadingNoise(pos, rot, fit_pos, fit_rot, dof_p, dof_r)
+
+
+def orientations_checked(model: DecomposedIK) -> bool:
+    """Were the orientations of the model's readings checked against each other (its
+    one-bad-reading term for orientation known)?"""
+    return (model.reading_sigma_rad is not None and model.reading_loo_rad is not None
+            and model.nu_loo_rad is not None and model.reference_nu is not None)
+
+
+def _trig_terms(model: DecomposedIK, q: np.ndarray, noise: ReadingNoise, points: int,
+                ) -> dict[str, np.ndarray]:
+    """Each term of the module docstring at joint vectors ``q`` (n, 6), the noise
+    quantiles taken over ``points`` points. -> name -> (n,)"""
+    f, g = model.f_learned, model.g_learned
+    th, nu = q[:, :3], q[:, 3:]
+    kt, kn = model.knots_theta, model.knots_nu
+    k_p = chi3(RISK_POSITION / points)
+    k_o = chi3(RISK_ORIENTATION / points)
+    s, sr = noise.position_m, noise.rotation_rad
+    # truncation: T everywhere it is not fitted, plus what the fit makes of it
+    t_pos = f.truncation_error(th, POS, knots=kt)
+    t_ori = (g.truncation_error(nu, ALL9, rotation=True, knots=kn)
+             + f.truncation_error(th, OMEGA0, rotation=True, knots=kt))
+    h = f.query_leverage(th)
+    if model.reading_loo_m is not None:
+        A = f.influence(th, kt)  # (n, N)
+        hk = np.minimum(f.leverage(kt), 1.0 - 1e-12)
+        T = float(np.linalg.norm(f.truncation(POS))) if min(f.degree) >= 2 else 0.0
+        slack = T * (1.0 + f.lebesgue(kt, kt) / (1.0 - hk)) if T > 0 else 0.0
+        noise_read = (np.abs(A) * (model.reading_loo_m + slack)[None, :]
+                      + k_p * s * np.sqrt(h[:, None] + A**2 / (1.0 - hk)[None, :]))
+        pos = noise_read.max(axis=1, initial=0.0)
+    else:
+        pos = k_p * s * np.sqrt(h)
+    # orientation noise: G's fit, Omega0's fit, and the reference readings' noise that
+    # every Omega0 reading taken against them shares (c_j the sum of their weights); a
+    # reference is a nu-grid reading, so its weight in G (b_j) and c_j may add
+    A = f.influence(th, kt)
+    B = g.influence(nu, kn)  # (n, N_nu)
+    ref = model.reference_nu
+    if ref is not None and len(ref) == A.shape[1] and np.all(ref >= 0):
+        shared = np.zeros((len(q), len(kn)))
+        np.add.at(shared.T, ref, A.T)
+    else:  # the references are not known: the worst, all Omega0 readings on the nu
+        # reading of largest weight
+        shared = np.zeros((len(q), len(kn)))
+        shared[np.arange(len(q)), np.argmax(np.abs(B), axis=1)] = A.sum(axis=1)
+    var = (g.query_leverage(nu) + h + np.sum(shared**2, axis=1)
+           + 2 * np.sum(np.abs(shared) * np.abs(B), axis=1))
+    o_noise = k_o * sr * np.sqrt(var)
+    o_read = np.zeros(len(q))
+    if orientations_checked(model):
+        o_read = undetected_rotation_error(
+            f, kt, model.reading_loo_rad, g, kn, model.nu_loo_rad, model.reference_nu, sr, q,
+            k=chi3(RISK_ORIENTATION_READING / points))
+    lever = float(np.linalg.norm(model.v))
+    dv = 2 * (model.offset_reading_m or 0.0)
+    ori = o_noise + o_read + t_ori
+    return {"noise_and_reading_pos_m": pos, "truncation_pos_m": t_pos,
+            "offset_reading_pos_m": np.full(len(q), dv),
+            "noise_ori_rad": o_noise, "undetected_reading_ori_rad": o_read,
+            "truncation_ori_rad": t_ori, "orientation_lever_pos_m": ori * lever,
+            "position": pos + t_pos + dv + ori * lever, "orientation": ori}
+
+
+def _other_terms(model: DecomposedIK, q: np.ndarray) -> dict[str, np.ndarray]:
+    """A model that is no trig fit: its functions' own error estimates (their
+    interpolation error; 0 for the nominal model)."""
+    f, g = model.f_learned, model.g_learned
+    near = bool(f.touches(q[:, :3], model.missing_theta).any()
+                or g.touches(q[:, 3:], model.missing_nu).any())
+    kt, kn = model.knots_theta, model.knots_nu
+    own_p = f.error_estimate(q[:, :3], POS, widen=near, knots=kt)
+    own_o = (g.error_estimate(q[:, 3:], ALL9, rotation=True, widen=near, knots=kn)
+             + f.error_estimate(q[:, :3], OMEGA0, rotation=True, widen=near, knots=kt))
+    lever = own_o * float(np.linalg.norm(model.v))
+    return {f"{f.error_label}_pos_m": own_p, f"{g.error_label}_ori_rad": own_o,
+            "orientation_lever_pos_m": lever, "position": own_p + lever,
+            "orientation": own_o}
+
+
+def pointwise_bound(model: DecomposedIK, q: np.ndarray, points: int | None = None,
+                    ) -> dict[str, np.ndarray]:
+    """The terms of the bound at each joint vector ``q`` (n, 6) (``position`` m and
+    ``orientation`` rad their sums), the noise quantiles over ``points`` (default n)
+    points. -> name -> (n,)"""
+    q = np.asarray(q, dtype=float).reshape(-1, 6)
+    noise = reading_noise(model)
+    if noise is None:
+        return _other_terms(model, q)
+    return _trig_terms(model, q, noise, max(1, len(q) if points is None else points))
+
+
+def _poses(validation: list[Record]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Joints (V, 6), mean position (V, 3), mean rotation (V, 3, 3) (projected on SO(3))
+    and number of readings (V,) of each validation pose."""
+    groups: dict[int, list[Record]] = {}
+    for r in validation:
+        groups.setdefault(r.knot, []).append(r)
+    q = np.array([g[0].q for g in groups.values()])
+    X = np.array([np.mean([r.position for r in g], axis=0) for g in groups.values()])
+    R = project_so3(np.array([np.mean([r.rotation for r in g], axis=0) for g in groups.values()]))
+    return q, X, R, np.array([len(g) for g in groups.values()])
+
+
+def validation_misfit(model: DecomposedIK, validation: list[Record]) -> tuple[float, float]:
+    """Largest position (m) and orientation (rad) misfit over the validation poses, each
+    the mean of its repeated readings (rotations averaged and projected on SO(3))."""
+    if not validation:
+        return np.inf, np.inf
+    q, X, R, _ = _poses(validation)
+    T = forward_pose(model, q)
+    return (float(np.linalg.norm(X - T[:, :3, 3], axis=1).max()),
+            float(geodesic(R, T[:, :3, :3]).max()))
+
+
+@dataclass(frozen=True)
+class ValidationTest:
+    """The test of a model at its validation poses: ``passed``; the worst pose's
+    ``misfit`` and what its bound and the noise of its mean ``allow`` (position m,
+    orientation rad), ``ratio`` the largest misfit / allowed of either; ``poses``."""
+
+    passed: bool
+    misfit_pos_m: float
+    allowed_pos_m: float
+    misfit_ori_rad: float
+    allowed_ori_rad: float
+    ratio: float
+    poses: int
+
+    def reason(self) -> str:
+        return (f"the model fails its validation: a validation pose's misfit is "
+                f"{self.ratio:.3g} times what its bound and its readings' noise allow "
+                f"({self.misfit_pos_m * 1e3:.3g} mm / {self.misfit_ori_rad:.2g} rad against "
+                f"{self.allowed_pos_m * 1e3:.3g} mm / {self.allowed_ori_rad:.2g} rad): its "
+                "bound does not hold; relearn")
+
+
+def validation_test(model: DecomposedIK, validation: list[Record]) -> ValidationTest:
+    """Each validation pose's misfit against the bound there (its noise terms at
+    RISK_VALIDATION over the poses) plus the noise of its readings' mean. No validation
+    readings: failed (no evidence)."""
+    if not validation:
+        return ValidationTest(False, np.inf, 0.0, np.inf, 0.0, np.inf, 0)
+    q, X, R, m = _poses(validation)
+    T = forward_pose(model, q)
+    mis_p = np.linalg.norm(X - T[:, :3, 3], axis=1)
+    mis_o = geodesic(R, T[:, :3, :3])
+    noise = reading_noise(model)
+    b = pointwise_bound(model, q)  # its noise quantiles over the poses
+    k = chi3(RISK_VALIDATION / 4 / len(q))
+    s = 0.0 if noise is None else noise.position_m
+    sr = 0.0 if noise is None else noise.rotation_rad
+    allow_p = b["position"] + k * s / np.sqrt(m)
+    allow_o = b["orientation"] + k * sr / np.sqrt(m)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.maximum(np.where(mis_p > 0, mis_p / allow_p, 0.0),
+                           np.where(mis_o > 0, mis_o / allow_o, 0.0))
+    w = int(np.argmax(ratio))
+    return ValidationTest(bool(ratio.max() <= 1.0), float(mis_p[w]), float(allow_p[w]),
+                          float(mis_o[w]), float(allow_o[w]), float(ratio.max()), len(q))
+
+
+def error_bound(model: DecomposedIK, validation: list[Record], q: np.ndarray,
+                evidence: tuple[float, float] | None = None) -> ErrorBound:
+    """The bound of the module docstring over the joint vectors ``q`` (k, 6) of one task
+    (its largest value over them).
+
+    Without ``evidence`` the model is tested at its ``validation`` readings
+    (:func:`validation_test`); one that fails it gets an infinite bound
+    (``validation_passed`` false). ``evidence`` (m, rad): what readings a correction was
+    fitted from showed beyond their noise (online.py): instead of the test, twice it is
+    added (from those poses to the task's)."""
+    q = np.asarray(q, dtype=float).reshape(-1, 6)
+    terms = pointwise_bound(model, q)
+    pos, ori = (float(np.max(terms.pop(k), initial=0.0)) for k in ("position", "orientation"))
+    out: dict = {k: float(np.max(v, initial=0.0)) for k, v in terms.items()}
+    noise = reading_noise(model)
+    out.update({"validation_moves": len(validation),
+                "validation_poses": len({r.knot for r in validation}),
+                "readings_checked": model.reading_loo_m is not None,
+                "orientations_checked": orientations_checked(model),
+                "risk": RISK_TASK if noise is not None else None})
+    if noise is not None:
+        out.update({"noise_sigma_pos_m": noise.position_m, "noise_sigma_ori_rad":
+                    noise.rotation_rad, "fit_sigma_pos_m": noise.fit_position_m,
+                    "fit_sigma_ori_rad": noise.fit_rotation_rad})
+    if evidence is None:
+        test = validation_test(model, validation)
+        out.update({"validation_passed": test.passed, "validation_pos_m": test.misfit_pos_m,
+                    "validation_ori_rad": test.misfit_ori_rad,
+                    "validation_ratio": test.ratio})
+        if not test.passed:
+            out["validation_reason"] = test.reason()
+            return ErrorBound(np.inf, np.inf, out)
+    else:
+        out.update({"evidence_pos_m": evidence[0], "evidence_ori_rad": evidence[1]})
+        pos, ori = pos + 2 * evidence[0], ori + 2 * evidence[1]
+    return ErrorBound(pos, ori, out)
