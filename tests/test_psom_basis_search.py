@@ -294,5 +294,5 @@ def test_a_bad_reading_at_theta0_is_found_and_its_effect_bounded(puma, rng):
                 check_offset_readings(bad, rows, 1e-4)
             assert info.value.record == 107 and info.value.role == "theta0"
         else:
-            bound = check_offset_readings(bad, rows, 1e-4)
+            bound = check_offset_readings(bad, rows, 1e-4)[0]
             assert np.linalg.norm(estimate_tool_offset(bad) - v0) <= bound
