@@ -33,10 +33,16 @@ from .certificates import (
     run_digests,
 )
 from .deformation import Deformation, load_deformation, sample_deformation
-from .errors import OutlierReading, ProtectiveStop, SafelearnError, SafetyViolation
+from .errors import (
+    NoisierThanDeclared,
+    OutlierReading,
+    ProtectiveStop,
+    SafelearnError,
+    SafetyViolation,
+)
 from .fileio import JsonResult, load_json_object, write_atomic
-from .learners import DecomposedIK, nominal_ik
-from .learners.fitting import check_repeats
+from .learners import DecomposedConfig, DecomposedIK, nominal_ik
+from .learners.fitting import check_declared_noise, check_repeats
 from .model_io import load_model, save_model
 from .planning import (
     Probed,
@@ -468,6 +474,18 @@ class _Campaign:
         finally:
             raise ProtectiveStop(stop.stop, stopped) from None
 
+    def check_noise(self, records: list[Record], cfg: DecomposedConfig) -> None:
+        """Readings noisier than the scene declares stop the campaign (exit 3, no model):
+        the margins and the watches allow for the declared noise only."""
+        try:
+            check_declared_noise(records, cfg.measurement_m, cfg.measurement_rad)
+        except NoisierThanDeclared as exc:
+            nan = float("nan")
+            self.stopped(Stop(command=max(self.movements() - 1, 0), reason=str(exc),
+                              deviation_mm=nan, bound_mm=nan, deviation_rad=nan,
+                              bound_rad=nan))
+            raise
+
     def fit(self, plan: TraversalPlan, records: list[Record], collision: CollisionModel,
             believed: Robot, extra: list[Record] | None = None) -> tuple[DecomposedIK, int]:
         """Fit the campaign's records; a reading that disagrees with the others is measured
@@ -489,6 +507,7 @@ class _Campaign:
                 model = learner.fit(records)
                 if model.reading_sigma_m is not None:  # the validation poses' repeats too
                     check_repeats(records, model.reading_sigma_m, model.reading_sigma_rad)
+                    self.check_noise(records, learner.config)
                 return model, len(done)
             except OutlierReading as exc:
                 todo = [i for i in exc.flagged if i not in done]

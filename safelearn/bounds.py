@@ -131,6 +131,31 @@ class ReadingNoise:
     rotation_dof: int
 
 
+def noise_upper_limit(ss: np.ndarray, dof: int, risk: float) -> float:
+    """Upper confidence limit (at ``risk``) of the largest per-axis noise std, from the
+    per-axis sums of squared residuals ``ss`` (k,) of ``dof`` degrees of freedom each:
+    sqrt(max ss / chi2_dof(risk)). The largest true std exceeds it only if its own axis's
+    limit fails (probability ``risk``), whichever axis it is; inf without a residual."""
+    if dof <= 0:
+        return np.inf
+    return float(np.sqrt(np.max(ss) / chi2.ppf(risk, dof)))
+
+
+def noise_and_reading(A: np.ndarray, h: np.ndarray, hk: np.ndarray, loo: np.ndarray,
+                      slack: np.ndarray | float, sigma: float, k: float) -> np.ndarray:
+    """The position term of noise and one bad reading at n points (m, (n,)): max over
+    the readings i of |a_i| (l_i + s_i) + k sigma sqrt(h + a_i^2 / (1 - h_i)).
+
+    ``A`` (n, N) the fit's influence of each reading at the points, ``h`` (n,) their
+    leverage, ``hk`` (N,) the readings' leverages, ``loo`` (N,) their leave-one-out
+    residuals (m), ``slack`` what truncation can add to them, ``sigma`` the noise std
+    (per axis), ``k`` the quantile of the 3-D noise norm."""
+    hk = np.minimum(hk, 1.0 - 1e-12)
+    terms = (np.abs(A) * (np.asarray(loo) + slack)[None, :]
+             + k * sigma * np.sqrt(h[:, None] + A**2 / (1.0 - hk)[None, :]))
+    return terms.max(axis=1, initial=0.0)
+
+
 def reading_noise(model: DecomposedIK) -> ReadingNoise | None:
     """The noise of a trig model's readings from its fits' residuals (None: not trig)."""
     f, g = model.f_learned, model.g_learned
@@ -146,14 +171,14 @@ def reading_noise(model: DecomposedIK) -> ReadingNoise | None:
         ss, dof_p = ss + model.offset_ss_m2, dof_p + int(model.offset_dof)
     if dof_p > 0:
         fit_pos = float(np.sqrt(ss.max() / dof_p))
-        pos = max(floor_m, float(np.sqrt(ss.max() / chi2.ppf(RISK_SIGMA / 2 / 3, dof_p))))
+        pos = max(floor_m, noise_upper_limit(ss, dof_p, RISK_SIGMA / 2))
     rot = fit_rot = np.inf
     dof_r = 3 * max(dof_g, 0)
     if dof_g > 0:  # G's readings are the readings themselves (Omega0's carry their
         # reference's noise too); nine elements carry twice a rotation vector's norm^2
         ss = np.sum(g.rms_fit[ALL9] ** 2) * g.n_knots / 2
         fit_rot = float(np.sqrt(ss / dof_r))
-        rot = max(floor_rad, float(np.sqrt(ss / chi2.ppf(RISK_SIGMA / 2, dof_r))))
+        rot = max(floor_rad, noise_upper_limit(np.array([ss]), dof_r, RISK_SIGMA / 2))
     return ReadingNoise(pos, rot, fit_pos, fit_rot, dof_p, dof_r)
 
 
@@ -179,20 +204,17 @@ def _trig_terms(model: DecomposedIK, q: np.ndarray, noise: ReadingNoise, points:
     t_ori = (g.truncation_error(nu, ALL9, rotation=True, knots=kn)
              + f.truncation_error(th, OMEGA0, rotation=True, knots=kt))
     h = f.query_leverage(th)
+    A = f.influence(th, kt)  # (n, N_theta)
     if model.reading_loo_m is not None:
-        A = f.influence(th, kt)  # (n, N)
         hk = np.minimum(f.leverage(kt), 1.0 - 1e-12)
         T = float(np.linalg.norm(f.truncation(POS))) if min(f.degree) >= 2 else 0.0
         slack = T * (1.0 + f.lebesgue(kt, kt) / (1.0 - hk)) if T > 0 else 0.0
-        noise_read = (np.abs(A) * (model.reading_loo_m + slack)[None, :]
-                      + k_p * s * np.sqrt(h[:, None] + A**2 / (1.0 - hk)[None, :]))
-        pos = noise_read.max(axis=1, initial=0.0)
+        pos = noise_and_reading(A, h, hk, model.reading_loo_m, slack, s, k_p)
     else:
         pos = k_p * s * np.sqrt(h)
     # orientation noise: G's fit, Omega0's fit, and the reference readings' noise that
     # every Omega0 reading taken against them shares (c_j the sum of their weights); a
     # reference is a nu-grid reading, so its weight in G (b_j) and c_j may add
-    A = f.influence(th, kt)
     B = g.influence(nu, kn)  # (n, N_nu)
     ref = model.reference_nu
     if ref is not None and len(ref) == A.shape[1] and np.all(ref >= 0):

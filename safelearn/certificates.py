@@ -215,7 +215,7 @@ class CertificationResult(JsonResult):
 
 
 #: points per segment between waypoints at which the certified path is bounded
-PATH_SUBSTEPS = 8
+PATH_SUBSTEPS = 4  # as the simulation moves: each segment's midpoint is one
 
 
 def joint_path(q: np.ndarray, substeps: int = PATH_SUBSTEPS) -> np.ndarray:
@@ -226,14 +226,13 @@ def joint_path(q: np.ndarray, substeps: int = PATH_SUBSTEPS) -> np.ndarray:
                      + [q[-1:]])
 
 
-def path_deviation(model: DecomposedIK, dense: np.ndarray, poses: np.ndarray,
-                   substeps: int = PATH_SUBSTEPS) -> tuple[float, float]:
-    """How far the model's own tool path along ``dense`` (:func:`joint_path` of the
-    solved waypoints) leaves the task's: the straight line between consecutive goal
-    positions and each segment's start orientation (m, rad; at the waypoints, what
-    the solver left). The bound covers the model's error at each point; this, what its
-    joint path does between the goals."""
-    T = forward_pose(model, dense)
+def path_deviation(T: np.ndarray, poses: np.ndarray, substeps: int = PATH_SUBSTEPS,
+                   ) -> tuple[float, float]:
+    """How far a tool path ``T`` (the poses (m, 4, 4) along :func:`joint_path` of the
+    waypoints) leaves the task's: the straight line between consecutive goal positions and
+    each segment's start orientation (m, rad). Of the model's own path (at the waypoints,
+    what the solver left): what the bound adds to the model's error at each point; of the
+    real arm's: the true error the bound bounds."""
     k = len(poses)
     t = np.linspace(0.0, 1.0, substeps + 1)[:-1]
     line = np.vstack([a + t[:, None] * (b - a) for a, b in
@@ -279,7 +278,7 @@ def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, tas
                        f"{len(np.unique(sol.branch, axis=0))} branches)")
     dense = joint_path(at)  # the arm moves joint-linearly between the waypoints
     bound = error_bound(model, validation, dense, evidence)
-    path_p, path_o = path_deviation(model, dense, task.poses)
+    path_p, path_o = path_deviation(forward_pose(model, dense), task.poses)
     bound = ErrorBound(bound.position + path_p, bound.orientation + path_o,
                        {**bound.terms, "path_pos_m": path_p, "path_ori_rad": path_o})
     if extra is not None:

@@ -54,8 +54,9 @@ import numpy as np
 
 from .app import load_run
 from .arm import Observation
+from .bounds import validation_test
 from .campaign import STOPPED
-from .certificates import TOOL_EXTENT, Certificate, certify_task, run_digests, validation_misfit
+from .certificates import TOOL_EXTENT, Certificate, certify_task, run_digests
 from .deformation import Deformation
 from .errors import InputError, ProtectiveStop, SafelearnError
 from .fileio import JsonResult, write_atomic
@@ -381,7 +382,9 @@ class _Operation:
         self.tasks = card_tasks(scene)
         if not self.tasks:
             raise SafelearnError(f"scene {scene.name} has no card tasks: there is no work to do")
-        self.sigma = float(model.reading_sigma_m)
+        # the readings' noise the tracker gates with: what the campaign's readings showed,
+        # at least the sensor's declared noise (what the watches allow for)
+        self.sigma = max(float(model.reading_sigma_m), scene.prior.measurement)
         self.scales = noise_scales(self.sigma)
         self.info0 = prior_information(scene.prior)
         self.envelope = Envelope.from_prior(robot, scene.prior)
@@ -395,7 +398,10 @@ class _Operation:
                           REISSUE_RAD + CUSUM_K * self.scales[3])
         self.probe = self._probe()
         self.weak = None  # set from the base certificates' joints below
-        self.evidence = self.base_evidence = validation_misfit(model, validation)
+        # the campaign's validation is a test of the model as fitted (bounds.py): passed, it
+        # adds nothing; failed, nothing is certified
+        passed = validation_test(model, validation).passed
+        self.evidence = self.base_evidence = (0.0, 0.0) if passed else (np.inf, np.inf)
         # the card is in a slot: (task, certificate, waypoint) of the path it is on
         self.inside: tuple[CardTask, Certificate, int] | None = None
         # deviations of the readings away from the tasks' waypoints from the certified

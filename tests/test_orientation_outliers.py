@@ -202,7 +202,7 @@ def test_a_turned_reference_stays_inside_the_composed_bound(puma, rng):
     from safelearn.sim.arm import SimulatedArm
 
     cfg = DecomposedConfig(4, 4, "trig", 1, dx="grid", measurement_m=1e-4,
-                           measurement_rad=FLOOR, resolution_m=1e-4, resolution_rad=FLOOR)
+                           measurement_rad=FLOOR)
     learner = DecomposedLearner(puma, cfg)
     arm = SimulatedArm(puma)
     nus = [s for s in learner.samples() if s.role == "nu"]

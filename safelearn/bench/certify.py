@@ -53,6 +53,8 @@ import numpy as np
 
 from .. import app
 from ..basis import TrigModel
+from ..bounds import RISK_TASK
+from ..certificates import joint_path, path_deviation
 from ..deformation import Deformation, sample_deformation
 from ..errors import SafelearnError, SafetyStop
 from ..fileio import JsonResult
@@ -62,9 +64,12 @@ from ..planning import RelearnOptions, make_plan
 from ..robot import DEG, MM, load_robot
 from ..safety.scene import load_scene
 from ..safety.traversal import TraversalPlan, load_plan
+from ..sim.arm import SimulatedArm
 from ..sim.faults import Fault
+from ..tasks import card_tasks
 from .study import Study, StudyOptions, check_journal, trial_seed
 
+TIGHT_MEDIAN = 5.0  # target: the median position bound at most 5 x the true error
 LEVERAGE_KNOTS = 8  # outlier_leverage draws among this many highest-leverage readings
 KINDS = ("outlier_random", "outlier_leverage", "turn_random", "turn_leverage", "beyond_prior")
 TURN_RAD = (1e-4, 1e-2)  # the size of an orientation outlier: log-uniform in this range
@@ -92,7 +97,8 @@ class SoundnessTrial(JsonResult):
     (``violations``) and the closest the true arm came to the rack (mm); over the tasks
     (finished trials only) how many were certified, succeeded in simulation, were
     certified but failed (false certificates), certified and succeeded, certified for the
-    nominal IK; the worst lateral error (simulation) and the largest bound (mm)."""
+    nominal IK; the worst lateral error (simulation) and the largest bound (mm);
+    ``bound_true`` per task [bound mm, true error mm, bound rad, true error rad]."""
 
     trial: int
     kind: str
@@ -111,6 +117,9 @@ class SoundnessTrial(JsonResult):
     nominal_certified: int = 0
     max_lateral_mm: float = 0.0
     max_bound_mm: float = 0.0
+    #: per task (the learned model's certificates, certified or not): its position bound
+    #: and the true arm's error along the certified path (mm), and the same in rad
+    bound_true: list = field(default_factory=list)
     turn_rad: float | None = field(default=None, metadata={"omit_none": True})
     detectable_rad: float | None = field(default=None, metadata={"omit_none": True})
 
@@ -168,8 +177,16 @@ def trial(spec: TrialSpec, plan_path: Path, robot, scene, noise_mm: float,  # no
     ok = [learned[r.task].certified for r in sim.results]
     good = [r.success for r in sim.results]
     pairs = list(zip(ok, good, strict=True))
+    truth = SimulatedArm(scene.mission_robot(robot), spec.drift)  # noise-free, the true arm
+    poses = {t.name: t.poses for t in card_tasks(scene)}
+    bound_true = []
+    for c in learned.values():
+        if c.q.size:
+            e_p, e_o = path_deviation(truth.true_pose(joint_path(c.q)), poses[c.task])
+            bound_true.append([c.figures["bound_pos_mm"], e_p * 1e3, c.figures["bound_ori_rad"],
+                               e_o])
     return SoundnessTrial(
-        **row, certified=sum(ok), succeeded=sum(good),
+        **row, certified=sum(ok), succeeded=sum(good), bound_true=bound_true,
         false_certificates=sum(o and not g for o, g in pairs),
         certified_and_succeeded=sum(o and g for o, g in pairs),
         nominal_certified=cert.summary.nominal_certified,
@@ -355,6 +372,7 @@ def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa:
                            if succeeded else None),
               "nominal_certified": sum(r.nominal_certified for r in rows),
               "certified": sum(r.certified for r in rows), "succeeded": succeeded,
+              **tightness(rows), "risk_per_task": RISK_TASK,
               "plan_movements": len(plan.commands), "bench_s": time.perf_counter() - t0,
               "plan_s": t_trials - t0, "trials_s": time.perf_counter() - t_trials,
               "ran_on": study.where(), "rows": [r.to_json() for r in rows]}
@@ -367,6 +385,23 @@ def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa:
         f"{result['violations']} motions inside a margin"
         + (f" (MISSED: {'; '.join(miss)})" if miss else " (targets met)"))
     return result
+
+
+def tightness(rows: list[SoundnessTrial]) -> dict:
+    """Bound / true error over every task of the finished trials (position and orientation):
+    median, largest (the loosest) and smallest (below 1: the bound failed), and how many
+    tasks' bounds held."""
+    bt = np.array([x for r in rows for x in r.bound_true if np.all(np.isfinite(x))])
+    if not len(bt):
+        return {"tightness": None}
+    with np.errstate(divide="ignore"):
+        pos, ori = bt[:, 0] / bt[:, 1], bt[:, 2] / bt[:, 3]
+    return {"tightness": {
+        "tasks": len(bt), "position": {"median": float(np.median(pos)),
+                                       "largest": float(pos.max()), "smallest": float(pos.min())},
+        "orientation": {"median": float(np.median(ori)), "largest": float(ori.max()),
+                        "smallest": float(ori.min())},
+        "held": int(np.sum((bt[:, 1] <= bt[:, 0]) & (bt[:, 3] <= bt[:, 2])))}}
 
 
 def missed(r: dict) -> list[str]:
@@ -385,7 +420,13 @@ def missed(r: dict) -> list[str]:
     if unseen:
         out.append(f"{len(unseen)} orientation outliers above the detectable size not "
                    "measured again")
+    t = r.get("tightness")
+    if t and t["held"] < t["tasks"]:
+        out.append(f"the bound failed at {t['tasks'] - t['held']} of {t['tasks']} tasks")
     if r["study"] == "clean":
+        if t and t["position"]["median"] > TIGHT_MEDIAN:
+            out.append(f"median bound / true error {t['position']['median']:.3g} > "
+                       f"{TIGHT_MEDIAN:g}")
         if (r["coverage"] or 0) < 0.9:
             cov = "n/a" if r["coverage"] is None else f"{r['coverage']:.3f}"
             out.append(f"coverage {cov} < 0.9")
@@ -434,6 +475,23 @@ def markdown(r: dict) -> str:
               f"{r['measured_again']} | {r['violations']} | {r['certified']} | {r['succeeded']} | "
               f"{r['false_certificates']} | {cov} | {r['nominal_certified']} | {worst_lat:.3g} | "
               f"{worst_bound:.3g} |", ""]
+    t = r.get("tightness")
+    if t:
+        done = r["finished"] * r["tasks_per_trial"]
+        p, o = t["position"], t["orientation"]
+        lines += [f"Tightness over the {t['tasks']} tasks of the finished trials: bound / true "
+                  f"error of the tool point along the certified path, median {p['median']:.3g}, "
+                  f"loosest {p['largest']:.3g}, closest {p['smallest']:.3g}; orientation median "
+                  f"{o['median']:.3g}, loosest {o['largest']:.3g}, closest {o['smallest']:.3g}. "
+                  f"The bound held at {t['held']} of {t['tasks']} tasks"
+                  + ("" if t["held"] == t["tasks"] else " **(failed)**")
+                  + f"; {r['certified']} of {done} tasks certified "
+                  f"({r['certified'] / done if done else 0:.1%}). Each certificate stands for "
+                  f"a risk of at most {r.get('risk_per_task', RISK_TASK):.0e} that noise carries "
+                  "the true error past its bound (docs/certificates.md)"
+                  + (f"; target median <= {TIGHT_MEDIAN:g}"
+                     + ("" if p["median"] <= TIGHT_MEDIAN else " **(missed)**")
+                     if r["study"] == "clean" else "") + ".", ""]
     if r["study"] == "faults":
         lines += ["| kind | trials | finished | stopped | measured again | inside a margin | "
                   "false certificates | closest to the rack mm (worst) |", "|" + "---|" * 8]

@@ -39,12 +39,13 @@ class DecomposedConfig:
     ``measurement_m``: the declared std (m, per axis)
     of a reading's position: with it, a trig fit checks every reading against the others
     (leave-one-out: the theta-grid's wrist points and Omega0, the nu-grid's orientations,
-    Delta-X's readings) at the noise they show, refuses to learn from one that disagrees,
-    and refuses readings noisier than declared (fitting.check_declared_noise);
-    ``measurement_rad``: the declared std (rad, per axis) of a reading's orientation (None:
-    not checked); ``resolution_m`` / ``resolution_rad``: the least noise a reading is
-    credited with, the floor of the noise the checks and the certificates measure (None:
-    fitting.RESOLUTION_M / RESOLUTION_RAD).
+    Delta-X's readings) at the noise they show, at least this, and refuses to learn from
+    one that disagrees (a campaign also refuses readings noisier than declared,
+    fitting.check_declared_noise); ``measurement_rad``: the declared std (rad, per axis)
+    of a reading's orientation, the floor of the orientation checks (None:
+    MEASUREMENT_RAD); ``resolution_m`` / ``resolution_rad``: the least noise a reading is
+    credited with, the floor of the noise the certificates measure from the readings
+    (bounds.py; None: fitting.RESOLUTION_M / RESOLUTION_RAD).
     """
 
     n_theta: int | tuple[int, int, int] = 3

@@ -137,7 +137,12 @@ class DecomposedLearner:
         sigma = loo = offset_bound = offset_ss = offset_dof = None
         ori: RotationCheck | None = None
         if cfg.basis == "trig" and cfg.measurement_m is not None:
-            floor_m, floor_rad = resolution(cfg)
+            # the checks' noise: what the readings show, at least the declared noise (a
+            # misfit of the model below it is not taken for a bad reading; the bound uses
+            # the readings' own noise and their leave-one-out residuals, bounds.py)
+            floor_m = max(cfg.measurement_m, resolution(cfg)[0])
+            floor_rad = max(MEASUREMENT_RAD if cfg.measurement_rad is None
+                            else cfg.measurement_rad, resolution(cfg)[1])
             offset_bound, offset_ss, offset_dof = check_offset_readings(
                 dx_records, np.array(dx_rows), floor_m)
             sigma, loo = check_readings(f_model, theta, F, th_knots, floor_m,
@@ -148,7 +153,6 @@ class DecomposedLearner:
             reference = np.array([g_row.get(ref_row[_key(r.q[3:])], -1) for r in th_rec])
             ori = check_rotations(f_model, theta, F, OMEGA0_C, th_knots, np.array(th_rows),
                                   g_model, nu, G, nu_knots, nu_rows, floor_rad, reference)
-            check_declared_noise(f_model, g_model, cfg.measurement_m, cfg.measurement_rad)
         ik = DecomposedIK(robot=self.robot, config=cfg, theta0=self.theta0.copy(),
                           nu_prime=self.nu_prime.copy(), v=v, f_learned=f_model,
                           g_learned=g_model, knots_theta=theta, knots_nu=nu,
@@ -249,39 +253,50 @@ def resolution(cfg: DecomposedConfig) -> tuple[float, float]:
             RESOLUTION_RAD if cfg.resolution_rad is None else cfg.resolution_rad)
 
 
-def noise_lower_limits(f_model: TrigModel, g_model: TrigModel, risk: float,
-                       ) -> tuple[float, float]:
-    """Lower confidence limits (at ``risk``) of the noise the fits' residuals show:
-    position (m, the largest axis's, F's) and orientation (rad per axis, G's: its readings
-    are the readings themselves); 0 where a fit has no residual."""
-    dof_f = f_model.n_knots - f_model.coef.shape[0]
-    dof_g = g_model.n_knots - g_model.coef.shape[0]
-    pos = rot = 0.0
-    if dof_f > 0:
-        ss = f_model.rms_fit[POS_C] ** 2 * f_model.n_knots
-        pos = float(np.sqrt(ss.max() / chi2.isf(risk / 3, dof_f)))
-    if dof_g > 0:  # nine elements carry twice a rotation vector's norm^2
-        ss = np.sum(g_model.rms_fit[ROT_C] ** 2) * g_model.n_knots / 2
-        rot = float(np.sqrt(ss / chi2.isf(risk, 3 * dof_g)))
-    return pos, rot
+def repeated_noise(records: list[Record]) -> tuple[np.ndarray, int, float, int]:
+    """The noise that readings repeated at the same joints show, whatever the model: the
+    per-axis sums of squared deviations from their poses' means (3,) m^2 and their degrees
+    of freedom (sum of m - 1 over poses read m >= 2 times), and the same for orientation
+    (the squared angles to each pose's mean rotation, rad^2, 3 per reading's dof)."""
+    groups: dict[tuple, list[Record]] = {}
+    for r in records:
+        groups.setdefault((r.role, r.knot, tuple(np.round(r.q, 12))), []).append(r)
+    ss, ss_r, dof = np.zeros(3), 0.0, 0
+    for g in groups.values():
+        if len(g) < 2:
+            continue
+        X = np.array([r.position for r in g])
+        R = np.array([r.rotation for r in g])
+        mean_r = project_so3(R.mean(axis=0)[None])
+        ss += np.sum((X - X.mean(axis=0)) ** 2, axis=0)
+        ss_r += float(np.sum(geodesic(R, np.repeat(mean_r, len(g), axis=0)) ** 2))
+        dof += len(g) - 1
+    return ss, dof, ss_r, 3 * dof
 
 
-def check_declared_noise(f_model: TrigModel, g_model: TrigModel, declared_m: float | None,
-                         declared_rad: float | None) -> None:
+def check_declared_noise(records: list[Record], declared_m: float | None,
+                         declared_rad: float | None, risk: float = RISK_NOISIER) -> None:
     """Refuse readings that are noisier than the sensor was declared to be (the margins and
     the watches allow for the declared noise): NoisierThanDeclared when the lower
-    confidence limit (RISK_NOISIER) of the noise they show exceeds it."""
-    pos, rot = noise_lower_limits(f_model, g_model, RISK_NOISIER)
+    confidence limit (at ``risk``) of the noise that repeated readings show
+    (:func:`repeated_noise`: free of any model error) exceeds it, per axis for position."""
+    ss, dof, ss_r, dof_r = repeated_noise(records)
+    if dof == 0:
+        return
+    pos = float(np.sqrt(ss.max() / chi2.isf(risk / 3, dof)))
+    rot = float(np.sqrt(ss_r / chi2.isf(risk, dof_r)))
     if declared_m is not None and pos > declared_m:
-        raise NoisierThanDeclared(f"the readings are noisier than the scene declares: their "
-                                  f"position noise is at least {pos * 1e3:.3g} mm per axis, "
-                                  f"declared {declared_m * 1e3:.3g} mm (drift_prior."
-                                  "measurement_mm): the margins and watches do not allow "
-                                  "for it; check the sensor or declare its noise")
+        raise NoisierThanDeclared(f"the readings are noisier than the scene declares: "
+                                  f"repeated readings show a position noise of at least "
+                                  f"{pos * 1e3:.3g} mm per axis, declared "
+                                  f"{declared_m * 1e3:.3g} mm (drift_prior.measurement_mm): "
+                                  "the margins and watches do not allow for it; check the "
+                                  "sensor or declare its noise")
     if declared_rad is not None and rot > declared_rad:
-        raise NoisierThanDeclared(f"the readings are noisier than the scene declares: their "
-                                  f"orientation noise is at least {rot * 1e3:.3g} mrad per "
-                                  f"axis, declared {declared_rad * 1e3:.3g} mrad (drift_prior."
+        raise NoisierThanDeclared(f"the readings are noisier than the scene declares: "
+                                  f"repeated readings show an orientation noise of at least "
+                                  f"{rot * 1e3:.3g} mrad per axis, declared "
+                                  f"{declared_rad * 1e3:.3g} mrad (drift_prior."
                                   "measurement_mrad): check the sensor or declare its noise")
 
 

@@ -1,0 +1,184 @@
+"""The statistical model of the certificates' bound (safelearn/bounds.py), term by term, by
+Monte-Carlo on synthetic least-squares fits: each term is exceeded at most at its stated
+rate, and not vacuously so; a reading biased just past the detectable bias is flagged."""
+
+import numpy as np
+import pytest
+from scipy.stats import binom
+
+from safelearn.basis import TrigModel
+from safelearn.bounds import chi3, noise_and_reading, noise_upper_limit
+from safelearn.errors import OutlierReading
+from safelearn.grid import full_grid
+from safelearn.learners.fitting import OUTLIER_SIGMAS, check_readings, reading_sigma
+
+DRAWS = 10_000
+RISK = 0.05  # the terms are tested at a risk the draws can resolve
+
+
+def _most(rate: float, n: int = DRAWS, alpha: float = 1e-6) -> int:
+    """The most exceedances of a term of stated ``rate`` in ``n`` draws (a binomial
+    test of level ``alpha``: more, and the term does not hold its rate)."""
+    return int(binom.ppf(1 - alpha, n, rate))
+
+
+@pytest.fixture(scope="module")
+def design():
+    """A degree-1 trig fit in 3-D on a 4 x 4 x 4 grid (27 coefficients, 64 readings): the
+    knots' design, the hat matrix, the influence at 40 query points and their leverage."""
+    nodes = tuple(np.linspace(-0.6, 0.6, 4) for _ in range(3))
+    knots = full_grid(nodes)
+    deg, c = (1, 1, 1), np.zeros(3)
+    phi, _ = TrigModel.design(knots, deg, c)
+    cov = np.linalg.inv(phi.T @ phi)
+    rng = np.random.default_rng(3)
+    s = rng.uniform(-0.7, 0.7, (40, 3))
+    ps, _ = TrigModel.design(s, deg, c)
+    A = ps @ cov @ phi.T  # (40, 64)
+    H = phi @ cov @ phi.T
+    return {"phi": phi, "H": H, "hk": np.diag(H).copy(), "A": A,
+            "h": np.einsum("np,pq,nq->n", ps, cov, ps), "dof": len(knots) - phi.shape[1]}
+
+
+def _fit(design, Y):  # noqa: ANN001, ANN202 - Y (N, 3, draws) -> residuals, loo (N, draws)
+    E = Y - np.einsum("ij,jkd->ikd", design["H"], Y)
+    loo = np.linalg.norm(E, axis=1) / (1 - design["hk"])[:, None]
+    return E, loo
+
+
+def test_the_noise_upper_limit_holds_its_rate_and_no_more(design):
+    """sigma_U from per-axis residual sums of squares: the largest axis's std exceeds it at
+    most at the stated rate, for isotropic and for anisotropic noise; for noise in one
+    axis alone close to the rate (the limit is no looser than it must be)."""
+    rng = np.random.default_rng(0)
+    N, dof = len(design["hk"]), design["dof"]
+    for stds in ((1e-4, 1e-4, 1e-4), (1e-4, 3e-5, 1e-5)):
+        Y = rng.normal(0.0, 1.0, (N, 3, DRAWS)) * np.array(stds)[None, :, None]
+        E, _ = _fit(design, Y)
+        ss = np.sum(E**2, axis=0)  # (3, draws)
+        limits = np.array([noise_upper_limit(ss[:, d], dof, RISK) for d in range(DRAWS)])
+        missed = int(np.sum(max(stds) > limits))
+        assert missed <= _most(RISK)
+        if stds[1] < stds[0] / 3:  # one axis carries the noise: its own limit binds
+            assert missed >= int(binom.ppf(1e-6, DRAWS, RISK * 0.5))
+    assert noise_upper_limit(np.ones(3), 0, RISK) == np.inf  # no residual, no estimate
+
+
+def test_noise_and_one_bad_reading_hold_their_rate(design):
+    """The position term of noise and one bad reading, max_i |a_i| l_i + k sigma
+    sqrt(h + a_i^2 / (1 - h_i)): on draws with one reading biased by half to all of the
+    size its check flags (those that pass the check), at the query point where the bad
+    reading weighs most, the fit's error exceeds it at most at the stated rate; without
+    the bad reading's leave-one-out share it does not hold. The noise alone exceeds
+    k sigma sqrt(h) at close to the rate (the quantile is the 3-D Gaussian's, not looser).
+    (The noise part's variance is checked exactly below.)"""
+    rng = np.random.default_rng(1)
+    N, sigma = len(design["hk"]), 1e-4
+    A, h, hk = design["A"], design["h"], design["hk"]
+    eps = rng.normal(0.0, sigma, (N, 3, DRAWS))
+    bad = rng.integers(0, N, DRAWS)
+    size = rng.uniform(0.5, 1.0, DRAWS) * OUTLIER_SIGMAS * sigma / np.sqrt(1 - hk[bad])
+    direction = rng.normal(size=(3, DRAWS))
+    bias = np.zeros_like(eps)
+    bias[bad, :, np.arange(DRAWS)] = (direction / np.linalg.norm(direction, axis=0) * size).T
+    Y = eps + bias
+    _, loo = _fit(design, Y)
+    err = np.linalg.norm(np.einsum("nj,jkd->nkd", A, Y), axis=1)  # (40, draws): f in span
+    k = chi3(RISK)
+    hkc = np.minimum(hk, 1 - 1e-12)
+
+    def without_loo(A, h, hk, loo, slack, sigma, k):  # noqa: ANN001, ANN202, ARG001
+        return (k * sigma * np.sqrt(h[:, None] + A**2 / (1 - hkc)[None, :])).max(axis=1)
+
+    terms = {"exact": noise_and_reading, "without_loo": without_loo}
+    missed = dict.fromkeys(terms, 0)
+    passed = 0
+    for d in range(DRAWS):
+        tau = OUTLIER_SIGMAS * reading_sigma(hk, loo[:, d], 0.0) / np.sqrt(1 - hk)
+        if np.any(loo[:, d] > tau):
+            continue  # flagged: measured again, never learned from
+        passed += 1
+        w = int(np.argmax(np.abs(A[:, bad[d]])))  # where the bad reading weighs most
+        for name, fn in terms.items():
+            term = fn(A[w:w + 1], h[w:w + 1], hk, loo[:, d], 0.0, sigma, k)
+            missed[name] += bool(err[w, d] > term[0])
+    assert passed > DRAWS / 4
+    assert missed["exact"] <= _most(RISK, passed)
+    assert missed["without_loo"] > _most(RISK, passed)
+    # the noise alone at one point, exactly at the quantile's rate
+    e0 = np.linalg.norm(np.einsum("j,jkd->kd", A[0], eps), axis=0)
+    rate = np.mean(e0 > chi3(RISK) * sigma * np.sqrt(h[0]))
+    assert abs(rate - RISK) < 5 * np.sqrt(RISK / DRAWS)
+
+
+def test_the_bad_readings_share_is_exact_for_a_linear_fit(design):
+    """F(q) = F_-i(q) + a_i(q) l_i: the fit with a reading, less the fit without it, is its
+    influence times its leave-one-out residual, whatever the readings; and the fit without
+    it has the noise variance sigma^2 (h(q) + a_i(q)^2 / (1 - h_i)) (Sherman-Morrison)."""
+    rng = np.random.default_rng(2)
+    y = rng.normal(size=(len(design["hk"]), 3))
+    phi, A = design["phi"], design["A"]
+    E = y - design["H"] @ y
+    i = 17
+    l_i = E[i] / (1 - design["hk"][i])
+    keep = np.delete(np.arange(len(y)), i)
+    coef, *_ = np.linalg.lstsq(phi[keep], y[keep], rcond=None)
+    rng_s = np.random.default_rng(3)
+    s = rng_s.uniform(-0.7, 0.7, (40, 3))
+    ps, _ = TrigModel.design(s, (1, 1, 1), np.zeros(3))
+    assert np.allclose(A @ y, ps @ coef + A[:, i:i + 1] * l_i[None, :], atol=1e-12)
+    h_without = np.einsum("np,pq,nq->n", ps, np.linalg.inv(phi[keep].T @ phi[keep]), ps)
+    assert np.allclose(h_without, design["h"] + A[:, i] ** 2 / (1 - design["hk"][i]),
+                       rtol=1e-10)
+
+
+def test_the_shared_reference_noise_is_inside_the_orientation_term(design):
+    """Omega0 readings all taken against one reference share its noise: the fit passes it
+    on whole (c = sum of the weights = 1 for a basis holding the constants), and the
+    residuals cannot show it. With it, the orientation noise term sqrt(h + c^2) holds its
+    rate; without it (sqrt(h) alone), it does not."""
+    rng = np.random.default_rng(4)
+    N, sigma = len(design["hk"]), 1e-4
+    A, h = design["A"], design["h"]
+    own = rng.normal(0.0, sigma, (N, 3, DRAWS))
+    ref = rng.normal(0.0, sigma, (3, DRAWS))
+    err = np.linalg.norm(np.einsum("nj,jkd->nkd", A, own + ref[None]), axis=1)
+    c = A.sum(axis=1)
+    assert np.allclose(c, 1.0)
+    k = chi3(RISK)
+    with_ref = np.mean(err > (k * sigma * np.sqrt(h + c**2))[:, None], axis=1)
+    without = np.mean(err > (k * sigma * np.sqrt(h))[:, None], axis=1)
+    assert with_ref.max() <= _most(RISK) / DRAWS
+    assert without.min() > 3 * RISK
+
+
+def test_a_reading_biased_just_past_the_detectable_bias_is_flagged(design):
+    """A theta reading off by 1.1 x the minimal detectable bias of the leave-one-out check
+    ((OUTLIER_SIGMAS + the 3-D noise quantile at 1e-3) sigma / sqrt(1 - h): the check's
+    threshold plus what noise can take from it) is flagged in at least 99.9 % of draws;
+    at half the threshold, seldom."""
+    rng = np.random.default_rng(5)
+    nodes = tuple(np.linspace(-0.6, 0.6, 4) for _ in range(3))
+    knots = full_grid(nodes)
+    sigma = 5e-5
+    truth = rng.normal(size=(27, 3)) * 1e-2
+    phi, _ = TrigModel.design(knots, (1, 1, 1), np.zeros(3))
+    hk = np.diag(phi @ np.linalg.inv(phi.T @ phi) @ phi.T)
+    flagged = {1.1: 0, 0.5: 0}
+    trials = 300
+    for _ in range(trials):
+        i = int(rng.integers(0, len(knots)))
+        for scale in flagged:
+            mdb = (OUTLIER_SIGMAS + chi3(1e-3)) * sigma / np.sqrt(1 - hk[i])
+            d = rng.normal(size=3)
+            y = phi @ truth + rng.normal(0.0, sigma, (len(knots), 3))
+            y[i] += d / np.linalg.norm(d) * (mdb if scale > 1 else OUTLIER_SIGMAS * sigma
+                                             / np.sqrt(1 - hk[i])) * scale
+            F = np.concatenate([y, np.zeros((len(knots), 9))], axis=1)
+            fit = TrigModel.fit(knots, F, 1)
+            try:
+                check_readings(fit, knots, F, np.arange(len(knots)), 1e-9)
+            except OutlierReading as exc:
+                flagged[scale] += exc.knot == i
+    assert flagged[1.1] >= int(0.999 * trials)
+    assert flagged[0.5] <= 0.05 * trials
