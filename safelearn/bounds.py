@@ -308,11 +308,10 @@ class ValidationTest:
     poses: int
 
     def reason(self) -> str:
-        return (f"the model fails its validation: a validation pose's misfit is "
-                f"{self.ratio:.3g} times what its bound and its readings' noise allow "
-                f"({self.misfit_pos_m * 1e3:.3g} mm / {self.misfit_ori_rad:.2g} rad against "
-                f"{self.allowed_pos_m * 1e3:.3g} mm / {self.allowed_ori_rad:.2g} rad): its "
-                "bound does not hold; relearn")
+        return (f"the model fails its validation: at a validation pose it is off by "
+                f"{self.misfit_pos_m * 1e3:.3g} mm / {self.misfit_ori_rad:.2g} rad where its "
+                f"bound and its readings' noise allow {self.allowed_pos_m * 1e3:.3g} mm / "
+                f"{self.allowed_ori_rad:.2g} rad: its bound does not hold; relearn")
 
 
 def validation_test(model: DecomposedIK, validation: list[Record]) -> ValidationTest:

@@ -182,3 +182,76 @@ def test_a_reading_biased_just_past_the_detectable_bias_is_flagged(design):
                 flagged[scale] += exc.knot == i
     assert flagged[1.1] >= int(0.999 * trials)
     assert flagged[0.5] <= 0.05 * trials
+
+
+def _campaign(puma, noise_mm: float = 0.0, seed: int = 0):  # noqa: ANN001, ANN202
+    """A degree-1 fit of the rigid PUMA on 4 knots per axis (more readings than
+    coefficients: checked), Delta-X on the nu-grid, and 4 validation poses read 3 times,
+    with ``noise_mm`` of position noise. -> (model, validation records, records, arm)"""
+    from safelearn.learners import DecomposedConfig, DecomposedLearner
+    from safelearn.records import Record, Sample
+    from safelearn.sim.arm import Noise, SimulatedArm
+
+    cfg = DecomposedConfig(4, 4, "trig", 1, dx="grid", measurement_m=1e-4)
+    nus = full_grid(DecomposedLearner(puma, cfg).nu_nodes)  # the theta-grid's wrist on a knot of
+    learner = DecomposedLearner(puma, cfg, nu_prime=nus[21])  # the nu-grid, as a plan's
+    arm = SimulatedArm(puma, noise=Noise(noise_mm), rng=np.random.default_rng(seed))
+    records = [Record.of(s, arm.move(s.q)) for s in learner.samples()]
+    poses = np.random.default_rng(1).uniform(puma.ws_lower, puma.ws_upper, (4, 6))
+    validation = [Record.of(Sample("validation", v, q), arm.move(q))
+                  for v, q in enumerate(poses) for _ in range(3)]
+    return learner.fit(records), validation, records + validation, arm
+
+
+def test_validation_is_a_test_of_the_bound_not_a_term(puma):
+    """Without noise the bound of an exact fit is small, finite and states its risk; its
+    validation readings add nothing to it. Validation readings 1 mm off the arm (the model
+    does not hold there) fail the test: the bound is infinite and says why."""
+    from safelearn.bounds import RISK_TASK, error_bound, validation_test
+    from safelearn.records import Record
+
+    model, validation, _, _ = _campaign(puma)
+    q = np.random.default_rng(2).uniform(puma.ws_lower, puma.ws_upper, (5, 6))
+    b = error_bound(model, validation, q)
+    assert b.terms["validation_passed"] and b.terms["risk"] == RISK_TASK
+    assert 0 < b.position < 1e-4  # m: the resolution floor and the lever, no validation term
+    off = [Record(r.role, r.knot, r.q, r.position + [1e-3, 0, 0], r.rotation)
+           for r in validation]
+    test = validation_test(model, off)
+    assert not test.passed and test.misfit_pos_m == pytest.approx(1e-3, rel=1e-3)
+    bad = error_bound(model, off, q)
+    assert bad.position == np.inf and "fails its validation" in bad.terms["validation_reason"]
+    assert not validation_test(model, []).passed  # no validation, no evidence
+
+
+def test_the_bound_measures_the_noise_and_covers_the_true_error(puma):
+    """With 0.05 mm of position noise the bound's sigma is the readings' (their upper
+    limit over 102 degrees of freedom, below the declared 0.1 mm), and the true error of
+    the fit at random joints stays inside the bound."""
+    from safelearn.bounds import error_bound, forward_pose, reading_noise
+
+    model, validation, _, arm = _campaign(puma, 0.05, seed=3)
+    noise = reading_noise(model)
+    assert 0.05e-3 < noise.position_m < 0.09e-3
+    assert noise.fit_position_m == pytest.approx(0.05e-3, rel=0.2)
+    q = np.random.default_rng(4).uniform(puma.ws_lower, puma.ws_upper, (200, 6))
+    T, truth = forward_pose(model, q), arm.true_pose(q)
+    err = np.linalg.norm(T[:, :3, 3] - truth[:, :3, 3], axis=1)
+    bounds = np.array([error_bound(model, validation, q[i:i + 1]).position
+                       for i in range(len(q))])
+    assert np.all(err <= bounds) and np.median(bounds / err) < 20
+
+
+def test_readings_noisier_than_declared_stop_the_campaign(puma):
+    """Repeated readings (the validation poses') show the sensor's noise whatever the
+    model: 0.05 mm passes a declared 0.1 mm; 0.3 mm does not (NoisierThanDeclared)."""
+    from safelearn.errors import NoisierThanDeclared
+    from safelearn.learners.fitting import check_declared_noise, repeated_noise
+
+    _, _, records, _ = _campaign(puma, 0.05, seed=5)
+    ss, dof, _, _ = repeated_noise(records)
+    assert dof == 4 * 2 and np.sqrt(ss.max() / dof) < 0.15e-3
+    check_declared_noise(records, 1e-4, None)
+    _, _, loud, _ = _campaign(puma, 0.3, seed=5)
+    with pytest.raises(NoisierThanDeclared, match="noisier than the scene declares"):
+        check_declared_noise(loud, 1e-4, None)
