@@ -24,6 +24,7 @@ from typing import NoReturn
 
 import numpy as np
 
+from .aim import aimed_readings
 from .campaign import JOURNAL, STOPPED, execute_plan, read_journal, remeasure
 from .certificates import (
     Certificate,
@@ -70,7 +71,7 @@ from .sim.audit import ZoneDistance, zone_and_other_distances
 from .sim.evaluation import ErrorCheck, workspace_check
 from .sim.faults import Fault, FaultyArm
 from .sim.tasks import simulate_task
-from .tasks import CardTask, SimulationResult, TaskRun, Watch, select_tasks
+from .tasks import CardTask, SimulationResult, TaskRun, Watch, card_tasks, select_tasks
 from .workspace import WorkspaceResult, member_certificate
 from .workspace import certify_workspace as workspace_certificates
 
@@ -87,7 +88,9 @@ class RelearnSummary(JsonResult):
     knots per axis of each grid and those left out (trig) or filled (PSOM); the plan's
     figures; timings (s); the fitted functions' condition numbers (trig) and the IK's
     residual tolerances; ``measured_again``: readings that disagreed with the others and
-    were measured again (each a movement, in ``movements_this_run``); ``probe_movements``
+    were measured again (each a movement, in ``movements_this_run``); ``read_again``:
+    readings read again where the noise kept a card task's bound above its tolerance (aim.py;
+    each a movement, in ``movements_this_run``); ``probe_movements``
     and the ``probe``'s :class:`~safelearn.probe.Belief` (``movements`` counts the probe's
     too). Simulation only:
     ``risk_zones_true_arm`` (how close the real arm, its tool and card came, per zone),
@@ -119,6 +122,7 @@ class RelearnSummary(JsonResult):
     g_condition: float | None
     tolerances: dict
     measured_again: int = 0
+    read_again: int = 0
     probe_movements: int = 0
     noise_rad: float = 0.0
     probe: Belief | None = field(default=None, metadata={"omit_none": True})
@@ -146,6 +150,10 @@ class RelearnSummary(JsonResult):
         if self.measured_again:
             lines.append(f"{self.measured_again} reading(s) disagreed with the others and "
                          "were measured again (the new reading agreed and replaced it)")
+        if self.read_again:
+            lines.append(f"{self.read_again} reading(s) of the knots that weigh most at the "
+                         "card tasks were read again (the noise kept their bounds above the "
+                         "tolerance)")
         lines += [z.text(name) for name, z in (self.risk_zones_true_arm or {}).items()]
         lines += [z.text(name) for name, z in (self.others_true_arm or {}).items()
                   if z.violations]
@@ -331,7 +339,8 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         f_condition=model.f_learned.diagnostics().get("condition"),
         g_condition=model.g_learned.diagnostics().get("condition"),
         tolerances={"position_mm": model.tolerances[0], "orientation": model.tolerances[1]},
-        measured_again=remeasured, probe_movements=0 if pplan is None else len(pplan.commands),
+        measured_again=remeasured, read_again=camp.read_again,
+        probe_movements=0 if pplan is None else len(pplan.commands),
         movement_costs=plan.meta.movements,
         probe=belief, risk_zones_true_arm=zones, others_true_arm=others, **checks,
         scene_file=None if scene.source is None else str(Path(scene.source).resolve()),
@@ -437,6 +446,7 @@ class _Campaign:
     deformation: Deformation | None
     arm: object
     stages: list[tuple[Path, TraversalPlan]] = field(default_factory=list)
+    read_again: int = 0  # readings read again for the tasks' bounds (aim.py)
 
     def movements(self) -> int:
         return sum(len(p.commands) for _, p in self.stages)
@@ -493,22 +503,38 @@ class _Campaign:
         the old one (the worst first; the fit cannot always tell a bad reading from its
         partners, so each flagged one may be measured again in turn); when every flagged
         reading has been measured again and some still disagree, or after MAX_REMEASURES,
-        the campaign stops (exit 3, no model). Returns the model and how many readings
-        were measured again. ``extra``: the probe's readings of knots (after ``records`` in
-        the fit's numbering), measured again the same way."""
+        the campaign stops (exit 3, no model). Where the noise keeps a card task's bound
+        above its tolerance, the readings that weigh most there are read again, in rounds
+        (aim.py; counted in ``read_again``), and the model fitted again with them. Returns
+        the model and how many readings were measured again. ``extra``: the probe's
+        readings of knots (after ``records`` in the fit's numbering), measured again the
+        same way."""
         learner = learner_for(plan, self.robot, self.scene)
         journal = read_journal(self.run_dir / JOURNAL)
         done = {i for i, _ in journal.remeasures}
         extra = list(extra or [])
         n = len(records)
         records = list(records) + journal.readings(extra)[len(journal.records):]
+        self.read_again = len(journal.agains)
+        tasks = card_tasks(self.scene)
         while True:
             try:
                 model = learner.fit(records)
                 if model.reading_sigma_m is not None:  # the validation poses' repeats too
                     check_repeats(records, model.reading_sigma_m, model.reading_sigma_rad)
                     self.check_noise(records, learner.config)
-                return model, len(done)
+                # readings aimed at the tasks whose bound the noise keeps above tolerance
+                again = aimed_readings(model, records, tasks, self.read_again)
+                if not again:
+                    return model, len(done)
+                for i in again:
+                    try:
+                        records.append(remeasure(self.arm, plan, self.run_dir, i, collision,
+                                                 believed, extra, kind="again"))
+                    except ProtectiveStop as stop:
+                        self.halt(stop)
+                    self.read_again += 1
+                continue
             except OutlierReading as exc:
                 todo = [i for i in exc.flagged if i not in done]
                 if todo and len(done) < MAX_REMEASURES:  # the worst not yet measured again

@@ -10,7 +10,8 @@ RUN_DIR/journal.jsonl: a header line, then one line per command executed
 each appended, flushed and fsync'ed before the next command; after the plan, a
 reading that disagrees with the others is measured again (``reentry`` lines for the
 certified motion there, then a ``remeasure`` line with the new reading, which replaces
-the old one). ``--resume``
+the old one), and a reading the certificates want more of is read again the same way
+(an ``again`` line: a reading added to the fit's, of the same knot). ``--resume``
 continues after the last journaled command; a torn last line (the process died
 while writing it) is dropped, so only the command in flight is repeated.
 """
@@ -74,13 +75,22 @@ class Journal:
     reentries: list[tuple[int, np.ndarray, bool]] = field(default_factory=list)
     stop_q: np.ndarray | None = None
     remeasures: list[tuple[int, Record]] = field(default_factory=list)
+    agains: list[tuple[int, Record]] = field(default_factory=list)
 
     def readings(self, extra: list[Record] | None = None) -> list[Record]:
         """The records, then the ``extra`` readings the fit took from elsewhere (the knots
-        the probe read, numbered after the records; without them, only the records), each
-        reading measured again replaced by its new reading (one of another knot than the
-        reading it replaces: InputError)."""
+        the probe read, numbered after the records), then the readings read again (``again``
+        lines, in order; with ``extra`` only, even an empty one: without it, only the
+        records), each reading measured again replaced by its new reading (one of another
+        knot than the reading it replaces, or read again of another: InputError)."""
         out = list(self.records) + list(extra or [])
+        if extra is not None:
+            for i, r in self.agains:
+                if i >= len(out) or (r.role, r.knot) != (out[i].role, out[i].knot) or \
+                        np.abs(r.q - out[i].q).max() > 1e-12:
+                    raise InputError(JOURNAL, "again", f"reading {i} read again is not a "
+                                     "reading of the fit's")
+                out.append(r)
         for i, r in self.remeasures:
             if extra is None and i >= len(self.records):
                 continue
@@ -147,6 +157,7 @@ def read_journal(path: str | Path, plan_digest: str | None = None) -> Journal:
     records: list[Record] = []
     reentries: list[tuple[int, np.ndarray, bool]] = []
     remeasures: list[tuple[int, Record]] = []
+    agains: list[tuple[int, Record]] = []
     last, stop, stop_q = -1, None, None
     for n, line in enumerate(lines[1:], start=2):
         try:
@@ -166,18 +177,18 @@ def read_journal(path: str | Path, plan_digest: str | None = None) -> Journal:
                     raise ValueError("a reentry line needs q (6 finite numbers)")
                 reentries.append((last, q, bool(obj.get("read"))))
                 continue
-            if isinstance(obj, dict) and obj.get("type") == "remeasure":  # a reading again
-                i = obj.get("i")
+            if isinstance(obj, dict) and obj.get("type") in ("remeasure", "again"):
+                kind, i = obj["type"], obj.get("i")  # a reading measured again / read again
                 if obj.get("m") != last or last != header.get("commands", 0) - 1 or \
                         isinstance(i, bool) or not isinstance(i, int) or not 0 <= i:
-                    raise ValueError("a remeasure line needs m (the plan's last command) and "
+                    raise ValueError(f"a {kind} line needs m (the plan's last command) and "
                                      "i (a reading of the fit's)")
                 rec = _parse_record(obj)
                 was = records[i] if i < len(records) else None  # else a probe's (readings)
                 if was is not None and ((rec.role, rec.knot) != (was.role, was.knot) or
                                         np.abs(rec.q - was.q).max() > 1e-12):
-                    raise ValueError(f"the remeasure of reading {i} is not of its knot")
-                remeasures.append((i, rec))
+                    raise ValueError(f"the {kind} of reading {i} is not of its knot")
+                (remeasures if kind == "remeasure" else agains).append((i, rec))
                 continue
             if not isinstance(obj, dict) or obj.get("type") not in ("move", "obs"):
                 raise ValueError("unknown line type")
@@ -191,7 +202,7 @@ def read_journal(path: str | Path, plan_digest: str | None = None) -> Journal:
         except (json.JSONDecodeError, KeyError, TypeError, ValueError, SafelearnError) as exc:
             raise InputError(path, f"line {n}", f"malformed entry ({exc})") from None
         last = m
-    return Journal(header, records, last, torn, stop, reentries, stop_q, remeasures)
+    return Journal(header, records, last, torn, stop, reentries, stop_q, remeasures, agains)
 
 
 def _parse_stop(obj: dict, last: int) -> Stop:
@@ -344,20 +355,23 @@ def _reenter(arm, plan: TraversalPlan, last: int, model: CollisionModel | None, 
 
 def remeasure(arm, plan: TraversalPlan, run_dir: str | Path, index: int,  # noqa: ANN001
               model: CollisionModel, robot: Robot | None = None,
-              extra: list[Record] | None = None) -> Record:
+              extra: list[Record] | None = None, kind: str = "remeasure") -> Record:
     """Measure reading ``index`` of a finished campaign again (of its readings, then the
-    ``extra`` ones the fit took from the probe: Journal.readings): the arm is read,
-    brought to the reading's joints along a motion certified with ``model`` (straight or
-    an OMPL detour, journaled as ``reentry`` lines), and read there once more (a
-    movement); the new reading is watched like any other and journaled as a
-    ``remeasure`` line. Its noise comes from a stream of its own (the plan's readings
-    keep theirs)."""
+    ``extra`` ones the fit took from the probe, then those read again: Journal.readings):
+    the arm is read, brought to the reading's joints along a motion certified with
+    ``model`` (straight or an OMPL detour, journaled as ``reentry`` lines), and read there
+    once more (a movement); the new reading is watched like any other and journaled as a
+    ``remeasure`` line (it replaces the old one), or with ``kind`` ``again`` as an
+    ``again`` line (it is added to the fit's). Its noise comes from a stream of its own
+    (the plan's readings keep theirs)."""
+    if kind not in ("remeasure", "again"):
+        raise SafelearnError(f"kind must be 'remeasure' or 'again', got {kind!r}")
     robot = arm.robot if robot is None else robot
     path = Path(run_dir) / JOURNAL
     journal = read_journal(path, plan.digest())
     if journal.stop is not None or journal.last != len(plan.commands) - 1:
         raise SafelearnError(f"{path}: a reading is measured again only after the whole plan")
-    was = journal.readings(extra)[index]
+    was = journal.readings([] if extra is None else extra)[index]
     off_plan = getattr(arm, "off_plan", None)
     with open(path, "a", encoding="utf-8") as fh:
         _reenter(arm, plan, journal.last, model, fh, robot, target=was.q)
@@ -367,7 +381,7 @@ def remeasure(arm, plan: TraversalPlan, run_dir: str | Path, index: int,  # noqa
         if not deviation.inside:
             _stop(fh, journal.last + 1, deviation, obs)
         rec = Record.of(Sample(was.role, was.knot, was.q), obs)
-        _append(fh, _line(journal.last, index, rec, "remeasure"))
+        _append(fh, _line(journal.last, index, rec, kind))
     return rec
 
 

@@ -669,3 +669,74 @@ def test_a_model_with_half_a_reading_check_is_refused(tmp_path, plan_path):
     save_model(model, tmp_path / "half")
     with pytest.raises(InputError, match="together"):
         load_model(tmp_path / "half")
+
+
+def test_readings_are_aimed_at_the_tasks_when_noise_keeps_their_bounds_high(
+        tmp_path, capsys):
+    """With 0.2 mm of noise (a sensor the scene declares at 0.3 mm) the bounds of the card
+    tasks exceed their tolerance: the knots that weigh most there are read again (``again``
+    journal lines, each a movement along a certified motion), the model is fitted with
+    them and its bounds at the tasks shrink; a campaign cut short while reading them
+    resumes without losing or repeating one. Without noise nothing is read again."""
+    from safelearn.aim import AIM_BATCH, AIM_BUDGET, AIM_MOST
+    from safelearn.bounds import error_bound
+    from safelearn.model_io import load_model
+    from safelearn.planning import learner_for
+    from safelearn.safety.traversal import load_plan
+    from safelearn.tasks import card_tasks
+
+    spec = yaml.safe_load((ROOT / "scenes" / "station_rack.yaml").read_text())
+    spec["drift_prior"]["measurement_mm"] = 0.3
+    scene_path = tmp_path / "noisy_station.yaml"
+    scene_path.write_text(yaml.safe_dump(spec))
+    scene = load_scene(scene_path)
+    plan, _ = make_plan(load_robot("puma560"), scene, DecomposedConfig(4, 4, "trig", 1), seed=2)
+    plan_path = plan.save(tmp_path / "plan.json")
+    run = tmp_path / "run"
+    args = ["relearn", "--plan", str(plan_path), "--scene", str(scene_path), "--deformation",
+            "puma560_drift_geometric", "--noise-mm", "0.2", "--seed", "4", "--out", str(run)]
+    assert main(args) == 0
+    s = json.loads((run / "summary.json").read_text())
+    assert 0 < s["read_again"] <= AIM_BUDGET
+    assert s["read_again"] % AIM_BATCH == 0 or s["read_again"] == AIM_BUDGET
+    lines = [json.loads(x) for x in (run / "journal.jsonl").read_text().splitlines()]
+    again = [x for x in lines if x.get("type") == "again"]
+    assert len(again) == s["read_again"]
+    journal = read_journal(run / "journal.jsonl")
+    readings = journal.readings([])
+    assert len(readings) == len(journal.records) + len(again)
+    knots = [r.knot for r in readings if r.role == "theta"]
+    assert max(knots.count(k) for k in set(knots)) <= AIM_MOST
+    model = load_model(run)
+    assert len(model.knots_theta) == len(knots)  # the model was fitted with them
+    validation = [r for r in readings if r.role == "validation"]
+    plain = learner_for(load_plan(plan_path), load_robot("puma560"), scene).fit(
+        list(journal.records))
+    for t in card_tasks(scene)[:4]:
+        q = model.solve(t.poses).q
+        assert error_bound(model, validation, q).position < \
+            error_bound(plain, validation, plain.solve(t.poses).q).position
+    capsys.readouterr()
+    # cut short after the third reading read again: resumed, the journal keeps them
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    (cut / "plan.json").write_text((run / "plan.json").read_text())
+    text = (run / "journal.jsonl").read_text().splitlines(keepends=True)
+    third = [i for i, x in enumerate(lines) if x.get("type") == "again"][2]
+    (cut / "journal.jsonl").write_text("".join(text[:third + 1]))
+    assert main(["relearn", "--resume", "--scene", str(scene_path), "--deformation",
+                 "puma560_drift_geometric", "--noise-mm", "0.2", "--seed", "4", "--out",
+                 str(cut)]) == 0
+    resumed = [json.loads(x) for x in (cut / "journal.jsonl").read_text().splitlines()]
+    assert resumed[:third + 1] == lines[:third + 1]  # nothing lost
+    r_again = [x for x in resumed if x.get("type") == "again"]
+    assert len(r_again) == json.loads((cut / "summary.json").read_text())["read_again"]
+    k = [x["knot"] for x in r_again] + [r.knot for r in journal.records if r.role == "theta"]
+    assert max(k.count(x) for x in set(k)) <= AIM_MOST  # nothing repeated beyond its share
+    # without noise the bounds are within the tolerances: nothing is read again
+    clean = tmp_path / "clean"
+    assert main(["relearn", "--plan", str(plan_path), "--scene", str(scene_path),
+                 "--deformation", "puma560_drift_geometric", "--out", str(clean)]) == 0
+    assert json.loads((clean / "summary.json").read_text())["read_again"] == 0
+    assert '"again"' not in (clean / "journal.jsonl").read_text()
+    capsys.readouterr()
