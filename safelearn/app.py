@@ -584,7 +584,8 @@ def load_run(run_dir: str | Path, scene: Scene) -> tuple[DecomposedIK, list[Reco
     if model.robot.tool is not None and abs(model.robot.tool - scene.tcp).max() > 1e-9:
         raise SafelearnError(f"the model was learned with another tool than scene "
                              f"{scene.name!r}'s")
-    records = read_journal(Path(run_dir) / JOURNAL).records
+    # a validation reading measured again is the new one (readings(): the remeasures)
+    records = read_journal(Path(run_dir) / JOURNAL).readings()
     return model, [r for r in records if r.role == "validation"]
 
 

@@ -18,7 +18,7 @@ Position, at each joint vector q of a task (the tool point, m):
         when i is the bad reading, of variance sigma^2 (h(q) + a_i^2 / (1 - h_i))
         (Sherman-Morrison). Whichever reading is the bad one (or none), its i is in the
         max; s_i = T (1 + Lambda(x_i) / (1 - h_i)) is what truncation can put into l_i.
-        k_p: the 3-D Gaussian's quantile at RISK_POSITION / (waypoints of the task).
+        k_p: the 3-D Gaussian's quantile at RISK_POSITION / (points of the task's path).
     Delta-X                     2 dv: the most one accepted bad reading of the Delta-X
                                 readings moves v (it enters X* and X)
     truncation                  (1 + Lambda(q)) T: the harmonics above the fit's degree
@@ -48,8 +48,9 @@ resolution a reading is credited with (the configuration's, fitting.resolution).
 undetected bad reading or a truncation only inflates them.
 
 Validation is a test, not a term: at each validation pose the misfit of the mean of its
-readings must lie within the bound there (its noise terms at RISK_VALIDATION over the
-poses) plus the mean's own noise; a model that fails it is certified for nothing.
+readings must lie within the bound there (its noise quantiles spread over the poses) plus
+the noise of the readings' mean (at RISK_VALIDATION / 2 over the poses); a model that
+fails it is certified for nothing (a good model fails with probability about 1.3e-3).
 
 Risk: the bound of one task fails with probability at most RISK_TASK (the noise events
 of position, orientation and the two sigmas, union bound), a campaign's certificates

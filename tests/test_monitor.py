@@ -655,6 +655,17 @@ def test_a_bad_validation_reading_is_measured_again(plan_path, tmp_path):
     assert s["measured_again"] == 1
     (i, rec), = read_journal(run / "journal.jsonl").remeasures
     assert rec.role == "validation"
+    # certify takes the reading that replaced it: the model passes its validation test
+    # (with the 2 mm reading it would fail it and be certified for nothing)
+    from safelearn.app import load_run
+
+    _, validation = load_run(run, load_scene("station_rack"))
+    assert any(np.allclose(r.position, rec.position) for r in validation)
+    assert main(["certify", str(run), "--scene", "station_rack", "--out",
+                 str(run / "cert.json")]) == 0
+    cert = json.loads((run / "cert.json").read_text())
+    assert all(c["figures"]["bound_terms"]["validation_passed"]
+               for c in cert["certificates"] if c["model"] == "learned")
 
 
 def test_a_model_with_half_a_reading_check_is_refused(tmp_path, plan_path):
