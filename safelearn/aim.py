@@ -3,20 +3,22 @@ certificates' bounds at the card tasks shrink most.
 
 The tasks' joints are known once the model is fitted (its IK of the tasks' waypoints); a
 theta-grid reading i weighs a_i(q) there (its influence, ``TrigModel.influence``), and the
-bound's term of noise and one bad reading (bounds.py) is largest through the readings of
-largest weight. Reading such a knot again halves that weight and its share of the noise,
-at the cost of a movement (back to a knot the plan already reached, along a certified
-motion) and no new place. A campaign whose noise leaves a task's position bound above its
-lateral tolerance reads again, in rounds of AIM_BATCH, the knots that weigh most at those
-tasks, each at most AIM_MOST times in all, AIM_BUDGET readings at most; a campaign whose
-bounds are within the tolerances (no noise to speak of) reads nothing more.
+bound's term of noise and one bad reading (bounds.py) is the largest over the readings of
+|a_i| l_i + k sigma sqrt(h + a_i^2 / (1 - h_i)): largest through the readings of large
+weight and leverage. Reading such a knot again halves its weight and its share of the
+noise, at the cost of a movement (back to a knot the plan already reached, along a
+certified motion) and no new place. A campaign whose noise leaves a task's position bound
+above its lateral tolerance reads again, in rounds of AIM_BATCH, the knots whose term is
+largest at those tasks, each at most AIM_MOST times in all, AIM_BUDGET readings at most,
+in an order that keeps each motion short (nearest next); a campaign whose bounds are
+within the tolerances (no noise to speak of) reads nothing more.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .bounds import error_bound
+from .bounds import error_bound, position_reading_terms
 from .learners import DecomposedIK
 from .records import Record
 from .tasks import CardTask
@@ -66,16 +68,29 @@ def aimed_readings(model: DecomposedIK, records: list[Record], tasks: list[CardT
                   key=lambda i: records[i].knot)
     if len(rows) != len(model.knots_theta):
         return []
-    q = np.vstack(joints)
-    weight = np.abs(model.f_learned.influence(q[:, :3], model.knots_theta)).max(axis=0)
-    knot_of = [records[i].knot for i in rows]
+    terms = np.vstack([position_reading_terms(model, q) for q in joints])  # (n, N)
+    weight = terms.max(axis=0)  # each reading's term at its worst point of those tasks
     score: dict[int, float] = {}
     first: dict[int, int] = {}
     reads: dict[int, int] = {}
     for row, i in enumerate(rows):
-        k = knot_of[row]
+        k = records[i].knot
         score[k] = max(score.get(k, 0.0), float(weight[row]))
         first.setdefault(k, i)
         reads[k] = reads.get(k, 0) + 1
-    best = sorted((k for k in score if reads[k] < AIM_MOST), key=lambda k: -score[k])
-    return [first[k] for k in best[:room]]
+    best = sorted((k for k in score if reads[k] < AIM_MOST), key=lambda k: -score[k])[:room]
+    return nearest_order([first[k] for k in best], records)
+
+
+def nearest_order(picks: list[int], records: list[Record]) -> list[int]:
+    """The readings ``picks`` in the order that goes each time to the nearest one not yet
+    visited (joint space, max-norm), from the first: short motions, fewer detours."""
+    if not picks:
+        return []
+    todo, out = list(picks[1:]), [picks[0]]
+    while todo:
+        here = records[out[-1]].q
+        nxt = min(todo, key=lambda i: float(np.abs(records[i].q - here).max()))
+        todo.remove(nxt)
+        out.append(nxt)
+    return out

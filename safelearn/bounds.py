@@ -151,10 +151,15 @@ def noise_and_reading(A: np.ndarray, h: np.ndarray, hk: np.ndarray, loo: np.ndar
     leverage, ``hk`` (N,) the readings' leverages, ``loo`` (N,) their leave-one-out
     residuals (m), ``slack`` what truncation can add to them, ``sigma`` the noise std
     (per axis), ``k`` the quantile of the 3-D noise norm."""
+    return reading_terms(A, h, hk, loo, slack, sigma, k).max(axis=1, initial=0.0)
+
+
+def reading_terms(A: np.ndarray, h: np.ndarray, hk: np.ndarray, loo: np.ndarray,
+                  slack: np.ndarray | float, sigma: float, k: float) -> np.ndarray:
+    """The term of :func:`noise_and_reading` for each reading as the bad one (n, N) m."""
     hk = np.minimum(hk, 1.0 - 1e-12)
-    terms = (np.abs(A) * (np.asarray(loo) + slack)[None, :]
-             + k * sigma * np.sqrt(h[:, None] + A**2 / (1.0 - hk)[None, :]))
-    return terms.max(axis=1, initial=0.0)
+    return (np.abs(A) * (np.asarray(loo) + slack)[None, :]
+            + k * sigma * np.sqrt(h[:, None] + A**2 / (1.0 - hk)[None, :]))
 
 
 def reading_noise(model: DecomposedIK) -> ReadingNoise | None:
@@ -241,6 +246,23 @@ def _trig_terms(model: DecomposedIK, q: np.ndarray, noise: ReadingNoise, points:
             "noise_ori_rad": o_noise, "undetected_reading_ori_rad": o_read,
             "truncation_ori_rad": t_ori, "orientation_lever_pos_m": ori * lever,
             "position": pos + t_pos + dv + ori * lever, "orientation": ori}
+
+
+def position_reading_terms(model: DecomposedIK, q: np.ndarray) -> np.ndarray | None:
+    """The position term of noise and one bad reading at joint vectors ``q`` (n, 6) for
+    each theta reading (rows of the model's knots) as the bad one, (n, N) m (the noise
+    quantile over the n points); None for a model whose readings were not checked."""
+    noise = reading_noise(model)
+    if noise is None or model.reading_loo_m is None:
+        return None
+    f, kt = model.f_learned, model.knots_theta
+    q = np.asarray(q, dtype=float).reshape(-1, 6)
+    hk = np.minimum(f.leverage(kt), 1.0 - 1e-12)
+    T = float(np.linalg.norm(f.truncation(POS))) if min(f.degree) >= 2 else 0.0
+    slack = T * (1.0 + f.lebesgue(kt, kt) / (1.0 - hk)) if T > 0 else 0.0
+    return reading_terms(f.influence(q[:, :3], kt), f.query_leverage(q[:, :3]), hk,
+                         model.reading_loo_m, slack, noise.position_m,
+                         chi3(RISK_POSITION / len(q)))
 
 
 def _other_terms(model: DecomposedIK, q: np.ndarray) -> dict[str, np.ndarray]:
