@@ -362,3 +362,24 @@ def test_the_mission_beside_the_cad_rack(tmp_path):
     assert result.certification.summary.learned_certified == 16
     assert result.simulation.summary.succeeded == 16
     assert all(r.violations == 0 for r in result.relearn.risk_zones_true_arm.values())
+
+
+def test_the_certify_study_reports_tightness_and_a_bound_that_failed():
+    """The soundness study's tightness: bound / true error per task (median, loosest,
+    closest), and a task whose true error exceeded its bound is a missed target even
+    when the task succeeded (the bound must hold, not only the tolerance)."""
+    from safelearn.bench.certify import SoundnessTrial, missed, tightness
+
+    row = SoundnessTrial(trial=0, kind="inside_prior", seed=1, detail="", outcome="finished",
+                         stop_command=None, movements=1, measured_again=0, violations=0,
+                         closest_rack_mm=None, certified=2, succeeded=2,
+                         certified_and_succeeded=2,
+                         bound_true=[[0.4, 0.1, 1e-3, 1e-4], [0.2, 0.25, 1e-3, 2e-4]])
+    t = tightness([row])
+    assert t["tightness"]["tasks"] == 2 and t["tightness"]["held"] == 1
+    assert t["tightness"]["position"]["median"] == pytest.approx((4.0 + 0.8) / 2)
+    assert t["tightness"]["position"]["smallest"] == pytest.approx(0.8)
+    r = {"study": "clean", "false_certificates": 0, "violations": 0, "coverage": 1.0,
+         "nominal_certified": 0, "rows": [row.to_json()], **t}
+    assert "the bound failed at 1 of 2 tasks" in missed(r)
+    assert tightness([])["tightness"] is None

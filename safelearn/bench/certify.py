@@ -524,9 +524,11 @@ def markdown(r: dict) -> str:
                       "certificates' one-bad-reading term.", ""]
         met = not missed(r)
         lines += ["Targets: 0 false certificates, 0 motions inside a margin on the true arm."
-                  + ("" if met else " **Missed.**"), ""]
+                  + ("" if met else f" **Missed: {'; '.join(missed(r))}.**"), ""]
     else:
         met = not missed(r)
         lines += ["Targets: 0 false certificates, coverage >= 0.9, the nominal IK certified for "
-                  "no rack task, 0 motions inside a margin." + ("" if met else " **Missed.**"), ""]
+                  "no rack task, 0 motions inside a margin, every bound holding, median bound "
+                  f"/ true error <= {TIGHT_MEDIAN:g}."
+                  + ("" if met else f" **Missed: {'; '.join(missed(r))}.**"), ""]
     return "\n".join(lines)

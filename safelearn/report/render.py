@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..bounds import RISK_SIGMA
 from ..campaign import JOURNAL, read_journal
 from ..certificates import CertificationResult, run_digests
 from ..errors import InputError, SafelearnError
@@ -196,9 +197,9 @@ def markdown(n: dict) -> str:
     lines += ["", "## Certificates", "",
               f"Learned model: {s['learned_certified']}/{s['tasks']} certified; nominal model: "
               f"{s['nominal_certified']}/{s['tasks']} ({s['validation_moves']} validation "
-              "movements).", "",
+              "movements)." + _risk_md(n["certificates"]), "",
               "| task | model | status | bound mm | bound rad | tol mm | tol rad | surplus mm | "
-              "reasons |", "|---|---|---|---|---|---|---|---|---|"]
+              "risk | reasons |", "|---|---|---|---|---|---|---|---|---|---|"]
     for cert in n["certificates"]:
         f = cert["figures"]
         if cert["model"] == "nominal" and cert["status"] == "refused" and \
@@ -207,14 +208,33 @@ def markdown(n: dict) -> str:
         lines.append(f"| {cert['task']} | {cert['model']} | {cert['status']} | "
                      f"{f['bound_pos_mm']:.3g} | {f['bound_ori_rad']:.3g} | "
                      f"{f['lateral_tol_mm']:.3g} | {f['angular_tol_rad']:.3g} | "
-                     f"{f['min_surplus_mm']:.3g} | {'; '.join(cert['reasons']) or '-'} |")
+                     f"{f['min_surplus_mm']:.3g} | {_risk(cert)} | "
+                     f"{'; '.join(cert['reasons']) or '-'} |")
     nominal = [c for c in n["certificates"] if c["model"] == "nominal"]
     if nominal and not s["nominal_certified"]:
         b = [c["figures"]["bound_pos_mm"] for c in nominal]
         first = nominal[0]["reasons"][0] if nominal[0]["reasons"] else "-"
         lines.append(f"| all {len(nominal)} tasks | nominal | refused ({len(nominal)}) | "
-                     f"{min(b):.3g} to {max(b):.3g} | - | - | - | - | e.g. {first} |")
+                     f"{min(b):.3g} to {max(b):.3g} | - | - | - | - | - | e.g. {first} |")
     return _simulation_md(n, lines)
+
+
+def _risk(cert: dict) -> str:
+    """A certified task's risk: the probability that noise carries its true error past
+    its bound (bounds.py); '-' for a refused one."""
+    r = cert["figures"].get("risk")
+    return f"{r:.0e}" if cert["status"] == "certified" and r else "-"
+
+
+def _risk_md(certificates: list[dict]) -> str:
+    """What the certified tasks of the learned model stand for together (a union bound)."""
+    risks = [c["figures"].get("risk") or 0.0 for c in certificates
+             if c["model"] == "learned" and c["status"] == "certified"]
+    if not risks or not all(risks):
+        return ""
+    return (f" Each certified task's bound fails with probability at most its risk (the "
+            f"noise; docs/certificates.md); the {len(risks)} certified tasks together at "
+            f"most {min(1.0, RISK_SIGMA + sum(r - RISK_SIGMA for r in risks)):.2g}.")
 
 
 def _workspace_md(n: dict, lines: list[str]) -> None:
