@@ -475,6 +475,13 @@ def markdown(r: dict) -> str:
               f"{r['measured_again']} | {r['violations']} | {r['certified']} | {r['succeeded']} | "
               f"{r['false_certificates']} | {cov} | {r['nominal_certified']} | {worst_lat:.3g} | "
               f"{worst_bound:.3g} |", ""]
+    more = [x["movements"] for x in rows if x["outcome"] == "finished"
+            and x["movements"] > r["plan_movements"]]
+    if more and r["study"] == "clean":
+        lines += [f"{len(more)} of {r['finished']} campaigns read knots again for the tasks' "
+                  "bounds (readings aimed at the tasks, where the noise kept a bound above "
+                  f"the tolerance): {min(more)} to {max(more)} movements, the others "
+                  f"{r['plan_movements']}.", ""]
     t = r.get("tightness")
     if t:
         done = r["finished"] * r["tasks_per_trial"]
