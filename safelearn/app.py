@@ -153,7 +153,7 @@ class RelearnSummary(JsonResult):
         if self.read_again:
             lines.append(f"{self.read_again} reading(s) of the knots that weigh most at the "
                          "card tasks were read again (the noise kept their bounds above the "
-                         "tolerance)")
+                         f"tolerance): {self.movements_this_run} movements sent in all")
         lines += [z.text(name) for name, z in (self.risk_zones_true_arm or {}).items()]
         lines += [z.text(name) for name, z in (self.others_true_arm or {}).items()
                   if z.violations]

@@ -305,17 +305,6 @@ def _poses(validation: list[Record]) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return q, X, R, np.array([len(g) for g in groups.values()])
 
 
-def validation_misfit(model: DecomposedIK, validation: list[Record]) -> tuple[float, float]:
-    """Largest position (m) and orientation (rad) misfit over the validation poses, each
-    the mean of its repeated readings (rotations averaged and projected on SO(3))."""
-    if not validation:
-        return np.inf, np.inf
-    q, X, R, _ = _poses(validation)
-    T = forward_pose(model, q)
-    return (float(np.linalg.norm(X - T[:, :3, 3], axis=1).max()),
-            float(geodesic(R, T[:, :3, :3]).max()))
-
-
 @dataclass(frozen=True)
 class ValidationTest:
     """The test of a model at its validation poses: ``passed``; the worst pose's

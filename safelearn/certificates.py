@@ -27,13 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .bounds import (  # noqa: F401 - forward_pose, validation_misfit: the API's names
-    RISK_TASK,
+from .bounds import (  # noqa: F401 - forward_pose: a name of this module's API
     ErrorBound,
     error_bound,
     forward_pose,
     orientations_checked,
-    validation_misfit,
 )
 from .campaign import JOURNAL
 from .errors import SafelearnError

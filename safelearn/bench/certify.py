@@ -8,7 +8,9 @@ made once: it depends on the nominal robot and the scene only), every card task 
 certified, then simulated on the drifted arm. Writes
 reports/certify_soundness.json and .md with ``trials``, ``false_certificates``
 (certified but failed in simulation), ``coverage`` (certified / would have
-succeeded) and ``nominal_certified`` (tasks the nominal IK got certified).
+succeeded), ``nominal_certified`` (tasks the nominal IK got certified) and
+``tightness`` (each task's bound over the true arm's error along its certified path:
+median, closest and loosest, and how many bounds held; target median <= TIGHT_MEDIAN).
 
 Fault study (``--faults``, reports/certify_faults.*): the same campaign rehearsed
 with what the prior does not cover. First the named beyond-prior drifts, then
