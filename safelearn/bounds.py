@@ -212,9 +212,7 @@ def _trig_terms(model: DecomposedIK, q: np.ndarray, noise: ReadingNoise, points:
     h = f.query_leverage(th)
     A = f.influence(th, kt)  # (n, N_theta)
     if model.reading_loo_m is not None:
-        hk = np.minimum(f.leverage(kt), 1.0 - 1e-12)
-        T = float(np.linalg.norm(f.truncation(POS))) if min(f.degree) >= 2 else 0.0
-        slack = T * (1.0 + f.lebesgue(kt, kt) / (1.0 - hk)) if T > 0 else 0.0
+        hk, slack = _reading_slack(f, kt)
         pos = noise_and_reading(A, h, hk, model.reading_loo_m, slack, s, k_p)
     else:
         pos = k_p * s * np.sqrt(h)
@@ -248,6 +246,15 @@ def _trig_terms(model: DecomposedIK, q: np.ndarray, noise: ReadingNoise, points:
             "position": pos + t_pos + dv + ori * lever, "orientation": ori}
 
 
+def _reading_slack(f: TrigModel, kt: np.ndarray) -> tuple[np.ndarray, np.ndarray | float]:
+    """The theta readings' leverages (N,) (below 1) and what truncation can put into each
+    one's leave-one-out residual, s_i = T (1 + Lambda(x_i) / (1 - h_i)) (m; 0 without a
+    truncation term)."""
+    hk = np.minimum(f.leverage(kt), 1.0 - 1e-12)
+    T = float(np.linalg.norm(f.truncation(POS))) if min(f.degree) >= 2 else 0.0
+    return hk, (T * (1.0 + f.lebesgue(kt, kt) / (1.0 - hk)) if T > 0 else 0.0)
+
+
 def position_reading_terms(model: DecomposedIK, q: np.ndarray) -> np.ndarray | None:
     """The position term of noise and one bad reading at joint vectors ``q`` (n, 6) for
     each theta reading (rows of the model's knots) as the bad one, (n, N) m (the noise
@@ -257,9 +264,7 @@ def position_reading_terms(model: DecomposedIK, q: np.ndarray) -> np.ndarray | N
         return None
     f, kt = model.f_learned, model.knots_theta
     q = np.asarray(q, dtype=float).reshape(-1, 6)
-    hk = np.minimum(f.leverage(kt), 1.0 - 1e-12)
-    T = float(np.linalg.norm(f.truncation(POS))) if min(f.degree) >= 2 else 0.0
-    slack = T * (1.0 + f.lebesgue(kt, kt) / (1.0 - hk)) if T > 0 else 0.0
+    hk, slack = _reading_slack(f, kt)
     return reading_terms(f.influence(q[:, :3], kt), f.query_leverage(q[:, :3]), hk,
                          model.reading_loo_m, slack, noise.position_m,
                          chi3(RISK_POSITION / len(q)))
