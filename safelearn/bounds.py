@@ -18,7 +18,9 @@ Position, at each joint vector q of a task (the tool point, m):
         when i is the bad reading, of variance sigma^2 (h(q) + a_i^2 / (1 - h_i))
         (Sherman-Morrison). Whichever reading is the bad one (or none), its i is in the
         max; s_i = T (1 + Lambda(x_i) / (1 - h_i)) is what truncation can put into l_i.
-        k_p: the 3-D Gaussian's quantile at RISK_POSITION / (points of the task's path).
+        k_p: the quantile of the largest 3-D noise norm over the task's path at
+        RISK_POSITION, for the fit without reading i (``tube_quantile``: Bonferroni
+        over the path's points, or the tube bound of the path's correlated points).
     Delta-X                     2 dv: the most one accepted bad reading of the Delta-X
                                 readings moves v (it enters X* and X)
     truncation                  (1 + Lambda(q)) T: the harmonics above the fit's degree
@@ -93,6 +95,54 @@ def chi3(risk: float) -> float:
     return float(np.sqrt(chi2.isf(risk, 3)))
 
 
+def tube_quantile(length: np.ndarray | float, risk: float, points: int) -> np.ndarray:
+    """The quantile u of the largest 3-D noise norm over a path of ``points`` points (in
+    units of each point's own std): P(max_p |Z_p| > u) <= risk, for Z_p = n_p . z with z
+    three independent standard Gaussian vectors (one per axis) and unit vectors n_p whose
+    consecutive angles sum to ``length`` (rad; any shape).
+
+    Of two bounds the smaller: Bonferroni over the points, chi3(risk / points), and the
+    tube bound (Hotelling-Naiman; a Rice upcrossing count): max_p |Z_p| > u only if
+    |Z_1| > u or, between two consecutive points, |Z| crosses u upward; between n_p and
+    n_p+1 the great-circle interpolation n(s) makes Z(s) a chi-3 process of
+    s-rate theta_p whose expected upcrossings of u are theta_p u^2 exp(-u^2 / 2) / pi,
+    so P <= P(chi3 > u) + length u^2 exp(-u^2 / 2) / pi. Near points (a task's dense
+    path) are strongly correlated: the tube bound is then close to one point's quantile,
+    where Bonferroni pays for every point as if independent."""
+    length = np.asarray(length, dtype=float)
+    lo = np.full(length.shape, chi3(risk))
+    hi = np.full(length.shape, chi3(risk / max(1, points)))
+
+    def excess(u: np.ndarray) -> np.ndarray:  # decreasing in u above sqrt(2)
+        return chi2.sf(u * u, 3) + length * u * u * np.exp(-u * u / 2) / np.pi - risk
+
+    bonferroni = excess(hi) > 0  # the tube bound is the looser one there
+    for _ in range(60):  # bisection, all paths at once
+        mid = 0.5 * (lo + hi)
+        above = excess(mid) > 0
+        lo, hi = np.where(above, mid, lo), np.where(above, hi, mid)
+    return np.where(bonferroni, chi3(risk / max(1, points)), hi)
+
+
+def influence_angles(A: np.ndarray, hk: np.ndarray | None = None) -> np.ndarray:
+    """The sum of the angles between consecutive points' influence vectors (rad): of the
+    fit, from ``A`` (n, N) its influence at n points in order; with the readings'
+    leverages ``hk`` (N,), of each fit without one reading i (N,), whose influence
+    c_i(q) = a(q) - a_i(q) (H_i - e_i) / (1 - h_i) has, for a least-squares fit (a H = a),
+    the Gram c_i(q) . c_i(q') = a(q) . a(q') + a_i(q) a_i(q') / (1 - h_i)."""
+    if len(A) < 2:
+        return np.zeros(A.shape[1]) if hk is not None else np.zeros(())
+    dot = np.sum(A[:-1] * A[1:], axis=1)  # (n - 1,)
+    nn = np.sum(A * A, axis=1)  # (n,)
+    if hk is None:
+        cos = dot / np.sqrt(nn[:-1] * nn[1:] + 1e-300)
+    else:
+        w = 1.0 / (1.0 - np.minimum(hk, 1.0 - 1e-12))
+        d = nn[:, None] + A**2 * w[None, :]  # (n, N)
+        cos = (dot[:, None] + A[:-1] * A[1:] * w[None, :]) / np.sqrt(d[:-1] * d[1:] + 1e-300)
+    return np.sum(np.arccos(np.clip(cos, -1.0, 1.0)), axis=0)
+
+
 def forward_pose(model: DecomposedIK, q: np.ndarray) -> np.ndarray:
     """The learned model's forward kinematics: X = X*(theta) + Omega v with
     Omega = Omega0(theta)^T G(nu). (n, 6) -> (n, 4, 4)."""
@@ -143,19 +193,22 @@ def noise_upper_limit(ss: np.ndarray, dof: int, risk: float) -> float:
 
 
 def noise_and_reading(A: np.ndarray, h: np.ndarray, hk: np.ndarray, loo: np.ndarray,
-                      slack: np.ndarray | float, sigma: float, k: float) -> np.ndarray:
+                      slack: np.ndarray | float, sigma: float, k: float | np.ndarray,
+                      ) -> np.ndarray:
     """The position term of noise and one bad reading at n points (m, (n,)): max over
     the readings i of |a_i| (l_i + s_i) + k sigma sqrt(h + a_i^2 / (1 - h_i)).
 
     ``A`` (n, N) the fit's influence of each reading at the points, ``h`` (n,) their
     leverage, ``hk`` (N,) the readings' leverages, ``loo`` (N,) their leave-one-out
     residuals (m), ``slack`` what truncation can add to them, ``sigma`` the noise std
-    (per axis), ``k`` the quantile of the 3-D noise norm."""
+    (per axis), ``k`` the quantile of the 3-D noise norm (one, or (N,) one per reading as
+    the bad one: :func:`position_quantiles`)."""
     return reading_terms(A, h, hk, loo, slack, sigma, k).max(axis=1, initial=0.0)
 
 
 def reading_terms(A: np.ndarray, h: np.ndarray, hk: np.ndarray, loo: np.ndarray,
-                  slack: np.ndarray | float, sigma: float, k: float) -> np.ndarray:
+                  slack: np.ndarray | float, sigma: float, k: float | np.ndarray,
+                  ) -> np.ndarray:
     """The term of :func:`noise_and_reading` for each reading as the bad one (n, N) m."""
     hk = np.minimum(hk, 1.0 - 1e-12)
     return (np.abs(A) * (np.asarray(loo) + slack)[None, :]
@@ -202,7 +255,6 @@ def _trig_terms(model: DecomposedIK, q: np.ndarray, noise: ReadingNoise, points:
     f, g = model.f_learned, model.g_learned
     th, nu = q[:, :3], q[:, 3:]
     kt, kn = model.knots_theta, model.knots_nu
-    k_p = chi3(RISK_POSITION / points)
     k_o = chi3(RISK_ORIENTATION / points)
     s, sr = noise.position_m, noise.rotation_rad
     # truncation: T everywhere it is not fitted, plus what the fit makes of it
@@ -211,10 +263,13 @@ def _trig_terms(model: DecomposedIK, q: np.ndarray, noise: ReadingNoise, points:
              + f.truncation_error(th, OMEGA0, rotation=True, knots=kt))
     h = f.query_leverage(th)
     A = f.influence(th, kt)  # (n, N_theta)
+    tube = points == len(q)  # the points are the path (else Bonferroni over ``points``)
     if model.reading_loo_m is not None:
         hk, slack = _reading_slack(f, kt)
+        k_p = position_quantiles(A, hk, points, tube)
         pos = noise_and_reading(A, h, hk, model.reading_loo_m, slack, s, k_p)
     else:
+        k_p = position_quantiles(A, None, points, tube)
         pos = k_p * s * np.sqrt(h)
     # orientation noise: G's fit, Omega0's fit, and the reference readings' noise that
     # every Omega0 reading taken against them shares (c_j the sum of their weights); a
@@ -246,6 +301,19 @@ def _trig_terms(model: DecomposedIK, q: np.ndarray, noise: ReadingNoise, points:
             "position": pos + t_pos + dv + ori * lever, "orientation": ori}
 
 
+def position_quantiles(A: np.ndarray, hk: np.ndarray | None, points: int,
+                       tube: bool = True) -> np.ndarray:
+    """The position noise quantile k_p over the points of a path at RISK_POSITION: for
+    each reading as the bad one (N,) (with its leverages ``hk``; the fit without it is
+    the one whose noise the term counts), or for the fit itself (``hk`` None, a scalar
+    array). ``A`` (n, N) the fit's influence at the path's points, in order;
+    :func:`tube_quantile`, or Bonferroni over ``points`` alone if not ``tube``."""
+    if not tube:
+        shape = () if hk is None else (A.shape[1],)
+        return np.full(shape, chi3(RISK_POSITION / max(1, points)))
+    return tube_quantile(influence_angles(A, hk), RISK_POSITION, points)
+
+
 def _reading_slack(f: TrigModel, kt: np.ndarray) -> tuple[np.ndarray, np.ndarray | float]:
     """The theta readings' leverages (N,) (below 1) and what truncation can put into each
     one's leave-one-out residual, s_i = T (1 + Lambda(x_i) / (1 - h_i)) (m; 0 without a
@@ -265,9 +333,9 @@ def position_reading_terms(model: DecomposedIK, q: np.ndarray) -> np.ndarray | N
     f, kt = model.f_learned, model.knots_theta
     q = np.asarray(q, dtype=float).reshape(-1, 6)
     hk, slack = _reading_slack(f, kt)
-    return reading_terms(f.influence(q[:, :3], kt), f.query_leverage(q[:, :3]), hk,
-                         model.reading_loo_m, slack, noise.position_m,
-                         chi3(RISK_POSITION / len(q)))
+    A = f.influence(q[:, :3], kt)
+    return reading_terms(A, f.query_leverage(q[:, :3]), hk, model.reading_loo_m, slack,
+                         noise.position_m, position_quantiles(A, hk, len(q)))
 
 
 def _other_terms(model: DecomposedIK, q: np.ndarray) -> dict[str, np.ndarray]:

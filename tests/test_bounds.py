@@ -7,7 +7,13 @@ import pytest
 from scipy.stats import binom
 
 from safelearn.basis import TrigModel
-from safelearn.bounds import chi3, noise_and_reading, noise_upper_limit
+from safelearn.bounds import (
+    chi3,
+    influence_angles,
+    noise_and_reading,
+    noise_upper_limit,
+    tube_quantile,
+)
 from safelearn.errors import OutlierReading
 from safelearn.grid import full_grid
 from safelearn.learners.fitting import OUTLIER_SIGMAS, check_readings, reading_sigma
@@ -130,6 +136,72 @@ def test_the_bad_readings_share_is_exact_for_a_linear_fit(design):
     h_without = np.einsum("np,pq,nq->n", ps, np.linalg.inv(phi[keep].T @ phi[keep]), ps)
     assert np.allclose(h_without, design["h"] + A[:, i] ** 2 / (1 - design["hk"][i]),
                        rtol=1e-10)
+
+
+def _path(design, points: int = 60):  # noqa: ANN001, ANN202
+    """A task-like path: ``points`` query points in order along a 0.3 rad segment near a
+    knot. -> its influence (points, N) and leverage (points,)"""
+    t = np.linspace(0.0, 1.0, points)[:, None]
+    s = np.array([-0.2, 0.2, 0.2]) + t * np.array([0.3, -0.1, 0.2])
+    ps, _ = TrigModel.design(s, (1, 1, 1), np.zeros(3))
+    A = ps @ np.linalg.inv(design["phi"].T @ design["phi"]) @ design["phi"].T
+    return A, np.sum(A * A, axis=1)
+
+
+def test_the_tube_quantile_holds_its_rate_over_a_path_and_is_tighter(design):
+    """The largest standardised noise norm over a path's 60 points exceeds the tube
+    quantile at most at its rate; the quantile is below Bonferroni's over the points, and
+    the path's largest norm exceeds one point's quantile well past the rate (one point's
+    quantile would not hold: the path's points are not one)."""
+    rng = np.random.default_rng(6)
+    A, h = _path(design)
+    N = A.shape[1]
+    eps = rng.normal(size=(N, 3, DRAWS))
+    z = np.linalg.norm(np.einsum("nj,jkd->nkd", A, eps), axis=1) / np.sqrt(h)[:, None]
+    worst = z.max(axis=0)
+    k = float(tube_quantile(influence_angles(A), RISK, len(A)))
+    assert k < chi3(RISK / len(A)) - 0.2
+    assert np.sum(worst > k) <= _most(RISK)
+    assert np.sum(worst > chi3(RISK)) > _most(RISK)
+    # a single point: the tube and Bonferroni are both the point's own quantile
+    assert np.isclose(float(tube_quantile(0.0, RISK, 1)), chi3(RISK), rtol=1e-9)
+    # far apart points: never looser than Bonferroni
+    assert float(tube_quantile(50.0, RISK, 10)) == pytest.approx(chi3(RISK / 10))
+
+
+def test_one_bad_reading_over_a_path_holds_its_rate_with_the_tube_quantile(design):
+    """The term of noise and one bad reading over the path, with each reading's own tube
+    quantile (the angles of the fit without it): a reading of the largest weight on the
+    path biased by up to its check's size, draws that pass the check; the fit's largest
+    error over the path exceeds the term's largest at most at the rate. The angles of
+    the fits without one reading follow from the fit's influence (the Gram identity)
+    exactly as from the leave-one-out influence written out."""
+    rng = np.random.default_rng(7)
+    A, h = _path(design)
+    H, hk = design["H"], design["hk"]
+    N, sigma = A.shape[1], 1e-4
+    angles = influence_angles(A, hk)
+    for i in (0, 21, 40):
+        c = A - A[:, i:i + 1] * (H[i] - np.eye(N)[i])[None, :] / (1 - hk[i])
+        assert np.isclose(angles[i], influence_angles(c), rtol=1e-9, atol=1e-12)
+    k = tube_quantile(angles, RISK, len(A))
+    bad = int(np.argmax(np.abs(A).max(axis=0)))
+    eps = rng.normal(0.0, sigma, (N, 3, DRAWS))
+    size = rng.uniform(0.5, 1.0, DRAWS) * OUTLIER_SIGMAS * sigma / np.sqrt(1 - hk[bad])
+    direction = rng.normal(size=(3, DRAWS))
+    Y = eps.copy()
+    Y[bad] += direction / np.linalg.norm(direction, axis=0) * size
+    _, loo = _fit(design, Y)
+    err = np.linalg.norm(np.einsum("nj,jkd->nkd", A, Y), axis=1).max(axis=0)
+    passed = missed = 0
+    for d in range(DRAWS):
+        tau = OUTLIER_SIGMAS * reading_sigma(hk, loo[:, d], 0.0) / np.sqrt(1 - hk)
+        if np.any(loo[:, d] > tau):
+            continue
+        passed += 1
+        missed += bool(err[d] > noise_and_reading(A, h, hk, loo[:, d], 0.0, sigma, k).max())
+    assert passed > DRAWS / 4
+    assert missed <= _most(RISK, passed)
 
 
 def test_the_shared_reference_noise_is_inside_the_orientation_term(design):
