@@ -217,6 +217,15 @@ def test_the_bench_report_says_what_it_misses(jump):
     assert any("failed" in m for m in bench.missed(bad))
     assert any("after 21 readings" in m for m in bench.missed(late))
     assert "**MISSED" in bench.markdown({**result, "scenarios": [bad]})
+    # on a noisy base: the slip detected and the work resumed; most tasks refused, missed
+    noisy = {**r, "name": "slip_noisy05_base"}
+    assert bench.missed(noisy) == []
+    unseen = {**noisy, "summary": {**r["summary"], "detections": []}}
+    assert "the change was not detected" in bench.missed(unseen)
+    n = r["summary"]["tasks_executed"]
+    refused = {**r, "name": "steady_noisy_base",
+               "summary": {**r["summary"], "tasks_refused": n, "false_alarms": 0}}
+    assert any("tasks run < 95%" in m for m in bench.missed(refused))
 
 
 def test_a_small_slip_is_caught_by_the_cusum(run, scene, tmp_path):

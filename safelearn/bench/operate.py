@@ -1,13 +1,14 @@
 """``safelearn bench operate``: months of work in the station, relearning on-line.
 
-Two campaigns of the demo's mission (the PUMA in scenes/station_rack.yaml, drifted by
+Three campaigns of the demo's mission (the PUMA in scenes/station_rack.yaml, drifted by
 robots/puma560_drift_transmission.yaml) are the bases: ``clean`` (readings without noise,
-``--seed``) and ``noisy`` (0.02 mm of reading noise, seed + 1). On them, each scenario is
-one ``safelearn operate`` run (a trial of a study: in process or on Dask workers):
+``--seed``), ``noisy`` (0.02 mm of reading noise, seed + 1) and ``noisy05`` (0.05 mm,
+seed + 2). On them, each scenario is one ``safelearn operate`` run (a trial of a study:
+in process or on Dask workers):
 
 - ``steady``: the clean base, no change, 0.02 mm, CYCLES cycles: no detection wanted;
-- ``steady_noisy_base``: the same on the noisy base (whose certificates, with what the
-  arm may move unseen, leave little room): safety and no false alarm;
+- ``steady_noisy_base`` and ``steady_noisy05_base``: the same on the noisy bases (0.02
+  and 0.05 mm, read with that noise): at least RUN_SHARE of the tasks run, no false alarm;
 - ``noise_model``: the clean base, no change, readings with the noise model's own sigma
   (the scene's 0.1 mm), without the update (the detector alone, on the innovations of
   the campaign's model): the false alarms the CUSUM was calibrated for, over LONG cycles;
@@ -15,6 +16,9 @@ one ``safelearn operate`` run (a trial of a study: in process or on Dask workers
   puma560_drift_transmission_slip2 (a 0.3 deg encoder slip on joint 2) or _tool1mm (the
   tool point 1 mm further out) from cycle JUMP_AT on: detected within 20 readings, no task
   on a withdrawn certificate, none failed, the model back to 0.01 mm within 150 movements;
+  ``slip_noisy_base`` and ``slip_noisy05_base``: the slip on the noisy bases: detected, no
+  task on a withdrawn certificate, none failed, the work resumes (at least RUN_SHARE of
+  the tasks run; the model after relearning is as good as the noise lets it be);
 - ``creep``: the clean base, 0.02 mm, joints 2 and 3 creeping 0.01 deg per cycle, CYCLES
   cycles: the update keeps the error at the tasks within the budget without a full
   campaign (what the work cannot see of the creep, the detector flags: a targeted one);
@@ -41,12 +45,16 @@ from .study import StudyOptions, check_journal, run_trials
 
 CYCLES, LONG, JUMP_AT, JUMP_CYCLES, QUICK_CYCLES = 50, 100, 5, 15, 2
 DRIFT = "puma560_drift_transmission"
-NOISE = 0.02
+NOISE, NOISE_HIGH = 0.02, 0.05
 RUNS = Path("runs") / "bench_operate"
 FIGURES = ("slip", "creep")
 #: the targets of the issue: detection within this many readings, at most this many
 #: relearning movements, the model back to this (mm)
 DETECT_READINGS, RELEARN_MOVES, BACK_MM = 20, 150, 0.01
+#: on a noisy base: at least this share of the tasks run (the others refused or stopped)
+RUN_SHARE = 0.95
+NOISY_STEADY = ("steady_noisy_base", "steady_noisy05_base")
+NOISY_SLIP = ("slip_noisy_base", "slip_noisy05_base")
 
 
 def scenarios(quick: bool) -> list[dict]:
@@ -58,12 +66,18 @@ def scenarios(quick: bool) -> list[dict]:
         {"name": "steady", "base": "clean", "cycles": n, "noise_mm": NOISE},
         {"name": "steady_noisy_base", "base": "noisy", "cycles": max(2, n // 2),
          "noise_mm": NOISE},
+        {"name": "steady_noisy05_base", "base": "noisy05", "cycles": max(2, n // 2),
+         "noise_mm": NOISE_HIGH},
         {"name": "noise_model", "base": "clean", "cycles": n if quick else LONG,
          "noise_mm": 0.1, "noise_rad": 1e-3, "update": False},
         {"name": "slip", "base": "clean", "cycles": jump, "noise_mm": NOISE,
          "change": f"{DRIFT}_slip2", "at_cycle": at},
         {"name": "tool", "base": "clean", "cycles": jump, "noise_mm": NOISE,
          "change": f"{DRIFT}_tool1mm", "at_cycle": at},
+        {"name": "slip_noisy_base", "base": "noisy", "cycles": jump, "noise_mm": NOISE,
+         "change": f"{DRIFT}_slip2", "at_cycle": at},
+        {"name": "slip_noisy05_base", "base": "noisy05", "cycles": jump,
+         "noise_mm": NOISE_HIGH, "change": f"{DRIFT}_slip2", "at_cycle": at},
         {"name": "creep", "base": "clean", "cycles": n, "noise_mm": NOISE, "creep": creep},
         {"name": "creep_no_update", "base": "clean", "cycles": max(2, n // 2),
          "noise_mm": NOISE, "creep": creep, "update": False},
@@ -140,7 +154,8 @@ def run(out: Path, say, quick: bool = False, seed: int = 0,  # noqa: ANN001
     runs = RUNS.resolve()
     runs.mkdir(parents=True, exist_ok=True)
     bases = [{"trial": 0, "name": "clean", "noise_mm": 0.0, "seed": seed},
-             {"trial": 1, "name": "noisy", "noise_mm": NOISE, "seed": seed + 1}]
+             {"trial": 1, "name": "noisy", "noise_mm": NOISE, "seed": seed + 1},
+             {"trial": 2, "name": "noisy05", "noise_mm": NOISE_HIGH, "seed": seed + 2}]
     if study.resume:
         check_journal(out / "operate_bases.trials.jsonl", "operate_bases")
         check_journal(out / "operate.trials.jsonl", "operate")
@@ -180,8 +195,14 @@ def missed(r: dict) -> list[str]:
         out.append(f"{s['failed_tasks']} tasks failed in simulation")
     if s["tasks_on_withdrawn_certificates"]:
         out.append(f"{s['tasks_on_withdrawn_certificates']} tasks on withdrawn certificates")
-    if name in ("steady", "noise_model", "steady_noisy_base") and s["false_alarms"]:
+    if name in ("steady", "noise_model", *NOISY_STEADY) and s["false_alarms"]:
         out.append(f"{s['false_alarms']} false alarms")
+    if name in NOISY_STEADY + NOISY_SLIP:
+        tasks = s["tasks_executed"] + s["tasks_refused"] + s["tasks_stopped"]
+        if s["tasks_executed"] < RUN_SHARE * tasks:
+            out.append(f"{s['tasks_executed']} of {tasks} tasks run < {RUN_SHARE:.0%}")
+    if name in NOISY_SLIP and not any(d["cause"] == "change" for d in det):
+        out.append("the change was not detected")
     if name in ("slip", "tool"):
         first = next((d for d in det if d["cause"] == "change"), None)
         if first is None:
@@ -276,8 +297,8 @@ def markdown(result: dict) -> str:
                   "steady run's readings (0.02 mm) are five times quieter than the model: "
                   "its false alarms are rarer still."]
     lines += ["", "Commands (the bases: `safelearn relearn --scene station_rack "
-              f"--deformation {DRIFT} [--noise-mm {NOISE:g} --seed 1] --out "
-              f"{RUNS}/base_clean|noisy`):", ""]
+              f"--deformation {DRIFT} [--noise-mm {NOISE:g} --seed 1 | --noise-mm "
+              f"{NOISE_HIGH:g} --seed 2] --out {RUNS}/base_clean|noisy|noisy05`):", ""]
     lines += [f"- {r['name']}: `{r['command']}`" for r in rows]
     lines += ["", "Figures: `operate_slip.png` (the slip: the detection, the targeted "
               "campaign, the error before and after) and `operate_creep.png` (the creep "
@@ -288,8 +309,11 @@ def markdown(result: dict) -> str:
               f"campaign) within {RELEARN_MOVES} movements (the way home and the campaign), "
               "at most the stopped task refused; a creep followed without a full campaign, "
               "the error at the tasks within the 0.5 mm budget; without the update, the "
-              "creep flagged. `steady_noisy_base` is held to safety and no false alarm "
-              "only.", "",
+              "creep flagged. On the noisy bases (`*_noisy_base`: 0.02 mm, `*_noisy05_base`: "
+              f"0.05 mm): at least {RUN_SHARE:.0%} of the tasks run, no false alarm without "
+              "a change, a slip detected, no task on a withdrawn certificate, the work "
+              "resumed after it (the model's error there is the noise's, not held to "
+              f"{BACK_MM} mm).", "",
               "What limits it: the certificates made with a correction add its own term "
               "(3 sigma of the estimate, the most one reading in it could do, what the "
               "executed correction and the detector let pass, and how far the targeted "
