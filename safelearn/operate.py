@@ -517,8 +517,16 @@ class _Operation:
             moved = float(np.linalg.norm(a[:, :3, 3] - b[:, :3, 3], axis=1).max())
             turned = float(geodesic(a[:, :3, :3], b[:, :3, :3]).max())
             if moved > REISSUE_M or turned > REISSUE_RAD:
+                old = cert
                 cert = self._certify(task)
                 self.count["reissued"] += 1
+                if not cert.certified and old.certified:  # the correction's own terms
+                    # (its estimate from a few noisy work readings) may cost more than the
+                    # tracker's move from the correction the old certificate was made with
+                    kept = _kept(old, moved, turned)
+                    if kept is not None:
+                        self.certs[task.name], self.cert_corr[task.name] = old, was
+                        cert = kept
         return cert if cert is not None and cert.certified else None
 
     def _withdraw(self, m: int) -> None:
@@ -1035,6 +1043,27 @@ def report_md(s: OperateSummary) -> str:
                   f"{', '.join(f'{x:.4f}' for x in c['correction']['dv_mm'])} |"
                   for c in s.targeted_campaigns]
     return "\n".join(lines) + "\n"
+
+
+def _kept(cert: Certificate, moved: float, turned: float) -> Certificate | None:
+    """A certificate made with an older correction, kept while the tracked one has moved
+    from it by ``moved`` (m) / ``turned`` (rad) at its waypoints: its allowance counted
+    the executed correction trailing the tracker by up to REISSUE_M / REISSUE_RAD, now it
+    trails by that much, so its bound grows by the difference (the tracker still trails the
+    arm by at most what the detector lets pass). None when the larger bound no longer fits
+    the task's tolerances or its path's clearance (the surplus over margin + bound)."""
+    f = cert.figures
+    dp, do = max(moved - REISSUE_M, 0.0), max(turned - REISSUE_RAD, 0.0)
+    pos, ori = f["bound_pos_mm"] + dp * 1e3, f["bound_ori_rad"] + do
+    wider = (dp + do * TOOL_EXTENT) * 1e3
+    surplus = f.get("min_surplus_mm", np.nan)
+    if not (pos <= f["lateral_tol_mm"] and ori <= f["angular_tol_rad"] and surplus >= wider):
+        return None
+    terms = {**f.get("bound_terms", {}), "correction_trails_m": moved,
+             "correction_trails_rad": turned}
+    return Certificate(cert.task, cert.model, "certified", (), {
+        **f, "bound_pos_mm": pos, "bound_ori_rad": ori, "min_surplus_mm": surplus - wider,
+        "bound_terms": terms}, cert.q)
 
 
 def _deviation(obs: Observation, T: np.ndarray) -> float:
