@@ -23,7 +23,9 @@ such motion is certified the arm stays where it is (a protective stop, exit 3). 
 short targeted campaign runs: the probe's certified plan (RUN_DIR/probe/plan.json, far from
 every obstacle, certified with the prior's bound), each pose read READS times, whose
 readings fit the correction again (online.fit_correction: the repeats measure the noise, a
-disagreeing reading or a lack of fit refuses it). When the fit explains them, every task is
+disagreeing reading or a lack of fit refuses it; the readings of its via points, checked by
+the monitor like every reading, are not fitted: they may lie outside the grids the model
+was learned on). When the fit explains them, every task is
 certified again with the new correction (its own error term added) and the work goes on;
 when it does not, the change is not an offset or a tool change: the tasks stay refused (a
 full campaign, ``safelearn relearn``, is needed).
@@ -786,13 +788,20 @@ class _Operation:
         plan = self.probe
         reps = np.where(plan.sample_of[1:] >= 0, READS, 1)
         obs = [self._move(q, "relearn") for q in np.repeat(plan.commands[1:], reps, axis=0)]
-        q = np.array([o.q for o in obs])
-        fit = fit_correction(self.model, self.tracker.correction, q,
-                             np.array([o.position for o in obs]),
-                             np.array([o.rotation for o in obs]), self.scales, self.info0,
-                             pose=np.repeat(np.arange(len(reps)), reps))
+        # the fit takes the readings of the probe's knots (each read READS times): a via
+        # point of its motions may lie outside the grids the model was learned on, where
+        # the model extrapolates (a noisy campaign's by a millimetre) and its reading would
+        # pass for a change of another form; it was checked by the monitor, as every one
+        at_knot = np.repeat(plan.sample_of[1:] >= 0, reps)
+        fitted = [o for o, k in zip(obs, at_knot, strict=True) if k]
+        fit = fit_correction(self.model, self.tracker.correction,
+                             np.array([o.q for o in fitted]),
+                             np.array([o.position for o in fitted]),
+                             np.array([o.rotation for o in fitted]), self.scales, self.info0,
+                             pose=np.repeat(np.arange(len(reps)), reps)[at_knot])
         self.campaigns.append({"movement": start, "cycle": cycle,
                                "movements": self.arm.movements - start,
+                               "fitted_readings": len(fitted),
                                "explained": fit.explained, "reason": fit.reason,
                                "rms_sigma": fit.rms, "worst_loo_sigma": fit.worst,
                                "evidence_mm": fit.evidence[0] * 1e3,

@@ -11,10 +11,11 @@ from conftest import ROOT
 from safelearn.cli import main
 from safelearn.deformation import load_deformation
 from safelearn.errors import InputError, ProtectiveStop, SafelearnError
-from safelearn.operate import JOURNAL, OperateOptions, operate
+from safelearn.operate import JOURNAL, READS, OperateOptions, operate
 from safelearn.probe import probe_dir, probe_plan
 from safelearn.robot import DEG, load_robot
 from safelearn.safety.scene import load_scene
+from safelearn.safety.traversal import load_plan
 from safelearn.sim.faults import ArmStalled, parse_fault
 
 GEOMETRIC = ROOT / "robots" / "puma560_drift_geometric.yaml"
@@ -76,7 +77,7 @@ def test_work_without_a_change(run, scene, tmp_path):
     assert np.load(out / "series.npz")["movement"].shape == (s.movements,)
 
 
-def test_a_jump_is_detected_withdrawn_and_relearned(jump):
+def test_a_jump_is_detected_withdrawn_and_relearned(run, jump):
     s, _ = jump
     assert len(s.detections) == 1
     d = s.detections[0]
@@ -87,6 +88,10 @@ def test_a_jump_is_detected_withdrawn_and_relearned(jump):
     assert s.certificates_withdrawn == 16 and s.certificates_reissued >= 16
     camp = s.targeted_campaigns[0]
     assert camp["explained"] and camp["movements"] + camp["way_home"] <= 150
+    # fitted: the probe's knots, each read READS times; its via points' readings are not
+    plan = load_plan(probe_dir(run) / "plan.json")
+    knots = int(np.sum(plan.sample_of[1:] >= 0))
+    assert camp["fitted_readings"] == READS * knots < camp["movements"]
     assert camp["error_after_mm"] <= 0.01
     # the slip is what the targeted campaign found, and the model is back
     assert camp["correction"]["delta_deg"][1] == pytest.approx(0.3, abs=1e-3)
