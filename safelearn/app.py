@@ -755,6 +755,36 @@ class DemoResult(JsonResult):
     report: str
 
 
+#: what a demo writes in its folder: a folder that holds nothing else is a previous demo's
+DEMO_FILES = frozenset({"model.json", "model.npz", "journal.jsonl", "summary.json",
+                        "plan.json", "probe", "cert.json", "cert.txt", "sim.json", "report",
+                        "drift.yaml"})
+
+
+def clear_demo_dir(out: Path) -> None:
+    """Make ``out`` ready for a demo: absent, empty, or a previous demo's folder (it holds
+    only what a demo writes, DEMO_FILES and their temporary files, which are removed).
+    Anything else is refused before anything is removed: a demo never deletes a user's
+    files (``--out .`` or a folder of one's own)."""
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise SafelearnError(f"{out} exists and is not a folder: choose another --out")
+    entries = list(out.iterdir())
+    foreign = sorted(p.name for p in entries if p.name not in DEMO_FILES
+                     and not (p.name.startswith(".") and p.name.endswith(".tmp")))
+    if foreign:
+        shown = ", ".join(foreign[:4]) + (f" and {len(foreign) - 4} more" if len(foreign) > 4
+                                          else "")
+        raise SafelearnError(f"{out} holds files a demo does not write ({shown}): choose "
+                             "another --out (nothing was removed)")
+    for p in entries:
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p)
+        else:
+            p.unlink()
+
+
 def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
          progress: Progress | None = None,
          scene: str | Path | None = None, robot: str = "puma560") -> DemoResult:
@@ -768,7 +798,8 @@ def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
     the lines to show. ``scene``: another scene with card tasks (a file or a shipped name;
     default the robot's station, DEMO_SCENES); ``robot``: another robot (shipped or a
     file), whose drift is then drawn from the deformation prior with ``seed`` (and written
-    to OUT/drift.yaml).
+    to OUT/drift.yaml). OUT may be a previous demo's folder (replaced); a folder with other
+    files in it is refused (:func:`clear_demo_dir`).
     """
     out = Path(out)
     robot = load_robot(robot)
@@ -782,14 +813,13 @@ def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
         raise SafelearnError(f"scene {scene.name} has no card tasks: the mission needs a rack "
                              "with tasks")
     require_scene(robot, scene)
-    if out.exists():
-        shutil.rmtree(out)
+    clear_demo_dir(out)
     if robot.name == "puma560":
         drift = load_deformation(data_path("robots", "puma560_drift_transmission.yaml"))
     else:  # any other robot: a drift of the prior, kept with the run
         import yaml
 
-        out.mkdir(parents=True)
+        out.mkdir(parents=True, exist_ok=True)
         drawn = sample_deformation(np.random.default_rng(seed), tool=scene.tcp)
         write_atomic(out / "drift.yaml", yaml.safe_dump(drawn.to_dict(), sort_keys=False))
         drift = load_deformation(out / "drift.yaml")

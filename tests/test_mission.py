@@ -10,7 +10,7 @@ from conftest import ROOT
 
 from safelearn.cli import main
 from safelearn.deformation import load_deformation
-from safelearn.errors import InputError
+from safelearn.errors import InputError, SafelearnError
 from safelearn.robot import load_robot
 from safelearn.safety.scene import load_scene
 from safelearn.tasks import card_tasks
@@ -383,3 +383,32 @@ def test_the_certify_study_reports_tightness_and_a_bound_that_failed():
          "nominal_certified": 0, "rows": [row.to_json()], **t}
     assert "the bound failed at 1 of 2 tasks" in missed(r)
     assert tightness([])["tightness"] is None
+
+
+def test_the_demo_never_removes_a_users_files(tmp_path, capsys):
+    """`demo --out DIR` on a folder of one's own (or `.`): refused in one line, exit 2,
+    nothing removed; a previous demo's folder (only what a demo writes) is cleared."""
+    from safelearn.app import DEMO_FILES, clear_demo_dir
+
+    mine = tmp_path / "X"
+    (mine / "my_thesis").mkdir(parents=True)
+    (mine / "my_thesis" / "chapter1.tex").write_text("keep me")
+    (mine / "summary.json").write_text("{}")
+    code = main(["demo", "--out", str(mine)])
+    err = capsys.readouterr().err
+    assert code == 2 and "my_thesis" in err and "nothing was removed" in err
+    assert len(err.strip().splitlines()) == 1
+    assert (mine / "my_thesis" / "chapter1.tex").read_text() == "keep me"
+    assert (mine / "summary.json").exists()
+    old = tmp_path / "demo"
+    (old / "probe").mkdir(parents=True)
+    (old / "probe" / "plan.json").write_text("{}")
+    for name in ("model.json", "cert.txt", ".sim.json.tmp"):
+        (old / name).write_text("{}")
+    assert {"model.json", "cert.txt", "probe"} <= DEMO_FILES
+    clear_demo_dir(old)
+    assert old.is_dir() and not any(old.iterdir())
+    clear_demo_dir(tmp_path / "absent")  # nothing to clear
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(SafelearnError, match="not a folder"):
+        clear_demo_dir(tmp_path / "file")
