@@ -25,6 +25,7 @@ from typing import NoReturn
 import numpy as np
 
 from .aim import aimed_readings
+from .bounds import chi3, reading_noise
 from .campaign import JOURNAL, STOPPED, execute_plan, read_journal, remeasure
 from .certificates import (
     Certificate,
@@ -673,7 +674,8 @@ def simulate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
     scene and the robot given), or, without one, of certificates made now.
 
     Each reading is watched as an executor would: at every waypoint, against the learned
-    model's prediction within the certificate's bound plus 3 sigma of a reading's noise;
+    model's prediction within the certificate's bound plus what a reading's noise may add
+    (:func:`watch_noise`: the noise the campaign's readings showed);
     one outside stops that task before its next waypoint. ``faults`` (faults.py; CMD
     counts the waypoints sent, over the tasks in order) rehearse what that does."""
     model, validation = load_run(run_dir, scene)
@@ -690,7 +692,7 @@ def simulate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
                              "certify those tasks first")
     results: list[_Simulated] = []
     sent = 0
-    noise = scene.prior.sigmas * np.sqrt(3.0) * scene.prior.measurement
+    noise = watch_noise(model, scene)
     with phase(progress, "running the tasks on the simulated drifted arm", len(chosen),
                "tasks") as tick:
         for t in chosen:
@@ -702,6 +704,23 @@ def simulate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
         str(deformation.source)
     return SimulationResult.of(str(run_dir), scene.name, source,
                                [r.run for r in results])
+
+
+#: the chance that a reading's noise alone takes it past simulate's watch (a stop, safe)
+RISK_WATCH = 1e-4
+
+
+def watch_noise(model: DecomposedIK, scene: Scene) -> float:
+    """What a reading's noise may add to its distance from the certified model's prediction
+    (m): the 3-D quantile at RISK_WATCH of the noise the campaign's readings showed (its
+    upper confidence limit, bounds.reading_noise: the same sensor reads the tasks), so that
+    the watch stops a tool that is off by more than the certificate's bound plus that
+    noise; a model with no residual to show its noise (not a trig fit): the scene's
+    declared sensor noise at the prior's sigmas."""
+    noise = reading_noise(model)
+    if noise is None or not np.isfinite(noise.position_m):
+        return scene.prior.sigmas * np.sqrt(3.0) * scene.prior.measurement
+    return chi3(RISK_WATCH) * noise.position_m
 
 
 @dataclass(frozen=True)

@@ -257,9 +257,10 @@ def test_simulate_runs_the_certified_joints_and_refuses_other_files(run, tmp_pat
 
 def test_simulate_watches_every_reading_and_rehearses_faults(run, tmp_path, capsys):
     """The executor compares each waypoint's reading with the certified model: a clean run
-    is never stopped; an encoder slip or a bad reading stops that task at the waypoint
-    where it shows (no contact, so not a false certificate); a stall stops the task
-    before anything moves; the other tasks run."""
+    is never stopped; an encoder slip or a bad reading (0.3 mm off will do: the watch
+    allows the bound plus the noise the campaign's readings showed) stops that task at the
+    waypoint where it shows (no contact, so not a false certificate); a stall stops the
+    task before anything moves; the other tasks run."""
     base = ["simulate", str(run), "--scene", "station_rack", "--deformation", str(GEOMETRIC),
             "--task", "insert_slot2", "insert_slot3"]
     out = tmp_path / "sim.json"
@@ -267,8 +268,10 @@ def test_simulate_watches_every_reading_and_rehearses_faults(run, tmp_path, caps
     clean = json.loads(out.read_text())
     assert all("stopped_at" not in r and r["success"] for r in clean["results"])
     n0 = len(card_tasks(load_scene("station_rack"))[4].poses)  # insert_slot2: waypoints
+    # a reading 0.3 mm off: inside the tolerance's room once the declared 0.1 mm sensor's
+    # 0.52 mm is allowed, but not the noise the campaign's readings showed
     for spec, task, at in ((f"slip:{n0 + 2}:2:0.5", 1, 2), (f"outlier:{n0 + 3}:0,1.5,0", 1, 3),
-                           ("stall:0", 0, 0)):
+                           (f"outlier:{n0 + 1}:0,0,0.3", 1, 1), ("stall:0", 0, 0)):
         assert main(base + ["--fault", spec, "--out", str(out)]) == 0
         r = json.loads(out.read_text())
         hit, other = r["results"][task], r["results"][1 - task]
