@@ -457,6 +457,8 @@ def markdown(r: dict) -> str:
         lines[-1] += (f"{r['trials']} random drifts from the deformation prior"
                       + (f", position measurement noise {r['noise_mm']:g} mm"
                          if r.get("noise_mm") else "")
+                      + (f", orientation measurement noise {r['noise_rad']:g} rad per axis"
+                         if r.get("noise_rad") else "")
                       + f"; each relearns in scenes/station_rack.yaml ({r['plan_movements']} "
                       f"movements), then certifies and simulates the {r['tasks_per_trial']} "
                       "card tasks.")
