@@ -719,7 +719,7 @@ def watch_noise(model: DecomposedIK, scene: Scene) -> float:
     declared sensor noise at the prior's sigmas."""
     noise = reading_noise(model)
     if noise is None or not np.isfinite(noise.position_m):
-        return scene.prior.sigmas * np.sqrt(3.0) * scene.prior.measurement
+        return scene.prior.reading_noise
     return chi3(RISK_WATCH) * noise.position_m
 
 

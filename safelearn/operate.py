@@ -390,7 +390,7 @@ class _Operation:
         self.scales = noise_scales(self.sigma)
         self.info0 = prior_information(scene.prior)
         self.envelope = Envelope.from_prior(robot, scene.prior)
-        self.watch_noise = scene.prior.sigmas * np.sqrt(3.0) * scene.prior.measurement
+        self.watch_noise = scene.prior.reading_noise
         self.h = calibrate()
         self.cusum = Cusum(CUSUM_K, self.h)
         # what a certificate made with the tracked correction allows for: the executed

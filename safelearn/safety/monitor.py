@@ -45,7 +45,7 @@ class Envelope(JsonResult):
     def from_prior(cls, robot: Robot, prior: DriftPrior) -> Envelope:
         """The bounds of the module docstring for the mission robot's tool point."""
         pos = drift_bound(robot, prior, N_JOINTS, np.asarray(robot.tool, float), 0.0, True)
-        pos += prior.sigmas * np.sqrt(3.0) * prior.measurement
+        pos += prior.reading_noise
         ori = prior.sigmas * np.sqrt(N_JOINTS * (prior.encoder**2 + prior.twist**2))
         ori += N_JOINTS * prior.transmission
         return cls(float(pos), float(ori), prior.name)

@@ -99,6 +99,12 @@ class DriftPrior:
     measurement_rad: float = 1e-4  # std of a reading's orientation, per axis (rad)
     name: str = "prior"  # what the bound is ("prior", or the probe's belief after it)
 
+    @property
+    def reading_noise(self) -> float:
+        """The most a reading's position noise may move it at ``sigmas`` (m): the norm of
+        three axes of the declared ``measurement``, sigmas x sqrt(3) x measurement."""
+        return self.sigmas * np.sqrt(3.0) * self.measurement
+
 
 @dataclass(frozen=True, eq=False)
 class Rack:
