@@ -19,7 +19,17 @@ from ..errors import InputError, SafelearnError
 from ..fileio import Fields, load_yaml_mapping, resolve_named
 from ..resources import data_dir
 from ..robot import DEG, MM, Robot, rpy_matrix
-from .meshes import Mesh, load_mesh_parts
+from .meshes import load_mesh_parts
+from .scene_parts import (
+    NO_TASKS,
+    DriftPrior,
+    Rack,
+    RiskZone,
+    Shape,
+    TaskSpec,
+    ZoneWorkspace,
+    shape_bounds,
+)
 
 #: Folder of the shipped scene files (``--scene NAME`` looks here).
 SCENES_DIR = data_dir("scenes")
@@ -48,133 +58,6 @@ SCENE_KEYS: dict[str, frozenset[str]] = {
     "risk_zones": frozenset({"name", "obstacles", "margin_mm", "workspace"}),
     "workspace": frozenset({"xyz_mm", "size_mm", "rpy_deg", "cone_deg"}),
 }
-
-
-@dataclass(frozen=True, eq=False)
-class Shape:
-    """A primitive: ``kind`` box (size = x, y, z) | cylinder/capsule (radius, length along
-    local z) | sphere (radius) | mesh (``mesh`` its triangles, size = its bounding box's
-    extent); ``pose`` (4, 4) in its parent frame; metres."""
-
-    name: str
-    kind: str
-    size: tuple[float, ...]
-    pose: np.ndarray = field(repr=False)
-    mesh: Mesh | None = field(default=None, repr=False)
-
-
-@dataclass(frozen=True, eq=False)
-class ZoneWorkspace:
-    """Tool poses a risk zone's tasks may use, written in the scene: the tool point within
-    the box ``size`` (3,) m about the pose ``center`` (4, 4, module frame), the tool turned
-    by at most ``cone`` rad from the centre's orientation."""
-
-    center: np.ndarray
-    size: np.ndarray
-    cone: float
-
-
-@dataclass(frozen=True)
-class RiskZone:
-    """Obstacles (by name) that need ``margin`` (m) instead of the global one; optionally
-    the ``workspace`` its tasks use (certify --workspace)."""
-
-    name: str
-    obstacles: tuple[str, ...]
-    margin: float
-    workspace: ZoneWorkspace | None = None
-
-
-@dataclass(frozen=True)
-class DriftPrior:
-    """What the deformation prior allows (1 sigma unless stated), for the drift bound."""
-
-    encoder: float = 0.5 * DEG
-    twist: float = 0.3 * DEG
-    length: float = 2.0 * MM
-    transmission: float = 0.15 * DEG  # maximum amplitude, not a sigma
-    tool: float = 2.0 * MM
-    sigmas: float = 3.0
-    measurement: float = 0.1 * MM  # std of a reading's tool point, per axis
-    measurement_rad: float = 1e-4  # std of a reading's orientation, per axis (rad)
-    name: str = "prior"  # what the bound is ("prior", or the probe's belief after it)
-
-    @property
-    def reading_noise(self) -> float:
-        """The most a reading's position noise may move it at ``sigmas`` (m): the norm of
-        three axes of the declared ``measurement``, sigmas x sqrt(3) x measurement."""
-        return self.sigmas * np.sqrt(3.0) * self.measurement
-
-
-@dataclass(frozen=True, eq=False)
-class Rack:
-    """A card rack: slots side by side along the module x axis, openings facing -y.
-
-    ``front`` (3,) m: centre of the front face; slot k is centred at
-    front + (x_k, 0, 0); cards (``card``: thickness, depth, height) slide in along
-    +y. ``clearance``: free play on each side of a card in its slot.
-    """
-
-    front: np.ndarray
-    slots: int
-    pitch: float
-    card: tuple[float, float, float]
-    clearance: float
-    depth: float
-    height: float
-    wall: float
-
-    @property
-    def slot_width(self) -> float:
-        return self.card[0] + 2 * self.clearance
-
-    def slot_x(self) -> np.ndarray:
-        """x offsets of the slot centres from the rack centre. (slots,)"""
-        return (np.arange(self.slots) - (self.slots - 1) / 2) * self.pitch
-
-    def boxes(self) -> list[Shape]:
-        """The rack as boxes in the module frame."""
-        f, w, dpt, h = self.front, self.wall, self.depth, self.height
-        width = self.slots * self.pitch
-        out = []
-
-        def box(name: str, size: tuple, center: np.ndarray) -> None:
-            pose = np.eye(4)
-            pose[:3, 3] = center
-            out.append(Shape(name, "box", tuple(float(s) for s in size), pose))
-
-        box("rack_back", (width + 2 * w, w, h + 2 * w), f + [0, dpt + w / 2, 0])
-        box("rack_top", (width + 2 * w, dpt, w), f + [0, dpt / 2, h / 2 + w / 2])
-        box("rack_bottom", (width + 2 * w, dpt, w), f + [0, dpt / 2, -h / 2 - w / 2])
-        for side, sx in (("left", -1), ("right", 1)):
-            box(f"rack_side_{side}", (w, dpt, h + 2 * w),
-                f + [sx * (width / 2 + w / 2), dpt / 2, 0])
-        xs = self.slot_x()
-        guide = self.pitch - self.slot_width
-        for k in range(self.slots + 1):  # guides between and outside the slots
-            x = (xs[0] - self.pitch / 2) + k * self.pitch
-            lo = max(x - guide / 2, -width / 2)
-            hi = min(x + guide / 2, width / 2)
-            if hi - lo > 1e-6:
-                box(f"rack_guide_{k}", (hi - lo, dpt, h), f + [(lo + hi) / 2, dpt / 2, 0])
-        return out
-
-
-@dataclass(frozen=True)
-class TaskSpec:
-    """Card tasks of the rack: full insertion ``depth`` (m, card front edge inside the
-    slot); ``margin`` (m): the clearance a task keeps from everything but its slot;
-    ``lateral_tol`` (m) and ``angular_tol`` (rad); ``card_side``: +1 or -1, which way
-    the card's thickness axis (tool x) points along the module x axis."""
-
-    depth: float
-    margin: float
-    lateral_tol: float
-    angular_tol: float
-    card_side: int = 1
-
-
-NO_TASKS = TaskSpec(0.0, 0.0, 0.0, 0.0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -236,19 +119,6 @@ class Scene:
         return m
 
 
-def shape_bounds(o: Shape, pose: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """The axis-aligned box (lower, upper) (3,) m around a box or a mesh shape at ``pose``
-    (4, 4; default its own pose, in its parent frame): exact for both."""
-    P = o.pose if pose is None else pose
-    if o.kind == "mesh":
-        v = o.mesh.vertices @ P[:3, :3].T + P[:3, 3]
-        return v.min(axis=0), v.max(axis=0)
-    if o.kind != "box":
-        raise ValueError(f"shape_bounds takes boxes and meshes, not {o.kind}")
-    half = np.abs(P[:3, :3]) @ (np.asarray(o.size, float) / 2)
-    return P[:3, 3] - half, P[:3, 3] + half
-
-
 def resolve_scene_path(name_or_path: str | Path) -> Path:
     """``station_rack`` -> scenes/station_rack.yaml; an existing path is used as is."""
     return resolve_named(name_or_path, SCENES_DIR, "scene")
@@ -306,18 +176,60 @@ def load_scene(name_or_path: str | Path) -> Scene:
     data = load_yaml_mapping(path)
     f = Fields(data, path)
     f.check_keys(set(SCENE_KEYS["scene"]))
+    homes = _read_homes(f)
+    base = _read_base(f)
+    margin = f.number("margin_mm", 10.0, low=0.0, high=1000.0) * MM
+    prior = _read_prior(f)
+    t = f.sub("tool")
+    assert t is not None  # required: sub raises when it is missing
+    t.check_keys(set(SCENE_KEYS["tool"]))
+    tcp = t.vector("tcp_mm", 3, low=-2000, high=2000) * MM
+    tool_raw = t.data.get("shapes") or []
+    if not isinstance(tool_raw, list):
+        raise t.error("shapes", "must be a list of shapes")
+    tool_shapes = tuple(sh for i, x in enumerate(tool_raw)
+                        for sh in _shapes(x, path, f"tool.shapes[{i}]", TOOL_SHAPES))
+    raw = f.data.get("obstacles") or []
+    if not isinstance(raw, list):
+        raise f.error("obstacles", "must be a list of shapes")
+    obstacles = [sh for i, x in enumerate(raw) for sh in _shapes(x, path, f"obstacles[{i}]")]
+    rack = _read_rack(f, obstacles)
+    tasks = _read_tasks(f, rack, tool_shapes, tcp)
+    names = [o.name for o in obstacles]
+    dup = {n for n in names if names.count(n) > 1}
+    if dup:
+        raise f.error("obstacles", f"duplicate obstacle names {sorted(dup)}")
+    zones = _read_zones(f, names, tasks)
+    digest = _scene_digest(path, obstacles)
+    return Scene(name=f.string("name"), base=base, margin=margin, obstacles=tuple(obstacles),
+                 tool_shapes=tool_shapes, tcp=tcp, risk_zones=tuple(zones), prior=prior,
+                 rack=rack, homes=homes, tasks=tasks, source=path, digest=digest)
+
+
+def _read_homes(f: Fields) -> dict[str, np.ndarray]:
+    """``home_deg``: robot name -> its rest pose (6,) rad (empty where the file has none)."""
     homes = {}
     hf = f.sub("home_deg", required=False)
     if hf is not None:  # robot name -> joint vector in deg
         for name in hf.data:
             homes[str(name)] = hf.vector(str(name), 6, low=-720, high=720) * DEG
+    return homes
+
+
+def _read_base(f: Fields) -> np.ndarray:
+    """``base``: the pose (4, 4) of the robot's DH frame 0 in the module (m); identity
+    where the file has none."""
     base = np.eye(4)
     b = f.sub("base", required=False)
     if b is not None:
         b.check_keys(set(SCENE_KEYS["base"]))
         base[:3, :3] = rpy_matrix(b.vector("rpy_deg", 3, [0, 0, 0], low=-360, high=360) * DEG)
         base[:3, 3] = b.vector("xyz_mm", 3, [0, 0, 0], low=-1e5, high=1e5) * MM
-    margin = f.number("margin_mm", 10.0, low=0.0, high=1000.0) * MM
+    return base
+
+
+def _read_prior(f: Fields) -> DriftPrior:
+    """``drift_prior`` in rad and m (the defaults where the file has none)."""
     prior = DriftPrior()
     p = f.sub("drift_prior", required=False)
     if p is not None:
@@ -331,66 +243,74 @@ def load_scene(name_or_path: str | Path) -> Scene:
                            measurement=p.number("measurement_mm", 0.1, low=0, high=100) * MM,
                            measurement_rad=p.number("measurement_mrad", 0.1, low=0,
                                                     high=100) * 1e-3)
-    t = f.sub("tool")
-    t.check_keys(set(SCENE_KEYS["tool"]))
-    tcp = t.vector("tcp_mm", 3, low=-2000, high=2000) * MM
-    tool_raw = t.data.get("shapes") or []
-    if not isinstance(tool_raw, list):
-        raise t.error("shapes", "must be a list of shapes")
-    tool_shapes = tuple(sh for i, x in enumerate(tool_raw)
-                        for sh in _shapes(x, path, f"tool.shapes[{i}]", TOOL_SHAPES))
-    raw = f.data.get("obstacles") or []
-    if not isinstance(raw, list):
-        raise f.error("obstacles", "must be a list of shapes")
-    obstacles = [sh for i, x in enumerate(raw) for sh in _shapes(x, path, f"obstacles[{i}]")]
-    rack = None
+    return prior
+
+
+def _read_rack(f: Fields, obstacles: list[Shape]) -> Rack | None:
+    """``rack`` (None where the file has none). With ``geometry: boxes`` its boxes are
+    appended to ``obstacles`` (in place); with ``obstacles`` its guides must be among them."""
     r = f.sub("rack", required=False)
-    if r is not None:
-        r.check_keys(set(SCENE_KEYS["rack"]))
-        slots = r.number("slots", low=1, high=64)
-        if slots != int(slots):
-            raise r.error("slots", "must be an integer")
-        card = tuple(r.vector("card_mm", 3, low=0.1, high=2000) * MM)
-        rack = Rack(front=r.vector("front_mm", 3, low=-1e5, high=1e5) * MM, slots=int(slots),
-                    pitch=r.number("pitch_mm", low=0.1, high=1000) * MM, card=card,
-                    clearance=r.number("clearance_mm", low=0.0, high=100) * MM,
-                    depth=r.number("depth_mm", low=1, high=2000) * MM,
-                    height=r.number("height_mm", low=1, high=2000) * MM,
-                    wall=r.number("wall_mm", 10, low=0.5, high=200) * MM)
-        if rack.slot_width >= rack.pitch:
-            raise r.error("pitch_mm", "slot pitch must exceed the slot width (card + 2 clearance)")
-        if card[1] > rack.depth or card[2] > rack.height:
-            raise r.error("card_mm", "the card must fit the rack's depth and height")
-        geometry = r.string("geometry", "boxes")
-        if geometry not in ("boxes", "obstacles"):
-            raise r.error("geometry", "must be 'boxes' (the rack drawn from these figures) or "
-                          "'obstacles' (its parts are among the obstacles, named rack_*)")
-        if geometry == "boxes":
-            obstacles += rack.boxes()
-        else:  # a CAD rack: the guides a card task may touch must be there by their names
-            have = {o.name for o in obstacles}
-            need = [b.name for b in rack.boxes() if b.name.startswith("rack_guide_")]
-            missing = [n for n in need if n not in have]
-            if missing:
-                raise r.error("geometry", f"the rack's parts come from the obstacles, but "
-                              f"{', '.join(missing[:3])}{' ...' if len(missing) > 3 else ''} "
-                              f"(the guides beside the {rack.slots} slots) are not among them")
-            # a card task is not checked against its slot's guides: they must be where the
-            # rack's figures (which place the tasks) put them
-            by_name = {o.name: o for o in obstacles}
-            for b in rack.boxes():
-                if b.name in need:
-                    if by_name[b.name].kind not in ("box", "mesh"):
-                        raise r.error("geometry", f"obstacle {b.name} must be a box or a mesh "
-                                      "(a guide of the rack)")
-                    lo, hi = shape_bounds(by_name[b.name])
-                    want_lo, want_hi = shape_bounds(b)
-                    off = float(max(np.abs(lo - want_lo).max(), np.abs(hi - want_hi).max()))
-                    if off > rack.clearance / 2:
-                        raise r.error("geometry", f"obstacle {b.name} is {off / MM:.3g} mm "
-                                      "from where the rack's figures (front_mm, pitch_mm, "
-                                      "card_mm, clearance_mm, ...) put that guide: the slots' "
-                                      "tasks would not match the rack")
+    if r is None:
+        return None
+    r.check_keys(set(SCENE_KEYS["rack"]))
+    slots = r.number("slots", low=1, high=64)
+    if slots != int(slots):
+        raise r.error("slots", "must be an integer")
+    card = tuple(r.vector("card_mm", 3, low=0.1, high=2000) * MM)
+    rack = Rack(front=r.vector("front_mm", 3, low=-1e5, high=1e5) * MM, slots=int(slots),
+                pitch=r.number("pitch_mm", low=0.1, high=1000) * MM, card=card,
+                clearance=r.number("clearance_mm", low=0.0, high=100) * MM,
+                depth=r.number("depth_mm", low=1, high=2000) * MM,
+                height=r.number("height_mm", low=1, high=2000) * MM,
+                wall=r.number("wall_mm", 10, low=0.5, high=200) * MM)
+    if rack.slot_width >= rack.pitch:
+        raise r.error("pitch_mm", "slot pitch must exceed the slot width (card + 2 clearance)")
+    if card[1] > rack.depth or card[2] > rack.height:
+        raise r.error("card_mm", "the card must fit the rack's depth and height")
+    geometry = r.string("geometry", "boxes")
+    if geometry not in ("boxes", "obstacles"):
+        raise r.error("geometry", "must be 'boxes' (the rack drawn from these figures) or "
+                      "'obstacles' (its parts are among the obstacles, named rack_*)")
+    if geometry == "boxes":
+        obstacles += rack.boxes()
+    else:
+        _check_rack_parts(r, rack, obstacles)
+    return rack
+
+
+def _check_rack_parts(r: Fields, rack: Rack, obstacles: list[Shape]) -> None:
+    """A CAD rack: the guides a card task may touch must be among the ``obstacles`` by
+    their names, boxes or meshes within half the clearance (m) of the rack's figures."""
+    have = {o.name for o in obstacles}
+    need = [b.name for b in rack.boxes() if b.name.startswith("rack_guide_")]
+    missing = [n for n in need if n not in have]
+    if missing:
+        raise r.error("geometry", f"the rack's parts come from the obstacles, but "
+                      f"{', '.join(missing[:3])}{' ...' if len(missing) > 3 else ''} "
+                      f"(the guides beside the {rack.slots} slots) are not among them")
+    # a card task is not checked against its slot's guides: they must be where the
+    # rack's figures (which place the tasks) put them
+    by_name = {o.name: o for o in obstacles}
+    for b in rack.boxes():
+        if b.name in need:
+            if by_name[b.name].kind not in ("box", "mesh"):
+                raise r.error("geometry", f"obstacle {b.name} must be a box or a mesh "
+                              "(a guide of the rack)")
+            lo, hi = shape_bounds(by_name[b.name])
+            want_lo, want_hi = shape_bounds(b)
+            off = float(max(np.abs(lo - want_lo).max(), np.abs(hi - want_hi).max()))
+            if off > rack.clearance / 2:
+                raise r.error("geometry", f"obstacle {b.name} is {off / MM:.3g} mm "
+                              "from where the rack's figures (front_mm, pitch_mm, "
+                              "card_mm, clearance_mm, ...) put that guide: the slots' "
+                              "tasks would not match the rack")
+
+
+def _read_tasks(f: Fields, rack: Rack | None, tool_shapes: tuple[Shape, ...],
+                tcp: np.ndarray) -> TaskSpec:
+    """``tasks``: the card tasks' depth, margin and tolerances (m, rad; NO_TASKS where the
+    file has none); the tolerances default to what the slot's clearance leaves at the card
+    tool's front edge (``tcp`` (3,) m, the tool point)."""
     tasks = NO_TASKS
     tf = f.sub("tasks", required=False)
     if tf is not None:
@@ -413,11 +333,13 @@ def load_scene(name_or_path: str | Path) -> Scene:
         tasks = TaskSpec(depth=tf.number("depth_mm", low=1, high=rack.depth / MM) * MM,
                          margin=tf.number("margin_mm", 2, low=0, high=100) * MM,
                          lateral_tol=lat, angular_tol=ang, card_side=int(side))
-    names = [o.name for o in obstacles]
-    dup = {n for n in names if names.count(n) > 1}
-    if dup:
-        raise f.error("obstacles", f"duplicate obstacle names {sorted(dup)}")
-    zones = []
+    return tasks
+
+
+def _read_zones(f: Fields, names: list[str], tasks: TaskSpec) -> list[RiskZone]:
+    """``risk_zones``: each zone's obstacles (of ``names``, a trailing * a prefix), margin
+    (m) and optional workspace (which needs the card tasks' tolerances)."""
+    zones: list[RiskZone] = []
     for zf in f.mappings("risk_zones", "zones"):
         zf.check_keys(set(SCENE_KEYS["risk_zones"]))
         members = zf.data.get("obstacles")
@@ -448,12 +370,15 @@ def load_scene(name_or_path: str | Path) -> Scene:
                                wf.number("cone_deg", 0.0, low=0.0, high=10.0) * DEG)
         zones.append(RiskZone(zname, tuple(chosen),
                               zf.number("margin_mm", low=0.0, high=1000.0) * MM, ws))
+    return zones
+
+
+def _scene_digest(path: Path, obstacles: list[Shape]) -> str:
+    """sha256 of the scene file and of its meshes' triangles (a mesh file changed is
+    another scene)."""
     h = hashlib.sha256(path.read_bytes())
     for o in obstacles:  # a mesh file changed is another scene
         if o.mesh is not None:
             h.update(np.ascontiguousarray(o.mesh.vertices).tobytes())
             h.update(np.ascontiguousarray(o.mesh.faces).tobytes())
-    digest = h.hexdigest()
-    return Scene(name=f.string("name"), base=base, margin=margin, obstacles=tuple(obstacles),
-                 tool_shapes=tool_shapes, tcp=tcp, risk_zones=tuple(zones), prior=prior,
-                 rack=rack, homes=homes, tasks=tasks, source=path, digest=digest)
+    return h.hexdigest()
