@@ -80,8 +80,10 @@ class SamplePlan:
         out = {}
         for grid in ("theta", "nu"):
             knots, meant = self._went_and_meant(grid)
-            out[grid] = [{"knot": int(i), "meant_rad": [float(x) for x in meant[i]],
-                          "went_rad": [float(x) for x in knots[i]]} for i in self.moved(grid)]
+            moved = self.moved(grid)  # none where nothing was meant
+            out[grid] = [] if meant is None else [
+                {"knot": int(i), "meant_rad": [float(x) for x in meant[i]],
+                 "went_rad": [float(x) for x in knots[i]]} for i in moved]
         return out
 
     def samples(self) -> list[Sample]:
@@ -121,17 +123,7 @@ def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray
     robot = model.robot
     theta = full_grid(theta_nodes)
     nu = full_grid(nu_nodes)
-    centre = (robot.ws_lower[:3] + robot.ws_upper[:3]) / 2
-    rows = np.vstack([theta, (centre if theta0 is None else np.asarray(theta0, float))[None]])
-    S = _pair_surplus(model, rows, nu)  # surplus of (theta row, nu knot)
-    free = S >= KNOT_SLACK
-    # theta0: most nu knots free, then the largest smallest surplus over them
-    score = [(int(free[r].sum()), float(S[r][free[r]].min()) if free[r].any() else -np.inf)
-             for r in range(len(rows))]
-    r0 = (max(range(len(rows)), key=lambda r: score[r]) if theta0 is None
-          else len(rows) - 1)
-    theta0, nu_safe, nu_surplus = rows[r0], free[r0], S[r0]
-    S_theta = S[:len(theta)]
+    theta0, nu_safe, nu_surplus, S_theta = _choose_theta0(model, theta, nu, theta0)
     theta_meant, nu_meant = theta.copy(), nu.copy()
     nodes = theta_nodes
     if degree is not None if respace is None else respace:  # an end plane mostly unsafe
@@ -141,20 +133,7 @@ def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray
             theta = full_grid(nodes)
             S_theta = _pair_surplus(model, theta, nu)
     if degree is not None and not nu_safe.all():
-        nu = nu.copy()
-        lo, hi = robot.ws_lower[3:], robot.ws_upper[3:]
-        options = {}
-        steps = np.array([np.diff(x).min() for x in nu_nodes])
-        cands = {int(j): _cell_candidates(nu[j], steps, lo, hi) for j in np.flatnonzero(~nu_safe)}
-        found = _pair_surplus_each(model, {j: (theta0[None], c) for j, c in cands.items()})
-        for j, cand in cands.items():  # every knot's candidates in one batch
-            sj = found[j][0]
-            ok = sj >= MOVED_SLACK
-            if ok.any():
-                options[j] = (cand[ok], sj[ok])
-        for j, k in _place(nu[nu_safe], {j: c for j, (c, _) in options.items()},
-                           degree).items():
-            nu[j], nu_safe[j], nu_surplus[j] = options[j][0][k], True, options[j][1][k]
+        nu = _move_nu_knots(model, nu, nu_nodes, nu_safe, nu_surplus, theta0, degree)
         moved = np.flatnonzero(np.abs(nu - nu_meant).max(axis=1) > 0)
         if len(moved):  # the theta knots' surplus with the moved wrists
             S_theta = S_theta.copy()
@@ -166,45 +145,8 @@ def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray
     wrist = np.where(safe[:, None], nu[best], np.nan)
     edge = _respaced_edges(theta, theta_nodes, nodes)
     if degree is not None and (not safe.all() or edge):
-        theta = theta.copy()
-        lo, hi = robot.ws_lower[:3], robot.ws_upper[:3]
-        steps = np.array([np.diff(x).min() for x in theta_nodes])
-        ranked = np.argsort(-S_theta, axis=1)[:, :min(WRISTS_TRIED, int(nu_safe.sum()))]
-        options = {}
-        wrists = {}
-        for i in np.flatnonzero(~safe):
-            near = np.flatnonzero(safe & (np.abs(theta - theta[i]) <=
-                                          steps * 1.001).all(axis=1))
-            widx = np.unique(np.concatenate([ranked[i], best[near]]))  # its own, neighbours'
-            wrists[int(i)] = widx[nu_safe[widx]]  # wrists observed at theta0 only
-        pending = list(wrists)
-        for reach in (0.5, 1.0):  # its cell and grid lines, else a step around
-            cands = {i: _cell_candidates(theta[i], steps, lo, hi, reach) for i in pending}
-            found = _pair_surplus_each(model, {i: (cands[i], nu[wrists[i]]) for i in pending})
-            for i in pending:  # every knot's candidates in one batch, in the knots' order
-                sw = found[i]
-                ok = sw.max(axis=1) >= MOVED_SLACK if sw.size else np.zeros(len(sw), bool)
-                if ok.any():
-                    options[i] = (cands[i][ok], sw[ok].max(axis=1),
-                                  wrists[i][sw[ok].argmax(axis=1)])
-            pending = [i for i in pending if i not in options]
-        options = {i: options[i] for i in wrists if i in options}
-        found = _pair_surplus_each(model, {i: (cand, nu[ranked[i]]) for i, cand in edge.items()})
-        for i, cand in edge.items():  # a respaced plane's knot: as far out as is safe
-            widx = ranked[i]
-            sw = found[i]
-            ok = sw.max(axis=1) >= MOVED_SLACK
-            if safe[i] and ok.any():  # its respaced place, or one further out
-                options[i] = (np.vstack([theta[i], cand[ok]]),
-                              np.append(surplus[i], sw[ok].max(axis=1)),
-                              np.append(best[i], widx[sw[ok].argmax(axis=1)]))
-        kept = safe.copy()
-        kept[list(options)] = False
-        for i, k in _place(theta[kept], {i: c for i, (c, _, _) in options.items()},
-                           degree).items():
-            c, si, wi = options[i]
-            theta[i], safe[i], surplus[i], best[i] = c[k], True, si[k], wi[k]
-            wrist[i] = nu[wi[k]]
+        theta = _move_theta_knots(model, theta, theta_nodes, nu, nu_safe, S_theta,
+                                  (safe, surplus, best, wrist), edge, degree)
     default = int(np.argmin(np.abs(nu - (robot.ws_lower[3:] + robot.ws_upper[3:]) / 2)
                             .sum(axis=1)))
     changes = int(np.sum(safe & (best != default)))
@@ -212,6 +154,122 @@ def plan_samples(theta_nodes: tuple[np.ndarray, ...], nu_nodes: tuple[np.ndarray
                       theta_surplus=surplus, nu_knots=nu, nu_safe=nu_safe,
                       nu_surplus=nu_surplus, wrist_changes=changes, theta_meant=theta_meant,
                       nu_meant=nu_meant)
+
+
+def _choose_theta0(model: CollisionModel, theta: np.ndarray, nu: np.ndarray,
+                   theta0: np.ndarray | None,
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """theta0 (3,) rad: the given one, else among the theta knots (N, 3) and the
+    workspace's centre the one with most nu knots (M, 3) free, then the largest smallest
+    surplus over them. -> (theta0, nu_safe (M,), nu_surplus (M,) m, S_theta (N, M) m: the
+    surplus of every theta knot with every nu knot); nu_safe, nu_surplus and S_theta are
+    views of one array."""
+    robot = model.robot
+    centre = (robot.ws_lower[:3] + robot.ws_upper[:3]) / 2
+    rows = np.vstack([theta, (centre if theta0 is None else np.asarray(theta0, float))[None]])
+    S = _pair_surplus(model, rows, nu)  # surplus of (theta row, nu knot)
+    free = S >= KNOT_SLACK
+    # theta0: most nu knots free, then the largest smallest surplus over them
+    score = [(int(free[r].sum()), float(S[r][free[r]].min()) if free[r].any() else -np.inf)
+             for r in range(len(rows))]
+    r0 = (max(range(len(rows)), key=lambda r: score[r]) if theta0 is None
+          else len(rows) - 1)
+    return rows[r0], free[r0], S[r0], S[:len(theta)]
+
+
+def _move_nu_knots(model: CollisionModel, nu: np.ndarray, nu_nodes: tuple[np.ndarray, ...],
+                   nu_safe: np.ndarray, nu_surplus: np.ndarray, theta0: np.ndarray,
+                   degree: int) -> np.ndarray:
+    """Each unsafe nu knot of ``nu`` (M, 3) rad moved within its cell, at ``theta0`` (3,),
+    to the D-optimal safe candidate (MOVED_SLACK). -> the moved knots (M, 3) (a copy);
+    ``nu_safe`` (M,) and ``nu_surplus`` (M,) m are updated in place."""
+    robot = model.robot
+    nu = nu.copy()
+    lo, hi = robot.ws_lower[3:], robot.ws_upper[3:]
+    options = {}
+    steps = np.array([np.diff(x).min() for x in nu_nodes])
+    cands = {int(j): _cell_candidates(nu[j], steps, lo, hi) for j in np.flatnonzero(~nu_safe)}
+    found = _pair_surplus_each(model, {j: (theta0[None], c) for j, c in cands.items()})
+    for j, cand in cands.items():  # every knot's candidates in one batch
+        sj = found[j][0]
+        ok = sj >= MOVED_SLACK
+        if ok.any():
+            options[j] = (cand[ok], sj[ok])
+    for j, k in _place(nu[nu_safe], {j: c for j, (c, _) in options.items()},
+                       degree).items():
+        nu[j], nu_safe[j], nu_surplus[j] = options[j][0][k], True, options[j][1][k]
+    return nu
+
+
+#: a moved theta knot's options: its candidates (k, 3) rad, their surplus (k,) m and
+#: the index of the wrist (nu knot) that gives it (k,)
+_ThetaOptions = dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+def _move_theta_knots(model: CollisionModel, theta: np.ndarray,
+                      theta_nodes: tuple[np.ndarray, ...], nu: np.ndarray, nu_safe: np.ndarray,
+                      S_theta: np.ndarray,
+                      chosen: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+                      edge: dict[int, np.ndarray], degree: int) -> np.ndarray:
+    """Each unsafe theta knot of ``theta`` (N, 3) rad moved (its cell and grid lines, else
+    a step around it) and each knot of a respaced end plane taken back out as far as is
+    safe (``edge``, _respaced_edges), to the D-optimal safe candidates with the wrists
+    ``nu`` (M, 3) observed at theta0 (``nu_safe`` (M,)); ``S_theta`` (N, M) m: the
+    surplus of every knot with every wrist (-inf for an unobserved one). ``chosen``: the
+    knots' (safe (N,), surplus (N,) m, best wrist (N,), wrist (N, 3) rad), updated in
+    place. -> the moved knots (N, 3) (a copy)."""
+    safe, surplus, best, wrist = chosen
+    theta = theta.copy()
+    robot = model.robot
+    lo, hi = robot.ws_lower[:3], robot.ws_upper[:3]
+    steps = np.array([np.diff(x).min() for x in theta_nodes])
+    ranked = np.argsort(-S_theta, axis=1)[:, :min(WRISTS_TRIED, int(nu_safe.sum()))]
+    wrists = {}
+    for u in np.flatnonzero(~safe):
+        near = np.flatnonzero(safe & (np.abs(theta - theta[u]) <=
+                                      steps * 1.001).all(axis=1))
+        widx = np.unique(np.concatenate([ranked[u], best[near]]))  # its own, neighbours'
+        wrists[int(u)] = widx[nu_safe[widx]]  # wrists observed at theta0 only
+    options = _unsafe_options(model, theta, nu, wrists, steps, lo, hi)
+    found = _pair_surplus_each(model, {i: (cand, nu[ranked[i]]) for i, cand in edge.items()})
+    for i, cand in edge.items():  # a respaced plane's knot: as far out as is safe
+        widx = ranked[i]
+        sw = found[i]
+        ok = sw.max(axis=1) >= MOVED_SLACK
+        if safe[i] and ok.any():  # its respaced place, or one further out
+            options[i] = (np.vstack([theta[i], cand[ok]]),
+                          np.append(surplus[i], sw[ok].max(axis=1)),
+                          np.append(best[i], widx[sw[ok].argmax(axis=1)]))
+    kept = safe.copy()
+    kept[list(options)] = False
+    for i, k in _place(theta[kept], {i: c for i, (c, _, _) in options.items()},
+                       degree).items():
+        c, si, wi = options[i]
+        theta[i], safe[i], surplus[i], best[i] = c[k], True, si[k], wi[k]
+        wrist[i] = nu[wi[k]]
+    return theta
+
+
+def _unsafe_options(model: CollisionModel, theta: np.ndarray, nu: np.ndarray,
+                    wrists: dict[int, np.ndarray], steps: np.ndarray, lo: np.ndarray,
+                    hi: np.ndarray) -> _ThetaOptions:
+    """The safe candidates (MOVED_SLACK) of each unsafe knot i of ``theta`` (N, 3) rad
+    with its ``wrists[i]`` (indices into ``nu`` (M, 3)): within its cell and along its
+    grid lines (``steps`` (3,) rad), else within a step around it, inside the box
+    ``lo``..``hi`` (3,); a knot with none is left out. Keyed in the order of ``wrists``."""
+    options: _ThetaOptions = {}
+    pending = list(wrists)
+    for reach in (0.5, 1.0):  # its cell and grid lines, else a step around
+        cands = {i: _cell_candidates(theta[i], steps, lo, hi, reach) for i in pending}
+        found = _pair_surplus_each(model, {i: (cands[i], nu[wrists[i]]) for i in pending})
+        for i in pending:  # every knot's candidates in one batch, in the knots' order
+            sw = found[i]
+            ok = sw.max(axis=1) >= MOVED_SLACK if sw.size else np.zeros(len(sw), bool)
+            if ok.any():
+                options[i] = (cands[i][ok], sw[ok].max(axis=1),
+                              wrists[i][sw[ok].argmax(axis=1)])
+        pending = [i for i in pending if i not in options]
+    return {i: options[i] for i in wrists if i in options}
 
 
 WRISTS_TRIED = 4  # a moved theta knot tries the wrists that kept it freest, and its neighbours'
