@@ -19,7 +19,6 @@ while writing it) is dropped, so only the command in flight is repeated.
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Callable
 from contextlib import nullcontext
 from dataclasses import dataclass, field
@@ -29,6 +28,7 @@ import numpy as np
 
 from .errors import InputError, ProtectiveStop, SafelearnError
 from .fileio import Fields, write_atomic
+from .journal import Lines, append_text, read_lines
 from .records import ROLES, Record, Sample
 from .robot import Robot
 from .safety.collision import CollisionModel
@@ -131,26 +131,16 @@ class Journal:
 def read_journal(path: str | Path, plan_digest: str | None = None) -> Journal:
     """Validate a journal. With ``plan_digest``, refuses a journal written for another
     plan. A ``stop`` line (a protective stop) can only be the last line."""
-    path = Path(path)
-    if not path.exists():
-        raise InputError(path, None, "file not found")
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except UnicodeDecodeError:
-        raise InputError(path, None, "not UTF-8 text") from None
-    lines = text.split("\n")
-    torn = lines[-1] != ""  # no final newline: the last write did not finish
-    if torn and lines[-1].startswith('{"type": "stop"'):
-        raise InputError(path, f"line {len(lines)}", "a protective stop was being recorded "
-                         "when the process died: the campaign was stopped; it is not resumed")
-    lines = [ln for ln in (lines[:-1] if torn else lines) if ln != ""]
-    if not lines:
-        raise InputError(path, None, "empty journal (no header)")
-    try:
-        header = json.loads(lines[0])
-    except json.JSONDecodeError:
-        raise InputError(path, "line 1", "header is not valid JSON") from None
-    if not isinstance(header, dict) or header.get("type") != "header":
+    read = read_lines(path)
+    path, torn = read.path, read.torn
+    if torn and read.tail.startswith('{"type": "stop"'):
+        raise InputError(path, f"line {len(read.lines) + 1}", "a protective stop was being "
+                         "recorded when the process died: the campaign was stopped; it is not "
+                         "resumed")
+    lines = [ln for ln in read.lines if ln != ""]
+    read = Lines(path, lines, read.tail)
+    header = read.header("a campaign journal")
+    if header.get("type") != "header":
         raise InputError(path, "line 1", "first line must be the journal header")
     if plan_digest is not None and header.get("plan_digest") != plan_digest:
         raise InputError(path, "plan_digest", "journal was written for another plan")
@@ -276,9 +266,7 @@ def execute_plan(arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = F
         records, last = journal.readings(), journal.last
         _check_run(path, journal.header.get("run"), run_info, accept_changes)
         if journal.torn:  # drop the torn line before appending
-            data = path.read_bytes()
-            with open(path, "r+b") as fh:
-                fh.truncate(data.rfind(b"\n") + 1)
+            read_lines(path).repair()
         start = last + 1
         if last >= 0:
             with open(path, "a", encoding="utf-8") as fh:
@@ -296,7 +284,7 @@ def execute_plan(arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = F
         if run_info is not None:
             header["run"] = run_info
         with open(path, "w", encoding="utf-8") as fh:
-            _append(fh, json.dumps(header) + "\n")
+            append_text(fh, json.dumps(header) + "\n")
     with open(path, "a", encoding="utf-8") as fh:
         for m in range(start, len(plan.commands)):
             obs = arm.move(plan.commands[m])
@@ -305,7 +293,7 @@ def execute_plan(arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = F
                 _stop(fh, m, deviation, obs)
             k = int(plan.sample_of[m])
             rec = Record.of(plan.samples[k], obs) if k >= 0 else None
-            _append(fh, _line(m, len(records) if rec else None, rec))
+            append_text(fh, _line(m, len(records) if rec else None, rec))
             if rec is not None:
                 records.append(rec)
             if progress is not None:
@@ -342,12 +330,12 @@ def _reenter(arm, plan: TraversalPlan, last: int, model: CollisionModel | None, 
     check = model.validate_segment(obs.q, target)
     # plan_detour returns only waypoints whose straight pieces are certified free
     path = [obs.q, target] if check.free else plan_detour(model, obs.q, target, plan.seed)
-    _append(fh, json.dumps({"type": "reentry", "q": _floats(obs.q), "read": True}) + "\n")
+    append_text(fh, json.dumps({"type": "reentry", "q": _floats(obs.q), "read": True}) + "\n")
     off_plan = getattr(arm, "off_plan", None)  # a simulated arm keeps its noise stream
     with off_plan() if off_plan else nullcontext():
         for q in path[1:]:
             reading = arm.move(q)
-            _append(fh, json.dumps({"type": "reentry", "q": _floats(q)}) + "\n")
+            append_text(fh, json.dumps({"type": "reentry", "q": _floats(q)}) + "\n")
             deviation = _watch(plan, robot, reading, q)
             if not deviation.inside:
                 _stop(fh, last + 1, deviation, reading)
@@ -381,7 +369,7 @@ def remeasure(arm, plan: TraversalPlan, run_dir: str | Path, index: int,  # noqa
         if not deviation.inside:
             _stop(fh, journal.last + 1, deviation, obs)
         rec = Record.of(Sample(was.role, was.knot, was.q), obs)
-        _append(fh, _line(journal.last, index, rec, kind))
+        append_text(fh, _line(journal.last, index, rec, kind))
     return rec
 
 
@@ -406,7 +394,7 @@ def _stop(fh, m: int, deviation: Deviation, obs) -> None:  # noqa: ANN001
             "rotation": _safe_floats(np.asarray(obs.rotation).ravel())}
     try:
         write_atomic(Path(fh.name).with_name(STOPPED), json.dumps(line) + "\n")
-        _append(fh, json.dumps(line) + "\n")
+        append_text(fh, json.dumps(line) + "\n")
     finally:
         raise ProtectiveStop(stop)
 
@@ -423,8 +411,3 @@ def _floats(a: np.ndarray) -> list[float]:
     return [float(x) for x in a]
 
 
-def _append(fh, line: str) -> None:  # noqa: ANN001
-    """Write one journal line and make it durable before anything else happens."""
-    fh.write(line)
-    fh.flush()
-    os.fsync(fh.fileno())

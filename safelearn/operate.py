@@ -47,7 +47,6 @@ size, the kind of movement) and operate.png (error and statistic against movemen
 from __future__ import annotations
 
 import json
-import os
 from collections import deque
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -62,6 +61,7 @@ from .certificates import TOOL_EXTENT, Certificate, certify_task, run_digests
 from .deformation import Deformation
 from .errors import InputError, ProtectiveStop, SafelearnError
 from .fileio import JsonResult, write_atomic
+from .journal import Appender, read_lines, write_header
 from .learners import DecomposedIK
 from .online import (
     CUSUM_K,
@@ -279,23 +279,17 @@ class _Journal:
         if path.exists():
             self.lines = self._read(header)
         else:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            write_atomic(path, json.dumps(header) + "\n")
-        self.fh = open(path, "a", encoding="utf-8")  # noqa: SIM115 - kept for the run
+            write_header(path, header)
+        self.file = Appender(path)
 
     def _read(self, header: dict) -> list[dict]:
-        text = self.path.read_text(encoding="utf-8")
-        if "\n" not in text:  # cut in its header: nothing of the run was made
-            write_atomic(self.path, json.dumps(header) + "\n")
+        read = read_lines(self.path)
+        if not read.lines:  # cut in its header: nothing of the run was made
+            write_header(self.path, header)
             return []
-        rows = text.split("\n")
-        torn = not text.endswith("\n")
-        body = rows[:-1] if not torn else rows
-        try:
-            head = json.loads(body[0])
-        except json.JSONDecodeError:
-            head = None
-        if not isinstance(head, dict) or head.get("format") != FORMAT:
+        body = read.lines + ([read.tail] if read.torn else [])
+        head = read.header(f"a {FORMAT} journal")
+        if head.get("format") != FORMAT:
             raise InputError(self.path, "line 1", f"not a {FORMAT} journal")
         for key in ("model", "run"):
             if head.get(key) != header[key]:
@@ -313,26 +307,22 @@ class _Journal:
                                                 and np.isfinite(rot).all()):
                     raise ValueError
             except (ValueError, KeyError, TypeError, json.JSONDecodeError):
-                if last and torn:  # the last line was being written: it never happened
+                if last and read.torn:  # the last line was being written: it never happened
                     break
                 raise InputError(self.path, f"line {i}", "not a movement line of this "
                                  "journal (damaged): it is refused") from None
             out.append({"q": q, "position": pos, "rotation": rot})
-        if torn:  # drop the torn tail so that the next line starts clean
-            good = "\n".join(body[:len(out) + 1]) + "\n"
-            write_atomic(self.path, good)
+        # a torn tail whole but for its newline is kept; else it is cut off
+        read.repair(keep_tail=len(out) + 1 == len(body))
         return out
 
     def append(self, m: int, obs: Observation) -> None:
-        line = {"m": m, "q": [float(x) for x in obs.q],
-                "position": [float(x) for x in obs.position],
-                "rotation": [float(x) for x in np.asarray(obs.rotation).ravel()]}
-        self.fh.write(json.dumps(line) + "\n")
-        self.fh.flush()
-        os.fsync(self.fh.fileno())
+        self.file.write({"m": m, "q": [float(x) for x in obs.q],
+                         "position": [float(x) for x in obs.position],
+                         "rotation": [float(x) for x in np.asarray(obs.rotation).ravel()]})
 
     def close(self) -> None:
-        self.fh.close()
+        self.file.close()
 
 
 class _Arm:

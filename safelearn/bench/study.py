@@ -38,6 +38,7 @@ import numpy as np
 
 from .. import __version__
 from ..errors import InputError, SafelearnError
+from ..journal import Appender, read_lines, write_header
 
 
 @dataclass(frozen=True)
@@ -112,27 +113,19 @@ class Journal:
         line (a torn last line, from an interruption mid-write, is dropped, and with
         ``repair`` cut off the file). Without a digest and trials (``check``) only the
         form is checked."""
-        from ..fileio import read_text
-
         if self.path.stat().st_size == 0 or b"\n" not in self.path.read_bytes():
             if repair:  # empty, or cut in its header line: nothing to keep
                 self.start()
             return {}
-        lines = read_text(self.path).split("\n")
-        torn = lines[-1] != ""  # a complete file ends with a newline
-        lines = lines[:-1]
-        try:
-            head = json.loads(lines[0])
-        except json.JSONDecodeError:
-            raise InputError(self.path, "line 1", "not a study journal (its first line is not "
-                                           "JSON)") from None
-        if not isinstance(head, dict) or head.get("study") != self.label:
+        read = read_lines(self.path)
+        head = read.header("a study journal")
+        if head.get("study") != self.label:
             raise InputError(self.path, "line 1", f"not a journal of the {self.label} study")
         if self.digest is not None and head.get("digest") != self.digest:
             raise InputError(self.path, "line 1", "written by a study with other options, "
                              "seed or safelearn code: run without --resume to start afresh")
         out: dict[int, dict] = {}
-        for n, line in enumerate(lines[1:], start=2):
+        for n, line in enumerate(read.lines[1:], start=2):
             try:
                 row = json.loads(line)
             except json.JSONDecodeError:
@@ -145,24 +138,18 @@ class Journal:
             if row["trial"] in out:
                 raise InputError(self.path, f"line {n}", f"trial {row['trial']} journaled twice")
             out[row["trial"]] = row["result"]
-        if torn and repair:  # rewrite without the torn tail so that appends start on a fresh line
-            from ..fileio import write_atomic
-
-            write_atomic(self.path, "\n".join(lines) + "\n")
+        if repair:  # cut the torn tail off so that appends start on a fresh line
+            read.repair()
         return out
 
     def start(self) -> None:
         """A new journal holding the header only."""
-        from ..fileio import write_atomic
-
-        head = {"study": self.label, "digest": self.digest, "safelearn": __version__}
-        write_atomic(self.path, json.dumps(head) + "\n")
+        write_header(self.path, {"study": self.label, "digest": self.digest,
+                                 "safelearn": __version__})
 
     def append(self, trial: int, result: dict) -> None:
-        with open(self.path, "a", encoding="utf-8") as fh:
-            fh.write(json.dumps({"trial": trial, "result": result}) + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
+        with Appender(self.path) as fh:
+            fh.write({"trial": trial, "result": result})
 
 
 def check_journal(path: Path, label: str) -> None:
