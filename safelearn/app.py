@@ -26,7 +26,7 @@ import numpy as np
 
 from .aim import aimed_readings
 from .bounds import chi3, reading_noise
-from .campaign import JOURNAL, STOPPED, execute_plan, read_journal, remeasure
+from .campaign import execute_plan, read_journal, remeasure
 from .certificates import (
     Certificate,
     CertificationResult,
@@ -55,12 +55,25 @@ from .planning import (
     probe_candidates,
     probed_of,
 )
-from .probe import Belief, ProbeRefused, belief_of, probe_dir, probe_plan
+from .probe import Belief, ProbeRefused, belief_of, probe_plan
 from .progress import Progress, phase
 from .records import Record
 from .report.render import write_report
 from .resources import data_path
 from .robot import DEG, MM, Robot, load_robot
+from .rundir import (
+    BELIEF,
+    CERT,
+    DEMO_FILES,
+    DRIFT,
+    JOURNAL,
+    PLAN,
+    REPORT,
+    SIM,
+    STOPPED,
+    SUMMARY,
+    probe_dir,
+)
 from .safety.collision import CollisionModel
 from .safety.monitor import Envelope, Stop
 from .safety.plan_meta import ProbeKnots
@@ -214,7 +227,7 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         require_scene(robot, scene)  # can it do the scene's work at all? before anything
     run_dir = Path(run_dir)
     t0 = time.perf_counter()
-    own_plan = run_dir / "plan.json"
+    own_plan = run_dir / PLAN
     plan = None
     if plan_path is not None:
         plan = load_plan(plan_path)
@@ -285,7 +298,7 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
             write_atomic(pdir / STOPPED, json.dumps({"type": "stop", **stop.to_json()}) + "\n")
             camp.stopped(stop)
             raise
-        write_atomic(pdir / "belief.json", json.dumps(belief.to_json(), indent=2) + "\n")
+        write_atomic(pdir / BELIEF, json.dumps(belief.to_json(), indent=2) + "\n")
     if plan is None:
         plan = campaign_plan(robot, bscene, options, belief=believed if probing else None,
                              spent=0 if pplan is None else len(pplan.commands),
@@ -346,7 +359,7 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         probe=belief, risk_zones_true_arm=zones, others_true_arm=others, **checks,
         scene_file=None if scene.source is None else str(Path(scene.source).resolve()),
         scene_digest=scene.digest)
-    write_atomic(run_dir / "summary.json", json.dumps(summary.to_json(), indent=2) + "\n")
+    write_atomic(run_dir / SUMMARY, json.dumps(summary.to_json(), indent=2) + "\n")
     bad = {**(zones or {}), **others}
     worst = [f"{n} ({z.violations} points, closest {z.min_distance_m * 1e3:.1f} mm, margin "
              f"{z.margin_m * 1e3:.0f} mm)" for n, z in bad.items() if z.violations]
@@ -365,8 +378,8 @@ def _probe_plan(pdir: Path, robot: Robot, mrobot: Robot, scene: Scene,
     prior: planning.probe_candidates). With ``check_budget``, a ``--budget`` the probe
     leaves too little of for the fewest knots is refused before anything is saved or moves
     (the knots the probe reads are movements the campaign does not make)."""
-    if resume and (pdir / "plan.json").exists():
-        pplan = load_plan(pdir / "plan.json")
+    if resume and (pdir / PLAN).exists():
+        pplan = load_plan(pdir / PLAN)
     else:
         if (pdir / JOURNAL).exists():
             raise SafelearnError(f"{pdir / JOURNAL} exists: use --resume to continue it, or "
@@ -382,7 +395,7 @@ def _probe_plan(pdir: Path, robot: Robot, mrobot: Robot, scene: Scene,
             spent = len(pplan.commands) - (0 if probed is None else len(probed.samples))
             replace(options, budget=options.budget - spent).knots_per_axis()
         pdir.mkdir(parents=True, exist_ok=True)
-        pplan.save(pdir / "plan.json")
+        pplan.save(pdir / PLAN)
     if pplan.scene_digest != scene.digest:
         raise SafelearnError(f"the probe was planned for another scene than {scene.name!r}")
     return pplan
@@ -472,7 +485,7 @@ class _Campaign:
                                  observations=observations, stopped=stop,
                                  risk_zones_true_arm=zones or None, others_true_arm=others)
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        write_atomic(self.run_dir / "summary.json",
+        write_atomic(self.run_dir / SUMMARY,
                      json.dumps(stopped.to_json(), indent=2) + "\n")
         return stopped
 
@@ -597,7 +610,7 @@ def _check_campaign(run_dir: Path) -> None:
         if (d / STOPPED).exists():
             raise SafelearnError(f"{d}: the campaign was stopped (see {STOPPED}); its model "
                                  "is not certified")
-    path = run_dir / "summary.json"
+    path = run_dir / SUMMARY
     if not path.exists():
         return
     summary = load_json_object(path)
@@ -774,10 +787,6 @@ class DemoResult(JsonResult):
     report: str
 
 
-#: what a demo writes in its folder: a folder that holds nothing else is a previous demo's
-DEMO_FILES = frozenset({"model.json", "model.npz", "journal.jsonl", "summary.json",
-                        "plan.json", "probe", "cert.json", "cert.txt", "sim.json", "report",
-                        "drift.yaml"})
 
 
 def clear_demo_dir(out: Path) -> None:
@@ -809,7 +818,7 @@ def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
          scene: str | Path | None = None, robot: str = "puma560") -> DemoResult:
     """The whole mission on the shipped default scenario.
 
-    A drifted PUMA 560 (robots/puma560_drift_transmission.yaml: encoder offsets, gear
+    A drifted PUMA 560 (drifts/puma560_drift_transmission.yaml: encoder offsets, gear
     error, DH deltas, its gripper 2 mm off) relearns its IK inside the station module of
     scenes/station_rack.yaml without going near the card rack; the learned IK (and the
     nominal one) is certified for the card tasks; the certified tasks insert and extract
@@ -834,14 +843,14 @@ def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
     require_scene(robot, scene)
     clear_demo_dir(out)
     if robot.name == "puma560":
-        drift = load_deformation(data_path("robots", "puma560_drift_transmission.yaml"))
+        drift = load_deformation(data_path("drifts", "puma560_drift_transmission.yaml"))
     else:  # any other robot: a drift of the prior, kept with the run
         import yaml
 
         out.mkdir(parents=True, exist_ok=True)
         drawn = sample_deformation(np.random.default_rng(seed), tool=scene.tcp)
-        write_atomic(out / "drift.yaml", yaml.safe_dump(drawn.to_dict(), sort_keys=False))
-        drift = load_deformation(out / "drift.yaml")
+        write_atomic(out / DRIFT, yaml.safe_dump(drawn.to_dict(), sort_keys=False))
+        drift = load_deformation(out / DRIFT)
     say(f"1/4 relearning {robot.name} drifted by {drift.source.name} in scene {scene.name} "
         "(safe knots, certified motions) ...")
     summary = relearn(robot, drift, RelearnOptions(seed=seed), out, scene=scene,
@@ -864,7 +873,7 @@ def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
         f"(max {learned.ori_max_rad:.2e}), {learned.unreachable} unreachable")
     say("2/4 certifying the card tasks ...")
     cert = certify(out, scene, progress=progress)
-    cert.save(out / "cert.json")
+    cert.save(out / CERT)
     s = cert.summary
     say(f"    learned IK: {s.learned_certified}/{s.tasks} tasks certified; nominal IK: "
         f"{s.nominal_certified}/{s.tasks}")
@@ -872,7 +881,7 @@ def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
     done = [c.task for c in cert.of_model("learned") if c.certified]
     sim = simulate(out, scene, drift, done, cert, progress=progress) if done else None
     if sim:
-        sim.save(out / "sim.json")
+        sim.save(out / SIM)
         m = sim.summary
         worst = max(r.lateral_mm for r in sim.results)
         say(f"    {m.succeeded}/{m.tasks} certified tasks succeeded (worst lateral error "
@@ -880,7 +889,7 @@ def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
     else:
         say("    no task certified: nothing is sent near the rack")
     say("4/4 writing the report ...")
-    page = report(out, out / "report", progress=progress,
+    page = report(out, out / REPORT, progress=progress,
                   command=f"safelearn demo --out {out} --seed {seed} --robot {robot.name} "
                           f"--scene {scene.name}")
     say(f"results in {out}/ (model, plan, journal, summary, cert, sim); report: {page}")

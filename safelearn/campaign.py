@@ -31,12 +31,10 @@ from .fileio import Fields, write_atomic
 from .journal import Lines, append_text, read_lines
 from .records import ROLES, Record, Sample
 from .robot import Robot
+from .rundir import JOURNAL, STOPPED
 from .safety.collision import CollisionModel
 from .safety.monitor import Deviation, Stop
 from .safety.traversal import TraversalPlan, plan_detour
-
-JOURNAL = "journal.jsonl"
-STOPPED = "STOPPED"  # written (atomically) before the stop line: a stop is never lost
 
 
 class UnsafePlan(SafelearnError):

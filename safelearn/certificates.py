@@ -33,13 +33,13 @@ from .bounds import (  # noqa: F401 - forward_pose: a name of this module's API
     forward_pose,
     orientations_checked,
 )
-from .campaign import JOURNAL
 from .errors import SafelearnError
 from .fileio import Fields, JsonResult, as_vector, load_json_object, write_atomic
 from .learners import DecomposedIK
 from .records import Record
 from .robot import Robot
 from .rotation import geodesic
+from .rundir import JOURNAL, MODEL_JSON
 from .safety.scene import Scene
 from .tasks import CardTask, task_collision_model
 
@@ -348,5 +348,5 @@ def run_digests(run_dir: str | Path, scene: Scene, robot: Robot) -> dict[str, st
     def sha(path: Path) -> str:
         return hashlib.sha256(path.read_bytes()).hexdigest()
 
-    return {"model": sha(run_dir / "model.json"), "journal": sha(run_dir / JOURNAL),
+    return {"model": sha(run_dir / MODEL_JSON), "journal": sha(run_dir / JOURNAL),
             "scene": scene.digest, "robot": robot.digest()}

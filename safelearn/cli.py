@@ -95,9 +95,6 @@ def _cmd_urdf(args: argparse.Namespace) -> int:
         raise SafelearnError("give either --robot R (with --out) or --all")
     if args.all:
         for path in sorted(ROBOTS_DIR.glob("*.yaml")):
-            text = path.read_text(encoding="utf-8")
-            if "dh:" not in text:  # deformation files live here too
-                continue
             robot = load_robot(path)
             print(f"wrote {write_urdf(robot, path.with_suffix('.urdf'))}")
         return 0

@@ -20,7 +20,10 @@ import yaml
 
 from .errors import InputError
 from .fileio import Fields, load_yaml_mapping, resolve_named
-from .robot import DEG, MM, N_JOINTS, ROBOTS_DIR, Robot
+from .resources import data_dir
+from .robot import DEG, MM, N_JOINTS, Robot
+
+DRIFTS_DIR = data_dir("drifts")  # the shipped drifts (deformation files)
 
 #: 0-based (table, joint) entries whose delta would break the spherical wrist
 WRIST_BREAKING = (("a_mm", 3), ("a_mm", 4), ("d_mm", 4))
@@ -111,7 +114,7 @@ def load_deformation(path: str | Path) -> Deformation:
     """Read and validate a deformation YAML file (all keys optional; the format is in
     docs/architecture.md). A NAME without a suffix is a shipped deformation file, e.g.
     ``puma560_drift_transmission``."""
-    path = resolve_named(path, ROBOTS_DIR, "deformation", lambda stem: "_drift" in stem)
+    path = resolve_named(path, DRIFTS_DIR, "deformation")
     f = Fields(load_yaml_mapping(path), path)
     f.check_keys({"joint_offsets_deg", "transmission", "dh_delta", "tool_mm", "description"})
     zeros = [0.0] * N_JOINTS

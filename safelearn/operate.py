@@ -56,7 +56,6 @@ import numpy as np
 from .app import load_run
 from .arm import Observation
 from .bounds import validation_test
-from .campaign import STOPPED
 from .certificates import TOOL_EXTENT, Certificate, certify_task, run_digests
 from .deformation import Deformation
 from .errors import InputError, ProtectiveStop, SafelearnError
@@ -86,10 +85,11 @@ from .online import (
     residuals,
     weak_directions,
 )
-from .probe import probe_dir, probe_plan
+from .probe import probe_plan
 from .progress import Progress, phase
 from .robot import DEG, Robot, load_robot
 from .rotation import geodesic
+from .rundir import JOURNAL, OPERATE_PNG, PLAN, REPORT_MD, SERIES, STOPPED, SUMMARY, probe_dir
 from .safety.collision import CollisionModel
 from .safety.monitor import Envelope, Stop
 from .safety.scene import Scene
@@ -101,7 +101,6 @@ from .sim.tasks import simulate_task
 from .tasks import CardTask, TaskRun, Watch, card_tasks, task_collision_model
 
 FORMAT = "safelearn-operate"
-JOURNAL = "journal.jsonl"
 #: a task is certified again, before it runs, when the tracked correction has moved its
 #: predicted tool point by more than this (m; the orientation by this over ORI_LEVER)
 REISSUE_M = 2e-5
@@ -440,7 +439,7 @@ class _Operation:
     # ------------------------------------------------------------ set-up
     def _probe(self):  # noqa: ANN202
         """The targeted campaign's plan: the run's probe plan, else one made now."""
-        path = probe_dir(self.run_dir) / "plan.json"
+        path = probe_dir(self.run_dir) / PLAN
         if path.exists():
             plan = load_plan(path)
         else:
@@ -1005,14 +1004,14 @@ def operate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
         raise
     finally:
         journal.close()
-    write_atomic(out / "summary.json", json.dumps(summary.to_json(), indent=1) + "\n")
+    write_atomic(out / SUMMARY, json.dumps(summary.to_json(), indent=1) + "\n")
     series = np.array(op.series, float).reshape(-1, 4)
-    np.savez(out / "series.npz", movement=series[:, 0], statistic=series[:, 1],
+    np.savez(out / SERIES, movement=series[:, 0], statistic=series[:, 1],
              innovation=series[:, 2], kind=series[:, 3], threshold=op.h)
     from .report.figures import operate_figure
 
-    (out / "operate.png").write_bytes(operate_figure(summary, series, op.h))
-    write_atomic(out / "report.md", report_md(summary))
+    (out / OPERATE_PNG).write_bytes(operate_figure(summary, series, op.h))
+    write_atomic(out / REPORT_MD, report_md(summary))
     return summary
 
 

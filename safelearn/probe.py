@@ -28,7 +28,6 @@ the prior's envelope like any other; every later one against the belief's.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from pathlib import Path
 
 import numpy as np
 
@@ -209,5 +208,3 @@ def belief_of(mrobot: Robot, scene: Scene, records: list[Record],
     return cal, replace(scene, prior=posterior), belief
 
 
-def probe_dir(run_dir: str | Path) -> Path:
-    return Path(run_dir) / PROBE

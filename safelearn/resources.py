@@ -1,8 +1,8 @@
-"""The files shipped inside the package: robots/ and scenes/ (package data).
+"""The files shipped inside the package: robots/, drifts/ and scenes/ (package data).
 
 They are found through :mod:`importlib.resources`, so an installed wheel finds them
-from any directory. In the source tree, the top-level ``robots`` and ``scenes``
-are links to the same folders.
+from any directory. In the source tree, the top-level ``robots``, ``drifts`` and
+``scenes`` are links to the same folders.
 """
 
 from __future__ import annotations
@@ -10,11 +10,11 @@ from __future__ import annotations
 from importlib.resources import files
 from pathlib import Path
 
-KINDS = ("robots", "scenes")
+KINDS = ("robots", "drifts", "scenes")
 
 
 def data_dir(kind: str) -> Path:
-    """Folder of the shipped ``robots`` or ``scenes``.
+    """Folder of the shipped ``robots``, ``drifts`` (deformations) or ``scenes``.
 
     The package is installed as plain files (pip installs wheels unpacked), so the
     resource is a real folder; a zipped install is refused with a clear message.
@@ -30,5 +30,5 @@ def data_dir(kind: str) -> Path:
 
 
 def data_path(kind: str, name: str) -> Path:
-    """A shipped file, e.g. ``data_path("robots", "puma560_drift_geometric.yaml")``."""
+    """A shipped file, e.g. ``data_path("drifts", "puma560_drift_geometric.yaml")``."""
     return data_dir(kind) / name

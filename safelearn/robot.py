@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -166,7 +167,7 @@ class Robot:
         import hashlib
         import json
 
-        payload = {"name": self.name}
+        payload: dict[str, object] = {"name": self.name}
         for key in ("a", "d", "alpha", "theta_offset", "tool", "lower", "upper", "ws_lower",
                     "ws_upper"):
             payload[key] = [float(f"{x:.12g}") for x in getattr(self, key)]
@@ -176,7 +177,7 @@ class Robot:
         text = json.dumps(payload, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()
 
-    def replace(self, **changes) -> Robot:
+    def replace(self, **changes: Any) -> Robot:
         """A copy with some attributes changed (used to apply a drift)."""
         return dataclasses.replace(self, **changes)
 
@@ -188,7 +189,7 @@ class Robot:
 # ------------------------------------------------------------------ loading
 def resolve_robot_path(name_or_path: str | Path) -> Path:
     """``puma560`` -> robots/puma560.yaml; an existing path is used as is."""
-    return resolve_named(name_or_path, ROBOTS_DIR, "robot", lambda stem: "_drift" not in stem)
+    return resolve_named(name_or_path, ROBOTS_DIR, "robot")
 
 
 def load_robot(name_or_path: str | Path) -> Robot:

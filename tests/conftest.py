@@ -41,7 +41,7 @@ def station_run(tmp_path_factory):
     plan, _ = make_plan(load_robot("puma560"), scene, DecomposedConfig(4, 4, "trig", 1), seed=1)
     plan.save(root / "plan.json")
     relearn(load_robot("puma560"),
-            load_deformation(ROOT / "robots" / "puma560_drift_geometric.yaml"),
+            load_deformation(ROOT / "drifts" / "puma560_drift_geometric.yaml"),
             RelearnOptions(basis="trig", degree=1, knots=4), root / "run", scene=scene,
             plan_path=root / "plan.json", n_check=100)
     return root / "run"

@@ -17,7 +17,7 @@ from safelearn.robot import load_robot
 def run_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
     assert main(["relearn", "--robot", "puma560", "--deformation",
-                 str(ROOT / "robots" / "puma560_drift_transmission.yaml"),
+                 str(ROOT / "drifts" / "puma560_drift_transmission.yaml"),
                  "--out", str(out / "r")]) == 0
     return out / "r"
 
@@ -45,7 +45,7 @@ def test_relearn_writes_run_dir(run_dir):
 
 def test_ik_solves_drifted_poses(run_dir, tmp_path):
     robot = load_robot("puma560")
-    drift = load_deformation(ROOT / "robots" / "puma560_drift_transmission.yaml")
+    drift = load_deformation(ROOT / "drifts" / "puma560_drift_transmission.yaml")
     q = np.random.default_rng(1).uniform(robot.ws_lower, robot.ws_upper, (50, 6))
     write_poses(tmp_path / "p.csv", drift.fk(robot, q))
     far = drift.fk(robot, q[:2])
@@ -157,7 +157,7 @@ def test_relearn_in_the_bare_scene_is_the_papers_setting(tmp_path, monkeypatch):
 
     model = load_model(out)
     robot = load_scene("bare").mission_robot(load_robot("puma560"))
-    arm = SimulatedArm(robot, load_deformation(ROOT / "robots" /
+    arm = SimulatedArm(robot, load_deformation(ROOT / "drifts" /
                                                "puma560_drift_geometric_flange.yaml"))
     q = np.radians([[-128.24, -146.69, 73.42, 153.38, 11.13, -57.57],
                     [-113.75, -194.16, 46.92, -34.85, -0.54, -92.37],
@@ -193,7 +193,7 @@ def test_fk_and_ik_round_trip_via_files(run_dir, tmp_path):
     q = np.random.default_rng(5).uniform(robot.ws_lower, robot.ws_upper, (20, 6))
     write_joints(tmp_path / "q.csv", q)
     assert main(["fk", "--robot", "puma560", "--deformation",
-                 str(ROOT / "robots" / "puma560_drift_transmission.yaml"), "--joints",
+                 str(ROOT / "drifts" / "puma560_drift_transmission.yaml"), "--joints",
                  str(tmp_path / "q.csv"), "--out", str(tmp_path / "p.csv")]) == 0
     assert main(["ik", str(run_dir), "--poses", str(tmp_path / "p.csv"),
                  "--out", str(tmp_path / "s.csv")]) == 0

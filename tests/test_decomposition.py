@@ -91,7 +91,7 @@ def test_trig_degree1_exact_for_geometric_drift(puma, rng):
 
 
 def test_trig_degree2_captures_transmission_error(puma):
-    drift = load_deformation(ROOT / "robots" / "puma560_drift_transmission.yaml")
+    drift = load_deformation(ROOT / "drifts" / "puma560_drift_transmission.yaml")
     _, ik1, arm = learn(puma, drift, n_theta=3, n_nu=3, basis="trig", degree=1)
     _, ik2, _ = learn(puma, drift, n_theta=5, n_nu=5, basis="trig", degree=2)
     _, T = workspace_poses(puma, arm)
@@ -102,7 +102,7 @@ def test_trig_degree2_captures_transmission_error(puma):
 
 @pytest.mark.parametrize("basis", ["psom", "trig"])
 def test_residual_mode_beats_plain_on_the_same_movements(puma, basis):
-    drift = load_deformation(ROOT / "robots" / "puma560_drift_geometric.yaml")
+    drift = load_deformation(ROOT / "drifts" / "puma560_drift_geometric.yaml")
     kw = {"n_theta": 4, "n_nu": 4, "basis": basis, "degree": 1}
     _, plain, arm = learn(puma, drift, **kw)
     _, resid, _ = learn(puma, drift, residual=True, **kw)

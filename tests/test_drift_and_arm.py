@@ -85,8 +85,8 @@ def test_wrist_breaking_delta_in_file_is_refused(tmp_path):
 
 
 def test_shipped_deformations_load():
-    g = load_deformation(ROOT / "robots" / "puma560_drift_geometric.yaml")
-    t = load_deformation(ROOT / "robots" / "puma560_drift_transmission.yaml")
+    g = load_deformation(ROOT / "drifts" / "puma560_drift_geometric.yaml")
+    t = load_deformation(ROOT / "drifts" / "puma560_drift_transmission.yaml")
     assert not g.has_transmission and t.has_transmission
     assert g.tool is not None and t.tool is not None
 

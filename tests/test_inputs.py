@@ -17,7 +17,7 @@ from safelearn.errors import InputError, SafelearnError
 from safelearn.robot import load_robot
 
 PUMA = yaml.safe_load((ROOT / "robots" / "puma560.yaml").read_text())
-DRIFT = yaml.safe_load((ROOT / "robots" / "puma560_drift_transmission.yaml").read_text())
+DRIFT = yaml.safe_load((ROOT / "drifts" / "puma560_drift_transmission.yaml").read_text())
 
 
 def write(tmp_path, name, data):

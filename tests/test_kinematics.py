@@ -80,7 +80,7 @@ def test_cli_fk_matches_independent_dh(tmp_path, robot_name, deformation):
     write_joints(tmp_path / "q.csv", q)
     argv = ["fk", "--robot", robot_name, "--joints", str(tmp_path / "q.csv"),
             "--out", str(tmp_path / "p.csv")]
-    dfile = None if deformation is None else ROOT / "robots" / deformation
+    dfile = None if deformation is None else ROOT / "drifts" / deformation
     if dfile is not None:
         argv += ["--deformation", str(dfile)]
     assert main(argv) == 0

@@ -15,7 +15,7 @@ from safelearn.robot import load_robot
 from safelearn.safety.scene import load_scene
 from safelearn.tasks import card_tasks
 
-GEOMETRIC = ROOT / "robots" / "puma560_drift_geometric.yaml"
+GEOMETRIC = ROOT / "drifts" / "puma560_drift_geometric.yaml"
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +80,7 @@ def test_a_drift_the_model_never_saw_fails_in_simulation_and_is_not_certified(ru
     """Simulating with another arm than the one that was learned: tasks fail, and the
     certificates of that run say nothing about this arm (the case a false certificate
     would be); the check below shows the simulation can fail."""
-    other = ROOT / "robots" / "puma560_drift_transmission.yaml"
+    other = ROOT / "drifts" / "puma560_drift_transmission.yaml"
     out = tmp_path / "sim.json"
     assert main(["simulate", str(run), "--scene", "station_rack", "--deformation", str(other),
                  "--task", "insert_slot0", "--out", str(out)]) == 0
@@ -391,7 +391,8 @@ def test_the_certify_study_reports_tightness_and_a_bound_that_failed():
 def test_the_demo_never_removes_a_users_files(tmp_path, capsys):
     """`demo --out DIR` on a folder of one's own (or `.`): refused in one line, exit 2,
     nothing removed; a previous demo's folder (only what a demo writes) is cleared."""
-    from safelearn.app import DEMO_FILES, clear_demo_dir
+    from safelearn.app import clear_demo_dir
+    from safelearn.rundir import DEMO_FILES
 
     mine = tmp_path / "X"
     (mine / "my_thesis").mkdir(parents=True)

@@ -112,7 +112,7 @@ def test_an_outlier_mid_campaign_is_a_protective_stop(tmp_path, plan_path, stati
 
     scene, robot = station
     plan = load_plan(plan_path)
-    arm = OutlierArm(robot, load_deformation(ROOT / "robots" / "puma560_drift_geometric.yaml"))
+    arm = OutlierArm(robot, load_deformation(ROOT / "drifts" / "puma560_drift_geometric.yaml"))
     arm.fault_at = int(np.flatnonzero(plan.sample_of >= 0)[20])
     arm.offset = np.array([0.0, 1.2 * plan.envelope.position_m, 0.0])
     with pytest.raises(ProtectiveStop) as info:
@@ -140,7 +140,7 @@ def test_distances_are_honest(station, plan_path):
     d = true_distances(robot, scene, None, plan.commands)
     assert set(d) == {"rack", "other obstacles", "self"}
     assert d["rack"].min_distance_m > d["self"].min_distance_m  # self no longer counts
-    drift = load_deformation(ROOT / "robots" / "puma560_drift_transmission.yaml")
+    drift = load_deformation(ROOT / "drifts" / "puma560_drift_transmission.yaml")
     shift = drift.tool - scene.tcp
     assert np.abs(shift).max() > 1e-3  # this drift moves the tool point
     for a, b in zip(real_scene(scene, drift).tool_shapes, scene.tool_shapes, strict=True):
@@ -338,7 +338,7 @@ def test_a_reading_that_disagrees_with_the_others_is_not_learned_from(plan_path,
 
     scene, robot = station
     plan = load_plan(plan_path)
-    drift = load_deformation(ROOT / "robots" / "puma560_drift_geometric.yaml")
+    drift = load_deformation(ROOT / "drifts" / "puma560_drift_geometric.yaml")
     clean = execute_plan(SimulatedArm(robot, drift), plan, tmp_path / "clean")
     learner = learner_for(plan, load_robot("puma560"), scene)
     model = learner.fit(clean)

@@ -11,14 +11,15 @@ from conftest import ROOT
 from safelearn.cli import main
 from safelearn.deformation import load_deformation
 from safelearn.errors import InputError, ProtectiveStop, SafelearnError
-from safelearn.operate import JOURNAL, READS, OperateOptions, operate
-from safelearn.probe import probe_dir, probe_plan
+from safelearn.operate import READS, OperateOptions, operate
+from safelearn.probe import probe_plan
 from safelearn.robot import DEG, load_robot
+from safelearn.rundir import JOURNAL, probe_dir
 from safelearn.safety.scene import load_scene
 from safelearn.safety.traversal import load_plan
 from safelearn.sim.faults import ArmStalled, parse_fault
 
-GEOMETRIC = ROOT / "robots" / "puma560_drift_geometric.yaml"
+GEOMETRIC = ROOT / "drifts" / "puma560_drift_geometric.yaml"
 
 
 @pytest.fixture(scope="module")

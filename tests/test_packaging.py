@@ -61,9 +61,11 @@ def test_the_wheel_ships_the_data_and_the_api(installed):
         assert name in names
     proc = run(installed, "-c", "from safelearn.resources import data_dir; "
                "print(sorted(p.name for p in data_dir('robots').iterdir())); "
-               "print(sorted(p.name for p in data_dir('scenes').iterdir()))")
+               "print(sorted(p.name for p in data_dir('scenes').iterdir())); "
+               "print(sorted(p.name for p in data_dir('drifts').iterdir()))")
     assert proc.returncode == 0, proc.stderr
     assert "puma560.yaml" in proc.stdout and "station_rack.yaml" in proc.stdout
+    assert "puma560_drift_transmission.yaml" in proc.stdout
 
 
 def test_the_installed_command_relearns_from_another_folder(installed):

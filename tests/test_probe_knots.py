@@ -16,7 +16,7 @@ from safelearn.robot import load_robot
 from safelearn.safety.scene import load_scene
 from safelearn.safety.traversal import load_plan
 
-GEOMETRIC = data_path("robots", "puma560_drift_geometric.yaml")
+GEOMETRIC = data_path("drifts", "puma560_drift_geometric.yaml")
 
 
 def _run(out, faults=None, resume=False):

@@ -324,7 +324,7 @@ def test_executor_refuses_other_robot_and_uncertified_plans(small_plan, tmp_path
 def test_campaign_in_the_station_learns_and_keeps_away_from_the_rack(small_plan, tmp_path):
     plan, _, scene = small_plan
     robot = load_robot("puma560")
-    drift = load_deformation(ROOT / "robots" / "puma560_drift_geometric.yaml")
+    drift = load_deformation(ROOT / "drifts" / "puma560_drift_geometric.yaml")
     mrobot = scene.mission_robot(robot)
     arm = SimulatedArm(mrobot, drift)
     records = execute_plan(arm, plan, tmp_path)

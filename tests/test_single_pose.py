@@ -13,7 +13,7 @@ from safelearn.errors import SafelearnError
 from safelearn.ik import pose_errors
 from safelearn.learners import DecomposedConfig, DecomposedLearner, nominal_ik, single, solving
 from safelearn.records import run_samples
-from safelearn.robot import ROBOTS_DIR, load_robot
+from safelearn.robot import load_robot
 from safelearn.rotation import nearest_rotation, project_so3
 from safelearn.sim.arm import SimulatedArm
 
@@ -24,7 +24,7 @@ TOOL = np.array([0.0, 0.0, 0.12])
 def drifted():
     """A relearned PUMA (trig degree 2, 5 knots per axis, gear-error drift) and its arm."""
     robot = load_robot("puma560").replace(tool=TOOL.copy())
-    arm = SimulatedArm(robot, load_deformation(ROBOTS_DIR / "puma560_drift_transmission.yaml"))
+    arm = SimulatedArm(robot, load_deformation("puma560_drift_transmission"))
     learner = DecomposedLearner(robot, DecomposedConfig(5, 5, "trig", 2))
     return learner.fit(run_samples(arm, learner.samples())), arm
 
@@ -244,7 +244,7 @@ def test_the_pose_near_q5_0_that_the_search_leaves_at_a_joint_limit(puma):
     nominal q4/q6 split 100 deg off; the search stops at the q4 limit (residual 4e-5 >
     1e-5); the valley starts find it, in a batch and one pose at a time."""
     robot = puma.replace(tool=TOOL.copy())
-    arm = SimulatedArm(robot, load_deformation(ROBOTS_DIR / "puma560_drift_geometric.yaml"))
+    arm = SimulatedArm(robot, load_deformation("puma560_drift_geometric"))
     learner = DecomposedLearner(robot, DecomposedConfig(5, 5, "trig", 2))
     model = learner.fit(run_samples(arm, learner.samples()))
     q = np.radians([[-54.71, -155.093, 33.537, -74.549, -0.493, -84.667]])

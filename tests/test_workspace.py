@@ -23,7 +23,7 @@ from safelearn.workspace import (
     swept_reach,
 )
 
-GEOMETRIC = ROOT / "robots" / "puma560_drift_geometric.yaml"
+GEOMETRIC = ROOT / "drifts" / "puma560_drift_geometric.yaml"
 
 
 @pytest.fixture(scope="module")

@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -27,7 +28,7 @@ from ..deformation import load_deformation
 from ..fileio import JsonResult
 from ..learners import DecomposedConfig
 from ..planning import RelearnOptions, make_plan
-from ..robot import ROBOTS_DIR, load_robot
+from ..robot import Robot, load_robot
 from ..safety.collision import CollisionModel
 from ..safety.scene import load_scene
 from ..sim.audit import executed_path
@@ -70,6 +71,9 @@ class CampaignRow(JsonResult):
     def of(cls, scene: str, method: str, drift: str, s: app.RelearnSummary, costs: dict,
            total_s: float) -> CampaignRow:
         c, p = s.simulated_check, s.plan
+        # the bench's campaigns check their model (n_check) on a grid plan (make_plan)
+        assert c is not None and c.pos_p99_mm is not None
+        assert p.knots_unsafe is not None and p.wrist_changes is not None
         return cls(scene=scene, method=method, drift=drift, noise_mm=s.noise_mm,
                    movements=s.movements, probe_movements=s.probe_movements, costs=costs,
                    observations=s.observations, via_points=s.via_points,
@@ -111,7 +115,7 @@ CAMPAIGNS = [
 QUICK = {("station_rack", "trig2"), ("bare", "trig1_k3")}
 
 
-def plan_check(robot) -> dict:  # noqa: ANN001
+def plan_check(robot: Robot) -> dict:
     """The issue's plan: 6 knots per axis in both grids in the station."""
     scene = load_scene("station_rack")
     plan, _ = make_plan(robot, scene, DecomposedConfig(6, 6, "trig", 1), seed=0)
@@ -133,7 +137,7 @@ def campaign_row(shared: dict, item: dict) -> dict:
     scene_name, name, drift_name, target = (item["scene"], item["name"], item["drift"],
                                             item["target"])
     opts = RelearnOptions(**item["options"])
-    drift = load_deformation(ROBOTS_DIR / f"{drift_name}.yaml")
+    drift = load_deformation(drift_name)
     t = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp) / f"{scene_name}_{name}"
@@ -158,7 +162,7 @@ def _line(row: dict) -> str:
             f"{row['pos_max_mm']:.3g}), {row['ori_mean_rad']:.3g} rad{missed(row)}")
 
 
-def run(out: Path, say, quick: bool = False,  # noqa: ANN001
+def run(out: Path, say: Callable[[str], None], quick: bool = False,
         study: StudyOptions | None = None) -> dict:
     """Every campaign of CAMPAIGNS (quick: those of QUICK, 100 check poses) and the plan
     check, as the trials of a study (bench/study.py: in process or on Dask workers,
@@ -209,7 +213,7 @@ def markdown(result: dict) -> str:
     lines = ["# What relearning costs: inside the station, in the open, bare", "",
              "Reproduce with `safelearn bench campaign --out reports/`. Each campaign runs "
              "through `safelearn relearn` (the probe where the scene has obstacles, the plan "
-             "for its belief, the campaign, the fit). Drifts: `robots/puma560_drift_*.yaml` "
+             "for its belief, the campaign, the fit). Drifts: `drifts/puma560_drift_*.yaml` "
              "(geometric: encoder offsets, DH deltas, gripper; transmission: also gear "
              "error; `_flange`: the same with the bare flange as the tool point). Errors on "
              f"{n} random collision-free workspace poses of the drifted arm (simulation; an "

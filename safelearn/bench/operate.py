@@ -1,7 +1,7 @@
 """``safelearn bench operate``: months of work in the station, relearning on-line.
 
 Three campaigns of the demo's mission (the PUMA in scenes/station_rack.yaml, drifted by
-robots/puma560_drift_transmission.yaml) are the bases: ``clean`` (readings without noise,
+drifts/puma560_drift_transmission.yaml) are the bases: ``clean`` (readings without noise,
 ``--seed``), ``noisy`` (0.02 mm of reading noise, seed + 1) and ``noisy05`` (0.05 mm,
 seed + 2). On them, each scenario is one ``safelearn operate`` run (a trial of a study:
 in process or on Dask workers):

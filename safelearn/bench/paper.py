@@ -14,21 +14,22 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 from pathlib import Path
+from typing import TypedDict, Unpack
 
 import numpy as np
 
-from ..deformation import Deformation, load_deformation, sample_deformation
-from ..ik import ErrorStats
-from ..learners import DecomposedConfig, DecomposedLearner, nominal_ik
+from ..deformation import DRIFTS_DIR, Deformation, load_deformation, sample_deformation
+from ..ik import ErrorStats, IKSolver
+from ..learners import DecomposedConfig, DecomposedIK, DecomposedLearner, nominal_ik
 from ..learners.standard import StandardLearner
 from ..records import run_samples
-from ..robot import ROBOTS_DIR, Robot, load_robot
+from ..robot import Robot, load_robot
 from ..sim.arm import SimulatedArm
 from ..sim.evaluation import ErrorCheck, evaluate
 
 #: the paper's Table 1 (standard) and Table 2 (decomposed): movements, pos mean/std mm,
 #: ori mean/std rad
-PAPER = {
+PAPER: dict[str, list[tuple[int, float, float, float, float]]] = {
     "standard": [(64, 591, 234, 2.145, 0.655), (729, 195, 132, 0.316, 0.253),
                  (4096, 38, 50, 0.138, 0.163)],
     "decomposed": [(54, 57.7, 27.2, 0.420, 0.255), (128, 9.7, 6.0, 0.158, 0.150),
@@ -37,10 +38,43 @@ PAPER = {
 }
 N_POSES = 400
 TOOL = (0.0, 0.0, 0.12)  # the gripper the drifted arms carry in the target experiments
+
+
+class _Variant(TypedDict, total=False):
+    """Keyword options of a DecomposedConfig beside its grids (those the experiments set)."""
+
+    basis: str
+    degree: int
+    k: int
+    residual: bool
+
+
+class _Options(_Variant, total=False):
+    """Keyword options of a DecomposedConfig, its grids too."""
+
+    n_theta: int | tuple[int, int, int]
+    n_nu: int | tuple[int, int, int]
+
+
+class _RowLabel(TypedDict, total=False):
+    """What a row of a table is labelled with: its knots per axis or its drift's seed."""
+
+    knots_per_axis: int
+    seed: int
+
+
+class _RowExtra(_RowLabel, total=False):
+    """The optional fields of a :class:`TableRow`."""
+
+    extra_movements: int
+    total_movements: int
+    fit_s: float
+
+
 #: the Local PSOM configuration for the residual target (<= 256 movements): knots where
 #: the deviation varies most (joint 4 spans 280 deg; joint 1 is absorbed by the base-turned
 #: deviation), sub-grid = whole grid
-PSOM_RESIDUAL_256 = {"n_theta": (4, 5, 5), "n_nu": (6, 5, 5), "basis": "psom", "k": 6,
+PSOM_RESIDUAL_256: _Options = {"n_theta": (4, 5, 5), "n_nu": (6, 5, 5), "basis": "psom", "k": 6,
                      "residual": True}
 
 Say = Callable[[str], None]
@@ -63,7 +97,8 @@ class TableRow(ErrorStats):
     seed: int | None = field(default=None, metadata={"omit_none": True})
 
     @classmethod
-    def of(cls, check: ErrorCheck, movements: int, **extra) -> TableRow:
+    def of(  # type: ignore[override]  # a row of an evaluation, not of two error arrays
+            cls, check: ErrorCheck, movements: int, **extra: Unpack[_RowExtra]) -> TableRow:
         stats = {f.name: getattr(check, f.name) for f in fields(ErrorStats)}
         return cls(**stats, movements=movements, unreachable=check.unreachable,
                    queries_per_s=check.queries_per_s, **extra)
@@ -74,7 +109,7 @@ class TableRow(ErrorStats):
 
 
 def decomposed_row(robot: Robot, drift: Deformation | None, cfg: DecomposedConfig,
-                   q_test: np.ndarray, **extra) -> tuple[dict, object]:
+                   q_test: np.ndarray, **extra: Unpack[_RowLabel]) -> tuple[dict, DecomposedIK]:
     arm = SimulatedArm(robot, drift)
     learner = DecomposedLearner(robot, cfg)
     t = time.perf_counter()
@@ -101,8 +136,9 @@ def relearning_tables(robot: Robot, drift: Deformation, q_test: np.ndarray, say:
     arm = SimulatedArm(robot, drift)
     nominal = evaluate(nominal_ik(robot), arm, q_test)
     tables: dict[str, list[dict]] = {f"{label}_nominal": [TableRow.of(nominal, 0).to_json()]}
-    variants = {"psom": dict(basis="psom"), "psom_residual": dict(basis="psom", residual=True),
-                "trig1": dict(basis="trig", degree=1), "trig2": dict(basis="trig", degree=2)}
+    variants: dict[str, _Variant] = {
+        "psom": dict(basis="psom"), "psom_residual": dict(basis="psom", residual=True),
+        "trig1": dict(basis="trig", degree=1), "trig2": dict(basis="trig", degree=2)}
     for name, kw in variants.items():
         rows = []
         for n in range(3, 9):
@@ -119,7 +155,7 @@ def relearning_tables(robot: Robot, drift: Deformation, q_test: np.ndarray, say:
 
 def targets(robot: Robot, q_test: np.ndarray, draws: int, say: Say) -> dict:
     """The issue's targets on fresh drifts (seeds 2000 + i, never used for tuning)."""
-    experiments = {
+    experiments: dict[str, tuple[_Options, bool, dict[str, float]]] = {
         "trig_geometric_60": (dict(n_theta=3, n_nu=3, basis="trig", degree=1), False,
                               {"movements": 60, "pos_mean_mm": 1e-6, "ori_mean_rad": 1e-8}),
         "trig_transmission_256": (dict(n_theta=5, n_nu=5, basis="trig", degree=2), True,
@@ -152,7 +188,7 @@ def targets(robot: Robot, q_test: np.ndarray, draws: int, say: Say) -> dict:
 
 def speed(robot: Robot, say: Say, n: int = 10000, repeats: int = 3) -> dict:
     """Best-of-``repeats`` queries/s of batched IK, for both learners."""
-    drift = load_deformation(ROBOTS_DIR / "puma560_drift_transmission.yaml")
+    drift = load_deformation("puma560_drift_transmission")
     arm = SimulatedArm(robot, drift)
     q = np.random.default_rng(7).uniform(robot.ws_lower, robot.ws_upper, (n, 6))
     T = arm.true_pose(q)
@@ -165,14 +201,14 @@ def speed(robot: Robot, say: Say, n: int = 10000, repeats: int = 3) -> dict:
         model = learner.fit(run_samples(arm, learner.samples()))
         model.solve(T[:20])  # build the seed tables
         out[name] = _rate(model, T, repeats)
-    learner = StandardLearner(robot, n=4)
-    model = learner.fit(run_samples(SimulatedArm(robot), learner.samples()))
-    out["direct_psom_n4"] = _rate(model, T[:400], 1)
+    direct = StandardLearner(robot, n=4)
+    dmodel = direct.fit(run_samples(SimulatedArm(robot), direct.samples()))
+    out["direct_psom_n4"] = _rate(dmodel, T[:400], 1)
     say("  speed (queries/s): " + ", ".join(f"{k} {v:.0f}" for k, v in out.items()))
     return out
 
 
-def _rate(model, T: np.ndarray, repeats: int) -> float:  # noqa: ANN001
+def _rate(model: IKSolver, T: np.ndarray, repeats: int) -> float:
     best = np.inf
     for _ in range(repeats):
         t = time.perf_counter()
@@ -199,7 +235,7 @@ def run(out: Path, say: Say, quick: bool = False, draws: int = 10) -> dict:
     if not quick:
         for label, name in (("transmission", "puma560_drift_transmission.yaml"),
                             ("geometric", "puma560_drift_geometric.yaml")):
-            tables.update(relearning_tables(robot, load_deformation(ROBOTS_DIR / name), q_test,
+            tables.update(relearning_tables(robot, load_deformation(DRIFTS_DIR / name), q_test,
                                             say, label))
     tgt = targets(robot, q_test, 2 if quick else draws, say)
     spd = speed(robot, say, n=2000 if quick else 10000)

@@ -13,8 +13,9 @@ import json
 import random
 import shutil
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import yaml
 
@@ -25,7 +26,8 @@ BAD_VALUES = [None, "abc", float("nan"), float("inf"), -1e12, 1e12, [], [1.0], {
               True, "DELETE"]
 
 
-def _paths(node, prefix=()):  # noqa: ANN001, ANN202
+def _paths(node: Any, prefix: tuple[str | int, ...] = (),
+           ) -> Iterator[tuple[str | int, ...]]:  # node: any JSON value
     if isinstance(node, dict):
         for k, v in node.items():
             yield (*prefix, k)
@@ -36,7 +38,7 @@ def _paths(node, prefix=()):  # noqa: ANN001, ANN202
             yield from _paths(v, (*prefix, i))
 
 
-def _mutate(data, rng: random.Random):  # noqa: ANN001, ANN202
+def _mutate(data: Any, rng: random.Random) -> Any:  # data: any JSON value
     data = json.loads(json.dumps(data))
     paths = list(_paths(data))
     if not paths:
@@ -143,7 +145,7 @@ def formats(work: Path) -> dict[str, tuple[Path, Callable, Callable]]:
     """Each format: a valid example, its loader, its structural mutation."""
     from ..campaign import read_journal
     from ..csvio import read_joints, read_poses, write_joints, write_poses
-    from ..deformation import load_deformation
+    from ..deformation import DRIFTS_DIR, load_deformation
     from ..learners import DecomposedConfig, DecomposedLearner
     from ..model_io import load_model, save_model
     from ..planning import make_plan
@@ -175,7 +177,7 @@ def formats(work: Path) -> dict[str, tuple[Path, Callable, Callable]]:
 
     return {
         "robot": (ROBOTS_DIR / "puma560.yaml", load_robot, mutate_yaml),
-        "deformation": (ROBOTS_DIR / "puma560_drift_transmission.yaml", load_deformation,
+        "deformation": (DRIFTS_DIR / "puma560_drift_transmission.yaml", load_deformation,
                         mutate_yaml),
         "scene": (SCENES_DIR / "station_rack.yaml", load_scene, mutate_yaml),
         "plan": (plan_path, load_plan, mutate_json),
@@ -262,7 +264,7 @@ def kill_trial(shared: dict, item: dict) -> dict:
 
 def kill_and_resume(trials: int, seed: int, work: Path,
                     study: StudyOptions | None = None, journal: Path | None = None,
-                    say=None) -> dict:  # noqa: ANN001
+                    say: Callable[[str], None] | None = None) -> dict:
     """``trials`` kill trials (kill_trial) as a study; their counts."""
     study = study or StudyOptions(workers=1)
     items = [{"trial": t, "seed": trial_seed(seed, 1, t)} for t in range(trials)]
@@ -334,7 +336,7 @@ def scene_case(shared: dict, item: dict) -> dict:
 
 def random_scene_invariant(cases: int, seed: int, work: Path,
                            study: StudyOptions | None = None, journal: Path | None = None,
-                           say=None) -> dict:  # noqa: ANN001
+                           say: Callable[[str], None] | None = None) -> dict:
     """``cases`` random scenes (scene_case) as a study; their counts."""
     study = study or StudyOptions(workers=1)
     items = [{"trial": c, "seed": trial_seed(seed, 2, c)} for c in range(cases)]
@@ -350,7 +352,7 @@ def random_scene_invariant(cases: int, seed: int, work: Path,
             "violations": sum(r["violations"] for r in rows)}
 
 
-def run(out: Path, say, quick: bool = False,  # noqa: ANN001
+def run(out: Path, say: Callable[[str], None], quick: bool = False,
         study: StudyOptions | None = None) -> dict:
     """The mutations (in this process), then the kills and the random scenes as studies
     (in process or on Dask workers; reliability_{kills,scenes}.trials.jsonl in ``out``)."""
@@ -362,7 +364,7 @@ def run(out: Path, say, quick: bool = False,  # noqa: ANN001
     if study.resume:
         check_journal(kills_journal, "reliability_kills")
         check_journal(scenes_journal, "reliability_scenes")
-    result = {"inputs": {}, "seed": study.seed, "ran_on": study.where()}
+    result: dict[str, Any] = {"inputs": {}, "seed": study.seed, "ran_on": study.where()}
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         for k, (name, (path, loader, structural)) in enumerate(formats(work).items()):

@@ -19,6 +19,7 @@ import os
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from typing import TypeVar, cast
 
 import numpy as np
 
@@ -30,7 +31,7 @@ from ..learners import DecomposedConfig, DecomposedLearner, nominal_ik
 from ..learners.standard import StandardLearner
 from ..pinocchio_model import PinocchioModel
 from ..records import run_samples
-from ..robot import ROBOTS_DIR, Robot, load_robot
+from ..robot import Robot, load_robot
 from ..sim.arm import SimulatedArm
 from .peers import Peer, dh_fk, rtb_ik_lm, trac_ik
 
@@ -43,6 +44,8 @@ CORRECT_POSES = 100000
 POS_LIMIT_MM = 1e-3
 #: the targets (issue: fast single-pose IK)
 SINGLE_MEDIAN_US = 150.0
+
+_T = TypeVar("_T")
 
 
 @contextmanager
@@ -61,7 +64,8 @@ def one_core() -> Iterator[None]:
         os.sched_setaffinity(0, before)
 
 
-def _true_robot(robot: Robot, drift: Deformation | None) -> tuple[Robot, Callable]:
+def _true_robot(robot: Robot, drift: Deformation | None,
+                ) -> tuple[Robot, Callable[[np.ndarray], np.ndarray]]:
     """The drifted arm as a DH robot and its commanded-to-real joint map (for dh_fk)."""
     if drift is None:
         return robot, lambda q: q
@@ -76,14 +80,14 @@ def _checked(robot: Robot, drift: Deformation | None, T: np.ndarray, q: np.ndarr
     return pose_errors(T[ok], dh_fk(real, joints(q[ok]))) if ok.any() else (np.zeros(0),) * 2
 
 
-def _best_of(fn: Callable[[], object], repeats: int = REPEATS) -> tuple[float, object]:
+def _best_of(fn: Callable[[], _T], repeats: int = REPEATS) -> tuple[float, _T]:
     """Shortest wall time (s) of ``repeats`` runs of fn, and the last run's result."""
     best, out = np.inf, None
     for _ in range(repeats):
         t = time.perf_counter()
         out = fn()
         best = min(best, time.perf_counter() - t)
-    return best, out
+    return best, cast(_T, out)  # repeats >= 1: fn's result
 
 
 def _latencies(solve_one: Callable[[int], tuple[np.ndarray, bool]], n: int,
@@ -99,6 +103,7 @@ def _latencies(solve_one: Callable[[int], tuple[np.ndarray, bool]], n: int,
             times[i] = time.perf_counter() - t
         if best is None or np.median(times) < np.median(best[0]):
             best = (times, qs, oks)
+    assert best is not None  # REPEATS >= 1 runs
     return best
 
 
@@ -121,10 +126,10 @@ def _row(name: str, kind: str, n: int, seconds: float | None, times: np.ndarray 
     return row
 
 
-def speed(say, quick: bool = False) -> dict:  # noqa: ANN001
+def speed(say: Callable[[str], None], quick: bool = False) -> dict:
     """Batch throughput and single-pose latency of every solver (see the module)."""
     robot = load_robot("puma560").replace(tool=TOOL.copy())
-    drift = load_deformation(ROBOTS_DIR / "puma560_drift_transmission.yaml")
+    drift = load_deformation("puma560_drift_transmission")
     arm = SimulatedArm(robot, drift)
     n_batch, n_single = (2000, 200) if quick else (BATCH, SINGLE_POSES)
     n_peer = 100 if quick else PEER_POSES
@@ -216,14 +221,14 @@ def _targets(rows: list[dict]) -> dict:
     return out
 
 
-def correctness(say, quick: bool = False) -> dict:  # noqa: ANN001
+def correctness(say: Callable[[str], None], quick: bool = False) -> dict:
     """0 false unreachable and every solution within POS_LIMIT_MM (see the module)."""
     robot = load_robot("puma560").replace(tool=TOOL.copy())
     n = 3000 if quick else CORRECT_POSES
     drifts = [("nominal", None),
-              ("geometric", load_deformation(ROBOTS_DIR / "puma560_drift_geometric.yaml")),
+              ("geometric", load_deformation("puma560_drift_geometric")),
               ("transmission",
-               load_deformation(ROBOTS_DIR / "puma560_drift_transmission.yaml")),
+               load_deformation("puma560_drift_transmission")),
               ("random_seed_5", sample_deformation(np.random.default_rng(5), transmission=True,
                                                    tool=TOOL))]
     rows = []
@@ -240,7 +245,9 @@ def correctness(say, quick: bool = False) -> dict:  # noqa: ANN001
         sol = model.solve(T)
         dt = time.perf_counter() - t
         xstar = T[:, :3, 3] - T[:, :3, :3] @ model.v
-        searched = int((~model._from_closed_form(T, xstar).ok).sum())
+        closed = model._from_closed_form(T, xstar)
+        assert closed is not None  # the PUMA 560 has a closed form
+        searched = int((~closed.ok).sum())
         real, joints = _true_robot(robot, drift)
         pos, ori = pose_errors(T[sol.ok], dh_fk(real, joints(sol.q[sol.ok])))
         # beyond the reach: the same orientations with the tool point 2 m from the base

@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -35,16 +36,16 @@ from ..planning import RelearnOptions
 from ..resources import data_path
 from ..robot import load_robot
 from ..rotation import geodesic
-from ..safety.scene import load_scene
+from ..safety.scene import Scene, load_scene
 from ..scene_check import rack_shifted
 from ..sim.tasks import simulate_task
 from ..tasks import STEP, CardTask, card_lever
-from ..workspace import cells_holding, default_regions
+from ..workspace import Region, WorkspaceResult, cells_holding, default_regions
 
 TARGET_FRACTION, TARGET_S = 0.95, 300.0
 
 
-def _cells(ws, name: str) -> dict[str, list[dict]]:  # noqa: ANN001
+def _cells(ws: WorkspaceResult, name: str) -> dict[str, list[dict]]:
     out: dict[str, list[dict]] = {}
     for c in ws.cells[name]:
         if c["status"] == "certified":
@@ -52,14 +53,15 @@ def _cells(ws, name: str) -> dict[str, list[dict]]:  # noqa: ANN001
     return out
 
 
-def random_tasks(regions, ws, scene, rng, n: int, lever: float,  # noqa: ANN001
-                 ) -> list[tuple]:
+def random_tasks(regions: list[Region], ws: WorkspaceResult, scene: Scene,
+                 rng: np.random.Generator, n: int, lever: float,
+                 ) -> list[tuple[Region, np.ndarray, CardTask]]:
     """``n`` random insertions inside the learned IK's certified cells of ``ws`` (those a
     task is certified by membership in): (region, shift (3,) m in the module, CardTask)
     each. The shift moves the slot (and the task); the tool's rotation and the depth are
     drawn inside the region."""
     spec = scene.tasks
-    out = []
+    out: list[tuple[Region, np.ndarray, CardTask]] = []
     while len(out) < n:
         r = regions[int(rng.integers(len(regions)))]
         d = np.array([rng.uniform(-r.half[0], r.half[0]), 0.0,
@@ -82,12 +84,12 @@ def random_tasks(regions, ws, scene, rng, n: int, lever: float,  # noqa: ANN001
     return out
 
 
-def run(out: Path, say, quick: bool = False, seed: int = 0) -> dict:  # noqa: ANN001
+def run(out: Path, say: Callable[[str], None], quick: bool = False, seed: int = 0) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     tasks_n, poses_n = (50, 500) if quick else (1000, 10000)
     robot = load_robot("puma560")
     scene = load_scene("station_rack")
-    drift = load_deformation(data_path("robots", "puma560_drift_transmission.yaml"))
+    drift = load_deformation(data_path("drifts", "puma560_drift_transmission.yaml"))
     rng = np.random.default_rng(seed + 17)
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp) / "run"

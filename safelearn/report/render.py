@@ -18,12 +18,24 @@ from pathlib import Path
 import numpy as np
 
 from ..bounds import RISK_SIGMA
-from ..campaign import JOURNAL, read_journal
+from ..campaign import read_journal
 from ..certificates import CertificationResult, run_digests
 from ..errors import InputError, SafelearnError
 from ..fileio import Fields, load_json_object, write_atomic
 from ..model_io import load_model
 from ..robot import load_robot
+from ..rundir import (
+    CERT,
+    JOURNAL,
+    PLAN,
+    REPORT_HTML,
+    REPORT_JSON,
+    REPORT_MD,
+    SIM,
+    SUMMARY,
+    WS,
+    probe_dir,
+)
 from ..safety.scene import Scene, load_scene
 from ..safety.traversal import load_plan
 from ..tasks import SimulationResult
@@ -37,7 +49,6 @@ CURVES = {"decomposed": "decomposed, Local PSOM (the paper's setting, geometric 
           "transmission_trig2": "decomposed, trig basis of degree 2, with gear error"}
 
 REPORTS_DIR = Path(__file__).resolve().parents[2] / "reports"  # the source tree's benchmarks
-CERT, SIM, WS = "cert.json", "sim.json", "ws.json"
 
 
 def _campaign(f: Fields) -> dict:
@@ -57,7 +68,7 @@ def _campaign(f: Fields) -> dict:
 def learned_scene(run_dir: Path, summary: dict) -> Scene:
     """The scene a run was learned in: the file it records (when it is still there and
     unchanged), else the shipped scene of that name."""
-    f = Fields(summary, run_dir / "summary.json")
+    f = Fields(summary, run_dir / SUMMARY)
     recorded = summary.get("scene_file")
     if isinstance(recorded, str) and Path(recorded).is_file():
         scene = load_scene(recorded)
@@ -75,7 +86,7 @@ def gather(run_dir: Path, scene: Scene | None = None) -> tuple[dict, dict, objec
     """(the report's numbers, the figures as PNG bytes, the interactive 3-D view: a plotly
     Figure), in ``scene`` (default: the one the run was learned in), whose tool must be
     the model's."""
-    path = run_dir / "summary.json"
+    path = run_dir / SUMMARY
     summary = load_json_object(path)
     if "scene" not in summary:
         raise SafelearnError(f"{run_dir}: not a campaign run (no scene in summary.json)")
@@ -101,7 +112,7 @@ def gather(run_dir: Path, scene: Scene | None = None) -> tuple[dict, dict, objec
         raise InputError(run_dir / SIM, "scene", f"simulates scene {sim.scene!r}, but the run "
                          f"is in {scene.name!r}")
     records = read_journal(run_dir / JOURNAL).records
-    probe = run_dir / "probe" / JOURNAL  # the knots the probe read are the run's knots too
+    probe = probe_dir(run_dir) / JOURNAL  # the knots the probe read are the run's knots too
     if probe.exists():
         records = records + [r for r in read_journal(probe).records
                              if r.role in ("theta", "nu")]
@@ -151,7 +162,7 @@ def gather(run_dir: Path, scene: Scene | None = None) -> tuple[dict, dict, objec
         figs["workspace"] = workspace_figure(maps, ws.offset_mm, ws.angle_deg)
         numbers["workspace"]["map"] = {m: {"regions": names, "share": grid.tolist()}
                                        for m, (names, grid) in maps.items()}
-    plan = load_plan(run_dir / "plan.json") if (run_dir / "plan.json").exists() else None
+    plan = load_plan(run_dir / PLAN) if (run_dir / PLAN).exists() else None
     view = scene_view(robot, scene, knots, task_q, plan, [c.task for c in inserted])
     return numbers, figs, view
 
@@ -282,8 +293,8 @@ def write_report(run_dir: str | Path, out: str | Path, scene: Scene | None = Non
                        "command": command or f"safelearn report {run_dir} --out {out}"}
     md = markdown(numbers)
     out.mkdir(parents=True, exist_ok=True)
-    write_atomic(out / "report.json", json.dumps(numbers, indent=1) + "\n")
-    write_atomic(out / "report.md", md)
+    write_atomic(out / REPORT_JSON, json.dumps(numbers, indent=1) + "\n")
+    write_atomic(out / REPORT_MD, md)
     for name, png in figs.items():
         write_atomic(out / f"{name}.png", png)
     imgs = "".join(f'<figure><img alt="{k}" src="data:image/png;base64,'
@@ -300,8 +311,8 @@ def write_report(run_dir: str | Path, out: str | Path, scene: Scene | None = Non
                if numbers.get("workspace") else "") +
             "<h2>Figures (for print)</h2>"
             f"{imgs}</body></html>\n")
-    write_atomic(out / "report.html", page)
-    return out / "report.html"
+    write_atomic(out / REPORT_HTML, page)
+    return out / REPORT_HTML
 
 
 PASS = {"certified", "yes", "success"}
