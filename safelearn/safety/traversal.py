@@ -16,101 +16,31 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import ClassVar
+from typing import Any
 
 import numpy as np
 
-from ..errors import InputError, SafelearnError
-from ..fileio import Fields, JsonResult, as_vector, load_json_object, write_atomic
+from ..errors import InputError
+from ..fileio import Fields, as_vector, load_json_object, write_atomic
 from ..records import ROLES, Sample
 from .collision import CollisionModel, SegmentCheck
+from .detours import PlanningFailed, certified_detour, plan_detour
 from .monitor import Envelope
 from .plan_meta import PlanMeta
+from .plan_summary import PlanSummary
 
 FORMAT = "safelearn-plan"
 VERSION = 2  # 2: the metadata inside the digest (a version-1 plan is planned again)
 
 
-class PlanningFailed(SafelearnError):
-    """No certified path was found between two commands."""
-
-
-@dataclass(frozen=True)
-class PlanSummary(JsonResult):
-    """The figures of a plan (the ``summary`` of PLAN.json; m, rad, s).
-
-    Traversal: ``detours`` (OMPL detours), ``via_points`` (commands that observe
-    nothing, home excluded), ``min_clearance_m`` / ``min_surplus_m`` over every
-    certified motion, the global ``margin_m`` and ``risk_margins_m`` per zone, the
-    ``joint_travel_rad`` of the plan against the plain serpentine, ``commands``,
-    ``planning_s``, ``max_step_rad`` between two checks. Grid plans (made by
-    ``safelearn plan``) add ``knots_per_axis``, ``fit_condition`` (trig: per grid,
-    None for a PSOM), ``knots_total``, ``knots_unsafe`` and ``wrist_changes``.
-    """
-
-    detours: int
-    via_points: int
-    min_clearance_m: float
-    min_surplus_m: float
-    margin_m: float
-    risk_margins_m: dict
-    joint_travel_rad: float
-    joint_travel_serpentine_rad: float
-    commands: int
-    planning_s: float
-    max_step_rad: float
-    knots_per_axis: int | None = None
-    fit_condition: dict | None = None
-    knots_total: int | None = None
-    knots_unsafe: int | None = None
-    wrist_changes: int | None = None
-
-    GRID_KEYS: ClassVar[tuple[str, ...]] = ("knots_per_axis", "fit_condition", "knots_total",
-                                            "knots_unsafe", "wrist_changes")
-
-    def to_json(self) -> dict:
-        out = super().to_json()
-        if self.knots_per_axis is None:  # a traversal of given samples, not a grid plan
-            out = {k: v for k, v in out.items() if k not in self.GRID_KEYS}
-        return out
-
-    def text(self) -> str:
-        """One line for the CLI."""
-        knots = ("" if self.knots_total is None else
-                 f"{self.knots_total} knots, {self.knots_unsafe} unsafe, {self.wrist_changes} "
-                 "wrist changes, ")
-        return (f"{knots}{self.detours} detours, {self.commands} commands, min clearance "
-                f"{self.min_clearance_m * 1e3:.1f} mm, joint travel {self.joint_travel_rad:.1f} "
-                f"rad (serpentine {self.joint_travel_serpentine_rad:.1f}), planned in "
-                f"{self.planning_s:.1f} s")
-
-    @classmethod
-    def from_json(cls, f: Fields) -> PlanSummary:
-        """Validated from the ``summary`` object of a plan file."""
-        def num(key: str, low: float | None = None) -> float:
-            return f.number(key, low=low)
-
-        risk = f.sub("risk_margins_m")
-        grid = {}
-        if f.has("knots_per_axis"):
-            fc = f.data.get("fit_condition")
-            if fc is not None:
-                fc_f = f.sub("fit_condition")
-                fc = {k: fc_f.number(k, low=0) for k in fc_f.data}
-            grid = {"knots_per_axis": int(num("knots_per_axis", 2)), "fit_condition": fc,
-                    "knots_total": int(num("knots_total", 0)),
-                    "knots_unsafe": int(num("knots_unsafe", 0)),
-                    "wrist_changes": int(num("wrist_changes", 0))}
-        return cls(detours=int(num("detours", 0)), via_points=int(num("via_points", 0)),
-                   min_clearance_m=num("min_clearance_m"), min_surplus_m=num("min_surplus_m"),
-                   margin_m=num("margin_m", 0),
-                   risk_margins_m={k: risk.number(k, low=0) for k in risk.data},
-                   joint_travel_rad=num("joint_travel_rad", 0),
-                   joint_travel_serpentine_rad=num("joint_travel_serpentine_rad", 0),
-                   commands=int(num("commands", 2)), planning_s=num("planning_s", 0),
-                   max_step_rad=num("max_step_rad", 0), **grid)
+def _section(f: Fields, key: str) -> Fields:
+    """The required mapping ``key`` of ``f`` (missing: the InputError of Fields.sub)."""
+    sub = f.sub(key)
+    assert sub is not None  # required: Fields.sub raises when it is missing
+    return sub
 
 
 # ------------------------------------------------------------------ ordering
@@ -187,122 +117,6 @@ def serpentine_samples(samples: list[Sample], shapes: dict[str, tuple]) -> list[
 def travel(Q: np.ndarray) -> float:
     """Joint travel sum of |dq| (rad) along a command sequence (n, 6)."""
     return float(np.abs(np.diff(Q, axis=0)).sum())
-
-
-# ------------------------------------------------------------------ detours
-# RRTConnect's budget per attempt, in work, not seconds: about 7 s here (the station's
-# detours take at most 700 iterations)
-DETOUR_ITERATIONS = 2_000
-DETOUR_CAP_S = 120.0  # s: a last-resort cap on one attempt's time
-
-
-class _Budget:
-    """OMPL's termination condition for a detour: ``n`` evaluations (one per iteration of
-    the planner), so that whether a detour is found does not depend on how fast or how
-    loaded the machine is; ``cap_s`` of wall-clock time stops a runaway attempt, and says
-    so (``timed_out``)."""
-
-    def __init__(self, n: int, cap_s: float) -> None:
-        self.left, self.cap_s, self.timed_out = n, cap_s, False
-        self.end = time.monotonic() + cap_s
-
-    def __call__(self) -> bool:
-        self.left -= 1
-        if self.left < 0:
-            return True
-        if time.monotonic() > self.end:
-            self.timed_out = True
-            return True
-        return False
-
-
-def plan_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed: int,
-                extra: float = 0.004) -> list[np.ndarray]:
-    """Joint-space waypoints qa, ..., qb (RRTConnect + simplification) whose straight pieces
-    are certified free; raises PlanningFailed. ``extra`` (m) is added to the clearance
-    OMPL must keep, so that the continuous certification afterwards succeeds."""
-    return certified_detour(model, qa, qb, seed, extra)[0]
-
-
-def certified_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed: int,
-                     extra: float = 0.004) -> tuple[list[np.ndarray], list[SegmentCheck]]:
-    """:func:`plan_detour`'s waypoints and the certification of each straight piece as it
-    is travelled (qa towards qb)."""
-    from ompl import base as ob
-    from ompl import geometric as og
-    from ompl import util as ou
-
-    robot = model.robot
-    ou.setLogLevel(ou.LogLevel.LOG_NONE)
-    ends = float(model.surplus(np.array([qa, qb])).min())
-    if ends < 0:
-        raise PlanningFailed("a detour must start and end at free configurations")
-    # OMPL gives every generator it creates (the sampler, the simplifier's, the nearest-
-    # neighbour structure's) a seed drawn from one process-wide sequence; re-seeding that
-    # sequence here, before any of this detour's objects exist, makes the detour a function
-    # of ``seed`` alone, whatever was planned before in this process (a study's worker).
-    ou.RNG.setSeed(int(seed) + 1)
-    pads = [min(p, ends / 2) for p in (extra, 2 * extra, 4 * extra)]
-    for pad in dict.fromkeys(pads):  # each distinct pad once (near a tight end all are one)
-        space = ob.RealVectorStateSpace(6)
-        bounds = ob.RealVectorBounds(6)
-        for j in range(6):
-            bounds.setLow(j, float(robot.lower[j]))
-            bounds.setHigh(j, float(robot.upper[j]))
-        space.setBounds(bounds)
-        ss = og.SimpleSetup(space)
-
-        def valid(state, pad=pad) -> bool:  # noqa: ANN001
-            q = np.array([state[j] for j in range(6)])
-            return bool(model.is_free(q[None], pad)[0])
-
-        ss.setStateValidityChecker(valid)
-        si = ss.getSpaceInformation()
-        si.setStateValidityCheckingResolution(0.002)
-        start, goal = space.allocState(), space.allocState()
-        start[0:6] = [float(x) for x in qa]
-        goal[0:6] = [float(x) for x in qb]
-        ss.setStartAndGoalStates(start, goal)
-        ss.setPlanner(og.RRTConnect(si))
-        budget = _Budget(DETOUR_ITERATIONS, DETOUR_CAP_S)
-        solved = ss.solve(ob.PlannerTerminationCondition(budget))
-        if budget.timed_out:  # the one way a detour could depend on the machine: said
-            raise SafelearnError(f"a detour took more than {budget.cap_s:.0f} s "
-                                 f"(its budget is {DETOUR_ITERATIONS} iterations): the "
-                                 "machine is too loaded to plan reproducibly")
-        if not solved or not ss.haveExactSolutionPath():
-            continue
-        ss.simplifySolution()  # no time limit: the same result however fast the machine
-        path = og.PathGeometric(ss.getSolutionPath())
-        pts = [np.array(list(s[0:6])) for s in path.getStates()]
-        pts[0], pts[-1] = np.array(qa, float), np.array(qb, float)
-        pts, checks = _shortcut(model, pts)
-        if all(c.free for c in checks):
-            return pts, checks
-    raise PlanningFailed(f"no certified detour found between {np.round(qa, 3).tolist()} and "
-                         f"{np.round(qb, 3).tolist()}")
-
-
-def _shortcut(model: CollisionModel, pts: list[np.ndarray],
-              ) -> tuple[list[np.ndarray], list[SegmentCheck]]:
-    """The detour's waypoints with every one the arm can skip left out: from each kept
-    waypoint, straight to the furthest later one whose straight motion is certified free
-    (OMPL's simplification smooths its path with splines, which adds waypoints, and
-    checks states at its own resolution; every via point is a movement of the plan), and
-    the certification of each piece kept, as travelled; it stops at the first piece that
-    is not free (the detour is then not certified)."""
-    out, checks, i = [pts[0]], [], 0
-    while i < len(pts) - 1:
-        for j in range(len(pts) - 1, i, -1):
-            check = model.validate_segment(pts[i], pts[j])
-            if check.free or j == i + 1:
-                break
-        out.append(pts[j])
-        checks.append(check)
-        if not check.free:
-            break
-        i = j
-    return out, checks
 
 
 # ------------------------------------------------------------------ the plan
@@ -397,28 +211,19 @@ def _detour_piece(model: CollisionModel, leg: tuple) -> tuple[list, list] | None
 
 def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, seed: int,
                scene_name: str, scene_digest: str, meta: PlanMeta | None = None,
-               progress=None, grid_shapes: dict | None = None,  # noqa: ANN001
-               pool=None) -> TraversalPlan:  # noqa: ANN001
+               progress: Callable[..., object] | None = None,
+               grid_shapes: dict | None = None, pool: Any = None) -> TraversalPlan:
     """Order the samples (nu-grid first, then theta-grid), certify every motion, detour
     where needed, from and back to ``home``. A sample no certified detour reaches is left
     out (listed in ``meta.unreached_samples``); the next one is tried from where the
-    arm is. ``pool`` (a study's, bench/study.py) works out the motions and detours on its
-    workers: the same plan."""
+    arm is. ``progress``: ``f(done, total)`` of the motions. ``pool`` (a study's,
+    bench/study.py: its ``map(fn, shared, items)``) works out the motions and detours on
+    its workers: the same plan."""
     t0 = time.perf_counter()
     robot = model.robot
     if not model.is_free(home[None])[0]:
         raise PlanningFailed("the home pose is not free with the margin")
-    groups = [[i for i, s in enumerate(samples) if s.role not in ("theta", "validation")],
-              [i for i, s in enumerate(samples) if s.role == "theta"],
-              [i for i, s in enumerate(samples) if s.role == "validation"]]
-    order, cur = [], home
-    for g in groups:
-        if not g:
-            continue
-        Q = np.array([samples[i].q for i in g])
-        o = order_knots(model, cur, Q)
-        order += [g[k] for k in o]
-        cur = Q[o[-1]]
+    order = _visiting_order(model, samples, home)
     targets = [home] + [samples[i].q for i in order] + [home]
     tags = [-1] + order + [-1]
     # Each straight motion from target k-1 to k, and a detour where it is not free, is a
@@ -428,6 +233,57 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
     if pool is not None:
         legs = [(targets[k - 1], targets[k], seed + k) for k in range(1, len(targets))]
         ahead = dict(enumerate(pool.map(_leg_piece, model, legs), start=1))
+    commands, sample_of, segments, detours, unreached = _traverse(
+        model, targets, tags, ahead, home, seed, progress)
+    cmds = np.array(commands)
+    meta = replace(meta or PlanMeta(), unreached_samples=tuple(int(k) for k in unreached))
+    summary = PlanSummary(
+        detours=detours, via_points=int(np.sum(np.array(sample_of) < 0)) - 2,
+        min_clearance_m=float(min(g.check.min_clearance for g in segments)),
+        min_surplus_m=float(min(g.check.min_surplus for g in segments)),
+        margin_m=model.scene.margin,
+        risk_margins_m={z.name: z.margin for z in model.scene.risk_zones},
+        joint_travel_rad=travel(cmds),
+        joint_travel_serpentine_rad=travel(np.vstack([home, *serpentine_samples(
+            samples, grid_shapes or {}), home])),
+        commands=len(cmds), planning_s=time.perf_counter() - t0,
+        max_step_rad=float(max(g.check.max_step for g in segments)))
+    return TraversalPlan(robot_name=robot.name, robot_digest=robot.digest(),
+                         scene_name=scene_name, scene_digest=scene_digest, seed=seed,
+                         samples=list(samples), commands=cmds,
+                         sample_of=np.array(sample_of), segments=segments, summary=summary,
+                         envelope=Envelope.from_prior(robot, model.scene.prior), meta=meta)
+
+
+def _visiting_order(model: CollisionModel, samples: list[Sample], home: np.ndarray,
+                    ) -> list[int]:
+    """Indices into ``samples``: the nu-grid's (and every role but theta and validation)
+    first, then the theta-grid's, then the validation poses, each group ordered by
+    :func:`order_knots` from where the previous one ended (from ``home`` (6,) rad)."""
+    groups = [[i for i, s in enumerate(samples) if s.role not in ("theta", "validation")],
+              [i for i, s in enumerate(samples) if s.role == "theta"],
+              [i for i, s in enumerate(samples) if s.role == "validation"]]
+    order: list[int] = []
+    cur = home
+    for g in groups:
+        if not g:
+            continue
+        Q = np.array([samples[i].q for i in g])
+        o = order_knots(model, cur, Q)
+        order += [g[k] for k in o]
+        cur = Q[o[-1]]
+    return order
+
+
+def _traverse(model: CollisionModel, targets: list[np.ndarray], tags: list[int],
+              ahead: dict[int, tuple[SegmentCheck, tuple[list, list] | None]],
+              home: np.ndarray, seed: int, progress: Callable[..., object] | None,
+              ) -> tuple[list[np.ndarray], list[int], list[PlanSegment], int, list[int]]:
+    """The certified commands through ``targets`` (k, 6) rad, from the first (home):
+    straight where free, else by a detour (``ahead``'s where it was worked out for the
+    motion the arm does make), else by way of home; ``tags``: each target's sample index
+    (-1: home). -> (commands, their sample index or -1, segments, detours, the samples
+    left out)."""
     commands, sample_of, segments = [targets[0]], [-1], []
     detours, unreached = 0, []
     # (target index, postponed): a sample no detour reaches from where the arm is goes
@@ -449,6 +305,7 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
             if route is None and tags[k] >= 0 and not late and len(work) > 1:
                 work.insert(len(work) - 1, (k, True))
                 continue
+            pts: list[np.ndarray] | None
             if route is not None:
                 pts, checks = route
             else:
@@ -469,24 +326,7 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
                 segments.append(PlanSegment(len(commands) - 2, len(commands) - 1, True, c))
         if progress is not None and not late:
             progress(k, len(targets) - 1)
-    commands = np.array(commands)
-    meta = replace(meta or PlanMeta(), unreached_samples=tuple(int(k) for k in unreached))
-    summary = PlanSummary(
-        detours=detours, via_points=int(np.sum(np.array(sample_of) < 0)) - 2,
-        min_clearance_m=float(min(g.check.min_clearance for g in segments)),
-        min_surplus_m=float(min(g.check.min_surplus for g in segments)),
-        margin_m=model.scene.margin,
-        risk_margins_m={z.name: z.margin for z in model.scene.risk_zones},
-        joint_travel_rad=travel(commands),
-        joint_travel_serpentine_rad=travel(np.vstack([home, *serpentine_samples(
-            samples, grid_shapes or {}), home])),
-        commands=len(commands), planning_s=time.perf_counter() - t0,
-        max_step_rad=float(max(g.check.max_step for g in segments)))
-    return TraversalPlan(robot_name=robot.name, robot_digest=robot.digest(),
-                         scene_name=scene_name, scene_digest=scene_digest, seed=seed,
-                         samples=list(samples), commands=commands,
-                         sample_of=np.array(sample_of), segments=segments, summary=summary,
-                         envelope=Envelope.from_prior(robot, model.scene.prior), meta=meta)
+    return commands, sample_of, segments, detours, unreached
 
 
 def _via_home(model: CollisionModel, commands: list[np.ndarray], qb: np.ndarray,
@@ -538,7 +378,7 @@ def load_plan(path: str | Path) -> TraversalPlan:
         raise InputError(path, "version", f"a {FORMAT} file of version {data.get('version')}, "
                          f"not {VERSION} (version 1 left its metadata outside the digest): "
                          "plan it again")
-    rf, sf = f.sub("robot"), f.sub("scene")
+    rf, sf = _section(f, "robot"), _section(f, "scene")
     raw_samples = data.get("samples")
     if not isinstance(raw_samples, list) or not raw_samples:
         raise f.error("samples", "must be a non-empty list")
@@ -564,7 +404,7 @@ def load_plan(path: str | Path) -> TraversalPlan:
     if not isinstance(raw_segs, list):
         raise f.error("segments", "must be a list of certified segments")
     meta = PlanMeta.from_json(data.get("meta"), path)
-    summary = PlanSummary.from_json(f.sub("summary"))
+    summary = PlanSummary.from_json(_section(f, "summary"))
     for i, g in enumerate(raw_segs):
         gf = Fields(g if isinstance(g, dict) else {}, path, f"segments[{i}].")
         check = SegmentCheck(bool(gf.data.get("free")), gf.number("min_surplus_m"),
@@ -576,7 +416,7 @@ def load_plan(path: str | Path) -> TraversalPlan:
                          scene_name=sf.string("name"), scene_digest=sf.string("digest"),
                          seed=int(f.number("seed")), samples=samples, commands=commands,
                          sample_of=np.array(so), segments=segs,
-                         summary=summary, envelope=Envelope.from_json(f.sub("envelope")),
+                         summary=summary, envelope=Envelope.from_json(_section(f, "envelope")),
                          meta=meta)
     if f.string("digest") != plan.digest():
         raise f.error("digest", "the plan's contents do not match its digest (altered or "

@@ -1,0 +1,135 @@
+"""Detours: where the straight joint motion between two commands is not free, OMPL's
+RRTConnect in the 6-D joint space bounded by the hardware limits, simplified, cut to the
+waypoints the arm cannot skip, each straight piece certified (CollisionModel.
+validate_segment). A detour is a function of its ends and seed alone (joint angles in rad,
+clearances in m).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from ..errors import SafelearnError
+from .collision import CollisionModel, SegmentCheck
+
+
+class PlanningFailed(SafelearnError):
+    """No certified path was found between two commands."""
+
+
+# RRTConnect's budget per attempt, in work, not seconds: about 7 s here (the station's
+# detours take at most 700 iterations)
+DETOUR_ITERATIONS = 2_000
+DETOUR_CAP_S = 120.0  # s: a last-resort cap on one attempt's time
+
+
+class _Budget:
+    """OMPL's termination condition for a detour: ``n`` evaluations (one per iteration of
+    the planner), so that whether a detour is found does not depend on how fast or how
+    loaded the machine is; ``cap_s`` of wall-clock time stops a runaway attempt, and says
+    so (``timed_out``)."""
+
+    def __init__(self, n: int, cap_s: float) -> None:
+        self.left, self.cap_s, self.timed_out = n, cap_s, False
+        self.end = time.monotonic() + cap_s
+
+    def __call__(self) -> bool:
+        self.left -= 1
+        if self.left < 0:
+            return True
+        if time.monotonic() > self.end:
+            self.timed_out = True
+            return True
+        return False
+
+
+def plan_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed: int,
+                extra: float = 0.004) -> list[np.ndarray]:
+    """Joint-space waypoints qa, ..., qb (RRTConnect + simplification) whose straight pieces
+    are certified free; raises PlanningFailed. ``extra`` (m) is added to the clearance
+    OMPL must keep, so that the continuous certification afterwards succeeds."""
+    return certified_detour(model, qa, qb, seed, extra)[0]
+
+
+def certified_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed: int,
+                     extra: float = 0.004) -> tuple[list[np.ndarray], list[SegmentCheck]]:
+    """:func:`plan_detour`'s waypoints and the certification of each straight piece as it
+    is travelled (qa towards qb)."""
+    from ompl import base as ob
+    from ompl import geometric as og
+    from ompl import util as ou
+
+    robot = model.robot
+    ou.setLogLevel(ou.LogLevel.LOG_NONE)
+    ends = float(model.surplus(np.array([qa, qb])).min())
+    if ends < 0:
+        raise PlanningFailed("a detour must start and end at free configurations")
+    # OMPL gives every generator it creates (the sampler, the simplifier's, the nearest-
+    # neighbour structure's) a seed drawn from one process-wide sequence; re-seeding that
+    # sequence here, before any of this detour's objects exist, makes the detour a function
+    # of ``seed`` alone, whatever was planned before in this process (a study's worker).
+    ou.RNG.setSeed(int(seed) + 1)
+    pads = [min(p, ends / 2) for p in (extra, 2 * extra, 4 * extra)]
+    for pad in dict.fromkeys(pads):  # each distinct pad once (near a tight end all are one)
+        space = ob.RealVectorStateSpace(6)
+        bounds = ob.RealVectorBounds(6)
+        for j in range(6):
+            bounds.setLow(j, float(robot.lower[j]))
+            bounds.setHigh(j, float(robot.upper[j]))
+        space.setBounds(bounds)
+        ss = og.SimpleSetup(space)
+
+        def valid(state: Any, pad: float = pad) -> bool:  # an OMPL state: q = state[0:6]
+            q = np.array([state[j] for j in range(6)])
+            return bool(model.is_free(q[None], pad)[0])
+
+        ss.setStateValidityChecker(valid)
+        si = ss.getSpaceInformation()
+        si.setStateValidityCheckingResolution(0.002)
+        start, goal = space.allocState(), space.allocState()
+        start[0:6] = [float(x) for x in qa]
+        goal[0:6] = [float(x) for x in qb]
+        ss.setStartAndGoalStates(start, goal)
+        ss.setPlanner(og.RRTConnect(si))
+        budget = _Budget(DETOUR_ITERATIONS, DETOUR_CAP_S)
+        solved = ss.solve(ob.PlannerTerminationCondition(budget))
+        if budget.timed_out:  # the one way a detour could depend on the machine: said
+            raise SafelearnError(f"a detour took more than {budget.cap_s:.0f} s "
+                                 f"(its budget is {DETOUR_ITERATIONS} iterations): the "
+                                 "machine is too loaded to plan reproducibly")
+        if not solved or not ss.haveExactSolutionPath():
+            continue
+        ss.simplifySolution()  # no time limit: the same result however fast the machine
+        path = og.PathGeometric(ss.getSolutionPath())
+        pts = [np.array(list(s[0:6])) for s in path.getStates()]
+        pts[0], pts[-1] = np.array(qa, float), np.array(qb, float)
+        pts, checks = _shortcut(model, pts)
+        if all(c.free for c in checks):
+            return pts, checks
+    raise PlanningFailed(f"no certified detour found between {np.round(qa, 3).tolist()} and "
+                         f"{np.round(qb, 3).tolist()}")
+
+
+def _shortcut(model: CollisionModel, pts: list[np.ndarray],
+              ) -> tuple[list[np.ndarray], list[SegmentCheck]]:
+    """The detour's waypoints with every one the arm can skip left out: from each kept
+    waypoint, straight to the furthest later one whose straight motion is certified free
+    (OMPL's simplification smooths its path with splines, which adds waypoints, and
+    checks states at its own resolution; every via point is a movement of the plan), and
+    the certification of each piece kept, as travelled; it stops at the first piece that
+    is not free (the detour is then not certified)."""
+    out, checks, i = [pts[0]], [], 0
+    while i < len(pts) - 1:
+        for j in range(len(pts) - 1, i, -1):
+            check = model.validate_segment(pts[i], pts[j])
+            if check.free or j == i + 1:
+                break
+        out.append(pts[j])
+        checks.append(check)
+        if not check.free:
+            break
+        i = j
+    return out, checks
