@@ -59,10 +59,11 @@ class SamplePlan:
     nu_meant: np.ndarray | None = None
 
     @property
-    def theta_box(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    def theta_box(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         """(lower, upper) rad of the theta knots, per axis: the box of a respaced grid."""
-        return (tuple(float(x) for x in self.theta_knots.min(axis=0)),
-                tuple(float(x) for x in self.theta_knots.max(axis=0)))
+        lo, hi = self.theta_knots.min(axis=0), self.theta_knots.max(axis=0)
+        return ((float(lo[0]), float(lo[1]), float(lo[2])),
+                (float(hi[0]), float(hi[1]), float(hi[2])))
 
     def _went_and_meant(self, grid: str) -> tuple[np.ndarray, np.ndarray | None]:
         return ((self.theta_knots, self.theta_meant) if grid == "theta" else
