@@ -10,15 +10,18 @@ traversal; :func:`learner_for` is the learner that fits a plan's records.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
+from typing import Any
 
 import numpy as np
 
 from .basis import TrigModel
 from .errors import SafelearnError
 from .learners import DecomposedConfig, DecomposedLearner
-from .progress import phase
+from .progress import Progress, phase
 from .records import Sample
+from .relearn_options import RelearnOptions
 from .robot import Robot
 from .safety.collision import CollisionModel
 from .safety.plan_meta import PlanMeta
@@ -26,71 +29,8 @@ from .safety.sampling import KNOT_SLACK, SamplePlan, plan_samples
 from .safety.scene import Scene
 from .safety.traversal import TraversalPlan, build_plan
 
-METHODS = ("decomposed",)  # what a campaign can learn (the 6-D direct grid: bench paper)
-
-
-@dataclass(frozen=True)
-class RelearnOptions:
-    """What a relearning campaign is asked for (see ``safelearn relearn --help``):
-    ``basis`` psom | trig, trig ``degree``, ``knots`` per axis or a movement ``budget``
-    (neither: the fewest the basis needs), ``residual`` learning, the ``orientation``
-    elements, the simulated arm's position ``noise_mm`` and orientation ``noise_rad``
-    (per axis), the ``seed``, and whether the
-    campaign starts with the ``probe`` (probe.py)."""
-
-    method: str = "decomposed"
-    basis: str = "trig"
-    degree: int = 2
-    knots: int | None = None
-    budget: int | None = None
-    residual: bool = False
-    orientation: str = "paper5"
-    noise_mm: float = 0.0
-    seed: int = 0
-    probe: bool = True
-    noise_rad: float = 0.0
-
-    def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise SafelearnError(f"a campaign learns with the decomposition (method "
-                                 f"{self.method!r} is not one of {list(METHODS)}; the direct "
-                                 "6-D grid is the paper's control: `safelearn bench paper`)")
-        if not np.isfinite(self.noise_mm) or self.noise_mm < 0:
-            raise SafelearnError(f"--noise-mm must be finite and >= 0, got {self.noise_mm}")
-        if not np.isfinite(self.noise_rad) or self.noise_rad < 0:
-            raise SafelearnError(f"--noise-rad must be finite and >= 0, got {self.noise_rad}")
-        if self.knots is not None and self.budget is not None:
-            raise SafelearnError("give --knots or --budget, not both")
-
-    @property
-    def min_knots(self) -> int:
-        """The fewest knots per axis the basis can fit (trig: 2 * degree + 1)."""
-        return 2 * self.degree + 1 if self.basis == "trig" else 2
-
-    def knots_per_axis(self) -> int:
-        """Knots per axis: given, or the most the budget allows at 2 n^3 + 3 movements
-        (budget_plan then checks the real plan), or the fewest the basis needs."""
-        minimum = self.min_knots
-        if self.knots is not None:
-            return self.knots
-        if self.budget is None:
-            return max(minimum, 3)
-        n = minimum
-        while 2 * (n + 1) ** 3 + 3 <= self.budget:
-            n += 1
-        if 2 * n**3 + 3 > self.budget:
-            raise SafelearnError(f"a budget of {self.budget} movements is too small: this "
-                                 f"method needs at least {2 * minimum**3 + 3}")
-        return n
-
-    def learner_config(self, knots: int | None = None) -> DecomposedConfig:
-        """The decomposed learner's configuration (``knots`` per axis overrides)."""
-        n = self.knots_per_axis() if knots is None else knots
-        return DecomposedConfig(n_theta=n, n_nu=n, basis=self.basis, degree=self.degree,
-                                residual=self.residual, orientation=self.orientation,
-                                spacing="fekete" if self.basis == "trig" else "equidistant")
-
-
+#: what reports a plan's progress: a Progress, a plain ``f(done, total)``, or None
+ProgressArg = Progress | Callable[[int, int], object] | None
 VALIDATION_REPEATS = 3  # readings per validation pose (noise of their mean: sigma / sqrt(3))
 #: a theta knot the trig fit leans on this much (hat-matrix leverage) is read twice: the
 #: fit of the others cannot check a reading of leverage near 1 (it passes through it),
@@ -189,7 +129,7 @@ def read_for_noise(sp: SamplePlan, degree: int, model: CollisionModel, seed: int
 
 
 def _free_poses(model: CollisionModel, rng: np.random.Generator, count: int, batch: int,
-                rounds: int, free) -> np.ndarray:  # noqa: ANN001
+                rounds: int, free: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
     """Up to ``count`` random workspace poses (k, 6) rad that ``free(q) -> (n,) bool``
     keeps, drawn ``batch`` at a time for at most ``rounds`` draws."""
     robot = model.robot
@@ -213,9 +153,9 @@ def validation_samples(model: CollisionModel, count: int, seed: int,
 
 
 def make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int = 0,
-              progress=None, auto_knots: bool = False,  # noqa: ANN001
+              progress: ProgressArg = None, auto_knots: bool = False,
               max_knots: int = MAX_KNOTS, validation: int = 8, belief: Robot | None = None,
-              pool=None, probed: Probed | None = None,  # noqa: ANN001
+              pool: Any = None, probed: Probed | None = None,
               noisy: bool = False) -> tuple[TraversalPlan, SamplePlan]:
     """Choose safe samples (and ``validation`` validation movements) and certify their
     traversal (robot: the nominal robot).
@@ -294,8 +234,8 @@ def _safe_knots(mrobot: Robot, cfg: DecomposedConfig, model: CollisionModel,
 
 
 def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
-               progress, auto_knots: bool, max_knots: int, validation: int,  # noqa: ANN001
-               belief: Robot | None, pool=None, probed: Probed | None = None,  # noqa: ANN001
+               progress: ProgressArg, auto_knots: bool, max_knots: int, validation: int,
+               belief: Robot | None, pool: Any = None, probed: Probed | None = None,
                noisy: bool = False) -> tuple[TraversalPlan, SamplePlan]:
     """make_plan once its configuration is chosen (grown here where the fit would be
     ill-determined, with ``auto_knots``)."""
@@ -323,16 +263,7 @@ def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
     fit_cond = ({g: trig_condition(sp, cfg.degree, mrobot.ws_lower[sl], mrobot.ws_upper[sl], g)
                  for g, sl in (("theta", slice(0, 3)), ("nu", slice(3, 6)))}
                 if cfg.basis == "trig" else None)
-    meta = PlanMeta(
-        fit_condition=None if fit_cond is None else {g: float(c) for g, c in fit_cond.items()},
-        config={k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
-        theta0=(float(sp.theta0[0]), float(sp.theta0[1]), float(sp.theta0[2])),
-        unsafe_theta=tuple(int(i) for i in np.flatnonzero(~sp.theta_safe)),
-        unsafe_nu=tuple(int(i) for i in np.flatnonzero(~sp.nu_safe)),
-        read_twice_theta=tuple(int(s.knot) for s in twice if s.role == "theta"),
-        read_twice_nu=tuple(int(s.knot) for s in twice if s.role == "nu"),
-        probed=tuple((s.role, int(s.knot)) for s in done),
-        moved_knots=sp.moves(), sample_plan=sp.summary())
+    meta = _plan_meta(cfg, sp, fit_cond, twice, done)
     shapes = {"nu": cfg.nu_counts, "theta": cfg.theta_counts}
     with phase(progress, "planning: certifying every motion (conservative advancement, "
                "OMPL detours)", len(samples) + 1, "motions") as tick:
@@ -341,12 +272,7 @@ def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
     seen = {int(i) for i in plan.sample_of if i >= 0}
     observed = [samples[i] for i in sorted(seen)] + done  # the probe's knots too
     if plan.meta.unreached_samples:  # every theta knot's wrist observed at theta0?
-        wrists = {tuple(np.round(s.q[3:], 9)) for s in observed if s.role == "nu"}
-        if any(tuple(np.round(s.q[3:], 9)) not in wrists for s in observed
-               if s.role == "theta"):
-            raise SafelearnError("a nu knot no certified motion reaches is the wrist of theta "
-                                 "knots that were reached: their Omega^0 cannot be learned; "
-                                 "use other knots or another seed")
+        _check_wrists(observed)
     if plan.meta.unreached_samples and cfg.basis == "trig":  # still well determined?
         lo, hi = mrobot.ws_lower, mrobot.ws_upper
         for g, sl in (("theta", slice(0, 3)), ("nu", slice(3, 6))):
@@ -372,6 +298,34 @@ def _make_plan(robot: Robot, scene: Scene, config: DecomposedConfig, seed: int,
                            knots_unsafe=sp.summary()["knots_unsafe"],
                            wrist_changes=sp.wrist_changes)
     return plan, sp
+
+
+def _plan_meta(cfg: DecomposedConfig, sp: SamplePlan, fit_cond: dict[str, float] | None,
+               twice: list[Sample], done: list[Sample]) -> PlanMeta:
+    """What the plan says of itself: the fit's condition numbers per grid (trig), the
+    learner's configuration and theta0 (rad), the unsafe knots, the knots read twice, the
+    ``done`` ones the probe read, and where the knots were moved."""
+    return PlanMeta(
+        fit_condition=None if fit_cond is None else {g: float(c) for g, c in fit_cond.items()},
+        config={k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
+        theta0=(float(sp.theta0[0]), float(sp.theta0[1]), float(sp.theta0[2])),
+        unsafe_theta=tuple(int(i) for i in np.flatnonzero(~sp.theta_safe)),
+        unsafe_nu=tuple(int(i) for i in np.flatnonzero(~sp.nu_safe)),
+        read_twice_theta=tuple(int(s.knot) for s in twice if s.role == "theta"),
+        read_twice_nu=tuple(int(s.knot) for s in twice if s.role == "nu"),
+        probed=tuple((s.role, int(s.knot)) for s in done),
+        moved_knots=sp.moves(), sample_plan=sp.summary())
+
+
+def _check_wrists(observed: list[Sample]) -> None:
+    """Refuse a plan where a theta knot reached has a wrist no nu knot reached observed at
+    theta0 (its Omega^0 could not be learned)."""
+    wrists = {tuple(np.round(s.q[3:], 9)) for s in observed if s.role == "nu"}
+    if any(tuple(np.round(s.q[3:], 9)) not in wrists for s in observed
+           if s.role == "theta"):
+        raise SafelearnError("a nu knot no certified motion reaches is the wrist of theta "
+                             "knots that were reached: their Omega^0 cannot be learned; "
+                             "use other knots or another seed")
 
 
 def _grown(cfg: DecomposedConfig, conds: dict) -> DecomposedConfig:
@@ -440,7 +394,7 @@ def learner_for(plan: TraversalPlan, robot: Robot, scene: Scene) -> DecomposedLe
 
 
 def campaign_plan(robot: Robot, scene: Scene, options: RelearnOptions,
-                  progress=None, belief: Robot | None = None,  # noqa: ANN001
+                  progress: ProgressArg = None, belief: Robot | None = None,
                   spent: int = 0, probed: Probed | None = None) -> TraversalPlan:
     """The plan of a campaign: with a budget, the most knots whose plan fits it; with
     knots, exactly those; otherwise from the fewest the basis needs up, until the trig fit
@@ -454,7 +408,7 @@ def campaign_plan(robot: Robot, scene: Scene, options: RelearnOptions,
 
 
 def probe_candidates(robot: Robot, scene: Scene, options: RelearnOptions,
-                     progress=None) -> Probed | None:  # noqa: ANN001
+                     progress: ProgressArg = None) -> Probed | None:
     """The knots a trig campaign would read, planned for the scene's prior (the belief
     is not known yet), as the probe's candidate poses (probe.py): a probe reading at one
     of them is a reading of that knot, and the campaign after the probe does not visit it
@@ -525,6 +479,8 @@ def budget_plan(robot: Robot, scene: Scene, options: RelearnOptions,
         except SafelearnError:
             plan = None  # e.g. too few safe knots for the fit: fewer knots will not help
             break
+        if options.budget is None:  # campaign_plan's with a budget; as `<= None` would
+            raise TypeError("budget_plan needs options.budget")
         if len(plan.commands) + spent <= options.budget:
             return plan
         n -= 1
