@@ -22,8 +22,9 @@ from __future__ import annotations
 
 import hashlib
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -66,6 +67,66 @@ def check_digests(made: dict, current: dict, where: str) -> None:
                 f"{(have or 'none')[:12]}, now {value[:12]}): certify again")
 
 
+@dataclass(frozen=True)
+class Figures:
+    """The figures of a certificate (CERT.json's ``figures``): the error bound (position mm,
+    orientation rad) against the task's tolerances, the path's smallest clearance surplus
+    over margin + bound (mm); for a certificate made on the task, the wrist's smallest
+    |sin q5| and singular value (m/rad), the largest joint step (rad), the risk of the
+    bound and its terms; for one made by the certified workspace, the cells it lies in;
+    ``certified_by``: ``task`` or ``workspace`` (None: not said)."""
+
+    bound_pos_mm: float
+    bound_ori_rad: float
+    lateral_tol_mm: float
+    angular_tol_rad: float
+    min_surplus_mm: float
+    min_abs_sin_q5: float | None = None
+    min_wrist_sigma_m_per_rad: float | None = None
+    max_joint_step_rad: float | None = None
+    risk: float | None = None
+    bound_terms: dict[str, Any] | None = None
+    cells: int | None = None
+    certified_by: str | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        """The figures that are set, in field order; ``risk`` beside ``bound_terms`` even
+        when there is none (null: a bound without a stated risk)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)
+                if getattr(self, f.name) is not None
+                or (f.name == "risk" and self.bound_terms is not None)}
+
+    @classmethod
+    def from_json(cls, ff: Fields) -> Figures:
+        """Validated figures of CERT.json (NaN and inf are legitimate in the numbers: not
+        computed, no evidence); an unknown figure is refused."""
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(ff.data) - names)
+        if unknown:
+            raise ff.error(unknown[0], f"unknown figure (known: {sorted(names)})")
+
+        def num(key: str) -> float:
+            v = ff.data.get(key)
+            return v if isinstance(v, float) and not np.isfinite(v) else ff.number(key)
+
+        def opt(key: str) -> float | None:
+            return None if ff.data.get(key) is None else num(key)
+
+        terms = ff.data.get("bound_terms")
+        if terms is not None and not isinstance(terms, dict):
+            raise ff.error("bound_terms", "must be a mapping")
+        by = ff.data.get("certified_by")
+        if by not in (None, "task", "workspace"):
+            raise ff.error("certified_by", "must be 'task' or 'workspace'")
+        cells = ff.data.get("cells")
+        if cells is not None and (isinstance(cells, bool) or not isinstance(cells, int)):
+            raise ff.error("cells", "must be an integer")
+        return cls(*(num(k) for k in FIGURES), min_abs_sin_q5=opt("min_abs_sin_q5"),
+                   min_wrist_sigma_m_per_rad=opt("min_wrist_sigma_m_per_rad"),
+                   max_joint_step_rad=opt("max_joint_step_rad"), risk=opt("risk"),
+                   bound_terms=terms, cells=cells, certified_by=by)
+
+
 @dataclass(frozen=True, eq=False)
 class Certificate:
     """``certified`` or ``refused`` for one task and one model, with the reasons and the
@@ -75,7 +136,7 @@ class Certificate:
     model: str
     status: str
     reasons: tuple[str, ...]
-    figures: dict
+    figures: Figures
     q: np.ndarray
 
     @property
@@ -84,16 +145,16 @@ class Certificate:
 
     def to_json(self) -> dict:
         return {"task": self.task, "model": self.model, "status": self.status,
-                "reasons": list(self.reasons), "figures": self.figures,
+                "reasons": list(self.reasons), "figures": self.figures.to_json(),
                 "q_rad": np.asarray(self.q, float).tolist()}
 
     def text(self) -> str:
         f = self.figures
-        by = " by the workspace" if f.get("certified_by") == "workspace" else ""
+        by = " by the workspace" if f.certified_by == "workspace" else ""
         head = (f"{self.task:<16} {self.model:<8} {(self.status + by).upper():<10} bound "
-                f"{f['bound_pos_mm']:.3g} mm / {f['bound_ori_rad']:.2g} rad (tol "
-                f"{f['lateral_tol_mm']:.3g} mm / {f['angular_tol_rad']:.2g} rad)"
-                + (f" risk {f['risk']:.0e}" if self.certified and f.get("risk") else ""))
+                f"{f.bound_pos_mm:.3g} mm / {f.bound_ori_rad:.2g} rad (tol "
+                f"{f.lateral_tol_mm:.3g} mm / {f.angular_tol_rad:.2g} rad)"
+                + (f" risk {f.risk:.0e}" if self.certified and f.risk else ""))
         return head + "".join(f"\n    - {r}" for r in self.reasons)
 
 
@@ -180,11 +241,7 @@ class CertificationResult(JsonResult):
             reasons = c.get("reasons")
             if not isinstance(reasons, list) or not all(isinstance(r, str) for r in reasons):
                 raise cf.error("reasons", "must be a list of strings")
-            ff = cf.sub("figures")
-            for k in FIGURES:  # NaN / inf are legitimate (not computed / no evidence)
-                v = ff.data.get(k)
-                if not (isinstance(v, float) and not np.isfinite(v)):
-                    ff.number(k)
+            figures = Figures.from_json(cf.sub("figures"))
             q = c.get("q_rad")  # absent in certificates written before they carried joints
             if q is not None and (not isinstance(q, list) or not q):
                 raise cf.error("q_rad", "must be a list of joint vectors")
@@ -192,7 +249,7 @@ class CertificationResult(JsonResult):
                 as_vector(x, 6, path, f"certificates[{i}].q_rad[{j}]", low=-20, high=20)
                 for j, x in enumerate(q)])
             cert = Certificate(cf.string("task"), cf.string("model"), status,
-                               tuple(reasons), dict(ff.data), Q)
+                               tuple(reasons), figures, Q)
             if any(c.task == cert.task and c.model == cert.model for c in certs):
                 raise cf.error("task", f"{cert.task!r} of the {cert.model} model is certified "
                                "twice")
@@ -308,11 +365,10 @@ def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, tas
         if not all(c.free for c in checks):
             reasons.append(f"the path comes closer than margin + bound to the scene (surplus "
                            f"{surplus * 1e3:.2f} mm)")
-    figures = {"bound_pos_mm": bound.position * 1e3, "bound_ori_rad": bound.orientation,
-               "lateral_tol_mm": task.lateral_tol * 1e3, "angular_tol_rad": task.angular_tol,
-               "min_surplus_mm": surplus * 1e3, "min_abs_sin_q5": sin5,
-               "min_wrist_sigma_m_per_rad": sv, "max_joint_step_rad": step,
-               "risk": bound.terms.get("risk"), "bound_terms": bound.terms}
+    figures = Figures(bound.position * 1e3, bound.orientation, task.lateral_tol * 1e3,
+                      task.angular_tol, surplus * 1e3, min_abs_sin_q5=sin5,
+                      min_wrist_sigma_m_per_rad=sv, max_joint_step_rad=step,
+                      risk=bound.terms.get("risk"), bound_terms=bound.terms)
     return Certificate(task.name, name, "refused" if reasons else "certified", tuple(reasons),
                        figures, q)
 
@@ -332,7 +388,7 @@ def certify_models(models: dict[str, DecomposedIK], robot: Robot, scene: Scene,
             c = membership(name, m, t) if membership is not None else None
             if c is None:
                 c = certify_task(m, name, robot, scene, t, validation)
-                c.figures["certified_by"] = "task"
+                c = replace(c, figures=replace(c.figures, certified_by="task"))
             certs.append(c)
             if progress is not None:
                 progress(len(certs))

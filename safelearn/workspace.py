@@ -44,6 +44,7 @@ from .certificates import (
     MIN_WRIST_SV,
     TOOL_EXTENT,
     Certificate,
+    Figures,
     _content_digest,
     check_digests,
     error_bound,
@@ -477,13 +478,12 @@ def member_certificate(ws: WorkspaceResult, name: str, model: DecomposedIK, task
     step = float(np.abs(np.diff(q, axis=0)).max()) if len(q) > 1 else 0.0
     if not sol.ok.all() or step > MAX_JOINT_STEP or len(np.unique(sol.branch, axis=0)) > 1:
         return None
-    figures = {"bound_pos_mm": max(c["bound_pos_mm"] for c in held),
-               "bound_ori_rad": max(c["bound_ori_rad"] for c in held),
-               "lateral_tol_mm": task.lateral_tol * 1e3, "angular_tol_rad": task.angular_tol,
-               "min_surplus_mm": min(c["surplus_mm"] for c in held),
-               "max_joint_step_rad": step, "cells": len({(c["region"], tuple(c["lo"]))
-                                                         for c in held}),
-               "certified_by": "workspace"}
+    figures = Figures(max(c["bound_pos_mm"] for c in held),
+                      max(c["bound_ori_rad"] for c in held), task.lateral_tol * 1e3,
+                      task.angular_tol, min(c["surplus_mm"] for c in held),
+                      max_joint_step_rad=step,
+                      cells=len({(c["region"], tuple(c["lo"])) for c in held}),
+                      certified_by="workspace")
     return Certificate(task.name, name, "certified", (), figures, q)
 
 

@@ -333,9 +333,9 @@ def test_a_rack_from_stl_files_certifies_as_the_box_rack(run, tmp_path):
     assert mesh.summary.learned_certified == boxes.summary.learned_certified > 0
     for a, b in zip(boxes.certificates, mesh.certificates, strict=True):
         assert (a.task, a.model, a.status) == (b.task, b.model, b.status)
-        assert a.figures["bound_pos_mm"] == b.figures["bound_pos_mm"]
-        if np.isfinite(a.figures["min_surplus_mm"]):
-            assert abs(a.figures["min_surplus_mm"] - b.figures["min_surplus_mm"]) < 1e-3
+        assert a.figures.bound_pos_mm == b.figures.bound_pos_mm
+        if np.isfinite(a.figures.min_surplus_mm):
+            assert abs(a.figures.min_surplus_mm - b.figures.min_surplus_mm) < 1e-3
     sim = app.simulate(run, stl, load_deformation(GEOMETRIC), certification=mesh)
     assert sim.summary.succeeded == sum(c.certified for c in mesh.of_model("learned"))
     import shutil

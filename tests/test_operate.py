@@ -1,5 +1,5 @@
 """``safelearn operate``: normal work with on-line relearning, detection, the targeted
-campaign, the journal and its resume, faults and bad input (safelearn/operate.py)."""
+campaign, the journal and its resume, faults and bad input (safelearn/operate/)."""
 
 import json
 import shutil
@@ -287,20 +287,23 @@ def test_a_certificate_kept_while_the_tracker_moves_grows_by_the_move():
     """A certificate made with an older correction, kept when the reissued one is refused:
     its bound grows by how far the tracker moved beyond REISSUE_M (and its clearance
     surplus shrinks by as much); a move that leaves the tolerance or the clearance, None."""
-    from safelearn.certificates import TOOL_EXTENT, Certificate
-    from safelearn.operate import REISSUE_M, REISSUE_RAD, _kept
+    from dataclasses import replace
 
-    figures = {"bound_pos_mm": 0.40, "bound_ori_rad": 1e-3, "lateral_tol_mm": 0.5,
-               "angular_tol_rad": 5e-3, "min_surplus_mm": 2.0, "bound_terms": {}}
+    from safelearn.certificates import TOOL_EXTENT, Certificate, Figures
+    from safelearn.operate import REISSUE_M, REISSUE_RAD
+    from safelearn.operate.state import _kept
+
+    figures = Figures(bound_pos_mm=0.40, bound_ori_rad=1e-3, lateral_tol_mm=0.5,
+                      angular_tol_rad=5e-3, min_surplus_mm=2.0, bound_terms={})
     cert = Certificate("insert_slot0", "learned", "certified", (), figures, np.zeros((2, 6)))
     kept = _kept(cert, REISSUE_M + 3e-5, REISSUE_RAD + 1e-4)
-    assert kept.certified and kept.figures["bound_pos_mm"] == pytest.approx(0.43)
-    assert kept.figures["bound_ori_rad"] == pytest.approx(1.1e-3)
+    assert kept.certified and kept.figures.bound_pos_mm == pytest.approx(0.43)
+    assert kept.figures.bound_ori_rad == pytest.approx(1.1e-3)
     wider = 0.03 + 1e-4 * TOOL_EXTENT * 1e3
-    assert kept.figures["min_surplus_mm"] == pytest.approx(2.0 - wider)
-    assert cert.figures["bound_pos_mm"] == 0.40  # the kept one is a copy
-    assert _kept(cert, REISSUE_M / 2, 0.0).figures["bound_pos_mm"] == 0.40
+    assert kept.figures.min_surplus_mm == pytest.approx(2.0 - wider)
+    assert cert.figures.bound_pos_mm == 0.40  # the kept one is a copy
+    assert _kept(cert, REISSUE_M / 2, 0.0).figures.bound_pos_mm == 0.40
     assert _kept(cert, REISSUE_M + 1.1e-4, 0.0) is None  # past the lateral tolerance
-    tight = Certificate("x", "learned", "certified", (), {**figures, "min_surplus_mm": 0.01},
+    tight = Certificate("x", "learned", "certified", (), replace(figures, min_surplus_mm=0.01),
                         np.zeros((2, 6)))
     assert _kept(tight, REISSUE_M + 3e-5, 0.0) is None  # the path's clearance

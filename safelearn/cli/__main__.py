@@ -1,0 +1,5 @@
+"""``python -m safelearn.cli``: the ``safelearn`` command."""
+
+from . import main
+
+raise SystemExit(main())
