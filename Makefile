@@ -16,7 +16,7 @@ demo: $(STAMP)
 	$(VENV)/bin/safelearn demo --out runs/demo
 
 test: $(STAMP)
-	$(PY) -m ruff check safelearn tests
+	$(PY) -m ruff check safelearn tests examples
 	$(PY) -m pytest -q -n 2
 
 bench: $(STAMP)
@@ -26,7 +26,7 @@ bench: $(STAMP)
 	$(VENV)/bin/safelearn bench certify --faults --trials 200 --out reports/
 
 lint: $(STAMP)
-	$(PY) -m ruff check safelearn tests
+	$(PY) -m ruff check safelearn tests examples
 
 urdf: $(STAMP)
 	$(VENV)/bin/safelearn urdf --all

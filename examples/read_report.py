@@ -7,7 +7,6 @@ case beside the mean. Run:
     python examples/read_report.py runs/example      # RUN_DIR, RUN_DIR/report or the file
 """
 
-# ruff: noqa: T201 - an example prints what it does
 from __future__ import annotations
 
 import argparse

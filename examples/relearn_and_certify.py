@@ -12,7 +12,6 @@ journal.jsonl, summary.json, cert.json, sim.json) and report/ (report.html, repo
 which ``python examples/read_report.py FOLDER`` summarises.
 """
 
-# ruff: noqa: T201 - an example prints what it does
 from __future__ import annotations
 
 import argparse

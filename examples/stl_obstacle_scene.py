@@ -9,7 +9,6 @@ configurations, how close the arm is to the scene and to the crate and whether t
     python examples/stl_obstacle_scene.py --out runs/stl_scene
 """
 
-# ruff: noqa: T201 - an example prints what it does
 from __future__ import annotations
 
 import argparse

@@ -380,7 +380,7 @@ def certify_models(models: dict[str, DecomposedIK], robot: Robot, scene: Scene,
     """Certificates of each named model (``learned``, ``nominal``) for every task;
     ``digests`` name the files they were made from (model, journal, scene, robot);
     ``progress(done)`` after each certificate. ``membership(name, model, task)``: a
-    certificate from the certified workspace (workspace.py), or None; a task it does not
+    certificate from the certified workspace (regions.py), or None; a task it does not
     certify is certified on its own. Each certificate's ``certified_by`` says which."""
     certs = []
     for name, m in models.items():

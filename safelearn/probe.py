@@ -4,7 +4,7 @@ A campaign is certified against a drift bound. Before the probe that is the scen
 prior; the probe (PROBE_POSES poses, each free by PROBE_SLACK beyond what the prior
 requires, so far from the rack and every other obstacle, spread over the joint
 space for the fit) gives readings from which the arm's geometry is calibrated
-(joint offsets, DH lengths and twists, the tool point: baselines.calibrate). The
+(joint offsets, DH lengths and twists, the tool point: calibration.calibrate). The
 rest of the campaign is then planned and watched with the **belief** the probe
 supports instead of the prior:
 
@@ -31,7 +31,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .baselines import calibrate_with_prior
+from .calibration import calibrate_with_prior
 from .errors import SafetyStop
 from .fileio import JsonResult
 from .records import Record, Sample

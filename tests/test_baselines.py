@@ -3,7 +3,8 @@
 import numpy as np
 
 from safelearn.analytic import analytic_ik
-from safelearn.baselines import calibrate, pinocchio_dls
+from safelearn.bench.dls import pinocchio_dls
+from safelearn.calibration import calibrate
 from safelearn.deformation import sample_deformation
 from safelearn.records import Record, Sample
 from safelearn.robot import load_robot

@@ -133,6 +133,38 @@ def test_report_numbers_equal_the_json(run, tmp_path):
     assert ("tool point along the OMPL detours" in page) == (c["detours"] > 0)
 
 
+def test_the_report_says_where_its_benchmark_curves_come_from_or_that_there_are_none(tmp_path):
+    """An installed package has no reports/ beside it: the error figure's curves are read
+    from the folder given, and their absence is said, never silently dropped."""
+    from safelearn.report.render import CURVES, benchmark_curves
+
+    key = next(iter(CURVES))
+    (tmp_path / "paper_tables.json").write_text(json.dumps(
+        {key: [{"movements": 30, "pos_mean_mm": 1.5}, {"movements": 90, "pos_mean_mm": 0.2}]}))
+    curves, source = benchmark_curves(tmp_path)
+    assert curves == {CURVES[key]: [(30, 1.5), (90, 0.2)]}
+    assert source == {"from": str(tmp_path / "paper_tables.json")}
+    curves, source = benchmark_curves(tmp_path / "nowhere")
+    assert curves == {} and source["from"] is None and "bench paper" in source["why"]
+    line = [x for x in markdown_lines(source) if "benchmark curves" in x]
+    assert line and "no paper_tables.json" in line[0]
+
+
+def markdown_lines(source: dict) -> list[str]:
+    """The report's Markdown of a minimal run with ``source`` as its curves' origin."""
+    from safelearn.report.render import markdown
+
+    e = {"pos_mean_mm": 0.1, "ori_mean_rad": 1e-4, "pos_max_mm": 0.2, "ori_max_rad": 2e-4,
+         "poses": 10}
+    n = {"robot": "r", "scene": "s", "run_dir": "run", "campaign": {
+        "movements": 1, "observations": 1, "via_points": 0, "knots_total": 1, "knots_unsafe": 0,
+        "knots_left_out_or_filled": {"theta": 0, "nu": 0}, "detours": 0, "wrist_changes": 0,
+        "min_clearance_mm": 1.0, "planning_s": 1.0}, "risk_zones_true_arm": {},
+        "others_true_arm": {}, "relearned": e, "nominal": e, "certify_summary": None,
+        "simulation": None, "benchmark_curves": source}
+    return markdown(n).splitlines()
+
+
 def test_any_run_reported_in_the_scene_it_was_learned_in_or_another(run, tmp_path, capsys):
     """The run records its scene's file and digest: a run learned in a scene file outside
     scenes/ is reported from it; --scene reports it in another scene with the same tool,

@@ -24,6 +24,8 @@ from ..learners import DecomposedIK, nominal_ik
 from ..model_io import load_model
 from ..progress import Progress, phase
 from ..records import Record
+from ..regions import WorkspaceResult, member_certificate
+from ..regions import certify_workspace as workspace_certificates
 from ..report.render import write_report
 from ..robot import DEG, MM, load_robot
 from ..rundir import JOURNAL, STOPPED, SUMMARY, probe_dir
@@ -31,8 +33,6 @@ from ..safety.scene import Scene
 from ..sim.faults import Fault
 from ..sim.tasks import simulate_task
 from ..tasks import CardTask, SimulationResult, TaskRun, Watch, select_tasks
-from ..workspace import WorkspaceResult, member_certificate
-from ..workspace import certify_workspace as workspace_certificates
 
 
 def load_run(run_dir: str | Path, scene: Scene) -> tuple[DecomposedIK, list[Record]]:
@@ -101,7 +101,7 @@ def certify_workspace(run_dir: str | Path, scene: Scene, offset_mm: float = 1.0,
                       angle_deg: float = 0.1, progress: Progress | None = None,
                       ) -> WorkspaceResult:
     """Region certificates of the run's learned model and of the nominal model over the
-    scene's rack workspace (workspace.py): every slot's insertion line widened by
+    scene's rack workspace (regions.py): every slot's insertion line widened by
     ``offset_mm`` in x and z and ``angle_deg`` about each tool axis, in cells; with the
     digests of the files they were made from; ``.save(WS.json)``."""
     if not scene.has_tasks:
@@ -209,10 +209,13 @@ def _simulated(t, cert, model, robot, scene, deformation, faults, sent,  # noqa:
 
 # ------------------------------------------------------------------ report
 def report(run_dir: str | Path, out: str | Path, scene: Scene | None = None,
-           progress: Progress | None = None, command: str | None = None) -> Path:
+           progress: Progress | None = None, command: str | None = None,
+           reports: str | Path | None = None) -> Path:
     """report.html (figures embedded), report.md and report.json of a run in ``out``, from
     RUN_DIR's summary.json, journal, cert.json and (when present) sim.json; in ``scene``
     (default: the one the run was learned in, by the file it records, else by name),
-    whose tool must be the model's; ``command``: what made it (shown in the report)."""
+    whose tool must be the model's; ``command``: what made it (shown in the report);
+    ``reports``: the benchmarks' folder the error figure's curves are read from (default:
+    the source tree's reports/; without one the report says they are not drawn)."""
     with phase(progress, "writing the report (figures, the 3-D view)"):
-        return write_report(run_dir, out, scene, command)
+        return write_report(run_dir, out, scene, command, reports)

@@ -18,18 +18,21 @@ from __future__ import annotations
 import json
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from ..baselines import calibrate
+from ..calibration import calibrate
 from ..deformation import sample_deformation
 from ..fileio import JsonResult
-from ..learners import DecomposedConfig, DecomposedLearner, nominal_ik
-from ..learners.standard import StandardLearner
+from ..ik import IKSolver
+from ..learners import DecomposedConfig, DecomposedIK, DecomposedLearner, nominal_ik
+from ..learners.standard import StandardIK, StandardLearner
 from ..records import Record, Sample, run_samples
-from ..robot import load_robot
+from ..robot import Robot, load_robot
 from ..sim.arm import Noise, SimulatedArm
 from ..sim.evaluation import evaluate
 from . import speed
@@ -38,8 +41,11 @@ from .study import StudyOptions, check_journal, run_trials
 TOOL = np.array([0.0, 0.0, 0.12])
 SIGMAS_MM = (0.0, 0.02, 0.1)
 
+Say = Callable[[str], None]
 
-def _learn(robot, arm, cfg):  # noqa: ANN001, ANN202
+
+def _learn(robot: Robot, arm: SimulatedArm, cfg: DecomposedConfig,
+           ) -> tuple[DecomposedLearner, list[Record]]:
     learner = DecomposedLearner(robot, cfg)
     records = run_samples(arm, learner.samples())
     return learner, records
@@ -86,11 +92,11 @@ class ScaleRow(JsonResult):
     pos_max_mm: float
 
 
-def methods(robot, arm, q_test, quick: bool) -> list[dict]:  # noqa: ANN001
+def methods(robot: Robot, arm: SimulatedArm, q_test: np.ndarray, quick: bool) -> list[dict]:
     """Every method's error on one arm (rows of :class:`MethodRow`)."""
     rows = []
 
-    def add(name: str, model, movements: int) -> None:  # noqa: ANN001
+    def add(name: str, model: IKSolver, movements: int) -> None:
         e = evaluate(model, arm, q_test)
         rows.append(MethodRow(name, movements, e.pos_mean_mm, e.ori_mean_rad, e.unreachable,
                               e.pos_max_mm, e.ori_max_rad).to_json())
@@ -118,7 +124,7 @@ def methods(robot, arm, q_test, quick: bool) -> list[dict]:  # noqa: ANN001
     return rows
 
 
-def calibration_study(say, quick: bool) -> dict:  # noqa: ANN001
+def calibration_study(say: Say, quick: bool) -> dict:
     robot = load_robot("puma560").replace(tool=TOOL.copy())
     q_test = np.random.default_rng(0).uniform(robot.ws_lower, robot.ws_upper,
                                               (100 if quick else 300, 6))
@@ -137,7 +143,7 @@ def calibration_study(say, quick: bool) -> dict:  # noqa: ANN001
     return out
 
 
-def tool_estimate_study(say) -> dict:  # noqa: ANN001
+def tool_estimate_study(say: Say) -> dict:
     """Delta-X from the paper's three observations against a fit over every observation at
     theta0 (the whole nu-grid), under noise: trig degree 2 on 5 knots per axis."""
     robot = load_robot("puma560").replace(tool=TOOL.copy())
@@ -157,9 +163,10 @@ def tool_estimate_study(say) -> dict:  # noqa: ANN001
     return {"rows": rows}
 
 
-def _nbytes(model) -> int:  # noqa: ANN001
+def _nbytes(model: DecomposedIK | StandardIK) -> int:
     """Bytes of a model's arrays (what its model.npz holds)."""
-    fns = [model.psom] if model.method == "standard" else [model.f_learned, model.g_learned]
+    fns = ([model.psom] if isinstance(model, StandardIK)  # its method: "standard"
+           else [model.f_learned, model.g_learned])
     return int(sum(a.nbytes for fn in fns for a in fn.to_arrays()[1].values()))
 
 
@@ -181,7 +188,7 @@ def scale_row(shared: dict, item: dict) -> dict:
                     1.0 / e.queries_per_s, e.pos_mean_mm, e.pos_max_mm).to_json()
 
 
-def scale(say, quick: bool, study: StudyOptions | None = None,  # noqa: ANN001
+def scale(say: Say, quick: bool, study: StudyOptions | None = None,
           journal: Path | None = None) -> dict:
     """Memory, fit time and query time against the number of knots (nominal PUMA), and the
     movements each method needs for 1 mm and 0.1 mm (log-log interpolation). The models
@@ -215,7 +222,7 @@ def _interp_movements(pts: list[tuple[int, float]], target: float) -> float | No
     return None
 
 
-def run(out: Path, say, quick: bool = False,  # noqa: ANN001
+def run(out: Path, say: Say, quick: bool = False,
         study: StudyOptions | None = None) -> dict:
     """``study`` runs the scale study's models (by default in this process: its figures
     are timings; ``--workers``/``--scheduler`` given put them on Dask)."""
@@ -223,11 +230,12 @@ def run(out: Path, say, quick: bool = False,  # noqa: ANN001
     if study is not None and study.resume:
         check_journal(out / "benchmarks_scale.trials.jsonl", "compare_scale")
     t0 = time.perf_counter()
-    result = {"ik_speed": speed.speed(say, quick),
-              "ik_correctness": speed.correctness(say, quick),
-              "calibration": calibration_study(say, quick),
-              "tool_estimate": tool_estimate_study(say),
-              "scale": scale(say, quick, study, out / "benchmarks_scale.trials.jsonl")}
+    result: dict[str, Any] = {
+        "ik_speed": speed.speed(say, quick),
+        "ik_correctness": speed.correctness(say, quick),
+        "calibration": calibration_study(say, quick),
+        "tool_estimate": tool_estimate_study(say),
+        "scale": scale(say, quick, study, out / "benchmarks_scale.trials.jsonl")}
     result["targets"] = {**result["ik_speed"]["targets"],
                          **{k: v for k, v in result["ik_correctness"].items() if k != "rows"}}
     result["bench_s"] = time.perf_counter() - t0

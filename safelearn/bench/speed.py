@@ -24,7 +24,6 @@ from typing import TypeVar, cast
 import numpy as np
 
 from ..analytic import analytic_ik
-from ..baselines import pinocchio_dls
 from ..deformation import Deformation, load_deformation, sample_deformation
 from ..ik import pose_errors
 from ..learners import DecomposedConfig, DecomposedLearner, nominal_ik
@@ -33,6 +32,7 @@ from ..pinocchio_model import PinocchioModel
 from ..records import run_samples
 from ..robot import Robot, load_robot
 from ..sim.arm import SimulatedArm
+from .dls import pinocchio_dls
 from .peers import Peer, dh_fk, rtb_ik_lm, trac_ik
 
 TOOL = np.array([0.0, 0.0, 0.12])

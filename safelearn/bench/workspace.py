@@ -33,6 +33,7 @@ import numpy as np
 from .. import app
 from ..deformation import load_deformation
 from ..planning import RelearnOptions
+from ..regions import Region, WorkspaceResult, cells_holding, default_regions
 from ..resources import data_path
 from ..robot import load_robot
 from ..rotation import geodesic
@@ -40,7 +41,6 @@ from ..safety.scene import Scene, load_scene
 from ..scene_check import rack_shifted
 from ..sim.tasks import simulate_task
 from ..tasks import STEP, CardTask, card_lever
-from ..workspace import Region, WorkspaceResult, cells_holding, default_regions
 
 TARGET_FRACTION, TARGET_S = 0.95, 300.0
 

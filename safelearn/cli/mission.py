@@ -27,7 +27,7 @@ def _cmd_certify(args: argparse.Namespace) -> int:
         return 0
     ws = None
     if args.ws:
-        from ..workspace import load_workspace
+        from ..regions import load_workspace
 
         ws = load_workspace(args.ws)
     result = app.certify(args.run_dir, load_scene(args.scene), args.tasks, progress=Progress(),
@@ -67,8 +67,10 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
         scene = load_scene(args.scene)
     command = f"safelearn report {args.run_dir} --out {args.out}" + (
-        f" --scene {args.scene}" if args.scene else "")
-    page = app.report(args.run_dir, args.out, scene, progress=Progress(), command=command)
+        f" --scene {args.scene}" if args.scene else "") + (
+        f" --reports {args.reports}" if args.reports else "")
+    page = app.report(args.run_dir, args.out, scene, progress=Progress(), command=command,
+                      reports=args.reports)
     print(f"wrote {page} (and report.md, report.json, figures) in {args.out}")
     return 0
 
@@ -145,6 +147,10 @@ def add(sub: argparse._SubParsersAction) -> None:
                                    "it was learned in, by the file the run records, else by "
                                    "name); its tool must be the model's, and cert.json and "
                                    "sim.json, when present, must be of it")
+    p.add_argument("--reports", metavar="DIR",
+                   help="the benchmarks' reports folder the error figure's curves are read "
+                        "from (paper_tables.json of `safelearn bench paper`; default: the "
+                        "source tree's reports/; without it the report says they are not drawn)")
     out(p, "REPORT_DIR")
 
     p = command(sub, "demo", _cmd_demo, "run the main job on the shipped default scenario",

@@ -14,6 +14,7 @@ import json
 import re
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -23,6 +24,7 @@ from ..certificates import CertificationResult, run_digests
 from ..errors import InputError, SafelearnError
 from ..fileio import Fields, load_json_object, write_atomic
 from ..model_io import load_model
+from ..regions import certified_map, load_workspace
 from ..robot import load_robot
 from ..rundir import (
     CERT,
@@ -39,7 +41,6 @@ from ..rundir import (
 from ..safety.scene import Scene, load_scene
 from ..safety.traversal import load_plan
 from ..tasks import SimulationResult
-from ..workspace import certified_map, load_workspace
 from .figures import error_figure, scene_figure, workspace_figure
 from .interactive import scene_view, view_html, workspace_view
 
@@ -48,7 +49,10 @@ CURVES = {"decomposed": "decomposed, Local PSOM (the paper's setting, geometric 
           "transmission_psom_residual": "decomposed, residual PSOM, with gear error",
           "transmission_trig2": "decomposed, trig basis of degree 2, with gear error"}
 
-REPORTS_DIR = Path(__file__).resolve().parents[2] / "reports"  # the source tree's benchmarks
+#: where the benchmark curves of the error figure are read by default: the source tree's
+#: reports/ (an installed package has none: give ``reports``, or the report says they are
+#: not drawn)
+REPORTS_DIR = Path(__file__).resolve().parents[2] / "reports"
 
 
 def _campaign(f: Fields) -> dict:
@@ -82,10 +86,29 @@ def learned_scene(run_dir: Path, summary: dict) -> Scene:
                              f"found or has changed ({exc}): give it with --scene") from None
 
 
-def gather(run_dir: Path, scene: Scene | None = None) -> tuple[dict, dict, object]:
+def benchmark_curves(reports: Path | None) -> tuple[dict[str, list], dict[str, Any]]:
+    """The error figure's benchmark curves (movements, mean position error mm) from the
+    paper benchmark's tables in ``reports`` (default REPORTS_DIR), and where they came
+    from: ``{"from": file}``, or ``{"from": None, "why": ...}`` when there are none (the
+    report says so; it never drops them silently)."""
+    tables = (REPORTS_DIR if reports is None else Path(reports)) / "paper_tables.json"
+    if not tables.exists():
+        return {}, {"from": None, "why": f"no {tables.name} in {tables.parent} (run "
+                    "`safelearn bench paper`, or give the reports folder)"}
+    t = load_json_object(tables)
+    curves = {}
+    for key, words in CURVES.items():
+        if isinstance(t.get(key), list):
+            curves[words] = [(r.get("total_movements", r["movements"]), r["pos_mean_mm"])
+                             for r in t[key]]
+    return curves, {"from": str(tables)}
+
+
+def gather(run_dir: Path, scene: Scene | None = None,
+           reports: Path | None = None) -> tuple[dict, dict, object]:
     """(the report's numbers, the figures as PNG bytes, the interactive 3-D view: a plotly
     Figure), in ``scene`` (default: the one the run was learned in), whose tool must be
-    the model's."""
+    the model's; the benchmark curves from ``reports`` (:func:`benchmark_curves`)."""
     path = run_dir / SUMMARY
     summary = load_json_object(path)
     if "scene" not in summary:
@@ -145,14 +168,7 @@ def gather(run_dir: Path, scene: Scene | None = None) -> tuple[dict, dict, objec
     }
     for c in numbers["certificates"]:
         c.pop("q_rad")  # the joints are drawn, not tabled
-    curves = {}
-    tables = REPORTS_DIR / "paper_tables.json"
-    if tables.exists():
-        t = json.loads(tables.read_text())
-        for key, words in CURVES.items():
-            if key in t:
-                curves[words] = [(r.get("total_movements", r["movements"]), r["pos_mean_mm"])
-                                 for r in t[key]]
+    curves, numbers["benchmark_curves"] = benchmark_curves(reports)
     figs = {"scene": scene_figure(robot, scene, knots, task_q),
             "error": error_figure(curves, (numbers["campaign"]["movements"],
                                            chk["pos_mean_mm"]),
@@ -199,6 +215,9 @@ def markdown(n: dict) -> str:
         if e:
             lines.append(f"| {name} | {e['pos_mean_mm']:.4g} | {e['ori_mean_rad']:.4g} | "
                          f"{e['pos_max_mm']:.4g} | {e['ori_max_rad']:.4g} | {e['poses']} |")
+    bc = n.get("benchmark_curves") or {}
+    lines += ["", f"The error figure's benchmark curves: from `{bc['from']}`." if bc.get("from")
+              else f"The error figure has no benchmark curves: {bc.get('why', 'none given')}."]
     s = n["certify_summary"]
     if s is None:
         lines += ["", "## Certificates", "",
@@ -280,14 +299,14 @@ def _simulation_md(n: dict, lines: list[str]) -> str:
 
 
 def write_report(run_dir: str | Path, out: str | Path, scene: Scene | None = None,
-                 command: str | None = None) -> Path:
+                 command: str | None = None, reports: str | Path | None = None) -> Path:
     """report.html (the interactive 3-D view with plotly.js inlined, the figures, the
     tables with pass/fail colours), report.md and report.json in ``out``; ``command``:
     what made it, shown with the date and safelearn's version."""
     from .. import __version__
 
     run_dir, out = Path(run_dir), Path(out)
-    numbers, figs, view = gather(run_dir, scene)
+    numbers, figs, view = gather(run_dir, scene, None if reports is None else Path(reports))
     numbers["made"] = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
                        "version": __version__,
                        "command": command or f"safelearn report {run_dir} --out {out}"}
