@@ -68,7 +68,12 @@ def aimed_readings(model: DecomposedIK, records: list[Record], tasks: list[CardT
                   key=lambda i: records[i].knot)
     if len(rows) != len(model.knots_theta):
         return []
-    terms = np.vstack([position_reading_terms(model, q) for q in joints])  # (n, N)
+    per_task = []
+    for q in joints:
+        t = position_reading_terms(model, q)
+        assert t is not None  # its readings were checked (reading_loo_m): a trig model's
+        per_task.append(t)
+    terms = np.vstack(per_task)  # (n, N)
     weight = terms.max(axis=0)  # each reading's term at its worst point of those tasks
     score: dict[int, float] = {}
     first: dict[int, int] = {}

@@ -57,7 +57,7 @@ class ClosedForm:
         s1, s3, s4, s5 = (_sign_of_right_angle(robot.alpha[i]) for i in (0, 2, 3, 4))
         parallel = abs(np.sin(robot.alpha[1])) < _RIGHT and np.cos(robot.alpha[1]) > 0
         wrist = max(abs(robot.a[3]), abs(robot.a[4]), abs(robot.d[4])) < 1e-12
-        if None in (s1, s3, s4, s5) or not parallel or not wrist:
+        if s1 is None or s3 is None or s4 is None or s5 is None or not parallel or not wrist:
             return None
         return cls(robot=robot, sigma=(s1, s3, s4, s5))
 

@@ -253,6 +253,7 @@ def _trig_terms(model: DecomposedIK, q: np.ndarray, noise: ReadingNoise, points:
     """Each term of the module docstring at joint vectors ``q`` (n, 6), the noise
     quantiles taken over ``points`` points. -> name -> (n,)"""
     f, g = model.f_learned, model.g_learned
+    assert isinstance(f, TrigModel) and isinstance(g, TrigModel)  # as reading_noise found
     th, nu = q[:, :3], q[:, 3:]
     kt, kn = model.knots_theta, model.knots_nu
     k_o = chi3(RISK_ORIENTATION / points)
@@ -288,6 +289,8 @@ def _trig_terms(model: DecomposedIK, q: np.ndarray, noise: ReadingNoise, points:
     o_noise = k_o * sr * np.sqrt(var)
     o_read = np.zeros(len(q))
     if orientations_checked(model):
+        assert (model.reading_loo_rad is not None and model.nu_loo_rad is not None
+                and model.reference_nu is not None)  # as orientations_checked found
         o_read = undetected_rotation_error(
             f, kt, model.reading_loo_rad, g, kn, model.nu_loo_rad, model.reference_nu, sr, q,
             k=chi3(RISK_ORIENTATION_READING / points))
@@ -331,6 +334,7 @@ def position_reading_terms(model: DecomposedIK, q: np.ndarray) -> np.ndarray | N
     if noise is None or model.reading_loo_m is None:
         return None
     f, kt = model.f_learned, model.knots_theta
+    assert isinstance(f, TrigModel)  # as reading_noise found
     q = np.asarray(q, dtype=float).reshape(-1, 6)
     hk, slack = _reading_slack(f, kt)
     A = f.influence(q[:, :3], kt)

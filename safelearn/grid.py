@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import itertools
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .errors import FitError
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 
 def grid_nodes(lower: float, upper: float, n: int, spacing: str = "equidistant") -> np.ndarray:
@@ -34,8 +38,8 @@ def row_outer(factors: list[np.ndarray]) -> np.ndarray:
     return out
 
 
-def nearest_knots(knot_values: np.ndarray, targets: np.ndarray, knots: np.ndarray,
-                  count: int, tree: object | None = None) -> np.ndarray:
+def nearest_knots(knot_values: np.ndarray | None, targets: np.ndarray, knots: np.ndarray,
+                  count: int, tree: cKDTree | None = None) -> np.ndarray:
     """Ranked seeds: the ``count`` knots whose (weighted) values are nearest each target.
 
     knot_values (N, k), targets (n, k), knots (N, d) -> (n, count, d). ``tree``: a

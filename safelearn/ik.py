@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -35,6 +36,12 @@ class IKSolution:
     @property
     def ok(self) -> np.ndarray:
         return self.status == OK
+
+
+class IKSolver(Protocol):
+    """Anything that solves target tool poses T (n, 4, 4) m: ``solve(T) -> IKSolution``."""
+
+    def solve(self, T: np.ndarray) -> IKSolution: ...
 
 
 def pose_errors(T_target: np.ndarray, T_reached: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

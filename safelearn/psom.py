@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, Literal, overload
 
 import numpy as np
 
@@ -108,6 +108,18 @@ class LocalPSOM:
                 start = near - k // 2
             starts.append(np.clip(start, 0, len(x) - k))
         return starts
+
+    @overload
+    def value_and_jacobian(self, s: np.ndarray, outputs: np.ndarray | None = None,
+                           jacobian: Literal[True] = True) -> tuple[np.ndarray, np.ndarray]: ...
+
+    @overload
+    def value_and_jacobian(self, s: np.ndarray, outputs: np.ndarray | None,
+                           jacobian: Literal[False]) -> tuple[np.ndarray, None]: ...
+
+    @overload
+    def value_and_jacobian(self, s: np.ndarray, outputs: np.ndarray | None = None, *,
+                           jacobian: Literal[False]) -> tuple[np.ndarray, None]: ...
 
     def value_and_jacobian(self, s: np.ndarray, outputs: np.ndarray | None = None,
                            jacobian: bool = True) -> tuple[np.ndarray, np.ndarray | None]:

@@ -46,8 +46,11 @@ class Representation(Protocol):
 
     kind: ClassVar[str]
     error_label: ClassVar[str]
-    lower: np.ndarray
-    upper: np.ndarray
+    @property
+    def lower(self) -> np.ndarray: ...
+
+    @property
+    def upper(self) -> np.ndarray: ...
 
     @property
     def dim_in(self) -> int: ...
@@ -75,7 +78,8 @@ class Representation(Protocol):
 
 
 #: kind name -> class (each with a ``from_arrays`` class method)
-KINDS: dict[str, type] = {cls.kind: cls for cls in (LocalPSOM, TrigModel)}
+KINDS: dict[str, type[LocalPSOM] | type[TrigModel]] = {
+    cls.kind: cls for cls in (LocalPSOM, TrigModel)}
 
 
 def function_to_file(prefix: str, fn: Representation) -> tuple[dict, dict[str, np.ndarray]]:

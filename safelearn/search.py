@@ -22,8 +22,11 @@ import numpy as np
 class KinematicFunction(Protocol):
     """A smooth map from d parameters (joint angles, rad) to m outputs."""
 
-    dim_in: int
-    dim_out: int
+    @property
+    def dim_in(self) -> int: ...
+
+    @property
+    def dim_out(self) -> int: ...
 
     def value(self, s: np.ndarray) -> np.ndarray:
         """(n, d) -> (n, m)."""

@@ -124,4 +124,4 @@ class DecomposedConfig:
 
 
 def _counts(n: int | tuple[int, int, int]) -> tuple[int, int, int]:
-    return (n, n, n) if isinstance(n, int) else tuple(n)
+    return (n, n, n) if isinstance(n, int) else n  # __post_init__ made it a tuple of three

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..errors import SafelearnError
 from ..robot import Robot
+from ..search import KinematicFunction
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -168,8 +169,8 @@ class Residual:
     interpolate than the difference of the matrices.
     """
 
-    nominal: object
-    deviation: object
+    nominal: KinematicFunction
+    deviation: KinematicFunction
     rot_start: int | None = None
     base_turn: bool = False
 

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..search import KinematicFunction
+
 #: At most GN_STEPS steps, each scaled down to at most MAX_STEP rad in any joint (a trust
 #: region: near a singularity, q5 = 0 or a stretched elbow, the step along the direction
 #: that barely changes the output is long and would leave the branch). A start farther
@@ -43,7 +45,7 @@ def damped(A: np.ndarray) -> np.ndarray:
     return A + (1e-12 * np.einsum("nii->n", A) + 1e-300)[:, None, None] * np.eye(3)
 
 
-def gauss_newton(fn, target: np.ndarray, outputs: np.ndarray, s0: np.ndarray,  # noqa: ANN001
+def gauss_newton(fn: KinematicFunction, target: np.ndarray, outputs: np.ndarray, s0: np.ndarray,
                  lower: np.ndarray, upper: np.ndarray, small: float = SMALL_STEP,
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Gauss-Newton on the ``outputs`` (k,) of ``fn`` towards ``target`` (n, k) from s0

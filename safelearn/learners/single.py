@@ -13,13 +13,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..analytic import ClosedForm
+from ..basis import TrigModel
 from ..ik import OK, UNREACHABLE, IKSolution
+from ..search import KinematicFunction
 from .newton import (
     GN_STEPS,
     MAX_STEP,
@@ -32,6 +35,9 @@ from .newton import (
     VALLEY_SAMPLES,
     WRIST_C,
 )
+
+if TYPE_CHECKING:
+    from .solving import DecomposedIK
 
 try:  # the compiled one-pose IK (setup.py builds it; optional)
     from ._single import solve as _c_solve
@@ -63,7 +69,7 @@ def _solve3(A: list[Vec], b: Vec) -> Vec:
 D0, D1, D2 = 4, 2, 1
 
 
-def _jet_of(fn):  # noqa: ANN001, ANN202
+def _jet_of(fn: KinematicFunction) -> Callable[[np.ndarray, np.ndarray | None], np.ndarray]:
     """x (3,), outputs -> rows (8, k) as TrigModel.point_jet lays them out: the trig
     basis's own one-point evaluation where it has one, value_and_jacobian otherwise."""
     jet = getattr(fn, "point_jet", None)
@@ -110,7 +116,7 @@ def _sign(x: float) -> int:
 class SinglePose:
     """What one-pose solving needs of a :class:`DecomposedIK`, as floats (built once)."""
 
-    ik: Any  # the DecomposedIK it solves for (solving.py imports this module)
+    ik: DecomposedIK  # the one it solves for (solving.py imports this module)
     closed: ClosedForm
     r03_0t: list[Vec]
     v: Vec
@@ -126,7 +132,7 @@ class SinglePose:
         return self.compiled is not None
 
     @classmethod
-    def of(cls, ik: Any) -> SinglePose | None:  # noqa: ANN401
+    def of(cls, ik: DecomposedIK) -> SinglePose | None:
         """The one-pose solver of a DecomposedIK ``ik``; None when the robot has no closed
         form (the search then solves every pose)."""
         if ik._closed is None:
@@ -156,7 +162,10 @@ class SinglePose:
         f, g = self.ik.f, self.ik.g
         plain = [getattr(fn, "kind", None) == "trig" and getattr(fn, "_uniform_3d", False)
                  for fn in (f, g)]
-        if (not all(plain) or f.degree != g.degree or f.degree[0] > 5 or len(self.comps) > 9
+        if not all(plain):
+            return None
+        assert isinstance(f, TrigModel) and isinstance(g, TrigModel)  # the kind "trig"
+        if (f.degree != g.degree or f.degree[0] > 5 or len(self.comps) > 9
                 or VALLEY_SAMPLES > 9):  # the C file's fixed sizes
             return None
         c = self.closed
@@ -194,7 +203,7 @@ class SinglePose:
         return [x + TWO_PI * round((ax[2] - x) / TWO_PI) for x, ax in zip(st, axes, strict=True)]
 
     @staticmethod
-    def _ranked(starts: list[tuple[float, float, float]], axes: Axes,
+    def _ranked(starts: Sequence[Sequence[float]], axes: Axes,
                 by_score: bool = True) -> list[Vec]:
         """solving.DecomposedIK._ranked for one pose: the starts within START_SLACK of the
         box, wrapped and clipped into it, nearest the workspace's middle first (or in
@@ -213,7 +222,7 @@ class SinglePose:
         scored.sort()
         return [q for _, _, q in scored]
 
-    def _gauss_newton(self, fn, target: np.ndarray, outputs: np.ndarray | None,  # noqa: ANN001
+    def _gauss_newton(self, fn: KinematicFunction, target: np.ndarray, outputs: np.ndarray | None,
                       s: Vec, axes: Axes, small: float = SMALL_STEP,
                       ) -> tuple[Vec, Vec, list[Vec], float]:
         """solving.gauss_newton for one run, ``outputs`` None meaning all: s (3), every
@@ -263,6 +272,7 @@ class SinglePose:
         """:meth:`solve` for every pose of T (n, 4, 4) in one compiled call (uses_c only);
         the poses no branch solves come back ``unreachable`` (the caller searches)."""
         out = np.empty((len(T), 11))
+        assert self.compiled is not None  # uses_c only
         _c_solve_many(*self.compiled, np.ascontiguousarray(T, dtype=float).reshape(-1, 16), out)
         ok = out[:, 10] > 0
         q = np.where(ok[:, None], out[:, :6], np.nan)

@@ -20,9 +20,10 @@ decides only what it decided before.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
@@ -32,7 +33,7 @@ from ..ik import OK, UNREACHABLE, IKSolution
 from ..representation import Representation
 from ..robot import Robot
 from ..rotation import components, nearest_rotation, project_so3
-from ..search import best_match, levenberg_marquardt
+from ..search import KinematicFunction, MatchResult, best_match, levenberg_marquardt
 from .config import DecomposedConfig
 from .functions import NominalNu, NominalTheta, Residual, residual_forms
 from .newton import (
@@ -45,6 +46,11 @@ from .newton import (
     WRIST_C,
     gauss_newton,
 )
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
+
+    from .single import SinglePose
 
 #: floors of the residual tolerances (mm, orientation-element norm): an IK whose model
 #: residual exceeds its tolerance is ``unreachable``. A PSOM's tolerance is raised to
@@ -113,14 +119,14 @@ class DecomposedIK:
         return NominalNu(self.robot, self.theta0)
 
     @cached_property
-    def f(self):  # noqa: ANN201
+    def f(self) -> Residual | Representation:
         """theta -> [X* (3) m, Omega0 (9)]: learned, or nominal + learned deviation."""
         if self.config.residual:
             return Residual(self.nominal_f, self.f_learned, **residual_forms(self.config.basis)[0])
         return self.f_learned
 
     @cached_property
-    def g(self):  # noqa: ANN201
+    def g(self) -> Residual | Representation:
         """nu -> Omega(theta0, nu) (9)."""
         if self.config.residual:
             return Residual(self.nominal_g, self.g_learned, **residual_forms(self.config.basis)[1])
@@ -143,7 +149,8 @@ class DecomposedIK:
         return full_grid(tuple(np.linspace(lo, hi, SEED_TABLE_N)
                                for lo, hi in zip(*box, strict=True)))
 
-    def _table(self, fn, box, comps) -> tuple[np.ndarray, np.ndarray]:  # noqa: ANN001
+    def _table(self, fn: KinematicFunction, box: tuple[np.ndarray, np.ndarray],
+               comps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         s = self._box_grid(box)
         return s, fn.value(s)[:, comps]
 
@@ -161,8 +168,10 @@ class DecomposedIK:
     def orientation_components(self) -> np.ndarray:
         return components(self.config.orientation)
 
-    def _seeds(self, fn, table, target, rank_comps, comps, weights, box,  # noqa: ANN001, ANN202
-               accept):
+    def _seeds(self, fn: Residual | Representation, table: tuple[np.ndarray, np.ndarray],
+               target: np.ndarray, rank_comps: np.ndarray, comps: np.ndarray,
+               weights: np.ndarray, box: tuple[np.ndarray, np.ndarray],
+               accept: float) -> np.ndarray:
         """Ranked seeds (n, r, d): nearest PSOM knots (the paper's best match), or nearest
         entries of a dense table of model values; residual mode starts from the nominal IK.
 
@@ -171,7 +180,11 @@ class DecomposedIK:
         ``comps``/``weights`` define the search objective.
         """
         sel = np.searchsorted(rank_comps, comps)
-        points = None if self.config.residual else fn.seed_points()
+        if self.config.residual:
+            points = None
+        else:
+            assert not isinstance(fn, Residual)  # f and g are the learned representations
+            points = fn.seed_points()
         if points is not None:
             # the paper's best-matching knots: nearest on the search components only
             knots, vals = points
@@ -184,6 +197,7 @@ class DecomposedIK:
         seeds = nearest_knots(None, target * scale, s_tab, SEEDS,
                               self._tree((id(table), scale.tobytes()), lambda: v_tab * scale))
         if self.config.residual:  # start from the nominal IK
+            assert isinstance(fn, Residual)  # f and g: nominal + learned deviation
             first = best_match(fn.nominal, target[:, sel], comps, weights, seeds, *box, accept)
             seeds = np.concatenate([first.s[:, None, :], seeds], axis=1)
         return seeds
@@ -231,7 +245,7 @@ class DecomposedIK:
         return closed, closed.r03(self.theta0[None])[0].T
 
     @cached_property
-    def _single(self):  # noqa: ANN202
+    def _single(self) -> SinglePose | None:
         """The one-pose solver (learners/single.py), or None without a closed form."""
         from .single import SinglePose
 
@@ -299,6 +313,7 @@ class DecomposedIK:
         can be tens of degrees from the drifted arm's, the valley is too flat to walk, and
         G's residual hardly tells the splits apart before the other two directions are
         fitted; Gauss-Newton from each does."""
+        assert self._closed is not None  # called from _from_closed_form, which has one
         closed, _ = self._closed
         sig = closed.sigma[2] * closed.sigma[3]   # null direction (1, 0, sig) at t5 = 0
         lo, hi = self.nu_box
@@ -317,6 +332,7 @@ class DecomposedIK:
                 sol: IKSolution) -> np.ndarray:
         """Gauss-Newton for theta from th0 (k, 3) for the poses ``idx`` (k,), then nu from
         each wrist branch in turn; fills ``sol`` where both are found. -> solved (k,)."""
+        assert self._closed is not None  # called from _from_closed_form, which has one
         closed, r03_0t = self._closed
         tol_mm, tol_ori = self.tolerances
         lo, hi = self.theta_box
@@ -380,9 +396,11 @@ class DecomposedIK:
             other = sign_tab == -sign
             if todo.size == 0 or not other.any():
                 continue
+            def branch_values(other: np.ndarray = other) -> np.ndarray:
+                return v_tab[other] * POS_W
+
             seeds = nearest_knots(None, xstar[todo] * POS_W, s_tab[other], BRANCH_SEEDS,
-                                  self._tree(("branch", sign),
-                                             lambda other=other: v_tab[other] * POS_W))
+                                  self._tree(("branch", sign), branch_values))
             for j in range(seeds.shape[1]):  # one LM run per seed: every run reaches X*,
                 if todo.size == 0:           # but only one on the other branch may fit nu
                     break
@@ -396,11 +414,11 @@ class DecomposedIK:
         return sol
 
     @cached_property
-    def _trees(self) -> dict:
+    def _trees(self) -> dict[tuple[object, ...], cKDTree]:
         """The k-d trees of the seed tables, built on first use and kept."""
         return {}
 
-    def _tree(self, key: tuple, values) -> object:  # noqa: ANN001
+    def _tree(self, key: tuple[object, ...], values: Callable[[], np.ndarray]) -> cKDTree:
         """The k-d tree of the table ``values()`` (N, k) named ``key``."""
         from scipy.spatial import cKDTree
 
@@ -415,7 +433,7 @@ class DecomposedIK:
         v, J = self.f.value_and_jacobian(s, POS_C)
         return s, v, np.sign(np.linalg.det(J)).astype(int)
 
-    def _solve_nu(self, T: np.ndarray, th) -> IKSolution:  # noqa: ANN001
+    def _solve_nu(self, T: np.ndarray, th: MatchResult) -> IKSolution:
         """nu for the theta found (equations 4 and 5), and the status of the whole pose."""
         tol_mm, tol_ori = self.tolerances
         omega0 = project_so3(th.value[:, 3:12].reshape(-1, 3, 3))          # Omega0(theta)
