@@ -19,11 +19,11 @@ import numpy as np
 from .certificates import MIN_SIN_Q5, MIN_WRIST_SV
 from .errors import SafelearnError
 from .fileio import JsonResult
-from .learners.solving import nominal_ik
+from .learners.solving import DecomposedIK, nominal_ik
 from .robot import DEG, MM, Robot
 from .safety.collision import CollisionModel
 from .safety.scene import Scene
-from .tasks import card_tasks, task_collision_model
+from .tasks import CardTask, card_tasks, task_collision_model
 
 SHIFTS_MM = (50, 100, 150, 200, 250, 300, 350, 400)
 
@@ -82,14 +82,14 @@ def _home(robot: Robot, scene: Scene) -> tuple[bool, str]:
         return True, ""
     names = [o.name for o in scene.obstacles]
     dist = {n: float(model.near_obstacle(home[None], (n,))[0]) for n in names}
-    near = min(dist, key=dist.get) if dist else None
+    near = min(dist, key=dist.__getitem__) if dist else None
     if near is not None and dist[near] < scene.margin_of(near) + 0.1:
         return False, (f"not free with the margin: {dist[near] * 1e3:.0f} mm from {near} "
                        "(choose another home_deg for this robot)")
     return False, "not free with the margin (the arm against itself): choose another home_deg"
 
 
-def _task(robot: Robot, scene: Scene, task, ik) -> TaskCheck:  # noqa: ANN001
+def _task(robot: Robot, scene: Scene, task: CardTask, ik: DecomposedIK) -> TaskCheck:
     sol = ik.solve(task.poses)
     q = sol.q
     bad = np.flatnonzero(~sol.ok)
@@ -122,6 +122,7 @@ def _tasks(robot: Robot, scene: Scene) -> list[TaskCheck]:
 
 def rack_shifted(scene: Scene, shift: np.ndarray) -> Scene:
     """The scene with its rack (boxes, or the rack_* obstacles) moved by ``shift`` (3,) m."""
+    assert scene.rack is not None  # only a scene with a rack (and its tasks) moves it
     rack = replace(scene.rack, front=scene.rack.front + shift)
     moved = []
     for o in scene.obstacles:
@@ -152,6 +153,7 @@ def _suggest(robot: Robot, scene: Scene) -> str:
                 shift = np.zeros(3)
                 shift[axis] = sign * mm * MM
                 if all(t.ok for t in _tasks(robot, rack_shifted(scene, shift))):
+                    assert scene.rack is not None  # rack_shifted moved it
                     to = (scene.rack.front + shift) / MM
                     return (f"move the rack {sign * mm:+d} mm along {'xyz'[axis]} (front_mm "
                             f"[{to[0]:.0f}, {to[1]:.0f}, {to[2]:.0f}]) and every task passes")

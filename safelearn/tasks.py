@@ -12,6 +12,7 @@ edge stays inside the play of the slot.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -221,7 +222,8 @@ def card_tasks(scene: Scene) -> list[CardTask]:
 
 
 def task_collision_model(robot: Robot, scene: Scene, task: CardTask, tool_bound: float,
-                         tool_pose=None, own_slot: bool = False) -> CollisionModel:  # noqa: ANN001
+                         tool_pose: Callable[[np.ndarray], np.ndarray] | None = None,
+                         own_slot: bool = False) -> CollisionModel:
     """The collision model for a task: the task margin everywhere (the rack is the goal
     now); the arm's links where the nominal model puts them, with the prior's drift
     bound; the gripper and card where ``tool_pose`` (n, 6) -> (n, 4, 4) (the learned

@@ -3,14 +3,20 @@
 from __future__ import annotations
 
 import io
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..robot import Robot
 from ..safety.scene import Scene
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
-def _png(fig) -> bytes:  # noqa: ANN001
+    from ..operate import OperateSummary
+
+
+def _png(fig: Figure) -> bytes:
     import matplotlib.pyplot as plt
 
     buf = io.BytesIO()
@@ -51,6 +57,7 @@ def scene_figure(robot: Robot, scene: Scene, knots: np.ndarray, task_q: np.ndarr
             from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
             P = inv @ o.pose
+            assert o.mesh is not None  # a mesh obstacle holds its mesh
             tri = o.mesh.vertices[o.mesh.faces] @ P[:3, :3].T + P[:3, 3]
             ax.add_collection3d(Poly3DCollection(tri, facecolor=colour, alpha=0.25,
                                                  edgecolor=colour, linewidth=0.2))
@@ -148,13 +155,14 @@ def workspace_figure(maps: dict[str, tuple[list, np.ndarray]], offset_mm: float,
         for label, ha in zip(ax.get_xticklabels(), ("left", "right"), strict=True):
             label.set_horizontalalignment(ha)
         ax.set_title(f"{model} IK: {100 * grid.mean():.1f}% certified", fontsize=10)
+    assert im is not None  # one map at least (subplots needs a column)
     fig.colorbar(im, ax=axes[0].tolist(), label="share of the slab certified")
     fig.suptitle(f"the rack's workspace: each slot's insertion line, {offset_mm:g} mm off, "
                  f"{angle_deg:g} deg turned", fontsize=10)
     return _png(fig)
 
 
-def operate_figure(summary, series: np.ndarray, threshold: float) -> bytes:  # noqa: ANN001
+def operate_figure(summary: OperateSummary, series: np.ndarray, threshold: float) -> bytes:
     """``safelearn operate``'s picture: the model's error on the true arm (mean and max over
     the workspace poses, mean at the tasks, mm) and, against movements, the size of each
     work reading's innovation with the gate and their CUSUM with its threshold, the

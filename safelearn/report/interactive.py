@@ -8,11 +8,16 @@ in the robot's base frame, metres.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from ..robot import Robot
+from ..robot import LinkShape, Robot
 from ..safety.scene import Scene, Shape
 from ..safety.traversal import TraversalPlan
+
+if TYPE_CHECKING:
+    import plotly.graph_objects as go
 
 #: obstacles whose names start so are hidden at first (click their legend entry to show
 #: them): the module's walls would hide the arm
@@ -20,11 +25,12 @@ HIDDEN = ("wall", "ceiling")
 STICK_FRAMES = [0, 2, 3, 4, 6]  # base, shoulder, elbow, wrist centre, flange
 
 
-def _triangles(shape: Shape) -> tuple[np.ndarray, np.ndarray]:
+def _triangles(shape: Shape | LinkShape) -> tuple[np.ndarray, np.ndarray]:
     """Vertices (V, 3) in the shape's frame and faces (F, 3) of any scene shape."""
     import trimesh
 
     if shape.kind == "mesh":
+        assert isinstance(shape, Shape) and shape.mesh is not None  # a scene's mesh obstacle
         return shape.mesh.vertices, shape.mesh.faces
     if shape.kind == "box":
         m = trimesh.creation.box(extents=shape.size)
@@ -50,7 +56,8 @@ def _sticks(robot: Robot, q: np.ndarray) -> np.ndarray:
 
 
 def _line(pts: np.ndarray, name: str, colour: str, width: float, group: str,
-          dash: str | None = None, opacity: float = 1.0, visible: bool | str = True):  # noqa: ANN202
+          dash: str | None = None, opacity: float = 1.0,
+          visible: bool | str = True) -> go.Scatter3d:
     import plotly.graph_objects as go
 
     return go.Scatter3d(x=pts[:, 0], y=pts[:, 1], z=pts[:, 2], mode="lines", name=name,
@@ -59,7 +66,8 @@ def _line(pts: np.ndarray, name: str, colour: str, width: float, group: str,
 
 
 def scene_view(robot: Robot, scene: Scene, knots: np.ndarray, task_q: np.ndarray,
-               plan: TraversalPlan | None = None, task_names: list[str] | None = None):  # noqa: ANN201
+               plan: TraversalPlan | None = None,
+               task_names: list[str] | None = None) -> go.Figure:
     """A plotly Figure: obstacles (risk zones red, the rest grey, walls hidden at first),
     the arm at up to 60 of its learning knots (grey) and at the inserted card tasks (blue),
     the wrist centres of knots moved off unsafe places (where each was meant, red, and
@@ -116,7 +124,7 @@ def scene_view(robot: Robot, scene: Scene, knots: np.ndarray, task_q: np.ndarray
     return fig
 
 
-def _plan_traces(fig, robot: Robot, plan: TraversalPlan) -> None:  # noqa: ANN001
+def _plan_traces(fig: go.Figure, robot: Robot, plan: TraversalPlan) -> None:
     """Moved knots (meant -> went, at the wrist centre) and the detours' tool paths."""
     import plotly.graph_objects as go
 
@@ -153,7 +161,7 @@ def _plan_traces(fig, robot: Robot, plan: TraversalPlan) -> None:  # noqa: ANN00
         fig.add_trace(_line(np.vstack(paths), label, "#ff7f0e", 3, "detours"))
 
 
-def view_html(fig, include_plotlyjs: bool = True) -> str:  # noqa: ANN001
+def view_html(fig: go.Figure, include_plotlyjs: bool = True) -> str:
     """The figure as an HTML fragment (a div and its script), plotly.js inlined."""
     import plotly.io as pio
 
@@ -161,7 +169,7 @@ def view_html(fig, include_plotlyjs: bool = True) -> str:  # noqa: ANN001
                        config={"displaylogo": False, "responsive": True})
 
 
-def workspace_view(maps: dict[str, dict]):  # noqa: ANN201
+def workspace_view(maps: dict[str, dict]) -> go.Figure:
     """The certified map as plotly heatmaps, one per model: ``maps`` model -> {"regions":
     names, "share": (regions, bins)} (report.json's ``workspace.map``)."""
     import plotly.graph_objects as go

@@ -23,7 +23,9 @@ bound of the outer body counts only the joints between the two links.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -32,11 +34,24 @@ from ..robot import N_JOINTS, Robot
 from .meshes import Mesh, winding
 from .scene import DriftPrior, Scene, Shape, shape_bounds
 
+if TYPE_CHECKING:
+    import fcl
+
 CAP = 0.25  # m: surpluses above this are reported as CAP (not computed exactly)
 SPLIT = 2048  # configurations: a larger batch is split over the model's pool, when it has one
 
 
-def _model_rebuilt(cls: type, args: tuple, fingerprint: str) -> CollisionModel:
+class Pool(Protocol):
+    """Where a large batch of surpluses is computed (a study's, bench/study.py)."""
+
+    def map(self, fn: Callable[[CollisionModel, tuple[np.ndarray, float]], np.ndarray],
+            shared: CollisionModel, items: list[tuple[np.ndarray, float]]) -> list[np.ndarray]:
+        """``[fn(shared, item) for item in items]``."""
+        ...
+
+
+def _model_rebuilt(cls: type[CollisionModel], args: tuple[Any, ...],
+                   fingerprint: str) -> CollisionModel:
     model = cls(*args)
     if model.fingerprint() != fingerprint:
         raise SafelearnError("the collision model rebuilt on a worker differs from the "
@@ -52,10 +67,12 @@ def _surplus_piece(model: CollisionModel, piece: tuple[np.ndarray, float]) -> np
     return model._evaluate(q, extra, None)[0]
 
 
-def _fcl_geometry(kind: str, size: tuple[float, ...], mesh: Mesh | None = None):  # noqa: ANN202
+def _fcl_geometry(kind: str, size: tuple[float, ...],
+                  mesh: Mesh | None = None) -> fcl.CollisionGeometry:
     import fcl
 
     if kind == "mesh":
+        assert mesh is not None  # a mesh obstacle holds its mesh (scene.py)
         return mesh.bvh()
     if kind == "box":
         return fcl.Box(*size)
@@ -134,7 +151,8 @@ class CollisionModel:
 
     def __init__(self, robot: Robot, scene: Scene, tool_bound: float | None = None,
                  exclude: frozenset[tuple[str, str]] = frozenset(),
-                 tool_frame=None, self_collision: bool = True) -> None:  # noqa: ANN001
+                 tool_frame: Callable[[np.ndarray], np.ndarray] | None = None,
+                 self_collision: bool = True) -> None:
         """``tool_bound`` (m) replaces the drift bound of the tool bodies and ``tool_frame``
         (a function (n, 6) -> (n, 4, 4)) where they are: a certified task knows the real
         flange pose from the learned model to within its error bound, better than the
@@ -146,14 +164,14 @@ class CollisionModel:
 
         self._args = (robot, scene, tool_bound, exclude, tool_frame, self_collision)
         #: where a large batch of surpluses is computed (make_plan sets a study's pool)
-        self.pool = None
+        self.pool: Pool | None = None
         self.robot, self.scene = robot, scene
         self._fcl = fcl
         bodies = []
         for sh in robot.shapes:
             bodies.append((sh.name, sh.frame, sh.kind, sh.size, sh.pose, False))
-        for sh in scene.tool_shapes:
-            bodies.append((f"tool_{sh.name}", N_JOINTS, sh.kind, sh.size, sh.pose, True))
+        for ts in scene.tool_shapes:
+            bodies.append((f"tool_{ts.name}", N_JOINTS, ts.kind, ts.size, ts.pose, True))
         self.bodies: list[Body] = []
         for name, frame, kind, size, pose, tool in bodies:
             r = bounding_radius(kind, size)
@@ -171,7 +189,7 @@ class CollisionModel:
                              for o, P in zip(self.obstacles, self._obs_pose, strict=True)]
         boxes = [self._aabb(o, P) for o, P in zip(self.obstacles, self._obs_pose, strict=True)]
         self._obs_center = np.array([c for c, _ in boxes]).reshape(-1, 3)
-        self._obs_half = [h for _, h in boxes]
+        obs_half = [h for _, h in boxes]
         # a closed mesh is a solid: a body whose centre is inside it touches it (fcl measures
         # to the surface only); the inverse poses take a body's centre into the mesh's frame
         self._solid = {k: np.linalg.inv(P) for k, (o, P) in
@@ -199,7 +217,7 @@ class CollisionModel:
                 self.self_pairs.append((i, j, req))
         self.max_lever = self._max_levers()
         self._radii = np.array([b.radius for b in self.bodies])
-        self._obs_half = np.array(self._obs_half).reshape(-1, 3)
+        self._obs_half = np.array(obs_half).reshape(-1, 3)
         self._obs_arrays = (tuple(np.array(x) for x in zip(*self.obstacle_pairs, strict=True))
                             if self.obstacle_pairs else (np.zeros(0, int), np.zeros(0, int),
                                                          np.zeros(0)))
@@ -224,7 +242,7 @@ class CollisionModel:
             out[:len(L)] = np.maximum(out[:len(L)], L)
         return out
 
-    def __reduce__(self):  # noqa: ANN204
+    def __reduce__(self) -> tuple[Callable[..., CollisionModel], tuple[Any, ...]]:
         """Pickled as its arguments (fcl objects do not pickle): a worker builds its own,
         and refuses it unless its fingerprint is this model's."""
         return (_model_rebuilt, (type(self), self._args, self.fingerprint()))
@@ -336,21 +354,24 @@ class CollisionModel:
             clearance[m] = min(clearance[m], dist)
         return surplus, clearance
 
-    def _to_obstacle(self, i: int, T: np.ndarray, k: int, req) -> float:  # noqa: ANN001
+    def _to_obstacle(self, i: int, T: np.ndarray, k: int, req: fcl.DistanceRequest) -> float:
         """Distance of body i at pose ``T`` to obstacle k: fcl's to its surface, and 0 when
         the body's origin is inside a closed mesh obstacle (a solid)."""
         d = self._distance(self._objects[i], T, self._obs_objects[k], req)
         if d > 0 and k in self._solid:
             p = self._solid[k][:3, :3] @ T[:3, 3] + self._solid[k][:3, 3]
             # |w|: a closed mesh whose faces turn inwards winds -1 around its inside
-            if abs(winding(self.obstacles[k].mesh, p[None])[0]) > 0.5:
+            mesh = self.obstacles[k].mesh
+            assert mesh is not None  # a solid is a closed mesh
+            if abs(winding(mesh, p[None])[0]) > 0.5:
                 return 0.0
         return d
 
-    def _place(self, obj, T: np.ndarray) -> None:  # noqa: ANN001
+    def _place(self, obj: fcl.CollisionObject, T: np.ndarray) -> None:
         obj.setTransform(self._fcl.Transform(T[:3, :3], T[:3, 3]))
 
-    def _distance(self, obj, T: np.ndarray, other, req) -> float:  # noqa: ANN001
+    def _distance(self, obj: fcl.CollisionObject, T: np.ndarray, other: fcl.CollisionObject,
+                  req: fcl.DistanceRequest) -> float:
         fcl = self._fcl
         self._place(obj, T)
         d = fcl.distance(obj, other, req, fcl.DistanceResult())

@@ -18,11 +18,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import InputError
 from ..robot import MM
+
+if TYPE_CHECKING:
+    import fcl
+    import trimesh
 
 MESH_SUFFIXES = (".stl", ".obj", ".ply", ".glb", ".gltf", ".off")
 MIN_EXTENT = 1.0 * MM  # m: a mesh smaller than this is in other units than assumed
@@ -46,7 +51,7 @@ class Mesh:
         """Size of its axis-aligned bounding box (3,) m."""
         return self.vertices.max(axis=0) - self.vertices.min(axis=0)
 
-    def bvh(self):  # noqa: ANN201
+    def bvh(self) -> fcl.BVHModel:
         """The python-fcl BVH model of the surface."""
         import fcl
 
@@ -75,7 +80,7 @@ def winding(mesh: Mesh, points: np.ndarray) -> np.ndarray:
     return out
 
 
-def _checked(m, path: Path, where: str, scale: float, label: str) -> Mesh:  # noqa: ANN001
+def _checked(m: trimesh.Trimesh, path: Path, where: str, scale: float, label: str) -> Mesh:
     """A trimesh.Trimesh checked and turned into a Mesh in metres (errors name the scene
     file ``path`` and its entry ``where``)."""
     v = np.asarray(m.vertices, float) * scale * MM
@@ -119,7 +124,7 @@ def load_mesh_parts(file: str, scene_file: Path, where: str, scale: float = 1.0,
                          f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
                          ) from None
     if isinstance(loaded, trimesh.Scene):
-        parts = []
+        parts: list[tuple[str | None, Mesh]] = []
         for node in loaded.graph.nodes_geometry:
             T, gname = loaded.graph[node]
             g = loaded.geometry[gname]

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 from typing import Any
 
 from ..errors import InputError
@@ -85,7 +86,7 @@ class PlanMeta:
                           allow_nan=True)
 
     @classmethod
-    def from_json(cls, data: object, path: object = None) -> PlanMeta:
+    def from_json(cls, data: object, path: str | Path | None = None) -> PlanMeta:
         """Validate plan.json's ``meta`` (a missing key takes its default, an unknown one is
         refused: ``InputError`` naming ``meta.KEY``)."""
         if data is None:
