@@ -6,19 +6,24 @@ message on one line and exits 2. Anything else escaping the CLI is a bug.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from .safety.monitor import Stop
 
 
 class SafelearnError(Exception):
     """Base class of all errors a user can act on."""
 
-    def __reduce__(self):  # noqa: ANN204
+    def __reduce__(self) -> tuple[Callable[..., SafelearnError], tuple[Any, ...]]:
         """Pickled as its class, message and attributes (the subclasses' own ``__init__``
         arguments differ): an error raised on a study's worker arrives as itself."""
         return (_rebuilt, (type(self), str(self), dict(self.__dict__)))
 
 
-def _rebuilt(cls: type, message: str, state: dict) -> SafelearnError:
+def _rebuilt(cls: type[SafelearnError], message: str, state: dict[str, Any]) -> SafelearnError:
     exc = cls.__new__(cls)
     Exception.__init__(exc, message)
     exc.__dict__.update(state)
@@ -83,7 +88,7 @@ class ProtectiveStop(SafetyStop):
     before the next command. ``stop`` (a :class:`~safelearn.safety.monitor.Stop`) says
     where and by how much; ``summary`` is what the run wrote. The CLI exits 3."""
 
-    def __init__(self, stop: object, summary: object = None) -> None:
+    def __init__(self, stop: Stop, summary: object = None) -> None:
         self.stop = stop
         self.summary = summary
         super().__init__(stop.text())

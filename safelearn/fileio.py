@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, overload
 
 import numpy as np
 import yaml
@@ -22,7 +23,7 @@ MAX_FILE_BYTES = 64 * 1024 * 1024  # refuse absurdly large inputs before parsing
 def plain(value: Any) -> Any:
     """A JSON-ready copy of a result value: dataclasses through their ``to_json``, numpy
     arrays and scalars as lists and numbers, tuples as lists, mappings recursively."""
-    if hasattr(value, "to_json") and dataclasses.is_dataclass(value):
+    if dataclasses.is_dataclass(value) and hasattr(value, "to_json"):
         return value.to_json()
     if isinstance(value, np.ndarray):
         return value.tolist()
@@ -101,7 +102,7 @@ def load_json_object(path: str | Path) -> dict[str, Any]:
 
 
 def resolve_named(name_or_path: str | Path, folder: Path, kind: str,
-                  known_filter=lambda stem: True) -> Path:  # noqa: ANN001
+                  known_filter: Callable[[str], bool] = lambda stem: True) -> Path:
     """``NAME`` -> folder/NAME.yaml; an existing path (or a .yaml name) is used as is."""
     p = Path(name_or_path)
     if p.suffix in (".yaml", ".yml") or p.exists():
@@ -152,6 +153,12 @@ class Fields:
 
     def has(self, key: str) -> bool:
         return key in self.data and self.data[key] is not None
+
+    @overload
+    def sub(self, key: str, required: Literal[True] = True) -> Fields: ...
+
+    @overload
+    def sub(self, key: str, required: bool) -> Fields | None: ...
 
     def sub(self, key: str, required: bool = True) -> Fields | None:
         if not self.has(key):

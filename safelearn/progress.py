@@ -20,9 +20,20 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from typing import TextIO
+from typing import NotRequired, TextIO, TypedDict
 
 ANNOUNCE_S = 2.0  # s: a phase this long shows itself while it runs
+
+
+class _PhaseState(TypedDict):
+    """A phase's counter: its total, what is done, the last quarter shown, and whether the
+    phase is over and has announced itself."""
+
+    total: int | None
+    done: int
+    quarter: int
+    over: NotRequired[bool]
+    announced: NotRequired[bool]
 
 
 def _clock(seconds: float) -> str:
@@ -47,7 +58,7 @@ class Progress:
         """The phase ``title`` (of ``total`` ``unit``, when known); yields ``tick(done)``.
         Announced when it lasts, its end shown with the time it took."""
         t0 = time.perf_counter()
-        state = {"total": total, "done": 0, "quarter": 0}
+        state: _PhaseState = {"total": total, "done": 0, "quarter": 0}
         bar = None
         timer = None
         if self.tty:
@@ -126,8 +137,8 @@ def phase(progress: object, title: str, total: int | None = None,
     """``progress.phase(...)`` when ``progress`` is a Progress; otherwise (None, or a plain
     ``f(done, total)``) a phase that shows nothing and passes the counter on to it."""
     if isinstance(progress, Progress):
-        with progress.phase(title, total, unit) as tick:
-            yield tick
+        with progress.phase(title, total, unit) as shown:
+            yield shown
         return
 
     def tick(done: int, total_now: int | None = None) -> None:

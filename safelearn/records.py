@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .arm import Observation
+from .arm import Arm, Observation
 
 #: roles of a learning movement
 ROLES = ("theta", "nu", "omega0", "dx", "direct", "validation", "probe")
@@ -38,7 +38,7 @@ class Record:
                    obs.rotation.copy())
 
 
-def run_samples(arm, samples: list[Sample]) -> list[Record]:  # noqa: ANN001 - any Arm
+def run_samples(arm: Arm, samples: list[Sample]) -> list[Record]:
     """Move ``arm`` through ``samples`` in order (free space: no collision model)."""
     return [Record.of(s, arm.move(s.q)) for s in samples]
 

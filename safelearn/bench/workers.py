@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 from ..errors import SafelearnError
@@ -24,8 +25,8 @@ TIMINGS = ("bench_s", "plan_s", "trials_s", "ran_on")  # what may differ between
 TARGET_SPEEDUP = 1.6
 
 
-def run(out: Path, say, quick: bool = False, trials: int | None = None,  # noqa: ANN001
-        workers: int | None = None, seed: int = 0) -> dict:
+def run(out: Path, say: Callable[[str], None], quick: bool = False,
+        trials: int | None = None, workers: int | None = None, seed: int = 0) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     n = workers or (os.cpu_count() or 1)
     if n < 2:

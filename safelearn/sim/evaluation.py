@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..fileio import JsonResult
-from ..ik import ErrorStats, pose_errors
+from ..ik import ErrorStats, IKSolver, pose_errors
 from ..safety.collision import CollisionModel
 from ..safety.scene import Scene
 from .arm import SimulatedArm
@@ -52,7 +52,7 @@ class ErrorCheck(ErrorStats):
                 f"{self.ori_max_rad:.3g}), {self.unreachable} of {self.poses} unreachable")
 
 
-def evaluate(model, arm: SimulatedArm, q_test: np.ndarray) -> ErrorCheck:  # noqa: ANN001
+def evaluate(model: IKSolver, arm: SimulatedArm, q_test: np.ndarray) -> ErrorCheck:
     """Solve the true poses of commanded joints ``q_test`` (n, 6) and measure the error of
     the pose the arm really reaches at the solution (every query counts, ok or not).
     ``model``: anything with ``solve(T) -> IKSolution``."""
@@ -66,8 +66,8 @@ def evaluate(model, arm: SimulatedArm, q_test: np.ndarray) -> ErrorCheck:  # noq
                       queries_per_s=len(q_test) / dt, pos_p99_mm=float(np.percentile(pos, 99)))
 
 
-def workspace_check(model, arm: SimulatedArm, scene: Scene, n: int, seed: int,  # noqa: ANN001
-                ) -> ErrorCheck:
+def workspace_check(model: IKSolver, arm: SimulatedArm, scene: Scene, n: int, seed: int,
+                    ) -> ErrorCheck:
     """IK error on ``n`` random collision-free workspace poses of the true arm, and on those of
     them near the risk zones (within NEAR_RISK_ZONE)."""
     robot = arm.robot

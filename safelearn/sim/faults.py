@@ -15,6 +15,7 @@ campaign's (without the probe, or with --plan, the command index of a fresh camp
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -22,6 +23,9 @@ from scipy.spatial.transform import Rotation
 from ..arm import Observation
 from ..errors import InputError, SafetyStop
 from ..robot import DEG, MM, N_JOINTS
+
+if TYPE_CHECKING:
+    from .arm import SimulatedArm
 
 KINDS = ("outlier", "slip", "stall")
 
@@ -111,11 +115,11 @@ def acting(faults: list[Fault], k: int) -> bool:
 class FaultyArm:
     """An arm (simulated) with faults injected; everything else is the inner arm's."""
 
-    def __init__(self, arm, faults: list[Fault]) -> None:  # noqa: ANN001
+    def __init__(self, arm: SimulatedArm, faults: list[Fault]) -> None:
         self.arm, self.faults = arm, list(faults)
         self.robot = arm.robot
 
-    def __getattr__(self, name: str):  # noqa: ANN204 - movements, q, read, off_plan, ...
+    def __getattr__(self, name: str) -> Any:  # the inner arm's: movements, q, read, off_plan, ...
         return getattr(self.arm, name)
 
     def move(self, q: np.ndarray) -> Observation:
