@@ -38,17 +38,26 @@ the detector watches.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from functools import lru_cache
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 from .certificates import forward_pose
+from .cusum import CUSUM_K, FALSE_ALARM_RATE, Cusum, calibrate, cusum_run
 from .errors import SafelearnError
 from .learners import DecomposedIK
 from .learners.fitting import CHI3_997
 from .safety.scene import DriftPrior
+
+#: the correction, the tracker, the targeted campaign's fit and the certificate's term; the
+#: CUSUM (cusum.py) as it was named here
+__all__ = ["CUSUM_K", "EXCITED", "FALSE_ALARM_RATE", "FD_STEP", "GATE", "HIDE6", "HISTORY",
+           "N_PARAMS", "ORI_FLOOR", "ORI_LEVER", "OUTLIER6", "POS_FLOOR", "RATE_READINGS",
+           "WINDOW", "Correction", "CorrectionFit", "Cusum", "Tracker", "calibrate",
+           "check_model", "corrected", "correction_bound", "cusum_run", "fit_correction",
+           "fit_tracker", "jacobian", "noise_scales", "predict", "prior_information",
+           "residuals", "weak_directions"]
 
 N_PARAMS = 9
 #: an orientation reading counts as two position readings this far apart (m): the
@@ -58,11 +67,6 @@ ORI_LEVER = 0.1
 #: the tracker estimates the correction and its rate from about this many readings, so a
 #: steady creep is followed without lag and a change of rate within a few windows
 WINDOW = 500
-#: the CUSUM's reference (sigmas of a whitened innovation): a persistent bias below it is
-#: what the tracker is left to follow, one above it accumulates to an alarm
-CUSUM_K = 0.25
-#: false-alarm rate the threshold is calibrated for, per reading, under the noise model
-FALSE_ALARM_RATE = 1e-5
 #: a single innovation beyond this (norm of the six whitened components) is not absorbed:
 #: its probability under the noise model is 1e-9
 GATE = float(np.sqrt(chi2.ppf(1.0 - 1e-9, 6)))
@@ -250,6 +254,7 @@ class Tracker:
                                    self.ref[N_PARAMS:]])
         Hx = np.concatenate([H, np.zeros_like(H)], axis=1)              # (6, 18)
         self.info = lam * (Fi.T @ self.info @ Fi) + (1.0 - lam) * self.info0 + Hx.T @ Hx
+        assert self.Wref is not None  # Tracker.start sets it
         self.Wref = lam * (Fi.T @ self.Wref @ Fi) + (1.0 - lam) * self.info0
         e = e - H @ self.rate  # the innovation against the stepped prediction
         step = Hx.T @ e + (1.0 - lam) * self.info0 @ (self.ref - self.x)
@@ -310,56 +315,6 @@ class Tracker:
                 else:
                     ori = max(ori, tail * sd)
         return pos, ori
-
-
-@dataclass(eq=False)
-class Cusum:
-    """Crosier's multivariate CUSUM on whitened innovations z (6,): S = (S + z)(1 - k / C)
-    when C = |S + z| > k, else 0; the statistic is |S|, an alarm when it exceeds ``h``."""
-
-    k: float
-    h: float
-    S: np.ndarray = field(default_factory=lambda: np.zeros(6))
-
-    @property
-    def statistic(self) -> float:
-        return float(np.linalg.norm(self.S))
-
-    def step(self, z: np.ndarray) -> float:
-        s = self.S + z
-        c = float(np.linalg.norm(s))
-        self.S = s * (1.0 - self.k / c) if c > self.k else np.zeros_like(s)
-        return self.statistic
-
-    def reset(self) -> None:
-        self.S = np.zeros_like(self.S)
-
-
-def cusum_run(z: np.ndarray, k: float) -> np.ndarray:
-    """The statistic of :class:`Cusum` over many independent chains at once: z (steps,
-    chains, d) -> (steps, chains)."""
-    S = np.zeros(z.shape[1:])
-    out = np.empty(z.shape[:2])
-    for t in range(len(z)):
-        s = S + z[t]
-        c = np.linalg.norm(s, axis=1)
-        S = np.where((c > k)[:, None], s * (1.0 - k / np.maximum(c, 1e-300))[:, None], 0.0)
-        out[t] = np.linalg.norm(S, axis=1)
-    return out
-
-
-@lru_cache(maxsize=4)
-def calibrate(k: float = CUSUM_K, rate: float = FALSE_ALARM_RATE, d: int = 6,
-              chains: int = 400, steps: int = 5000, seed: int = 0) -> float:
-    """The threshold h of :class:`Cusum` whose false-alarm rate per reading is ``rate``
-    under the noise model (whitened innovations N(0, I_d)), by Monte-Carlo: the largest
-    statistic of each of ``chains`` chains of ``steps`` readings (the first 200 dropped,
-    the start), and h the quantile that leaves ``rate * steps`` of the chains above it
-    (a chain's maximum exceeds h about ``rate * steps`` times as often as one reading).
-    Fixed seed: the same h every run."""
-    z = np.random.default_rng(seed).standard_normal((steps, chains, d))
-    peak = cusum_run(z, k)[200:].max(axis=0)
-    return float(np.quantile(peak, 1.0 - min(0.5, rate * (steps - 200))))
 
 
 # ------------------------------------------------------------------ the batch fit
