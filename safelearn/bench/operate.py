@@ -32,7 +32,9 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -42,6 +44,9 @@ from ..planning import RelearnOptions
 from ..robot import DEG, load_robot
 from ..safety.scene import load_scene
 from .study import StudyOptions, check_journal, run_trials
+
+if TYPE_CHECKING:
+    from ..operate import OperateSummary
 
 CYCLES, LONG, JUMP_AT, JUMP_CYCLES, QUICK_CYCLES = 50, 100, 5, 15, 2
 DRIFT = "puma560_drift_transmission"
@@ -133,7 +138,7 @@ def scenario(shared: dict, item: dict) -> dict:
             "ops_dir": str(out)}
 
 
-def row(s) -> dict:  # noqa: ANN001 - an OperateSummary
+def row(s: OperateSummary) -> dict:
     """A scenario's figures: the summary without its time series, with the worst errors
     over the run and each targeted campaign's movements."""
     doc = s.to_json()
@@ -147,8 +152,11 @@ def row(s) -> dict:  # noqa: ANN001 - an OperateSummary
     return doc
 
 
-def run(out: Path, say, quick: bool = False, seed: int = 0,  # noqa: ANN001
+def run(out: Path, say: Callable[[str], None], quick: bool = False, seed: int = 0,
         study: StudyOptions | None = None) -> dict:
+    """The bases, then every scenario on them (module docstring); reports/operate.json,
+    operate.md and the figures under ``out``; ``say`` receives the lines to show. -> the
+    report's figures."""
     study = study or StudyOptions()
     out.mkdir(parents=True, exist_ok=True)
     runs = RUNS.resolve()
@@ -233,6 +241,18 @@ def missed(r: dict) -> list[str]:
 
 def markdown(result: dict) -> str:
     rows = result["scenarios"]
+    lines = _intro(result)
+    for r in rows:
+        lines.append(_scenario_line(r))
+    lines += _false_alarm_lines(rows)
+    lines += _closing_lines(rows)
+    return "\n".join(lines) + "\n"
+
+
+def _intro(result: dict) -> list[str]:
+    """The report's title, how it was made and what each reading is checked against, and
+    the head of the scenarios' table (lines)."""
+    rows = result["scenarios"]
     cmd = "safelearn bench operate" + (" --quick" if result["quick"] else "") + \
         (f" --seed {result['seed']}" if result["seed"] else "") + " --out reports/"
     first = rows[0]["summary"]
@@ -260,27 +280,36 @@ def markdown(result: dict) -> str:
         "worst lateral mm | target |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for r in rows:
-        s = r["summary"]
-        det = s["detections"]
-        first_det = next((d for d in det if d["readings_after_change"] is not None), None)
-        camp = s["targeted_campaigns"][0] if s["targeted_campaigns"] else None
-        after = (f"{camp['error_after_mm']:.3g} / {camp['task_error_after_mm']:.3g}"
-                 if camp and "error_after_mm" in camp else "-")
-        miss = missed(r)
-        lines.append(
-            f"| {r['name']} | {s['cycles']} | {s['movements']} ({s['work_movements']} + "
-            f"{s['relearning_movements']}) | {len(det)} ({s['false_alarms']}) | "
-            + (f"{first_det['readings_after_change']} ({first_det['test']})" if first_det
-               else "-")
-            + f" | {s['tasks_executed']} / {s['tasks_refused']} / {s['tasks_stopped']} / "
-            f"{s['failed_tasks']} / {s['tasks_on_withdrawn_certificates']} | "
-            f"{len(s['targeted_campaigns'])} ({sum(s['relearning_per_campaign'])}) | "
-            f"{after} | {s['final_error_mm']:.3g} / {s['final_error_max_mm']:.3g}, "
-            f"{s['final_task_error_mm']:.3g} | {s['max_error_mm']:.3g} / "
-            f"{s['max_task_error_mm']:.3g} | {s['contacts']} / "
-            f"{s['contacts_between_tasks']} | {s['worst_lateral_mm']:.3g} | "
-            + ("met" if not miss else "**MISSED: " + "; ".join(miss) + "**") + " |")
+    return lines
+
+
+def _scenario_line(r: dict) -> str:
+    """One scenario's row of the table: its figures and whether it met its targets."""
+    s = r["summary"]
+    det = s["detections"]
+    first_det = next((d for d in det if d["readings_after_change"] is not None), None)
+    camp = s["targeted_campaigns"][0] if s["targeted_campaigns"] else None
+    after = (f"{camp['error_after_mm']:.3g} / {camp['task_error_after_mm']:.3g}"
+             if camp and "error_after_mm" in camp else "-")
+    miss = missed(r)
+    return (
+        f"| {r['name']} | {s['cycles']} | {s['movements']} ({s['work_movements']} + "
+        f"{s['relearning_movements']}) | {len(det)} ({s['false_alarms']}) | "
+        + (f"{first_det['readings_after_change']} ({first_det['test']})" if first_det
+           else "-")
+        + f" | {s['tasks_executed']} / {s['tasks_refused']} / {s['tasks_stopped']} / "
+        f"{s['failed_tasks']} / {s['tasks_on_withdrawn_certificates']} | "
+        f"{len(s['targeted_campaigns'])} ({sum(s['relearning_per_campaign'])}) | "
+        f"{after} | {s['final_error_mm']:.3g} / {s['final_error_max_mm']:.3g}, "
+        f"{s['final_task_error_mm']:.3g} | {s['max_error_mm']:.3g} / "
+        f"{s['max_task_error_mm']:.3g} | {s['contacts']} / "
+        f"{s['contacts_between_tasks']} | {s['worst_lateral_mm']:.3g} | "
+        + ("met" if not miss else "**MISSED: " + "; ".join(miss) + "**") + " |")
+
+
+def _false_alarm_lines(rows: list[dict]) -> list[str]:
+    """The false alarms of the ``noise_model`` scenario, where there is one (lines)."""
+    lines: list[str] = []
     nm = next((r for r in rows if r["name"] == "noise_model"), None)
     if nm:
         s = nm["summary"]
@@ -296,6 +325,13 @@ def markdown(result: dict) -> str:
                   + f"; designed for {s['design_false_alarms_per_1000']:g} per 1,000. The "
                   "steady run's readings (0.02 mm) are five times quieter than the model: "
                   "its false alarms are rarer still."]
+    return lines
+
+
+def _closing_lines(rows: list[dict]) -> list[str]:
+    """The scenarios' commands, the figures, the targets and what limits the results
+    (lines)."""
+    lines: list[str] = []
     lines += ["", "Commands (the bases: `safelearn relearn --scene station_rack "
               f"--deformation {DRIFT} [--noise-mm {NOISE:g} --seed 1 | --noise-mm "
               f"{NOISE_HIGH:g} --seed 2] --out {RUNS}/base_clean|noisy|noisy05`):", ""]
@@ -332,4 +368,4 @@ def markdown(result: dict) -> str:
               "stays small) until the readings there flag it and a targeted campaign "
               "refits it; motions between tasks are certified with twice the deviation the "
               "readings away from the tasks showed."]
-    return "\n".join(lines) + "\n"
+    return lines
