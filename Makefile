@@ -17,6 +17,7 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m ruff check safelearn tests examples
+	$(PY) -m mypy
 	$(PY) -m pytest -q -n 2
 
 bench: $(STAMP)

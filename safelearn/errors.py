@@ -8,10 +8,13 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
-if TYPE_CHECKING:
-    from .safety.monitor import Stop
+
+class Stop(Protocol):
+    """What an error knows of a protective stop (safety.monitor.Stop): its text."""
+
+    def text(self) -> str: ...
 
 
 class SafelearnError(Exception):

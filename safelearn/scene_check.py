@@ -19,7 +19,8 @@ import numpy as np
 from .certificates import MIN_SIN_Q5, MIN_WRIST_SV
 from .errors import SafelearnError
 from .fileio import JsonResult
-from .learners.solving import DecomposedIK, nominal_ik
+from .learners.nominal import nominal_ik
+from .learners.solving import DecomposedIK
 from .robot import DEG, MM, Robot
 from .safety.collision import CollisionModel
 from .safety.scene import Scene

@@ -100,7 +100,7 @@ def test_the_walk_sees_imports():
     """The checks above could pass by reading nothing: the walk finds known edges."""
     g = graph()
     assert "robot" in g["deformation"] and "representation" in g["learners.solving"]
-    assert "app" in g["cli"] and "records" in g["safety.sampling"]
+    assert "app" in g["cli.learning"] and "records" in g["safety.sampling"]
 
 
 def sim_leaks(g: dict[str, set[str]], layers: dict[str, int]) -> list[str]:

@@ -10,7 +10,7 @@ from conftest import ROOT
 from safelearn import app
 from safelearn.cli import main
 from safelearn.deformation import load_deformation
-from safelearn.learners.solving import nominal_ik
+from safelearn.learners.nominal import nominal_ik
 from safelearn.regions import (
     _RegionTask,
     certify_region,

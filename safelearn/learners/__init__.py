@@ -3,7 +3,8 @@ functions) and the paper's direct ("standard") control (standard.py)."""
 
 from .config import DecomposedConfig
 from .fitting import DecomposedLearner, estimate_tool_offset, fill_by_extrapolation
-from .solving import DecomposedIK, nominal_ik
+from .nominal import nominal_ik
+from .solving import DecomposedIK
 
 __all__ = ["DecomposedConfig", "DecomposedIK", "DecomposedLearner", "estimate_tool_offset",
            "fill_by_extrapolation", "nominal_ik"]

@@ -15,14 +15,17 @@ import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
 from ..analytic import ClosedForm
 from ..basis import TrigModel
 from ..ik import OK, UNREACHABLE, IKSolution
+from ..representation import Representation
+from ..robot import Robot
 from ..search import KinematicFunction
+from .functions import Residual
 from .newton import (
     GN_STEPS,
     MAX_STEP,
@@ -36,8 +39,41 @@ from .newton import (
     WRIST_C,
 )
 
-if TYPE_CHECKING:
-    from .solving import DecomposedIK
+
+class DecomposedIK(Protocol):
+    """What one-pose solving reads of a solving.DecomposedIK (which imports this module):
+    its robot, Omega's wrist vector, the boxes, the learned functions, the tolerances, the
+    orientation elements and the closed form with the workspace's middle."""
+
+    @property
+    def robot(self) -> Robot: ...
+
+    @property
+    def v(self) -> np.ndarray: ...
+
+    @property
+    def tolerances(self) -> tuple[float, float]: ...
+
+    @property
+    def f(self) -> Residual | Representation: ...
+
+    @property
+    def g(self) -> Residual | Representation: ...
+
+    @property
+    def theta_box(self) -> tuple[np.ndarray, np.ndarray]: ...
+
+    @property
+    def nu_box(self) -> tuple[np.ndarray, np.ndarray]: ...
+
+    @property
+    def orientation_components(self) -> np.ndarray: ...
+
+    @property
+    def _closed(self) -> tuple[ClosedForm, np.ndarray] | None: ...
+
+    @property
+    def _middle(self) -> tuple[np.ndarray, np.ndarray]: ...
 
 try:  # the compiled one-pose IK (setup.py builds it; optional)
     from ._single import solve as _c_solve

@@ -5,8 +5,8 @@
     nu = phi0(Omega0(theta) Omega)                (4)-(5) best match on G = Omega(theta0, .)
 
 :class:`DecomposedIK` holds the fitted (or nominal) F and G as representations
-(see representation.py) and solves batches of poses; :func:`nominal_ik` is the
-nominal robot's own IK, built from its exact functions.
+(see representation.py) and solves batches of poses; the nominal robot's own IK, built
+from its exact functions, is ``nominal.nominal_ik``.
 
 Where the nominal robot has a closed form (analytic.py), (2) and (5) start from it: the
 drift is small, so the nominal solution of X* (and of Omega0 R in the wrist) is within
@@ -488,21 +488,3 @@ class DecomposedIK:
     @property
     def grid_movements(self) -> int:
         return len(self.knots_theta) + len(self.knots_nu)
-
-
-def nominal_ik(robot: Robot) -> DecomposedIK:
-    """The nominal robot's own IK through the decomposition, built from its exact functions
-    (F and G of the nominal kinematics with analytic Jacobians): no fit, no movement.
-    theta0 and nu' are the centre of the workspace; v, the tool point in frame 6 seen
-    from the wrist centre, R06^T (O6 - O4) + tool, is the same at every pose of a
-    spherical wrist."""
-    robot.check_spherical_wrist()
-    mid = (robot.ws_lower + robot.ws_upper) / 2
-    theta0, nu_prime = mid[:3].copy(), mid[3:].copy()
-    F = robot.frames(mid[None])[0]
-    v = F[6, :3, :3].T @ (F[6, :3, 3] - F[4, :3, 3]) + robot.tool
-    return DecomposedIK(robot=robot, config=DecomposedConfig(3, 3, "trig", 1), theta0=theta0,
-                        nu_prime=nu_prime, v=v,
-                        f_learned=NominalTheta(robot, theta0), g_learned=NominalNu(robot, theta0),
-                        knots_theta=np.zeros((0, 3)), knots_nu=np.zeros((0, 3)),
-                        tolerances=TOL_FLOOR)

@@ -21,6 +21,7 @@ from ..safety.scene import Scene
 from ..sim.arm import Noise, SimulatedArm
 from ..sim.tasks import simulate_task
 from ..tasks import CardTask, Watch
+from .figure import operate_figure
 from .options import FORMAT, SAME_Q, OperateOptions
 from .recovery import Recovery
 from .replay import OpsJournal, ReplayArm
@@ -46,6 +47,7 @@ class Operation(Recovery):
             if self.inside is not None:  # the card is in: out along its path, and home
                 self._way_out(*self.inside[:2])
             return
+        assert cert is not None  # no certificate, no transit
         self.count["executed"] += 1
         self.started.append(self.arm.movements)
         corr = self.cert_corr[task.name]
@@ -83,6 +85,7 @@ class Operation(Recovery):
                 self._stuck("the arm is away from home with no certified motion back")
             self._way_out(*self.last)
             return
+        assert self.last is not None  # the transit home was certified for it
         made, chk = self._run(np.array(via).reshape(-1, 6), ["transit"] * len(via), cycle,
                               *self.last)
         if chk is not None:
@@ -175,8 +178,6 @@ def operate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
     series = np.array(op.series, float).reshape(-1, 4)
     np.savez(out / SERIES, movement=series[:, 0], statistic=series[:, 1],
              innovation=series[:, 2], kind=series[:, 3], threshold=op.h)
-    from ..report.figures import operate_figure
-
     (out / OPERATE_PNG).write_bytes(operate_figure(summary, series, op.h))
     write_atomic(out / REPORT_MD, report_md(summary))
     return summary

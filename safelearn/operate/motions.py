@@ -91,6 +91,7 @@ class Motions(State):
             real = self.robot if self.drift is None else self.drift.apply(self.robot)
             self._real_model = CollisionModel(real, real_scene(self.scene, self.drift))
             self._real_key = key
+        assert self._real_model is not None  # made at the first call: _real_key starts ()
         t = np.linspace(0.0, 1.0, 9)[:, None]
         path = qa + t * (qb - qa) + slip(list(self.opt.faults), k)
         qr = path if self.drift is None else self.drift.real_joints(path)

@@ -74,7 +74,9 @@ class OperateOptions:
                  part: float = 0.0) -> Deformation | None:
         """The simulated arm's drift during ``cycle``, ``part`` (0-1) of the way through it
         (a creep grows steadily: by the task, not by the cycle)."""
-        d = self.change if self.change is not None and cycle >= self.at_cycle else base
+        # change and at_cycle go together (__post_init__)
+        d = (self.change if self.change is not None and self.at_cycle is not None
+             and cycle >= self.at_cycle else base)
         t = cycle + part
         if not self.creep or t == 0:
             return d

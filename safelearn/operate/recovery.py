@@ -3,6 +3,8 @@ home along certified motions, and the targeted campaign that fits the correction
 
 from __future__ import annotations
 
+from typing import NoReturn
+
 import numpy as np
 
 from ..certificates import Certificate
@@ -21,6 +23,7 @@ class Recovery(Motions):
 
     def _detected(self, chk: _Checked, cycle: int, task: CardTask,
                   cert: Certificate) -> None:
+        assert chk.test is not None  # a detection is a check that failed
         m = self.arm.movements - 1
         faults = list(self.opt.faults)
         # a rehearsed fault acting now (an outlier here, a slip since and not yet relearned)
@@ -43,6 +46,7 @@ class Recovery(Motions):
         """Two more readings where the arm stopped (it is not moved): how far off the model
         is there is the median of the three (one bad reading does not decide it)."""
         T = predict(self.model, self.cert_corr[task.name], self.q_now[None])[0]
+        assert self.last_obs is not None  # the reading the detection was made on
         reads = [self.last_obs] + [self._move(self.q_now, "retreat") for _ in range(2)]
         # the median of each component: one bad reading does not decide, and the noise of
         # the others is halved
@@ -70,6 +74,7 @@ class Recovery(Motions):
             # only while the model, off by what the readings there showed, keeps it inside
             # the slot's play with room for a reading's noise
             f = c_in.figures
+            assert self.scene.rack is not None  # a card task's slot is the rack's
             lateral = f.bound_pos_mm * 1e-3 + self.dev_parts[0]
             turn = f.bound_ori_rad + self.dev_parts[1]
             within = lateral + turn * t_in.lever <= self.scene.rack.clearance - 3 * self.sigma
@@ -102,7 +107,7 @@ class Recovery(Motions):
                             f"{limit * 1e3:.2f} mm)")
         self.inside, self.last = None, None
 
-    def _stuck(self, reason: str) -> None:
+    def _stuck(self, reason: str) -> NoReturn:
         """Stop the arm where it is: nothing certified to move it (exit 3)."""
         raise _HardStop(Stop(self.arm.movements, reason, _combined(self.dev_parts) * 1e3,
                              float("nan"), float("nan"), float("nan")))

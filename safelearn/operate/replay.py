@@ -49,7 +49,7 @@ class OpsJournal:
             if head.get(key) != header[key]:
                 raise InputError(self.path, f"header.{key}", "the journal was written for "
                                  f"another {key} than the one given: resume with the same")
-        out = []
+        out: list[dict[str, np.ndarray]] = []
         for i, row in enumerate(body[1:], start=2):
             last = i == len(body)
             try:

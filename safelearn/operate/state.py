@@ -34,12 +34,14 @@ from ..online import (
     weak_directions,
 )
 from ..probe import probe_plan
+from ..records import Record
 from ..robot import Robot
 from ..rotation import geodesic
 from ..rundir import PLAN, probe_dir
-from ..safety.monitor import Envelope
+from ..safety.collision import CollisionModel
+from ..safety.monitor import Envelope, Stop
 from ..safety.scene import Scene
-from ..safety.traversal import load_plan
+from ..safety.traversal import TraversalPlan, load_plan
 from ..sim.faults import slip
 from ..tasks import CardTask, TaskRun, card_tasks
 from .options import AWAY, EVAL_POSES, REISSUE_M, REISSUE_RAD, OperateOptions
@@ -61,7 +63,7 @@ class _Checked:
 class State:
     """The set-up and the certificates of one run of :func:`operate`."""
 
-    def __init__(self, run_dir: Path, model: DecomposedIK, validation: list, robot: Robot,
+    def __init__(self, run_dir: Path, model: DecomposedIK, validation: list[Record], robot: Robot,
                  scene: Scene, deformation: Deformation | None, options: OperateOptions,
                  arm: ReplayArm) -> None:
         self.run_dir, self.model, self.validation = run_dir, model, validation
@@ -72,6 +74,7 @@ class State:
             raise SafelearnError(f"scene {scene.name} has no card tasks: there is no work to do")
         # the readings' noise the tracker gates with: what the campaign's readings showed,
         # at least the sensor's declared noise (what the watches allow for)
+        assert model.reading_sigma_m is not None  # operate's check_model refuses a model without
         self.sigma = max(float(model.reading_sigma_m), scene.prior.measurement)
         self.scales = noise_scales(self.sigma)
         self.info0 = prior_information(scene.prior)
@@ -100,7 +103,7 @@ class State:
         self.watch_noise_rad = self.watch_noise / ORI_LEVER
         self.clear_other = float("inf")
         self._real_key: object = ()
-        self._real_model = None
+        self._real_model: CollisionModel | None = None
         self.fitted_at = 0  # the movement the correction was last fitted at
         self.events: list[tuple[str, int]] = []  # withdrawn / certified, at movement
         self.started: list[int] = []  # the movement each executed task started at
@@ -134,7 +137,7 @@ class State:
         self.tracker = self._start_tracker()
 
     # ------------------------------------------------------------ set-up
-    def _probe(self):  # noqa: ANN202
+    def _probe(self) -> TraversalPlan:
         """The targeted campaign's plan: the run's probe plan, else one made now."""
         path = probe_dir(self.run_dir) / PLAN
         if path.exists():
@@ -225,7 +228,8 @@ class State:
     def on_withdrawn(self) -> int:
         """Tasks started while the certificates were withdrawn, counted from the events and
         the tasks' start movements (not from the check that refuses them)."""
-        spans, open_at = [], None
+        spans: list[tuple[int, float]] = []
+        open_at: int | None = None
         for kind, m in self.events:
             if kind == "withdrawn" and open_at is None:
                 open_at = m
@@ -260,6 +264,8 @@ class State:
 
 class _HardStop(ProtectiveStop):
     """A reading outside the prior's envelope: the arm is beyond what the mission allows."""
+
+    stop: Stop  # always made of a monitor's Stop (motions, recovery)
 
 
 def _digest(d: Deformation | None) -> str | None:
