@@ -66,6 +66,16 @@ def test_every_module_has_a_layer():
     assert not sorted(set(layers) - set(graph())), "the doc lists modules that do not exist"
 
 
+def test_every_module_has_its_line():
+    """docs/architecture.md says what each module holds, one line per module."""
+    text = DOC.read_text()
+    section = text[text.index("## What each module holds"):text.index("## Data flow")]
+    lines = re.findall(r"^- `([\w.]+)`: \S", section, re.M)
+    assert sorted(lines) == sorted(set(lines)), "a module with two lines"
+    assert sorted(set(graph()) - set(lines)) == [], "modules without their line"
+    assert sorted(set(lines) - set(graph())) == [], "lines of modules that do not exist"
+
+
 def test_imports_point_down():
     layers = declared_layers()
     bad = [f"{m} (layer {layers[m]}) imports {t} (layer {layers[t]})"
