@@ -5,7 +5,7 @@ probe.py, with the scene's drift prior as its regulariser)."""
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.optimize import OptimizeResult, least_squares
 from scipy.spatial.transform import Rotation
 
 from .deformation import Deformation
@@ -41,6 +41,7 @@ def calibrate_with_prior(robot: Robot, records: list[Record], prior: DriftPrior,
     model cannot represent counts as noise). A combination the readings do not see keeps
     about its prior sigma."""
     cal, d, sol, scale = _identify(robot, records, orientation_weight, prior)
+    assert scale is not None  # set with a prior
     n = len(records)
     pos = sol.fun[:3 * n].reshape(-1, 3)
     s = max(prior.measurement, float(np.sqrt(np.mean(np.sum(pos**2, axis=1)) / 3)))
@@ -54,7 +55,8 @@ def calibrate_with_prior(robot: Robot, records: list[Record], prior: DriftPrior,
 
 
 def _identify(robot: Robot, records: list[Record], orientation_weight: float,
-              prior: DriftPrior | None):  # noqa: ANN202
+              prior: DriftPrior | None,
+              ) -> tuple[Robot, Deformation, OptimizeResult, np.ndarray | None]:
     """The least-squares identification of :func:`calibrate` (with a ``prior``: that of
     :func:`calibrate_with_prior`). -> (calibrated robot, deformation, the solver's result,
     the prior sigma of each parameter or None)."""
@@ -84,6 +86,7 @@ def _identify(robot: Robot, records: list[Record], orientation_weight: float,
         rv = (Rotation.from_matrix(T[:, :3, :3]).inv() * rot_obs).as_rotvec()
         out = [(T[:, :3, 3] - X).ravel(), orientation_weight * rv.ravel()]
         if scale is not None:
+            assert prior is not None  # scale is set with a prior
             out.append(prior.measurement * x / scale)
         return np.concatenate(out)
 

@@ -23,9 +23,11 @@ from collections.abc import Callable
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NoReturn, TextIO
 
 import numpy as np
 
+from .arm import Arm, Observation
 from .errors import InputError, ProtectiveStop, SafelearnError
 from .fileio import Fields, write_atomic
 from .journal import Lines, append_text, read_lines
@@ -220,7 +222,7 @@ def _parse_record(obj: dict) -> Record:
     return Record(obj["role"], obj["knot"], q, pos, rot.reshape(3, 3))
 
 
-def execute_plan(arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = False,  # noqa: ANN001
+def execute_plan(arm: Arm, plan: TraversalPlan, run_dir: str | Path, resume: bool = False,
                  progress: Callable[[int, int], None] | None = None,
                  run_info: dict | None = None, accept_changes: bool = False,
                  model: CollisionModel | None = None, robot: Robot | None = None,
@@ -310,8 +312,8 @@ def _check_run(path: Path, was: dict | None, now: dict | None, accept: bool) -> 
                      "resume with the same, or accept the change explicitly")
 
 
-def _reenter(arm, plan: TraversalPlan, last: int, model: CollisionModel | None,  # noqa: ANN001
-             fh, robot: Robot, target: np.ndarray | None = None) -> None:  # noqa: ANN001
+def _reenter(arm: Arm, plan: TraversalPlan, last: int, model: CollisionModel | None,
+             fh: TextIO, robot: Robot, target: np.ndarray | None = None) -> None:
     """Read where the arm is; bring it to ``target`` (default: the journal's last pose,
     command ``last``) along a certified motion when it is elsewhere. Readings are watched
     as always."""
@@ -339,7 +341,7 @@ def _reenter(arm, plan: TraversalPlan, last: int, model: CollisionModel | None, 
                 _stop(fh, last + 1, deviation, reading)
 
 
-def remeasure(arm, plan: TraversalPlan, run_dir: str | Path, index: int,  # noqa: ANN001
+def remeasure(arm: Arm, plan: TraversalPlan, run_dir: str | Path, index: int,
               model: CollisionModel, robot: Robot | None = None,
               extra: list[Record] | None = None, kind: str = "remeasure") -> Record:
     """Measure reading ``index`` of a finished campaign again (of its readings, then the
@@ -371,7 +373,7 @@ def remeasure(arm, plan: TraversalPlan, run_dir: str | Path, index: int,  # noqa
     return rec
 
 
-def _watch(plan: TraversalPlan, robot: Robot, obs, commanded: np.ndarray,  # noqa: ANN001
+def _watch(plan: TraversalPlan, robot: Robot, obs: Observation, commanded: np.ndarray,
            ) -> Deviation:
     """The reading against the plan's envelope around ``robot``'s prediction; a check that
     cannot be made is outside."""
@@ -383,7 +385,7 @@ def _watch(plan: TraversalPlan, robot: Robot, obs, commanded: np.ndarray,  # noq
                          f"the reading could not be checked ({type(exc).__name__})")
 
 
-def _stop(fh, m: int, deviation: Deviation, obs) -> None:  # noqa: ANN001
+def _stop(fh: TextIO, m: int, deviation: Deviation, obs: Observation) -> NoReturn:
     """Record the stop durably (a STOPPED file, then the journal's last line), then stop.
     The arm receives nothing more whatever happens while recording."""
     stop = Stop.of(m, deviation)

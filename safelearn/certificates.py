@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -121,7 +122,8 @@ class Figures:
         cells = ff.data.get("cells")
         if cells is not None and (isinstance(cells, bool) or not isinstance(cells, int)):
             raise ff.error("cells", "must be an integer")
-        return cls(*(num(k) for k in FIGURES), min_abs_sin_q5=opt("min_abs_sin_q5"),
+        pos, ori, lateral, angular, surplus = (num(k) for k in FIGURES)
+        return cls(pos, ori, lateral, angular, surplus, min_abs_sin_q5=opt("min_abs_sin_q5"),
                    min_wrist_sigma_m_per_rad=opt("min_wrist_sigma_m_per_rad"),
                    max_joint_step_rad=opt("max_joint_step_rad"), risk=opt("risk"),
                    bound_terms=terms, cells=cells, certified_by=by)
@@ -232,7 +234,7 @@ class CertificationResult(JsonResult):
         if f.has("digest") and f.string("digest") != _content_digest(f.data):
             raise f.error("digest", "the certificates do not match their digest (altered or "
                           "damaged): certify again")
-        certs = []
+        certs: list[Certificate] = []
         for i, cf in enumerate(f.mappings("certificates", "certificates", required=True)):
             c = cf.data
             status = cf.string("status")
@@ -376,13 +378,15 @@ def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, tas
 def certify_models(models: dict[str, DecomposedIK], robot: Robot, scene: Scene,
                    tasks: list[CardTask], validation: list[Record],
                    run_dir: str = "", digests: dict | None = None,
-                   progress=None, membership=None) -> CertificationResult:  # noqa: ANN001
+                   progress: Callable[[int], None] | None = None,
+                   membership: Callable[[str, DecomposedIK, CardTask], Certificate | None]
+                   | None = None) -> CertificationResult:
     """Certificates of each named model (``learned``, ``nominal``) for every task;
     ``digests`` name the files they were made from (model, journal, scene, robot);
     ``progress(done)`` after each certificate. ``membership(name, model, task)``: a
     certificate from the certified workspace (regions.py), or None; a task it does not
     certify is certified on its own. Each certificate's ``certified_by`` says which."""
-    certs = []
+    certs: list[Certificate] = []
     for name, m in models.items():
         for t in tasks:
             c = membership(name, m, t) if membership is not None else None

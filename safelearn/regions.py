@@ -32,8 +32,11 @@ of an answer is the forward error of the model at its joints.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -56,7 +59,10 @@ from .learners import DecomposedIK
 from .records import Record
 from .robot import DEG, MM, Robot
 from .safety.scene import Scene
-from .tasks import STEP, card_tasks, task_collision_model
+from .tasks import STEP, CardTask, card_tasks, task_collision_model
+
+if TYPE_CHECKING:
+    from .safety.collision import CollisionModel
 
 OFFSET = 1.0 * MM  # m: a slot this far off in x and z is in the default workspace
 ANGLE = 0.1 * DEG  # rad: and the tool turned this much about any of its axes
@@ -209,7 +215,9 @@ def check_cell(model: DecomposedIK, robot: Robot, scene: Scene, region: Region,
     surplus = nan
     if np.isfinite(pos) and np.isfinite(ori):
         task = _RegionTask(region.guides)
-        cm = task_collision_model(robot, scene, task, tool_bound=pos + ori * TOOL_EXTENT,
+        # task_collision_model reads only the task's guides; tasks.py types it a CardTask
+        cm = task_collision_model(robot, scene, task,  # type: ignore[arg-type]
+                                  tool_bound=pos + ori * TOOL_EXTENT,
                                   tool_pose=lambda x: forward_pose(model, x))
         sweep = swept_reach(cm, q)
         surplus = float(cm.surplus(q[:1], extra=sweep)[0])
@@ -226,7 +234,7 @@ def check_cell(model: DecomposedIK, robot: Robot, scene: Scene, region: Region,
                 reasons, pos * 1e3, ori, surplus * 1e3, split)
 
 
-def swept_reach(cm, q: np.ndarray) -> float:  # noqa: ANN001
+def swept_reach(cm: CollisionModel, q: np.ndarray) -> float:
     """How far any body point gets, over a cell, from where it is at the cell's centre:
     q (m, 6) the joints at the centre (row 0) and the corners. Each body's bounding
     sphere is moved by its centre's displacement plus its radius times its rotation, the
@@ -243,7 +251,7 @@ def swept_reach(cm, q: np.ndarray) -> float:  # noqa: ANN001
 
 
 @lru_cache(maxsize=4)
-def _self_model(robot: Robot, scene: Scene):  # noqa: ANN202
+def _self_model(robot: Robot, scene: Scene) -> CollisionModel:
     """The arm against itself only (the scene without its obstacles), with the task margin;
     one per robot and scene (they are compared by identity), not one per cell."""
     from dataclasses import replace
@@ -333,7 +341,7 @@ class WorkspaceResult(JsonResult):
         """Refuse them when made for other files (model, journal, scene, robot)."""
         check_digests(self.digests, current, where)
 
-    def save(self, path) -> None:  # noqa: ANN001
+    def save(self, path: str | Path) -> None:
         import json
 
         write_atomic(path, json.dumps(self.to_json(), indent=1) + "\n")
@@ -349,7 +357,7 @@ class WorkspaceResult(JsonResult):
         return "\n".join(lines)
 
 
-def load_workspace(path) -> WorkspaceResult:  # noqa: ANN001
+def load_workspace(path: str | Path) -> WorkspaceResult:
     """Read and validate a WS.json (refused when it does not match its digest)."""
     from .fileio import Fields, load_json_object
 
@@ -372,7 +380,7 @@ def load_workspace(path) -> WorkspaceResult:  # noqa: ANN001
                         "slot": int(rf.number("slot", low=-1, high=64)), **mats,
                         "half": rf.vector("half", 6, low=0, high=1).tolist()})
     cf = f.sub("cells")
-    cells = {}
+    cells: dict[str, list[dict]] = {}
     for model in cf.data:
         rows = []
         for c in cf.mappings(model, "cells", required=True):
@@ -442,14 +450,16 @@ def cells_holding(ws: WorkspaceResult, model: str, poses: np.ndarray,
 def certify_workspace(models: dict[str, DecomposedIK], robot: Robot, scene: Scene,
                       validation: list[Record], offset: float = OFFSET, angle: float = ANGLE,
                       run_dir: str = "", digests: dict | None = None,
-                      progress=None) -> WorkspaceResult:  # noqa: ANN001
+                      progress: Callable[[int], None] | None = None) -> WorkspaceResult:
     """The region certificates of each named model over the scene's default workspace;
     ``progress(done)`` after each region."""
     t0 = time.perf_counter()
     regions = default_regions(scene, offset, angle) + scene_regions(scene)
     spec = [{"name": r.name, "zone": r.zone, "slot": r.slot, "center": r.center.tolist(),
              "axes": r.axes.tolist(), "half": r.half.tolist()} for r in regions]
-    cells, fractions, done = {}, {}, 0
+    cells: dict[str, list[dict]] = {}
+    fractions: dict[str, dict] = {}
+    done = 0
     for name, model in models.items():
         cells[name] = []
         for r in regions:
@@ -463,13 +473,14 @@ def certify_workspace(models: dict[str, DecomposedIK], robot: Robot, scene: Scen
                            cells, fractions, time.perf_counter() - t0, dict(digests or {}))
 
 
-def member_certificate(ws: WorkspaceResult, name: str, model: DecomposedIK, task,  # noqa: ANN001
+def member_certificate(ws: WorkspaceResult, name: str, model: DecomposedIK, task: CardTask,
                        ) -> Certificate | None:
     """The certificate of ``task`` for the model ``name`` by membership: every waypoint in a
     certified cell of the workspace, solved, and its joint path continuous on one branch;
     its bound the largest of its cells'. None when it is not (certify it on its own)."""
-    held = cells_holding(ws, name, task.poses, task.slot)
-    if any(c is None for c in held) or any(
+    holding = cells_holding(ws, name, task.poses, task.slot)
+    held = [c for c in holding if c is not None]
+    if len(held) < len(holding) or any(
             c["bound_pos_mm"] > task.lateral_tol * 1e3 or c["bound_ori_rad"] > task.angular_tol
             for c in held):
         return None

@@ -27,7 +27,7 @@ from ..records import Record
 from ..regions import WorkspaceResult, member_certificate
 from ..regions import certify_workspace as workspace_certificates
 from ..report.render import write_report
-from ..robot import DEG, MM, load_robot
+from ..robot import DEG, MM, Robot, load_robot
 from ..rundir import JOURNAL, STOPPED, SUMMARY, probe_dir
 from ..safety.scene import Scene
 from ..sim.faults import Fault
@@ -42,6 +42,7 @@ def load_run(run_dir: str | Path, scene: Scene) -> tuple[DecomposedIK, list[Reco
     model = load_model(run_dir)
     if model.method != "decomposed":
         raise SafelearnError("certification needs a decomposed model")
+    assert isinstance(model, DecomposedIK)  # the method of a DecomposedIK
     if model.robot.tool is not None and abs(model.robot.tool - scene.tcp).max() > 1e-9:
         raise SafelearnError(f"the model was learned with another tool than scene "
                              f"{scene.name!r}'s")
@@ -107,6 +108,7 @@ def certify_workspace(run_dir: str | Path, scene: Scene, offset_mm: float = 1.0,
     if not scene.has_tasks:
         raise SafelearnError(f"scene {scene.name} has no rack with tasks: no workspace to "
                              "certify")
+    assert scene.rack is not None  # has_tasks: a rack
     clearance = scene.rack.clearance / MM
     if not 0 <= offset_mm <= clearance or not 0 <= angle_deg <= 5:
         # further off, the card would cut into its own slot's guides, which a card task is
@@ -189,8 +191,9 @@ class _Simulated:
     sent: int  # waypoints sent
 
 
-def _simulated(t, cert, model, robot, scene, deformation, faults, sent,  # noqa: ANN001
-               noise: float) -> _Simulated:
+def _simulated(t: CardTask, cert: Certificate, model: DecomposedIK, robot: Robot,
+               scene: Scene, deformation: Deformation | None, faults: list[Fault] | None,
+               sent: int, noise: float) -> _Simulated:
     """One task of :func:`simulate`, watched; the waypoints it sent."""
     if len(cert.q) != len(t.poses):
         raise SafelearnError(f"the certificate of {t.name} holds {len(cert.q)} joint "

@@ -84,41 +84,42 @@ def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
     files in it is refused (:func:`clear_demo_dir`).
     """
     out = Path(out)
-    robot = load_robot(robot)
+    arm_robot = load_robot(robot)
     if scene is None:
-        if robot.name not in DEMO_SCENES:
-            raise SafelearnError(f"no shipped station for robot {robot.name!r} (there are "
-                                 f"{sorted(DEMO_SCENES)}): give --scene")
-        scene = DEMO_SCENES[robot.name]
-    scene = load_scene(scene)
-    if not scene.has_tasks:
-        raise SafelearnError(f"scene {scene.name} has no card tasks: the mission needs a rack "
-                             "with tasks")
-    require_scene(robot, scene)
+        if arm_robot.name not in DEMO_SCENES:
+            raise SafelearnError(f"no shipped station for robot {arm_robot.name!r} (there "
+                                 f"are {sorted(DEMO_SCENES)}): give --scene")
+        scene = DEMO_SCENES[arm_robot.name]
+    station = load_scene(scene)
+    if not station.has_tasks:
+        raise SafelearnError(f"scene {station.name} has no card tasks: the mission needs a "
+                             "rack with tasks")
+    require_scene(arm_robot, station)
     clear_demo_dir(out)
-    if robot.name == "puma560":
+    if arm_robot.name == "puma560":
         drift = load_deformation(data_path("drifts", "puma560_drift_transmission.yaml"))
     else:  # any other robot: a drift of the prior, kept with the run
         import yaml
 
         out.mkdir(parents=True, exist_ok=True)
-        drawn = sample_deformation(np.random.default_rng(seed), tool=scene.tcp)
+        drawn = sample_deformation(np.random.default_rng(seed), tool=station.tcp)
         write_atomic(out / DRIFT, yaml.safe_dump(drawn.to_dict(), sort_keys=False))
         drift = load_deformation(out / DRIFT)
-    say(f"1/4 relearning {robot.name} drifted by {drift.source.name} in scene {scene.name} "
-        "(safe knots, certified motions) ...")
-    summary = relearn(robot, drift, RelearnOptions(seed=seed), out, scene=scene,
+    assert drift.source is not None  # load_deformation keeps the file it read
+    say(f"1/4 relearning {arm_robot.name} drifted by {drift.source.name} in scene "
+        f"{station.name} (safe knots, certified motions) ...")
+    summary = relearn(arm_robot, drift, RelearnOptions(seed=seed), out, scene=station,
                       progress=progress)
     _say_relearned(summary, say)
     say("2/4 certifying the card tasks ...")
-    cert = certify(out, scene, progress=progress)
+    cert = certify(out, station, progress=progress)
     cert.save(out / CERT)
     s = cert.summary
     say(f"    learned IK: {s.learned_certified}/{s.tasks} tasks certified; nominal IK: "
         f"{s.nominal_certified}/{s.tasks}")
     say("3/4 inserting and extracting a card in every slot of the simulated drifted arm ...")
     done = [c.task for c in cert.of_model("learned") if c.certified]
-    sim = simulate(out, scene, drift, done, cert, progress=progress) if done else None
+    sim = simulate(out, station, drift, done, cert, progress=progress) if done else None
     if sim:
         sim.save(out / SIM)
         m = sim.summary
@@ -129,8 +130,8 @@ def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
         say("    no task certified: nothing is sent near the rack")
     say("4/4 writing the report ...")
     page = report(out, out / REPORT, progress=progress,
-                  command=f"safelearn demo --out {out} --seed {seed} --robot {robot.name} "
-                          f"--scene {scene.name}")
+                  command=f"safelearn demo --out {out} --seed {seed} --robot "
+                          f"{arm_robot.name} --scene {station.name}")
     say(f"results in {out}/ (model, plan, journal, summary, cert, sim); report: {page}")
     return DemoResult(summary, cert, sim, str(page))
 
@@ -149,6 +150,7 @@ def _say_relearned(summary: RelearnSummary, say: Say) -> None:
         say(f"    closest the drifted arm came to the {zone}: {r.min_distance_m * 1e3:.1f} mm "
             f"(margin {r.margin_m * 1e3:.0f} mm, {r.violations} violations)")
     nominal, learned = summary.nominal_check, summary.simulated_check
+    assert nominal is not None and learned is not None  # the demo's relearn checks both
     say(f"    nominal IK on the drifted arm:   position error mean {nominal.pos_mean_mm:.3f} "
         f"mm (max {nominal.pos_max_mm:.3f}), orientation {nominal.ori_mean_rad:.2e} rad")
     say(f"    relearned IK on the drifted arm: position error mean {learned.pos_mean_mm:.2e} "

@@ -82,6 +82,8 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     run_info = {"deformation": None if deformation is None else deformation.digest(),
                 "noise_mm": options.noise_mm, "seed": options.seed,
                 **({"noise_rad": options.noise_rad} if options.noise_rad else {})}
+    belief: Belief | None
+    precords: list[Record]
     believed, bscene, belief, precords = mrobot, scene, None, []
     if pplan is not None:
         believed, bscene, belief, precords = camp.probe(
@@ -93,7 +95,9 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     collision = CollisionModel(believed, bscene)
     try:
         with phase(progress, "campaign", len(plan.commands), "movements") as tick:
-            records = execute_plan(arm, plan, run_dir, resume=resume, progress=tick,
+            records = execute_plan(arm, plan, run_dir, resume=resume,
+                                   # tick(done, total): progress.phase types it tick(done)
+                                   progress=tick,  # type: ignore[arg-type]
                                    run_info=run_info, accept_changes=accept_changes,
                                    model=collision, robot=believed)
     except ProtectiveStop as stop:
@@ -200,15 +204,18 @@ def _summary(camp: _Campaign, plan: TraversalPlan, pplan: TraversalPlan | None,
     (simulation: the true drift is known here) and the model checked on ``n_check`` free
     poses of the drifted arm; ``times`` (s): planning, execution, fit."""
     robot, mrobot, scene, arm = camp.robot, camp.mrobot, camp.scene, camp.arm
+    # the true arm (a FaultyArm's faults are in its readings; its truth is its inner arm's)
+    truth = arm.arm if isinstance(arm, FaultyArm) else arm
     cfg = model.config
     zones, others = zone_and_other_distances(mrobot, scene, camp.deformation, camp.executed())
     checks = {}
     if n_check:
         with phase(progress, f"checking the learned and the nominal IK on {n_check} free "
                    "poses of the drifted arm"):
-            checks = {"simulated_check": workspace_check(model, arm, scene, n_check, options.seed),
-                      "nominal_check": workspace_check(nominal_ik(mrobot), arm, scene, n_check,
-                                                   options.seed)}
+            checks = {"simulated_check": workspace_check(model, truth, scene, n_check,
+                                                         options.seed),
+                      "nominal_check": workspace_check(nominal_ik(mrobot), truth, scene, n_check,
+                                                       options.seed)}
     return RelearnSummary(
         robot=robot.name, scene=scene.name, method="decomposed", basis=cfg.basis,
         degree=cfg.degree, residual=cfg.residual, orientation=cfg.orientation,

@@ -29,7 +29,9 @@ from ..safety.collision import CollisionModel
 from ..safety.monitor import Stop
 from ..safety.scene import Scene
 from ..safety.traversal import TraversalPlan
+from ..sim.arm import SimulatedArm
 from ..sim.audit import zone_and_other_distances
+from ..sim.faults import FaultyArm
 from ..tasks import card_tasks
 from .summaries import StoppedSummary
 
@@ -47,7 +49,7 @@ class _Campaign:
     mrobot: Robot
     scene: Scene
     deformation: Deformation | None
-    arm: object
+    arm: SimulatedArm | FaultyArm
     stages: list[tuple[Path, TraversalPlan]] = field(default_factory=list)
     read_again: int = 0  # readings read again for the tasks' bounds (aim.py)
 
@@ -76,16 +78,18 @@ class _Campaign:
             try:
                 with phase(progress, "probe", len(pplan.commands), "movements") as tick:
                     precords = execute_plan(self.arm, pplan, pdir, resume=resume,
-                                            progress=tick, run_info=run_info,
-                                            accept_changes=accept_changes,
+                                            # tick(done, total): phase types it tick(done)
+                                            progress=tick,  # type: ignore[arg-type]
+                                            run_info=run_info, accept_changes=accept_changes,
                                             model=CollisionModel(mrobot, scene))
-            except ProtectiveStop as stop:
-                self.halt(stop)
+            except ProtectiveStop as halted:
+                self.halt(halted)
         else:
             precords = read_journal(pdir / JOURNAL, pplan.digest()).readings()
         try:
             believed, bscene, belief = belief_of(mrobot, scene, precords)
         except ProbeRefused as exc:  # a stop like any other: recorded first, never resumed
+            assert exc.belief is not None  # belief_of refuses with the belief it found
             stop = Stop(command=len(pplan.commands), reason=str(exc),
                         deviation_mm=exc.belief.envelope_mm,
                         bound_mm=exc.belief.prior_envelope_mm,
@@ -118,6 +122,7 @@ class _Campaign:
         stands whatever goes wrong while reporting it."""
         stopped = None
         try:
+            assert isinstance(stop.stop, Stop)  # the campaign's stops are the monitor's
             stopped = self.stopped(stop.stop)
         finally:
             raise ProtectiveStop(stop.stop, stopped) from None

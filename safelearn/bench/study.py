@@ -32,13 +32,17 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .. import __version__
 from ..errors import InputError, SafelearnError
 from ..journal import Appender, read_lines, write_header
+
+if TYPE_CHECKING:
+    from distributed import Client, Future, LocalCluster
+    from threadpoolctl import threadpool_limits
 
 
 @dataclass(frozen=True)
@@ -193,9 +197,10 @@ class Study:
     def __init__(self, options: StudyOptions, say: Callable[[str], None] = lambda _: None,
                  ) -> None:
         self.options, self.say = options, say
-        self.client = self._cluster = None
-        self._limits = None
-        self._warming: list = []
+        self.client: Client | None = None
+        self._cluster: LocalCluster | None = None
+        self._limits: threadpool_limits | None = None
+        self._warming: list[Future] = []
         self._scattered: dict[int, tuple[Any, Any]] = {}  # id -> (object, its future)
 
     @property
@@ -259,6 +264,7 @@ class Study:
     def _sent(self, shared: Any) -> Any:
         """``shared`` on every worker, sent once for as long as the study is open (a plan's
         collision model goes to many maps)."""
+        assert self.client is not None  # sent only while parallel
         got = self._scattered.get(id(shared))
         if got is None or got[0] is not shared:
             # in a list: a dict given alone would be scattered as one future per key
@@ -271,6 +277,7 @@ class Study:
         """The number of workers (1 in this process)."""
         if not self.parallel:
             return 1
+        assert self.client is not None  # parallel
         return max(1, len(self.client.scheduler_info().get("workers", {})))
 
     def map(self, fn: Callable[[Any, Any], Any], shared: Any, items: list) -> list:
@@ -279,6 +286,7 @@ class Study:
         so that many small pieces do not wait on the scheduler one by one)."""
         if not self.parallel or len(items) < 2:
             return _chunk(fn, shared, items)
+        assert self.client is not None  # parallel
         shared_f = self._sent(shared)
         n = min(len(items), 8 * self.size)
         chunks = [items[i::n] for i in range(n)]  # interleaved: the hard ones spread out
@@ -343,6 +351,7 @@ class Study:
         from distributed import as_completed
 
         client = self.client
+        assert client is not None  # run on Dask only while parallel
         shared_f = self._sent(shared)
         futures = {client.submit(_task, fn, shared_f, it, pure=False,  # in their order
                                  priority=len(todo) - k): int(it["trial"])

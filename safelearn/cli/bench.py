@@ -4,18 +4,23 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..errors import SafelearnError
 from .base import NOISE, command, seed
+
+if TYPE_CHECKING:
+    from ..bench.study import StudyOptions
 
 #: the benchmarks, each a module of safelearn.bench with ``run(out, say, quick, ...)``
 BENCHMARKS = ("paper", "compare", "campaign", "certify", "reliability", "workers", "workspace",
               "operate")
 
 
-def _study(args: argparse.Namespace):  # noqa: ANN202
+def _study(args: argparse.Namespace) -> StudyOptions:
     from ..bench.study import StudyOptions
 
     if args.workers is not None and args.workers < 1:
@@ -27,9 +32,10 @@ def _study(args: argparse.Namespace):  # noqa: ANN202
 def _cmd_bench(args: argparse.Namespace) -> int:
     from ..bench import campaign, certify, compare, operate, paper, reliability, workers, workspace
 
-    names = {"paper": paper.run, "compare": compare.run, "campaign": campaign.run,
-             "certify": certify.run, "reliability": reliability.run, "workers": workers.run,
-             "workspace": workspace.run, "operate": operate.run}
+    names: dict[str, Callable[..., dict]] = {
+        "paper": paper.run, "compare": compare.run, "campaign": campaign.run,
+        "certify": certify.run, "reliability": reliability.run, "workers": workers.run,
+        "workspace": workspace.run, "operate": operate.run}
     if args.name == "all":  # each in a process of its own, as its "Reproduce with" command
         import subprocess
 
@@ -51,7 +57,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             raise SafelearnError(f"unknown benchmark {name!r}; expected one of "
                                  f"{sorted(names) + ['all']}")
         print(f"bench {name}:", flush=True)
-        kwargs = {}
+        kwargs: dict[str, object] = {}
         if name == "certify":
             kwargs = {"trials": args.trials, "noise_mm": args.noise_mm,
                       "noise_rad": args.noise_rad, "faults": args.faults,

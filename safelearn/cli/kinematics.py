@@ -52,6 +52,7 @@ def _cmd_urdf(args: argparse.Namespace) -> int:
             print(f"wrote {write_urdf(robot, path.with_suffix('.urdf'))}")
         return 0
     robot = load_robot(args.robot)
+    assert robot.source is not None  # load_robot keeps the file it read
     out = Path(args.out) if args.out else robot.source.with_suffix(".urdf")
     print(f"wrote {write_urdf(robot, out)}")
     return 0

@@ -19,10 +19,10 @@ def _cmd_certify(args: argparse.Namespace) -> int:
         if args.tasks or args.ws:
             raise SafelearnError("--workspace certifies the whole workspace: give no --tasks "
                                  "and no --ws")
-        ws = app.certify_workspace(args.run_dir, load_scene(args.scene), progress=Progress(),
-                                   offset_mm=args.offset_mm, angle_deg=args.angle_deg)
-        ws.save(args.out)
-        print(ws.text())
+        whole = app.certify_workspace(args.run_dir, load_scene(args.scene), progress=Progress(),
+                                      offset_mm=args.offset_mm, angle_deg=args.angle_deg)
+        whole.save(args.out)
+        print(whole.text())
         print(f"wrote {args.out}")
         return 0
     ws = None

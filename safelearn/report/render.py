@@ -347,7 +347,8 @@ def _verdict(cell: str) -> str:
 
 def _md_to_html(md: str) -> str:
     """The small Markdown subset report.md uses: headings, tables, paragraphs."""
-    out, table = [], []
+    out: list[str] = []
+    table: list[str] = []
 
     def flush() -> None:
         if table:
