@@ -20,10 +20,17 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from typing import NotRequired, TextIO, TypedDict
+from typing import NotRequired, Protocol, TextIO, TypedDict
 
 ANNOUNCE_S = 2.0  # s: a phase this long shows itself while it runs
 
+
+
+class Tick(Protocol):
+    """A phase's counter: ``tick(done)``, or ``tick(done, total)`` when the total is
+    learned on the way."""
+
+    def __call__(self, done: int, total_now: int | None = None, /) -> None: ...
 
 class _PhaseState(TypedDict):
     """A phase's counter: its total, what is done, the last quarter shown, and whether the
@@ -54,7 +61,7 @@ class Progress:
 
     @contextmanager
     def phase(self, title: str, total: int | None = None,
-              unit: str = "steps") -> Iterator[Callable[[int], None]]:
+              unit: str = "steps") -> Iterator[Tick]:
         """The phase ``title`` (of ``total`` ``unit``, when known); yields ``tick(done)``.
         Announced when it lasts, its end shown with the time it took."""
         t0 = time.perf_counter()
@@ -133,7 +140,7 @@ class Progress:
 
 @contextmanager
 def phase(progress: object, title: str, total: int | None = None,
-          unit: str = "steps") -> Iterator[Callable[[int], None]]:
+          unit: str = "steps") -> Iterator[Tick]:
     """``progress.phase(...)`` when ``progress`` is a Progress; otherwise (None, or a plain
     ``f(done, total)``) a phase that shows nothing and passes the counter on to it."""
     if isinstance(progress, Progress):

@@ -15,6 +15,7 @@ import json
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -221,7 +222,14 @@ def card_tasks(scene: Scene) -> list[CardTask]:
     return out
 
 
-def task_collision_model(robot: Robot, scene: Scene, task: CardTask, tool_bound: float,
+class Guided(Protocol):
+    """What a task's collision model needs of it: the guides of the slot its card is in."""
+
+    @property
+    def guides(self) -> tuple[str, str]: ...
+
+
+def task_collision_model(robot: Robot, scene: Scene, task: Guided, tool_bound: float,
                          tool_pose: Callable[[np.ndarray], np.ndarray] | None = None,
                          own_slot: bool = False) -> CollisionModel:
     """The collision model for a task: the task margin everywhere (the rack is the goal

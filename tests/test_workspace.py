@@ -139,7 +139,7 @@ def test_a_model_whose_readings_nothing_checked_certifies_no_cell(learned):
 
 def test_ws_json_read_back_and_its_damage_refused(station_run, tmp_path, capsys):
     from safelearn.errors import InputError
-    from safelearn.regions import load_workspace
+    from safelearn.region_map import load_workspace
 
     out = tmp_path / "ws.json"
     assert main(["certify", str(station_run), "--scene", "station_rack", "--workspace",
@@ -203,7 +203,8 @@ def test_a_workspace_written_in_the_scene_is_certified_beside_the_slots(learned,
     import yaml
 
     from safelearn.errors import InputError
-    from safelearn.regions import certify_workspace, scene_regions
+    from safelearn.region_map import certify_workspace
+    from safelearn.regions import scene_regions
 
     model, validation, robot, _ = learned
     spec = yaml.safe_load((ROOT / "scenes" / "station_rack.yaml").read_text())
@@ -221,7 +222,7 @@ def test_a_workspace_written_in_the_scene_is_certified_beside_the_slots(learned,
     ws = certify_workspace({"learned": model}, robot, scene, validation)
     assert ws.fractions["learned"]["regions"]["rack_workspace"] == pytest.approx(1.0)
     assert len(ws.regions) == scene.rack.slots + 1
-    from safelearn.regions import load_workspace
+    from safelearn.region_map import load_workspace
 
     ws.save(tmp_path / "ws.json")  # read back, the zone's own region (slot -1) too
     assert load_workspace(tmp_path / "ws.json").fractions == ws.fractions

@@ -24,8 +24,8 @@ from ..learners import DecomposedIK, nominal_ik
 from ..model_io import load_model
 from ..progress import Progress, phase
 from ..records import Record
-from ..regions import WorkspaceResult, member_certificate
-from ..regions import certify_workspace as workspace_certificates
+from ..region_map import WorkspaceResult, member_certificate
+from ..region_map import certify_workspace as workspace_certificates
 from ..report.render import write_report
 from ..robot import DEG, MM, Robot, load_robot
 from ..rundir import JOURNAL, STOPPED, SUMMARY, probe_dir

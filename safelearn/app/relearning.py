@@ -97,7 +97,7 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         with phase(progress, "campaign", len(plan.commands), "movements") as tick:
             records = execute_plan(arm, plan, run_dir, resume=resume,
                                    # tick(done, total): progress.phase types it tick(done)
-                                   progress=tick,  # type: ignore[arg-type]
+                                   progress=tick,
                                    run_info=run_info, accept_changes=accept_changes,
                                    model=collision, robot=believed)
     except ProtectiveStop as stop:

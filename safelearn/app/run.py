@@ -79,7 +79,7 @@ class _Campaign:
                 with phase(progress, "probe", len(pplan.commands), "movements") as tick:
                     precords = execute_plan(self.arm, pplan, pdir, resume=resume,
                                             # tick(done, total): phase types it tick(done)
-                                            progress=tick,  # type: ignore[arg-type]
+                                            progress=tick,
                                             run_info=run_info, accept_changes=accept_changes,
                                             model=CollisionModel(mrobot, scene))
             except ProtectiveStop as halted:

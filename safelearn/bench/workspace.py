@@ -33,7 +33,8 @@ import numpy as np
 from .. import app
 from ..deformation import load_deformation
 from ..planning import RelearnOptions
-from ..regions import Region, WorkspaceResult, cells_holding, default_regions
+from ..region_map import WorkspaceResult, cells_holding
+from ..regions import Region, default_regions
 from ..resources import data_path
 from ..robot import load_robot
 from ..rotation import geodesic

@@ -27,7 +27,7 @@ def _cmd_certify(args: argparse.Namespace) -> int:
         return 0
     ws = None
     if args.ws:
-        from ..regions import load_workspace
+        from ..region_map import load_workspace
 
         ws = load_workspace(args.ws)
     result = app.certify(args.run_dir, load_scene(args.scene), args.tasks, progress=Progress(),

@@ -24,7 +24,7 @@ from ..certificates import CertificationResult, run_digests
 from ..errors import InputError, SafelearnError
 from ..fileio import Fields, load_json_object, write_atomic
 from ..model_io import load_model
-from ..regions import certified_map, load_workspace
+from ..region_map import certified_map, load_workspace
 from ..robot import load_robot
 from ..rundir import (
     CERT,
