@@ -9,7 +9,7 @@ The public API (what a mission-prep script needs; everything else is internal)::
     summary = sl.relearn(robot, drift, sl.RelearnOptions(degree=1, knots=4), "run",
                          scene=scene)                 # plan, execute, fit, save run/
     model = sl.load_model("run")                      # model.solve(T) -> IKSolution
-    cert = sl.certify("run", scene)                   # task certificates
+    cert = sl.certify("run", scene)                   # task certificates (a scene or its name)
     sim = sl.simulate("run", scene, drift, certification=cert)
     sl.write_report("run", "run/report")
     ops = sl.operate("run", scene, drift, sl.OperateOptions(cycles=10), "ops")
@@ -33,10 +33,12 @@ _EXPORTS = {
     "SimulatedArm": "sim.arm", "Arm": "arm", "Observation": "arm", "Noise": "sim.arm",
     "RelearnOptions": "planning",
     "relearn": "app", "plan": "app", "certify": "app", "simulate": "app", "demo": "app",
-    "RelearnSummary": "app",
+    "certify_workspace": "app", "RelearnSummary": "app",
+    "check_scene": "scene_check", "Progress": "progress",
     "load_model": "model_io", "save_model": "model_io",
     "IKSolution": "ik",
     "CertificationResult": "certificates", "Certificate": "certificates",
+    "Figures": "certificates",
     "SimulationResult": "tasks",
     "PlanSummary": "safety.traversal", "TraversalPlan": "safety.traversal",
     "write_report": "report.render",

@@ -178,7 +178,9 @@ class CertifySummary(JsonResult):
 @dataclass(frozen=True, eq=False)
 class CertificationResult(JsonResult):
     """What ``safelearn certify`` writes (CERT.json and CERT.txt): the certificates of the
-    learned and of the nominal model for the tasks."""
+    learned and of the nominal model for the tasks; ``note``: why certificates made in
+    another scene than the run was learned in still stand, and what differs (None: the
+    run's own scene)."""
 
     run_dir: str
     scene: str
@@ -186,17 +188,18 @@ class CertificationResult(JsonResult):
     summary: CertifySummary
     certificates: tuple[Certificate, ...]
     digests: dict = field(default_factory=dict)
+    note: str | None = field(default=None, metadata={"omit_none": True})
 
     @classmethod
     def of(cls, run_dir: str, scene: str, robot: str, validation_moves: int,
            certificates: list[Certificate], digests: dict | None = None,
-           ) -> CertificationResult:
+           note: str | None = None) -> CertificationResult:
         tasks = len({c.task for c in certificates})
         count = {n: sum(c.certified for c in certificates if c.model == n)
                  for n in ("learned", "nominal")}
         return cls(run_dir, scene, robot,
                    CertifySummary(tasks, validation_moves, count["learned"], count["nominal"]),
-                   tuple(certificates), dict(digests or {}))
+                   tuple(certificates), dict(digests or {}), note)
 
     def check_digests(self, current: dict, where: str = "the certificate") -> None:
         """Refuse to act on certificates made for other files: every digest in ``current``
@@ -208,7 +211,8 @@ class CertificationResult(JsonResult):
 
     def text(self) -> str:
         s = self.summary
-        return "\n".join([c.text() for c in self.certificates] + [
+        return "\n".join(([f"NOTE: {self.note}"] if self.note else [])
+                         + [c.text() for c in self.certificates] + [
             f"learned model: {s.learned_certified}/{s.tasks} tasks certified; nominal model: "
             f"{s.nominal_certified}/{s.tasks} ({s.validation_moves} validation movements)"])
 
@@ -266,9 +270,12 @@ class CertificationResult(JsonResult):
         if f.has("digests"):
             df = f.sub("digests")
             digests = {k: df.string(k) for k in df.data}
+        note = f.data.get("note")
+        if note is not None and not isinstance(note, str):
+            raise f.error("note", "must be a string")
         # the counts are derived from the certificates, not trusted from the file
         return cls.of(run_dir, f.string("scene"), f.string("robot"), int(moves), certs,
-                      digests)
+                      digests, note)
 
 
 #: points per segment between waypoints at which the certified path is bounded

@@ -1,5 +1,6 @@
 """Malformed robot, deformation and CSV files are refused with a message naming file and field."""
 
+import argparse
 import subprocess
 import sys
 
@@ -209,3 +210,35 @@ def test_help_explains_units_and_formats():
                               text=True)
         assert proc.returncode == 0
         assert "x_m,y_m,z_m,qw,qx,qy,qz" in proc.stdout and "q1_rad" in proc.stdout
+
+
+def test_every_command_describes_itself_and_the_version_is_shown(capsys):
+    """Each subcommand's --help has a description beside its one-line summary; --version
+    and ``python -m safelearn`` work; certify's and simulate's task flag is one name."""
+    from safelearn import __version__
+    from safelearn.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    bare = [name for name, p in sub.choices.items() if not p.description]
+    assert bare == []
+    assert main(["--version"]) == 0
+    assert capsys.readouterr().out.strip() == f"safelearn {__version__}"
+    proc = subprocess.run([sys.executable, "-m", "safelearn", "--version"], capture_output=True,
+                          text=True)
+    assert proc.returncode == 0 and proc.stdout.strip() == f"safelearn {__version__}"
+    for name in ("certify", "simulate"):
+        flags = {s for a in sub.choices[name]._actions for s in a.option_strings}
+        assert "--tasks" in flags, name
+
+
+def test_the_api_takes_a_scene_by_name_as_load_scene_does(tmp_path):
+    """``sl.certify(run, "station_rack")`` as ``sl.load_scene("station_rack")``: a name or a
+    path is loaded (here refused for a folder that is no run, not for the scene's type)."""
+    import safelearn as sl
+    from safelearn.errors import SafelearnError
+
+    with pytest.raises(SafelearnError) as err:
+        sl.certify(tmp_path / "no_run", "station_rack")
+    assert "no attribute" not in str(err.value)
+    assert sl.check_scene and sl.certify_workspace and sl.Progress and sl.Figures

@@ -363,6 +363,10 @@ def test_a_rack_from_stl_files_certifies_as_the_box_rack(run, tmp_path):
     boxes = app.certify(run, load_scene("station_rack"))
     mesh = app.certify(run, stl)
     assert mesh.summary.learned_certified == boxes.summary.learned_certified > 0
+    # certified in another scene than it was learned in: said, with what differs and why
+    assert boxes.note is None
+    assert "learned in scene 'station_rack'" in mesh.note and "obstacles" in mesh.note
+    assert mesh.text().startswith("NOTE: the run was learned in scene")
     for a, b in zip(boxes.certificates, mesh.certificates, strict=True):
         assert (a.task, a.model, a.status) == (b.task, b.model, b.status)
         assert a.figures.bound_pos_mm == b.figures.bound_pos_mm
@@ -377,7 +381,11 @@ def test_a_rack_from_stl_files_certifies_as_the_box_rack(run, tmp_path):
     (copy / "sim.json").unlink(missing_ok=True)
     mesh = app.certify(copy, stl)
     mesh.save(copy / "cert.json")
+    from safelearn.certificates import CertificationResult
+
+    assert CertificationResult.load(copy / "cert.json").note == mesh.note
     assert main(["report", str(copy), "--scene", str(path), "--out", str(tmp_path / "r")]) == 0
+    assert "**Note**: the run was learned in scene" in (tmp_path / "r" / "report.md").read_text()
 
 
 def test_the_demo_needs_a_scene_with_card_tasks(tmp_path, capsys):

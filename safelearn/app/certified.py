@@ -26,10 +26,10 @@ from ..progress import Progress, phase
 from ..records import Record
 from ..region_map import WorkspaceResult, member_certificate
 from ..region_map import certify_workspace as workspace_certificates
-from ..report.render import write_report
+from ..report.render import learned_scene, write_report
 from ..robot import DEG, MM, Robot, load_robot
 from ..rundir import JOURNAL, STOPPED, SUMMARY, probe_dir
-from ..safety.scene import Scene
+from ..safety.scene import Scene, as_scene, scene_differences
 from ..sim.faults import Fault
 from ..sim.tasks import simulate_task
 from ..tasks import CardTask, SimulationResult, TaskRun, Watch, select_tasks
@@ -72,14 +72,16 @@ def _check_campaign(run_dir: Path) -> None:
                                      "certified")
 
 
-def certify(run_dir: str | Path, scene: Scene, tasks: list[str] | None = None,
+def certify(run_dir: str | Path, scene: Scene | str | Path, tasks: list[str] | None = None,
             progress: Progress | None = None,
             workspace: WorkspaceResult | None = None) -> CertificationResult:
     """Certificates of the run's learned model and of the nominal model for the scene's card
     tasks (all, or those named), with their joint paths and the digests of the files they
     were made from; ``.save(CERT.json)`` writes CERT.json and CERT.txt. With ``workspace``
     (a WS.json of this run and scene), a task whose every waypoint lies in its certified
-    cells is certified by that membership; the others as before."""
+    cells is certified by that membership; the others as before. ``scene``: a Scene, or a
+    shipped name or a YAML path (as for every use case here)."""
+    scene = as_scene(scene)
     model, validation = load_run(run_dir, scene)
     robot = scene.mission_robot(load_robot(model.robot.name))
     chosen = select_tasks(scene, tasks)
@@ -93,18 +95,38 @@ def certify(run_dir: str | Path, scene: Scene, tasks: list[str] | None = None,
 
     with phase(progress, "certifying the learned and the nominal IK", 2 * len(chosen),
                "tasks") as tick:
-        return certify_models({"learned": model, "nominal": nominal_ik(robot)}, robot, scene,
-                              chosen, validation, run_dir=str(run_dir), digests=digests,
-                              progress=tick, membership=membership)
+        result = certify_models({"learned": model, "nominal": nominal_ik(robot)}, robot,
+                                scene, chosen, validation, run_dir=str(run_dir),
+                                digests=digests, progress=tick, membership=membership)
+    return replace(result, note=other_scene_note(Path(run_dir), scene))
 
 
-def certify_workspace(run_dir: str | Path, scene: Scene, offset_mm: float = 1.0,
+def other_scene_note(run_dir: Path, scene: Scene) -> str | None:
+    """Certificates made in another scene than the run was learned in: what differs, and
+    why they still stand (None: the run's own scene, or a run that does not say)."""
+    path = run_dir / SUMMARY
+    summary = load_json_object(path) if path.exists() else {}
+    if summary.get("scene_digest") in (None, scene.digest):
+        return None
+    try:
+        differs = ", ".join(scene_differences(learned_scene(run_dir, summary), scene))
+    except SafelearnError:
+        differs = "the scene it was learned in is not found, so what differs is not known"
+    return (f"the run was learned in scene {summary.get('scene')!r}, these certificates are "
+            f"for scene {scene.name!r} (it differs in: {differs}). They stand: the model's "
+            "error bound is the arm's and its readings' alone (the same robot and tool, "
+            "checked), and the tasks, their paths' clearances and margins are this scene's, "
+            "checked now; the campaign's own safety was that of the scene it ran in")
+
+
+def certify_workspace(run_dir: str | Path, scene: Scene | str | Path, offset_mm: float = 1.0,
                       angle_deg: float = 0.1, progress: Progress | None = None,
                       ) -> WorkspaceResult:
     """Region certificates of the run's learned model and of the nominal model over the
     scene's rack workspace (regions.py): every slot's insertion line widened by
     ``offset_mm`` in x and z and ``angle_deg`` about each tool axis, in cells; with the
     digests of the files they were made from; ``.save(WS.json)``."""
+    scene = as_scene(scene)
     if not scene.has_tasks:
         raise SafelearnError(f"scene {scene.name} has no rack with tasks: no workspace to "
                              "certify")
@@ -126,7 +148,7 @@ def certify_workspace(run_dir: str | Path, scene: Scene, offset_mm: float = 1.0,
                                       progress=tick)
 
 
-def simulate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
+def simulate(run_dir: str | Path, scene: Scene | str | Path, deformation: Deformation | None,
              tasks: list[str] | None = None,
              certification: CertificationResult | None = None,
              faults: list[Fault] | None = None,
@@ -140,6 +162,7 @@ def simulate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
     (:func:`watch_noise`: the noise the campaign's readings showed);
     one outside stops that task before its next waypoint. ``faults`` (faults.py; CMD
     counts the waypoints sent, over the tasks in order) rehearse what that does."""
+    scene = as_scene(scene)
     model, validation = load_run(run_dir, scene)
     robot = scene.mission_robot(load_robot(model.robot.name))
     chosen = select_tasks(scene, tasks)
@@ -211,7 +234,7 @@ def _simulated(t: CardTask, cert: Certificate, model: DecomposedIK, robot: Robot
 
 
 # ------------------------------------------------------------------ report
-def report(run_dir: str | Path, out: str | Path, scene: Scene | None = None,
+def report(run_dir: str | Path, out: str | Path, scene: Scene | str | Path | None = None,
            progress: Progress | None = None, command: str | None = None,
            reports: str | Path | None = None) -> Path:
     """report.html (figures embedded), report.md and report.json of a run in ``out``, from
@@ -221,4 +244,5 @@ def report(run_dir: str | Path, out: str | Path, scene: Scene | None = None,
     ``reports``: the benchmarks' folder the error figure's curves are read from (default:
     the source tree's reports/; without one the report says they are not drawn)."""
     with phase(progress, "writing the report (figures, the 3-D view)"):
-        return write_report(run_dir, out, scene, command, reports)
+        return write_report(run_dir, out, None if scene is None else as_scene(scene), command,
+                            reports)

@@ -24,7 +24,7 @@ from ..records import Record
 from ..robot import Robot
 from ..rundir import JOURNAL, PLAN, SUMMARY, probe_dir
 from ..safety.collision import CollisionModel
-from ..safety.scene import Scene, load_scene
+from ..safety.scene import Scene, as_scene, load_scene
 from ..safety.traversal import TraversalPlan, load_plan
 from ..scene_check import require_scene
 from ..sim.arm import Noise, SimulatedArm
@@ -39,7 +39,8 @@ DEFAULT_SCENE = "open"  # the arm on its deck
 
 
 def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptions,
-            run_dir: str | Path, scene: Scene | None = None, plan_path: str | Path | None = None,
+            run_dir: str | Path, scene: Scene | str | Path | None = None,
+            plan_path: str | Path | None = None,
             resume: bool = False, progress: Callable[[int, int], None] | None = None,
             n_check: int = 400, accept_changes: bool = False,
             arm_at: str = "journal", faults: list[Fault] | None = None) -> RelearnSummary:
@@ -60,6 +61,7 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     """
     if arm_at not in ("journal", "home"):
         raise SafelearnError(f"arm_at must be 'journal' or 'home', got {arm_at!r}")
+    scene = None if scene is None else as_scene(scene)
     if plan_path is None and not resume and scene is not None:
         require_scene(robot, scene)  # can it do the scene's work at all? before anything
     run_dir = Path(run_dir)
@@ -249,12 +251,13 @@ def _refuse_unsafe(summary: RelearnSummary) -> None:
                               f"{'; '.join(worst)}: the campaign was not safe", summary)
 
 
-def plan(robot: Robot, scene: Scene, options: RelearnOptions | None = None,
+def plan(robot: Robot, scene: Scene | str | Path, options: RelearnOptions | None = None,
          progress: Callable[[int, int], None] | None = None) -> TraversalPlan:
     """A certified campaign plan (save it with ``.save(PATH)``; its figures are
     ``.summary``, a :class:`PlanSummary`): with ``options.budget`` the most knots that fit
     it; without ``options.knots`` the knots per axis grow from the fewest the basis needs
     until the trig fit on the safe knots is well determined."""
     options = RelearnOptions() if options is None else options
+    scene = as_scene(scene)
     require_scene(robot, scene)
     return campaign_plan(robot, scene, options, progress=progress)

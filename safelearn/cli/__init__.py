@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .. import __version__
 from ..errors import SafelearnError, SafetyStop
 from . import bench, kinematics, learning, mission
 from .base import UNITS, _formatter, _Parser
@@ -27,6 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "wrist, with few movements kept away from the hardware it could damage.",
         epilog=UNITS,
     )
+    parser.add_argument("--version", action="version", version=f"safelearn {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     kinematics.add(sub)
     learning.add(sub)

@@ -130,7 +130,8 @@ def add(sub: argparse._SubParsersAction) -> None:
                 "reading is watched against the certified model's prediction (the "
                 "certificate's bound plus the reading's noise): one outside stops that task.",
                 (RUN_DIR, SCENE, REAL_ARM))
-    p.add_argument("--task", nargs="+", help="task names (default: all)")
+    p.add_argument("--tasks", "--task", dest="task", nargs="+",
+                   help="task names (default: all), e.g. insert_slot3")
     p.add_argument("--cert", help="CERT.json from `safelearn certify`: run exactly its joint "
                    "paths (refused if its digests are not those of RUN_DIR, the scene and the "
                    "robot); default: certify now")
@@ -154,7 +155,12 @@ def add(sub: argparse._SubParsersAction) -> None:
     out(p, "REPORT_DIR")
 
     p = command(sub, "demo", _cmd_demo, "run the main job on the shipped default scenario",
-                parents=(SEED,))
+                "The whole mission on the shipped default scenario: a drifted PUMA 560 "
+                "relearns its IK in the station module without going near the card rack "
+                "(probe, safe knots, certified motions), the learned and the nominal IK are "
+                "certified for the card tasks, the certified tasks run on the simulated "
+                "drifted arm, and the report is written. OUT may be a previous demo's folder "
+                "(replaced); a folder holding anything else is refused.", (SEED,))
     p.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
     p.add_argument("--robot", default="puma560",
                    help="the arm (default puma560; station_arm: a floor-mounted arm with "
@@ -167,7 +173,12 @@ def add(sub: argparse._SubParsersAction) -> None:
     _add_operate(sub)
     p = command(sub, "check-scene", _cmd_check_scene, "can a robot do a scene's work? home and "
                 "every card task checked before anything moves, and what to move if not",
-                parents=(ROBOT,))
+                "Before anything moves: is the robot's home inside its limits and free, and is "
+                "every waypoint of every card task reached by the nominal IK inside the "
+                "workspace box, away from the singularities and clear with the task margin? "
+                "Where a task fails, the smallest shift of the rack (50 mm steps, up to 400 "
+                "mm) that makes every task pass is given. Exit 2 when the work cannot be "
+                "done.", (ROBOT,))
     p.add_argument("scene", help="the scene (a shipped name or a YAML)")
 
 

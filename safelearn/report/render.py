@@ -160,6 +160,7 @@ def gather(run_dir: Path, scene: Scene | None = None,
         "relearned": chk, "nominal": nominal,
         "certificates": [] if cert is None else [c.to_json() for c in cert.certificates],
         "certify_summary": None if cert is None else cert.summary.to_json(),
+        "certify_note": None if cert is None else cert.note,
         "simulation": None if sim is None else sim.summary.to_json(),
         "simulation_results": None if sim is None else [r.to_json() for r in sim.results],
         "workspace": None if ws is None else {"fractions": ws.fractions,
@@ -228,6 +229,7 @@ def markdown(n: dict) -> str:
               f"Learned model: {s['learned_certified']}/{s['tasks']} certified; nominal model: "
               f"{s['nominal_certified']}/{s['tasks']} ({s['validation_moves']} validation "
               "movements)." + _risk_md(n["certificates"]), "",
+              *([f"**Note**: {n['certify_note']}", ""] if n.get("certify_note") else []),
               "| task | model | status | bound mm | bound rad | tol mm | tol rad | surplus mm | "
               "risk | reasons |", "|---|---|---|---|---|---|---|---|---|---|"]
     for cert in n["certificates"]:

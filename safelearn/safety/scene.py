@@ -169,6 +169,12 @@ def tool_text(tool: np.ndarray) -> str:
     return f"({mm}) mm" + (": the flange" if not np.any(tool) else " from the flange")
 
 
+def as_scene(scene: Scene | str | Path) -> Scene:
+    """A scene, or the scene file (a shipped name or a YAML path) loaded: what every use
+    case of the API takes."""
+    return scene if isinstance(scene, Scene) else load_scene(scene)
+
+
 def load_scene(name_or_path: str | Path) -> Scene:
     """Read and validate a scene YAML (docs/scenes.md; scenes/station_rack.yaml is an
     example)."""
@@ -371,6 +377,20 @@ def _read_zones(f: Fields, names: list[str], tasks: TaskSpec) -> list[RiskZone]:
         zones.append(RiskZone(zname, tuple(chosen),
                               zf.number("margin_mm", low=0.0, high=1000.0) * MM, ws))
     return zones
+
+
+def scene_differences(a: Scene, b: Scene) -> list[str]:
+    """What differs between scenes ``a`` and ``b`` ([] when they are the same scene, by
+    digest): the top-level keys of their files whose values differ (``obstacles``,
+    ``rack``, ``prior``, ...), or that their meshes' triangles differ; a scene without a
+    file is compared by its digest alone."""
+    if a.digest == b.digest:
+        return []
+    if a.source is None or b.source is None:
+        return ["the scenes differ (one has no file to compare)"]
+    da, db = load_yaml_mapping(a.source), load_yaml_mapping(b.source)
+    keys = [k for k in sorted(SCENE_KEYS["scene"]) if k != "name" and da.get(k) != db.get(k)]
+    return keys or ["the triangles of their mesh files"]
 
 
 def _scene_digest(path: Path, obstacles: list[Shape]) -> str:
