@@ -166,7 +166,47 @@ def test_bad_meshes_are_refused_in_one_line(tmp_path, capsys, case, message):
 
 
 def test_a_file_of_one_body_is_one_obstacle(tmp_path):
-    trimesh.creation.box(extents=(10, 20, 30)).export(tmp_path / "one.glb")
+    # a GLB is in metres (its units say so): no scale needed
+    trimesh.creation.box(extents=(0.01, 0.02, 0.03)).export(tmp_path / "one.glb")
     parts = load_mesh_parts("one.glb", tmp_path / "scene.yaml", "obstacles[0].file")
     assert len(parts) == 1 and parts[0][0] is None
     assert np.allclose(sorted(parts[0][1].extent), [0.01, 0.02, 0.03])
+
+
+def test_a_mesh_in_metres_is_not_taken_for_millimetres(tmp_path):
+    """A 1.5 x 0.05 x 1.0 m panel drawn in metres, in a file that states no units and with
+    no scale, would be a 1.5 mm obstacle: refused, naming the fix; with scale 1000 it is
+    1.5 m. A GLB states metres: read as such without a scale, and a scale that contradicts
+    it is refused."""
+    panel = trimesh.creation.box(extents=(1.5, 0.05, 1.0))
+    panel.export(tmp_path / "panel.stl")
+    ob = {"name": "panel", "shape": "mesh", "file": "panel.stl", "xyz_mm": [900, 0, 0]}
+    with pytest.raises(InputError, match=r"1.5 mm across .*states no units.*scale: 1000"):
+        load_scene(_scene(tmp_path, [ob]))
+    scene = load_scene(_scene(tmp_path, [{**ob, "scale": 1000}]))
+    assert np.allclose(sorted(scene.obstacles[-1].size), sorted((1.5, 0.05, 1.0)))
+    panel.export(tmp_path / "panel.glb")
+    glb = {**ob, "file": "panel.glb"}
+    scene = load_scene(_scene(tmp_path, [glb]))
+    assert np.allclose(sorted(scene.obstacles[-1].size), sorted((1.5, 0.05, 1.0)))
+    with pytest.raises(InputError, match=r"states its units as meters .* scale is 1\b"):
+        load_scene(_scene(tmp_path, [{**glb, "scale": 1}]))
+    small = trimesh.creation.box(extents=(5, 5, 5))  # a 5 mm part, meant: scale: 1 says so
+    small.export(tmp_path / "small.stl")
+    tiny = {"name": "tiny", "shape": "mesh", "file": "small.stl", "xyz_mm": [900, 0, 0]}
+    with pytest.raises(InputError, match="states no units"):
+        load_scene(_scene(tmp_path, [tiny]))
+    assert load_scene(_scene(tmp_path, [{**tiny, "scale": 1}])).obstacles[-1].size[0] == \
+        pytest.approx(0.005)
+
+
+def test_check_scene_prints_every_obstacle_with_its_size(tmp_path, capsys):
+    """What a mesh's size was read as is shown before anything else: a wrong unit is seen."""
+    from safelearn.cli import main
+
+    trimesh.creation.box(extents=(300, 300, 200)).export(tmp_path / "crate.stl")
+    ob = {"name": "crate", "shape": "mesh", "file": "crate.stl", "xyz_mm": [900, 0, -400]}
+    main(["check-scene", str(_scene(tmp_path, [ob]))])
+    out = capsys.readouterr().out
+    assert "crate: mesh 300 x 300 x 200 mm (12 triangles, bounding box), centre at (900, 0, " \
+           "-400) mm" in out

@@ -112,7 +112,10 @@ def _cmd_check_scene(args: argparse.Namespace) -> int:
 
     robot = load_robot(args.robot)
     robot.check_spherical_wrist()
-    result = check_scene(robot, load_scene(args.scene))
+    scene = load_scene(args.scene)
+    print(f"obstacles of {scene.name} (sizes as read: check the units):")
+    print("\n".join(f"  {o.text()}" for o in scene.obstacles))
+    result = check_scene(robot, scene)
     print(result.text())
     if not result.ok:
         raise SafelearnError(f"{robot.name} cannot do the work of scene {args.scene} "

@@ -2,9 +2,13 @@
 
 A scene obstacle ``{shape: mesh, file: PATH, scale: S}`` is read here (the path relative
 to the scene file; the file's coordinates are millimetres times ``scale``, so a mesh
-drawn in metres takes ``scale: 1000``), checked (readable, triangles, finite, a size
-between MIN_EXTENT and MAX_EXTENT, which catches a wrong unit), and kept as vertices and
-faces in metres. A file holding several named bodies (a GLB scene, an OBJ with objects)
+drawn in metres takes ``scale: 1000``; without ``scale``, the units the file states (a GLB
+is in metres) give it, and a file that states none is read as millimetres), checked
+(readable, triangles, finite, a size between MIN_EXTENT and MAX_EXTENT, which catches a
+wrong unit; a file that states no units and has no ``scale`` must be at least
+UNSTATED_MIN_EXTENT across read as millimetres: a panel drawn in metres would be a few
+millimetres; a ``scale`` that contradicts the file's units is refused), and kept as
+vertices and faces in metres. A file holding several named bodies (a GLB scene, an OBJ with objects)
 gives one obstacle per body, named ``<name>_<body>``: a CAD rack exported with its parts
 named ``back``, ``guide_3``, ... becomes the obstacles ``rack_back``, ``rack_guide_3``.
 
@@ -31,6 +35,13 @@ if TYPE_CHECKING:
 
 MESH_SUFFIXES = (".stl", ".obj", ".ply", ".glb", ".gltf", ".off")
 MIN_EXTENT = 1.0 * MM  # m: a mesh smaller than this is in other units than assumed
+#: m: without a scale or units in the file, a mesh smaller than this read as millimetres is
+#: taken to be drawn in other units (a 1.5 m panel drawn in metres reads 1.5 mm)
+UNSTATED_MIN_EXTENT = 20.0 * MM
+#: millimetres per unit, for the units trimesh reads from a file
+UNIT_MM = {"meters": 1000.0, "meter": 1000.0, "m": 1000.0, "millimeters": 1.0,
+           "millimeter": 1.0, "mm": 1.0, "centimeters": 10.0, "cm": 10.0, "inches": 25.4,
+           "inch": 25.4, "in": 25.4}
 MAX_EXTENT = 50.0  # m
 MAX_FACES = 200_000
 
@@ -80,9 +91,11 @@ def winding(mesh: Mesh, points: np.ndarray) -> np.ndarray:
     return out
 
 
-def _checked(m: trimesh.Trimesh, path: Path, where: str, scale: float, label: str) -> Mesh:
+def _checked(m: trimesh.Trimesh, path: Path, where: str, scale: float, label: str,
+             stated: bool = True) -> Mesh:
     """A trimesh.Trimesh checked and turned into a Mesh in metres (errors name the scene
-    file ``path`` and its entry ``where``)."""
+    file ``path`` and its entry ``where``); ``stated``: its scale was given (by the scene
+    or by the file's units), else it is read as millimetres and must look like it."""
     v = np.asarray(m.vertices, float) * scale * MM
     f = np.asarray(m.faces, np.int64)
     if len(f) == 0 or len(v) < 3:
@@ -93,6 +106,10 @@ def _checked(m: trimesh.Trimesh, path: Path, where: str, scale: float, label: st
         raise InputError(path, where, f"{label} has {len(f)} triangles (at most {MAX_FACES}: "
                          "simplify it)")
     size = float((v.max(axis=0) - v.min(axis=0)).max())
+    if not stated and size < UNSTATED_MIN_EXTENT:
+        raise InputError(path, where, f"{label} is {size / MM:.3g} mm across if its numbers "
+                         "are millimetres, and the file states no units: drawn in metres? set "
+                         "scale: 1000 (or scale: 1 if it really is that small)")
     if size < MIN_EXTENT:
         raise InputError(path, where, f"{label} is {size / MM:.3g} mm across with scale "
                          f"{scale:g} (coordinates read as mm x scale): drawn in metres? set "
@@ -103,10 +120,11 @@ def _checked(m: trimesh.Trimesh, path: Path, where: str, scale: float, label: st
     return Mesh(v, f, bool(m.is_watertight and m.is_winding_consistent), str(label))
 
 
-def load_mesh_parts(file: str, scene_file: Path, where: str, scale: float = 1.0,
+def load_mesh_parts(file: str, scene_file: Path, where: str, scale: float | None = None,
                     ) -> list[tuple[str | None, Mesh]]:
     """The bodies of a mesh file ``file`` (relative to the scene file's folder; errors
-    name ``scene_file`` and its entry ``where``): [(None, mesh)]
+    name ``scene_file`` and its entry ``where``), its coordinates millimetres times
+    ``scale`` (None: from the units the file states, else millimetres): [(None, mesh)]
     for a single body, [(body name, mesh), ...] for a file of named bodies (each placed
     where the file puts it). Every failure is an InputError naming the file."""
     import trimesh
@@ -123,6 +141,7 @@ def load_mesh_parts(file: str, scene_file: Path, where: str, scale: float = 1.0,
         raise InputError(scene_file, where, f"mesh file {file!r} cannot be read: "
                          f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
                          ) from None
+    scale, stated = _scale(loaded, scale, scene_file, where, file)
     if isinstance(loaded, trimesh.Scene):
         parts: list[tuple[str | None, Mesh]] = []
         for node in loaded.graph.nodes_geometry:
@@ -131,7 +150,7 @@ def load_mesh_parts(file: str, scene_file: Path, where: str, scale: float = 1.0,
             if not isinstance(g, trimesh.Trimesh):
                 continue
             parts.append((str(node), _checked(g.copy().apply_transform(T), scene_file, where, scale,
-                                              f"body {node!r} of {file!r}")))
+                                              f"body {node!r} of {file!r}", stated)))
         if not parts:
             raise InputError(scene_file, where, f"mesh file {file!r} holds no triangle mesh")
         names = [n for n, _ in parts]
@@ -140,7 +159,26 @@ def load_mesh_parts(file: str, scene_file: Path, where: str, scale: float = 1.0,
         return parts if len(parts) > 1 else [(None, parts[0][1])]
     if not isinstance(loaded, trimesh.Trimesh):
         raise InputError(scene_file, where, f"mesh file {file!r} holds no triangle mesh")
-    return [(None, _checked(loaded, scene_file, where, scale, f"mesh {file!r}"))]
+    return [(None, _checked(loaded, scene_file, where, scale, f"mesh {file!r}", stated))]
+
+
+def _scale(loaded: object, scale: float | None, scene_file: Path, where: str,
+           file: str) -> tuple[float, bool]:
+    """The millimetres per unit of a loaded mesh file: the scene's ``scale``, checked
+    against the units the file states; else those units; else 1 (millimetres, not
+    stated). -> (scale, stated)."""
+    units = getattr(loaded, "units", None)
+    per = UNIT_MM.get(str(units).lower()) if units else None
+    if units and per is None:
+        raise InputError(scene_file, where, f"mesh file {file!r} states its units as "
+                         f"{units!r}, which are not known: give scale (millimetres per unit)")
+    if scale is None:
+        return (per, True) if per is not None else (1.0, False)
+    if per is not None and abs(scale - per) > 1e-9 * per:
+        raise InputError(scene_file, where, f"mesh file {file!r} states its units as {units} "
+                         f"({per:g} mm each) but the scene's scale is {scale:g}: set scale: "
+                         f"{per:g}, or leave it out")
+    return scale, True
 
 
 def export_shapes(shapes: list, path: str | Path, prefix: str = "") -> Path:

@@ -140,7 +140,8 @@ def _shapes(item: object, path: Path, where: str, kinds: tuple[str, ...] = OBSTA
     name = s.string("name")
     if kind == "mesh":
         parts = load_mesh_parts(s.string("file"), path, f"{where}.file",
-                                s.number("scale", 1.0, low=1e-6, high=1e6))
+                                s.number("scale", low=1e-6, high=1e6) if s.has("scale")
+                                else None)
         return [Shape(name if part is None else f"{name}_{part}", "mesh",
                       tuple(float(x) for x in m.extent), pose, m) for part, m in parts]
     return [_primitive(s, kind, name, pose)]

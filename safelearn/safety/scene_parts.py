@@ -27,6 +27,25 @@ class Shape:
     pose: np.ndarray = field(repr=False)
     mesh: Mesh | None = field(default=None, repr=False)
 
+    def text(self) -> str:
+        """One line: its kind, its size in mm and where its centre is (mm, parent frame; a
+        mesh's: its bounding box's)."""
+        mm = [x * 1e3 for x in self.size]
+        if self.kind == "sphere":
+            size = f"radius {mm[0]:.0f} mm"
+        elif self.kind in ("cylinder", "capsule"):
+            size = f"radius {mm[0]:.0f} mm, length {mm[1]:.0f} mm"
+        else:
+            size = " x ".join(f"{x:.0f}" for x in mm) + " mm"
+            if self.mesh is not None:
+                size += f" ({len(self.mesh.faces)} triangles, bounding box)"
+        centre = self.pose[:3, 3]
+        if self.mesh is not None:
+            v = self.mesh.vertices
+            centre = self.pose[:3, :3] @ ((v.min(axis=0) + v.max(axis=0)) / 2) + centre
+        at = ", ".join(f"{x * 1e3:.0f}" for x in centre)
+        return f"{self.name}: {self.kind} {size}, centre at ({at}) mm"
+
 
 @dataclass(frozen=True, eq=False)
 class ZoneWorkspace:
