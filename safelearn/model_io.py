@@ -24,6 +24,7 @@ from .learners.standard import StandardIK
 from .psom import LocalPSOM
 from .representation import function_from_file, function_to_file
 from .robot import Robot, load_robot
+from .rundir import MODEL_JSON, MODEL_NPZ
 
 FORMAT = "safelearn-model"
 VERSION = 1
@@ -46,7 +47,7 @@ def save_model(model: DecomposedIK | StandardIK, run_dir: str | Path) -> tuple[P
         m, a = function_to_file("p", model.psom)
         meta["p"] = m
         arrays.update(a)
-    json_path, npz_path = run_dir / "model.json", run_dir / "model.npz"
+    json_path, npz_path = run_dir / MODEL_JSON, run_dir / MODEL_NPZ
     buf = io.BytesIO()
     # Any: np.savez's keywords are the arrays' names (its allow_pickle is not among them)
     named: dict[str, Any] = {k: np.asarray(v, dtype=float) for k, v in arrays.items()}
@@ -110,7 +111,7 @@ def load_model(run_dir: str | Path, robot: Robot | None = None) -> DecomposedIK 
     Refuses a model whose robot digest differs from the robot's.
     """
     run_dir = Path(run_dir)
-    json_path = run_dir / "model.json"
+    json_path = run_dir / MODEL_JSON
     meta = load_json_object(json_path)
     f = Fields(meta, json_path)
     if f.string("format") != FORMAT:
@@ -118,7 +119,7 @@ def load_model(run_dir: str | Path, robot: Robot | None = None) -> DecomposedIK 
     if int(f.number("version")) != VERSION:
         raise f.error("version", f"expected {VERSION}")
     robot = _model_robot(f, json_path, robot)
-    npz = run_dir / "model.npz"
+    npz = run_dir / MODEL_NPZ
     if npz.exists() and f.has("npz_sha256") and \
             hashlib.sha256(npz.read_bytes()).hexdigest() != f.string("npz_sha256"):
         raise InputError(npz, None, "does not match the digest in model.json (altered, damaged "

@@ -29,6 +29,7 @@ from ..fileio import JsonResult
 from ..learners import DecomposedConfig
 from ..planning import RelearnOptions, make_plan
 from ..robot import Robot, load_robot
+from ..rundir import PLAN
 from ..safety.collision import CollisionModel
 from ..safety.scene import load_scene
 from ..sim.audit import executed_path
@@ -143,7 +144,7 @@ def campaign_row(shared: dict, item: dict) -> dict:
         run_dir = Path(tmp) / f"{scene_name}_{name}"
         s = app.relearn(robot, drift, opts, run_dir, scene=load_scene(scene_name),
                         n_check=shared["check_poses"])
-        costs = json.loads((run_dir / "plan.json").read_text())["meta"]["movements"]
+        costs = json.loads((run_dir / PLAN).read_text())["meta"]["movements"]
     row = CampaignRow.of(scene_name, name, drift_name, s, costs,
                          time.perf_counter() - t).to_json()
     row["target"] = None if target is None else {"movements": target[0],

@@ -61,6 +61,7 @@ from ..errors import SafelearnError, SafetyStop
 from ..learners import DecomposedConfig
 from ..planning import RelearnOptions, make_plan
 from ..robot import Robot, load_robot
+from ..rundir import PLAN, SUMMARY
 from ..safety.scene import Scene, load_scene
 from ..safety.traversal import TraversalPlan, load_plan
 from ..sim.arm import SimulatedArm
@@ -97,7 +98,7 @@ def trial(spec: TrialSpec, plan_path: Path | None, robot: Robot, scene: Scene,
     except SafetyStop as exc:  # a protective stop, a reading that stays wrong, a violation
         outcome = "violation" if type(exc).__name__ == "SafetyViolation" else \
             "outlier" if type(exc).__name__ == "OutlierReading" else "stopped"
-    summary = json.loads((run_dir / "summary.json").read_text())
+    summary = json.loads((run_dir / SUMMARY).read_text())
     distances = {**(summary.get("risk_zones_true_arm") or {}),
                  **(summary.get("others_true_arm") or {})}
     rack = (summary.get("risk_zones_true_arm") or {}).get("rack")
@@ -147,7 +148,7 @@ def _loaded(robot_name: str, scene_name: str, scene_digest: str, plan_text: str,
         raise SafelearnError(f"this worker's scene {scene_name!r} differs from the study's "
                              "(another safelearn version installed on it?)")
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "plan.json"
+        path = Path(tmp) / PLAN
         path.write_text(plan_text)
         plan = load_plan(path)
     return robot, scene, plan
@@ -160,7 +161,7 @@ def study_trial(shared: dict, item: dict) -> dict:
                                  shared["plan"])
     spec = spec_of(item, plan, scene)
     with tempfile.TemporaryDirectory() as tmp:
-        plan_path = Path(tmp) / "plan.json"
+        plan_path = Path(tmp) / PLAN
         plan_path.write_text(shared["plan"])
         run_seed = trial_seed(shared["seed"], STREAM_RUN, spec.trial)
         return trial(spec, plan_path, robot, scene, shared["noise_mm"], Path(tmp),

@@ -20,6 +20,7 @@ from typing import Any
 import yaml
 
 from ..errors import SafelearnError
+from ..rundir import JOURNAL, MODEL_JSON, MODEL_NPZ, PLAN, SUMMARY
 from .study import StudyOptions, check_journal, run_trials, trial_seed
 
 BAD_VALUES = [None, "abc", float("nan"), float("inf"), -1e12, 1e12, [], [1.0], {"k": 1},
@@ -135,10 +136,10 @@ def _journal(work: Path) -> Path:
     from ..safety.traversal import load_plan
     from ..sim.arm import SimulatedArm
 
-    plan = load_plan(work / "plan.json")
+    plan = load_plan(work / PLAN)
     robot = load_scene("open").mission_robot(load_robot("puma560"))
     execute_plan(SimulatedArm(robot), plan, work / "campaign")
-    return work / "campaign" / "journal.jsonl"
+    return work / "campaign" / JOURNAL
 
 
 def formats(work: Path) -> dict[str, tuple[Path, Callable, Callable]]:
@@ -156,7 +157,7 @@ def formats(work: Path) -> dict[str, tuple[Path, Callable, Callable]]:
 
     robot = load_robot("puma560")
     plan, _ = make_plan(robot, load_scene("open"), DecomposedConfig(4, 4, "trig", 1))
-    plan_path = plan.save(work / "plan.json")
+    plan_path = plan.save(work / PLAN)
     from ..sim.arm import SimulatedArm
 
     learner = DecomposedLearner(robot, DecomposedConfig(3, 3, "trig", 1))
@@ -168,8 +169,8 @@ def formats(work: Path) -> dict[str, tuple[Path, Callable, Callable]]:
     def model_loader(path: Path) -> object:
         run = path.parent / f"run_{path.stem}"
         run.mkdir(exist_ok=True)
-        shutil.copy(path, run / "model.json")
-        shutil.copy(work / "model" / "model.npz", run / "model.npz")
+        shutil.copy(path, run / MODEL_JSON)
+        shutil.copy(work / "model" / MODEL_NPZ, run / MODEL_NPZ)
         try:
             return load_model(run)
         except SafelearnError as exc:
@@ -181,7 +182,7 @@ def formats(work: Path) -> dict[str, tuple[Path, Callable, Callable]]:
                         mutate_yaml),
         "scene": (SCENES_DIR / "station_rack.yaml", load_scene, mutate_yaml),
         "plan": (plan_path, load_plan, mutate_json),
-        "model": (work / "model" / "model.json", model_loader, mutate_json),
+        "model": (work / "model" / MODEL_JSON, model_loader, mutate_json),
         "joints_csv": (work / "q.csv", read_joints, mutate_csv),
         "poses_csv": (work / "p.csv", read_poses, mutate_csv),
         "journal": (_journal(work), read_journal, mutate_jsonl),
@@ -210,7 +211,7 @@ def kill_reference(work: Path) -> dict:
     ref = work / "kill_ref"
     subprocess.run(cli + ["relearn", "--plan", str(plan), "--out", str(ref)], check=True,
                    capture_output=True, env=env)
-    return {"plan": plan.read_text(), "reference": (ref / "journal.jsonl").read_text()}
+    return {"plan": plan.read_text(), "reference": (ref / JOURNAL).read_text()}
 
 
 def kill_trial(shared: dict, item: dict) -> dict:
@@ -234,10 +235,10 @@ def kill_trial(shared: dict, item: dict) -> dict:
     out = {"trial": t, "killed_mid_campaign": False, "identical_journal": False,
            "exact_remaining_moves": False, "failure": None}
     with tempfile.TemporaryDirectory() as tmp:
-        plan = Path(tmp) / "plan.json"
+        plan = Path(tmp) / PLAN
         plan.write_text(shared["plan"])
         run_dir = Path(tmp) / "run"
-        journal = run_dir / "journal.jsonl"
+        journal = run_dir / JOURNAL
         target = int(rng.integers(1, n_lines))
         proc = subprocess.Popen(cli + ["relearn", "--plan", str(plan), "--out", str(run_dir)],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
@@ -256,7 +257,7 @@ def kill_trial(shared: dict, item: dict) -> dict:
             out["failure"] = f"trial {t}: resume failed: {done.stderr.strip()}"
             return out
         out["identical_journal"] = journal.read_text() == reference
-        summary = json.loads((run_dir / "summary.json").read_text())
+        summary = json.loads((run_dir / SUMMARY).read_text())
         out["exact_remaining_moves"] = (summary["movements_this_run"]
                                         == (n_lines - 1) - journaled)
     return out
