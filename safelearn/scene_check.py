@@ -16,14 +16,17 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .analytic import ClosedForm, analytic_ik
 from .certificates import MIN_SIN_Q5, MIN_WRIST_SV
 from .errors import SafelearnError
 from .fileio import JsonResult
 from .learners.nominal import nominal_ik
 from .learners.solving import DecomposedIK
+from .progress import phase
 from .robot import DEG, MM, Robot
 from .safety.collision import CollisionModel
 from .safety.scene import Scene
+from .safety.scene_parts import Shape, shape_bounds
 from .tasks import CardTask, card_tasks, task_collision_model
 
 SHIFTS_MM = (50, 100, 150, 200, 250, 300, 350, 400)
@@ -91,6 +94,13 @@ def _home(robot: Robot, scene: Scene) -> tuple[bool, str]:
 
 
 def _task(robot: Robot, scene: Scene, task: CardTask, ik: DecomposedIK) -> TaskCheck:
+    # where the closed form says a waypoint is out of reach it is (every branch; the IK's
+    # search on the same nominal functions finds no other), in milliseconds
+    reached = analytic_ik(robot, task.poses)[1] if ClosedForm.of(robot) is not None else None
+    if reached is not None and not reached.all():
+        bad = np.flatnonzero(~reached)
+        return TaskCheck(task.name, False, f"{bad.size} of {len(reached)} waypoints unreachable "
+                         f"inside the workspace box (first: waypoint {bad[0]})")
     sol = ik.solve(task.poses)
     q = sol.q
     bad = np.flatnonzero(~sol.ok)
@@ -135,35 +145,91 @@ def rack_shifted(scene: Scene, shift: np.ndarray) -> Scene:
     return replace(scene, rack=rack, obstacles=tuple(moved))
 
 
-def check_scene(robot: Robot, scene: Scene, suggest: bool = True) -> SceneCheck:
+def check_scene(robot: Robot, scene: Scene, suggest: bool = True,
+                progress: object = None) -> SceneCheck:
     """The check of the module docstring for the nominal ``robot`` (its own, not yet the
-    scene's mission robot) in ``scene``; with ``suggest``, the search for what to move."""
+    scene's mission robot) in ``scene``; with ``suggest``, the search for what to move
+    (``progress``: a :class:`~safelearn.progress.Progress` its phase is shown on)."""
     mrobot = scene.mission_robot(robot)
     home_ok, home_problem = _home(mrobot, scene)
     tasks = _tasks(mrobot, scene)
     suggestion = None
     if suggest and not all(t.ok for t in tasks):
-        suggestion = _suggest(mrobot, scene)
+        suggestion = _suggest(mrobot, scene, progress)
     return SceneCheck(scene.name, robot.name, home_ok, home_problem, tuple(tasks), suggestion)
 
 
-def _suggest(robot: Robot, scene: Scene) -> str:
-    for mm in SHIFTS_MM:
-        for axis in range(3):
-            for sign in (1, -1):
-                shift = np.zeros(3)
-                shift[axis] = sign * mm * MM
-                if all(t.ok for t in _tasks(robot, rack_shifted(scene, shift))):
-                    assert scene.rack is not None  # rack_shifted moved it
-                    to = (scene.rack.front + shift) / MM
-                    return (f"move the rack {sign * mm:+d} mm along {'xyz'[axis]} (front_mm "
-                            f"[{to[0]:.0f}, {to[1]:.0f}, {to[2]:.0f}]) and every task passes")
+def _suggest(robot: Robot, scene: Scene, progress: object = None) -> str:
+    """The smallest shift of the rack along one axis that makes every task pass and keeps
+    the rack clear of the other obstacles; each shift is first tried cheaply (every
+    waypoint solved inside the limits, in one batch), then task by task, stopping at the
+    first that fails."""
+    ik = nominal_ik(robot)
+    shifts = [(mm, axis, sign) for mm in SHIFTS_MM for axis in range(3) for sign in (1, -1)]
+    with phase(progress, "searching where to move the rack", len(shifts), "shifts") as tick:
+        for n, (mm, axis, sign) in enumerate(shifts):
+            tick(n + 1)
+            shift = np.zeros(3)
+            shift[axis] = sign * mm * MM
+            moved = rack_shifted(scene, shift)
+            if not _placed(scene, moved) or not _reachable(robot, moved, ik):
+                continue
+            if all(_task(robot, moved, t, ik).ok for t in card_tasks(moved)):
+                assert scene.rack is not None  # rack_shifted moved it
+                to = (scene.rack.front + shift) / MM
+                return (f"move the rack {sign * mm:+d} mm along {'xyz'[axis]} (front_mm "
+                        f"[{to[0]:.0f}, {to[1]:.0f}, {to[2]:.0f}]): every task then passes, "
+                        "and the rack stays clear of the other obstacles")
     mid = (robot.ws_lower + robot.ws_upper) / 2
     tip = (scene.base @ robot.fk(mid[None])[0])[:3, 3] / MM
     return (f"no shift of the rack up to {SHIFTS_MM[-1]} mm along one axis makes every task "
-            f"pass: place the slots where the arm reaches inside its workspace box (its tool "
-            f"point at the box's middle, q = {np.round(mid / DEG).astype(int).tolist()} deg, is "
-            f"at [{tip[0]:.0f}, {tip[1]:.0f}, {tip[2]:.0f}] mm in the module)")
+            f"pass with the rack clear of the other obstacles: place the slots where the arm "
+            f"reaches inside its workspace box (its tool point at the box's middle, q = "
+            f"{np.round(mid / DEG).astype(int).tolist()} deg, is at [{tip[0]:.0f}, "
+            f"{tip[1]:.0f}, {tip[2]:.0f}] mm in the module)")
+
+
+def _reachable(robot: Robot, scene: Scene, ik: DecomposedIK) -> bool:
+    """Every waypoint of every task reached inside the workspace box and the joint limits
+    (one batch: the cheap part of the task checks). Where the robot has a closed form it
+    says so in milliseconds (every branch; the IK's search on the same nominal functions
+    finds no other); else the nominal IK itself."""
+    T = np.concatenate([t.poses for t in card_tasks(scene)])
+    if ClosedForm.of(robot) is not None:
+        q, ok = analytic_ik(robot, T)
+        return bool(ok.all()) and bool(robot.within_limits(q).all())
+    sol = ik.solve(T)
+    return bool(sol.ok.all()) and bool(robot.within_limits(sol.q).all())
+
+
+def _placed(scene: Scene, moved: Scene) -> bool:
+    """The moved rack's parts overlap no other obstacle (with the scene's margin) that
+    they did not overlap where the rack was (a rack against a wall stays against it): by
+    their axis-aligned boxes, so a move into a wall is refused, never advised."""
+    def boxes(sc: Scene) -> tuple[list, list]:
+        rack = [shape_bounds(o) for o in sc.obstacles if o.name.startswith("rack_")
+                and o.kind in ("box", "mesh")]
+        other = [_bounds(o) for o in sc.obstacles if not o.name.startswith("rack_")]
+        return rack, other
+
+    def overlaps(rack: list, other: list) -> set[tuple[int, int]]:
+        m = scene.margin
+        return {(i, j) for i, (a0, a1) in enumerate(rack) for j, (b0, b1) in enumerate(other)
+                if np.all(a0 - m < b1) and np.all(b0 < a1 + m)}
+
+    return overlaps(*boxes(moved)) <= overlaps(*boxes(scene))
+
+
+def _bounds(o: Shape) -> tuple[np.ndarray, np.ndarray]:
+    """An axis-aligned box around any obstacle (a sphere's, a cylinder's or a capsule's
+    radius taken about every axis of its centre, its length along its own)."""
+    if o.kind in ("box", "mesh"):
+        return shape_bounds(o)
+    r = o.size[0]
+    length = o.size[1] if len(o.size) > 1 else 0.0
+    ends = np.array([o.pose[:3, 3] - o.pose[:3, 2] * length / 2,
+                     o.pose[:3, 3] + o.pose[:3, 2] * length / 2])
+    return ends.min(axis=0) - r, ends.max(axis=0) + r
 
 
 def require_scene(robot: Robot, scene: Scene) -> None:

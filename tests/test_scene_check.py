@@ -71,3 +71,26 @@ def test_the_station_arm_mission(tmp_path):
     page = (tmp_path / "sa" / "report" / "report.html").read_text()
     assert "station_arm_rack: drag to turn" in page  # its own scene and knots in its report
     assert re.search(r"arm at \d+ of its \d+ learning knots", page)
+
+
+def test_a_move_into_a_wall_is_never_advised_and_the_quick_reach_test_agrees():
+    """The rack of station_rack stands 20 mm in front of the wall behind it: moved 50 mm
+    back it would be in the wall (refused), moved 50 mm sideways it stays clear; the closed
+    form's quick reach test says what the nominal IK says, shift by shift."""
+    from safelearn.learners import nominal_ik
+    from safelearn.scene_check import _placed, _reachable
+    from safelearn.tasks import card_tasks
+
+    robot = load_robot("puma560")
+    scene = load_scene("station_rack")
+    mrobot = scene.mission_robot(robot)
+    assert _placed(scene, scene)
+    assert not _placed(scene, rack_shifted(scene, np.array([0.0, 0.05, 0.0])))
+    assert _placed(scene, rack_shifted(scene, np.array([0.05, 0.0, 0.0])))
+    ik = nominal_ik(mrobot)
+    for dz in (0.0, 0.4, 0.75):
+        moved = rack_shifted(scene, np.array([0.0, 0.0, dz]))
+        T = np.concatenate([t.poses for t in card_tasks(moved)])
+        sol = ik.solve(T)
+        full = bool(sol.ok.all()) and bool(mrobot.within_limits(sol.q).all())
+        assert _reachable(mrobot, moved, ik) == full, dz

@@ -106,6 +106,7 @@ def _cmd_operate(args: argparse.Namespace) -> int:
 
 
 def _cmd_check_scene(args: argparse.Namespace) -> int:
+    from ..progress import Progress
     from ..robot import load_robot
     from ..safety.scene import load_scene
     from ..scene_check import check_scene
@@ -115,7 +116,7 @@ def _cmd_check_scene(args: argparse.Namespace) -> int:
     scene = load_scene(args.scene)
     print(f"obstacles of {scene.name} (sizes as read: check the units):")
     print("\n".join(f"  {o.text()}" for o in scene.obstacles))
-    result = check_scene(robot, scene)
+    result = check_scene(robot, scene, progress=Progress())
     print(result.text())
     if not result.ok:
         raise SafelearnError(f"{robot.name} cannot do the work of scene {args.scene} "
