@@ -381,7 +381,7 @@ def _theta_command(plan, knot: int) -> int:  # noqa: ANN001
 
 def _bad_reading_at_knot_21(plan, monkeypatch) -> None:  # noqa: ANN001
     """relearn's simulated arm reads theta knot 21 of ``plan`` 3 mm off, once."""
-    import safelearn.app as app
+    import safelearn.app.relearning as app
 
     m = _theta_command(plan, 21)
 
@@ -425,7 +425,7 @@ def test_a_reading_that_stays_wrong_stops_the_campaign(plan_path, tmp_path, monk
                                                       capsys):
     """The knot reads 3 mm off every time (the arm, not the reading): after measuring it
     again the campaign stops, exit 3, and nothing is learned."""
-    import safelearn.app as app
+    import safelearn.app.relearning as app
     from safelearn.safety.traversal import load_plan
 
     plan = load_plan(plan_path)
