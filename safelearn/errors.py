@@ -89,12 +89,14 @@ class SafetyViolation(SafetyStop):
 class ProtectiveStop(SafetyStop):
     """A reading disproved the belief the motions were certified with: the arm was stopped
     before the next command. ``stop`` (a :class:`~safelearn.safety.monitor.Stop`) says
-    where and by how much; ``summary`` is what the run wrote. The CLI exits 3."""
+    where and by how much; ``summary`` is what the run wrote; ``also``: what else the run
+    found (the simulated real arm inside a margin before the stop), said after the stop.
+    The CLI exits 3."""
 
-    def __init__(self, stop: Stop, summary: object = None) -> None:
+    def __init__(self, stop: Stop, summary: object = None, also: str = "") -> None:
         self.stop = stop
         self.summary = summary
-        super().__init__(stop.text())
+        super().__init__(stop.text() + (f"; {also}" if also else ""))
 
 
 class NoisierThanDeclared(SafetyStop):

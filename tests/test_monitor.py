@@ -751,3 +751,31 @@ def test_readings_are_aimed_at_the_tasks_when_noise_keeps_their_bounds_high(
     assert json.loads((clean / "summary.json").read_text())["read_again"] == 0
     assert '"again"' not in (clean / "journal.jsonl").read_text()
     capsys.readouterr()
+
+
+def test_a_stop_says_what_the_audit_found_before_it(tmp_path, capsys, monkeypatch):
+    """A campaign stopped by a reading, whose simulated real arm had already come inside a
+    margin: the stop's one line says both (the CLI exits 3), not the stop alone."""
+    from safelearn.app.run import _Campaign
+    from safelearn.app.summaries import StoppedSummary, violations
+    from safelearn.errors import ProtectiveStop
+    from safelearn.safety.monitor import Stop
+    from safelearn.sim.audit import ZoneDistance
+
+    inside = {"wall_rack": ZoneDistance(0.00693, 0.010, 12, 400, 0.25)}
+    clear = {"wall_rack": ZoneDistance(0.050, 0.010, 0, 400, 0.25)}
+    assert violations(clear, {}) is None
+    said = violations(inside, {})
+    assert "wall_rack (12 points, closest 6.9 mm, margin 10 mm)" in said
+    stop = Stop(388, "the reading is outside the envelope", 36.0, 35.0, 0.0, 0.1)
+
+    def stopped(self, s):  # noqa: ANN001, ANN202
+        return StoppedSummary(robot="puma560", scene="station_rack", movements=400,
+                              movements_this_run=388, observations=300, stopped=s,
+                              risk_zones_true_arm=inside, others_true_arm={})
+
+    monkeypatch.setattr(_Campaign, "stopped", stopped)
+    camp = _Campaign(tmp_path, None, None, None, None, None)
+    with pytest.raises(ProtectiveStop) as err:
+        camp.halt(ProtectiveStop(stop))
+    assert str(err.value).startswith(stop.text()) and said in str(err.value)

@@ -33,7 +33,7 @@ from ..sim.evaluation import workspace_check
 from ..sim.faults import Fault, FaultyArm
 from .probing import _check_plan_belief, _probe_knot_readings, _probe_plan, probed_knots
 from .run import _Campaign
-from .summaries import RelearnSummary
+from .summaries import RelearnSummary, violations
 
 DEFAULT_SCENE = "open"  # the arm on its deck
 
@@ -243,12 +243,9 @@ def _summary(camp: _Campaign, plan: TraversalPlan, pplan: TraversalPlan | None,
 def _refuse_unsafe(summary: RelearnSummary) -> None:
     """A campaign whose simulated real arm came within a margin was not safe: its summary
     is written, the run raises SafetyViolation (exit 3)."""
-    bad = {**(summary.risk_zones_true_arm or {}), **(summary.others_true_arm or {})}
-    worst = [f"{n} ({z.violations} points, closest {z.min_distance_m * 1e3:.1f} mm, margin "
-             f"{z.margin_m * 1e3:.0f} mm)" for n, z in bad.items() if z.violations]
-    if worst:
-        raise SafetyViolation(f"the simulated real arm came within the margin of "
-                              f"{'; '.join(worst)}: the campaign was not safe", summary)
+    said = violations(summary.risk_zones_true_arm, summary.others_true_arm)
+    if said:
+        raise SafetyViolation(f"{said}: the campaign was not safe", summary)
 
 
 def plan(robot: Robot, scene: Scene | str | Path, options: RelearnOptions | None = None,

@@ -33,7 +33,7 @@ from ..sim.arm import SimulatedArm
 from ..sim.audit import zone_and_other_distances
 from ..sim.faults import FaultyArm
 from ..tasks import card_tasks
-from .summaries import StoppedSummary
+from .summaries import StoppedSummary, violations
 
 MAX_REMEASURES = 10  # readings measured again in one campaign before it stops instead
 
@@ -125,7 +125,9 @@ class _Campaign:
             assert isinstance(stop.stop, Stop)  # the campaign's stops are the monitor's
             stopped = self.stopped(stop.stop)
         finally:
-            raise ProtectiveStop(stop.stop, stopped) from None
+            also = "" if stopped is None else (violations(stopped.risk_zones_true_arm,
+                                                           stopped.others_true_arm) or "")
+            raise ProtectiveStop(stop.stop, stopped, also) from None
 
     def check_noise(self, records: list[Record], cfg: DecomposedConfig) -> None:
         """Readings noisier than the scene declares stop the campaign (exit 3, no model):

@@ -119,3 +119,14 @@ class StoppedSummary(JsonResult):
 
     def text(self) -> str:
         return self.stopped.text()
+
+
+def violations(zones: dict[str, ZoneDistance] | None,
+               others: dict[str, ZoneDistance] | None) -> str | None:
+    """The audit's finding in words when the simulated real arm came within a margin
+    (of a risk zone, another obstacle or itself), else None."""
+    bad = {**(zones or {}), **(others or {})}
+    worst = [f"{n} ({z.violations} points, closest {z.min_distance_m * 1e3:.1f} mm, margin "
+             f"{z.margin_m * 1e3:.0f} mm)" for n, z in bad.items() if z.violations]
+    return f"the simulated real arm came within the margin of {'; '.join(worst)}" if worst \
+        else None
