@@ -210,6 +210,10 @@ def test_help_explains_units_and_formats():
                               text=True)
         assert proc.returncode == 0
         assert "x_m,y_m,z_m,qw,qx,qy,qz" in proc.stdout and "q1_rad" in proc.stdout
+        from safelearn.resources import data_dir
+
+        for drift in data_dir("drifts").glob("*.yaml"):  # every shipped drift is named
+            assert drift.stem in proc.stdout
 
 
 def test_every_command_describes_itself_and_the_version_is_shown(capsys):

@@ -22,13 +22,27 @@ units and formats:
   --robot NAME|PATH: a shipped robot (puma560, station_arm) or a robot YAML
   --scene NAME|PATH: a shipped scene (bare, open, station_rack, station_rack_cad,
                 station_arm_rack) or a scene YAML
-  --deformation NAME|PATH: a shipped drift (puma560_drift_geometric,
-                puma560_drift_transmission) or a deformation YAML; its keys, all
+  --deformation NAME|PATH: a shipped drift or a deformation YAML; its keys, all
                 optional: joint_offsets_deg, transmission {amplitude_deg, phase_deg},
-                dh_delta {a_mm, d_mm, alpha_deg, theta_deg}, tool_mm
+                dh_delta {a_mm, d_mm, alpha_deg, theta_deg}, tool_mm; the shipped ones:
+{drifts}
 exit status: 0 ok, 2 bad input (one line on stderr), 3 protective stop (a reading outside
   what the belief allows: the arm was stopped), 1 internal error (a bug)
 """
+
+
+def _drifts() -> str:
+    """The shipped drifts' names, wrapped under the units text's --deformation."""
+    from textwrap import wrap
+
+    from ..resources import data_dir
+
+    names = sorted(p.stem for p in data_dir("drifts").glob("*.yaml"))
+    return "\n".join(wrap(", ".join(names), 84, initial_indent=" " * 16,
+                          subsequent_indent=" " * 16))
+
+
+UNITS = UNITS.replace("{drifts}", _drifts())
 
 #: usage errors that deserve a pointer to what to use instead
 HINTS = {"'standard'": "relearn always learns with the cross-point decomposition; the paper's "
