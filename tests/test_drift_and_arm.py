@@ -168,3 +168,22 @@ def test_noise_is_reproducible_from_seed(puma):
 def test_negative_noise_refused():
     with pytest.raises(InvalidMotion):
         Noise(position_mm=-1)
+
+
+def test_a_slipped_joint_reads_as_a_real_encoder_that_slipped():
+    """After a slip the arm's encoders still read the commanded joints (a resume's first
+    reading, ``read()``, says the same as the movement's), while the pose is the slipped
+    arm's: the simulated slip is rehearsed as a real one would be met."""
+    from safelearn.robot import load_robot
+    from safelearn.sim.arm import SimulatedArm
+    from safelearn.sim.faults import FaultyArm, parse_fault
+
+    robot = load_robot("puma560")
+    arm = FaultyArm(SimulatedArm(robot, at=robot.home), [parse_fault("slip:1:2:1.5")])
+    q = robot.home + np.radians([5.0, -3.0, 4.0, 2.0, 6.0, -1.0])
+    arm.move(robot.home)
+    moved = arm.move(q)
+    rest = arm.read()
+    assert np.allclose(rest.q, q, atol=1e-12) and np.allclose(moved.q, q, atol=1e-12)
+    assert np.allclose(rest.position, moved.position, atol=1e-12)
+    assert np.linalg.norm(rest.position - robot.fk(q[None])[0][:3, 3]) > 1e-3  # slipped

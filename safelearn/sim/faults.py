@@ -133,3 +133,12 @@ class FaultyArm:
         position = obs.position + reading_offset(self.faults, k)
         rotation = reading_turn(self.faults, k) @ obs.rotation
         return Observation(q=q.copy(), position=position, rotation=rotation, index=obs.index)
+
+    def read(self) -> Observation:
+        """Where the arm rests, as a real arm whose joint slipped reports it: its encoders
+        read the joints it was commanded to (the slip is what they do not see), the pose
+        is the true one (no reading fault: those are of a movement's reading)."""
+        obs = self.arm.read()
+        k = max(self.arm.movements - 1, 0)  # the slip in force at the last movement
+        return Observation(q=obs.q - slip(self.faults, k), position=obs.position,
+                           rotation=obs.rotation, index=obs.index)
