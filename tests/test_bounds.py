@@ -46,7 +46,8 @@ def design():
             "h": np.einsum("np,pq,nq->n", ps, cov, ps), "dof": len(knots) - phi.shape[1]}
 
 
-def _fit(design, Y):  # noqa: ANN001, ANN202 - Y (N, 3, draws) -> residuals, loo (N, draws)
+def _fit(design, Y):
+    # Y (N, 3, draws) -> residuals, loo (N, draws)
     E = Y - np.einsum("ij,jkd->ikd", design["H"], Y)
     loo = np.linalg.norm(E, axis=1) / (1 - design["hk"])[:, None]
     return E, loo
@@ -93,7 +94,7 @@ def test_noise_and_one_bad_reading_hold_their_rate(design):
     k = chi3(RISK)
     hkc = np.minimum(hk, 1 - 1e-12)
 
-    def without_loo(A, h, hk, loo, slack, sigma, k):  # noqa: ANN001, ANN202, ARG001
+    def without_loo(A, h, hk, loo, slack, sigma, k):
         return (k * sigma * np.sqrt(h[:, None] + A**2 / (1 - hkc)[None, :])).max(axis=1)
 
     terms = {"exact": noise_and_reading, "without_loo": without_loo}
@@ -138,7 +139,7 @@ def test_the_bad_readings_share_is_exact_for_a_linear_fit(design):
                        rtol=1e-10)
 
 
-def _path(design, points: int = 60):  # noqa: ANN001, ANN202
+def _path(design, points: int = 60):
     """A task-like path: ``points`` query points in order along a 0.3 rad segment near a
     knot. -> its influence (points, N) and leverage (points,)"""
     t = np.linspace(0.0, 1.0, points)[:, None]
@@ -256,7 +257,7 @@ def test_a_reading_biased_just_past_the_detectable_bias_is_flagged(design):
     assert flagged[0.5] <= 0.05 * trials
 
 
-def _campaign(puma, noise_mm: float = 0.0, seed: int = 0):  # noqa: ANN001, ANN202
+def _campaign(puma, noise_mm: float = 0.0, seed: int = 0):
     """A degree-1 fit of the rigid PUMA on 4 knots per axis (more readings than
     coefficients: checked), Delta-X on the nu-grid, and 4 validation poses read 3 times,
     with ``noise_mm`` of position noise. -> (model, validation records, records, arm)"""

@@ -58,7 +58,7 @@ def test_a_geometric_tail_is_bounded(rng):
     for r in (1e-3, 0.05, 0.3):
         ph = rng.uniform(0, 2 * np.pi, 30)
 
-        def f(x, ph=ph, r=r):  # noqa: ANN001, ANN202
+        def f(x, ph=ph, r=r):
             return sum(r ** k * np.cos(k * x[:, 0] + ph[k]) * (1 + 0.5 * np.cos(x[:, 1]))
                        for k in range(1, 30))[:, None]
 
@@ -91,7 +91,7 @@ def test_own_error_bounds_the_drifted_arms_functions(puma, scale, rng):
         d = sample_deformation(rng, scale)
         real = d.apply(puma)
 
-        def values(x, part, d=d, real=real):  # noqa: ANN001, ANN202
+        def values(x, part, d=d, real=real):
             q = np.tile(mid, (len(x), 1))
             q[:, part] = x
             fr = real.frames(d.real_joints(q))
@@ -136,7 +136,7 @@ def test_an_over_determined_fit_is_bounded_where_its_residual_is_not(rng):
     lo, hi = np.full(3, -1.7), np.full(3, 1.7)
     knots = _grid(lo, hi, 6)
 
-    def f(x):  # noqa: ANN001, ANN202
+    def f(x):
         return (np.cos(x[:, 0]) + 0.05 * np.cos(2 * x[:, 0]) + 0.005 * np.cos(3 * x[:, 0] + 0.4)
                 + 5e-4 * np.cos(4 * x[:, 1]) + 0.3 * np.sin(x[:, 2]))[:, None]
 
@@ -156,7 +156,7 @@ def test_knots_read_twice_leave_a_fit_interpolating(rng):
     knots = _grid(lo, hi)
     twice = np.vstack([knots, knots])
 
-    def f(x):  # noqa: ANN001, ANN202
+    def f(x):
         return (np.cos(x[:, 0]) + 0.01 * np.cos(3 * x[:, 0] + 0.3) + 1e-4 * np.cos(
             4 * x[:, 1]) + 0.02 * np.cos(2 * x[:, 0]))[:, None]
 

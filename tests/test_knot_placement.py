@@ -122,7 +122,7 @@ def test_no_two_moved_knots_in_one_place_and_an_axis_never_collapses():
     assert len(places) == 2  # the shared place is taken once
 
     class Stub:  # free only for |q2| < 0.3 (in every wrist): both q2 end planes unsafe
-        def surplus(self, q, extra=0.0):  # noqa: ANN001, ANN201, ARG002
+        def surplus(self, q, extra=0.0):
             return np.where(np.abs(q[:, 1]) < 0.3, 1.0, -1.0)
 
     nodes = tuple(np.linspace(-1.0, 1.0, 3) for _ in range(3))

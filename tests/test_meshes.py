@@ -16,7 +16,7 @@ from safelearn.safety.scene import load_scene
 BASE = yaml.safe_load((ROOT / "scenes" / "station_rack.yaml").read_text())
 
 
-def _scene(tmp_path, obstacles, rack=None, name="meshes"):  # noqa: ANN001, ANN202
+def _scene(tmp_path, obstacles, rack=None, name="meshes"):
     spec = {k: v for k, v in BASE.items() if k not in ("rack", "tasks", "risk_zones")}
     spec["name"] = name
     spec["obstacles"] = obstacles

@@ -331,7 +331,7 @@ def test_a_model_whose_readings_were_not_checked_is_certified_for_nothing(run):
                                       for r in cert.reasons)
 
 
-def _stl_rack_scene(tmp_path):  # noqa: ANN202
+def _stl_rack_scene(tmp_path):
     """station_rack with its rack as one STL per part (written with trimesh): the scene
     file lists each part as a mesh obstacle named as the box it replaces."""
     import trimesh

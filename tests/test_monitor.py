@@ -100,7 +100,7 @@ class OutlierArm(SimulatedArm):
     fault_at: int = 0
     offset: np.ndarray = np.zeros(3)
 
-    def move(self, q):  # noqa: ANN001, ANN201
+    def move(self, q):
         obs = super().move(q)
         if obs.index == self.fault_at:
             return Observation(obs.q, obs.position + self.offset, obs.rotation, obs.index)
@@ -226,7 +226,7 @@ class BrokenArm(SimulatedArm):
     fault_at: int = 0
     kind: str = "rotation"
 
-    def move(self, q):  # noqa: ANN001, ANN201
+    def move(self, q):
         obs = super().move(q)
         if obs.index != self.fault_at:
             return obs
@@ -367,25 +367,25 @@ class StuckArm(SimulatedArm):
     bad_q: np.ndarray | None = None
     offset: np.ndarray = np.zeros(3)
 
-    def move(self, q):  # noqa: ANN001, ANN201
+    def move(self, q):
         obs = super().move(q)
         if self.bad_q is not None and np.abs(np.asarray(q) - self.bad_q).max() < 1e-12:
             return Observation(obs.q, obs.position + self.offset, obs.rotation, obs.index)
         return obs
 
 
-def _theta_command(plan, knot: int) -> int:  # noqa: ANN001
+def _theta_command(plan, knot: int) -> int:
     return next(k for k, i in enumerate(plan.sample_of)
                 if i >= 0 and plan.samples[i].role == "theta" and plan.samples[i].knot == knot)
 
 
-def _bad_reading_at_knot_21(plan, monkeypatch) -> None:  # noqa: ANN001
+def _bad_reading_at_knot_21(plan, monkeypatch) -> None:
     """relearn's simulated arm reads theta knot 21 of ``plan`` 3 mm off, once."""
     import safelearn.app.relearning as app
 
     m = _theta_command(plan, 21)
 
-    def faulty(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+    def faulty(*args, **kwargs):
         arm = OutlierArm(*args, **kwargs)
         arm.fault_at, arm.offset = m, np.array([0.0, 0.0, 0.003])
         return arm
@@ -431,7 +431,7 @@ def test_a_reading_that_stays_wrong_stops_the_campaign(plan_path, tmp_path, monk
     plan = load_plan(plan_path)
     m = _theta_command(plan, 21)
 
-    def faulty(*args, **kwargs):  # noqa: ANN002, ANN003, ANN202
+    def faulty(*args, **kwargs):
         arm = StuckArm(*args, **kwargs)
         arm.bad_q, arm.offset = plan.commands[m], np.array([0.0, 0.0, 3e-3])
         return arm
@@ -513,7 +513,7 @@ def test_knots_the_fit_leans_on_are_read_twice(station):
     assert twice and all(knots.count(k) == 2 for k in twice)
     assert len(knots) == len(set(knots)) + len(twice)
 
-    def leverage(samples):  # noqa: ANN001, ANN202
+    def leverage(samples):
         phi, _ = TrigModel.design(np.array([s.q[:3] for s in samples]), (1, 1, 1), np.zeros(3))
         return np.einsum("np,pq,nq->n", phi, np.linalg.pinv(phi.T @ phi), phi)
 
@@ -769,7 +769,7 @@ def test_a_stop_says_what_the_audit_found_before_it(tmp_path, capsys, monkeypatc
     assert "wall_rack (12 points, closest 6.9 mm, margin 10 mm)" in said
     stop = Stop(388, "the reading is outside the envelope", 36.0, 35.0, 0.0, 0.1)
 
-    def stopped(self, s):  # noqa: ANN001, ANN202
+    def stopped(self, s):
         return StoppedSummary(robot="puma560", scene="station_rack", movements=400,
                               movements_this_run=388, observations=300, stopped=s,
                               risk_zones_true_arm=inside, others_true_arm={})

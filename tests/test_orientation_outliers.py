@@ -26,7 +26,7 @@ from safelearn.sim.faults import FaultyArm, parse_fault
 FLOOR = 1e-4  # rad
 
 
-def _grids(puma, n: int = 4):  # noqa: ANN202
+def _grids(puma, n: int = 4):
     """F (wrist point and Omega0's nine elements) on a theta grid, G on a nu grid, of the
     rigid arm: degree 1 on n knots per axis, more knots than coefficients."""
     g = np.linspace(-1.0, 1.0, n)
@@ -38,7 +38,7 @@ def _grids(puma, n: int = 4):  # noqa: ANN202
     return theta, F, nu, G
 
 
-def _fits(theta, F, nu, G):  # noqa: ANN001, ANN202
+def _fits(theta, F, nu, G):
     lo, hi = np.full(3, -np.pi), np.full(3, np.pi)
     return TrigModel.fit(theta, F, 1, lo, hi), TrigModel.fit(nu, G, 1, lo, hi)
 
@@ -48,7 +48,7 @@ def _turned(M9: np.ndarray, vec: np.ndarray) -> np.ndarray:
     return (Rotation.from_rotvec(vec).as_matrix() @ M9.reshape(3, 3)).ravel()
 
 
-def _check(theta, F, nu, G):  # noqa: ANN001, ANN202
+def _check(theta, F, nu, G):
     f, g = _fits(theta, F, nu, G)
     return f, g, check_rotations(f, theta, F, OMEGA0_C, np.arange(len(theta)),
                                  np.arange(len(theta)), g, nu, G, np.arange(len(nu)),
@@ -149,7 +149,7 @@ def test_an_orientation_fault_turns_the_reading_only(puma):
             parse_fault(bad)
 
 
-def _command_of(plan_path, role: str, k: int) -> int:  # noqa: ANN001
+def _command_of(plan_path, role: str, k: int) -> int:
     p = json.loads(plan_path.read_text())
     seen = [m for m, i in enumerate(p["sample_of"]) if i >= 0
             and p["samples"][i]["role"] == role]

@@ -213,7 +213,7 @@ def test_every_representation_follows_the_protocol(puma):
     assert not trig.touches(corner, [0])[0]
 
 
-def _trig_data(rng, n: int = 60, degree: int = 1):  # noqa: ANN202
+def _trig_data(rng, n: int = 60, degree: int = 1):
     lo, hi = np.full(3, -1.5), np.full(3, 1.5)
     s = rng.uniform(lo, hi, (n, 3))
     truth = TrigModel.fit(rng.uniform(lo, hi, (200, 3)), rng.normal(size=(200, 12)), degree,

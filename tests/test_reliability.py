@@ -59,7 +59,7 @@ def test_every_subcommand_refuses_bad_input_with_one_line(bad, capsys, argv):
 def test_an_internal_error_exits_1_and_says_it_is_a_bug(tmp_path, capsys, monkeypatch):
     import safelearn.csvio
 
-    def broken(path):  # noqa: ANN001, ANN202
+    def broken(path):
         raise ZeroDivisionError("boom")
 
     monkeypatch.setattr(safelearn.csvio, "read_joints", broken)

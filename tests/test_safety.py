@@ -401,7 +401,7 @@ class NaNArm(SimulatedArm):
 
     fail_at: int = 10
 
-    def move(self, q):  # noqa: ANN001, ANN201
+    def move(self, q):
         obs = super().move(q)
         if self.movements - 1 == self.fail_at:
             return type(obs)(obs.q, obs.position * np.nan, obs.rotation, obs.index)
