@@ -123,7 +123,16 @@ def test_report_numbers_equal_the_json(run, tmp_path):
     assert md.count(f"| all {len(nominal)} tasks | nominal | refused ({len(nominal)}) |") == 1
     assert re.search(r"^Made \d{4}-\d\d-\d\d \d\d:\d\d UTC by safelearn [\d.]+: "
                      rf"`safelearn report {re.escape(str(run))} --out ", md, re.M)
+    v = numbers["verdict"]  # the verdict first: from the certificates, the audit, the digests
+    learned = [c for c in numbers["certificates"] if c["model"] == "learned"]
+    assert v["certified"] == sum(c["status"] == "certified" for c in learned) > 0
+    assert v["go"] and v["inside_a_margin"] == [] and v["digests"] == json.loads(
+        (run / "cert.json").read_text())["digests"]
+    assert md.index("## Verdict") < md.index("## Campaign")
+    assert f"**GO**: the learned IK is certified for {v['certified']} of {v['tasks']}" in md
+    assert all(d in md for d in v["digests"].values())
     page = (out / "report.html").read_text()
+    assert '<b class="pass verdict">GO</b>' in page
     assert page.count("<figure><img") == 2 and "<table>" in page
     # the interactive view opens offline: plotly.js inlined, no script fetched from anywhere
     assert "Plotly.newPlot" in page and "<script src=" not in page and len(page) > 3e6
@@ -148,6 +157,23 @@ def test_the_report_says_where_its_benchmark_curves_come_from_or_that_there_are_
     assert curves == {} and source["from"] is None and "bench paper" in source["why"]
     line = [x for x in markdown_lines(source) if "benchmark curves" in x]
     assert line and "no paper_tables.json" in line[0]
+
+
+def test_the_verdict_says_no_go_and_why():
+    """No task certified, a margin entered, a false certificate in rehearsal: each is a
+    no-go, said with its reason; a run without certificates is not certified yet."""
+    from safelearn.report.render import _verdict_md
+
+    v = {"go": False, "certified": 0, "tasks": 2, "inside_a_margin": ["wall_rack"],
+         "false_certificates": 1, "margin_mm": 10.0, "zone_margins_mm": {"rack": 40.0},
+         "tolerances": [(0.5, 0.0055)], "probe_envelope_mm": None, "digests": {},
+         "per_task": [{"task": "insert_slot0", "go": False, "why": "the bound is 0.6 mm"},
+                      {"task": "extract_slot0", "go": False, "why": "near the singularity"}]}
+    text = "\n".join(_verdict_md({"verdict": v}))
+    assert "**NO-GO**" in text and "no task is certified" in text
+    assert "inside the margin of wall_rack" in text and "1 certified tasks failed" in text
+    assert "| insert_slot0 | no-go | the bound is 0.6 mm |" in text
+    assert "**NOT CERTIFIED YET**" in "\n".join(_verdict_md({"verdict": {**v, "tasks": 0}}))
 
 
 def markdown_lines(source: dict) -> list[str]:

@@ -167,6 +167,8 @@ def gather(run_dir: Path, scene: Scene | None = None,
                                               "offset_mm": ws.offset_mm,
                                               "angle_deg": ws.angle_deg},
     }
+    numbers["verdict"] = verdict(numbers, scene, summary,
+                                 None if cert is None else cert.digests)
     for c in numbers["certificates"]:
         c.pop("q_rad")  # the joints are drawn, not tabled
     curves, numbers["benchmark_curves"] = benchmark_curves(reports)
@@ -184,6 +186,77 @@ def gather(run_dir: Path, scene: Scene | None = None,
     return numbers, figs, view
 
 
+def verdict(n: dict, scene: Scene, summary: dict, digests: dict | None) -> dict[str, Any]:
+    """What a reviewer reads first: ``go`` (the learned IK may do the tasks it is certified
+    for: some are, the campaign kept outside every margin on the simulated real arm, and a
+    rehearsal, when there is one, found no false certificate), the go / no-go of each task
+    with the first reason of a no-go, what was assumed (the prior, the margins, the
+    tolerances, the probe's envelope) and the digests the certificates were made from."""
+    learned = [c for c in n["certificates"] if c["model"] == "learned"]
+    bad = [name for name, r in {**n["risk_zones_true_arm"], **n["others_true_arm"]}.items()
+           if r.get("violations")]
+    sim = n["simulation"]
+    false = None if sim is None else int(sim.get("false_certificates", 0))
+    probe = summary.get("probe") or {}
+    return {
+        "go": bool(any(c["status"] == "certified" for c in learned)) and not bad
+        and not false,
+        "certified": sum(c["status"] == "certified" for c in learned), "tasks": len(learned),
+        "per_task": [{"task": c["task"], "go": c["status"] == "certified",
+                      "why": c["reasons"][0] if c["reasons"] else ""} for c in learned],
+        "inside_a_margin": bad, "false_certificates": false,
+        "margin_mm": scene.margin * 1e3,
+        "zone_margins_mm": {z.name: z.margin * 1e3 for z in scene.risk_zones},
+        "tolerances": sorted({(c["figures"]["lateral_tol_mm"], c["figures"]["angular_tol_rad"])
+                              for c in learned}),
+        "probe_envelope_mm": probe.get("envelope_mm"), "digests": digests or {},
+    }
+
+
+def _verdict_md(n: dict) -> list[str]:
+    """The report's first section: the verdict, then what it assumed and was made from."""
+    v = n.get("verdict")
+    if v is None or not v["tasks"]:
+        return ["## Verdict", "", "**NOT CERTIFIED YET**: no certificate of this run's model "
+                "(`safelearn certify`); nothing may go near the rack.", ""]
+    word = "GO" if v["go"] else "NO-GO"
+    why = []
+    if not v["certified"]:
+        why.append("no task is certified")
+    if v["inside_a_margin"]:
+        why.append(f"the simulated real arm came inside the margin of "
+                   f"{', '.join(v['inside_a_margin'])} during the campaign")
+    if v["false_certificates"]:
+        why.append(f"{v['false_certificates']} certified tasks failed in rehearsal")
+    lines = ["## Verdict", "",
+             f"**{word}**: the learned IK is certified for {v['certified']} of {v['tasks']} "
+             "card tasks" + (f" ({'; '.join(why)})" if why else
+                             "; the campaign kept outside every margin on the simulated real "
+                             "arm" + ("" if v["false_certificates"] is None else
+                                      ", and the certified tasks, rehearsed, all held")) + ".", ""]
+    nogo = [t for t in v["per_task"] if not t["go"]]
+    if nogo:
+        lines += ["| task | verdict | why |", "|---|---|---|"]
+        lines += [f"| {t['task']} | no-go | {t['why']} |" for t in nogo]
+        lines.append("")
+    tol = "; ".join(f"lateral {a:g} mm, angular {b:g} rad" for a, b in v["tolerances"])
+    zones = ", ".join(f"{z} {m:g} mm" for z, m in v["zone_margins_mm"].items())
+    lines.append("Assumed: the scene's drift prior"
+                 + ("" if v["probe_envelope_mm"] is None else
+                    f"; after the probe, the campaign was planned and watched within "
+                    f"{v['probe_envelope_mm']:.1f} mm of the robot it calibrated")
+                 + f"; margins: {v['margin_mm']:g} mm everywhere" + (f", {zones}" if zones else "")
+                 + f"; tolerances: {tol or '-'}.")
+    if v["digests"]:
+        lines += ["", "Made from (SHA-256): " + ", ".join(
+            f"{k} `{d}`" for k, d in sorted(v["digests"].items())) + "."]
+    lines += ["", "Columns below: *bound* is what the learned IK may be off by at the task "
+              "(position mm, orientation rad), *tol* the task's tolerance, *surplus* the "
+              "smallest clearance of the task's path beyond its margin plus the bound (mm), "
+              "*risk* the chance the bound does not hold.", ""]
+    return lines
+
+
 def markdown(n: dict) -> str:
     c = n["campaign"]
     made = n.get("made") or {}
@@ -191,6 +264,7 @@ def markdown(n: dict) -> str:
              f"Run: `{n['run_dir']}`", ""]
     if made:
         lines += [f"Made {made['date']} by safelearn {made['version']}: `{made['command']}`", ""]
+    lines += _verdict_md(n)
     lines += ["## Campaign", "",
              "| movements | observations | via points | knots | unsafe knots | left out/filled "
              "(theta, nu) | detours | wrist changes | min clearance mm | planning s |",
@@ -325,7 +399,8 @@ def write_report(run_dir: str | Path, out: str | Path, scene: Scene | None = Non
             "<style>body{font-family:sans-serif;max-width:1100px;margin:2em auto}"
             "table{border-collapse:collapse;font-size:12px}td,th{border:1px solid #ccc;"
             "padding:2px 6px}img{max-width:100%}td.pass{background:#d8f0d8}"
-            "td.fail{background:#f6d3d3}</style></head><body>"
+            "td.fail{background:#f6d3d3}b.verdict{padding:2px 8px;font-size:1.3em}"
+            "b.pass{background:#d8f0d8}b.fail{background:#f6d3d3}</style></head><body>"
             f"{body}<h2>The scene in 3-D</h2>{view_html(view)}"
             + (f"<h2>The rack's workspace, certified</h2>"
                f"{view_html(workspace_view(numbers['workspace']['map']), False)}"
@@ -344,7 +419,7 @@ def _verdict(cell: str) -> str:
     word = cell.split(" ")[0]
     if word in PASS:
         return ' class="pass"'
-    return ' class="fail"' if word in ("refused", "no", "FAILURE") else ""
+    return ' class="fail"' if word in ("refused", "no", "no-go", "FAILURE") else ""
 
 
 def _md_to_html(md: str) -> str:
@@ -373,6 +448,10 @@ def _md_to_html(md: str) -> str:
         elif line.strip():
             text = re.sub(r"`([^`]*)`", r"<code>\1</code>", html.escape(line))
             text = re.sub(r"[*][*]([^*]*)[*][*]", r"<b>\1</b>", text)
+            text = re.sub(r"(?<![*\w])[*]([^*]+)[*](?![*\w])", r"<i>\1</i>", text)
+            text = re.sub(r"^<b>(GO|NO-GO|NOT CERTIFIED YET)</b>",
+                          lambda m: f'<b class="{"pass" if m.group(1) == "GO" else "fail"} '
+                                    f'verdict">{m.group(1)}</b>', text)
             out.append(f"<p>{text}</p>")
     flush()
     return "\n".join(out)
