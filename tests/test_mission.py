@@ -138,6 +138,8 @@ def test_report_numbers_equal_the_json(run, tmp_path):
     assert "Plotly.newPlot" in page and "<script src=" not in page and len(page) > 3e6
     assert 'class="pass">certified' in page and 'class="fail">refused' in page
     assert "learning knots" in page
+    if c["knots_left_out_or_filled"] == {"theta": 0, "nu": 0}:  # the view counts as the table
+        assert f"of its {c['knots_total']} learning knots" in page
     assert (run / "plan.json").exists()  # the run holds the plan it ran, given or its own
     assert ("tool point along the OMPL detours" in page) == (c["detours"] > 0)
 

@@ -139,7 +139,9 @@ def gather(run_dir: Path, scene: Scene | None = None,
     if probe.exists():
         records = records + [r for r in read_journal(probe).records
                              if r.role in ("theta", "nu")]
-    knots = np.array([r.q for r in records if r.role in ("theta", "nu")])
+    # each knot once (a theta knot read again is one knot), as the plan counts them
+    once = {(r.role, r.knot): r.q for r in records if r.role in ("theta", "nu")}
+    knots = np.array(list(once.values())).reshape(-1, 6)
     inserted = [c for c in (cert.of_model("learned") if cert else [])
                 if c.task.startswith("insert") and len(c.q)]
     task_q = np.array([c.q[-1] for c in inserted]).reshape(-1, 6)
@@ -266,8 +268,9 @@ def markdown(n: dict) -> str:
         lines += [f"Made {made['date']} by safelearn {made['version']}: `{made['command']}`", ""]
     lines += _verdict_md(n)
     lines += ["## Campaign", "",
-             "| movements | observations | via points | knots | unsafe knots | left out/filled "
-             "(theta, nu) | detours | wrist changes | min clearance mm | planning s |",
+             "| movements | observations | via points | knots | knots still unsafe (after moving) "
+             "| left out/filled (theta, nu) | detours | wrist changes | min clearance mm | "
+             "campaign planning s |",
              "|---|---|---|---|---|---|---|---|---|---|",
              f"| {c['movements']} | {c['observations']} | {c['via_points']} | "
              f"{c['knots_total']} | {c['knots_unsafe']} | "
