@@ -90,11 +90,31 @@ def test_a_drift_the_model_never_saw_fails_in_simulation_and_is_not_certified(ru
 
 def test_soundness_bench_quick(tmp_path):
     assert main(["bench", "certify", "--quick", "--out", str(tmp_path)]) == 0
-    r = json.loads((tmp_path / "certify_soundness.json").read_text())
+    # a reduced run never writes over the full study's report
+    assert not (tmp_path / "certify_soundness.json").exists()
+    r = json.loads((tmp_path / "certify_soundness_quick.json").read_text())
     for key in ("trials", "false_certificates", "coverage", "nominal_certified"):
         assert key in r
     assert r["trials"] == 2 and r["false_certificates"] == 0 and r["nominal_certified"] == 0
-    assert "| 2 | 2 | 0 | 0 |" in (tmp_path / "certify_soundness.md").read_text()
+    assert "| 2 | 2 | 0 | 0 |" in (tmp_path / "certify_soundness_quick.md").read_text()
+    assert r["robot"] == "puma560" and r["scene"] == "station_rack"
+
+
+def test_a_certify_study_of_ones_own_robot_and_scene_is_named_after_them(tmp_path, capsys):
+    """``bench certify --robot R --scene S``: its files are named after both; a scene
+    without card tasks, a robot that cannot do the scene's work, or --robot for another
+    benchmark are refused in one line before anything runs."""
+    from safelearn.bench.certify import study_stem
+
+    assert study_stem(False, 0.0, 0.0, False) == "certify_soundness"
+    assert study_stem(True, 0.05, 0.0, True, "station_arm", "station_arm_rack") == \
+        "certify_faults_noise0.05mm_station_arm_station_arm_rack_quick"
+    for argv in (["--scene", "open"], ["--robot", "station_arm"]):  # no tasks; not its station
+        assert main(["bench", "certify", "--quick", *argv, "--out", str(tmp_path)]) == 2
+        assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert main(["bench", "campaign", "--robot", "station_arm", "--out", str(tmp_path)]) == 2
+    assert "certify` only" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
 
 
 def test_report_numbers_equal_the_json(run, tmp_path):

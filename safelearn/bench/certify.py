@@ -64,6 +64,7 @@ from ..robot import Robot, load_robot
 from ..rundir import PLAN, SUMMARY
 from ..safety.scene import Scene, load_scene
 from ..safety.traversal import TraversalPlan, load_plan
+from ..scene_check import require_scene
 from ..sim.arm import SimulatedArm
 from ..tasks import card_tasks
 from .certify_report import markdown, missed, tightness
@@ -168,22 +169,42 @@ def study_trial(shared: dict, item: dict) -> dict:
                      run_seed, shared.get("noise_rad", 0.0)).to_json()
 
 
-def run(out: Path, say: Callable[[str], None], quick: bool = False,
-        trials: int | None = None, noise_mm: float = 0.0, faults: bool = False,
-        noise_rad: float = 0.0, study: StudyOptions | None = None) -> dict:
-    """The study (module docstring): its trials, then REPORT.json and REPORT.md under
-    ``out``; ``say`` receives the lines to show. -> the report's figures."""
-    study = study or StudyOptions()
-    out.mkdir(parents=True, exist_ok=True)
-    K = trials if trials is not None else (2 if quick else 100)
+#: the robot and the scene a study is of unless it is given others
+ROBOT, SCENE = "puma560", "station_rack"
+
+
+def study_stem(faults: bool, noise_mm: float, noise_rad: float, quick: bool,
+               robot: str = ROBOT, scene: str = SCENE) -> str:
+    """The name of a study's files under ``out``: its kind, its noise, its robot and scene
+    when they are not the default ones, and ``_quick`` for a reduced run (so that it never
+    overwrites the full study's report)."""
     noise = (f"_noise{noise_mm:g}mm" if noise_mm else "") + (
         f"_{noise_rad:g}rad" if noise_rad else "")
-    stem = ("certify_faults" if faults else "certify_soundness") + noise
+    where = "" if (robot, scene) == (ROBOT, SCENE) else f"_{robot}_{scene}"
+    return (("certify_faults" if faults else "certify_soundness") + noise + where
+            + ("_quick" if quick else ""))
+
+
+def run(out: Path, say: Callable[[str], None], quick: bool = False,
+        trials: int | None = None, noise_mm: float = 0.0, faults: bool = False,
+        noise_rad: float = 0.0, study: StudyOptions | None = None,
+        robot_name: str = ROBOT, scene_name: str = SCENE) -> dict:
+    """The study (module docstring) of ``robot_name`` in ``scene_name`` (shipped names or
+    files; a scene with card tasks): its trials, then REPORT.json and REPORT.md under
+    ``out``; ``say`` receives the lines to show. -> the report's figures."""
+    study = study or StudyOptions()
+    robot = load_robot(robot_name)
+    scene = load_scene(scene_name)
+    if not scene.has_tasks:
+        raise SafelearnError(f"scene {scene.name} has no card tasks: a certify study needs "
+                             "a rack with tasks")
+    require_scene(robot, scene)
+    out.mkdir(parents=True, exist_ok=True)
+    K = trials if trials is not None else (2 if quick else 100)
+    stem = study_stem(faults, noise_mm, noise_rad, quick, robot.name, scene.name)
     journal = out / f"{stem}.trials.jsonl"
     if study.resume:
         check_journal(journal, stem)
-    robot = load_robot("puma560")
-    scene = load_scene("station_rack")
     t0 = time.perf_counter()
     # quick: degree 1 on 4 knots (a coarser model, larger bounds: still no false certificate)
     cfg = DecomposedConfig(4, 4, "trig", 1) if quick else DecomposedConfig(5, 5, "trig", 2)
@@ -204,10 +225,11 @@ def run(out: Path, say: Callable[[str], None], quick: bool = False,
         items = (fault_items(K, study.seed, named=1 if quick else 4) if faults
                  else clean_items(K, study.seed))
         plan_text = plan_file.read_text()
-        shared = {"robot": "puma560", "scene": scene.name, "scene_digest": scene.digest,
+        shared = {"robot": str(robot_name), "scene": str(scene_name),
+                  "scene_digest": scene.digest,
                   "plan": plan_text, "noise_mm": noise_mm, "seed": study.seed, "quick": quick,
                   **({"noise_rad": noise_rad} if noise_rad else {})}
-        assert scene.rack is not None  # station_rack has its rack
+        assert scene.rack is not None  # a scene with tasks has its rack
         tasks = 2 * scene.rack.slots
         t_trials = time.perf_counter()
         rows = [SoundnessTrial(**r) for r in runner.run_trials(
@@ -217,7 +239,8 @@ def run(out: Path, say: Callable[[str], None], quick: bool = False,
     finished = [r for r in rows if r.outcome == "finished"]
     succeeded = sum(r.succeeded for r in finished)
     result = {"study": "faults" if faults else "clean", "trials": len(rows), "trials_asked": K,
-              "seed": study.seed,
+              "seed": study.seed, "robot": robot.name, "scene": scene.name,
+              "robot_arg": str(robot_name), "scene_arg": str(scene_name),
               "tasks_per_trial": tasks, "noise_mm": noise_mm, "noise_rad": noise_rad,
               "quick": quick,
               "finished": len(finished), "stopped": sum(r.outcome == "stopped" for r in rows),

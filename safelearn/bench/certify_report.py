@@ -60,7 +60,12 @@ def missed(r: dict) -> list[str]:
 
 
 def _command(r: dict) -> str:
+    where = ""
+    if (r.get("robot_arg", "puma560"), r.get("scene_arg", "station_rack")) != (
+            "puma560", "station_rack"):
+        where = f" --robot {r['robot_arg']} --scene {r['scene_arg']}"
     return ("safelearn bench certify" + (" --faults" if r["study"] == "faults" else "")
+            + where
             + (" --quick" if r.get("quick") else "") + f" --trials {r['trials_asked']}"
             + (f" --noise-mm {r['noise_mm']:g}" if r.get("noise_mm") else "")
             + (f" --noise-rad {r['noise_rad']:g}" if r.get("noise_rad") else "")
@@ -81,7 +86,8 @@ def markdown(r: dict) -> str:
                          if r.get("noise_mm") else "")
                       + (f", orientation measurement noise {r['noise_rad']:g} rad per axis"
                          if r.get("noise_rad") else "")
-                      + f"; each relearns in scenes/station_rack.yaml ({r['plan_movements']} "
+                      + f"; each relearns {r.get('robot', 'puma560')} in scene "
+                        f"{r.get('scene', 'station_rack')} ({r['plan_movements']} "
                       f"movements), then certifies and simulates the {r['tasks_per_trial']} "
                       "card tasks.")
     else:

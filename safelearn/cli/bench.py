@@ -39,6 +39,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.name == "all":  # each in a process of its own, as its "Reproduce with" command
         import subprocess
 
+        if args.robot or args.scene:
+            raise SafelearnError("--robot and --scene choose the robot and scene of `bench "
+                                 "certify` only, not of `bench all`")
         for name in names:
             cmd = [sys.executable, "-m", "safelearn.cli", "bench", name, "--out", args.out]
             cmd += ["--quick"] if args.quick else []
@@ -58,10 +61,15 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                                  f"{sorted(names) + ['all']}")
         print(f"bench {name}:", flush=True)
         kwargs: dict[str, object] = {}
+        if (args.robot or args.scene) and name != "certify":
+            raise SafelearnError("--robot and --scene choose the robot and scene of `bench "
+                                 "certify` only")
         if name == "certify":
             kwargs = {"trials": args.trials, "noise_mm": args.noise_mm,
                       "noise_rad": args.noise_rad, "faults": args.faults,
                       "study": _study(args)}
+            kwargs.update({k: v for k, v in (("robot_name", args.robot),
+                                             ("scene_name", args.scene)) if v})
         elif name in ("campaign", "reliability"):
             kwargs = {"study": _study(args)}
         elif name == "compare":  # its figures are timings: in this process unless asked
@@ -116,5 +124,11 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true",
                    help="continue the study journaled in REPORT.trials.jsonl (without it the "
                         "journal is moved aside and the study starts afresh)")
+    p.add_argument("--robot", help="certify: the robot of the study (a shipped name or a "
+                                   "YAML; default puma560)")
+    p.add_argument("--scene", help="certify: the scene of the study, with card tasks (a "
+                                   "shipped name or a YAML; default station_rack); its report "
+                                   "files are named after both")
     p.add_argument("--out", default="reports", help="output folder (default reports/)")
-    p.add_argument("--quick", action="store_true", help="a reduced run (for tests)")
+    p.add_argument("--quick", action="store_true",
+                   help="a reduced run (for tests; certify: its report files end in _quick)")
