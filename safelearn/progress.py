@@ -1,7 +1,7 @@
 """Progress of long work, shown on stderr: each phase announced, its counter, time spent
 and time left.
 
-A :class:`Progress` is what the use cases (app.py) and the planner take as
+A :class:`Progress` is what the use cases (app/) and the planner take as
 ``progress``. ``with progress.phase("campaign", total=430, unit="movements") as tick:``
 is a phase and ``tick(done)`` moves its counter. A phase that lasts more than ANNOUNCE_S
 announces itself: on a terminal as a tqdm bar (``campaign: |#####     | 215/430
