@@ -203,21 +203,29 @@ def _reachable(robot: Robot, scene: Scene, ik: DecomposedIK) -> bool:
 
 
 def _placed(scene: Scene, moved: Scene) -> bool:
-    """The moved rack's parts overlap no other obstacle (with the scene's margin) that
-    they did not overlap where the rack was (a rack against a wall stays against it): by
-    their axis-aligned boxes, so a move into a wall is refused, never advised."""
-    def boxes(sc: Scene) -> tuple[list, list]:
-        rack = [shape_bounds(o) for o in sc.obstacles if o.name.startswith("rack_")
+    """The moved rack stays inside the module (the box around the other obstacles) and
+    comes no deeper into any other obstacle's margin than where it was (a rack against a
+    wall may stay against it, not go into it): by their axis-aligned boxes, so a move into
+    a wall, or through one out of the module, is refused, never advised."""
+    others = [_bounds(o) for o in scene.obstacles if not o.name.startswith("rack_")]
+
+    def rack(sc: Scene) -> list[tuple[np.ndarray, np.ndarray]]:
+        return [shape_bounds(o) for o in sc.obstacles if o.name.startswith("rack_")
                 and o.kind in ("box", "mesh")]
-        other = [_bounds(o) for o in sc.obstacles if not o.name.startswith("rack_")]
-        return rack, other
 
-    def overlaps(rack: list, other: list) -> set[tuple[int, int]]:
-        m = scene.margin
-        return {(i, j) for i, (a0, a1) in enumerate(rack) for j, (b0, b1) in enumerate(other)
-                if np.all(a0 - m < b1) and np.all(b0 < a1 + m)}
+    def depth(a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]) -> float:
+        m = scene.margin  # how far a comes into b's margin along its shallowest axis
+        return float(max(0.0, np.min(np.minimum(a[1] + m, b[1]) - np.maximum(a[0] - m, b[0]))))
 
-    return overlaps(*boxes(moved)) <= overlaps(*boxes(scene))
+    before, after = rack(scene), rack(moved)
+    if not after:
+        return True
+    lo = np.min([b[0] for b in others], axis=0) if others else -np.inf
+    hi = np.max([b[1] for b in others], axis=0) if others else np.inf
+    if any(np.any(a[0] < lo) or np.any(a[1] > hi) for a in after):
+        return False
+    return all(depth(a1, b) <= depth(a0, b) + 1e-9
+               for a0, a1 in zip(before, after, strict=True) for b in others)
 
 
 def _bounds(o: Shape) -> tuple[np.ndarray, np.ndarray]:

@@ -187,3 +187,11 @@ def test_a_slipped_joint_reads_as_a_real_encoder_that_slipped():
     assert np.allclose(rest.q, q, atol=1e-12) and np.allclose(moved.q, q, atol=1e-12)
     assert np.allclose(rest.position, moved.position, atol=1e-12)
     assert np.linalg.norm(rest.position - robot.fk(q[None])[0][:3, 3]) > 1e-3  # slipped
+    # before any movement (a resume's first reading) no slip has happened yet, even one at
+    # movement 0; next to a joint limit the reading is still the commanded joints
+    fresh = FaultyArm(SimulatedArm(robot, at=robot.home), [parse_fault("slip:0:2:1.5")])
+    assert np.allclose(fresh.read().q, robot.home, atol=1e-12)
+    edge = robot.home.copy()
+    edge[1] = robot.upper[1] - np.radians(0.1)
+    fresh.move(edge)
+    assert np.allclose(fresh.read().q, edge, atol=1e-12)

@@ -210,3 +210,19 @@ def test_check_scene_prints_every_obstacle_with_its_size(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "crate: mesh 300 x 300 x 200 mm (12 triangles, bounding box), centre at (900, 0, " \
            "-400) mm" in out
+
+
+def test_the_unit_check_of_a_file_is_of_the_file_not_of_each_body(tmp_path):
+    """A millimetre file of a 300 mm frame and a 5 mm pin passes without a scale (the file
+    is 300 mm across); the pin alone would not."""
+    from safelearn.safety.meshes import _looks_like_mm
+
+    def part(size_mm: float, at_mm: float) -> tuple[None, Mesh]:
+        b = trimesh.creation.box(extents=(size_mm,) * 3)
+        b.apply_translation((at_mm, 0, 0))
+        return None, _mesh(b.apply_scale(1e-3))
+
+    _looks_like_mm([part(300, 0), part(5, 400)], False, tmp_path / "s.yaml", "o", "f.obj")
+    with pytest.raises(InputError, match="5 mm across"):
+        _looks_like_mm([part(5, 400)], False, tmp_path / "s.yaml", "o", "f.obj")
+    _looks_like_mm([part(5, 400)], True, tmp_path / "s.yaml", "o", "f.obj")  # scale given

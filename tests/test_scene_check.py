@@ -87,6 +87,9 @@ def test_a_move_into_a_wall_is_never_advised_and_the_quick_reach_test_agrees():
     assert _placed(scene, scene)
     assert not _placed(scene, rack_shifted(scene, np.array([0.0, 0.05, 0.0])))
     assert _placed(scene, rack_shifted(scene, np.array([0.05, 0.0, 0.0])))
+    assert not _placed(scene, rack_shifted(scene, np.array([0.0, 0.01, 0.0])))  # deeper in
+    assert _placed(scene, rack_shifted(scene, np.array([0.0, -0.01, 0.0])))  # away from it
+    assert not _placed(scene, rack_shifted(scene, np.array([0.0, 0.4, 0.0])))  # out through
     ik = nominal_ik(mrobot)
     for dz in (0.0, 0.4, 0.75):
         moved = rack_shifted(scene, np.array([0.0, 0.0, dz]))

@@ -256,3 +256,24 @@ def test_a_missed_target_is_said():
     assert missed({**clean, "coverage": 0.95}) == []
     faults = {**clean, "study": "faults", "coverage": None, "false_certificates": 1}
     assert missed(faults) == ["1 false certificates"]
+
+
+def test_a_journal_has_no_size_limit_and_may_be_empty(tmp_path, monkeypatch):
+    """A journal is not a user's input file: a long one is read (here with the input limit
+    set to 10 bytes), an empty one is an empty journal, not an error of reading."""
+    import safelearn.fileio as fileio
+    from safelearn.journal import read_lines, write_header
+
+    path = tmp_path / "j.jsonl"
+    write_header(path, {"format": "x"})
+    with open(path, "a", encoding="utf-8") as fh:
+        fh.write('{"m": 0}\n{"m": 1')
+    monkeypatch.setattr(fileio, "MAX_FILE_BYTES", 10)
+    read = read_lines(path)
+    assert read.header("x") == {"format": "x"} and read.lines[1:] == ['{"m": 0}']
+    assert read.torn and read.tail == '{"m": 1'
+    read.repair()
+    assert path.read_text().endswith('{"m": 0}\n')
+    path.write_text("")
+    empty = read_lines(path)
+    assert empty.lines == [] and not empty.torn

@@ -109,7 +109,8 @@ def other_scene_note(run_dir: Path, scene: Scene) -> str | None:
     if summary.get("scene_digest") in (None, scene.digest):
         return None
     try:
-        differs = ", ".join(scene_differences(learned_scene(run_dir, summary), scene))
+        differs = ", ".join(scene_differences(learned_scene(run_dir, summary), scene)) or (
+            "the file the run was learned in has changed since, so what differs is not known")
     except SafelearnError:
         differs = "the scene it was learned in is not found, so what differs is not known"
     return (f"the run was learned in scene {summary.get('scene')!r}, these certificates are "

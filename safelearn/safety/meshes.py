@@ -91,11 +91,9 @@ def winding(mesh: Mesh, points: np.ndarray) -> np.ndarray:
     return out
 
 
-def _checked(m: trimesh.Trimesh, path: Path, where: str, scale: float, label: str,
-             stated: bool = True) -> Mesh:
+def _checked(m: trimesh.Trimesh, path: Path, where: str, scale: float, label: str) -> Mesh:
     """A trimesh.Trimesh checked and turned into a Mesh in metres (errors name the scene
-    file ``path`` and its entry ``where``); ``stated``: its scale was given (by the scene
-    or by the file's units), else it is read as millimetres and must look like it."""
+    file ``path`` and its entry ``where``)."""
     v = np.asarray(m.vertices, float) * scale * MM
     f = np.asarray(m.faces, np.int64)
     if len(f) == 0 or len(v) < 3:
@@ -106,10 +104,6 @@ def _checked(m: trimesh.Trimesh, path: Path, where: str, scale: float, label: st
         raise InputError(path, where, f"{label} has {len(f)} triangles (at most {MAX_FACES}: "
                          "simplify it)")
     size = float((v.max(axis=0) - v.min(axis=0)).max())
-    if not stated and size < UNSTATED_MIN_EXTENT:
-        raise InputError(path, where, f"{label} is {size / MM:.3g} mm across if its numbers "
-                         "are millimetres, and the file states no units: drawn in metres? set "
-                         "scale: 1000 (or scale: 1 if it really is that small)")
     if size < MIN_EXTENT:
         raise InputError(path, where, f"{label} is {size / MM:.3g} mm across with scale "
                          f"{scale:g} (coordinates read as mm x scale): drawn in metres? set "
@@ -150,16 +144,35 @@ def load_mesh_parts(file: str, scene_file: Path, where: str, scale: float | None
             if not isinstance(g, trimesh.Trimesh):
                 continue
             parts.append((str(node), _checked(g.copy().apply_transform(T), scene_file, where, scale,
-                                              f"body {node!r} of {file!r}", stated)))
+                                              f"body {node!r} of {file!r}")))
         if not parts:
             raise InputError(scene_file, where, f"mesh file {file!r} holds no triangle mesh")
         names = [n for n, _ in parts]
         if len(set(names)) != len(names):
             raise InputError(scene_file, where, f"mesh file {file!r} names two bodies alike")
+        _looks_like_mm(parts, stated, scene_file, where, file)
         return parts if len(parts) > 1 else [(None, parts[0][1])]
     if not isinstance(loaded, trimesh.Trimesh):
         raise InputError(scene_file, where, f"mesh file {file!r} holds no triangle mesh")
-    return [(None, _checked(loaded, scene_file, where, scale, f"mesh {file!r}", stated))]
+    one: list[tuple[str | None, Mesh]] = [
+        (None, _checked(loaded, scene_file, where, scale, f"mesh {file!r}"))]
+    _looks_like_mm(one, stated, scene_file, where, file)
+    return one
+
+
+def _looks_like_mm(parts: list[tuple[str | None, Mesh]], stated: bool, scene_file: Path,
+                   where: str, file: str) -> None:
+    """A file that states no units, read as millimetres without a scale, must be at least
+    UNSTATED_MIN_EXTENT across as a whole (its bodies together): a panel drawn in metres
+    would read a few millimetres."""
+    if stated:
+        return
+    v = np.vstack([m.vertices for _, m in parts])
+    size = float((v.max(axis=0) - v.min(axis=0)).max())
+    if size < UNSTATED_MIN_EXTENT:
+        raise InputError(scene_file, where, f"mesh file {file!r} is {size / MM:.3g} mm across "
+                         "if its numbers are millimetres, and it states no units: drawn in "
+                         "metres? set scale: 1000 (or scale: 1 if it really is that small)")
 
 
 def _scale(loaded: object, scale: float | None, scene_file: Path, where: str,
@@ -169,7 +182,7 @@ def _scale(loaded: object, scale: float | None, scene_file: Path, where: str,
     stated). -> (scale, stated)."""
     units = getattr(loaded, "units", None)
     per = UNIT_MM.get(str(units).lower()) if units else None
-    if units and per is None:
+    if units and per is None and scale is None:
         raise InputError(scene_file, where, f"mesh file {file!r} states its units as "
                          f"{units!r}, which are not known: give scale (millimetres per unit)")
     if scale is None:

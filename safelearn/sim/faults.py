@@ -118,6 +118,7 @@ class FaultyArm:
     def __init__(self, arm: SimulatedArm, faults: list[Fault]) -> None:
         self.arm, self.faults = arm, list(faults)
         self.robot = arm.robot
+        self._commanded: np.ndarray | None = None  # the joints last commanded (move)
 
     def __getattr__(self, name: str) -> Any:  # the inner arm's: movements, q, read, off_plan, ...
         return getattr(self.arm, name)
@@ -130,6 +131,7 @@ class FaultyArm:
         q = np.asarray(q, dtype=float)
         real = np.clip(q + slip(self.faults, k), self.robot.lower, self.robot.upper)
         obs = self.arm.move(real)
+        self._commanded = q.copy()
         position = obs.position + reading_offset(self.faults, k)
         rotation = reading_turn(self.faults, k) @ obs.rotation
         return Observation(q=q.copy(), position=position, rotation=rotation, index=obs.index)
@@ -139,6 +141,6 @@ class FaultyArm:
         read the joints it was commanded to (the slip is what they do not see), the pose
         is the true one (no reading fault: those are of a movement's reading)."""
         obs = self.arm.read()
-        k = max(self.arm.movements - 1, 0)  # the slip in force at the last movement
-        return Observation(q=obs.q - slip(self.faults, k), position=obs.position,
-                           rotation=obs.rotation, index=obs.index)
+        q = obs.q if self._commanded is None else self._commanded.copy()  # before any
+        # movement the arm rests where it was put, unslipped
+        return Observation(q=q, position=obs.position, rotation=obs.rotation, index=obs.index)
