@@ -149,12 +149,13 @@ def test_bad_study_options_are_one_line_errors(tmp_path, capsys):
         assert main([*args, "--out", str(tmp_path / "o")]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and ("--seed" in err[0] or "--workers 2 or more" in err[0])
-    bad = tmp_path / "certify_faults.trials.jsonl"
+    bad = tmp_path / "certify_faults_quick.trials.jsonl"
     bad.write_text("not json\n")
     assert main(["bench", "certify", "--faults", "--quick", "--trials", "1", "--workers", "1",
                  "--resume", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "certify_faults.trials.jsonl: line 1: not a study journal" in err[0]
+    assert len(err) == 1
+    assert "certify_faults_quick.trials.jsonl: line 1: not a study journal" in err[0]
 
 
 def _wait_for(path: Path, seconds: float) -> None:
@@ -171,8 +172,8 @@ def fault_study(tmp_path_factory) -> dict:
     out = tmp_path_factory.mktemp("faults")
     assert main(["bench", "certify", "--faults", "--quick", "--workers", "1", "--out",
                  str(out)]) == 0
-    return {"json": json.loads((out / "certify_faults.json").read_text()),
-            "md": (out / "certify_faults.md").read_text(), "out": out}
+    return {"json": json.loads((out / "certify_faults_quick.json").read_text()),
+            "md": (out / "certify_faults_quick.md").read_text(), "out": out}
 
 
 def test_fault_study_quick(fault_study):
@@ -192,9 +193,9 @@ def test_an_interrupted_fault_study_resumes_with_its_plan(fault_study, tmp_path,
     with the plan it started with and gives the same rows, running only what is missing."""
     out = tmp_path / "resumed"
     out.mkdir()
-    for name in ("certify_faults.plan.json", "certify_faults.trials.jsonl"):
+    for name in ("certify_faults_quick.plan.json", "certify_faults_quick.trials.jsonl"):
         shutil.copy(fault_study["out"] / name, out / name)
-    journal = out / "certify_faults.trials.jsonl"
+    journal = out / "certify_faults_quick.trials.jsonl"
     lines = journal.read_text().splitlines()
     journal.write_text("\n".join(lines[:2]) + "\n" + lines[2][:40])
     capsys.readouterr()
@@ -203,7 +204,7 @@ def test_an_interrupted_fault_study_resumes_with_its_plan(fault_study, tmp_path,
     said = capsys.readouterr().out
     assert "1 of 3 trials journaled" in said and "2 trials on this process" in said
     assert "planning" not in said
-    r = json.loads((out / "certify_faults.json").read_text())
+    r = json.loads((out / "certify_faults_quick.json").read_text())
     assert r["rows"] == fault_study["json"]["rows"]
 
 
@@ -238,10 +239,10 @@ def test_a_study_through_a_dask_scheduler_equals_the_in_process_one(tmp_path, fa
                 p.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 os.killpg(p.pid, signal.SIGKILL)
-    a = json.loads((tmp_path / "cluster" / "certify_faults.json").read_text())
+    a = json.loads((tmp_path / "cluster" / "certify_faults_quick.json").read_text())
     assert a["ran_on"].startswith("the Dask cluster at tcp://127.0.0.1")
     assert a["trials"] == 2 and a["rows"] == fault_study["json"]["rows"][:2]
-    plans = [json.loads((d / "certify_faults.plan.json").read_text())["digest"]
+    plans = [json.loads((d / "certify_faults_quick.plan.json").read_text())["digest"]
              for d in (tmp_path / "cluster", fault_study["out"])]
     assert plans[0] == plans[1]  # made on the cluster's worker, the same plan
     assert a["rows"][1]["outcome"] == "finished" and a["rows"][1]["measured_again"] >= 1
