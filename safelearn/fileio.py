@@ -67,15 +67,17 @@ def write_atomic(path: str | Path, data: str | bytes) -> Path:
     return path
 
 
-def read_text(path: str | Path) -> str:
-    """Return the UTF-8 text of ``path`` or raise InputError."""
+def read_text(path: str | Path, limit: bool = True, empty: bool = False) -> str:
+    """Return the UTF-8 text of ``path`` or raise InputError; ``limit``: refuse a file over
+    MAX_FILE_BYTES (a user's input; a journal of months of work is not one); ``empty``:
+    an empty file is its text, not an error."""
     p = Path(path)
     if not p.exists():
         raise InputError(p, None, "file not found")
     if p.is_dir():
         raise InputError(p, None, "is a directory, expected a file")
     size = p.stat().st_size
-    if size > MAX_FILE_BYTES:
+    if limit and size > MAX_FILE_BYTES:
         raise InputError(p, None, f"file is {size} bytes, more than the {MAX_FILE_BYTES} allowed")
     try:
         text = p.read_bytes().decode("utf-8")
@@ -83,7 +85,7 @@ def read_text(path: str | Path) -> str:
         raise InputError(p, None, f"not UTF-8 text (byte {exc.start})") from None
     except OSError as exc:
         raise InputError(p, None, f"cannot read: {exc.strerror}") from None
-    if not text.strip():
+    if not empty and not text.strip():
         raise InputError(p, None, "file is empty")
     return text
 

@@ -19,7 +19,7 @@ from types import TracebackType
 from typing import Any, TextIO
 
 from .errors import InputError
-from .fileio import write_atomic
+from .fileio import read_text, write_atomic
 
 
 @dataclass(frozen=True)
@@ -71,17 +71,7 @@ def read_lines(path: str | Path) -> Lines:
     if it is missing, not a file or not UTF-8). Unlike a user's input file it has no size
     limit (months of work make a long journal) and may be empty (cut before its header)."""
     path = Path(path)
-    if not path.exists():
-        raise InputError(path, None, "file not found")
-    if path.is_dir():
-        raise InputError(path, None, "is a directory, expected a file")
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise InputError(path, None, f"not UTF-8 text (byte {exc.start})") from None
-    except OSError as exc:
-        raise InputError(path, None, f"cannot read: {exc.strerror}") from None
-    lines = text.split("\n")
+    lines = read_text(path, limit=False, empty=True).split("\n")
     return Lines(path, lines[:-1], lines[-1])
 
 

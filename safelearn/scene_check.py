@@ -24,9 +24,9 @@ from .learners.nominal import nominal_ik
 from .learners.solving import DecomposedIK
 from .progress import phase
 from .robot import DEG, MM, Robot
-from .safety.collision import CollisionModel
+from .safety.collision import CollisionModel, obstacle_bounds
 from .safety.scene import Scene
-from .safety.scene_parts import Shape, shape_bounds
+from .safety.scene_parts import shape_bounds
 from .tasks import CardTask, card_tasks, task_collision_model
 
 SHIFTS_MM = (50, 100, 150, 200, 250, 300, 350, 400)
@@ -207,7 +207,7 @@ def _placed(scene: Scene, moved: Scene) -> bool:
     comes no deeper into any other obstacle's margin than where it was (a rack against a
     wall may stay against it, not go into it): by their axis-aligned boxes, so a move into
     a wall, or through one out of the module, is refused, never advised."""
-    others = [_bounds(o) for o in scene.obstacles if not o.name.startswith("rack_")]
+    others = [obstacle_bounds(o) for o in scene.obstacles if not o.name.startswith("rack_")]
 
     def rack(sc: Scene) -> list[tuple[np.ndarray, np.ndarray]]:
         return [shape_bounds(o) for o in sc.obstacles if o.name.startswith("rack_")
@@ -226,18 +226,6 @@ def _placed(scene: Scene, moved: Scene) -> bool:
         return False
     return all(depth(a1, b) <= depth(a0, b) + 1e-9
                for a0, a1 in zip(before, after, strict=True) for b in others)
-
-
-def _bounds(o: Shape) -> tuple[np.ndarray, np.ndarray]:
-    """An axis-aligned box around any obstacle (a sphere's, a cylinder's or a capsule's
-    radius taken about every axis of its centre, its length along its own)."""
-    if o.kind in ("box", "mesh"):
-        return shape_bounds(o)
-    r = o.size[0]
-    length = o.size[1] if len(o.size) > 1 else 0.0
-    ends = np.array([o.pose[:3, 3] - o.pose[:3, 2] * length / 2,
-                     o.pose[:3, 3] + o.pose[:3, 2] * length / 2])
-    return ends.min(axis=0) - r, ends.max(axis=0) + r
 
 
 def require_scene(robot: Robot, scene: Scene) -> None:

@@ -8,8 +8,12 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from ..safety.scene import Scene
 
 UNITS = """\
 units and formats:
@@ -141,6 +145,13 @@ GRIDS.add_argument("--knots", type=int,
                         "safe knots is well determined)")
 GRIDS.add_argument("--residual", action="store_true",
                    help="learn only the deviations from the nominal kinematics")
+
+
+def show_obstacles(scene: Scene) -> None:
+    """Print every obstacle of ``scene`` with its size and centre as read (a wrong unit
+    shows before anything is planned)."""
+    print(f"obstacles of {scene.name} (sizes as read: check the units):")
+    print("\n".join(f"  {o.text()}" for o in scene.obstacles))
 
 
 def out(p: argparse.ArgumentParser, what: str) -> None:

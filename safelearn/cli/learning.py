@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from .base import GRIDS, NOISE, ROBOT, SCENE, SEED, command, faults, out
+from .base import GRIDS, NOISE, ROBOT, SCENE, SEED, command, faults, out, show_obstacles
 
 
 def _cmd_relearn(args: argparse.Namespace) -> int:
@@ -47,8 +47,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     scene = load_scene(args.scene)
     options = RelearnOptions(basis=args.basis, degree=args.degree, knots=args.knots,
                              residual=args.residual, seed=args.seed)
-    print(f"obstacles of {scene.name} (sizes as read: check the units):")
-    print("\n".join(f"  {o.text()}" for o in scene.obstacles))
+    show_obstacles(scene)
     plan = app.plan(robot, scene, options, progress=Progress())
     plan.save(args.out)
     print(f"plan for {robot.name} in {scene.name}: {plan.summary.text()}")

@@ -7,7 +7,19 @@ import argparse
 from pathlib import Path
 
 from ..errors import SafelearnError
-from .base import NOISE, REAL_ARM, ROBOT, RUN_DIR, SCENE, SEED, command, creep, faults, out
+from .base import (
+    NOISE,
+    REAL_ARM,
+    ROBOT,
+    RUN_DIR,
+    SCENE,
+    SEED,
+    command,
+    creep,
+    faults,
+    out,
+    show_obstacles,
+)
 
 
 def _cmd_certify(args: argparse.Namespace) -> int:
@@ -114,8 +126,7 @@ def _cmd_check_scene(args: argparse.Namespace) -> int:
     robot = load_robot(args.robot)
     robot.check_spherical_wrist()
     scene = load_scene(args.scene)
-    print(f"obstacles of {scene.name} (sizes as read: check the units):")
-    print("\n".join(f"  {o.text()}" for o in scene.obstacles))
+    show_obstacles(scene)
     result = check_scene(robot, scene, progress=Progress())
     print(result.text())
     if not result.ok:

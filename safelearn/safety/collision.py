@@ -96,6 +96,17 @@ def bounding_radius(kind: str, size: tuple[float, ...]) -> float:
     return float(size[0] + size[1] / 2)  # capsule
 
 
+def obstacle_bounds(o: Shape, pose: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """An axis-aligned box (lower, upper) (3,) m around any obstacle at ``pose`` (default
+    its own): exact for a box or a mesh (shape_bounds), the bounding sphere's for the
+    other primitives."""
+    P = o.pose if pose is None else pose
+    if o.kind in ("box", "mesh"):
+        return shape_bounds(o, P)
+    r = bounding_radius(o.kind, o.size)
+    return P[:3, 3] - r, P[:3, 3] + r
+
+
 @dataclass(frozen=True, eq=False)
 class Body:
     """A robot collision body: ``frame`` 0..6 (tool bodies are on frame 6), ``pose`` in
@@ -229,10 +240,8 @@ class CollisionModel:
     def _aabb(o: Shape, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Centre and half extents of an axis-aligned box around an obstacle at pose ``P``
         (for culling)."""
-        if o.kind in ("box", "mesh"):
-            lo, hi = shape_bounds(o, P)
-            return (lo + hi) / 2, (hi - lo) / 2
-        return P[:3, 3], np.full(3, bounding_radius(o.kind, o.size))
+        lo, hi = obstacle_bounds(o, P)
+        return (lo + hi) / 2, (hi - lo) / 2
 
     def _max_levers(self) -> np.ndarray:
         """R_j (6,): upper bound of the distance of any body point from the axis of joint j."""
