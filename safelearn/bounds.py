@@ -68,9 +68,12 @@ and its readings were not checked (its certificates are refused, certificates.py
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
+from scipy.special import erfc
 from scipy.stats import chi2
+from scipy.stats import f as f_dist
 
 from .basis import TrigModel
 from .learners import DecomposedIK
@@ -122,6 +125,66 @@ def tube_quantile(length: np.ndarray | float, risk: float, points: int) -> np.nd
         above = excess(mid) > 0
         lo, hi = np.where(above, mid, lo), np.where(above, hi, mid)
     return np.where(bonferroni, chi3(risk / max(1, points)), hi)
+
+
+def chi3_sf(x: np.ndarray) -> np.ndarray:
+    """P(|Z| > x) for a 3-D standard Gaussian Z, in closed form (any shape)."""
+    x = np.asarray(x, dtype=float)
+    return erfc(x / np.sqrt(2.0)) + np.sqrt(2.0 / np.pi) * x * np.exp(-x * x / 2.0)
+
+
+#: the chi-square distribution of a noise estimate, cut into probability bins finer in
+#: the lower tail (where a small estimate makes the studentised norm large)
+_BIN_EDGES = np.concatenate([[0.0], np.logspace(-12, -2, 121)[:-1], np.linspace(0.01, 1, 397)])
+#: the path lengths (rad) the studentised quantile is tabulated at (0, then geometric)
+_LENGTHS = np.concatenate([[0.0], np.geomspace(1e-3, 1e3, 121)])
+
+
+@lru_cache(maxsize=64)
+def _studentised_table(risk: float, points: int, dof: int) -> tuple[np.ndarray, float]:
+    """The quantiles of :func:`studentised_tube_quantile` at the lengths ``_LENGTHS``,
+    and its Bonferroni quantile (for longer paths)."""
+    points = max(1, points)
+    bonf = float(np.sqrt(3.0 * f_dist.isf(risk / points, 3, dof)))
+    # s = sigma_hat / sigma at the lower end of each probability bin: the conditional
+    # risk decreases in s, so the sum over bins is an upper bound of the integral
+    s = np.sqrt(chi2.ppf(_BIN_EDGES[:-1], dof) / dof)  # (M,)
+    w = np.diff(_BIN_EDGES)
+    L = _LENGTHS[:, None, None]
+
+    def risk_at(u: np.ndarray) -> np.ndarray:  # (K,) -> (K,)
+        x = u[:, None] * s[None, :]
+        p1 = chi3_sf(x)
+        cond = np.minimum(np.minimum(1.0, points * p1),
+                          p1 + L[:, 0] * x * x * np.exp(-x * x / 2.0) / np.pi)
+        return cond @ w
+
+    lo = np.full(len(_LENGTHS), float(np.sqrt(3.0 * f_dist.isf(risk, 3, dof))))
+    hi = np.full(len(_LENGTHS), bonf)
+    for _ in range(48):  # bisection, all lengths at once
+        mid = 0.5 * (lo + hi)
+        above = risk_at(mid) > risk
+        lo, hi = np.where(above, mid, lo), np.where(above, hi, mid)
+    return np.minimum(hi, bonf), bonf
+
+
+def studentised_tube_quantile(length: np.ndarray | float, risk: float, points: int,
+                              dof: int) -> np.ndarray:
+    """The quantile u of the largest 3-D noise norm over a path (:func:`tube_quantile`)
+    in units of each point's std computed with the noise ESTIMATED from ``dof`` degrees
+    of freedom of residuals independent of the path's noise (a least-squares fit's own,
+    under Gaussian noise): P(max_p |Z_p| > u s) <= risk with s^2 = chi2_dof / dof.
+
+    Conditionally on s, the risk is at most the smaller of Bonferroni and the tube bound
+    at u s; it is integrated over s's distribution (bins of its probability, each taken
+    at its lower end: an upper bound). The quantile is tabulated over path lengths and
+    read at the next longer one (it grows with the length): conservative. This replaces
+    a known-sigma quantile times an upper confidence limit of sigma, which pays for the
+    estimate's spread twice (once at a fixed small risk, whatever the path)."""
+    length = np.asarray(length, dtype=float)
+    table, bonf = _studentised_table(float(risk), int(points), int(dof))
+    i = np.searchsorted(_LENGTHS, length, side="left")
+    return np.where(i < len(_LENGTHS), table[np.minimum(i, len(_LENGTHS) - 1)], bonf)
 
 
 def influence_angles(A: np.ndarray, hk: np.ndarray | None = None) -> np.ndarray:
@@ -257,7 +320,9 @@ def _trig_terms(model: DecomposedIK, q: np.ndarray, noise: ReadingNoise, points:
     th, nu = q[:, :3], q[:, 3:]
     kt, kn = model.knots_theta, model.knots_nu
     k_o = chi3(RISK_ORIENTATION / points)
-    s, sr = noise.position_m, noise.rotation_rad
+    sr = noise.rotation_rad
+    checked = model.reading_loo_m is not None
+    s, dof = position_sigma(model, noise, checked)
     # truncation: T everywhere it is not fitted, plus what the fit makes of it
     t_pos = f.truncation_error(th, POS, knots=kt)
     t_ori = (g.truncation_error(nu, ALL9, rotation=True, knots=kn)
@@ -267,10 +332,10 @@ def _trig_terms(model: DecomposedIK, q: np.ndarray, noise: ReadingNoise, points:
     tube = points == len(q)  # the points are the path (else Bonferroni over ``points``)
     if model.reading_loo_m is not None:
         hk, slack = _reading_slack(f, kt)
-        k_p = position_quantiles(A, hk, points, tube)
+        k_p = position_quantiles(A, hk, points, tube, dof)
         pos = noise_and_reading(A, h, hk, model.reading_loo_m, slack, s, k_p)
     else:
-        k_p = position_quantiles(A, None, points, tube)
+        k_p = position_quantiles(A, None, points, tube, dof)
         pos = k_p * s * np.sqrt(h)
     # orientation noise: G's fit, Omega0's fit, and the reference readings' noise that
     # every Omega0 reading taken against them shares (c_j the sum of their weights); a
@@ -305,16 +370,46 @@ def _trig_terms(model: DecomposedIK, q: np.ndarray, noise: ReadingNoise, points:
 
 
 def position_quantiles(A: np.ndarray, hk: np.ndarray | None, points: int,
-                       tube: bool = True) -> np.ndarray:
+                       tube: bool = True, dof: int | None = None) -> np.ndarray:
     """The position noise quantile k_p over the points of a path at RISK_POSITION: for
     each reading as the bad one (N,) (with its leverages ``hk``; the fit without it is
     the one whose noise the term counts), or for the fit itself (``hk`` None, a scalar
     array). ``A`` (n, N) the fit's influence at the path's points, in order;
-    :func:`tube_quantile`, or Bonferroni over ``points`` alone if not ``tube``."""
+    :func:`tube_quantile`, or Bonferroni over ``points`` alone if not ``tube``. With
+    ``dof``, for a sigma estimated from that many degrees of freedom
+    (:func:`studentised_tube_quantile`; Bonferroni alone as the length beyond any)."""
     if not tube:
         shape = () if hk is None else (A.shape[1],)
+        if dof is not None:
+            return studentised_tube_quantile(np.full(shape, np.inf), RISK_POSITION, points,
+                                             dof)
         return np.full(shape, chi3(RISK_POSITION / max(1, points)))
-    return tube_quantile(influence_angles(A, hk), RISK_POSITION, points)
+    length = influence_angles(A, hk)
+    if dof is not None:
+        return studentised_tube_quantile(length, RISK_POSITION, points, dof)
+    return tube_quantile(length, RISK_POSITION, points)
+
+
+def position_sigma(model: DecomposedIK, noise: ReadingNoise, checked: bool,
+                   ) -> tuple[float, int | None]:
+    """The sigma (m, per axis) the position term multiplies, and the degrees of freedom
+    it was estimated from (None: an upper confidence limit, the quantile then that of a
+    known sigma).
+
+    The estimate from the fits' residuals (F's and Delta-X's, the largest axis) is
+    independent of the fit's noise at any point (Gaussian least squares), so the term's
+    quantile is the studentised one and no confidence limit of sigma is paid for. With
+    the readings ``checked`` (one of them maybe the bad one), the noise counted is that
+    of the fit without reading i, whose residuals' sum of squares is at most the fit's
+    (it loses (1 - h_i) l_i^2 >= 0) on one degree of freedom less: sigma is the fit's sum
+    of squares over dof - 1, at least the resolution a reading is credited with. A bad
+    reading or a truncation in the residuals only makes it larger."""
+    dof = noise.position_dof - (1 if checked else 0)
+    if dof < 1 or not np.isfinite(noise.fit_position_m):
+        return noise.position_m, None
+    floor_m, _ = resolution(model.config)
+    s = noise.fit_position_m * np.sqrt(noise.position_dof / dof)
+    return max(floor_m, float(s)), dof
 
 
 def _reading_slack(f: TrigModel, kt: np.ndarray) -> tuple[np.ndarray, np.ndarray | float]:
@@ -338,8 +433,9 @@ def position_reading_terms(model: DecomposedIK, q: np.ndarray) -> np.ndarray | N
     q = np.asarray(q, dtype=float).reshape(-1, 6)
     hk, slack = _reading_slack(f, kt)
     A = f.influence(q[:, :3], kt)
+    s, dof = position_sigma(model, noise, True)
     return reading_terms(A, f.query_leverage(q[:, :3]), hk, model.reading_loo_m, slack,
-                         noise.position_m, position_quantiles(A, hk, len(q)))
+                         s, position_quantiles(A, hk, len(q), dof=dof))
 
 
 def _other_terms(model: DecomposedIK, q: np.ndarray) -> dict[str, np.ndarray]:

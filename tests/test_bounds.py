@@ -328,3 +328,73 @@ def test_readings_noisier_than_declared_stop_the_campaign(puma):
     _, _, loud, _ = _campaign(puma, 0.3, seed=5)
     with pytest.raises(NoisierThanDeclared, match="noisier than the scene declares"):
         check_declared_noise(loud, 1e-4, None)
+
+
+def test_the_studentised_tube_quantile_holds_its_rate_with_sigma_estimated(design):
+    """With sigma estimated from the same fit's residuals (the largest axis's sum of
+    squares over its degrees of freedom), the path's largest norm exceeds the studentised
+    quantile times the estimate at most at the rate, for isotropic and anisotropic noise;
+    not vacuously (at most 20 times below it: the largest axis's estimate is
+    conservative); and at the certificates' own risks the studentised quantile is well
+    below the known-sigma quantile times sigma's upper confidence limit (what the bound
+    paid before)."""
+    from scipy.stats import chi2
+
+    from safelearn.bounds import studentised_tube_quantile
+
+    rng = np.random.default_rng(8)
+    A, h = _path(design)
+    H, dof = design["H"], design["dof"]
+    N = A.shape[1]
+    k = float(studentised_tube_quantile(influence_angles(A), RISK, len(A), dof))
+    k_known = float(tube_quantile(influence_angles(A), RISK, len(A)))
+    assert k > k_known
+    for scale in (np.ones(3), np.array([1.0, 0.5, 0.2])):
+        eps = rng.normal(size=(N, 3, DRAWS)) * scale[None, :, None]
+        E = eps - np.einsum("ij,jkd->ikd", H, eps)
+        sigma_hat = np.sqrt(np.sum(E**2, axis=0).max(axis=0) / dof)  # (DRAWS,)
+        err = np.linalg.norm(np.einsum("nj,jkd->nkd", A, eps), axis=1)  # (n, DRAWS)
+        worst = (err / np.sqrt(h)[:, None]).max(axis=0) / sigma_hat
+        assert np.sum(worst > k) <= _most(RISK)
+        assert np.sum(worst > k) > DRAWS * RISK / 20  # not vacuous
+    # at the certificates' own risks: sigma's limit at RISK_SIGMA / 2, the path's 4e-4
+    from safelearn.bounds import RISK_POSITION, RISK_SIGMA
+
+    upper = np.sqrt(dof / chi2.ppf(RISK_SIGMA / 2, dof))
+    length = influence_angles(A)
+    assert (float(studentised_tube_quantile(length, RISK_POSITION, len(A), dof))
+            < 0.8 * float(tube_quantile(length, RISK_POSITION, len(A))) * upper)
+
+
+def test_one_bad_reading_holds_its_rate_with_sigma_estimated(design):
+    """The term of noise and one bad reading with sigma estimated from the fit's
+    residuals over dof - 1 and each reading's studentised quantile (``position_sigma``'s
+    rule): a reading of the largest weight on the path biased by up to its check's size;
+    of the draws that pass the check, the fit's largest error over the path exceeds the
+    term at most at the rate."""
+    from safelearn.bounds import studentised_tube_quantile
+
+    rng = np.random.default_rng(9)
+    A, h = _path(design)
+    H, hk, dof = design["H"], design["hk"], design["dof"]
+    N, sigma = A.shape[1], 1e-4
+    k = studentised_tube_quantile(influence_angles(A, hk), RISK, len(A), dof - 1)
+    bad = int(np.argmax(np.abs(A).max(axis=0)))
+    eps = rng.normal(0.0, sigma, (N, 3, DRAWS))
+    size = rng.uniform(0.5, 1.0, DRAWS) * OUTLIER_SIGMAS * sigma / np.sqrt(1 - hk[bad])
+    direction = rng.normal(size=(3, DRAWS))
+    Y = eps.copy()
+    Y[bad] += direction / np.linalg.norm(direction, axis=0) * size
+    E, loo = _fit(design, Y)
+    sigma_hat = np.sqrt(np.sum(E**2, axis=0).max(axis=0) / (dof - 1))
+    err = np.linalg.norm(np.einsum("nj,jkd->nkd", A, Y), axis=1).max(axis=0)
+    passed = missed = 0
+    for d in range(DRAWS):
+        tau = OUTLIER_SIGMAS * reading_sigma(hk, loo[:, d], 0.0) / np.sqrt(1 - hk)
+        if np.any(loo[:, d] > tau):
+            continue
+        passed += 1
+        term = noise_and_reading(A, h, hk, loo[:, d], 0.0, sigma_hat[d], k).max()
+        missed += bool(err[d] > term)
+    assert passed > DRAWS / 4
+    assert missed <= _most(RISK, passed)
