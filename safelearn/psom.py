@@ -148,7 +148,7 @@ class LocalPSOM:
         strides = np.cumprod((self.shape[1:] + (1,))[::-1])[::-1]
         ks = [min(self.k, len(x)) for x in self.nodes]
         starts = self._window_starts(s)
-        base = sum(st * strides[j] for j, st in enumerate(starts))  # (n,)
+        base = np.sum([st * strides[j] for j, st in enumerate(starts)], axis=0)  # (n,)
         offsets = np.array([sum(o[j] * strides[j] for j in range(d))
                             for o in itertools.product(*[range(k) for k in ks])])
         W = flat[base[:, None] + offsets[None, :]]  # (n, K, m)

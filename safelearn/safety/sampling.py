@@ -370,6 +370,11 @@ def _cell_candidates(knot: np.ndarray, steps: np.ndarray, lower: np.ndarray,
     return cand[order][d[order] > 1e-9]
 
 
+def _key(x: np.ndarray) -> tuple[float, ...]:
+    """A point's key for telling duplicates (rounded to 1e-9)."""
+    return tuple(np.round(np.asarray(x, float), 9).tolist())
+
+
 def _place(kept: np.ndarray, options: dict[int, np.ndarray], degree: int) -> dict[int, int]:
     """For each moved knot i, which of its safe candidates ``options[i]`` (k_i, 3) to take,
     with the ``kept`` knots (n, 3) fixed: the D-optimal choice for a trig fit of
@@ -386,15 +391,15 @@ def _place(kept: np.ndarray, options: dict[int, np.ndarray], degree: int) -> dic
     M = fixed.T @ fixed
     eps = EPS_INFORMATION * max(1.0, float(np.trace(M)) / len(M)) * np.eye(len(M))
     chosen: dict[int, int] = {}
-    taken = {tuple(np.round(x, 9)) for x in kept.reshape(-1, 3)}
+    taken: set[tuple[float, ...]] = {_key(x) for x in kept.reshape(-1, 3)}
     for _ in range(5):
         changed = False
         for i, Pi in P.items():
             if i in chosen:
                 M = M - np.outer(Pi[chosen[i]], Pi[chosen[i]])
-                taken.discard(tuple(np.round(options[i][chosen[i]], 9)))
+                taken.discard(_key(options[i][chosen[i]]))
             d = np.einsum("ij,ij->i", Pi, np.linalg.solve(M + eps, Pi.T).T)
-            d[[tuple(np.round(x, 9)) in taken for x in options[i]]] = -1.0  # no duplicate
+            d[[_key(x) in taken for x in options[i]]] = -1.0  # no duplicate
             k = int(np.argmax(d >= d.max() * (1 - 1e-9)))
             taken.add(tuple(np.round(options[i][k], 9)))
             changed |= chosen.get(i) != k
