@@ -11,7 +11,7 @@ noise variance sigma^2 h(theta) per axis (``h`` the leverage, ``query_leverage``
 Position, at each joint vector q of a task (the tool point, m):
 
     noise and one bad reading   max_i [ |a_i(q)| (l_i + s_i)
-                                        + k_p sigma_U sqrt(h(q) + a_i(q)^2 / (1 - h_i)) ]
+                                        + k_p sigma_i sqrt(h(q) + a_i(q)^2 / (1 - h_i)) ]
         exact for a linear fit: F(q) = F_-i(q) + a_i(q) l_i, with l_i reading i's
         leave-one-out residual (what the others' fit F_-i predicts there, minus the
         reading) and F_-i the fit without reading i, whose error at q is noise alone
@@ -20,7 +20,12 @@ Position, at each joint vector q of a task (the tool point, m):
         max; s_i = T (1 + Lambda(x_i) / (1 - h_i)) is what truncation can put into l_i.
         k_p: the quantile of the largest 3-D noise norm over the task's path at
         RISK_POSITION, for the fit without reading i (``tube_quantile``: Bonferroni
-        over the path's points, or the tube bound of the path's correlated points).
+        over the path's points, or the tube bound of the path's correlated points),
+        studentised: sigma_i is ESTIMATED (the fits' residual sum of squares over its
+        degrees of freedom less one, ``position_sigma``), independent of the fit's noise
+        for Gaussian least squares, and k_p integrates the quantile over the estimate's
+        chi-square spread (``studentised_tube_quantile``) instead of multiplying a
+        known-sigma quantile by sigma's upper confidence limit.
     Delta-X                     2 dv: the most one accepted bad reading of the Delta-X
                                 readings moves v (it enters X* and X)
     truncation                  (1 + Lambda(q)) T: the harmonics above the fit's degree
@@ -47,7 +52,10 @@ residuals of the fits: F's and Delta-X's for position, per axis, the largest of 
 themselves; Omega0's carry their reference's noise too); chi-square with
 their degrees of freedom, at RISK_SIGMA), never less than the
 resolution a reading is credited with (the configuration's, fitting.resolution). An
-undetected bad reading or a truncation only inflates them.
+undetected bad reading or a truncation only inflates them. sigma_U serves the
+orientation terms, the validation test's own noise and the watches; the position term
+uses the estimate itself with its studentised quantile (above), which pays for the
+estimate's spread once, at the path's own risk.
 
 Validation is a test, not a term: at each validation pose the misfit of the mean of its
 readings must lie within the bound there (its noise quantiles spread over the poses) plus
@@ -78,7 +86,7 @@ from scipy.stats import f as f_dist
 from .basis import TrigModel
 from .learners import DecomposedIK
 from .learners.fitting import resolution, undetected_rotation_error
-from .records import Record
+from .records import VIA, Record, stack
 from .rotation import geodesic, project_so3
 
 #: per task, the probability that noise carries the true error past its bound
@@ -482,7 +490,10 @@ def _poses(validation: list[Record]) -> tuple[np.ndarray, np.ndarray, np.ndarray
 class ValidationTest:
     """The test of a model at its validation poses: ``passed``; the worst pose's
     ``misfit`` and what its bound and the noise of its mean ``allow`` (position m,
-    orientation rad), ``ratio`` the largest misfit / allowed of either; ``poses``."""
+    orientation rad), ``ratio`` the largest misfit / allowed of either; ``poses``;
+    ``via`` the other readings tested (via points...), ``worst_via`` the movement the
+    worst pose's reading came after when it is one of those (None: a validation pose) and
+    ``worst_via_index`` its index among them."""
 
     passed: bool
     misfit_pos_m: float
@@ -491,8 +502,18 @@ class ValidationTest:
     allowed_ori_rad: float
     ratio: float
     poses: int
+    via: int = 0
+    worst_via: int | None = None
+    worst_via_index: int | None = None
 
     def reason(self) -> str:
+        if self.worst_via is not None:
+            return (f"the arm's reading after movement {self.worst_via} (a via point, no "
+                    f"learning observation) is {self.misfit_pos_m * 1e3:.3g} mm / "
+                    f"{self.misfit_ori_rad:.2g} rad from the learned model, where its bound "
+                    f"and the reading's noise allow {self.allowed_pos_m * 1e3:.3g} mm / "
+                    f"{self.allowed_ori_rad:.2g} rad: the model is not the arm's (did the arm "
+                    "change during the campaign?); relearn")
         return (f"the model fails its validation: at a validation pose it is off by "
                 f"{self.misfit_pos_m * 1e3:.3g} mm / {self.misfit_ori_rad:.2g} rad where its "
                 f"bound and its readings' noise allow {self.allowed_pos_m * 1e3:.3g} mm / "
@@ -501,11 +522,21 @@ class ValidationTest:
 
 def validation_test(model: DecomposedIK, validation: list[Record]) -> ValidationTest:
     """Each validation pose's misfit against the bound there (its noise terms at
-    RISK_VALIDATION over the poses) plus the noise of its readings' mean. No validation
-    readings: failed (no evidence)."""
-    if not validation:
-        return ValidationTest(False, np.inf, 0.0, np.inf, 0.0, np.inf, 0)
-    q, X, R, m = _poses(validation)
+    RISK_VALIDATION over the poses) plus the noise of its readings' mean. Readings of role
+    ``via`` among them (the other readings the arm returned: via points, the motions back
+    onto the plan) are poses of one reading each, tested alike: every reading the arm
+    returned must agree with the model, or the model is not the arm's (a slip on the last
+    movement, a drift that changed after the readings the model was fitted from). No
+    validation readings: failed (no evidence)."""
+    poses = [r for r in validation if r.role != VIA]
+    via = [r for r in validation if r.role == VIA]
+    if not poses:
+        return ValidationTest(False, np.inf, 0.0, np.inf, 0.0, np.inf, 0, len(via))
+    q, X, R, m = _poses(poses)
+    if via:
+        qv, Xv, Rv = stack(via)
+        q, X = np.vstack([q, qv]), np.vstack([X, Xv])
+        R, m = np.concatenate([R, Rv]), np.concatenate([m, np.ones(len(via), int)])
     T = forward_pose(model, q)
     mis_p = np.linalg.norm(X - T[:, :3, 3], axis=1)
     mis_o = geodesic(R, T[:, :3, :3])
@@ -520,8 +551,11 @@ def validation_test(model: DecomposedIK, validation: list[Record]) -> Validation
         ratio = np.maximum(np.where(mis_p > 0, mis_p / allow_p, 0.0),
                            np.where(mis_o > 0, mis_o / allow_o, 0.0))
     w = int(np.argmax(ratio))
+    n = len(q) - len(via)
     return ValidationTest(bool(ratio.max() <= 1.0), float(mis_p[w]), float(allow_p[w]),
-                          float(mis_o[w]), float(allow_o[w]), float(ratio.max()), len(q))
+                          float(mis_o[w]), float(allow_o[w]), float(ratio.max()), n,
+                          len(via), via[w - n].knot if w >= n else None,
+                          w - n if w >= n else None)
 
 
 def error_bound(model: DecomposedIK, validation: list[Record], q: np.ndarray,
@@ -539,8 +573,10 @@ def error_bound(model: DecomposedIK, validation: list[Record], q: np.ndarray,
     pos, ori = (float(np.max(terms.pop(k), initial=0.0)) for k in ("position", "orientation"))
     out: dict = {k: float(np.max(v, initial=0.0)) for k, v in terms.items()}
     noise = reading_noise(model)
-    out.update({"validation_moves": len(validation),
-                "validation_poses": len({r.knot for r in validation}),
+    checked = [r for r in validation if r.role != VIA]
+    out.update({"validation_moves": len(checked),
+                "validation_poses": len({r.knot for r in checked}),
+                "via_readings": len(validation) - len(checked),
                 "readings_checked": model.reading_loo_m is not None,
                 "orientations_checked": orientations_checked(model),
                 "risk": RISK_TASK if noise is not None else None})

@@ -31,7 +31,7 @@ from .arm import Arm, Observation
 from .errors import InputError, ProtectiveStop, SafelearnError
 from .fileio import Fields, write_atomic
 from .journal import Lines, append_text, read_lines
-from .records import ROLES, Record, Sample
+from .records import ROLES, VIA, Record, Sample
 from .robot import Robot
 from .rundir import JOURNAL, STOPPED
 from .safety.collision import CollisionModel
@@ -53,9 +53,10 @@ def check_plan(plan: TraversalPlan, robot_digest: str) -> None:
         raise UnsafePlan("the plan has a motion that was not certified free")
 
 
-def _line(m: int, i: int | None, r: Record | None, kind: str = "obs") -> str:
-    if r is None:
-        return json.dumps({"type": "move", "m": m}) + "\n"
+def _line(m: int, i: int | None, r: Record | None, kind: str = "obs",
+          obs: Observation | None = None) -> str:
+    if r is None:  # a via point: its reading too (``obs``), checked as every one
+        return json.dumps({"type": "move", "m": m, **_reading(obs)}) + "\n"
     return json.dumps({"type": kind, "m": m, "i": i, "role": r.role, "knot": r.knot,
                        "q": _floats(r.q), "position": _floats(r.position),
                        "rotation": _floats(r.rotation.ravel())}) + "\n"
@@ -65,7 +66,11 @@ def _line(m: int, i: int | None, r: Record | None, kind: str = "obs") -> str:
 class Journal:
     """A validated journal: its ``header``, the ``records`` of the observations, the index
     of the ``last`` command journaled (-1: none), whether a ``torn`` last line (a write
-    that did not finish) was dropped, and the protective ``stop`` that ended it, if any."""
+    that did not finish) was dropped, and the protective ``stop`` that ended it, if any.
+    ``via``: the readings the arm returned that are no learning observation (via points,
+    the motions back onto the plan and the readings where the arm rested), role ``via``,
+    knot the command they came after (a journal written before they were kept has none);
+    ``via_again`` those measured again ((index into ``via``, the new reading))."""
 
     header: dict
     records: list[Record]
@@ -76,6 +81,8 @@ class Journal:
     stop_q: np.ndarray | None = None
     remeasures: list[tuple[int, Record]] = field(default_factory=list)
     agains: list[tuple[int, Record]] = field(default_factory=list)
+    via: list[Record] = field(default_factory=list)
+    via_again: list[tuple[int, Record]] = field(default_factory=list)
 
     def readings(self, extra: list[Record] | None = None) -> list[Record]:
         """The records, then the ``extra`` readings the fit took from elsewhere (the knots
@@ -98,6 +105,13 @@ class Journal:
                     np.abs(r.q - out[i].q).max() > 1e-12:
                 raise InputError(JOURNAL, "remeasure", f"reading {i} measured again is not "
                                  "a reading of the fit's")
+            out[i] = r
+        return out
+
+    def via_readings(self) -> list[Record]:
+        """The via readings, each measured again replaced by its new reading."""
+        out = list(self.via)
+        for i, r in self.via_again:
             out[i] = r
         return out
 
@@ -148,6 +162,8 @@ def read_journal(path: str | Path, plan_digest: str | None = None) -> Journal:
     reentries: list[tuple[int, np.ndarray, bool]] = []
     remeasures: list[tuple[int, Record]] = []
     agains: list[tuple[int, Record]] = []
+    via: list[Record] = []
+    via_again: list[tuple[int, Record]] = []
     last, stop, stop_q = -1, None, None
     for n, line in enumerate(lines[1:], start=2):
         try:
@@ -166,6 +182,19 @@ def read_journal(path: str | Path, plan_digest: str | None = None) -> Journal:
                 if q.shape != (6,) or not np.all(np.isfinite(q)):
                     raise ValueError("a reentry line needs q (6 finite numbers)")
                 reentries.append((last, q, bool(obj.get("read"))))
+                if "position" in obj:
+                    via.append(_parse_via(obj, last))
+                continue
+            if isinstance(obj, dict) and obj.get("type") == "via_again":
+                i = obj.get("i")
+                if obj.get("m") != last or isinstance(i, bool) or not isinstance(i, int) or \
+                        not 0 <= i < len(via):
+                    raise ValueError("a via_again line needs m (the last command) and i (a "
+                                     "via reading before it)")
+                rec = _parse_via(obj, via[i].knot)
+                if np.abs(rec.q - via[i].q).max() > 1e-12:
+                    raise ValueError(f"via reading {i} measured again is not of its joints")
+                via_again.append((i, rec))
                 continue
             if isinstance(obj, dict) and obj.get("type") in ("remeasure", "again"):
                 kind, i = obj["type"], obj.get("i")  # a reading measured again / read again
@@ -189,10 +218,18 @@ def read_journal(path: str | Path, plan_digest: str | None = None) -> Journal:
                 if obj.get("i") != len(records):
                     raise ValueError("observation index out of sequence")
                 records.append(_parse_record(obj))
+            elif "position" in obj:
+                via.append(_parse_via(obj, m))
         except (json.JSONDecodeError, KeyError, TypeError, ValueError, SafelearnError) as exc:
             raise InputError(path, f"line {n}", f"malformed entry ({exc})") from None
         last = m
-    return Journal(header, records, last, torn, stop, reentries, stop_q, remeasures, agains)
+    return Journal(header, records, last, torn, stop, reentries, stop_q, remeasures, agains,
+                   via, via_again)
+
+
+def _parse_via(obj: dict, m: int) -> Record:
+    """A reading that is no learning observation (role ``via``, knot the command ``m``)."""
+    return _parse_record({**obj, "role": VIA, "knot": m}, (VIA,))
 
 
 def _parse_stop(obj: dict, last: int) -> Stop:
@@ -209,8 +246,8 @@ def _parse_stop(obj: dict, last: int) -> Stop:
     return stop
 
 
-def _parse_record(obj: dict) -> Record:
-    if obj["role"] not in ROLES or not isinstance(obj["knot"], int):
+def _parse_record(obj: dict, roles: tuple[str, ...] = ROLES) -> Record:
+    if obj["role"] not in roles or not isinstance(obj["knot"], int):
         raise ValueError("bad role or knot")
     q = np.array(obj["q"], dtype=float)
     pos = np.array(obj["position"], dtype=float)
@@ -293,7 +330,7 @@ def execute_plan(arm: Arm, plan: TraversalPlan, run_dir: str | Path, resume: boo
                 _stop(fh, m, deviation, obs)
             k = int(plan.sample_of[m])
             rec = Record.of(plan.samples[k], obs) if k >= 0 else None
-            append_text(fh, _line(m, len(records) if rec else None, rec))
+            append_text(fh, _line(m, len(records) if rec else None, rec, obs=obs))
             if rec is not None:
                 records.append(rec)
             if progress is not None:
@@ -330,12 +367,14 @@ def _reenter(arm: Arm, plan: TraversalPlan, last: int, model: CollisionModel | N
     check = model.validate_segment(obs.q, target)
     # plan_detour returns only waypoints whose straight pieces are certified free
     path = [obs.q, target] if check.free else plan_detour(model, obs.q, target, plan.seed)
-    append_text(fh, json.dumps({"type": "reentry", "q": _floats(obs.q), "read": True}) + "\n")
+    append_text(fh, json.dumps({"type": "reentry", "q": _floats(obs.q), "read": True,
+                                **_reading(obs)}) + "\n")
     off_plan = getattr(arm, "off_plan", None)  # a simulated arm keeps its noise stream
     with off_plan() if off_plan else nullcontext():
         for q in path[1:]:
             reading = arm.move(q)
-            append_text(fh, json.dumps({"type": "reentry", "q": _floats(q)}) + "\n")
+            append_text(fh, json.dumps({"type": "reentry", **_reading(reading),
+                                        "q": _floats(q)}) + "\n")  # as commanded
             deviation = _watch(plan, robot, reading, q)
             if not deviation.inside:
                 _stop(fh, last + 1, deviation, reading)
@@ -350,16 +389,19 @@ def remeasure(arm: Arm, plan: TraversalPlan, run_dir: str | Path, index: int,
     ``model`` (straight or an OMPL detour, journaled as ``reentry`` lines), and read there
     once more (a movement); the new reading is watched like any other and journaled as a
     ``remeasure`` line (it replaces the old one), or with ``kind`` ``again`` as an
-    ``again`` line (it is added to the fit's). Its noise comes from a stream of its own
-    (the plan's readings keep theirs)."""
-    if kind not in ("remeasure", "again"):
-        raise SafelearnError(f"kind must be 'remeasure' or 'again', got {kind!r}")
+    ``again`` line (it is added to the fit's), or with ``kind`` ``via_again``: ``index``
+    is of the journal's via readings (Journal.via), measured again as a ``via_again``
+    line (it replaces the old one). Its noise comes from a stream of its own (the plan's
+    readings keep theirs)."""
+    if kind not in ("remeasure", "again", "via_again"):
+        raise SafelearnError(f"kind must be 'remeasure', 'again' or 'via_again', got {kind!r}")
     robot = arm.robot if robot is None else robot
     path = Path(run_dir) / JOURNAL
     journal = read_journal(path, plan.digest())
     if journal.stop is not None or journal.last != len(plan.commands) - 1:
         raise SafelearnError(f"{path}: a reading is measured again only after the whole plan")
-    was = journal.readings([] if extra is None else extra)[index]
+    was = (journal.via if kind == "via_again" else
+           journal.readings([] if extra is None else extra))[index]
     off_plan = getattr(arm, "off_plan", None)
     with open(path, "a", encoding="utf-8") as fh:
         _reenter(arm, plan, journal.last, model, fh, robot, target=was.q)
@@ -369,7 +411,11 @@ def remeasure(arm: Arm, plan: TraversalPlan, run_dir: str | Path, index: int,
         if not deviation.inside:
             _stop(fh, journal.last + 1, deviation, obs)
         rec = Record.of(Sample(was.role, was.knot, was.q), obs)
-        append_text(fh, _line(journal.last, index, rec, kind))
+        if kind == "via_again":
+            append_text(fh, json.dumps({"type": kind, "m": journal.last, "i": index,
+                                        **_reading(obs), "q": _floats(was.q)}) + "\n")
+        else:
+            append_text(fh, _line(journal.last, index, rec, kind))
     return rec
 
 
@@ -409,5 +455,14 @@ def _safe_floats(a: np.ndarray) -> list[float | None]:
 
 def _floats(a: np.ndarray) -> list[float]:
     return [float(x) for x in a]
+
+
+def _reading(obs: Observation | None) -> dict:
+    """The journal's fields of a reading that is no learning observation (a via point's,
+    a motion's back onto the plan): its joints, position and rotation ({} without one)."""
+    if obs is None:
+        return {}
+    return {"q": _floats(obs.q), "position": _floats(obs.position),
+            "rotation": _floats(np.asarray(obs.rotation).ravel())}
 
 

@@ -38,7 +38,7 @@ from .bounds import (  # noqa: F401 - forward_pose: a name of this module's API
 from .errors import SafelearnError
 from .fileio import Fields, JsonResult, as_vector, load_json_object, write_atomic
 from .learners import DecomposedIK
-from .records import Record
+from .records import VIA, Record
 from .robot import Robot
 from .rotation import geodesic
 from .rundir import JOURNAL, MODEL_JSON
@@ -403,7 +403,8 @@ def certify_models(models: dict[str, DecomposedIK], robot: Robot, scene: Scene,
             certs.append(c)
             if progress is not None:
                 progress(len(certs))
-    return CertificationResult.of(run_dir, scene.name, robot.name, len(validation), certs,
+    return CertificationResult.of(run_dir, scene.name, robot.name,
+                                  sum(r.role != VIA for r in validation), certs,
                                   digests)
 
 

@@ -105,6 +105,12 @@ class NoisierThanDeclared(SafetyStop):
     is raised out of a campaign, the CLI exits 3."""
 
 
+class ModelDisagrees(SafetyStop):
+    """A reading the arm returned that is no learning observation (a via point's, home at
+    the end) disagrees with the learned model, measured again too: the arm is not what
+    the model says (it changed during the campaign). Nothing is learned; the CLI exits 3."""
+
+
 class OutlierReading(SafetyStop):
     """A reading disagrees with all the others (leave-one-out): nothing is learned from it
     before it is measured again. ``knot`` (its grid index), ``role`` (``theta``: a

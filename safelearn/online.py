@@ -341,6 +341,7 @@ class CorrectionFit:
 def fit_correction(model: DecomposedIK, start: Correction, q: np.ndarray,
                    position: np.ndarray, rotation: np.ndarray, scales: np.ndarray,
                    info0: np.ndarray, pose: np.ndarray | None = None,
+                   reference: np.ndarray | None = None,
                    iterations: int = 8) -> CorrectionFit:
     """Gauss-Newton fit of the correction to readings at commanded joints q (n, 6)
     (positions (n, 3), rotations (n, 3, 3)) from ``start``, with the prior's information
@@ -353,7 +354,10 @@ def fit_correction(model: DecomposedIK, start: Correction, q: np.ndarray,
     readings (at least POS_FLOOR / ORI_FLOOR), and the largest excess of a pose's mean
     residual over what that noise explains (CHI3_997 sigma) is the fit's evidence (m,
     rad), for the certificates (an encoder slip's approximation, the gear error's slope
-    times the slip, stays below it; a link's twist does not)."""
+    times the slip, stays below it; a link's twist does not). ``reference`` (poses, 6)
+    (m, rad; NaN rows: none): each pose's residual from a reading taken before the change
+    (the probe's, of the model as fitted): the evidence is then of each pose's mean
+    residual less its reference's (:func:`_excess`)."""
     c = start.vector.copy()
     n = len(q)
     for _ in range(iterations):
@@ -381,7 +385,8 @@ def fit_correction(model: DecomposedIK, start: Correction, q: np.ndarray,
     lev = np.linalg.eigvalsh((hat + np.swapaxes(hat, 1, 2)) / 2)[:, -1]
     tau = OUTLIER6 / np.sqrt(np.maximum(1.0 - lev, 1e-12))
     reason = ""
-    evidence = _excess(e * scales, np.asarray(pose)) if pose is not None else (0.0, 0.0)
+    evidence = (_excess(e * scales, np.asarray(pose), reference) if pose is not None
+                else (0.0, 0.0))
     if (loo > tau).any():
         w = int(np.argmax(loo / tau))
         reason = (f"reading {w} is {loo[w]:.1f} sigma from the fit of the others (at most "
@@ -399,10 +404,19 @@ def fit_correction(model: DecomposedIK, start: Correction, q: np.ndarray,
 POS_FLOOR, ORI_FLOOR = 1e-6, 1e-5
 
 
-def _excess(e: np.ndarray, pose: np.ndarray) -> tuple[float, float]:
-    """For residuals e (n, 6) (m, rad) of readings grouped by ``pose``: the largest excess
-    (m, rad) of a pose's mean residual over CHI3_997 sigma of the noise the poses' own
-    scatter shows."""
+def _excess(e: np.ndarray, pose: np.ndarray, reference: np.ndarray | None = None,
+            ) -> tuple[float, float]:
+    """For residuals e (n, 6) (m, rad) of readings grouped by ``pose`` (integers 0..k-1):
+    the largest excess (m, rad) of a pose's mean residual over CHI3_997 sigma of the noise
+    the poses' own scatter shows (of the mean: sigma / sqrt(reads)).
+
+    With ``reference`` (k, 6): a residual of the same pose from one earlier reading (the
+    probe's, before the change, of the model as fitted; a NaN row: none). The model's own
+    error at a pose is in both and cancels in their difference, which shows the change
+    alone that the correction does not explain: that is the excess, over the noise of
+    the difference (sigma sqrt(1 / reads + 1)). Without it a model off by 0.1 mm at the
+    probe's poses (far from the grids it was learned on) counts as that much evidence
+    against every correction."""
     keys, inv, counts = np.unique(pose, return_inverse=True, return_counts=True)
     means = np.zeros((len(keys), 6))
     np.add.at(means, inv, e)
@@ -411,9 +425,14 @@ def _excess(e: np.ndarray, pose: np.ndarray) -> tuple[float, float]:
     dof = max(int(len(e) - len(keys)), 1)
     sig_p = max(POS_FLOOR, float(np.sqrt((dev[:, :3] ** 2).sum() / (3 * dof))))
     sig_o = max(ORI_FLOOR, float(np.sqrt((dev[:, 3:] ** 2).sum() / (3 * dof))))
-    k = counts[:, None].astype(float)
-    ex_p = np.linalg.norm(means[:, :3], axis=1) - CHI3_997 * sig_p / np.sqrt(k[:, 0])
-    ex_o = np.linalg.norm(means[:, 3:], axis=1) - CHI3_997 * sig_o / np.sqrt(k[:, 0])
+    spread = 1.0 / counts.astype(float)  # (k,) the variance of a mean, in sigma^2
+    if reference is not None:
+        ref = np.asarray(reference, float)[keys]
+        known = np.all(np.isfinite(ref), axis=1)
+        means = np.where(known[:, None], means - np.nan_to_num(ref), means)
+        spread = spread + known
+    ex_p = np.linalg.norm(means[:, :3], axis=1) - CHI3_997 * sig_p * np.sqrt(spread)
+    ex_o = np.linalg.norm(means[:, 3:], axis=1) - CHI3_997 * sig_o * np.sqrt(spread)
     return (float(max(ex_p.max(initial=0.0), 0.0)), float(max(ex_o.max(initial=0.0), 0.0)))
 
 

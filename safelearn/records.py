@@ -10,6 +10,9 @@ from .arm import Arm, Observation
 
 #: roles of a learning movement
 ROLES = ("theta", "nu", "omega0", "dx", "direct", "validation", "probe")
+#: the role of a reading that is no learning observation (a via point's, a motion's back
+#: onto the plan, where the arm rested): journaled and checked against the learned model
+VIA = "via"
 
 
 @dataclass(frozen=True, eq=False)

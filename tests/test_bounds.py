@@ -376,7 +376,7 @@ def test_one_bad_reading_holds_its_rate_with_sigma_estimated(design):
 
     rng = np.random.default_rng(9)
     A, h = _path(design)
-    H, hk, dof = design["H"], design["hk"], design["dof"]
+    hk, dof = design["hk"], design["dof"]
     N, sigma = A.shape[1], 1e-4
     k = studentised_tube_quantile(influence_angles(A, hk), RISK, len(A), dof - 1)
     bad = int(np.argmax(np.abs(A).max(axis=0)))

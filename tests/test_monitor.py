@@ -2,6 +2,7 @@
 an outlier mid-campaign, absurd noise; honest distances of the true arm."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -47,13 +48,42 @@ def test_envelope_is_the_tool_drift_bound_of_the_prior(station):
     q = robot.home
     T = robot.fk(q)[0]
     assert env.check(robot, Observation(q, T[:3, 3], T[:3, :3])).inside
+    tool_only = replace(env, wrist_m=None)  # (the wrist's own bound: the next test)
     for d, inside in ((0.99, True), (1.01, False)):  # just inside, just outside
         pos = T[:3, 3] + np.array([0.0, 0.0, d * env.position_m])
-        assert env.check(robot, Observation(q, pos, T[:3, :3])).inside is inside
+        assert tool_only.check(robot, Observation(q, pos, T[:3, :3])).inside is inside
     a = 1.01 * env.orientation_rad
     R = T[:3, :3] @ np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
     dev = env.check(robot, Observation(q, T[:3, 3], R))
     assert not dev.inside and dev.orientation_rad == pytest.approx(a) and "turned" in dev.reason
+
+
+def test_the_wrist_is_watched_with_its_own_bound(station):
+    """The wrist point, seen in a reading as X - R (t - w), has a bound of its own, below the
+    tool point's: a reading shifted between the two keeps the tool point inside and puts
+    the wrist outside (a stop naming the wrist); the wrist seen in an exact reading is the
+    robot's own; a plan's envelope keeps it through its JSON and its digest."""
+    from safelearn.fileio import Fields
+    from safelearn.safety.monitor import wrist_in_flange
+
+    scene, robot = station
+    env = Envelope.from_prior(robot, scene.prior)
+    assert env.wrist_m is not None and env.wrist_m < env.position_m
+    q = robot.home
+    T = robot.fk(q[None])[0]
+    seen = T[:3, 3] - T[:3, :3] @ (robot.tool - wrist_in_flange(robot))
+    assert np.allclose(seen, robot.wrist_center(q[None])[0], atol=1e-12)
+    shift = 0.5 * (env.wrist_m + env.position_m)
+    dev = env.check(robot, Observation(q, T[:3, 3] + [shift, 0, 0], T[:3, :3]))
+    assert not dev.inside and "the wrist is" in dev.reason
+    assert env.check(robot, Observation(q, T[:3, 3] + [0.9 * env.wrist_m, 0, 0],
+                                        T[:3, :3])).inside
+    again = Envelope.from_json(Fields(env.to_json(), None))
+    assert again == env
+    old = Envelope.from_json(Fields({k: v for k, v in env.to_json().items()
+                                     if k != "wrist_m"}, None))
+    assert old.wrist_m is None and old.check(
+        robot, Observation(q, T[:3, 3] + [shift, 0, 0], T[:3, :3])).inside
 
 
 def test_every_drift_inside_the_prior_passes_the_envelope(station):
@@ -779,3 +809,89 @@ def test_a_stop_says_what_the_audit_found_before_it(tmp_path, capsys, monkeypatc
     with pytest.raises(ProtectiveStop) as err:
         camp.halt(ProtectiveStop(stop))
     assert str(err.value).startswith(stop.text()) and said in str(err.value)
+
+
+def test_a_slip_on_the_last_movement_stops_the_campaign(plan_path, tmp_path, capsys):
+    """Joint 1 slips 1.8 deg on the campaign's last movement (home, a via point: no
+    learning observation). Its reading is journaled with every other via point's and
+    tested against the fitted model: it disagrees, is measured again, still disagrees,
+    and the campaign stops (exit 3, no model). The same plan without the slip finishes
+    and certifies (its via readings agree with the model: the test is no false alarm);
+    a journal of it whose last reading is made to show the slip certifies nothing, and
+    the reason names the movement."""
+    from safelearn.safety.traversal import load_plan
+
+    last = len(load_plan(plan_path).commands) - 1
+    clean, slipped = tmp_path / "clean", tmp_path / "slipped"
+    base = ["relearn", "--plan", str(plan_path), "--deformation", "puma560_drift_geometric"]
+    assert main(base + ["--out", str(clean)]) == 0
+    j = read_journal(clean / "journal.jsonl")
+    assert len(j.via) == len(j.reentries) + j.last + 1 - len(j.records)  # every one
+    assert j.via[-1].knot == last and not j.via_again
+    capsys.readouterr()
+    assert main(base + ["--fault", f"slip:{last}:1:-1.8", "--out", str(slipped)]) == 3
+    err = capsys.readouterr().err
+    assert f"after movement {last} (a via point" in err and "still disagrees" in err
+    assert not (slipped / "model.json").exists()
+    assert len(read_journal(slipped / "journal.jsonl").via_again) == 1
+    def learned(name):
+        out = tmp_path / f"{name}.json"
+        assert main(["certify", str(clean), "--scene", "station_rack", "--out", str(out)]) == 0
+        return [c for c in json.loads(out.read_text())["certificates"] if c["model"] == "learned"]
+
+    certs = learned("clean")
+    assert all(c["status"] == "certified" for c in certs) and certs
+    assert certs[0]["figures"]["bound_terms"]["via_readings"] == len(j.via)
+    # the clean run's home reading replaced by the slipped arm's: certify refuses all
+    lines = (clean / "journal.jsonl").read_text().splitlines()
+    home = json.loads(lines[-1])
+    assert home["type"] == "move" and home["m"] == last
+    bad = next(json.loads(ln) for ln in (slipped / "journal.jsonl").read_text().splitlines()
+               if '"type": "move"' in ln and json.loads(ln)["m"] == last)
+    home["position"] = bad["position"]
+    (clean / "journal.jsonl").write_text("\n".join(lines[:-1] + [json.dumps(home)]) + "\n")
+    certs = learned("edited")
+    assert not any(c["status"] == "certified" for c in certs)
+    assert all(f"after movement {last} (a via point" in c["reasons"][0] for c in certs)
+
+
+def test_a_bad_reading_at_a_via_point_is_measured_again(plan_path, tmp_path):
+    """A reading 2 mm off at a via point (inside the envelope, so the campaign goes on):
+    the via test flags it, it is measured again (a via_again line), agrees, and the
+    campaign finishes; its certificates stand."""
+    from safelearn.safety.traversal import load_plan
+
+    plan = load_plan(plan_path)
+    m = int(np.flatnonzero(plan.sample_of < 0)[len(np.flatnonzero(plan.sample_of < 0)) // 2])
+    run = tmp_path / "run"
+    assert main(["relearn", "--plan", str(plan_path), "--deformation",
+                 "puma560_drift_geometric", "--fault", f"outlier:{m}:0,0,2",
+                 "--out", str(run)]) == 0
+    j = read_journal(run / "journal.jsonl")
+    assert [j.via[i].knot for i, _ in j.via_again] == [m]
+    out = tmp_path / "cert.json"
+    assert main(["certify", str(run), "--scene", "station_rack", "--out", str(out)]) == 0
+    certs = [c for c in json.loads(out.read_text())["certificates"] if c["model"] == "learned"]
+    assert all(c["status"] == "certified" for c in certs)
+
+
+def test_a_changed_drift_after_the_probe_is_probed_again_not_resumed(tmp_path, capsys):
+    """Stalled after the probe, then resumed with another drift (--accept-changes): the
+    campaign was planned and is watched with the probe's belief of the arm as it was, so
+    nothing is sent (exit 2, one line saying to start a new run, the journals as they
+    were); another noise only is accepted."""
+    base = ["relearn", "--scene", "open", "--knots", "4", "--degree", "1"]
+    run = tmp_path / "run"
+    assert main(base + ["--fault", "stall:60", "--out", str(run)]) == 3
+    before = {p: (run / p).read_text() for p in ("journal.jsonl", "probe/journal.jsonl")}
+    capsys.readouterr()
+    code = main(base + ["--deformation", "puma560_drift_geometric", "--resume",
+                        "--accept-changes", "--out", str(run)])
+    err = capsys.readouterr().err
+    assert code == 2 and "the arm's drift changed since the probe" in err
+    assert len(err.strip().splitlines()) == 1
+    assert {p: (run / p).read_text() for p in before} == before
+    from safelearn.app.relearning import _refuse_a_stale_belief
+
+    journal = read_journal(run / "journal.jsonl")
+    _refuse_a_stale_belief({**journal.header["run"], "noise_mm": 0.01}, journal)  # accepted

@@ -245,3 +245,34 @@ def test_the_targeted_fit_refuses_a_bad_reading_and_a_change_of_another_form(pum
     Xc, Rc = _readings(puma, bent, q, noise_mm=0.05, seed=2)
     fit = fit_correction(model, Correction(), q, Xc, Rc, SCALES, INFO0)
     assert not fit.explained
+
+
+def test_the_evidence_against_a_reference_cancels_the_models_own_error():
+    """The targeted campaign's evidence (online._excess): each pose read 3 times, its mean
+    residual beyond the noise. A model error of 0.2 mm at the poses (the same before and
+    after the change) is all evidence without a reference; against each pose's residual
+    from an earlier reading (the probe's) it cancels, up to the noise of the difference;
+    a change the correction did not explain (0.3 mm at one pose, now only) is still
+    evidence, of about its size less the noise allowance."""
+    from safelearn.learners.fitting import CHI3_997
+    from safelearn.online import _excess
+
+    rng = np.random.default_rng(11)
+    poses, reads, sigma = 12, 3, 0.05 * MM
+    own = rng.normal(size=(poses, 6)) * np.r_[np.full(3, 0.2 * MM), np.full(3, 1e-5)] / 2
+    pose = np.repeat(np.arange(poses), reads)
+    noise = np.r_[np.full(3, sigma), np.full(3, 1e-6)]
+    now = own[pose] + rng.normal(size=(poses * reads, 6)) * noise
+    before = own + rng.normal(size=(poses, 6)) * noise
+    alone = _excess(now, pose)[0]
+    against = _excess(now, pose, before)[0]
+    assert alone > 0.05 * MM and against == 0.0
+    changed = now.copy()
+    changed[pose == 4, 0] += 0.3 * MM
+    ev = _excess(changed, pose, before)[0]
+    assert 0.3 * MM - CHI3_997 * 2 * sigma * 1.2 < ev < 0.3 * MM + 3 * sigma
+    # a pose without a reference (NaN) counts as before, its mean alone: the others none
+    partial = before.copy()
+    partial[4] = np.nan
+    only4 = _excess(changed[pose == 4], pose[pose == 4])[0]
+    assert _excess(changed, pose, partial)[0] == pytest.approx(only4, rel=0.3)

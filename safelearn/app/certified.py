@@ -37,7 +37,7 @@ from ..tasks import CardTask, SimulationResult, TaskRun, Watch, select_tasks
 
 def load_run(run_dir: str | Path, scene: Scene) -> tuple[DecomposedIK, list[Record]]:
     """The learned model of RUN_DIR (checked to carry the scene's tool) and its validation
-    records from the journal."""
+    records from the journal, then the other readings the arm returned (role ``via``)."""
     _check_campaign(Path(run_dir))
     model = load_model(run_dir)
     if model.method != "decomposed":
@@ -46,9 +46,12 @@ def load_run(run_dir: str | Path, scene: Scene) -> tuple[DecomposedIK, list[Reco
     if model.robot.tool is not None and abs(model.robot.tool - scene.tcp).max() > 1e-9:
         raise SafelearnError(f"the model was learned with another tool than scene "
                              f"{scene.name!r}'s")
-    # a validation reading measured again is the new one (readings(): the remeasures)
-    records = read_journal(Path(run_dir) / JOURNAL).readings()
-    return model, [r for r in records if r.role == "validation"]
+    # a validation reading measured again is the new one (readings(): the remeasures);
+    # every other reading the arm returned (via points, the motions back onto the plan,
+    # home at the end) is tested with them (bounds.validation_test)
+    journal = read_journal(Path(run_dir) / JOURNAL)
+    return model, ([r for r in journal.readings() if r.role == "validation"]
+                   + journal.via_readings())
 
 
 def _check_campaign(run_dir: Path) -> None:

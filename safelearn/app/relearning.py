@@ -78,12 +78,14 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         else None
     probe_j = read_journal(pdir / JOURNAL) if probing and resume and \
         (pdir / JOURNAL).exists() else None
-    arm = _simulated_arm(mrobot, deformation, options, faults, arm_at, main_j, probe_j, plan,
-                         pplan)
-    camp = _Campaign(run_dir, robot, mrobot, scene, deformation, arm)
     run_info = {"deformation": None if deformation is None else deformation.digest(),
                 "noise_mm": options.noise_mm, "seed": options.seed,
                 **({"noise_rad": options.noise_rad} if options.noise_rad else {})}
+    if probing and accept_changes:
+        _refuse_a_stale_belief(run_info, main_j, probe_j)
+    arm = _simulated_arm(mrobot, deformation, options, faults, arm_at, main_j, probe_j, plan,
+                         pplan)
+    camp = _Campaign(run_dir, robot, mrobot, scene, deformation, arm)
     belief: Belief | None
     precords: list[Record]
     believed, bscene, belief, precords = mrobot, scene, None, []
@@ -116,6 +118,22 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     write_atomic(run_dir / SUMMARY, json.dumps(summary.to_json(), indent=2) + "\n")
     _refuse_unsafe(summary)
     return summary
+
+
+def _refuse_a_stale_belief(run_info: dict, *journals: Journal | None) -> None:
+    """A resume with another drift than a probed campaign's journals were written with:
+    the campaign was planned and is watched with the probe's belief of the arm as it was,
+    which no longer holds (a drift that grows after the probe stays inside the belief's
+    envelope and takes the wrist inside a margin): nothing is sent, the arm is probed
+    again in a new run. Another noise or seed is accepted (the belief still holds)."""
+    for j in journals:
+        was = None if j is None else (j.header.get("run") or {}).get("deformation")
+        if j is not None and was != run_info.get("deformation"):
+            raise SafelearnError(
+                "the arm's drift changed since the probe (--accept-changes with another "
+                "--deformation): the campaign was planned and is watched with the probe's "
+                "belief of the arm as it was, which no longer holds; nothing was sent: start "
+                "a new run, which probes the arm again (safelearn relearn --out NEW ...)")
 
 
 def _given_plan(run_dir: Path, scene: Scene | None, plan_path: str | Path | None,

@@ -13,9 +13,10 @@ from typing import NoReturn
 import numpy as np
 
 from ..aim import aimed_readings
+from ..bounds import validation_test
 from ..campaign import execute_plan, read_journal, remeasure
 from ..deformation import Deformation
-from ..errors import NoisierThanDeclared, OutlierReading, ProtectiveStop
+from ..errors import ModelDisagrees, NoisierThanDeclared, OutlierReading, ProtectiveStop
 from ..fileio import write_atomic
 from ..learners import DecomposedConfig, DecomposedIK
 from ..learners.fitting import check_declared_noise, check_repeats
@@ -141,6 +142,43 @@ class _Campaign:
                               bound_rad=nan))
             raise
 
+    def check_via(self, model: DecomposedIK, plan: TraversalPlan, records: list[Record],
+                  collision: CollisionModel, believed: Robot) -> None:
+        """Every other reading the arm returned (via points, home at the end, the motions
+        back onto the plan: the journal's via readings) against the fitted model with the
+        validation poses (bounds.validation_test): the worst one that disagrees is measured
+        again (a motion certified with ``collision``, journaled as ``via_again``); one that
+        still disagrees, or more than MAX_REMEASURES of them, stops the campaign (exit 3,
+        no model): the arm is not what the model says (a slip on the last movement, a
+        drift that changed after the readings the model was fitted from)."""
+        validation = [r for r in records if r.role == "validation"]
+        if not validation:
+            return
+        while True:
+            journal = read_journal(self.run_dir / JOURNAL)
+            test = validation_test(model, validation + journal.via_readings())
+            if test.passed or test.worst_via_index is None:
+                return  # a validation pose's failure is the certificates' to tell
+            tried = {i for i, _ in journal.via_again}
+            if test.worst_via_index in tried or len(tried) >= MAX_REMEASURES:
+                nan = float("nan")
+                why = ("it still disagrees after it was measured again"
+                       if test.worst_via_index in tried else
+                       f"{len(tried)} via readings were measured again already")
+                reason = f"{test.reason()} ({why}: the campaign stops)"
+                self.stopped(Stop(command=max(self.movements() - 1, 0), reason=reason,
+                                  deviation_mm=test.misfit_pos_m * 1e3,
+                                  bound_mm=test.allowed_pos_m * 1e3,
+                                  deviation_rad=test.misfit_ori_rad,
+                                  bound_rad=test.allowed_ori_rad if np.isfinite(
+                                      test.allowed_ori_rad) else nan))
+                raise ModelDisagrees(reason)
+            try:
+                remeasure(self.arm, plan, self.run_dir, test.worst_via_index, collision,
+                          believed, kind="via_again")
+            except ProtectiveStop as stop:
+                self.halt(stop)
+
     def fit(self, plan: TraversalPlan, records: list[Record], collision: CollisionModel,
             believed: Robot, extra: list[Record] | None = None) -> tuple[DecomposedIK, int]:
         """Fit the campaign's records; a reading that disagrees with the others is measured
@@ -171,6 +209,7 @@ class _Campaign:
                 # readings aimed at the tasks whose bound the noise keeps above tolerance
                 again = aimed_readings(model, records, tasks, self.read_again)
                 if not again:
+                    self.check_via(model, plan, records, collision, believed)
                     return model, len(done)
                 for i in again:
                     try:

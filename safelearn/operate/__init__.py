@@ -26,7 +26,10 @@ readings fit the correction again (online.fit_correction: the repeats measure th
 disagreeing reading or a lack of fit refuses it; the readings of its via points, checked by
 the monitor like every reading, are not fitted: they may lie outside the grids the model
 was learned on). When the fit explains them, every task is
-certified again with the new correction (its own error term added) and the work goes on;
+certified again with the new correction (its own error term added, and twice the fit's
+evidence: what the poses' mean readings show beyond their noise of a change the correction
+does not explain, each against the probe's own reading of the pose before the change, so
+that the model's own error at the probe's poses, in both, cancels) and the work goes on;
 when it does not, the change is not an offset or a tool change: the tasks stay refused (a
 full campaign, ``safelearn relearn``, is needed).
 

@@ -128,7 +128,8 @@ class Recovery(Motions):
                              np.array([o.q for o in fitted]),
                              np.array([o.position for o in fitted]),
                              np.array([o.rotation for o in fitted]), self.scales, self.info0,
-                             pose=np.repeat(np.arange(len(reps)), reps)[at_knot])
+                             pose=np.repeat(np.arange(len(reps)), reps)[at_knot],
+                             reference=self._probe_reference(plan))
         self.campaigns.append({"movement": start, "cycle": cycle,
                                "movements": self.arm.movements - start,
                                "fitted_readings": len(fitted),

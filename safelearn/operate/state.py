@@ -11,6 +11,7 @@ import numpy as np
 
 from ..arm import Observation
 from ..bounds import validation_test
+from ..campaign import read_journal
 from ..certificates import TOOL_EXTENT, Certificate, certify_task
 from ..deformation import Deformation
 from ..errors import ProtectiveStop, SafelearnError
@@ -34,10 +35,10 @@ from ..online import (
     weak_directions,
 )
 from ..probe import probe_plan
-from ..records import Record
+from ..records import VIA, Record
 from ..robot import Robot
 from ..rotation import geodesic
-from ..rundir import PLAN, probe_dir
+from ..rundir import JOURNAL, PLAN, probe_dir
 from ..safety.collision import CollisionModel
 from ..safety.monitor import Envelope, Stop
 from ..safety.scene import Scene
@@ -88,6 +89,7 @@ class State:
         self.allowance = (REISSUE_M + CUSUM_K * self.scales[0],
                           REISSUE_RAD + CUSUM_K * self.scales[3])
         self.probe = self._probe()
+        self._reference: np.ndarray | None = None  # the probe's residuals (_probe_reference)
         self.weak = None  # set from the base certificates' joints below
         # the campaign's validation is a test of the model as fitted (bounds.py): passed, it
         # adds nothing; failed, nothing is certified
@@ -149,18 +151,43 @@ class State:
             raise SafelearnError(f"{path}: the probe's plan does not start and end at home")
         return plan
 
+    def _probe_reference(self, plan: TraversalPlan) -> np.ndarray | None:
+        """For each command of ``plan`` after home (its targeted campaign's poses): the
+        residual (m, rad) (6,) of the model as fitted at the probe's reading of that pose,
+        before the change (NaN: none; None: no probe journal, or another plan's). The
+        targeted campaign's evidence is then of the change alone (online._excess)."""
+        if self._reference is None:
+            self._reference = self._read_reference(plan)
+        return None if not len(self._reference) else self._reference
+
+    def _read_reference(self, plan: TraversalPlan) -> np.ndarray:
+        path = probe_dir(self.run_dir) / JOURNAL
+        if not path.exists() or not (probe_dir(self.run_dir) / PLAN).exists():
+            return np.zeros((0, 6))
+        try:
+            records = read_journal(path, plan.digest()).readings()
+        except SafelearnError:  # another plan's, or damaged: no reference
+            return np.zeros((0, 6))
+        ref = np.full((len(plan.commands) - 1, 6), np.nan)
+        at = [m for m in range(len(plan.commands)) if plan.sample_of[m] >= 0]
+        for m, r in zip(at, records, strict=False):  # a journal's records: its samples'
+            if m > 0 and np.abs(r.q - plan.commands[m]).max() <= 1e-12:
+                ref[m - 1] = residuals(predict(self.model, Correction(), r.q[None]),
+                                       r.position[None], r.rotation[None])[0]
+        return ref
+
     def _start_tracker(self) -> Tracker:
         """The correction is 0 for the arm the model was fitted to, as far as the campaign's
         validation readings tell: their whitened information plus the prior's, each
         reading off unseen by at most its residual plus what noise hides."""
         zero = Correction()
-        if not self.validation:
+        held = [r for r in self.validation if r.role != VIA]  # the validation poses'
+        if not held:
             return Tracker.start(zero.vector, self.info0, self.info0, WINDOW, weak=self.weak)
-        q = np.array([r.q for r in self.validation])
+        q = np.array([r.q for r in held])
         H = jacobian(self.model, zero, q) / self.scales[None, :, None]
-        e = residuals(predict(self.model, zero, q), np.array([r.position for r in
-                                                              self.validation]),
-                      np.array([r.rotation for r in self.validation])) / self.scales
+        e = residuals(predict(self.model, zero, q), np.array([r.position for r in held]),
+                      np.array([r.rotation for r in held])) / self.scales
         return Tracker.start(zero.vector, np.einsum("nik,nil->kl", H, H) + self.info0,
                              self.info0, WINDOW, H=H,
                              off=np.linalg.norm(e, axis=1) + HIDE6, weak=self.weak)

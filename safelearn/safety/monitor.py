@@ -14,13 +14,23 @@ noise) and the orientation by at most
 
 (small rotation errors of the six joints add, in quadrature for the random parts
 and linearly for the bounded gear error; lengths and the tool do not turn the
-tool). A reading outside either bound disproves the belief every motion was
-certified with: a **protective stop** before the next command.
+tool). The wrist point, which the plan's wrist and forearm bodies were certified around
+with a bound of their own (the same rule for the wrist, far tighter than the tool
+point's under a probe's belief), is seen in every reading too, as X - R (t - w) with the
+tool vector t the plan predicts with and w the wrist in the flange's frame (the last
+link's a6, d6, alpha6: constant): it may be off its predicted place by at most
+
+    b_wrist = drift_bound(wrist) + sigmas sqrt(tool^2 + 2 length^2 + twist^2 |w|^2)
+              + reading noise + |t - w| sigmas sqrt(3) sigma_r
+
+(the uncertainty of t - w: the tool's and the last link's, and the reading's position and
+rotation noise, the rotation carrying t - w). A reading outside any bound disproves the
+belief every motion was certified with: a **protective stop** before the next command.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -31,6 +41,9 @@ from ..rotation import geodesic
 from .collision import drift_bound
 from .scene import DriftPrior
 
+#: the DH frame whose origin is the wrist point (a4 = a5 = d5 = 0: frames 4 and 5 share it)
+WRIST_FRAME = 4
+
 
 @dataclass(frozen=True)
 class Envelope(JsonResult):
@@ -40,6 +53,7 @@ class Envelope(JsonResult):
     position_m: float
     orientation_rad: float
     source: str = "prior"
+    wrist_m: float | None = field(default=None, metadata={"omit_none": True})
 
     @classmethod
     def from_prior(cls, robot: Robot, prior: DriftPrior) -> Envelope:
@@ -48,12 +62,20 @@ class Envelope(JsonResult):
         pos += prior.reading_noise
         ori = prior.sigmas * np.sqrt(N_JOINTS * (prior.encoder**2 + prior.twist**2))
         ori += N_JOINTS * prior.transmission
-        return cls(float(pos), float(ori), prior.name)
+        w = wrist_in_flange(robot)
+        lever = float(np.linalg.norm(np.asarray(robot.tool, float) - w))
+        wrist = (drift_bound(robot, prior, WRIST_FRAME, np.zeros(3), 0.0, False)
+                 + prior.sigmas * float(np.sqrt(prior.tool**2 + 2 * prior.length**2
+                                                + prior.twist**2 * float(w @ w)))
+                 + prior.reading_noise + lever * prior.sigmas * np.sqrt(3.0)
+                 * prior.measurement_rad)
+        return cls(float(pos), float(ori), prior.name, float(wrist))
 
     @classmethod
     def from_json(cls, f: Fields) -> Envelope:
+        wrist = f.data.get("wrist_m")  # a plan made before the wrist was watched: none
         return cls(f.number("position_m", low=0.0), f.number("orientation_rad", low=0.0),
-                   f.string("source"))
+                   f.string("source"), None if wrist is None else f.number("wrist_m", low=0.0))
 
     def check(self, robot: Robot, obs: Observation,
               commanded: np.ndarray | None = None) -> Deviation:
@@ -75,7 +97,23 @@ class Envelope(JsonResult):
         elif not (dori <= self.orientation_rad):
             reason = (f"the tool is turned {dori:.3g} rad from where the {self.source} allows "
                       f"at most {self.orientation_rad:.3g} rad")
+        elif self.wrist_m is not None:
+            seen = obs.position - obs.rotation @ (np.asarray(robot.tool, float)
+                                                  - wrist_in_flange(robot))
+            dw = float(np.linalg.norm(seen - robot.wrist_center(q[None])[0]))
+            if not (dw <= self.wrist_m):
+                reason = (f"the wrist is {dw * 1e3:.1f} mm from where the {self.source} "
+                          f"allows at most {self.wrist_m * 1e3:.1f} mm (the tool point "
+                          f"{dpos * 1e3:.1f} mm, within its {self.position_m * 1e3:.1f} mm)")
+                return Deviation(False, dw, self.wrist_m, dori, self.orientation_rad, reason)
         return Deviation(not reason, dpos, self.position_m, dori, self.orientation_rad, reason)
+
+
+def wrist_in_flange(robot: Robot) -> np.ndarray:
+    """The wrist point in DH frame 6 (3,) m: constant, the last link's a6, d6 and alpha6
+    (the inverse of A6 applied to frame 5's origin, q6 aside)."""
+    T = robot.frames(np.zeros((1, N_JOINTS)))[0]
+    return T[N_JOINTS, :3, :3].T @ (T[WRIST_FRAME, :3, 3] - T[N_JOINTS, :3, 3])
 
 
 def _malformed(obs: Observation, commanded: np.ndarray) -> str:
