@@ -9,6 +9,7 @@ The public API (what a mission-prep script needs; everything else is internal)::
     summary = sl.relearn(robot, drift, sl.RelearnOptions(degree=1, knots=4), "run",
                          scene=scene)                 # plan, execute, fit, save run/
     model = sl.load_model("run")                      # model.solve(T) -> IKSolution
+    T = model.fk(q); J = model.jacobian(q)            # the learned forward model
     cert = sl.certify("run", scene)                   # task certificates (a scene or its name)
     sim = sl.simulate("run", scene, drift, certification=cert)
     sl.write_report("run", "run/report")
@@ -36,7 +37,7 @@ _EXPORTS = {
     "certify_workspace": "app", "RelearnSummary": "app",
     "check_scene": "scene_check", "Progress": "progress",
     "load_model": "model_io", "save_model": "model_io",
-    "IKSolution": "ik",
+    "IKSolution": "ik", "as_poses": "ik",
     "CertificationResult": "certificates", "Certificate": "certificates",
     "Figures": "certificates",
     "SimulationResult": "tasks",

@@ -79,6 +79,7 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 from scipy.special import erfc
 from scipy.stats import chi2
 from scipy.stats import f as f_dist
@@ -226,6 +227,24 @@ def forward_pose(model: DecomposedIK, q: np.ndarray) -> np.ndarray:
     T[:, :3, :3] = R
     T[:, :3, 3] = F[:, :3] + R @ model.v
     return T
+
+
+def forward_jacobian(model: DecomposedIK, q: np.ndarray, step: float = 1e-6) -> np.ndarray:
+    """The Jacobian of :func:`forward_pose` at q (n, 6) rad -> (n, 6, 6): the tool point's
+    (m/rad) and the rotation vector's in the base frame (rad/rad) derivative per joint, by
+    central differences of ``step`` rad (the learned functions are smooth trig sums:
+    their error is of order step^2 times the third derivative, far below the model's
+    own)."""
+    q = np.asarray(q, dtype=float).reshape(-1, 6)
+    J = np.empty((len(q), 6, 6))
+    for j in range(6):
+        dq = np.zeros(6)
+        dq[j] = step
+        Tp, Tm = forward_pose(model, q + dq), forward_pose(model, q - dq)
+        J[:, :3, j] = (Tp[:, :3, 3] - Tm[:, :3, 3]) / (2 * step)
+        turn = Rotation.from_matrix(Tp[:, :3, :3] @ np.swapaxes(Tm[:, :3, :3], 1, 2))
+        J[:, 3:, j] = turn.as_rotvec() / (2 * step)
+    return J
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,37 @@ class IKSolution:
     def ok(self) -> np.ndarray:
         return self.status == OK
 
+    @property
+    def joints(self) -> np.ndarray:
+        """``q`` (n, 6) rad with NaN rows where the pose was not solved (as the CLI's
+        solution CSV writes them): for a script that must not use a best-found guess."""
+        return np.where(self.ok[:, None], self.q, np.nan)
+
+    def __len__(self) -> int:
+        return len(self.q)
+
+    def __getitem__(self, index: int | slice | np.ndarray) -> IKSolution:
+        """The solutions of some poses (an int gives the one pose's, as a batch of 1)."""
+        if isinstance(index, (int, np.integer)):
+            index = slice(int(index), int(index) + 1 if index != -1 else None)
+        return IKSolution(self.q[index], self.status[index], self.residual_mm[index],
+                          self.residual_ori[index], self.branch[index])
+
+
+def as_poses(T: object) -> np.ndarray:
+    """Target poses as an (n, 4, 4) array (m): a (4, 4) or (n, 4, 4) array, or one or a list
+    of pose objects with a ``homogeneous`` (4, 4) matrix (pinocchio's SE3, spatialmath's
+    SE3 has ``A``) taken as a batch."""
+    def matrix(x: object) -> np.ndarray:
+        for name in ("homogeneous", "A"):
+            if hasattr(x, name) and not isinstance(x, np.ndarray):
+                return np.asarray(getattr(x, name), dtype=float)
+        return np.asarray(x, dtype=float)
+
+    if isinstance(T, (list, tuple)):
+        return np.array([matrix(x) for x in T], dtype=float).reshape(-1, 4, 4)
+    return matrix(T).reshape(-1, 4, 4)
+
 
 class IKSolver(Protocol):
     """Anything that solves target tool poses T (n, 4, 4) m: ``solve(T) -> IKSolution``."""

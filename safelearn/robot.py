@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import NotSphericalWrist
+from .errors import InputError, NotSphericalWrist
 from .fileio import Fields, as_vector, load_yaml_mapping, resolve_named
 from .resources import data_dir
 
@@ -194,6 +194,11 @@ def resolve_robot_path(name_or_path: str | Path) -> Path:
 
 def load_robot(name_or_path: str | Path) -> Robot:
     """Load and validate a robot YAML file (see robots/puma560.yaml for the format)."""
+    if Path(name_or_path).suffix.lower() == ".urdf":
+        raise InputError(name_or_path, None, "a URDF is not read as a robot here: the "
+                         "cross-point decomposition needs the arm's standard DH table and "
+                         "joint boxes, a robot YAML (see robots/puma560.yaml); `safelearn "
+                         "urdf` writes a URDF from a robot YAML, for other tools")
     path = resolve_robot_path(name_or_path)
     f = Fields(load_yaml_mapping(path), path)
     f.check_keys({"name", "description", "convention", "dh", "tool_mm", "limits_deg",

@@ -58,6 +58,25 @@ def test_certificates_learned_certified_nominal_refused(run, tmp_path, capsys):
     assert "insert_slot3" in text and "REFUSED" in text and "CERTIFIED" in text
 
 
+def test_scripts_get_json_on_stdout_and_quiet_gives_one_line(run, tmp_path, capsys):
+    """certify --json prints the document it writes (progress on stderr only); --quiet the
+    summary line alone; simulate --json likewise."""
+    out = tmp_path / "cert.json"
+    capsys.readouterr()
+    assert main(["certify", str(run), "--scene", "station_rack", "--tasks", "insert_slot1",
+                 "--out", str(out), "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed == json.loads(out.read_text())
+    assert main(["certify", str(run), "--scene", "station_rack", "--tasks", "insert_slot1",
+                 "--out", str(out), "--quiet"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 1 and "learned model: 1/1 tasks certified" in lines[0]
+    sim = tmp_path / "sim.json"
+    assert main(["simulate", str(run), "--scene", "station_rack", "--deformation",
+                 str(GEOMETRIC), "--tasks", "insert_slot1", "--out", str(sim), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["summary"]["succeeded"] == 1
+
+
 def test_simulation_on_the_drifted_arm(run, tmp_path):
     out = tmp_path / "sim.json"
     assert main(["simulate", str(run), "--scene", "station_rack", "--deformation",
@@ -504,3 +523,44 @@ def test_the_demo_never_removes_a_users_files(tmp_path, capsys):
     (tmp_path / "file").write_text("x")
     with pytest.raises(SafelearnError, match="not a folder"):
         clear_demo_dir(tmp_path / "file")
+
+
+def test_the_api_gives_the_learned_forward_model_and_takes_pose_objects(run):
+    """The learned model's forward kinematics and Jacobian (model.fk, model.jacobian) equal
+    the drifted arm's (the degree-1 fit is exact for this geometric drift); an IKSolution
+    has a length and is indexed; ``joints`` is NaN where a pose was not solved; pose
+    objects with a ``homogeneous`` matrix (pinocchio's SE3) are taken, one or a list; a
+    URDF given as a robot says what to give instead."""
+    import safelearn as sl
+    from safelearn.sim.arm import SimulatedArm
+
+    model = sl.load_model(run)
+    scene = load_scene("station_rack")
+    arm = SimulatedArm(scene.mission_robot(load_robot("puma560")), load_deformation(GEOMETRIC))
+    rng = np.random.default_rng(4)
+    lo, hi = model.robot.ws_lower, model.robot.ws_upper
+    q = rng.uniform(lo + 0.1 * (hi - lo), hi - 0.1 * (hi - lo), (5, 6))
+    T = model.fk(q)
+    assert np.abs(T - arm.true_pose(q)).max() < 1e-7
+    J = model.jacobian(q)
+    h = 1e-6
+    for j in range(6):
+        dq = np.zeros(6)
+        dq[j] = h
+        fd = (arm.true_pose(q + dq)[:, :3, 3] - arm.true_pose(q - dq)[:, :3, 3]) / (2 * h)
+        assert np.abs(J[:, :3, j] - fd).max() < 1e-5
+    far = T[:2].copy()
+    far[1, :3, 3] += [5.0, 0, 0]  # 5 m away: unreachable
+    sol = model.solve(far)
+    assert len(sol) == 2 and len(sol[0]) == 1 and list(sol[1:].ok) == [False]
+    assert np.isfinite(sol.joints[0]).all() and np.isnan(sol.joints[1]).all()
+
+    class SE3:  # the shape of pinocchio's: a homogeneous matrix
+        def __init__(self, M):
+            self.homogeneous = M
+
+    one, batch = model.solve(SE3(T[0])), model.solve([SE3(M) for M in T[:3]])
+    assert len(one) == 1 and len(batch) == 3
+    assert np.allclose(one.q, model.solve(T[0]).q) and np.allclose(batch.q, model.solve(T[:3]).q)
+    with pytest.raises(InputError, match="a URDF is not read as a robot"):
+        load_robot("robots/puma560.urdf")

@@ -135,6 +135,28 @@ NOISE.add_argument("--noise-rad", type=float, default=0.0,
                    help="std of the simulated orientation reading noise per axis, rad "
                         "(default 0)")
 
+SCRIPT = _parent()
+SCRIPT.add_argument("--json", action="store_true",
+                    help="print the result's JSON document on stdout instead of its text "
+                         "(the file written holds the same; progress stays on stderr)")
+SCRIPT.add_argument("--quiet", action="store_true",
+                    help="print only the result's last line (its summary)")
+
+
+def say(args: argparse.Namespace, text: str, doc: dict, wrote: str) -> None:
+    """A command's result on stdout: its ``text`` and where it ``wrote`` it, or with
+    ``--json`` the JSON ``doc``, or with ``--quiet`` the text's last line."""
+    import json
+
+    if getattr(args, "json", False):
+        print(json.dumps(doc, indent=2, default=str))  # as the file: Infinity where unbounded
+    elif getattr(args, "quiet", False):
+        print(text.rstrip().splitlines()[-1] if text.strip() else wrote)
+    else:
+        print(text)
+        print(wrote)
+
+
 GRIDS = _parent()
 GRIDS.add_argument("--basis", default="trig", choices=["psom", "trig"],
                    help="function representation (default trig)")

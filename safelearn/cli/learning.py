@@ -5,7 +5,19 @@ from __future__ import annotations
 
 import argparse
 
-from .base import GRIDS, NOISE, ROBOT, SCENE, SEED, command, faults, out, show_obstacles
+from .base import (
+    GRIDS,
+    NOISE,
+    ROBOT,
+    SCENE,
+    SCRIPT,
+    SEED,
+    command,
+    faults,
+    out,
+    say,
+    show_obstacles,
+)
 
 
 def _cmd_relearn(args: argparse.Namespace) -> int:
@@ -30,8 +42,7 @@ def _cmd_relearn(args: argparse.Namespace) -> int:
                           resume=args.resume, progress=Progress(),
                           accept_changes=args.accept_changes, arm_at=args.arm_at,
                           faults=[parse_fault(f) for f in args.fault or []])
-    print(summary.text())
-    print(f"model, journal and summary in {args.out}/")
+    say(args, summary.text(), summary.to_json(), f"model, journal and summary in {args.out}/")
     return 0
 
 
@@ -66,7 +77,7 @@ def add(sub: argparse._SubParsersAction) -> None:
                 "decomposition with the trig basis of degree 2 on 5 knots per axis (exact for "
                 "geometric drift, captures transmission error). With reading noise the plan "
                 "reads again the theta knots where the fit would spread it most (at most 30 "
-                "readings).", (ROBOT, GRIDS, NOISE, SEED))
+                "readings).", (ROBOT, GRIDS, NOISE, SEED, SCRIPT))
     p.add_argument("--deformation", help="deformation NAME or YAML of the simulated arm "
                    "(default: none, the nominal arm)")
     p.add_argument("--scene", help="scene name or YAML (default: open, the arm on its deck; "

@@ -13,11 +13,13 @@ from .base import (
     ROBOT,
     RUN_DIR,
     SCENE,
+    SCRIPT,
     SEED,
     command,
     creep,
     faults,
     out,
+    say,
     show_obstacles,
 )
 
@@ -34,8 +36,7 @@ def _cmd_certify(args: argparse.Namespace) -> int:
         whole = app.certify_workspace(args.run_dir, load_scene(args.scene), progress=Progress(),
                                       offset_mm=args.offset_mm, angle_deg=args.angle_deg)
         whole.save(args.out)
-        print(whole.text())
-        print(f"wrote {args.out}")
+        say(args, whole.text(), whole.to_json(), f"wrote {args.out}")
         return 0
     ws = None
     if args.ws:
@@ -45,8 +46,7 @@ def _cmd_certify(args: argparse.Namespace) -> int:
     result = app.certify(args.run_dir, load_scene(args.scene), args.tasks, progress=Progress(),
                          workspace=ws)
     json_path, txt = result.save(args.out)
-    print(result.text())
-    print(f"wrote {json_path} and {txt}")
+    say(args, result.text(), result.to_json(), f"wrote {json_path} and {txt}")
     return 0
 
 
@@ -64,8 +64,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                           faults=[parse_fault(f) for f in args.fault or []],
                           progress=Progress())
     result.save(args.out)
-    print(result.text())
-    print(f"wrote {args.out}")
+    say(args, result.text(), result.to_json(), f"wrote {args.out}")
     return 0
 
 
@@ -144,7 +143,7 @@ def add(sub: argparse._SubParsersAction) -> None:
                 "and compare lateral and angular errors with the tolerances. Every waypoint's "
                 "reading is watched against the certified model's prediction (the "
                 "certificate's bound plus the reading's noise): one outside stops that task.",
-                (RUN_DIR, SCENE, REAL_ARM))
+                (RUN_DIR, SCENE, REAL_ARM, SCRIPT))
     p.add_argument("--tasks", "--task", dest="task", nargs="+",
                    help="task names (default: all), e.g. insert_slot3")
     p.add_argument("--cert", help="CERT.json from `safelearn certify`: run exactly its joint "
@@ -202,7 +201,7 @@ def _add_certify(sub: argparse._SubParsersAction) -> None:
                 "For every card task of the scene: solve its waypoints, check limits, "
                 "singularities, continuity, the error bound against the tolerances and the "
                 "clearance with the card attached; the nominal model is certified the same "
-                "way. Writes CERT.json and CERT.txt.", (RUN_DIR, SCENE))
+                "way. Writes CERT.json and CERT.txt.", (RUN_DIR, SCENE, SCRIPT))
     p.add_argument("--tasks", nargs="+", help="task names (default: all), e.g. insert_slot3")
     p.add_argument("--workspace", action="store_true",
                    help="certify the rack's whole workspace instead, cell by cell: every "

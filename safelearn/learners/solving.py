@@ -29,7 +29,7 @@ import numpy as np
 
 from ..analytic import ClosedForm, wrap_into
 from ..grid import full_grid, nearest_knots
-from ..ik import OK, UNREACHABLE, IKSolution
+from ..ik import OK, UNREACHABLE, IKSolution, as_poses
 from ..representation import Representation
 from ..robot import Robot
 from ..rotation import components, nearest_rotation, project_so3
@@ -202,15 +202,32 @@ class DecomposedIK:
             seeds = np.concatenate([first.s[:, None, :], seeds], axis=1)
         return seeds
 
+    def fk(self, q: np.ndarray) -> np.ndarray:
+        """The learned forward model: the tool pose X*(theta) + Omega v, Omega =
+        Omega0(theta)^T G(nu), at joints q (n, 6) rad -> (n, 4, 4) m
+        (bounds.forward_pose)."""
+        from ..bounds import forward_pose
+
+        return forward_pose(self, q)
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """The learned forward model's Jacobian at q (n, 6) -> (n, 6, 6): the tool point
+        (m/rad, rows 0-2) and the rotation vector in the base frame (rad/rad, rows 3-5)
+        per joint (bounds.forward_jacobian)."""
+        from ..bounds import forward_jacobian
+
+        return forward_jacobian(self, q)
+
     def solve(self, T: np.ndarray) -> IKSolution:
-        """IK of target tool poses T (n, 4, 4) m -> :class:`IKSolution`.
+        """IK of target tool poses T (n, 4, 4) m (or pose objects with a ``homogeneous``
+        matrix, pinocchio's SE3, one or a list: ik.as_poses) -> :class:`IKSolution`.
 
         X* by (1); theta by (2) and nu by (4)-(5), from the nominal closed form when the
         robot has one (its branches tried in the order of their start's distance from the
         middle of the workspace, the first that converges within tolerance taken), else,
         and for the poses that leaves unsolved, by the best-match search (:meth:`_search`).
         """
-        T = np.asarray(T, dtype=float).reshape(-1, 4, 4)
+        T = as_poses(T)  # an array, or pose objects (pinocchio's SE3) as a batch
         fast = self._single  # the same algorithm for one pose, or compiled for all
         if fast is not None and len(T) == 1:
             one = fast.solve(T[0])
