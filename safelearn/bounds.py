@@ -79,7 +79,6 @@ from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 from scipy.special import erfc
 from scipy.stats import chi2
 from scipy.stats import f as f_dist
@@ -87,6 +86,7 @@ from scipy.stats import f as f_dist
 from .basis import TrigModel
 from .learners import DecomposedIK
 from .learners.fitting import resolution, undetected_rotation_error
+from .learners.forward import forward_pose
 from .records import VIA, Record, stack
 from .rotation import geodesic, project_so3
 
@@ -213,38 +213,6 @@ def influence_angles(A: np.ndarray, hk: np.ndarray | None = None) -> np.ndarray:
         d = nn[:, None] + A**2 * w[None, :]  # (n, N)
         cos = (dot[:, None] + A[:-1] * A[1:] * w[None, :]) / np.sqrt(d[:-1] * d[1:] + 1e-300)
     return np.sum(np.arccos(np.clip(cos, -1.0, 1.0)), axis=0)
-
-
-def forward_pose(model: DecomposedIK, q: np.ndarray) -> np.ndarray:
-    """The learned model's forward kinematics: X = X*(theta) + Omega v with
-    Omega = Omega0(theta)^T G(nu). (n, 6) -> (n, 4, 4)."""
-    q = np.asarray(q, dtype=float).reshape(-1, 6)
-    F = model.f.value(q[:, :3])
-    omega0 = project_so3(F[:, 3:12].reshape(-1, 3, 3))
-    G = project_so3(model.g.value(q[:, 3:]).reshape(-1, 3, 3))
-    R = np.swapaxes(omega0, 1, 2) @ G
-    T = np.tile(np.eye(4), (len(q), 1, 1))
-    T[:, :3, :3] = R
-    T[:, :3, 3] = F[:, :3] + R @ model.v
-    return T
-
-
-def forward_jacobian(model: DecomposedIK, q: np.ndarray, step: float = 1e-6) -> np.ndarray:
-    """The Jacobian of :func:`forward_pose` at q (n, 6) rad -> (n, 6, 6): the tool point's
-    (m/rad) and the rotation vector's in the base frame (rad/rad) derivative per joint, by
-    central differences of ``step`` rad (the learned functions are smooth trig sums:
-    their error is of order step^2 times the third derivative, far below the model's
-    own)."""
-    q = np.asarray(q, dtype=float).reshape(-1, 6)
-    J = np.empty((len(q), 6, 6))
-    for j in range(6):
-        dq = np.zeros(6)
-        dq[j] = step
-        Tp, Tm = forward_pose(model, q + dq), forward_pose(model, q - dq)
-        J[:, :3, j] = (Tp[:, :3, 3] - Tm[:, :3, 3]) / (2 * step)
-        turn = Rotation.from_matrix(Tp[:, :3, :3] @ np.swapaxes(Tm[:, :3, :3], 1, 2))
-        J[:, 3:, j] = turn.as_rotvec() / (2 * step)
-    return J
 
 
 @dataclass(frozen=True)

@@ -33,3 +33,21 @@ def test_readme_python_example_runs(tmp_path):
     numbers = json.loads((report / "report.json").read_text())
     assert numbers["certify_summary"]["learned_certified"] == 16  # read from run/cert.json
     assert numbers["simulation"]["succeeded"] == 16
+
+
+def test_the_readmes_figures_blocks_are_the_reports(tmp_path):
+    """Every figures block of the README is what the committed reports give
+    (safelearn.bench.readme); a report that changes and a README that does not fail here.
+    The check is not vacuous: a changed figure in a copy of the README is flagged, and
+    writing the blocks anew mends it."""
+    from safelearn.bench.readme import main, stale
+
+    text = (ROOT / "README.md").read_text()
+    assert "<!-- figures:certify -->" in text
+    assert stale(text, ROOT / "reports") == []
+    copy = tmp_path / "README.md"
+    copy.write_text(text.replace("| 0.05 mm | 200 |", "| 0.05 mm | 199 |", 1))
+    assert stale(copy.read_text(), ROOT / "reports") == ["certify"]
+    assert main([str(copy), "--reports", str(ROOT / "reports"), "--check"]) == 1
+    assert main([str(copy), "--reports", str(ROOT / "reports")]) == 0
+    assert copy.read_text() == text

@@ -205,16 +205,16 @@ class DecomposedIK:
     def fk(self, q: np.ndarray) -> np.ndarray:
         """The learned forward model: the tool pose X*(theta) + Omega v, Omega =
         Omega0(theta)^T G(nu), at joints q (n, 6) rad -> (n, 4, 4) m
-        (bounds.forward_pose)."""
-        from ..bounds import forward_pose
+        (learners.forward)."""
+        from .forward import forward_pose
 
         return forward_pose(self, q)
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """The learned forward model's Jacobian at q (n, 6) -> (n, 6, 6): the tool point
         (m/rad, rows 0-2) and the rotation vector in the base frame (rad/rad, rows 3-5)
-        per joint (bounds.forward_jacobian)."""
-        from ..bounds import forward_jacobian
+        per joint (learners.forward)."""
+        from .forward import forward_jacobian
 
         return forward_jacobian(self, q)
 
