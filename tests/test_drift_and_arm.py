@@ -195,3 +195,25 @@ def test_a_slipped_joint_reads_as_a_real_encoder_that_slipped():
     edge[1] = robot.upper[1] - np.radians(0.1)
     fresh.move(edge)
     assert np.allclose(fresh.read().q, edge, atol=1e-12)
+
+
+def test_a_link_that_grows_changes_the_arm_from_its_movement_on():
+    """grow:CMD:LINK:MM: before movement CMD the arm is the drift it was given; from CMD on
+    link LINK's d is MM longer (the wrist moves by that along the link's axis), the
+    readings report the commanded joints; a resumed arm (read) is the grown one."""
+    from safelearn.robot import load_robot
+    from safelearn.sim.faults import FaultyArm, parse_fault
+
+    robot = load_robot("puma560")
+    drift = load_deformation("puma560_drift_geometric")
+    arm = FaultyArm(SimulatedArm(robot, drift, at=robot.home), [parse_fault("grow:2:4:31")])
+    plain = SimulatedArm(robot, drift, at=robot.home)
+    q = robot.home + 0.1
+    for k in range(4):
+        a, b = arm.move(q), plain.move(q)
+        gap = float(np.linalg.norm(a.position - b.position))
+        assert (gap < 1e-12) if k < 2 else (0.03 < gap < 0.032), (k, gap)
+        assert np.array_equal(a.q, q)
+    assert float(np.linalg.norm(arm.read().position - plain.read().position)) > 0.03
+    with pytest.raises(InputError):
+        parse_fault("grow:2:7:31")

@@ -189,4 +189,6 @@ def faults(p: argparse.ArgumentParser, counts: str, letter: str = "CMD") -> None
                         f"outlier:{letter}:DX,DY,DZ[:RX,RY,RZ] (the reading at {letter} off by "
                         f"that, mm, and turned by that rotation vector, rad), "
                         f"slip:{letter}:JOINT:DEG (joint JOINT really DEG off from {letter} "
-                        f"on), stall:{letter} (no answer at {letter}); {letter} counts {counts}")
+                        f"on), stall:{letter} (no answer at {letter}), grow:{letter}:LINK:MM "
+                        f"(link LINK's d really MM longer from {letter} on: the arm changes "
+                        f"silently); {letter} counts {counts}")

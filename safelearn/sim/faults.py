@@ -7,6 +7,9 @@
     slip:CMD:JOINT:DEG     from movement CMD on, joint JOINT (1-6) really sits DEG off the
                            command (an encoder slip); readings report the command
     stall:CMD              the arm does not answer at movement CMD (nothing moves)
+    grow:CMD:LINK:MM       from movement CMD on, link LINK's d (DH, 1-6) is MM longer: the
+                           arm's geometry changes silently during the campaign (after the
+                           probe, say), as no resume with --accept-changes would tell
 
 CMD counts the movements of this run from 0: the probe's first (RUN_DIR/probe/), then the
 campaign's (without the probe, or with --plan, the command index of a fresh campaign).
@@ -15,19 +18,21 @@ campaign's (without the probe, or with --plan, the command index of a fresh camp
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from dataclasses import replace as dc_replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ..arm import Observation
+from ..deformation import Deformation
 from ..errors import InputError, SafetyStop
 from ..robot import DEG, MM, N_JOINTS
 
 if TYPE_CHECKING:
     from .arm import SimulatedArm
 
-KINDS = ("outlier", "slip", "stall")
+KINDS = ("outlier", "slip", "stall", "grow")
 
 
 class ArmStalled(SafetyStop):
@@ -38,7 +43,8 @@ class ArmStalled(SafetyStop):
 @dataclass(frozen=True)
 class Fault:
     """One fault: ``kind``, the movement ``at`` which it starts, and its ``value``: the
-    reading offset (3,) m (outlier) or the joint offset (6,) rad (slip); ``turn`` (3,) rad:
+    reading offset (3,) m (outlier), the joint offset (6,) rad (slip) or the links' d change
+    (6,) m (grow); ``turn`` (3,) rad:
     an outlier's rotation vector (base frame), applied to the reading's orientation."""
 
     kind: str
@@ -48,14 +54,15 @@ class Fault:
 
 
 def parse_fault(spec: str) -> Fault:
-    """``outlier:CMD:DX,DY,DZ[:RX,RY,RZ]`` | ``slip:CMD:JOINT:DEG`` | ``stall:CMD`` (see the
-    module)."""
+    """``outlier:CMD:DX,DY,DZ[:RX,RY,RZ]`` | ``slip:CMD:JOINT:DEG`` | ``stall:CMD`` |
+    ``grow:CMD:LINK:MM`` (see the module)."""
     parts = spec.split(":")
     kind = parts[0]
-    shapes = {"outlier": (3, 4), "slip": (4,), "stall": (2,)}
+    shapes = {"outlier": (3, 4), "slip": (4,), "stall": (2,), "grow": (4,)}
     if kind not in KINDS or len(parts) not in shapes[kind]:
         raise InputError(None, "--fault", f"{spec!r}: expected outlier:CMD:DX,DY,DZ (mm) "
-                         "[:RX,RY,RZ (rad)], slip:CMD:JOINT:DEG or stall:CMD")
+                         "[:RX,RY,RZ (rad)], slip:CMD:JOINT:DEG, stall:CMD or "
+                         "grow:CMD:LINK:MM")
     turn = np.zeros(3)
     try:
         at = int(parts[1])
@@ -68,18 +75,19 @@ def parse_fault(spec: str) -> Fault:
             if value.shape != (3,) or turn.shape != (3,) or not np.all(np.isfinite(value)) \
                     or not np.all(np.isfinite(turn)) or np.linalg.norm(turn) >= np.pi:
                 raise ValueError
-        elif kind == "slip":
-            joint, deg = int(parts[2]), float(parts[3])
-            if not 1 <= joint <= N_JOINTS or not np.isfinite(deg):
+        elif kind in ("slip", "grow"):
+            joint, amount = int(parts[2]), float(parts[3])
+            if not 1 <= joint <= N_JOINTS or not np.isfinite(amount) or \
+                    (kind == "grow" and abs(amount) > 1000):
                 raise ValueError
             value = np.zeros(N_JOINTS)
-            value[joint - 1] = deg * DEG
+            value[joint - 1] = amount * (DEG if kind == "slip" else MM)
         else:
             value = np.zeros(0)
     except ValueError:
         raise InputError(None, "--fault", f"{spec!r}: CMD must be a movement index >= 0, "
-                         "offsets finite numbers (a rotation under pi rad), JOINT 1..6"
-                         ) from None
+                         "offsets finite numbers (a rotation under pi rad), JOINT and LINK "
+                         "1..6, a growth under 1000 mm") from None
     return Fault(kind, at, value, turn)
 
 
@@ -107,9 +115,11 @@ def reading_turn(faults: list[Fault], k: int) -> np.ndarray:
 
 
 def acting(faults: list[Fault], k: int) -> bool:
-    """Does any fault act on movement ``k`` (a stall or an outlier there, a slip since)?"""
+    """Does any fault act on movement ``k`` (a stall or an outlier there, a slip or a
+    growth since)?"""
     return stalled(faults, k) or any(f.kind == "outlier" and f.at == k
-                                     or f.kind == "slip" and k >= f.at for f in faults)
+                                     or f.kind in ("slip", "grow") and k >= f.at
+                                     for f in faults)
 
 
 class FaultyArm:
@@ -119,12 +129,27 @@ class FaultyArm:
         self.arm, self.faults = arm, list(faults)
         self.robot = arm.robot
         self._commanded: np.ndarray | None = None  # the joints last commanded (move)
+        self._base = arm.deformation  # the drift before any grow fault
+        self._grown = np.zeros(N_JOINTS)
 
     def __getattr__(self, name: str) -> Any:  # the inner arm's: movements, q, read, off_plan, ...
         return getattr(self.arm, name)
 
+    def _grow(self, k: int) -> None:
+        """From movement ``k`` on, the links' d of every grow fault started by then (the
+        simulated arm's drift changed once, when the first such movement comes)."""
+        dd = sum((f.value for f in self.faults if f.kind == "grow" and k >= f.at),
+                 np.zeros(N_JOINTS))
+        if not np.any(dd) or np.array_equal(dd, self._grown):
+            return
+        self._grown = dd
+        drift = Deformation() if self._base is None else self._base
+        self.arm.change_drift(dc_replace(drift, dd=np.asarray(drift.dd, float) + dd,
+                                         source=None))
+
     def move(self, q: np.ndarray) -> Observation:
         k = self.arm.movements
+        self._grow(k)
         if stalled(self.faults, k):
             raise ArmStalled(f"the arm did not answer command {k}: nothing more was sent "
                              "(resume when it answers)")
@@ -140,6 +165,7 @@ class FaultyArm:
         """Where the arm rests, as a real arm whose joint slipped reports it: its encoders
         read the joints it was commanded to (the slip is what they do not see), the pose
         is the true one (no reading fault: those are of a movement's reading)."""
+        self._grow(max(self.arm.movements - 1, 0))  # as it is after the last movement
         obs = self.arm.read()
         q = obs.q if self._commanded is None else self._commanded.copy()  # before any
         # movement the arm rests where it was put, unslipped
