@@ -186,13 +186,26 @@ def test_one_bad_reading_over_a_path_holds_its_rate_with_the_tube_quantile(desig
         c = A - A[:, i:i + 1] * (H[i] - np.eye(N)[i])[None, :] / (1 - hk[i])
         assert np.isclose(angles[i], influence_angles(c), rtol=1e-9, atol=1e-12)
     k = tube_quantile(angles, RISK, len(A))
+    passed, missed = _one_bad_reading(design, A, h, k, rng, sigma, lambda E: np.full(DRAWS,
+                                                                                    sigma))
+    assert passed > DRAWS / 4
+    assert missed <= _most(RISK, passed)
+
+
+def _one_bad_reading(design, A, h, k, rng, sigma, sigma_of):
+    """Draws of noise ``sigma`` with the reading of largest weight on the path biased by
+    up to its check's size: of the draws that pass the check, how many have the fit's
+    largest error over the path beyond the term of noise and one bad reading (at sigma
+    ``sigma_of(residuals)`` per draw, quantiles ``k``). -> (passed, missed)"""
+    hk, N = design["hk"], A.shape[1]
     bad = int(np.argmax(np.abs(A).max(axis=0)))
     eps = rng.normal(0.0, sigma, (N, 3, DRAWS))
     size = rng.uniform(0.5, 1.0, DRAWS) * OUTLIER_SIGMAS * sigma / np.sqrt(1 - hk[bad])
     direction = rng.normal(size=(3, DRAWS))
     Y = eps.copy()
     Y[bad] += direction / np.linalg.norm(direction, axis=0) * size
-    _, loo = _fit(design, Y)
+    E, loo = _fit(design, Y)
+    s = sigma_of(E)
     err = np.linalg.norm(np.einsum("nj,jkd->nkd", A, Y), axis=1).max(axis=0)
     passed = missed = 0
     for d in range(DRAWS):
@@ -200,9 +213,8 @@ def test_one_bad_reading_over_a_path_holds_its_rate_with_the_tube_quantile(desig
         if np.any(loo[:, d] > tau):
             continue
         passed += 1
-        missed += bool(err[d] > noise_and_reading(A, h, hk, loo[:, d], 0.0, sigma, k).max())
-    assert passed > DRAWS / 4
-    assert missed <= _most(RISK, passed)
+        missed += bool(err[d] > noise_and_reading(A, h, hk, loo[:, d], 0.0, s[d], k).max())
+    return passed, missed
 
 
 def test_the_shared_reference_noise_is_inside_the_orientation_term(design):
@@ -377,24 +389,10 @@ def test_one_bad_reading_holds_its_rate_with_sigma_estimated(design):
     rng = np.random.default_rng(9)
     A, h = _path(design)
     hk, dof = design["hk"], design["dof"]
-    N, sigma = A.shape[1], 1e-4
+    sigma = 1e-4
     k = studentised_tube_quantile(influence_angles(A, hk), RISK, len(A), dof - 1)
-    bad = int(np.argmax(np.abs(A).max(axis=0)))
-    eps = rng.normal(0.0, sigma, (N, 3, DRAWS))
-    size = rng.uniform(0.5, 1.0, DRAWS) * OUTLIER_SIGMAS * sigma / np.sqrt(1 - hk[bad])
-    direction = rng.normal(size=(3, DRAWS))
-    Y = eps.copy()
-    Y[bad] += direction / np.linalg.norm(direction, axis=0) * size
-    E, loo = _fit(design, Y)
-    sigma_hat = np.sqrt(np.sum(E**2, axis=0).max(axis=0) / (dof - 1))
-    err = np.linalg.norm(np.einsum("nj,jkd->nkd", A, Y), axis=1).max(axis=0)
-    passed = missed = 0
-    for d in range(DRAWS):
-        tau = OUTLIER_SIGMAS * reading_sigma(hk, loo[:, d], 0.0) / np.sqrt(1 - hk)
-        if np.any(loo[:, d] > tau):
-            continue
-        passed += 1
-        term = noise_and_reading(A, h, hk, loo[:, d], 0.0, sigma_hat[d], k).max()
-        missed += bool(err[d] > term)
+    passed, missed = _one_bad_reading(
+        design, A, h, k, rng, sigma,
+        lambda E: np.sqrt(np.sum(E**2, axis=0).max(axis=0) / (dof - 1)))
     assert passed > DRAWS / 4
     assert missed <= _most(RISK, passed)
