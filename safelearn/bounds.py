@@ -159,13 +159,13 @@ def _studentised_table(risk: float, points: int, dof: int) -> tuple[np.ndarray, 
     # risk decreases in s, so the sum over bins is an upper bound of the integral
     s = np.sqrt(chi2.ppf(_BIN_EDGES[:-1], dof) / dof)  # (M,)
     w = np.diff(_BIN_EDGES)
-    L = _LENGTHS[:, None, None]
+    L = _LENGTHS[:, None]
 
     def risk_at(u: np.ndarray) -> np.ndarray:  # (K,) -> (K,)
         x = u[:, None] * s[None, :]
         p1 = chi3_sf(x)
         cond = np.minimum(np.minimum(1.0, points * p1),
-                          p1 + L[:, 0] * x * x * np.exp(-x * x / 2.0) / np.pi)
+                          p1 + L * x * x * np.exp(-x * x / 2.0) / np.pi)
         return cond @ w
 
     lo = np.full(len(_LENGTHS), float(np.sqrt(3.0 * f_dist.isf(risk, 3, dof))))

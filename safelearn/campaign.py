@@ -58,8 +58,7 @@ def _line(m: int, i: int | None, r: Record | None, kind: str = "obs",
     if r is None:  # a via point: its reading too (``obs``), checked as every one
         return json.dumps({"type": "move", "m": m, **_reading(obs)}) + "\n"
     return json.dumps({"type": kind, "m": m, "i": i, "role": r.role, "knot": r.knot,
-                       "q": _floats(r.q), "position": _floats(r.position),
-                       "rotation": _floats(r.rotation.ravel())}) + "\n"
+                       **_reading(r)}) + "\n"
 
 
 @dataclass(frozen=True, eq=False)
@@ -411,11 +410,7 @@ def remeasure(arm: Arm, plan: TraversalPlan, run_dir: str | Path, index: int,
         if not deviation.inside:
             _stop(fh, journal.last + 1, deviation, obs)
         rec = Record.of(Sample(was.role, was.knot, was.q), obs)
-        if kind == "via_again":
-            append_text(fh, json.dumps({"type": kind, "m": journal.last, "i": index,
-                                        **_reading(obs), "q": _floats(was.q)}) + "\n")
-        else:
-            append_text(fh, _line(journal.last, index, rec, kind))
+        append_text(fh, _line(journal.last, index, rec, kind))
     return rec
 
 
@@ -457,9 +452,9 @@ def _floats(a: np.ndarray) -> list[float]:
     return [float(x) for x in a]
 
 
-def _reading(obs: Observation | None) -> dict:
-    """The journal's fields of a reading that is no learning observation (a via point's,
-    a motion's back onto the plan): its joints, position and rotation ({} without one)."""
+def _reading(obs: Observation | Record | None) -> dict:
+    """The journal's fields of a reading (an observation, or a record's): its joints,
+    position and rotation ({} without one)."""
     if obs is None:
         return {}
     return {"q": _floats(obs.q), "position": _floats(obs.position),

@@ -49,7 +49,7 @@ class IKSolution:
     def __getitem__(self, index: int | slice | np.ndarray) -> IKSolution:
         """The solutions of some poses (an int gives the one pose's, as a batch of 1)."""
         if isinstance(index, (int, np.integer)):
-            index = slice(int(index), int(index) + 1 if index != -1 else None)
+            index = np.array([int(index)])
         return IKSolution(self.q[index], self.status[index], self.residual_mm[index],
                           self.residual_ori[index], self.branch[index])
 

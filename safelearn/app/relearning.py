@@ -126,9 +126,8 @@ def _refuse_a_stale_belief(run_info: dict, *journals: Journal | None) -> None:
     which no longer holds (a drift that grows after the probe stays inside the belief's
     envelope and takes the wrist inside a margin): nothing is sent, the arm is probed
     again in a new run. Another noise or seed is accepted (the belief still holds)."""
-    for j in journals:
-        was = None if j is None else (j.header.get("run") or {}).get("deformation")
-        if j is not None and was != run_info.get("deformation"):
+    for j in (j for j in journals if j is not None):
+        if (j.header.get("run") or {}).get("deformation") != run_info.get("deformation"):
             raise SafelearnError(
                 "the arm's drift changed since the probe (--accept-changes with another "
                 "--deformation): the campaign was planned and is watched with the probe's "

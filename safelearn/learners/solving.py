@@ -35,6 +35,7 @@ from ..robot import Robot
 from ..rotation import components, nearest_rotation, project_so3
 from ..search import KinematicFunction, MatchResult, best_match, levenberg_marquardt
 from .config import DecomposedConfig
+from .forward import forward_jacobian, forward_pose
 from .functions import NominalNu, NominalTheta, Residual, residual_forms
 from .newton import (
     POS_C,
@@ -206,16 +207,12 @@ class DecomposedIK:
         """The learned forward model: the tool pose X*(theta) + Omega v, Omega =
         Omega0(theta)^T G(nu), at joints q (n, 6) rad -> (n, 4, 4) m
         (learners.forward)."""
-        from .forward import forward_pose
-
         return forward_pose(self, q)
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """The learned forward model's Jacobian at q (n, 6) -> (n, 6, 6): the tool point
         (m/rad, rows 0-2) and the rotation vector in the base frame (rad/rad, rows 3-5)
         per joint (learners.forward)."""
-        from .forward import forward_jacobian
-
         return forward_jacobian(self, q)
 
     def solve(self, T: np.ndarray) -> IKSolution:

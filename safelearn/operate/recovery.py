@@ -129,7 +129,7 @@ class Recovery(Motions):
                              np.array([o.position for o in fitted]),
                              np.array([o.rotation for o in fitted]), self.scales, self.info0,
                              pose=np.repeat(np.arange(len(reps)), reps)[at_knot],
-                             reference=self._probe_reference(plan))
+                             reference=self.probe_reference)
         self.campaigns.append({"movement": start, "cycle": cycle,
                                "movements": self.arm.movements - start,
                                "fitted_readings": len(fitted),

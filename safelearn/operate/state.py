@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass, replace
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -89,7 +90,6 @@ class State:
         self.allowance = (REISSUE_M + CUSUM_K * self.scales[0],
                           REISSUE_RAD + CUSUM_K * self.scales[3])
         self.probe = self._probe()
-        self._reference: np.ndarray | None = None  # the probe's residuals (_probe_reference)
         self.weak = None  # set from the base certificates' joints below
         # the campaign's validation is a test of the model as fitted (bounds.py): passed, it
         # adds nothing; failed, nothing is certified
@@ -151,23 +151,20 @@ class State:
             raise SafelearnError(f"{path}: the probe's plan does not start and end at home")
         return plan
 
-    def _probe_reference(self, plan: TraversalPlan) -> np.ndarray | None:
-        """For each command of ``plan`` after home (its targeted campaign's poses): the
+    @cached_property
+    def probe_reference(self) -> np.ndarray | None:
+        """For each command of the targeted campaign's plan (``probe``) after home: the
         residual (m, rad) (6,) of the model as fitted at the probe's reading of that pose,
         before the change (NaN: none; None: no probe journal, or another plan's). The
-        targeted campaign's evidence is then of the change alone (online._excess)."""
-        if self._reference is None:
-            self._reference = self._read_reference(plan)
-        return None if not len(self._reference) else self._reference
-
-    def _read_reference(self, plan: TraversalPlan) -> np.ndarray:
-        path = probe_dir(self.run_dir) / JOURNAL
+        targeted campaign's evidence is then of the change alone (online._excess); read
+        once, when the first targeted campaign needs it."""
+        plan, path = self.probe, probe_dir(self.run_dir) / JOURNAL
         if not path.exists() or not (probe_dir(self.run_dir) / PLAN).exists():
-            return np.zeros((0, 6))
+            return None
         try:
             records = read_journal(path, plan.digest()).readings()
         except SafelearnError:  # another plan's, or damaged: no reference
-            return np.zeros((0, 6))
+            return None
         ref = np.full((len(plan.commands) - 1, 6), np.nan)
         at = [m for m in range(len(plan.commands)) if plan.sample_of[m] >= 0]
         for m, r in zip(at, records, strict=False):  # a journal's records: its samples'

@@ -87,9 +87,10 @@ class Envelope(JsonResult):
         bad = _malformed(obs, q)
         if bad:
             return Deviation(False, np.nan, self.position_m, np.nan, self.orientation_rad, bad)
-        T = robot.fk(q)[0]
-        dpos = float(np.linalg.norm(obs.position - T[:3, 3]))
-        dori = float(geodesic(obs.rotation[None], T[None, :3, :3])[0])
+        F = robot.frames(q[None])[0]  # once: the tool pose and the wrist from it
+        R6, o6 = F[N_JOINTS, :3, :3], F[N_JOINTS, :3, 3]
+        dpos = float(np.linalg.norm(obs.position - (o6 + R6 @ np.asarray(robot.tool, float))))
+        dori = float(geodesic(obs.rotation[None], R6[None])[0])
         reason = ""
         if not (dpos <= self.position_m):
             reason = (f"the tool point is {dpos * 1e3:.1f} mm from where the {self.source} "
@@ -98,9 +99,10 @@ class Envelope(JsonResult):
             reason = (f"the tool is turned {dori:.3g} rad from where the {self.source} allows "
                       f"at most {self.orientation_rad:.3g} rad")
         elif self.wrist_m is not None:
+            wrist = F[WRIST_FRAME, :3, 3]
             seen = obs.position - obs.rotation @ (np.asarray(robot.tool, float)
-                                                  - wrist_in_flange(robot))
-            dw = float(np.linalg.norm(seen - robot.wrist_center(q[None])[0]))
+                                                  - R6.T @ (wrist - o6))
+            dw = float(np.linalg.norm(seen - wrist))
             if not (dw <= self.wrist_m):
                 reason = (f"the wrist is {dw * 1e3:.1f} mm from where the {self.source} "
                           f"allows at most {self.wrist_m * 1e3:.1f} mm (the tool point "
