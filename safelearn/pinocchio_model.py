@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -57,3 +58,29 @@ class PinocchioModel:
             out[k] = pin.getFrameJacobian(self.model, self.data, self.tool_frame,
                                           pin.LOCAL_WORLD_ALIGNED)
         return out
+
+
+def dh_joint_model(robot: Robot) -> tuple[Any, np.ndarray]:
+    """A pinocchio model of the DH chain built in code (no URDF), and where the DH frames
+    sit on its joints.
+
+    Joint i (1-based, revolute about its own z) is DH frame i-1 turned by
+    Rz(q_i + theta_offset_i); DH frame i is joint i's frame times the fixed
+    N_i = Tz(d_i) Tx(a_i) Rx(alpha_i). -> (pin.Model, N (6, 4, 4)): DH frame i = oMi[i] N_i.
+    """
+    import pinocchio as pin
+
+    def rz(t: float) -> np.ndarray:
+        c, s = np.cos(t), np.sin(t)
+        M = np.eye(4)
+        M[:2, :2] = [[c, -s], [s, c]]
+        return M
+
+    A0 = robot.link_transforms(-robot.theta_offset[None])[0]  # Tz Tx Rx of each link
+    model = pin.Model()
+    parent = 0
+    for i in range(N_JOINTS):
+        M = rz(robot.theta_offset[i]) if i == 0 else A0[i - 1] @ rz(robot.theta_offset[i])
+        parent = model.addJoint(parent, pin.JointModelRZ(), pin.SE3(M[:3, :3], M[:3, 3]),
+                                f"joint{i + 1}")
+    return model, A0

@@ -48,18 +48,15 @@ def small_plan():
 
 
 def brute_surplus(model, q):
-    """Every pair evaluated, no culling: the reference for the branch and bound."""
-    import fcl
+    """Every pair evaluated by coal in one C++ call, no culling: the reference for the
+    branch and bound."""
+    import pinocchio as pin
 
-    P = model.body_poses(q[None])[0]
-    req = fcl.DistanceRequest()
-    best = CAP
-    for i, k, r in model.obstacle_pairs:
-        best = min(best, model._distance(model._objects[i], P[i], model._obs_objects[k], req) - r)
-    for i, j, r in model.self_pairs:
-        model._place(model._objects[j], P[j])
-        best = min(best, model._distance(model._objects[i], P[i], model._objects[j], req) - r)
-    return best
+    engine = model._coal
+    pin.computeDistances(engine.model, engine.data, engine.geometry, engine.geometry_data, q)
+    dist = [max(r.min_distance, 0.0) for r in engine.geometry_data.distanceResults]
+    pairs = list(model.obstacle_pairs) + list(model.self_pairs)
+    return min([CAP] + [dist[c] - r for c, (_, _, r) in enumerate(pairs)])
 
 
 def test_surplus_equals_brute_force(station_model):

@@ -1,4 +1,5 @@
-"""Collision model of the arm, its tool and card, and the scene (python-fcl).
+"""Collision model of the arm, its tool and card, and the scene (coal through pinocchio's
+GeometryModel, safety/coal_pairs.py).
 
 Clearances are *surpluses*: distance minus the clearance a pair requires, where
 the requirement is the scene margin (or the larger margin of a risk zone) plus
@@ -25,19 +26,19 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
 from ..errors import SafelearnError
 from ..robot import N_JOINTS, Robot
-from .meshes import Mesh, winding
+from .coal_pairs import CoalPairs
+from .meshes import winding
 from .scene import DriftPrior, Scene, Shape, shape_bounds
 
-if TYPE_CHECKING:
-    import fcl
-
 CAP = 0.25  # m: surpluses above this are reported as CAP (not computed exactly)
+CRAWL = 1e-6  # of a segment's parameter: a check certifying less crawls along the margin
+GAP_POINTS = 32  # checks placed at most in one gap of a segment's certification per round
 SPLIT = 2048  # configurations: a larger batch is split over the model's pool, when it has one
 
 
@@ -65,24 +66,6 @@ def _surplus_piece(model: CollisionModel, piece: tuple[np.ndarray, float]) -> np
     on a study's workers, bench/study.py): the model's surplus of ``q``."""
     q, extra = piece
     return model._evaluate(q, extra, None)[0]
-
-
-def _fcl_geometry(kind: str, size: tuple[float, ...],
-                  mesh: Mesh | None = None) -> fcl.CollisionGeometry:
-    import fcl
-
-    if kind == "mesh":
-        assert mesh is not None  # a mesh obstacle holds its mesh (scene.py)
-        return mesh.bvh()
-    if kind == "box":
-        return fcl.Box(*size)
-    if kind == "sphere":
-        return fcl.Sphere(size[0])
-    if kind == "cylinder":
-        return fcl.Cylinder(size[0], size[1])
-    if kind == "capsule":
-        return fcl.Capsule(size[0], size[1])
-    raise ValueError(kind)
 
 
 def bounding_radius(kind: str, size: tuple[float, ...]) -> float:
@@ -171,13 +154,10 @@ class CollisionModel:
         against its own slot's guides, which the task's tolerances cover); without
         ``self_collision`` only the pairs against the scene are checked."""
         self.tool_frame = tool_frame
-        import fcl
-
         self._args = (robot, scene, tool_bound, exclude, tool_frame, self_collision)
         #: where a large batch of surpluses is computed (make_plan sets a study's pool)
         self.pool: Pool | None = None
         self.robot, self.scene = robot, scene
-        self._fcl = fcl
         bodies = []
         for sh in robot.shapes:
             bodies.append((sh.name, sh.frame, sh.kind, sh.size, sh.pose, False))
@@ -190,18 +170,13 @@ class CollisionModel:
             if tool and tool_bound is not None:
                 bound = tool_bound
             self.bodies.append(Body(name, frame, kind, size, pose, r, bound, tool))
-        self._objects = [fcl.CollisionObject(_fcl_geometry(b.kind, b.size), fcl.Transform())
-                         for b in self.bodies]
         inv_base = np.linalg.inv(scene.base)
         self.obstacles: list[Shape] = list(scene.obstacles)
         self._obs_pose = [inv_base @ o.pose for o in self.obstacles]  # in the robot base frame
-        self._obs_objects = [fcl.CollisionObject(_fcl_geometry(o.kind, o.size, o.mesh),
-                                                 fcl.Transform(P[:3, :3], P[:3, 3]))
-                             for o, P in zip(self.obstacles, self._obs_pose, strict=True)]
         boxes = [self._aabb(o, P) for o, P in zip(self.obstacles, self._obs_pose, strict=True)]
         self._obs_center = np.array([c for c, _ in boxes]).reshape(-1, 3)
         obs_half = [h for _, h in boxes]
-        # a closed mesh is a solid: a body whose centre is inside it touches it (fcl measures
+        # a closed mesh is a solid: a body whose centre is inside it touches it (coal measures
         # to the surface only); the inverse poses take a body's centre into the mesh's frame
         self._solid = {k: np.linalg.inv(P) for k, (o, P) in
                        enumerate(zip(self.obstacles, self._obs_pose, strict=True))
@@ -235,6 +210,21 @@ class CollisionModel:
         self._self_arrays = (tuple(np.array(x) for x in zip(*self.self_pairs, strict=True))
                              if self.self_pairs else (np.zeros(0, int), np.zeros(0, int),
                                                       np.zeros(0)))
+        # the pairs in C++: the model's columns (obstacle pairs, then self pairs), then
+        # every body against every obstacle (near_obstacle's, base and excluded pairs too)
+        B = len(self.bodies)
+        columns = ([(i, B + k) for i, k, _ in self.obstacle_pairs]
+                   + [(i, j) for i, j, _ in self.self_pairs])
+        index = {p: c for c, p in enumerate(columns)}
+        for i in range(B):
+            for k in range(len(self.obstacles)):
+                index.setdefault((i, B + k), len(index))
+        self._any_pair = {(i, k): index[i, B + k]
+                          for i in range(B) for k in range(len(self.obstacles))}
+        self._coal = CoalPairs(robot, self.bodies, self.obstacles, self._obs_pose, list(index))
+        self._tool_bodies = np.array([b.tool for b in self.bodies])
+        self._solid_columns = {c for c, (_, k, _) in enumerate(self.obstacle_pairs)
+                               if k in self._solid}
 
     @staticmethod
     def _aabb(o: Shape, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -252,7 +242,7 @@ class CollisionModel:
         return out
 
     def __reduce__(self) -> tuple[Callable[..., CollisionModel], tuple[Any, ...]]:
-        """Pickled as its arguments (fcl objects do not pickle): a worker builds its own,
+        """Pickled as its arguments (coal objects do not pickle): a worker builds its own,
         and refuses it unless its fingerprint is this model's."""
         return (_model_rebuilt, (type(self), self._args, self.fingerprint()))
 
@@ -321,7 +311,7 @@ class CollisionModel:
                   decide: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Branch and bound per configuration: pairs in increasing order of a cheap lower
         bound of their distance (bounding sphere against the obstacle's box, or two
-        spheres), exact fcl distances only while the bound can still beat the minimum
+        spheres), exact coal distances only while the bound can still beat the minimum
         (with ``decide``, only while it can still make the minimum negative: then only
         the sign of the surplus returned is exact)."""
         P = self.body_poses(q)
@@ -343,60 +333,58 @@ class CollisionModel:
             bound[:, ~keep] = np.inf
         surplus = np.full(n, CAP)
         clearance = np.full(n, CAP)
-        n_obs = len(oi)
-        req_fcl = self._fcl.DistanceRequest()
         rows, cols = np.nonzero(bound < (0.0 if decide else CAP))
         if rows.size == 0:
             return surplus, clearance
-        order = np.lexsort((bound[rows, cols], rows))
-        rows, cols = rows[order], cols[order]
-        for m, c in zip(rows.tolist(), cols.tolist(), strict=True):
-            if bound[m, c] >= surplus[m] or (decide and surplus[m] < 0.0):
-                continue  # cannot lower this configuration's minimum (or its sign) any more
-            if c < n_obs:
-                dist = self._to_obstacle(oi[c], P[m, oi[c]], ok[c], req_fcl)
-            else:
-                a, b = si[c - n_obs], sj[c - n_obs]
-                self._place(self._objects[b], P[m, b])
-                dist = self._distance(self._objects[a], P[m, a], self._objects[b], req_fcl)
-            surplus[m] = min(surplus[m], dist - req[c])
-            clearance[m] = min(clearance[m], dist)
+        values = bound[rows, cols]
+        order = np.lexsort((values, rows))
+        rows, cols, values = rows[order], cols[order], values[order]
+        firsts = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
+        q = np.asarray(q, dtype=float).reshape(-1, N_JOINTS)
+        solid = self._solid_columns
+        need, cols_l, values_l = req.tolist(), cols.tolist(), values.tolist()
+        for f, e in zip(firsts.tolist(), [*firsts[1:].tolist(), len(rows)], strict=True):
+            m = int(rows[f])
+            self._place(q[m], P[m])
+            best_s, best_d = CAP, CAP
+            for c, b in zip(cols_l[f:e], values_l[f:e], strict=True):
+                if b >= best_s or (decide and best_s < 0.0):
+                    break  # the pairs left cannot lower the minimum (or its sign) any more
+                dist = self._coal.distance(c)
+                if dist > 0.0 and c in solid:
+                    dist = self._inside_solid(int(ok[c]), centers[m, oi[c]], dist)
+                best_s, best_d = min(best_s, dist - need[c]), min(best_d, dist)
+            surplus[m], clearance[m] = best_s, best_d
         return surplus, clearance
 
-    def _to_obstacle(self, i: int, T: np.ndarray, k: int, req: fcl.DistanceRequest) -> float:
-        """Distance of body i at pose ``T`` to obstacle k: fcl's to its surface, and 0 when
-        the body's origin is inside a closed mesh obstacle (a solid)."""
-        d = self._distance(self._objects[i], T, self._obs_objects[k], req)
-        if d > 0 and k in self._solid:
-            p = self._solid[k][:3, :3] @ T[:3, 3] + self._solid[k][:3, 3]
-            # |w|: a closed mesh whose faces turn inwards winds -1 around its inside
-            mesh = self.obstacles[k].mesh
-            assert mesh is not None  # a solid is a closed mesh
-            if abs(winding(mesh, p[None])[0]) > 0.5:
-                return 0.0
-        return d
+    def _place(self, q: np.ndarray, P: np.ndarray) -> None:
+        """Every body where ``q`` (6,) puts it, the tool bodies at ``P`` (B, 4, 4) when the
+        model has its own tool frame."""
+        self._coal.place(q, P[self._tool_bodies] if self.tool_frame is not None else None)
 
-    def _place(self, obj: fcl.CollisionObject, T: np.ndarray) -> None:
-        obj.setTransform(self._fcl.Transform(T[:3, :3], T[:3, 3]))
-
-    def _distance(self, obj: fcl.CollisionObject, T: np.ndarray, other: fcl.CollisionObject,
-                  req: fcl.DistanceRequest) -> float:
-        fcl = self._fcl
-        self._place(obj, T)
-        d = fcl.distance(obj, other, req, fcl.DistanceResult())
-        return max(float(d), 0.0) if d >= 0 else 0.0
+    def _inside_solid(self, k: int, center: np.ndarray, dist: float) -> float:
+        """0 when a body's centre (3,) is inside closed mesh obstacle k (a solid: coal
+        measures to its surface only), else ``dist``."""
+        p = self._solid[k][:3, :3] @ center + self._solid[k][:3, 3]
+        # |w|: a closed mesh whose faces turn inwards winds -1 around its inside
+        mesh = self.obstacles[k].mesh
+        assert mesh is not None  # a solid is a closed mesh
+        return 0.0 if abs(winding(mesh, p[None])[0]) > 0.5 else dist
 
     def near_obstacle(self, q: np.ndarray, names: tuple[str, ...]) -> np.ndarray:
-        """Smallest distance (capped) from the robot bodies to the named obstacles. (n,)"""
-        fcl = self._fcl
+        """Smallest distance (capped) from every robot body to the named obstacles. (n,)"""
+        q = np.asarray(q, dtype=float).reshape(-1, N_JOINTS)
         P = self.body_poses(q)
         out = np.full(P.shape[0], CAP)
-        req = fcl.DistanceRequest()
-        ks = [k for k, o in enumerate(self.obstacles) if o.name in names]
+        pairs = [(i, k) for i in range(len(self.bodies))
+                 for k, o in enumerate(self.obstacles) if o.name in names]
         for m in range(P.shape[0]):
-            for i in range(len(self.bodies)):
-                for k in ks:
-                    out[m] = min(out[m], self._to_obstacle(i, P[m, i], k, req))
+            self._place(q[m], P[m])
+            for i, k in pairs:
+                d = self._coal.distance(self._any_pair[i, k])
+                if d > 0.0 and k in self._solid:
+                    d = self._inside_solid(k, P[m, i, :3, 3], d)
+                out[m] = min(out[m], d)
         return out
 
     # ------------------------------------------------------------ motion
@@ -405,31 +393,60 @@ class CollisionModel:
         """Certify the straight joint-space motion qa -> qb by conservative advancement.
 
         At a check with surplus s, no body point can move more than 2 D dt for a
-        step dt of the segment parameter (D = sum_j |qb_j - qa_j| R_j), so the
-        next check is placed at dt = s / (2 D): every point of the continuous
-        motion is covered, not only the checked ones.
+        step dt of the segment parameter (D = sum_j |qb_j - qa_j| R_j), so the check
+        certifies the whole interval t +- s / (2 D) of the parameter: every point of the
+        continuous motion is covered, not only the checked ones. The checks are placed in
+        rounds, each one batch: both ends first, then, in every gap the intervals leave,
+        its two edges (where a sequential advance from either side would check next) and
+        points spaced by the smaller neighbouring interval, until the intervals cover
+        [0, 1]. Refused (not free) at the first check with s < 0, at a check whose
+        interval is under CRAWL of the parameter (crawling along the margin), or after
+        ``max_checks``; ``reached`` is then how far from qa the intervals cover.
         """
         qa, qb = np.asarray(qa, float), np.asarray(qb, float)
+        span = float(np.abs(qb - qa).max())
         D = float(np.sum(np.abs(qb - qa) * self.max_lever))
-        t, checks, worst, max_step, closest = 0.0, 0, CAP, 0.0, CAP
+        t = np.array([0.0]) if D == 0.0 else np.array([0.0, 1.0])
+        T, S, C = np.zeros(0), np.zeros(0), np.zeros(0)
         while True:
-            q = qa + t * (qb - qa)
-            sur, clr = self._evaluate(q[None], extra, None)
-            s = float(sur[0])
-            checks += 1
-            worst, closest = min(worst, s), min(closest, float(clr[0]))
-            if s < 0.0:
-                return SegmentCheck(False, worst, checks, t, max_step, closest)
-            if t >= 1.0:
-                return SegmentCheck(True, worst, checks, 1.0, max_step, closest)
-            if checks >= max_checks:
-                return SegmentCheck(False, worst, checks, t, max_step, closest)
-            dt = 1.0 if D == 0 else max(s / (2.0 * D), 1e-9)
-            step = min(dt, 1.0 - t)
-            max_step = max(max_step, float(np.abs(qb - qa).max() * step))
-            t = min(1.0, t + step)
-            if s / (2.0 * D if D else 1.0) < 1e-6:  # crawling along the margin: refuse
-                return SegmentCheck(False, worst, checks, t, max_step, closest)
+            sur, clr = self._evaluate(qa + t[:, None] * (qb - qa), extra, None)
+            T, S, C = np.r_[T, t], np.r_[S, sur], np.r_[C, clr]
+            order = np.argsort(T, kind="stable")
+            T, S, C = T[order], S[order], C[order]
+            radius = S / (2.0 * D) if D else np.full(len(S), np.inf)
+            lo, hi = T - radius, T + radius
+            # how far from t = 0 the intervals of the checks reach without a gap
+            reach = np.maximum.accumulate(hi)
+            gap = np.flatnonzero((S[1:] < 0.0) | (lo[1:] > reach[:-1]))
+            reached = float(min(1.0, reach[gap[0]])) if gap.size else 1.0
+            if S[0] < 0.0:
+                reached = 0.0
+            worst, closest = float(S.min()), float(C.min())
+            max_step = float(np.diff(T).max() * span) if len(T) > 1 else 0.0
+            crawling = bool(D) and bool(np.any(radius < CRAWL))
+            if worst < 0.0 or crawling or (gap.size and len(T) >= max_checks):
+                return SegmentCheck(False, worst, len(T), reached, max_step, closest)
+            if gap.size == 0:
+                return SegmentCheck(True, worst, len(T), 1.0, max_step, closest)
+            t = self._gap_checks(T, reach, lo, radius, gap, max_checks - len(T))
+            if t.size == 0:  # nothing left to place in the gaps: not certified
+                return SegmentCheck(False, worst, len(T), reached, max_step, closest)
+
+    @staticmethod
+    def _gap_checks(T: np.ndarray, reach: np.ndarray, lo: np.ndarray, radius: np.ndarray,
+                    gaps: np.ndarray, budget: int) -> np.ndarray:
+        """The next round's checks: in each gap between checks ``g`` and ``g + 1`` (sorted
+        by ``T``; ``reach[g]`` is where the intervals up to ``g`` end, ``lo[g + 1]`` where
+        the next begins), its edges and points spaced by the smaller of the two intervals
+        (at most GAP_POINTS a gap, at most ``budget`` in all)."""
+        new = []
+        for g in gaps.tolist():
+            a, b = float(reach[g]), float(lo[g + 1])
+            width = 2.0 * min(radius[g], radius[g + 1])
+            k = 0 if width <= 0 else int(min(GAP_POINTS, max(0.0, (b - a) / width)))
+            new.append(np.linspace(a, b, k + 2))
+        t = np.unique(np.clip(np.concatenate(new), 0.0, 1.0))
+        return np.setdiff1d(t, T)[:max(budget, 1)]
 
 
 @dataclass(frozen=True)

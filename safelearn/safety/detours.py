@@ -83,12 +83,13 @@ def certified_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed
         ss = og.SimpleSetup(space)
 
         def valid(state: Any, pad: float = pad) -> bool:  # an OMPL state: q = state[0:6]
-            q = np.array([state[j] for j in range(6)])
-            return bool(model.is_free(q[None], pad)[0])
+            return bool(model.is_free(np.array(state[0:6])[None], pad)[0])
 
         ss.setStateValidityChecker(valid)
         si = ss.getSpaceInformation()
         si.setStateValidityCheckingResolution(0.002)
+        edges = _EdgeValidator(si, space, model, pad)  # kept alive while OMPL holds it
+        si.setMotionValidator(edges)
         start, goal = space.allocState(), space.allocState()
         start[0:6] = [float(x) for x in qa]
         goal[0:6] = [float(x) for x in qb]
@@ -111,6 +112,28 @@ def certified_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed
             return pts, checks
     raise PlanningFailed(f"no certified detour found between {np.round(qa, 3).tolist()} and "
                          f"{np.round(qb, 3).tolist()}")
+
+
+def _edge_validator_base() -> type:
+    from ompl import base as ob
+
+    return ob.MotionValidator
+
+
+class _EdgeValidator(_edge_validator_base()):  # type: ignore[misc]
+    """OMPL's motion check of an edge, the states its DiscreteMotionValidator would check
+    (s2 and the edge at 1/n, ..., (n-1)/n, n the space's valid segment count: the same
+    answer, hence the same detour), in one batch instead of a call per state."""
+
+    def __init__(self, si: Any, space: Any, model: CollisionModel, pad: float) -> None:
+        super().__init__(si)
+        self.space, self.model, self.pad = space, model, pad
+
+    def checkMotion(self, s1: Any, s2: Any) -> bool:  # noqa: N802 (OMPL's name)
+        a, b = np.array(s1[0:6]), np.array(s2[0:6])
+        n = max(int(self.space.validSegmentCount(s1, s2)), 1)
+        t = np.arange(1, n + 1)[:, None] / n
+        return bool(self.model.is_free(a + t * (b - a), self.pad).all())
 
 
 def _shortcut(model: CollisionModel, pts: list[np.ndarray],

@@ -32,6 +32,7 @@ from ..records import Sample
 from .collision import CollisionModel
 
 KNOT_SLACK = 0.002  # m beyond the required clearance for a knot to count as safe
+TIE_M = 1e-4  # m: surpluses that differ by less are a tie in the choice of theta0
 #: a knot moved by the planner (or an end plane respaced) must keep this much more: its
 #: place is chosen at the edge of what is safe, and a certified motion has to get into it
 #: and out again
@@ -170,9 +171,12 @@ def _choose_theta0(model: CollisionModel, theta: np.ndarray, nu: np.ndarray,
     rows = np.vstack([theta, (centre if theta0 is None else np.asarray(theta0, float))[None]])
     S = _pair_surplus(model, rows, nu)  # surplus of (theta row, nu knot)
     free = S >= KNOT_SLACK
-    # theta0: most nu knots free, then the largest smallest surplus over them
-    score = [(int(free[r].sum()), float(S[r][free[r]].min()) if free[r].any() else -np.inf)
-             for r in range(len(rows))]
+    # theta0: most nu knots free, then the largest smallest surplus over them, counted in
+    # steps of TIE_M (rows within a step are a tie, won by the first: many theta knots
+    # leave the same nu knot the closest, and which wins must not turn on the last digits
+    # of a distance)
+    score = [(int(free[r].sum()), float(np.floor(S[r][free[r]].min() / TIE_M))
+              if free[r].any() else -np.inf) for r in range(len(rows))]
     r0 = (max(range(len(rows)), key=lambda r: score[r]) if theta0 is None
           else len(rows) - 1)
     return rows[r0], free[r0], S[r0], S[:len(theta)]
