@@ -172,8 +172,19 @@ def test_relearn_measures_an_orientation_outlier_again_and_certifies_truly(
                  "puma560_drift_geometric", "--out", str(run), "--fault",
                  f"outlier:{m}:0,0,0:0.002,0,0"]) == 0
     s = json.loads((run / "summary.json").read_text())
-    assert s["measured_again"] == 1  # the turned reading, first (a nu reading is the
-    # reference of the theta readings at its wrist: they disagree too, it is the cause)
+    # the turned reading is measured again, and at most its nu reference besides (the
+    # reference of the theta readings at its wrist comes first when two of them are flagged:
+    # a bad reference would turn them alike)
+    plan = json.loads(plan_path.read_text())
+    turned = plan["samples"][plan["sample_of"][m]]
+    again = [(x["role"], x["knot"], x["q"]) for x in map(json.loads, (run / "journal.jsonl")
+                                                         .read_text().splitlines())
+             if x.get("type") == "remeasure"]
+    assert s["measured_again"] == len(again) and again[-1][:2] == (role, turned["knot"])
+    if len(again) == 2:
+        assert role == "theta" and again[0][0] == "nu"
+        assert np.allclose(again[0][2][3:], turned["q"][3:])  # at the turned reading's wrist
+    assert len(again) <= 2
     assert s["simulated_check"]["ori_max_rad"] < 1e-6  # the model as if nothing happened
     assert main(["certify", str(run), "--scene", "station_rack", "--out",
                  str(run / "cert.json")]) == 0

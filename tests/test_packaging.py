@@ -31,12 +31,16 @@ def installed(tmp_path_factory):
     subprocess.run([sys.executable, "-m", "pip", "--python", str(py), "install", "--no-deps",
                     "-q", str(wheel)], check=True, capture_output=True)
     # the dependencies (numpy, pinocchio, fcl, ompl, ...) come from this interpreter's
-    # site-packages, appended after the fresh venv's own (a plain path line: its .pth
-    # files, among them the editable install of the source tree, are not run)
+    # site-packages, appended after the fresh venv's own (plain path lines: its .pth
+    # files, among them the editable install of the source tree, are not run; pinocchio's
+    # prefix, which one of them adds, is given as a path of its own)
     site = Path(subprocess.run([str(py), "-c", "import sysconfig; print(sysconfig."
                                 "get_paths()['purelib'])"], check=True, capture_output=True,
                                text=True).stdout.strip())
-    (site / "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
+    import pinocchio  # installed by `pin` under its own prefix, which a .pth file adds
+
+    paths = [sysconfig.get_paths()["purelib"], str(Path(pinocchio.__file__).parents[1])]
+    (site / "deps.pth").write_text("\n".join(paths) + "\n")
     work = root / "elsewhere"
     work.mkdir()
     return py, work

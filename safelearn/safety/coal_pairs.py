@@ -16,7 +16,7 @@ checks coal against closed-form and numerical distances instead).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
@@ -24,9 +24,26 @@ from ..pinocchio_model import dh_joint_model
 from ..robot import Robot
 
 if TYPE_CHECKING:
-    from .collision import Body
     from .meshes import Mesh
     from .scene import Shape
+
+
+class Body(Protocol):
+    """What a robot body gives here (collision.Body): a primitive on DH frame ``frame``
+    at ``pose`` (4, 4) there; ``tool`` bodies may be placed apart."""
+
+    @property
+    def name(self) -> str: ...
+    @property
+    def frame(self) -> int: ...
+    @property
+    def kind(self) -> str: ...
+    @property
+    def size(self) -> tuple[float, ...]: ...
+    @property
+    def pose(self) -> np.ndarray: ...
+    @property
+    def tool(self) -> bool: ...
 
 GJK_TOLERANCE = 1e-9  # m: coal's default (1e-6) leaves distances up to 5e-7 m too large
 

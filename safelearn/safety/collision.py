@@ -39,14 +39,15 @@ from .scene import DriftPrior, Scene, Shape, shape_bounds
 CAP = 0.25  # m: surpluses above this are reported as CAP (not computed exactly)
 CRAWL = 1e-6  # of a segment's parameter: a check certifying less crawls along the margin
 GAP_POINTS = 32  # checks placed at most in one gap of a segment's certification per round
+MEMO = 200_000  # segments a model remembers certifying (then it forgets them all)
 SPLIT = 2048  # configurations: a larger batch is split over the model's pool, when it has one
 
 
 class Pool(Protocol):
     """Where a large batch of surpluses is computed (a study's, bench/study.py)."""
 
-    def map(self, fn: Callable[[CollisionModel, tuple[np.ndarray, float]], np.ndarray],
-            shared: CollisionModel, items: list[tuple[np.ndarray, float]]) -> list[np.ndarray]:
+    def map(self, fn: Callable[[CollisionModel, Any], np.ndarray], shared: CollisionModel,
+            items: list[Any]) -> list[np.ndarray]:
         """``[fn(shared, item) for item in items]``."""
         ...
 
@@ -60,12 +61,13 @@ def _model_rebuilt(cls: type[CollisionModel], args: tuple[Any, ...],
     return model
 
 
-def _surplus_piece(model: CollisionModel, piece: tuple[np.ndarray, float]) -> np.ndarray:
+def _surplus_piece(model: CollisionModel, piece: tuple[np.ndarray, float, np.ndarray | None,
+                                                       np.ndarray | None]) -> np.ndarray:
     """One piece of a split batch (a task of the model's ``pool``: an object whose
     ``map(fn, shared, items)`` returns ``[fn(shared, item) for item in items]``, computed
     on a study's workers, bench/study.py): the model's surplus of ``q``."""
-    q, extra = piece
-    return model._evaluate(q, extra, None)[0]
+    q, extra, keep, ceiling = piece
+    return model._evaluate(q, extra, keep, ceiling=ceiling)[0]
 
 
 def bounding_radius(kind: str, size: tuple[float, ...]) -> float:
@@ -223,6 +225,11 @@ class CollisionModel:
                           for i in range(B) for k in range(len(self.obstacles))}
         self._coal = CoalPairs(robot, self.bodies, self.obstacles, self._obs_pose, list(index))
         self._tool_bodies = np.array([b.tool for b in self.bodies])
+        #: work done: configurations evaluated, pair distances measured in C++, segments
+        #: certified (and answered again from memory)
+        self.counts = {"configurations": 0, "distances": 0, "segments": 0, "remembered": 0}
+        #: segments certified: (qa, qb, extra, max_checks) -> SegmentCheck
+        self._segments: dict[tuple[bytes, bytes, float, int], SegmentCheck] = {}
         self._solid_columns = {c for c, (_, k, _) in enumerate(self.obstacle_pairs)
                                if k in self._solid}
 
@@ -285,20 +292,53 @@ class CollisionModel:
         ``pool``, a batch larger than SPLIT is split over it (each configuration's surplus
         is its own: the same values as in one piece).
         """
+        return self._split(q, extra, self._columns(bodies))
+
+    def _split(self, q: np.ndarray, extra: float, keep: np.ndarray | None,
+               ceiling: np.ndarray | None = None) -> np.ndarray:
+        """The surplus of ``q`` over the ``keep`` pairs (and ``ceiling``, see _evaluate),
+        split over the pool when it has one and the batch is larger than SPLIT."""
         q = np.asarray(q, dtype=float).reshape(-1, N_JOINTS)
-        if self.pool is not None and bodies is None and len(q) > SPLIT:
+        if self.pool is not None and len(q) > SPLIT:
             k = 4 * getattr(self.pool, "size", 2)  # interleaved: each piece as hard
             out = np.empty(len(q))
-            for i, part in enumerate(self.pool.map(_surplus_piece, self,
-                                                   [(q[i::k], extra) for i in range(k)])):
+            pieces = [(q[i::k], extra, keep, None if ceiling is None else ceiling[i::k])
+                      for i in range(k)]
+            for i, part in enumerate(self.pool.map(_surplus_piece, self, pieces)):
                 out[i::k] = part
             return out
-        return self._evaluate(q, extra, bodies)[0]
+        return self._evaluate(q, extra, keep, ceiling=ceiling)[0]
+
+    def product_surplus(self, pairs: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+        """For every ``(theta, nu)`` of ``pairs`` (arm poses (n, 3) rad, wrists (m, 3) rad),
+        the surplus of every arm pose with every wrist (n, m) m: ``surplus`` of each
+        (theta_i, nu_j), with the pairs whose bodies sit on frames 0-3 (they move with
+        q1..q3 alone) measured once per arm pose, not once per wrist; all in two batches."""
+        pairs = [(np.asarray(t, float).reshape(-1, 3), np.asarray(n, float).reshape(-1, 3))
+                 for t, n in pairs]
+        arm = np.array([b.frame <= 3 and not b.tool for b in self.bodies])
+        oi, si, sj = self._obs_arrays[0], self._self_arrays[0], self._self_arrays[1]
+        arm_only = np.concatenate([arm[oi], arm[si] & arm[sj]])
+        thetas = np.concatenate([t for t, _ in pairs] + [np.zeros((0, 3))])
+        q = np.concatenate([np.concatenate([np.repeat(t, len(n), axis=0),
+                                            np.tile(n, (len(t), 1))], axis=1)
+                            for t, n in pairs] + [np.zeros((0, N_JOINTS))])
+        first = self._split(np.c_[thetas, np.zeros((len(thetas), 3))], 0.0, arm_only)
+        rest = self._split(q, 0.0, ~arm_only, np.concatenate(
+            [np.repeat(first[at:at + len(t)], len(n)) for at, (t, n) in
+             zip(np.cumsum([0] + [len(t) for t, _ in pairs]), pairs, strict=False)]
+            + [np.zeros(0)]))
+        out, at_t, at_q = [], 0, 0
+        for t, n in pairs:
+            grid = rest[at_q:at_q + len(t) * len(n)].reshape(len(t), len(n))
+            out.append(grid)
+            at_t, at_q = at_t + len(t), at_q + len(t) * len(n)
+        return out
 
     def clearance(self, q: np.ndarray, bodies: np.ndarray | None = None) -> np.ndarray:
         """Smallest distance between the robot (tool, card) and the scene or itself,
         capped at CAP (only pairs involving ``bodies`` when given). (n, 6) -> (n,) m."""
-        return self._evaluate(q, 0.0, bodies)[1]
+        return self._evaluate(q, 0.0, self._columns(bodies))[1]
 
     def is_free(self, q: np.ndarray, extra: float = 0.0) -> np.ndarray:
         """(n, 6) -> (n,) bool: every pair at least its required clearance (+ ``extra``);
@@ -307,15 +347,29 @@ class CollisionModel:
         pair below 0)."""
         return self._evaluate(q, extra, None, decide=True)[0] >= 0.0
 
-    def _evaluate(self, q: np.ndarray, extra: float, bodies: np.ndarray | None,
-                  decide: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    def _columns(self, bodies: np.ndarray | None) -> np.ndarray | None:
+        """The pair columns (obstacle pairs, then self pairs) involving ``bodies``."""
+        if bodies is None:
+            return None
+        oi, si, sj = self._obs_arrays[0], self._self_arrays[0], self._self_arrays[1]
+        use = np.zeros(len(self.bodies), dtype=bool)
+        use[np.asarray(bodies)] = True
+        return np.concatenate([use[oi], use[si] | use[sj]])
+
+    def _evaluate(self, q: np.ndarray, extra: float, keep: np.ndarray | None,
+                  decide: bool = False, ceiling: np.ndarray | None = None,
+                  ) -> tuple[np.ndarray, np.ndarray]:
         """Branch and bound per configuration: pairs in increasing order of a cheap lower
         bound of their distance (bounding sphere against the obstacle's box, or two
         spheres), exact coal distances only while the bound can still beat the minimum
         (with ``decide``, only while it can still make the minimum negative: then only
-        the sign of the surplus returned is exact)."""
+        the sign of the surplus returned is exact). ``keep`` (columns,) bool: only these
+        pairs (obstacle pairs, then self pairs); ``ceiling`` (n,) m: a surplus already
+        known for each configuration (of other pairs): the surplus returned is the smaller
+        of it and these pairs' (their clearance is then not complete)."""
         P = self.body_poses(q)
         n = P.shape[0]
+        self.counts["configurations"] += n
         centers = P[:, :, :3, 3]
         oi, ok, oreq = self._obs_arrays
         d = np.abs(centers[:, oi] - self._obs_center[ok]) - self._obs_half[ok]
@@ -326,14 +380,11 @@ class CollisionModel:
         lower = np.concatenate([lower_o, lower_s], axis=1)
         req = np.concatenate([oreq, sreq]) + extra
         bound = lower - req  # lower bound of each pair's surplus
-        if bodies is not None:
-            use = np.zeros(len(self.bodies), dtype=bool)
-            use[np.asarray(bodies)] = True
-            keep = np.concatenate([use[oi], use[si] | use[sj]])
+        if keep is not None:
             bound[:, ~keep] = np.inf
-        surplus = np.full(n, CAP)
+        surplus = np.full(n, CAP) if ceiling is None else np.minimum(ceiling, CAP)
         clearance = np.full(n, CAP)
-        rows, cols = np.nonzero(bound < (0.0 if decide else CAP))
+        rows, cols = np.nonzero(bound < (0.0 if decide else surplus[:, None]))
         if rows.size == 0:
             return surplus, clearance
         values = bound[rows, cols]
@@ -343,18 +394,21 @@ class CollisionModel:
         q = np.asarray(q, dtype=float).reshape(-1, N_JOINTS)
         solid = self._solid_columns
         need, cols_l, values_l = req.tolist(), cols.tolist(), values.tolist()
+        measured = 0
         for f, e in zip(firsts.tolist(), [*firsts[1:].tolist(), len(rows)], strict=True):
             m = int(rows[f])
             self._place(q[m], P[m])
-            best_s, best_d = CAP, CAP
+            best_s, best_d = float(surplus[m]), CAP
             for c, b in zip(cols_l[f:e], values_l[f:e], strict=True):
                 if b >= best_s or (decide and best_s < 0.0):
                     break  # the pairs left cannot lower the minimum (or its sign) any more
                 dist = self._coal.distance(c)
+                measured += 1
                 if dist > 0.0 and c in solid:
                     dist = self._inside_solid(int(ok[c]), centers[m, oi[c]], dist)
                 best_s, best_d = min(best_s, dist - need[c]), min(best_d, dist)
             surplus[m], clearance[m] = best_s, best_d
+        self.counts["distances"] += measured
         return surplus, clearance
 
     def _place(self, q: np.ndarray, P: np.ndarray) -> None:
@@ -390,6 +444,24 @@ class CollisionModel:
     # ------------------------------------------------------------ motion
     def validate_segment(self, qa: np.ndarray, qb: np.ndarray, extra: float = 0.0,
                          max_checks: int = 5000) -> SegmentCheck:
+        """Certify the straight joint-space motion qa -> qb by conservative advancement
+        (:meth:`certify_segment`), once: the model remembers what it certified (up to MEMO
+        segments) and answers the same question again from memory, the same answer,
+        whatever was asked in between (a plan does not depend on what was certified
+        before it)."""
+        qa, qb = np.asarray(qa, float), np.asarray(qb, float)
+        key = (qa.tobytes(), qb.tobytes(), float(extra), int(max_checks))
+        check = self._segments.get(key)
+        self.counts["remembered" if check is not None else "segments"] += 1
+        if check is None:
+            check = self.certify_segment(qa, qb, extra, max_checks)
+            if len(self._segments) >= MEMO:
+                self._segments.clear()
+            self._segments[key] = check
+        return check
+
+    def certify_segment(self, qa: np.ndarray, qb: np.ndarray, extra: float = 0.0,
+                        max_checks: int = 5000) -> SegmentCheck:
         """Certify the straight joint-space motion qa -> qb by conservative advancement.
 
         At a check with surplus s, no body point can move more than 2 D dt for a

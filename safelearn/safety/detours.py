@@ -123,7 +123,10 @@ def _edge_validator_base() -> type:
 class _EdgeValidator(_edge_validator_base()):  # type: ignore[misc]
     """OMPL's motion check of an edge, the states its DiscreteMotionValidator would check
     (s2 and the edge at 1/n, ..., (n-1)/n, n the space's valid segment count: the same
-    answer, hence the same detour), in one batch instead of a call per state."""
+    answer, hence the same detour), in one batch instead of a call per state. (Certifying
+    each edge by conservative advancement instead gave the same detours in the station
+    at 1.8 times the time: the planner's edges are tried, not travelled; every piece the
+    arm travels is certified continuously by the shortcut.)"""
 
     def __init__(self, si: Any, space: Any, model: CollisionModel, pad: float) -> None:
         super().__init__(si)

@@ -283,18 +283,9 @@ EPS_INFORMATION = 1e-8  # regularises Phi^T Phi of a design that does not determ
 
 def _pair_surplus_each(model: CollisionModel, pairs: dict) -> dict[int, np.ndarray]:
     """The surplus (m) of every arm pose ``theta_i`` (n_i, 3) with every wrist ``nu_i``
-    (m_i, 3), for every ``pairs[i] = (theta_i, nu_i)``, in one batch (one call of the
-    model, split over its pool when it has one). -> {i: (n_i, m_i)}"""
-    rows = [np.concatenate([np.repeat(t, len(n), axis=0), np.tile(n, (len(t), 1))], axis=1)
-            for t, n in pairs.values()]
-    if not rows:
-        return {}
-    flat = model.surplus(np.concatenate(rows)) if sum(len(r) for r in rows) else np.zeros(0)
-    out, at = {}, 0
-    for i, (t, n) in pairs.items():
-        out[i] = flat[at:at + len(t) * len(n)].reshape(len(t), len(n))
-        at += len(t) * len(n)
-    return out
+    (m_i, 3), for every ``pairs[i] = (theta_i, nu_i)`` (CollisionModel.product_surplus:
+    in two batches, split over the model's pool when it has one). -> {i: (n_i, m_i)}"""
+    return dict(zip(pairs, model.product_surplus(list(pairs.values())), strict=True))
 
 
 def _pair_surplus(model: CollisionModel, theta: np.ndarray, nu: np.ndarray) -> np.ndarray:
