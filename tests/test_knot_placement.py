@@ -125,6 +125,10 @@ def test_no_two_moved_knots_in_one_place_and_an_axis_never_collapses():
         def surplus(self, q, extra=0.0):
             return np.where(np.abs(q[:, 1]) < 0.3, 1.0, -1.0)
 
+        def product_surplus(self, pairs):
+            return [self.surplus(np.repeat(t, len(n), axis=0)).reshape(len(t), len(n))
+                    for t, n in pairs]
+
     nodes = tuple(np.linspace(-1.0, 1.0, 3) for _ in range(3))
     from safelearn.grid import full_grid
 
