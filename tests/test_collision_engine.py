@@ -210,3 +210,29 @@ def test_the_batched_edge_check_plans_ompls_own_detour(monkeypatch):
     one_by_one = detours.plan_detour(model, *pair, seed=5)
     assert len(batched) == len(one_by_one) >= 3
     assert all(np.array_equal(x, y) for x, y in zip(batched, one_by_one, strict=True))
+
+
+def test_bench_plan_reports_the_work_and_the_plan_it_makes(tmp_path, capsys):
+    """`bench plan --quick` (the open scene): the plan it times is `safelearn plan`'s for
+    the seed, its work counted; with this source tree as the baseline, the same plan."""
+    import json
+
+    from conftest import ROOT
+
+    from safelearn.cli import main
+
+    out = tmp_path / "reports"
+    assert main(["bench", "plan", "--quick", "--out", str(out), "--baseline", str(ROOT)]) == 0
+    r = json.loads((out / "plan.json").read_text())
+    p = r["plans"]["open"]
+    assert p["total"]["distances"] > 0 and p["total"]["configurations"] > 0
+    assert sum(row["distances"] for row in p["phases"]) <= p["total"]["distances"]
+    assert main(["plan", "--scene", "open", "--out", str(tmp_path / "plan.json")]) == 0
+    assert json.loads((tmp_path / "plan.json").read_text())["digest"] == p["digest"]
+    assert r["baseline"]["open"]["digest"] == p["digest"]
+    assert "the same plan (digest equal)" in (out / "plan.md").read_text()
+    capsys.readouterr()
+    assert main(["bench", "plan", "--quick", "--out", str(out), "--baseline",
+                 str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a source tree of safelearn" in err[0]

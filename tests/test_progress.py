@@ -77,7 +77,8 @@ def test_the_counters_are_the_summarys(tmp_path):
     s = relearn(load_robot("puma560"), None, RelearnOptions(degree=1, knots=3), tmp_path / "r",
                 scene=load_scene("bare"), progress=Progress(out, tty=False), n_check=20)
     lines = out.getvalue().splitlines()
-    titles = [ln.split(":")[0].strip() for ln in lines]
+    # each phase's end (a phase that lasts is also announced: how long depends on the machine)
+    titles = [ln.split(":")[0].strip() for ln in lines if ": done" in ln]
     assert titles[:3] == ["planning", "planning", "campaign"]
     campaign = next(ln for ln in lines if ln.startswith("  campaign:"))
     assert f"done, {s.movements}/{s.movements} movements" in campaign

@@ -17,7 +17,7 @@ if TYPE_CHECKING:
 
 #: the benchmarks, each a module of safelearn.bench with ``run(out, say, quick, ...)``
 BENCHMARKS = ("paper", "compare", "campaign", "certify", "reliability", "workers", "workspace",
-              "operate")
+              "operate", "plan")
 
 
 def _study(args: argparse.Namespace) -> StudyOptions:
@@ -30,12 +30,22 @@ def _study(args: argparse.Namespace) -> StudyOptions:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from ..bench import campaign, certify, compare, operate, paper, reliability, workers, workspace
+    from ..bench import (
+        campaign,
+        certify,
+        compare,
+        operate,
+        paper,
+        reliability,
+        workers,
+        workspace,
+    )
+    from ..bench import plan as plan_bench
 
     names: dict[str, Callable[..., dict]] = {
         "paper": paper.run, "compare": compare.run, "campaign": campaign.run,
         "certify": certify.run, "reliability": reliability.run, "workers": workers.run,
-        "workspace": workspace.run, "operate": operate.run}
+        "workspace": workspace.run, "operate": operate.run, "plan": plan_bench.run}
     if args.name == "all":  # each in a process of its own, as its "Reproduce with" command
         import subprocess
 
@@ -83,6 +93,13 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             kwargs = {"seed": args.seed}
         elif name == "operate":
             kwargs = {"seed": args.seed, "study": _study(args)}
+        elif name == "plan":
+            if args.baseline is not None and not (Path(args.baseline) / "safelearn").is_dir():
+                raise SafelearnError(f"--baseline {args.baseline}: not a source tree of "
+                                     "safelearn (no safelearn/ folder in it)")
+            kwargs = {"baseline_dir": None if args.baseline is None else Path(args.baseline)}
+        if args.baseline is not None and name != "plan":
+            raise SafelearnError("--baseline is an option of `bench plan` only")
         names[name](Path(args.out), say=print, quick=args.quick, **kwargs)
     print(f"reports in {args.out}")
     return 0
@@ -102,7 +119,9 @@ def add(sub: argparse._SubParsersAction) -> None:
                 "faster?). workspace: the rack's workspace certified for the demo's run, "
                 "checked with random tasks and poses on the true arm. operate: work cycles "
                 "with on-line relearning: no change, a slip, a tool change, a creep (with and "
-                "without the update), false alarms under the noise model. Studies run their "
+                "without the update), false alarms under the noise model. plan: planning's "
+                "time and collision work per phase in four scenes, relearn's planning and the "
+                "demo's time (--baseline DIR: another code's plans beside). Studies run their "
                 "trials on Dask with --workers/--scheduler and resume with --resume.",
                 (NOISE,))
     p.add_argument("name", help=", ".join(BENCHMARKS) + ", or all")
@@ -129,6 +148,9 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scene", help="certify: the scene of the study, with card tasks (a "
                                    "shipped name or a YAML; default station_rack); its report "
                                    "files are named after both")
+    p.add_argument("--baseline", metavar="DIR",
+                   help="plan: a source tree of another safelearn (e.g. a git worktree of an "
+                        "earlier commit) whose plans are made and timed beside")
     p.add_argument("--out", default="reports", help="output folder (default reports/)")
     p.add_argument("--quick", action="store_true",
                    help="a reduced run (for tests; certify: its report files end in _quick)")

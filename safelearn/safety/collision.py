@@ -40,6 +40,8 @@ CAP = 0.25  # m: surpluses above this are reported as CAP (not computed exactly)
 CRAWL = 1e-6  # of a segment's parameter: a check certifying less crawls along the margin
 GAP_POINTS = 32  # checks placed at most in one gap of a segment's certification per round
 MEMO = 200_000  # segments a model remembers certifying (then it forgets them all)
+#: the work of every collision model of this process (as each model's ``counts``)
+TOTALS = {"configurations": 0, "distances": 0, "segments": 0, "remembered": 0}
 SPLIT = 2048  # configurations: a larger batch is split over the model's pool, when it has one
 
 
@@ -228,6 +230,9 @@ class CollisionModel:
         #: work done: configurations evaluated, pair distances measured in C++, segments
         #: certified (and answered again from memory)
         self.counts = {"configurations": 0, "distances": 0, "segments": 0, "remembered": 0}
+        #: detours planned (safety/detours.py): (qa, qb, seed, pad) -> (waypoints,
+        #: checks) or the PlanningFailed raised
+        self.detours: dict[tuple[bytes, bytes, int, float], Any] = {}
         #: segments certified: (qa, qb, extra, max_checks) -> SegmentCheck
         self._segments: dict[tuple[bytes, bytes, float, int], SegmentCheck] = {}
         self._solid_columns = {c for c, (_, k, _) in enumerate(self.obstacle_pairs)
@@ -370,6 +375,7 @@ class CollisionModel:
         P = self.body_poses(q)
         n = P.shape[0]
         self.counts["configurations"] += n
+        TOTALS["configurations"] += n
         centers = P[:, :, :3, 3]
         oi, ok, oreq = self._obs_arrays
         d = np.abs(centers[:, oi] - self._obs_center[ok]) - self._obs_half[ok]
@@ -409,6 +415,7 @@ class CollisionModel:
                 best_s, best_d = min(best_s, dist - need[c]), min(best_d, dist)
             surplus[m], clearance[m] = best_s, best_d
         self.counts["distances"] += measured
+        TOTALS["distances"] += measured
         return surplus, clearance
 
     def _place(self, q: np.ndarray, P: np.ndarray) -> None:
@@ -452,7 +459,9 @@ class CollisionModel:
         qa, qb = np.asarray(qa, float), np.asarray(qb, float)
         key = (qa.tobytes(), qb.tobytes(), float(extra), int(max_checks))
         check = self._segments.get(key)
-        self.counts["remembered" if check is not None else "segments"] += 1
+        kind = "remembered" if check is not None else "segments"
+        self.counts[kind] += 1
+        TOTALS[kind] += 1
         if check is None:
             check = self.certify_segment(qa, qb, extra, max_checks)
             if len(self._segments) >= MEMO:

@@ -7,7 +7,6 @@ clearances in m).
 
 from __future__ import annotations
 
-import time
 from typing import Any
 
 import numpy as np
@@ -20,30 +19,22 @@ class PlanningFailed(SafelearnError):
     """No certified path was found between two commands."""
 
 
-# RRTConnect's budget per attempt, in work, not seconds: about 7 s here (the station's
-# detours take at most 700 iterations)
+# RRTConnect's budget per attempt, in work, not seconds (the station's detours take at
+# most 700 iterations): whether and which detour is found never depends on how fast or how
+# loaded the machine is (there is no wall-clock limit: the work is bounded by this count)
 DETOUR_ITERATIONS = 2_000
-DETOUR_CAP_S = 120.0  # s: a last-resort cap on one attempt's time
 
 
 class _Budget:
     """OMPL's termination condition for a detour: ``n`` evaluations (one per iteration of
-    the planner), so that whether a detour is found does not depend on how fast or how
-    loaded the machine is; ``cap_s`` of wall-clock time stops a runaway attempt, and says
-    so (``timed_out``)."""
+    the planner)."""
 
-    def __init__(self, n: int, cap_s: float) -> None:
-        self.left, self.cap_s, self.timed_out = n, cap_s, False
-        self.end = time.monotonic() + cap_s
+    def __init__(self, n: int) -> None:
+        self.left = n
 
     def __call__(self) -> bool:
         self.left -= 1
-        if self.left < 0:
-            return True
-        if time.monotonic() > self.end:
-            self.timed_out = True
-            return True
-        return False
+        return self.left < 0
 
 
 def plan_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed: int,
@@ -54,10 +45,40 @@ def plan_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed: int
     return certified_detour(model, qa, qb, seed, extra)[0]
 
 
+def leg_seed(qa: np.ndarray, qb: np.ndarray, seed: int) -> int:
+    """The seed of the detour of the motion qa -> qb in a plan of ``seed``: a function of
+    the motion's ends and the plan's seed alone (not of where the motion falls in the
+    plan), so that a plan made again with one sample fewer asks for the same detours, and
+    the model answers them from memory."""
+    import hashlib
+
+    h = hashlib.sha256(np.asarray(qa, float).tobytes() + np.asarray(qb, float).tobytes()
+                       + str(int(seed)).encode()).digest()
+    return int.from_bytes(h[:4], "little") % 2_000_000_000
+
+
 def certified_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed: int,
                      extra: float = 0.004) -> tuple[list[np.ndarray], list[SegmentCheck]]:
     """:func:`plan_detour`'s waypoints and the certification of each straight piece as it
-    is travelled (qa towards qb)."""
+    is travelled (qa towards qb). Planned once per model: asked again (the same ends, seed
+    and pad), the model's memory answers, the same detour or the same PlanningFailed."""
+    qa, qb = np.asarray(qa, float), np.asarray(qb, float)
+    key = (qa.tobytes(), qb.tobytes(), int(seed), float(extra))
+    known = model.detours.get(key)
+    if known is None:
+        try:
+            known = _planned_detour(model, qa, qb, seed, extra)
+        except PlanningFailed as e:
+            known = e
+        model.detours[key] = known
+    if isinstance(known, PlanningFailed):
+        raise PlanningFailed(str(known))
+    return list(known[0]), list(known[1])
+
+
+def _planned_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed: int,
+                    extra: float) -> tuple[list[np.ndarray], list[SegmentCheck]]:
+    """:func:`certified_detour`, planned."""
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
@@ -95,12 +116,7 @@ def certified_detour(model: CollisionModel, qa: np.ndarray, qb: np.ndarray, seed
         goal[0:6] = [float(x) for x in qb]
         ss.setStartAndGoalStates(start, goal)
         ss.setPlanner(og.RRTConnect(si))
-        budget = _Budget(DETOUR_ITERATIONS, DETOUR_CAP_S)
-        solved = ss.solve(ob.PlannerTerminationCondition(budget))
-        if budget.timed_out:  # the one way a detour could depend on the machine: said
-            raise SafelearnError(f"a detour took more than {budget.cap_s:.0f} s "
-                                 f"(its budget is {DETOUR_ITERATIONS} iterations): the "
-                                 "machine is too loaded to plan reproducibly")
+        solved = ss.solve(ob.PlannerTerminationCondition(_Budget(DETOUR_ITERATIONS)))
         if not solved or not ss.haveExactSolutionPath():
             continue
         ss.simplifySolution()  # no time limit: the same result however fast the machine

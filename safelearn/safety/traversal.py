@@ -27,7 +27,7 @@ from ..errors import InputError
 from ..fileio import Fields, as_vector, load_json_object, write_atomic
 from ..records import ROLES, Sample
 from .collision import CollisionModel, SegmentCheck
-from .detours import PlanningFailed, certified_detour, plan_detour
+from .detours import PlanningFailed, certified_detour, leg_seed, plan_detour
 from .monitor import Envelope
 from .plan_meta import PlanMeta
 from .plan_summary import PlanSummary
@@ -233,7 +233,8 @@ def build_plan(model: CollisionModel, samples: list[Sample], home: np.ndarray, s
     # workers, then used below wherever the arm does start from target k-1.
     ahead: dict[int, tuple[SegmentCheck, tuple[list, list] | None]] = {}
     if pool is not None:
-        legs = [(targets[k - 1], targets[k], seed + k) for k in range(1, len(targets))]
+        legs = [(targets[k - 1], targets[k], leg_seed(targets[k - 1], targets[k], seed))
+                for k in range(1, len(targets))]
         ahead = dict(enumerate(pool.map(_leg_piece, model, legs), start=1))
     commands, sample_of, segments, detours, unreached = _traverse(
         model, targets, tags, ahead, home, seed, progress)
@@ -303,7 +304,7 @@ def _traverse(model: CollisionModel, targets: list[np.ndarray], tags: list[int],
             segments.append(PlanSegment(len(commands) - 2, len(commands) - 1, False, check))
         else:
             route = known[1] if known else _detour_piece(
-                model, (qa, qb, seed + k + (LATE_SEED if late else 0)))
+                model, (qa, qb, leg_seed(qa, qb, seed + (LATE_SEED if late else 0))))
             if route is None and tags[k] >= 0 and not late and len(work) > 1:
                 work.insert(len(work) - 1, (k, True))
                 continue
@@ -311,7 +312,7 @@ def _traverse(model: CollisionModel, targets: list[np.ndarray], tags: list[int],
             if route is not None:
                 pts, checks = route
             else:
-                pts = _via_home(model, commands, qb, home, seed + k)
+                pts = _via_home(model, commands, qb, home, seed)
                 checks = [] if pts is None else [  # every piece certified as travelled
                     model.validate_segment(a, b)
                     for a, b in zip(pts[:-1], pts[1:], strict=True)]
@@ -347,7 +348,7 @@ def _via_home(model: CollisionModel, commands: list[np.ndarray], qb: np.ndarray,
         if not detour:
             return None
         try:
-            return plan_detour(model, a, b, seed + k)
+            return plan_detour(model, a, b, leg_seed(a, b, seed + k))
         except PlanningFailed:
             return None
 
