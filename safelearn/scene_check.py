@@ -228,10 +228,20 @@ def _placed(scene: Scene, moved: Scene) -> bool:
                for a0, a1 in zip(before, after, strict=True) for b in others)
 
 
+#: (robot digest, scene digest) of the checks require_scene passed in this process
+_PASSED: set[tuple[str, str]] = set()
+
+
 def require_scene(robot: Robot, scene: Scene) -> None:
-    """Refuse (one line) a robot that cannot do the scene's work, before anything moves."""
+    """Refuse (one line) a robot that cannot do the scene's work, before anything moves
+    (once per robot and scene in a process: the demo's check is relearn's)."""
+    key = (robot.digest(), scene.digest)
+    if key in _PASSED:
+        return
     c = check_scene(robot, scene, suggest=False)
-    if not c.ok:
+    if c.ok:
+        _PASSED.add(key)
+    else:
         raise SafelearnError(f"{robot.name} in scene {scene.name}: {c.first_problem()} "
                              f"(`safelearn check-scene {scene.name} --robot {robot.name}` says "
                              "what to move)")

@@ -236,3 +236,25 @@ def test_bench_plan_reports_the_work_and_the_plan_it_makes(tmp_path, capsys):
                  str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "not a source tree of safelearn" in err[0]
+
+
+def test_the_closest_point_of_a_path_is_the_clearances_minimum():
+    """The audit's query (CollisionModel.closest) measures only the points that can be the
+    nearest or within the margin: its two answers are those of every point measured."""
+    from dataclasses import replace
+
+    from safelearn.sim.audit import real_scene
+
+    scene = load_scene("station_rack")
+    robot = scene.mission_robot(load_robot("puma560"))
+    exact = real_scene(scene, None)
+    for only in (replace(exact, obstacles=tuple(o for o in exact.obstacles
+                                                if o.name.startswith("rack"))),
+                 replace(exact, obstacles=())):
+        model = CollisionModel(robot, only, self_collision=not only.obstacles)
+        q = _random(model, 3000, 6)
+        d = model.clearance(q)
+        for below in (0.0, 0.01, 0.05, 0.2):
+            smallest, within = model.closest(q, below, chunk=64)
+            assert smallest == float(d.min()) and within == int(np.sum(d < below))
+        assert (d < 0.05).any()  # the count is exercised

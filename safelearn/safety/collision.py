@@ -185,6 +185,9 @@ class CollisionModel:
         self._solid = {k: np.linalg.inv(P) for k, (o, P) in
                        enumerate(zip(self.obstacles, self._obs_pose, strict=True))
                        if o.mesh is not None and o.mesh.watertight}
+        self._solid_box = {k: (o.mesh.vertices.min(axis=0), o.mesh.vertices.max(axis=0))
+                           for k, o in enumerate(self.obstacles)
+                           if k in self._solid and o.mesh is not None}
         # pairs: (body, obstacle, required) and (body, body, required)
         # (the base, frame 0, stands on the scene: it is not checked against it)
         self.obstacle_pairs = [(i, k, scene.margin_of(o.name) + b.bound)
@@ -340,6 +343,39 @@ class CollisionModel:
             at_t, at_q = at_t + len(t), at_q + len(t) * len(n)
         return out
 
+    def _lower(self, P: np.ndarray) -> np.ndarray:
+        """Lower bounds (n, columns) m of every pair's distance at the body poses ``P``
+        (n, B, 4, 4): a body's bounding sphere against an obstacle's box, two spheres."""
+        centers = P[:, :, :3, 3]
+        oi, ok = self._obs_arrays[0], self._obs_arrays[1]
+        si, sj = self._self_arrays[0], self._self_arrays[1]
+        d = np.abs(centers[:, oi] - self._obs_center[ok]) - self._obs_half[ok]
+        lower_o = np.linalg.norm(np.maximum(d, 0.0), axis=2) - self._radii[oi]  # (n, Po)
+        lower_s = (np.linalg.norm(centers[:, si] - centers[:, sj], axis=2)
+                   - self._radii[si] - self._radii[sj])  # (n, Ps)
+        return np.concatenate([lower_o, lower_s], axis=1)
+
+    def closest(self, q: np.ndarray, below: float, chunk: int = 256) -> tuple[float, int]:
+        """Over the configurations ``q`` (n, 6): the smallest ``clearance`` (m, capped at
+        CAP) and how many have a clearance below ``below`` (m). The configurations are
+        measured in the order of their lower bound, a ``chunk`` at a time, only while it
+        can still lower the smallest or fall below ``below``: the same two answers as
+        ``clearance(q)``'s minimum and count, for a model whose pairs require nothing
+        (the audit's: margin 0, no drift bound), where clearance and surplus are one."""
+        q = np.asarray(q, dtype=float).reshape(-1, N_JOINTS)
+        lb = np.concatenate([self._lower(self.body_poses(q[at:at + SPLIT])).min(axis=1,
+                                                                                initial=CAP)
+                             for at in range(0, len(q), SPLIT)] + [np.zeros(0)])
+        order = np.argsort(lb, kind="stable")
+        best, count = CAP, 0
+        for at in range(0, len(order), chunk):
+            part = order[at:at + chunk]
+            if lb[part[0]] >= max(best, below):
+                break  # the rest are at least as far: neither smaller nor below
+            d = self.clearance(q[part])
+            best, count = min(best, float(d.min())), count + int(np.sum(d < below))
+        return best, count
+
     def clearance(self, q: np.ndarray, bodies: np.ndarray | None = None) -> np.ndarray:
         """Smallest distance between the robot (tool, card) and the scene or itself,
         capped at CAP (only pairs involving ``bodies`` when given). (n, 6) -> (n,) m."""
@@ -378,12 +414,8 @@ class CollisionModel:
         TOTALS["configurations"] += n
         centers = P[:, :, :3, 3]
         oi, ok, oreq = self._obs_arrays
-        d = np.abs(centers[:, oi] - self._obs_center[ok]) - self._obs_half[ok]
-        lower_o = np.linalg.norm(np.maximum(d, 0.0), axis=2) - self._radii[oi]  # (n, Po)
-        si, sj, sreq = self._self_arrays
-        lower_s = (np.linalg.norm(centers[:, si] - centers[:, sj], axis=2)
-                   - self._radii[si] - self._radii[sj])  # (n, Ps)
-        lower = np.concatenate([lower_o, lower_s], axis=1)
+        sreq = self._self_arrays[2]
+        lower = self._lower(P)
         req = np.concatenate([oreq, sreq]) + extra
         bound = lower - req  # lower bound of each pair's surplus
         if keep is not None:
@@ -427,9 +459,12 @@ class CollisionModel:
         """0 when a body's centre (3,) is inside closed mesh obstacle k (a solid: coal
         measures to its surface only), else ``dist``."""
         p = self._solid[k][:3, :3] @ center + self._solid[k][:3, 3]
-        # |w|: a closed mesh whose faces turn inwards winds -1 around its inside
         mesh = self.obstacles[k].mesh
         assert mesh is not None  # a solid is a closed mesh
+        lo, hi = self._solid_box[k]
+        if np.any(p < lo) or np.any(p > hi):
+            return dist  # outside the mesh's box: not inside the mesh
+        # |w|: a closed mesh whose faces turn inwards winds -1 around its inside
         return 0.0 if abs(winding(mesh, p[None])[0]) > 0.5 else dist
 
     def near_obstacle(self, q: np.ndarray, names: tuple[str, ...]) -> np.ndarray:

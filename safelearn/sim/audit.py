@@ -85,17 +85,18 @@ def true_distances(robot: Robot, scene: Scene, deformation: Deformation | None,
         if not members:
             continue  # nothing to be near
         only = replace(exact, obstacles=tuple(o for o in scene.obstacles if o.name in members))
-        d = CollisionModel(real, only, self_collision=False).clearance(q_real)
-        out[name] = _distance(d, margin, len(path))
+        out[name] = _distance(CollisionModel(real, only, self_collision=False), q_real, margin)
     alone = replace(exact, obstacles=())
-    out["self"] = _distance(CollisionModel(real, alone).clearance(q_real), scene.margin,
-                            len(path))
+    out["self"] = _distance(CollisionModel(real, alone), q_real, scene.margin)
     return out
 
 
-def _distance(d: np.ndarray, margin: float, points: int) -> ZoneDistance:
-    return ZoneDistance(min_distance_m=float(d.min()), margin_m=margin,
-                        violations=int(np.sum(d < margin)), points=points, capped_at_m=CAP)
+def _distance(model: CollisionModel, q: np.ndarray, margin: float) -> ZoneDistance:
+    """The smallest distance along the path's points ``q`` and how many are within
+    ``margin`` (CollisionModel.closest: the points that can be neither are not measured)."""
+    smallest, within = model.closest(q, margin)
+    return ZoneDistance(min_distance_m=smallest, margin_m=margin, violations=within,
+                        points=len(q), capped_at_m=CAP)
 
 
 def zone_and_other_distances(robot: Robot, scene: Scene, deformation: Deformation | None,
