@@ -6,10 +6,10 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: demo test bench lint urdf clean
 
-$(STAMP): pyproject.toml setup.py safelearn/learners/_single.c
+$(STAMP): pyproject.toml setup.py safelearn/learners/_single.c constraints.txt
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[test]'
 	@touch $(STAMP)
 
 demo: $(STAMP)
@@ -21,7 +21,7 @@ test: $(STAMP)
 	$(PY) -m pytest -q -n 2
 
 bench: $(STAMP)
-	$(PY) -m pip install -q -e '.[bench]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[bench]'
 	$(VENV)/bin/safelearn bench all --out reports/
 	$(VENV)/bin/safelearn bench certify --trials 10 --noise-mm 0.05 --out reports/
 	$(VENV)/bin/safelearn bench certify --faults --trials 200 --out reports/

@@ -1,4 +1,5 @@
-"""The files shipped inside the package: robots/, drifts/ and scenes/ (package data).
+"""The files shipped inside the package: robots/, drifts/ and scenes/ (package data), and
+the versions of the libraries a run was made with.
 
 They are found through :mod:`importlib.resources`, so an installed wheel finds them
 from any directory. In the source tree, the top-level ``robots``, ``drifts`` and
@@ -32,3 +33,24 @@ def data_dir(kind: str) -> Path:
 def data_path(kind: str, name: str) -> Path:
     """A shipped file, e.g. ``data_path("drifts", "puma560_drift_geometric.yaml")``."""
     return data_dir(kind) / name
+
+
+#: the distributions whose versions a run records (their import names differ: pin is
+#: pinocchio, coal comes with it)
+LIBRARIES = ("numpy", "scipy", "pin", "coal", "ompl", "trimesh", "matplotlib", "plotly",
+             "pyyaml")
+
+
+def library_versions() -> dict[str, str]:
+    """Python's and each installed distribution of LIBRARIES' version ("absent" when it is
+    not installed): what a run was made with, to make it again."""
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for name in LIBRARIES:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "absent"
+    return out

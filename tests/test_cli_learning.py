@@ -148,6 +148,11 @@ def test_relearn_in_the_bare_scene_is_the_papers_setting(tmp_path):
     assert summary["movements"] == sum(plan["meta"]["movements"].values()) == 56
     assert summary["simulated_check"]["unreachable"] == 0
     assert summary["simulated_check"]["pos_mean_mm"] < 1e-5  # exact up to the solver's tol
+    # what it was made with, to make it again
+    import platform
+
+    assert summary["libraries"]["numpy"] == np.__version__
+    assert summary["libraries"]["python"] == platform.python_version()
     # poses where the five paper elements hold a false minimum of the wrist search (near
     # q5 = 0 only q4 + q6 is seen; one search stops at the q4 limit): all nine decide
     from safelearn.model_io import load_model

@@ -42,7 +42,11 @@ def _fcl_object(kind, size, mesh, T):
     import fcl
 
     if kind == "mesh":
-        geom = mesh.bvh()
+        geom = fcl.BVHModel()
+        geom.beginModel(len(mesh.vertices), len(mesh.faces))
+        geom.addSubModel(np.ascontiguousarray(mesh.vertices, float),
+                         np.ascontiguousarray(mesh.faces, np.int32))
+        geom.endModel()
     else:
         geom = {"box": lambda s: fcl.Box(*s), "sphere": lambda s: fcl.Sphere(s[0]),
                 "cylinder": lambda s: fcl.Cylinder(*s), "capsule": lambda s: fcl.Capsule(*s)

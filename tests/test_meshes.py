@@ -31,25 +31,32 @@ def _mesh(m: trimesh.Trimesh) -> Mesh:
     return Mesh(np.asarray(m.vertices, float), np.asarray(m.faces), bool(m.is_watertight), "t")
 
 
-def test_fcl_distance_to_a_mesh_is_trimeshs(rng):
-    """A sphere against a torus-like mesh (non-convex): fcl's distance on the BVH equals the
-    distance trimesh finds to the nearest surface point, minus the radius (float32 BVH)."""
-    import fcl
+def test_coal_distance_to_a_mesh_is_trimeshs(rng):
+    """A sphere against a torus-like mesh (non-convex): coal's distance on the mesh's BVH
+    (the collision model's, safety/coal_pairs.py) equals the distance trimesh finds to the
+    nearest surface point, minus the radius."""
+    import coal
+
+    from safelearn.safety.coal_pairs import coal_geometry
 
     m = trimesh.creation.annulus(r_min=0.1, r_max=0.25, height=0.08)
-    bvh = fcl.CollisionObject(_mesh(m).bvh(), fcl.Transform())
+    bvh = coal_geometry("mesh", (), _mesh(m))
     r = 0.02
-    sphere = fcl.CollisionObject(fcl.Sphere(r), fcl.Transform())
+    sphere = coal.Sphere(r)
     points = rng.uniform(-0.5, 0.5, (40, 3))
     near, dist, _ = trimesh.proximity.closest_point_naive(m, points)
     assert np.allclose(np.linalg.norm(points - near, axis=1), dist)
     want = dist - r
+    at = coal.Transform3s(np.eye(3), np.zeros(3))
+    checked = 0
     for p, w in zip(points, want, strict=True):
         if w <= 1e-3:
-            continue  # touching: fcl reports -1
-        sphere.setTransform(fcl.Transform(np.eye(3), p))
-        got = fcl.distance(sphere, bvh, fcl.DistanceRequest(), fcl.DistanceResult())
+            continue  # touching
+        got = coal.distance(sphere, coal.Transform3s(np.eye(3), p), bvh, at,
+                            coal.DistanceRequest(), coal.DistanceResult())
         assert got == pytest.approx(w, abs=1e-6)
+        checked += 1
+    assert checked > 20
 
 
 def test_winding_number_tells_inside_from_outside(rng):

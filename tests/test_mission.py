@@ -564,3 +564,21 @@ def test_the_api_gives_the_learned_forward_model_and_takes_pose_objects(run):
     assert np.allclose(one.q, model.solve(T[0]).q) and np.allclose(batch.q, model.solve(T[:3]).q)
     with pytest.raises(InputError, match="a URDF is not read as a robot"):
         load_robot("robots/puma560.urdf")
+    # q0: the branch nearest the arm's present joints: from each nominal branch of a pose,
+    # the learned IK's solution of that branch (the drifted arm reaches the pose there)
+    from safelearn.analytic import ClosedForm, wrap_into
+
+    qb, reached = ClosedForm.of(model.robot).solve(T)
+    qb = wrap_into(qb, lo, hi)
+    inside = reached & np.all((qb >= lo + 0.05) & (qb <= hi - 0.05), axis=2)
+    found = []
+    for i, b in zip(*np.nonzero(inside), strict=True):
+        got = model.solve(T[i], q0=qb[i, b])
+        assert got.ok[0] and np.abs(arm.true_pose(got.q)[0, :3, 3] - T[i, :3, 3]).max() < 1e-6
+        assert np.abs(got.q[0] - qb[i, b]).max() < 0.1  # that branch, not another
+        found.append((i, tuple(np.round(got.q[0], 3))))
+    # (this learning workspace holds one branch of each pose: the default answer is it)
+    assert len(found) >= 3
+    assert all(np.allclose(model.solve(T[i]).q[0], q, atol=1e-3) for i, q in found)
+    with pytest.raises(ValueError, match="q0 must be finite"):
+        model.solve(T[0], q0=np.full(6, np.nan))

@@ -30,7 +30,7 @@ def installed(tmp_path_factory):
     py = venv / "bin" / "python"
     subprocess.run([sys.executable, "-m", "pip", "--python", str(py), "install", "--no-deps",
                     "-q", str(wheel)], check=True, capture_output=True)
-    # the dependencies (numpy, pinocchio, fcl, ompl, ...) come from this interpreter's
+    # the dependencies (numpy, pinocchio, ompl, ...) come from this interpreter's
     # site-packages, appended after the fresh venv's own (plain path lines: its .pth
     # files, among them the editable install of the source tree, are not run; pinocchio's
     # prefix, which one of them adds, is given as a path of its own)
@@ -91,3 +91,16 @@ def test_the_installed_demo_runs_from_another_folder(installed):
     assert proc.returncode == 0, proc.stderr
     assert (work / "demo" / "report" / "report.html").exists()
     assert json.loads((work / "demo" / "cert.json").read_text())["summary"]["tasks"] == 16
+
+
+def test_the_constraints_are_the_installed_libraries():
+    """constraints.txt (what `make demo`/`make test` install with) names the versions this
+    environment runs: a run is made again with the same libraries."""
+    from importlib.metadata import version
+
+    pins = [ln.split("==") for ln in (ROOT / "constraints.txt").read_text().splitlines()
+            if ln.strip() and not ln.startswith("#")]
+    assert len(pins) >= 15 and all(len(p) == 2 for p in pins)
+    for name, pinned in pins:
+        assert version(name) == pinned, name
+    assert "-c constraints.txt" in (ROOT / "Makefile").read_text()

@@ -21,6 +21,7 @@ from ..planning import RelearnOptions, campaign_plan
 from ..probe import Belief
 from ..progress import Progress, phase
 from ..records import Record
+from ..resources import library_versions
 from ..robot import Robot
 from ..rundir import JOURNAL, PLAN, SUMMARY, probe_dir
 from ..safety.collision import CollisionModel
@@ -254,7 +255,7 @@ def _summary(camp: _Campaign, plan: TraversalPlan, pplan: TraversalPlan | None,
         movement_costs=plan.meta.movements,
         probe=belief, risk_zones_true_arm=zones or None, others_true_arm=others, **checks,
         scene_file=None if scene.source is None else str(Path(scene.source).resolve()),
-        scene_digest=scene.digest)
+        scene_digest=scene.digest, libraries=library_versions())
 
 
 def _refuse_unsafe(summary: RelearnSummary) -> None:

@@ -70,6 +70,8 @@ class RelearnSummary(JsonResult):
     nominal_check: ErrorCheck | None = field(default=None, metadata={"omit_none": True})
     scene_file: str | None = field(default=None, metadata={"omit_none": True})
     scene_digest: str | None = field(default=None, metadata={"omit_none": True})
+    #: the versions of Python and the libraries the run was made with
+    libraries: dict | None = field(default=None, metadata={"omit_none": True})
 
     def text(self) -> str:
         p = self.plan

@@ -139,7 +139,7 @@ def add(sub: argparse._SubParsersAction) -> None:
     _add_certify(sub)
     p = command(sub, "simulate", _cmd_simulate, "rehearse card tasks on the simulated drifted arm",
                 "Send the learned joints of each task to the simulated arm with the true "
-                "drift, check the card and the arm against the rack with fcl along the path, "
+                "drift, check the card and the arm against the rack with coal along the path, "
                 "and compare lateral and angular errors with the tolerances. Every waypoint's "
                 "reading is watched against the certified model's prediction (the "
                 "certificate's bound plus the reading's noise): one outside stops that task.",

@@ -215,28 +215,36 @@ class DecomposedIK:
         per joint (learners.forward)."""
         return forward_jacobian(self, q)
 
-    def solve(self, T: np.ndarray) -> IKSolution:
+    def solve(self, T: np.ndarray, q0: np.ndarray | None = None) -> IKSolution:
         """IK of target tool poses T (n, 4, 4) m (or pose objects with a ``homogeneous``
         matrix, pinocchio's SE3, one or a list: ik.as_poses) -> :class:`IKSolution`.
 
         X* by (1); theta by (2) and nu by (4)-(5), from the nominal closed form when the
         robot has one (its branches tried in the order of their start's distance from the
-        middle of the workspace, the first that converges within tolerance taken), else,
-        and for the poses that leaves unsolved, by the best-match search (:meth:`_search`).
+        middle of the workspace, or with ``q0`` (6,) or (n, 6) rad from ``q0``: the branch
+        nearest the arm's present joints first; the first that converges within tolerance
+        taken), else, and for the poses that leaves unsolved, by the best-match search
+        (:meth:`_search`, which does not look at ``q0``).
         """
         T = as_poses(T)  # an array, or pose objects (pinocchio's SE3) as a batch
+        if q0 is not None:
+            q0 = np.broadcast_to(np.asarray(q0, dtype=float), (len(T), 6))
+            if not np.isfinite(q0).all():
+                raise ValueError("q0 must be finite joint angles (rad), (6,) or (n, 6)")
         fast = self._single  # the same algorithm for one pose, or compiled for all
+        if q0 is not None:  # the fast paths rank branches from the middle: not these
+            fast = None
         if fast is not None and len(T) == 1:
             one = fast.solve(T[0])
             if one is not None:
                 return one
         xstar = T[:, :3, 3] - T[:, :3, :3] @ self.v                         # (1)
-        if len(T) == 1:
+        if len(T) == 1 and q0 is None:
             sol = None
         elif fast is not None and fast.uses_c:
             sol = fast.solve_many(T)
         else:
-            sol = self._from_closed_form(T, xstar)
+            sol = self._from_closed_form(T, xstar, q0)
         if sol is None:
             return self._search(T, xstar)
         todo = np.flatnonzero(~sol.ok)
@@ -272,7 +280,8 @@ class DecomposedIK:
         lo, hi = self.robot.ws_lower, self.robot.ws_upper
         return (lo + hi) / 2, np.maximum((hi - lo) / 2, 1e-9)
 
-    def _from_closed_form(self, T: np.ndarray, xstar: np.ndarray) -> IKSolution | None:
+    def _from_closed_form(self, T: np.ndarray, xstar: np.ndarray,
+                          q0: np.ndarray | None = None) -> IKSolution | None:
         """(2) and (5) by Gauss-Newton from the nominal closed form; None when the robot has
         none. Branches are tried in the order of their start's distance from the middle of
         the workspace (theta first, then the wrist), and the first that converges inside
@@ -288,27 +297,31 @@ class DecomposedIK:
         lo, hi = self.theta_box
         # a start the nominal arm cannot reach (at the edge of its reach, where the drifted
         # arm reaches a little farther) is the nearest one it can: still millimetres away
-        start, order, usable = self._ranked(closed.position(xstar)[0], lo, hi, slice(0, 3))
+        start, order, usable = self._ranked(closed.position(xstar)[0], lo, hi, slice(0, 3),
+                                            prefer=None if q0 is None else q0[:, :3])
         todo = np.arange(n)
         for b in range(start.shape[1]):
             idx = todo[usable[todo, b]]
             if idx.size:
-                solved = self._finish(T, xstar, idx, start[idx, order[idx, b]], sol)
+                solved = self._finish(T, xstar, idx, start[idx, order[idx, b]], sol,
+                                      None if q0 is None else q0[idx])
                 todo = todo[~np.isin(todo, idx[solved])]
             if todo.size == 0:
                 break
         return sol
 
     def _ranked(self, start: np.ndarray, lo: np.ndarray, hi: np.ndarray, joints: slice,
-                by_score: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                by_score: bool = True, prefer: np.ndarray | None = None,
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Closed-form starts (n, b, 3) wrapped into [lo, hi] and clipped to it, their order
-        by distance from the middle of the workspace's ``joints`` (n, b) (``by_score``
-        False: in the order given) and whether the b-th in that order is within
-        START_SLACK of the box (n, b)."""
+        by distance from the middle of the workspace's ``joints`` (n, b) (from ``prefer``
+        (n, 3) rad when given; ``by_score`` False: in the order given) and whether the b-th
+        in that order is within START_SLACK of the box (n, b)."""
         start = wrap_into(start, lo, hi)
         near = np.all((start >= lo - START_SLACK) & (start <= hi + START_SLACK), axis=2)
         mid, half = self._middle
-        score = np.where(near, np.sum(((start - mid[joints]) / half[joints]) ** 2, axis=2),
+        centre = mid[joints] if prefer is None else prefer[:, None, :]
+        score = np.where(near, np.sum(((start - centre) / half[joints]) ** 2, axis=2),
                          np.inf)
         if not by_score:
             score = np.where(near, np.arange(start.shape[1], dtype=float), np.inf)
@@ -343,9 +356,10 @@ class DecomposedIK:
         return np.swapaxes(cand[:, :, VALLEY_ORDER], 1, 2).reshape(k, VALLEY_SAMPLES * b, 3)
 
     def _finish(self, T: np.ndarray, xstar: np.ndarray, idx: np.ndarray, th0: np.ndarray,
-                sol: IKSolution) -> np.ndarray:
+                sol: IKSolution, q0: np.ndarray | None = None) -> np.ndarray:
         """Gauss-Newton for theta from th0 (k, 3) for the poses ``idx`` (k,), then nu from
-        each wrist branch in turn; fills ``sol`` where both are found. -> solved (k,)."""
+        each wrist branch in turn (the one nearest ``q0`` (k, 6) first, when given); fills
+        ``sol`` where both are found. -> solved (k,)."""
         assert self._closed is not None  # called from _from_closed_form, which has one
         closed, r03_0t = self._closed
         tol_mm, tol_ori = self.tolerances
@@ -367,7 +381,9 @@ class DecomposedIK:
         for tier in range(2):  # the nominal wrist branches, then near q5 = 0 their valleys
             rows = todo
             starts = wrists[rows] if tier == 0 else self._along_valley(wrists[rows])
-            wstart, worder, wusable = self._ranked(starts, nlo, nhi, slice(3, 6), tier == 0)
+            near = None if q0 is None or tier else q0[k[rows], 3:]
+            wstart, worder, wusable = self._ranked(starts, nlo, nhi, slice(3, 6), tier == 0,
+                                                   prefer=near)
             for b in range(wstart.shape[1]):
                 r = np.flatnonzero(wusable[:, b] & np.isin(rows, todo))
                 if r.size == 0:

@@ -266,6 +266,9 @@ def markdown(n: dict) -> str:
              f"Run: `{n['run_dir']}`", ""]
     if made:
         lines += [f"Made {made['date']} by safelearn {made['version']}: `{made['command']}`", ""]
+        libs = made.get("libraries") or {}
+        if libs:
+            lines += ["With " + ", ".join(f"{k} {v}" for k, v in libs.items()) + ".", ""]
     lines += _verdict_md(n)
     lines += ["## Campaign", "",
              "| movements | observations | via points | knots | knots still unsafe (after moving) "
@@ -383,11 +386,12 @@ def write_report(run_dir: str | Path, out: str | Path, scene: Scene | None = Non
     tables with pass/fail colours), report.md and report.json in ``out``; ``command``:
     what made it, shown with the date and safelearn's version."""
     from .. import __version__
+    from ..resources import library_versions
 
     run_dir, out = Path(run_dir), Path(out)
     numbers, figs, view = gather(run_dir, scene, None if reports is None else Path(reports))
     numbers["made"] = {"date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-                       "version": __version__,
+                       "version": __version__, "libraries": library_versions(),
                        "command": command or f"safelearn report {run_dir} --out {out}"}
     md = markdown(numbers)
     out.mkdir(parents=True, exist_ok=True)

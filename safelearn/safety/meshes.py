@@ -12,7 +12,7 @@ vertices and faces in metres. A file holding several named bodies (a GLB scene, 
 gives one obstacle per body, named ``<name>_<body>``: a CAD rack exported with its parts
 named ``back``, ``guide_3``, ... becomes the obstacles ``rack_back``, ``rack_guide_3``.
 
-fcl measures distances to a mesh's surface: a body wholly inside a closed mesh would be
+coal measures distances to a mesh's surface: a body wholly inside a closed mesh would be
 at a positive distance. For a watertight mesh the collision model therefore also asks
 whether a body's centre lies inside (the generalised winding number, :func:`winding`),
 and counts that as contact.
@@ -30,7 +30,6 @@ from ..errors import InputError
 from ..robot import MM
 
 if TYPE_CHECKING:
-    import fcl
     import trimesh
 
 MESH_SUFFIXES = (".stl", ".obj", ".ply", ".glb", ".gltf", ".off")
@@ -61,17 +60,6 @@ class Mesh:
     def extent(self) -> np.ndarray:
         """Size of its axis-aligned bounding box (3,) m."""
         return self.vertices.max(axis=0) - self.vertices.min(axis=0)
-
-    def bvh(self) -> fcl.BVHModel:
-        """The python-fcl BVH model of the surface."""
-        import fcl
-
-        model = fcl.BVHModel()
-        model.beginModel(len(self.vertices), len(self.faces))
-        model.addSubModel(np.ascontiguousarray(self.vertices, float),
-                          np.ascontiguousarray(self.faces, np.int32))
-        model.endModel()
-        return model
 
 
 def winding(mesh: Mesh, points: np.ndarray) -> np.ndarray:
