@@ -11,7 +11,7 @@ import numpy as np
 from ..errors import SafelearnError
 from ..planning import Probed, RelearnOptions, probe_candidates, probed_of
 from ..probe import probe_plan
-from ..progress import Progress
+from ..progress import Progress, phase
 from ..records import Record
 from ..robot import Robot
 from ..rundir import JOURNAL, PLAN
@@ -37,11 +37,13 @@ def _probe_plan(pdir: Path, robot: Robot, mrobot: Robot, scene: Scene,
             raise SafelearnError(f"{pdir / JOURNAL} exists: use --resume to continue it, or "
                                  "another --out")
         cand = probe_candidates(robot, scene, options, progress)
-        pplan = probe_plan(mrobot, scene, options.seed,
-                           knots=None if cand is None else list(cand.samples),
-                           knots_meta=None if cand is None else ProbeKnots(
-                               (float(cand.theta0[0]), float(cand.theta0[1]),
-                                float(cand.theta0[2])), (int(cand.grids[0]), int(cand.grids[1]))))
+        with phase(progress, "planning the probe: its poses and certified motions"):
+            pplan = probe_plan(mrobot, scene, options.seed,
+                               knots=None if cand is None else list(cand.samples),
+                               knots_meta=None if cand is None else ProbeKnots(
+                                   (float(cand.theta0[0]), float(cand.theta0[1]),
+                                    float(cand.theta0[2])),
+                                   (int(cand.grids[0]), int(cand.grids[1]))))
         if options.budget is not None and check_budget:
             probed = probed_knots(pplan)
             spent = len(pplan.commands) - (0 if probed is None else len(probed.samples))
