@@ -39,7 +39,7 @@ from .scene import DriftPrior, Scene, Shape, shape_bounds
 CAP = 0.25  # m: surpluses above this are reported as CAP (not computed exactly)
 CRAWL = 1e-6  # of a segment's parameter: a check certifying less crawls along the margin
 GAP_POINTS = 32  # checks placed at most in one gap of a segment's certification per round
-MEMO = 200_000  # segments a model remembers certifying (then it forgets them all)
+MEMO = 50_000  # segments a model remembers certifying (then it forgets them all)
 #: the work of every collision model of this process (as each model's ``counts``)
 TOTALS = {"configurations": 0, "distances": 0, "segments": 0, "remembered": 0}
 SPLIT = 2048  # configurations: a larger batch is split over the model's pool, when it has one
