@@ -582,3 +582,12 @@ def test_the_api_gives_the_learned_forward_model_and_takes_pose_objects(run):
     assert all(np.allclose(model.solve(T[i]).q[0], q, atol=1e-3) for i, q in found)
     with pytest.raises(ValueError, match="q0 must be finite"):
         model.solve(T[0], q0=np.full(6, np.nan))
+    # every branch: one solution per nominal branch, solved on it where it is inside
+    branches = model.solve_branches(T)
+    assert len(branches) == qb.shape[1]
+    for b, sol in enumerate(branches):
+        assert sol.ok[inside[:, b]].all()  # the branches inside the box: each solved there
+        if sol.ok.any():
+            good = sol.ok
+            assert np.abs(arm.true_pose(sol.q[good])[:, :3, 3] - T[good, :3, 3]).max() < 1e-6
+            assert np.abs(sol.q[good] - qb[good, b]).max() <= 0.3

@@ -65,6 +65,9 @@ ROT_C = np.arange(3, 12)  # Omega0's elements among the theta-function's outputs
 SEED_TABLE_N = 9  # per axis: table of model values that ranks search seeds (no movements)
 SEEDS = 3  # ranked seeds per search (restarts)
 BRANCH_SEEDS = 8  # seeds tried on the other branch of tau when nu has no solution
+#: rad: a solution this near a nominal branch's start is on that branch (the drifted arm's
+#: joints differ from the nominal's by the drift, hundredths of a rad; branches by ~pi)
+BRANCH_RADIUS = 0.3
 @dataclass(eq=False)
 class DecomposedIK:
     """A learned IK by the decomposition; ``solve`` applies equations (1), (2), (5).
@@ -253,6 +256,33 @@ class DecomposedIK:
             for name in ("q", "status", "residual_mm", "residual_ori", "branch"):
                 getattr(sol, name)[todo] = getattr(retry, name)
         return sol
+
+    def solve_branches(self, T: np.ndarray) -> list[IKSolution]:
+        """Every branch: for each of the nominal closed form's branches (arm x elbow x
+        wrist, in ClosedForm.solve's order), the learned IK's solution of T (n, 4, 4) on
+        that branch: solved from it (``solve(T, q0=...)``), kept where it converged within
+        BRANCH_RADIUS rad of it, else ``unreachable`` (outside the workspace box, or the
+        branch not reached). Raises SafelearnError for a robot without a closed form."""
+        from ..errors import SafelearnError
+
+        T = as_poses(T)
+        if self._closed is None:
+            raise SafelearnError(f"every branch needs the closed form, which "
+                                 f"{self.robot.name!r} (or the paper's own PSOM) has not")
+        starts, reached = self._closed[0].solve(T)
+        lo, hi = np.r_[self.theta_box[0], self.nu_box[0]], np.r_[self.theta_box[1],
+                                                                   self.nu_box[1]]
+        starts = wrap_into(starts, lo, hi)
+        out = []
+        for b in range(starts.shape[1]):
+            q0 = np.where(np.isfinite(starts[:, b]), starts[:, b], (lo + hi) / 2)
+            sol = self.solve(T, q0=q0)
+            near = np.all(np.abs(sol.q - starts[:, b]) <= BRANCH_RADIUS, axis=1)
+            inside = np.all((starts[:, b] >= lo - START_SLACK)
+                            & (starts[:, b] <= hi + START_SLACK), axis=1)
+            sol.status[~(near & reached[:, b] & inside)] = UNREACHABLE
+            out.append(sol)
+        return out
 
     @cached_property
     def _closed(self) -> tuple[ClosedForm, np.ndarray] | None:
