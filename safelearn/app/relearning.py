@@ -30,7 +30,7 @@ from ..safety.traversal import TraversalPlan, load_plan
 from ..scene_check import require_scene
 from ..sim.arm import Noise, SimulatedArm
 from ..sim.audit import zone_and_other_distances
-from ..sim.evaluation import workspace_check
+from ..sim.evaluation import workspace_checks
 from ..sim.faults import Fault, FaultyArm
 from .probing import _check_plan_belief, _probe_knot_readings, _probe_plan, probed_knots
 from .run import _Campaign
@@ -232,10 +232,9 @@ def _summary(camp: _Campaign, plan: TraversalPlan, pplan: TraversalPlan | None,
     if n_check:
         with phase(progress, f"checking the learned and the nominal IK on {n_check} free "
                    "poses of the drifted arm"):
-            checks = {"simulated_check": workspace_check(model, truth, scene, n_check,
-                                                         options.seed),
-                      "nominal_check": workspace_check(nominal_ik(mrobot), truth, scene, n_check,
-                                                       options.seed)}
+            learned, nominal = workspace_checks([model, nominal_ik(mrobot)], truth, scene,
+                                                n_check, options.seed)
+            checks = {"simulated_check": learned, "nominal_check": nominal}
     return RelearnSummary(
         robot=robot.name, scene=scene.name, method="decomposed", basis=cfg.basis,
         degree=cfg.degree, residual=cfg.residual, orientation=cfg.orientation,

@@ -66,10 +66,11 @@ def evaluate(model: IKSolver, arm: SimulatedArm, q_test: np.ndarray) -> ErrorChe
                       queries_per_s=len(q_test) / dt, pos_p99_mm=float(np.percentile(pos, 99)))
 
 
-def workspace_check(model: IKSolver, arm: SimulatedArm, scene: Scene, n: int, seed: int,
-                    ) -> ErrorCheck:
-    """IK error on ``n`` random collision-free workspace poses of the true arm, and on those of
-    them near the risk zones (within NEAR_RISK_ZONE)."""
+def workspace_checks(models: list[IKSolver], arm: SimulatedArm, scene: Scene, n: int,
+                     seed: int) -> list[ErrorCheck]:
+    """Each of ``models``' IK error on ``n`` random collision-free workspace poses of the
+    true arm, and on those of them near the risk zones (within NEAR_RISK_ZONE): the same
+    poses for every model, drawn and sorted once."""
     robot = arm.robot
     cm = CollisionModel(robot, scene)
     rng = np.random.default_rng(seed + 1)
@@ -78,13 +79,15 @@ def workspace_check(model: IKSolver, arm: SimulatedArm, scene: Scene, n: int, se
         q = rng.uniform(robot.ws_lower, robot.ws_upper, (4 * n, 6))
         keep = np.vstack([keep, q[cm.clearance(q) > 0.0]])
     q = keep[:n]
-    out = evaluate(model, arm, q)
     names = tuple(o for z in scene.risk_zones for o in z.obstacles)
-    if names:
-        near = cm.near_obstacle(q, names) < NEAR_RISK_ZONE
+    near = cm.near_obstacle(q, names) < NEAR_RISK_ZONE if names else np.zeros(len(q), bool)
+    out = []
+    for model in models:
+        check = evaluate(model, arm, q)
         if near.any():
             e = evaluate(model, arm, q[near])
-            out = replace(out, near_risk_zones=NearCheck(
+            check = replace(check, near_risk_zones=NearCheck(
                 poses=int(near.sum()), pos_mean_mm=e.pos_mean_mm, ori_mean_rad=e.ori_mean_rad,
                 pos_max_mm=e.pos_max_mm, ori_max_rad=e.ori_max_rad))
+        out.append(check)
     return out
