@@ -262,3 +262,5 @@ def test_the_closest_point_of_a_path_is_the_clearances_minimum():
             smallest, within = model.closest(q, below, chunk=64)
             assert smallest == float(d.min()) and within == int(np.sum(d < below))
         assert (d < 0.05).any()  # the count is exercised
+    with pytest.raises(ValueError, match="require no clearance"):
+        CollisionModel(robot, scene).closest(q, 0.01)

@@ -362,6 +362,9 @@ class CollisionModel:
         can still lower the smallest or fall below ``below``: the same two answers as
         ``clearance(q)``'s minimum and count, for a model whose pairs require nothing
         (the audit's: margin 0, no drift bound), where clearance and surplus are one."""
+        if np.any(self._obs_arrays[2] != 0.0) or np.any(self._self_arrays[2] != 0.0):
+            raise ValueError("closest is for a model whose pairs require no clearance (its "
+                             "answers are then those of every point measured)")
         q = np.asarray(q, dtype=float).reshape(-1, N_JOINTS)
         lb = np.concatenate([self._lower(self.body_poses(q[at:at + SPLIT])).min(axis=1,
                                                                                 initial=CAP)
