@@ -110,7 +110,9 @@ def trial(spec: TrialSpec, plan_path: Path | None, robot: Robot, scene: Scene,
                movements=int(summary["movements_this_run"]),
                measured_again=int(summary.get("measured_again", 0)),
                violations=sum(int(d["violations"]) for d in distances.values()),
-               closest_rack_mm=None if rack is None else rack["min_distance_m"] * 1e3)
+               # to 1e-4 mm: coal's GJK answer moves by up to 1e-11 m with the last bits of
+               # its input, which numpy can compute differently in another process
+               closest_rack_mm=None if rack is None else round(rack["min_distance_m"] * 1e3, 4))
     turns = [f for f in spec.faults if np.any(f.turn)]
     if turns and plan_path is not None:  # how large it was beside what the check must flag
         row.update(turn_rad=float(np.linalg.norm(turns[0].turn)), detectable_rad=detectable_turn(
