@@ -230,6 +230,8 @@ class CollisionModel:
                           for i in range(B) for k in range(len(self.obstacles))}
         self._coal = CoalPairs(robot, self.bodies, self.obstacles, self._obs_pose, list(index))
         self._tool_bodies = np.array([b.tool for b in self.bodies])
+        self._frames = np.array([b.frame for b in self.bodies])  # each body's DH frame
+        self._local = np.array([b.pose for b in self.bodies])  # its pose there (B, 4, 4)
         #: work done: configurations evaluated, pair distances measured in C++, segments
         #: certified (and answered again from memory)
         self.counts = {"configurations": 0, "distances": 0, "segments": 0, "remembered": 0}
@@ -282,11 +284,9 @@ class CollisionModel:
         """World (robot base frame) poses of the bodies. (n, 6) -> (n, B, 4, 4)."""
         q = np.asarray(q, dtype=float).reshape(-1, N_JOINTS)
         F = self.robot.frames(q)
-        frames = np.array([b.frame for b in self.bodies])
-        local = np.array([b.pose for b in self.bodies])
-        P = F[:, frames] @ local[None]
+        local, tool = self._local, self._tool_bodies
+        P = F[:, self._frames] @ local[None]
         if self.tool_frame is not None:
-            tool = np.array([b.tool for b in self.bodies])
             P[:, tool] = self.tool_frame(q)[:, None] @ local[tool][None]
         return P
 
