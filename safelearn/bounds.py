@@ -89,6 +89,7 @@ from .learners.fitting import resolution, undetected_rotation_error
 from .learners.forward import forward_pose
 from .records import VIA, Record, stack
 from .rotation import geodesic, project_so3
+from .safety.scene import DriftPrior
 
 #: per task, the probability that noise carries the true error past its bound
 RISK_TASK = 1e-3
@@ -583,3 +584,22 @@ def error_bound(model: DecomposedIK, validation: list[Record], q: np.ndarray,
         out.update({"evidence_pos_m": evidence[0], "evidence_ori_rad": evidence[1]})
         pos, ori = pos + 2 * evidence[0], ori + 2 * evidence[1]
     return ErrorBound(pos, ori, out)
+
+
+#: the chance that a reading's noise alone takes it past a task's watch (simulate,
+#: operate): a stop, safe
+RISK_WATCH = 1e-4
+
+
+def watch_noise(model: DecomposedIK, prior: DriftPrior) -> float:
+    """What a reading's noise may add to its distance from the certified model's prediction
+    (m): the 3-D quantile at RISK_WATCH of the noise the campaign's readings showed (its
+    upper confidence limit, :func:`reading_noise`: the same sensor reads the tasks), so
+    that the watch stops a tool that is off by more than the certificate's bound plus that
+    noise, or than the task's tolerance less it (tasks.Watch.of_task); a model with no
+    residual to show its noise (not a trig fit): the scene's declared sensor noise at the
+    prior's sigmas."""
+    noise = reading_noise(model)
+    if noise is None or not np.isfinite(noise.position_m):
+        return prior.reading_noise
+    return chi3(RISK_WATCH) * noise.position_m

@@ -265,6 +265,29 @@ class Watch:
     predicted: np.ndarray
     position_m: float
     orientation_rad: float
+    why: str = ""  # what set the bounds, when it is not the certificate (said in a breach)
+
+    @classmethod
+    def of_task(cls, predicted: np.ndarray, task: CardTask, bound_pos: float,
+                bound_ori: float, noise_pos: float, noise_ori: float = 0.0) -> Watch:
+        """The watch of a certified ``task``: a reading may be off the ``predicted`` poses
+        by the certificate's bound plus what its noise may add (``bound_pos`` + ``noise_pos``
+        m, ``bound_ori`` + ``noise_ori`` rad), and never by more than the task's tolerance
+        leaves after that noise (``lateral_tol - noise_pos``, ``angular_tol -
+        noise_ori``): a reading inside the watch then shows the tool within the tolerance
+        (the true tool is at most its noise from the reading), so a tool off by more than
+        the tolerance is stopped whatever the certificate says. A noise that leaves no
+        room stops the task at its first reading."""
+        pos = min(bound_pos + noise_pos, max(task.lateral_tol - noise_pos, 0.0))
+        ori = min(bound_ori + noise_ori, max(task.angular_tol - noise_ori, 0.0))
+        why = []
+        if pos < bound_pos + noise_pos:
+            why.append(f"the {task.lateral_tol * 1e3:.2f} mm tolerance less the reading's "
+                       f"noise {noise_pos * 1e3:.3f} mm")
+        if ori < bound_ori + noise_ori:
+            why.append(f"the {task.angular_tol:.2g} rad tolerance less the reading's noise "
+                       f"{noise_ori:.2g} rad")
+        return cls(predicted, pos, ori, "; ".join(why))
 
     def breach(self, k: int, position: np.ndarray, rotation: np.ndarray, where: str = "",
                ) -> tuple[float, str] | None:
@@ -276,7 +299,10 @@ class Watch:
         dori = float(geodesic(np.asarray(rotation)[None], self.predicted[k:k + 1, :3, :3])[0])
         if dpos <= self.position_m and dori <= self.orientation_rad:
             return None
-        return (max(dpos / self.position_m, dori / self.orientation_rad),
+        def over(d: float, b: float) -> float:  # a bound of 0 (no room): any reading
+            return d / b if b > 0 else np.inf
+
+        return (max(over(dpos, self.position_m), over(dori, self.orientation_rad)),
                 f"the reading{where} is {dpos * 1e3:.3f} mm / {dori:.2g} rad from the "
                 f"certified model's prediction (at most {self.position_m * 1e3:.3f} mm / "
-                f"{self.orientation_rad:.2g} rad)")
+                f"{self.orientation_rad:.2g} rad{': ' + self.why if self.why else ''})")

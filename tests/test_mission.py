@@ -591,3 +591,42 @@ def test_the_api_gives_the_learned_forward_model_and_takes_pose_objects(run):
             good = sol.ok
             assert np.abs(arm.true_pose(sol.q[good])[:, :3, 3] - T[good, :3, 3]).max() < 1e-6
             assert np.abs(sol.q[good] - qb[good, b]).max() <= 0.3
+
+
+def test_a_tasks_watch_never_allows_more_than_the_tolerance_leaves():
+    """The watch allows the certificate's bound plus the reading's noise, and never more than
+    the tolerance less that noise (a reading inside it shows the true tool, at most its
+    noise away, inside the tolerance); a noise that leaves no room stops at once."""
+    from safelearn.tasks import Watch
+
+    task = card_tasks(load_scene("station_rack"))[4]
+    T = np.repeat(np.eye(4)[None], len(task.poses), axis=0)
+    w = Watch.of_task(T, task, 0.06e-3, 1e-4, 0.05e-3)
+    assert np.isclose(w.position_m, 0.11e-3) and w.why == ""
+    w = Watch.of_task(T, task, 0.06e-3, 1e-4, 0.45e-3)
+    assert np.isclose(w.position_m, task.lateral_tol - 0.45e-3) and "tolerance" in w.why
+    assert w.breach(0, np.array([0.0, 0.06e-3, 0.0]), np.eye(3)) is not None
+    assert w.breach(0, np.array([0.0, 0.04e-3, 0.0]), np.eye(3)) is None
+    w = Watch.of_task(T, task, 0.06e-3, 1e-4, 0.52e-3)  # the declared 0.1 mm sensor's 3 sigma
+    assert w.position_m == 0.0
+    _, why = w.breach(0, np.zeros(3) + 1e-9, np.eye(3))
+    assert "0.50 mm tolerance less the reading's noise 0.520 mm" in why
+
+
+@pytest.mark.parametrize("shift_mm", [0.3, 0.6, 1.0])
+def test_a_shifted_tool_is_stopped_before_it_misses_the_tolerance(run, tmp_path, shift_mm):
+    """The real tool 0.3-1 mm off what the campaign learned (simulate's arm has another tool
+    point): every task the watch lets run is within its lateral tolerance; a shift beyond
+    what the tolerance leaves is stopped at the task's first waypoint."""
+    drift = yaml.safe_load(GEOMETRIC.read_text())
+    drift["tool_mm"] = [drift["tool_mm"][0] + shift_mm, *drift["tool_mm"][1:]]
+    path = tmp_path / "shifted.yaml"
+    path.write_text(yaml.safe_dump(drift))
+    out = tmp_path / "sim.json"
+    assert main(["simulate", str(run), "--scene", "station_rack", "--deformation", str(path),
+                 "--task", "insert_slot2", "extract_slot3", "--out", str(out)]) == 0
+    for r in json.loads(out.read_text())["results"]:
+        ran = "stopped_at" not in r
+        assert not ran or r["lateral_mm"] <= r["lateral_tol_mm"], r
+        if shift_mm > 0.5:
+            assert r["stopped_at"] == 0, r

@@ -13,13 +13,11 @@ the files they write are those results' JSON.
 """
 
 from .certified import (
-    RISK_WATCH,
     certify,
     certify_workspace,
     load_run,
     report,
     simulate,
-    watch_noise,
 )
 from .mission import DEMO_SCENES, DemoResult, Say, clear_demo_dir, demo
 from .probing import probed_knots
@@ -27,7 +25,7 @@ from .relearning import DEFAULT_SCENE, plan, relearn
 from .run import MAX_REMEASURES
 from .summaries import RelearnSummary, StoppedSummary
 
-__all__ = ["DEFAULT_SCENE", "DEMO_SCENES", "MAX_REMEASURES", "RISK_WATCH", "DemoResult",
+__all__ = ["DEFAULT_SCENE", "DEMO_SCENES", "MAX_REMEASURES", "DemoResult",
            "RelearnSummary", "Say", "StoppedSummary", "certify", "certify_workspace",
            "clear_demo_dir", "demo", "load_run", "plan", "probed_knots", "relearn", "report",
-           "simulate", "watch_noise"]
+           "simulate"]

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..bounds import chi3, reading_noise
+from ..bounds import watch_noise
 from ..campaign import read_journal
 from ..certificates import (
     Certificate,
@@ -163,7 +163,8 @@ def simulate(run_dir: str | Path, scene: Scene | str | Path, deformation: Deform
 
     Each reading is watched as an executor would: at every waypoint, against the learned
     model's prediction within the certificate's bound plus what a reading's noise may add
-    (:func:`watch_noise`: the noise the campaign's readings showed);
+    (bounds.watch_noise: the noise the campaign's readings showed), and never more than
+    the task's tolerance leaves after that noise (tasks.Watch.of_task);
     one outside stops that task before its next waypoint. ``faults`` (faults.py; CMD
     counts the waypoints sent, over the tasks in order) rehearse what that does."""
     scene = as_scene(scene)
@@ -181,7 +182,7 @@ def simulate(run_dir: str | Path, scene: Scene | str | Path, deformation: Deform
                              "certify those tasks first")
     results: list[_Simulated] = []
     sent = 0
-    noise = watch_noise(model, scene)
+    noise = watch_noise(model, scene.prior)
     with phase(progress, "running the tasks on the simulated drifted arm", len(chosen),
                "tasks") as tick:
         for t in chosen:
@@ -193,23 +194,6 @@ def simulate(run_dir: str | Path, scene: Scene | str | Path, deformation: Deform
         str(deformation.source)
     return SimulationResult.of(str(run_dir), scene.name, source,
                                [r.run for r in results])
-
-
-#: the chance that a reading's noise alone takes it past simulate's watch (a stop, safe)
-RISK_WATCH = 1e-4
-
-
-def watch_noise(model: DecomposedIK, scene: Scene) -> float:
-    """What a reading's noise may add to its distance from the certified model's prediction
-    (m): the 3-D quantile at RISK_WATCH of the noise the campaign's readings showed (its
-    upper confidence limit, bounds.reading_noise: the same sensor reads the tasks), so that
-    the watch stops a tool that is off by more than the certificate's bound plus that
-    noise; a model with no residual to show its noise (not a trig fit): the scene's
-    declared sensor noise at the prior's sigmas."""
-    noise = reading_noise(model)
-    if noise is None or not np.isfinite(noise.position_m):
-        return scene.prior.reading_noise
-    return chi3(RISK_WATCH) * noise.position_m
 
 
 @dataclass(frozen=True)
@@ -228,7 +212,7 @@ def _simulated(t: CardTask, cert: Certificate, model: DecomposedIK, robot: Robot
     b_pos, b_ori = cert.figures.bound_pos_mm, cert.figures.bound_ori_rad
     watch = None
     if np.all(np.isfinite(cert.q)) and np.isfinite(b_pos) and np.isfinite(b_ori):
-        watch = Watch(forward_pose(model, cert.q), b_pos * 1e-3 + noise, b_ori)
+        watch = Watch.of_task(forward_pose(model, cert.q), t, b_pos * 1e-3, b_ori, noise)
     run = simulate_task(t, cert.q, robot, scene, deformation, faults=faults, start=sent,
                         watch=watch)
     # the waypoints sent: all, or up to the one the task stopped at (a stalled one was
