@@ -8,7 +8,7 @@ import numpy as np
 from scipy.optimize import OptimizeResult, least_squares
 from scipy.spatial.transform import Rotation
 
-from .deformation import Deformation
+from .deformation import BELIEF_A, BELIEF_D, Deformation, parameter_deformation
 from .records import Record, stack
 from .robot import Robot
 from .safety.scene import DriftPrior
@@ -27,7 +27,7 @@ def calibrate(robot: Robot, records: list[Record], orientation_weight: float = 0
 
 def calibrate_with_prior(robot: Robot, records: list[Record], prior: DriftPrior,
                          orientation_weight: float = 0.5,
-                         ) -> tuple[Robot, Deformation, dict[str, float]]:
+                         ) -> tuple[Robot, Deformation, dict[str, float], np.ndarray]:
     """Calibration of the robot's links for a collision model, not only of its poses: a6
     and d6 stay nominal (they move the tool point as the tool offset does), and each
     parameter is pulled to its nominal value by its prior sigma (a deviation of one sigma
@@ -36,10 +36,11 @@ def calibrate_with_prior(robot: Robot, records: list[Record], prior: DriftPrior,
 
     -> (calibrated robot, deformation found, posterior sigma per kind: ``encoder``,
     ``length``, ``twist``, ``tool``, each the largest over its parameters of the
-    regularised Gauss-Newton covariance (J^T J / s^2 + prior^-2)^-1, the readings' noise s
-    taken as the larger of the prior's and the RMS residual per axis, so that what the
-    model cannot represent counts as noise). A combination the readings do not see keeps
-    about its prior sigma."""
+    regularised Gauss-Newton covariance C = (J^T J / s^2 + prior^-2)^-1, the readings'
+    noise s taken as the larger of the prior's and the RMS residual per axis, so that what
+    the model cannot represent counts as noise; C itself (P, P), in the order of
+    deformation.BELIEF_PARAMETERS). A combination the readings do not see keeps about its
+    prior sigma."""
     cal, d, sol, scale = _identify(robot, records, orientation_weight, prior)
     assert scale is not None  # set with a prior
     n = len(records)
@@ -51,7 +52,7 @@ def calibrate_with_prior(robot: Robot, records: list[Record], prior: DriftPrior,
     k = len(scale) - 15  # the free lengths
     parts = {"encoder": sig[:6], "length": sig[6:6 + k], "twist": sig[6 + k:12 + k],
              "tool": sig[12 + k:]}
-    return cal, d, {name: float(v.max()) for name, v in parts.items()}
+    return cal, d, {name: float(v.max()) for name, v in parts.items()}, cov
 
 
 def _identify(robot: Robot, records: list[Record], orientation_weight: float,
@@ -61,8 +62,8 @@ def _identify(robot: Robot, records: list[Record], orientation_weight: float,
     :func:`calibrate_with_prior`). -> (calibrated robot, deformation, the solver's result,
     the prior sigma of each parameter or None)."""
     q, X, R = stack(records)
-    free_a = [0, 1, 2, 5] if prior is None else [0, 1, 2]
-    free_d = [0, 1, 2, 3, 5] if prior is None else [0, 1, 2, 3]
+    free_a = [0, 1, 2, 5] if prior is None else list(BELIEF_A)
+    free_d = [0, 1, 2, 3, 5] if prior is None else list(BELIEF_D)
     n_a, n_d = len(free_a), len(free_d)
     scale = None
     if prior is not None:  # the sigma of each parameter, in the order of unpack
@@ -70,13 +71,7 @@ def _identify(robot: Robot, records: list[Record], orientation_weight: float,
                                 np.full(6, prior.twist), np.full(3, prior.tool)])
 
     def unpack(x: np.ndarray) -> Deformation:
-        da = np.zeros(6)
-        dd = np.zeros(6)
-        da[free_a] = x[6:6 + n_a]
-        dd[free_d] = x[6 + n_a:6 + n_a + n_d]
-        k = 6 + n_a + n_d
-        return Deformation(joint_offsets=x[:6], da=da, dd=dd, dalpha=x[k:k + 6],
-                           tool=robot.tool + x[k + 6:k + 9])
+        return parameter_deformation(robot.tool, x, tuple(free_a), tuple(free_d))
 
     rot_obs = Rotation.from_matrix(R)
 

@@ -110,6 +110,52 @@ class Deformation:
         return path
 
 
+#: the drift parameters a calibration with a prior identifies (calibration.py, the probe's
+#: belief), in this order: the 6 joint offsets, a of links BELIEF_A, d of links BELIEF_D
+#: (0-based), the 6 twists and the 3 coordinates of the tool point (rad, m); a6 and d6 are
+#: left out (they move the tool point as the tool does), a4, a5, d5 too (WRIST_BREAKING)
+BELIEF_A = (0, 1, 2)
+BELIEF_D = (0, 1, 2, 3)
+BELIEF_PARAMETERS = 6 + len(BELIEF_A) + len(BELIEF_D) + 6 + 3
+
+
+def parameter_deformation(tool: np.ndarray, x: np.ndarray, free_a: tuple[int, ...] = BELIEF_A,
+                          free_d: tuple[int, ...] = BELIEF_D) -> Deformation:
+    """The drift of parameter vector ``x`` (the layout of BELIEF_PARAMETERS with the links
+    ``free_a``, ``free_d``) around a robot whose tool point is ``tool`` (3,) m."""
+    n_a, n_d = len(free_a), len(free_d)
+    da, dd = _zeros(), _zeros()
+    da[list(free_a)] = x[6:6 + n_a]
+    dd[list(free_d)] = x[6 + n_a:6 + n_a + n_d]
+    k = 6 + n_a + n_d
+    return Deformation(joint_offsets=np.asarray(x[:6], float), da=da, dd=dd,
+                       dalpha=np.asarray(x[k:k + 6], float),
+                       tool=np.asarray(tool, float) + x[k + 6:k + 9])
+
+
+def parameter_jacobian(robot: Robot, q: np.ndarray, step: float = 1e-7,
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """How the tool pose of ``robot`` at joints ``q`` (n, 6) rad moves with the belief's
+    parameters around it (BELIEF_PARAMETERS, at 0): central differences.
+
+    -> (n, 3, P) m per unit of the tool point, (n, 3, P) rad per unit of the tool's
+    rotation vector (base frame: R(x) = exp([w]) R(0))."""
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    P = BELIEF_PARAMETERS
+    dX, dW = np.zeros((len(q), 3, P)), np.zeros((len(q), 3, P))
+    for k in range(P):
+        x = np.zeros(P)
+        x[k] = step
+        Tp = parameter_deformation(robot.tool, x).fk(robot, q)
+        Tm = parameter_deformation(robot.tool, -x).fk(robot, q)
+        dX[:, :, k] = (Tp[:, :3, 3] - Tm[:, :3, 3]) / (2 * step)
+        D = (Tp[:, :3, :3] - Tm[:, :3, :3]) / (2 * step)  # d R / dx = [w'] R
+        W = D @ np.swapaxes(Tp[:, :3, :3] + Tm[:, :3, :3], 1, 2) / 2
+        dW[:, :, k] = np.stack([W[:, 2, 1] - W[:, 1, 2], W[:, 0, 2] - W[:, 2, 0],
+                                W[:, 1, 0] - W[:, 0, 1]], axis=1) / 2
+    return dX, dW
+
+
 def load_deformation(path: str | Path) -> Deformation:
     """Read and validate a deformation YAML file (all keys optional; the format is in
     docs/architecture.md). A NAME without a suffix is a shipped deformation file, e.g.

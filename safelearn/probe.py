@@ -175,7 +175,7 @@ def belief_of(mrobot: Robot, scene: Scene, records: list[Record],
     with the posterior bound as its prior, the :class:`Belief`). Raises ProbeRefused when
     the posterior would not be tighter than the prior."""
     prior = scene.prior
-    cal, d, post = calibrate_with_prior(mrobot, records, prior)
+    cal, d, post, cov = calibrate_with_prior(mrobot, records, prior)
     q = np.array([r.q for r in records])
     T = cal.fk(q)
     res_p = float(np.max(np.linalg.norm(T[:, :3, 3] - [r.position for r in records], axis=1)))
@@ -187,7 +187,8 @@ def belief_of(mrobot: Robot, scene: Scene, records: list[Record],
                            length=max(length, post["length"]), tool=max(length, post["tool"]),
                            transmission=prior.transmission, sigmas=prior.sigmas,
                            measurement=prior.measurement,
-                           measurement_rad=prior.measurement_rad, name="probe's belief")
+                           measurement_rad=prior.measurement_rad, name="probe's belief",
+                           covariance=cov)
     before = Envelope.from_prior(mrobot, prior)
     after = Envelope.from_prior(cal, posterior)
     belief = Belief(

@@ -89,6 +89,12 @@ def _check_plan_belief(plan: TraversalPlan, scene: Scene, believed: Robot, bscen
         raise SafelearnError("the plan was not made for the robot the probe calibrated "
                              "(digest mismatch)")
     allowed = Envelope.from_prior(believed, bscene.prior)
+    if allowed.band is not None and (plan.envelope.band is None or not np.allclose(
+            plan.envelope.band.covariance, allowed.band.covariance, rtol=1e-6, atol=0.0)
+            or plan.envelope.band.quantile > allowed.band.quantile * (1 + 1e-9)):
+        raise SafelearnError("the plan is not watched with the band of the probe's belief "
+                             "(a plan made before the band, or for another probe): make the "
+                             "plan again, or start a new run")
     if plan.envelope.position_m > allowed.position_m * (1 + 1e-9) or \
             plan.envelope.orientation_rad > allowed.orientation_rad * (1 + 1e-9):
         raise SafelearnError(f"the plan's envelope ({plan.envelope.position_m * 1e3:.1f} mm, "

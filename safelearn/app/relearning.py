@@ -29,7 +29,6 @@ from ..safety.scene import Scene, as_scene, load_scene
 from ..safety.traversal import TraversalPlan, load_plan
 from ..scene_check import require_scene
 from ..sim.arm import Noise, SimulatedArm
-from ..sim.audit import zone_and_other_distances
 from ..sim.evaluation import workspace_checks
 from ..sim.faults import Fault, FaultyArm
 from .probing import _check_plan_belief, _probe_knot_readings, _probe_plan, probed_knots
@@ -227,7 +226,7 @@ def _summary(camp: _Campaign, plan: TraversalPlan, pplan: TraversalPlan | None,
     # the true arm (a FaultyArm's faults are in its readings; its truth is its inner arm's)
     truth = arm.arm if isinstance(arm, FaultyArm) else arm
     cfg = model.config
-    zones, others = zone_and_other_distances(mrobot, scene, camp.deformation, camp.executed())
+    zones, others = camp.audit()
     checks = {}
     if n_check:
         with phase(progress, f"checking the learned and the nominal IK on {n_check} free "

@@ -31,7 +31,7 @@ from ..safety.monitor import Stop
 from ..safety.scene import Scene
 from ..safety.traversal import TraversalPlan
 from ..sim.arm import SimulatedArm
-from ..sim.audit import zone_and_other_distances
+from ..sim.audit import ZoneDistance, merged, traced_distances, zone_and_other_distances
 from ..sim.faults import FaultyArm
 from ..tasks import card_tasks
 from .summaries import StoppedSummary, violations
@@ -102,10 +102,22 @@ class _Campaign:
         write_atomic(pdir / BELIEF, json.dumps(belief.to_json(), indent=2) + "\n")
         return believed, bscene, belief, precords
 
-    def stopped(self, stop: Stop) -> StoppedSummary:
-        """Write RUN_DIR/summary.json of a stopped campaign (with what the journals prove)."""
+    def audit(self) -> tuple[dict[str, ZoneDistance], dict[str, ZoneDistance]]:
+        """How close the true arm came to the risk zones and to the rest: the motions the
+        journals hold on the simulated drift, and, where faults changed what the arm really
+        did (a slip, a grown link), this process's motions as the arm made them (both
+        audits merged: the closest of each)."""
         zones, others = zone_and_other_distances(self.mrobot, self.scene, self.deformation,
                                                  self.executed())
+        if isinstance(self.arm, FaultyArm) and any(f.kind in ("slip", "grow")
+                                                   for f in self.arm.faults):
+            z, o = traced_distances(self.mrobot, self.scene, self.arm.trace)
+            zones, others = merged(zones, z), merged(others, o)
+        return zones, others
+
+    def stopped(self, stop: Stop) -> StoppedSummary:
+        """Write RUN_DIR/summary.json of a stopped campaign (with what the journals prove)."""
+        zones, others = self.audit()
         observations = sum(len(read_journal(d / JOURNAL).records) for d, _ in self.stages
                            if (d / JOURNAL).exists())
         stopped = StoppedSummary(robot=self.robot.name, scene=self.scene.name,

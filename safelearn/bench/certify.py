@@ -25,16 +25,27 @@ trial i (the same seeds) takes in turn:
                        about a random axis, its position untouched
     turn_leverage      the same at one of the EIGHT highest-leverage theta readings
     beyond_prior       a drift of the prior's form scaled by 1.5-10, no fault
+    grow_after_probe   a drift inside the prior; from a movement after the probe on,
+                       the d of link 2, 3 or 4 is 10-60 mm longer (the arm changes
+                       silently after the belief was formed)
+    slip_last          a drift inside the prior; a joint slips 0.5-2 deg on the last
+                       movement (home)
+    slip_via           the same from a via point on, drawn at random
+    tool_shift         a drift inside the prior, a clean campaign; the certified tasks
+                       run once more on the arm with its tool point moved 0.3-1 mm in a
+                       random direction: how many went outside a tolerance after their
+                       first waypoint (the watch must stop them before)
 
-The drifts (named and beyond_prior) run the whole campaign as ``safelearn relearn``
-does: the probe, a plan for the belief it supports, the campaign (the plan is made
-in the trial: slower); the outliers run the study's fixed plan (made with the
+The drifts (named, beyond_prior and grow_after_probe) run the whole campaign as
+``safelearn relearn`` does: the probe, a plan for the belief it supports, the campaign
+(the plan is made in the trial: slower); the outliers run the study's fixed plan (made with the
 prior). Each trial ends finished (then certified and simulated), with a protective
 stop (the probe refuses too), or stopped by a reading that still disagrees after
 it was measured again; every
 motion is checked on the true arm (the audit of ``relearn``: each risk zone, the
-other obstacles, self-collision, the real tool). Targets: 0 false certificates,
-0 motions inside a margin.
+other obstacles, self-collision, the real tool; a slipped joint or a grown link as
+the arm really moved). Targets: 0 false certificates, 0 motions inside a margin, no
+moved tool outside a tolerance after a task's first waypoint.
 
 The trials run as a study (``bench/study.py``: in process, on local Dask workers or on a
 cluster), each journaled as it lands in ``<report>.trials.jsonl`` beside the study's plan
@@ -48,6 +59,7 @@ import os
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
@@ -69,6 +81,8 @@ from ..sim.arm import SimulatedArm
 from ..tasks import card_tasks
 from .certify_report import markdown, missed, tightness
 from .certify_trials import (
+    KINDS,
+    PROBED,
     STREAM_RUN,
     SoundnessTrial,
     TrialSpec,
@@ -90,7 +104,7 @@ def trial(spec: TrialSpec, plan_path: Path | None, robot: Robot, scene: Scene,
     ``run_seed`` seeds the run (its measurement noise)."""
     run_dir = work / f"trial{spec.trial}"
     options = RelearnOptions(noise_mm=noise_mm, noise_rad=noise_rad, seed=run_seed)
-    if spec.kind in ("named_drift", "beyond_prior"):  # the probe, and a plan of its own
+    if spec.kind in PROBED:  # the probe, and a plan of its own
         plan_path = None
     outcome, stop = "finished", None
     try:
@@ -120,12 +134,24 @@ def trial(spec: TrialSpec, plan_path: Path | None, robot: Robot, scene: Scene,
     if row["outcome"] != "finished":
         return SoundnessTrial(**row)
     cert = app.certify(run_dir, scene)
-    sim = app.simulate(run_dir, scene, spec.drift, certification=cert)
+    grown = sum((f.value for f in spec.faults if f.kind == "grow"), np.zeros(6))
+    drift = replace(spec.drift, dd=np.asarray(spec.drift.dd, float) + grown, source=None) \
+        if np.any(grown) else spec.drift  # the arm the tasks meet: as it ended the campaign
+    sim = app.simulate(run_dir, scene, drift, certification=cert)
     learned = {c.task: c for c in cert.of_model("learned")}
     ok = [learned[r.task].certified for r in sim.results]
     good = [r.success for r in sim.results]
     pairs = list(zip(ok, good, strict=True))
-    truth = SimulatedArm(scene.mission_robot(robot), spec.drift)  # noise-free, the true arm
+    if spec.shift is not None:  # the tasks once more, on the arm with its tool moved
+        assert drift.tool is not None  # sample_deformation draws a tool
+        moved = app.simulate(run_dir, scene, replace(drift, tool=drift.tool + spec.shift,
+                                                     source=None), certification=cert)
+        runs = [r for r in moved.results if learned[r.task].certified]
+        row.update(shift_stopped=sum(r.stopped_at is not None for r in runs),
+                   shift_misses=sum(r.stopped_at != 0 and (r.lateral_mm > r.lateral_tol_mm or
+                                                           r.angular_rad > r.angular_tol_rad)
+                                    for r in runs))
+    truth = SimulatedArm(scene.mission_robot(robot), drift)  # noise-free, the true arm
     poses = {t.name: t.poses for t in card_tasks(scene)}
     bound_true = []
     for c in learned.values():
@@ -176,25 +202,34 @@ ROBOT, SCENE = "puma560", "station_rack"
 
 
 def study_stem(faults: bool, noise_mm: float, noise_rad: float, quick: bool,
-               robot: str = ROBOT, scene: str = SCENE) -> str:
+               robot: str = ROBOT, scene: str = SCENE, kinds: tuple[str, ...] | None = None,
+               ) -> str:
     """The name of a study's files under ``out``: its kind, its noise, its robot and scene
-    when they are not the default ones, and ``_quick`` for a reduced run (so that it never
-    overwrites the full study's report)."""
+    when they are not the default ones, the fault kinds when not all, and ``_quick`` for a
+    reduced run (so that it never overwrites the full study's report)."""
     noise = (f"_noise{noise_mm:g}mm" if noise_mm else "") + (
         f"_{noise_rad:g}rad" if noise_rad else "")
     where = "" if (robot, scene) == (ROBOT, SCENE) else f"_{robot}_{scene}"
-    return (("certify_faults" if faults else "certify_soundness") + noise + where
+    some = "" if not kinds or tuple(kinds) == KINDS else "_" + "_".join(kinds)
+    return (("certify_faults" if faults else "certify_soundness") + noise + where + some
             + ("_quick" if quick else ""))
 
 
 def run(out: Path, say: Callable[[str], None], quick: bool = False,
         trials: int | None = None, noise_mm: float = 0.0, faults: bool = False,
         noise_rad: float = 0.0, study: StudyOptions | None = None,
-        robot_name: str = ROBOT, scene_name: str = SCENE) -> dict:
+        robot_name: str = ROBOT, scene_name: str = SCENE,
+        kinds: tuple[str, ...] | None = None) -> dict:
     """The study (module docstring) of ``robot_name`` in ``scene_name`` (shipped names or
     files; a scene with card tasks): its trials, then REPORT.json and REPORT.md under
-    ``out``; ``say`` receives the lines to show. -> the report's figures."""
+    ``out``; ``say`` receives the lines to show; ``kinds``: the fault study's trials cycle
+    through these kinds only (default all, KINDS), after the named drifts. -> the report's
+    figures."""
     study = study or StudyOptions()
+    unknown = sorted(set(kinds or ()) - set(KINDS))
+    if unknown or (kinds and not faults):
+        raise SafelearnError(f"--kinds {unknown or list(kinds or ())}: the fault study's kinds "
+                             f"are {', '.join(KINDS)} (with --faults)")
     robot = load_robot(robot_name)
     scene = load_scene(scene_name)
     if not scene.has_tasks:
@@ -203,7 +238,7 @@ def run(out: Path, say: Callable[[str], None], quick: bool = False,
     require_scene(robot, scene)
     out.mkdir(parents=True, exist_ok=True)
     K = trials if trials is not None else (2 if quick else 100)
-    stem = study_stem(faults, noise_mm, noise_rad, quick, robot.name, scene.name)
+    stem = study_stem(faults, noise_mm, noise_rad, quick, robot.name, scene.name, kinds)
     journal = out / f"{stem}.trials.jsonl"
     if study.resume:
         check_journal(journal, stem)
@@ -224,8 +259,8 @@ def run(out: Path, say: Callable[[str], None], quick: bool = False,
             if plan_file.exists():  # kept aside with the journal it belongs to
                 os.replace(plan_file, plan_file.with_name(plan_file.name + ".previous"))
             plan.save(plan_file)
-        items = (fault_items(K, study.seed, named=1 if quick else 4) if faults
-                 else clean_items(K, study.seed))
+        items = (fault_items(K, study.seed, named=0 if kinds else 1 if quick else 4,
+                             kinds=kinds or KINDS) if faults else clean_items(K, study.seed))
         plan_text = plan_file.read_text()
         shared = {"robot": str(robot_name), "scene": str(scene_name),
                   "scene_digest": scene.digest,
@@ -244,7 +279,7 @@ def run(out: Path, say: Callable[[str], None], quick: bool = False,
               "seed": study.seed, "robot": robot.name, "scene": scene.name,
               "robot_arg": str(robot_name), "scene_arg": str(scene_name),
               "tasks_per_trial": tasks, "noise_mm": noise_mm, "noise_rad": noise_rad,
-              "quick": quick,
+              "quick": quick, **({"kinds": list(kinds)} if kinds else {}),
               "finished": len(finished), "stopped": sum(r.outcome == "stopped" for r in rows),
               "outlier_stops": sum(r.outcome == "outlier" for r in rows),
               "measured_again": sum(r.measured_again for r in rows),

@@ -38,6 +38,10 @@ def missed(r: dict) -> list[str]:
         out.append(f"{r['false_certificates']} false certificates")
     if r["violations"]:
         out.append(f"{r['violations']} motions inside a margin")
+    misses = sum(x.get("shift_misses") or 0 for x in r.get("rows", ()))
+    if misses:
+        out.append(f"{misses} tasks of a moved tool outside a tolerance after their first "
+                   "waypoint")
     big = [x for x in r.get("rows", ()) if x.get("turn_rad") is not None
            and x["turn_rad"] > x["detectable_rad"]]
     unseen = [x for x in big if not x["measured_again"] and x["outcome"] != "outlier"]
@@ -172,6 +176,13 @@ def _fault_lines(r: dict) -> list[str]:
         f"{x['detail']}: {x['outcome']}" + (f" at command {x['stop_command']}"
                                              if x["stop_command"] is not None else "")
         for x in rows if x["kind"] == "named_drift"), ""]
+    shifted = [x for x in rows if x.get("shift_misses") is not None]
+    if shifted:
+        lines += [f"Tools moved 0.3-1 mm after certification ({len(shifted)} trials): "
+                  f"{sum(x['shift_stopped'] for x in shifted)} certified tasks stopped by the "
+                  f"watch, {sum(x['shift_misses'] for x in shifted)} outside a tolerance after "
+                  "their first waypoint" + ("" if not sum(x['shift_misses'] for x in shifted)
+                                             else " **(missed)**") + ".", ""]
     turned = [x for x in rows if x.get("turn_rad") is not None]
     if turned:
         big = [x for x in turned if x["turn_rad"] > x["detectable_rad"]]
@@ -184,7 +195,8 @@ def _fault_lines(r: dict) -> list[str]:
                   f"{len(turned) - len(big)} measured again, the others held by the "
                   "certificates' one-bad-reading term.", ""]
     met = not missed(r)
-    lines += ["Targets: 0 false certificates, 0 motions inside a margin on the true arm."
+    lines += ["Targets: 0 false certificates, 0 motions inside a margin on the true arm, "
+              "no moved tool outside a tolerance after a task's first waypoint."
               + ("" if met else f" **Missed: {'; '.join(missed(r))}.**"), ""]
     return lines
 

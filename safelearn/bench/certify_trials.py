@@ -13,6 +13,7 @@ from ..basis import TrigModel
 from ..deformation import Deformation, sample_deformation
 from ..fileio import JsonResult
 from ..learners.fitting import CHI3_997, OUTLIER_SIGMAS
+from ..probe import PROBE_BUDGET
 from ..robot import DEG, MM
 from ..safety.scene import Scene
 from ..safety.traversal import TraversalPlan
@@ -20,8 +21,14 @@ from ..sim.faults import Fault
 from .study import trial_seed
 
 LEVERAGE_KNOTS = 8  # outlier_leverage draws among this many highest-leverage readings
-KINDS = ("outlier_random", "outlier_leverage", "turn_random", "turn_leverage", "beyond_prior")
+KINDS = ("outlier_random", "outlier_leverage", "turn_random", "turn_leverage", "beyond_prior",
+         "grow_after_probe", "slip_last", "slip_via", "tool_shift")
+#: the kinds that run the probe and a plan of their own (the others the study's plan)
+PROBED = ("named_drift", "beyond_prior", "grow_after_probe")
 TURN_RAD = (1e-4, 1e-2)  # the size of an orientation outlier: log-uniform in this range
+GROW_MM = (10.0, 60.0)  # grow_after_probe: link 2, 3 or 4's d longer by this much (uniform)
+SLIP_DEG = (0.5, 2.0)  # slip_last, slip_via: a joint slips by this much (uniform, either way)
+SHIFT_MM = (0.3, 1.0)  # tool_shift: the real tool point moves by this much (uniform)
 
 
 @dataclass(frozen=True, eq=False)
@@ -35,6 +42,7 @@ class TrialSpec:
     drift: Deformation
     faults: list[Fault] = field(default_factory=list)
     detail: str = ""
+    shift: np.ndarray | None = None  # tool_shift: the simulated arm's tool moved (3,) m
 
 
 @dataclass(frozen=True)
@@ -71,6 +79,11 @@ class SoundnessTrial(JsonResult):
     bound_true: list = field(default_factory=list)
     turn_rad: float | None = field(default=None, metadata={"omit_none": True})
     detectable_rad: float | None = field(default=None, metadata={"omit_none": True})
+    #: tool_shift: the tool moved after certification (the certificates are of the arm the
+    #: campaign learned, so none is false for it): the tasks that went outside a tolerance
+    #: at a waypoint after their first (what the watch is there to stop), and those stopped
+    shift_misses: int | None = field(default=None, metadata={"omit_none": True})
+    shift_stopped: int | None = field(default=None, metadata={"omit_none": True})
 
     def text(self, trials: int, tasks: int) -> str:
         detail = f", {self.detail}" if self.detail else ""
@@ -120,10 +133,11 @@ def leverage_commands(plan: TraversalPlan) -> list[int]:
     return [m_theta[k] for k in np.argsort(-h, kind="stable")[:LEVERAGE_KNOTS]]
 
 
-def fault_items(K: int, seed: int, named: int = 4) -> list[dict]:
-    """The first ``named`` named drifts, then K trials cycling through KINDS."""
+def fault_items(K: int, seed: int, named: int = 4,
+                kinds: tuple[str, ...] = KINDS) -> list[dict]:
+    """The first ``named`` named drifts, then K trials cycling through ``kinds``."""
     items = [{"trial": i, "kind": "named_drift", "named": i, "seed": -1} for i in range(named)]
-    items += [{"trial": named + i, "kind": KINDS[i % len(KINDS)],
+    items += [{"trial": named + i, "kind": kinds[i % len(kinds)],
                "seed": trial_seed(seed, STREAM_DRIFT, i)} for i in range(K)]
     return items
 
@@ -142,6 +156,27 @@ def spec_of(item: dict, plan: TraversalPlan, scene: Scene) -> TrialSpec:
         return TrialSpec(i, kind, seed, sample_deformation(rng, scale, tool=scene.tcp),
                          detail=f"prior x {scale:.2f}")
     drift = sample_deformation(rng, tool=scene.tcp)
+    if kind == "grow_after_probe":  # a link longer from a movement after the probe on
+        link, mm = int(rng.integers(2, 5)), float(rng.uniform(*GROW_MM))
+        at = PROBE_BUDGET + int(rng.integers(0, len(plan.commands) // 2))
+        value = np.zeros(6)
+        value[link - 1] = mm * MM
+        return TrialSpec(i, kind, seed, drift, [Fault("grow", at, value)],
+                         detail=f"grow:{at}:{link}:{mm:.1f}")
+    if kind in ("slip_last", "slip_via"):  # a joint slips at the last movement, a via point
+        vias = np.flatnonzero(plan.sample_of[1:] < 0) + 1
+        at = len(plan.commands) - 1 if kind == "slip_last" else int(rng.choice(vias))
+        joint = int(rng.integers(1, 7))
+        deg = float(rng.uniform(*SLIP_DEG)) * float(rng.choice([-1.0, 1.0]))
+        value = np.zeros(6)
+        value[joint - 1] = deg * DEG
+        return TrialSpec(i, kind, seed, drift, [Fault("slip", at, value)],
+                         detail=f"slip:{at}:{joint}:{deg:.2f}")
+    if kind == "tool_shift":  # the campaign clean; the tasks run with the tool moved
+        d = rng.normal(size=3)
+        d *= float(rng.uniform(*SHIFT_MM)) * MM / np.linalg.norm(d)
+        return TrialSpec(i, kind, seed, drift, shift=d,
+                         detail=f"tool {','.join(f'{x / MM:.2f}' for x in d)} mm")
     heavy = leverage_commands(plan)
     observations = np.flatnonzero(plan.sample_of >= 0)
     m = int(rng.choice(observations if kind.endswith("_random") else heavy))

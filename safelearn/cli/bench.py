@@ -77,7 +77,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         if name == "certify":
             kwargs = {"trials": args.trials, "noise_mm": args.noise_mm,
                       "noise_rad": args.noise_rad, "faults": args.faults,
-                      "study": _study(args)}
+                      "study": _study(args),
+                      "kinds": tuple(args.kinds.split(",")) if args.kinds else None}
             kwargs.update({k: v for k, v in (("robot_name", args.robot),
                                              ("scene_name", args.scene)) if v})
         elif name in ("campaign", "reliability"):
@@ -130,7 +131,13 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--faults", action="store_true",
                    help="certify: the fault study (named beyond-prior drifts, one reading "
                         "1-10 mm off at random or high-leverage knots, drifts 1.5-10x the "
-                        "prior) instead of drifts inside the prior")
+                        "prior, a link grown after the probe, a joint slipped at the end or "
+                        "at a via point, a moved tool) instead of drifts inside the prior")
+    p.add_argument("--kinds", metavar="K1,K2",
+                   help="certify --faults: only these kinds of trials, in turn, without the "
+                        "named drifts (outlier_random, outlier_leverage, turn_random, "
+                        "turn_leverage, beyond_prior, grow_after_probe, slip_last, slip_via, "
+                        "tool_shift); its report files name them")
     p.add_argument("--seed", type=seed, default=0,
                    help="the study's master seed: every trial's draws follow from it "
                         "(default 0)")

@@ -82,6 +82,10 @@ class DriftPrior:
     measurement: float = 0.1 * MM  # std of a reading's tool point, per axis
     measurement_rad: float = 1e-4  # std of a reading's orientation, per axis (rad)
     name: str = "prior"  # what the bound is ("prior", or the probe's belief after it)
+    #: a probe's belief only: the posterior covariance (P, P) of the calibrated parameters
+    #: around the calibrated robot (deformation.BELIEF_PARAMETERS; calibration.py), from
+    #: which the monitor predicts each reading (safety/monitor.py, Band)
+    covariance: np.ndarray | None = field(default=None, compare=False, repr=False)
 
     @property
     def reading_noise(self) -> float:

@@ -163,6 +163,8 @@ class TraversalPlan:
         h.update(f"{e.position_m:.12g}:{e.orientation_rad:.12g}:{e.source}:".encode())
         if e.wrist_m is not None:  # (a plan made before the wrist was watched has none)
             h.update(f"wrist:{e.wrist_m:.12g}:".encode())
+        if e.band is not None:  # a plan made with a probe's belief: its band
+            h.update(e.band.digest_text().encode())
         h.update(np.ascontiguousarray(self.commands, dtype="<f8").tobytes())
         h.update(np.ascontiguousarray(self.sample_of, dtype="<i8").tobytes())
         for s in self.samples:

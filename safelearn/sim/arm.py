@@ -52,6 +52,9 @@ class SimulatedArm:
     _movements: int = 0
     _q: np.ndarray | None = None
     _aside: np.random.Generator | None = None
+    #: what this arm really did, movement by movement: the joints it was sent (a faulty
+    #: arm's with its slip) and the drift in force (a grown link's), for the audit
+    trace: list[tuple[np.ndarray, Deformation | None]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if self.at is not None:
@@ -87,6 +90,7 @@ class SimulatedArm:
         obs = Observation(q=q.copy(), position=position, rotation=rotation, index=self._movements)
         self._movements += 1
         self._q = q.copy()
+        self.trace.append((q.copy(), self.deformation))
         return obs
 
     def read(self) -> Observation:

@@ -113,3 +113,36 @@ def risk_zone_distances(robot: Robot, scene: Scene, deformation: Deformation | N
                         commands: np.ndarray, step: float = 0.01) -> dict[str, ZoneDistance]:
     """The risk zones' entries of :func:`true_distances`."""
     return zone_and_other_distances(robot, scene, deformation, commands, step)[0]
+
+
+def traced_distances(robot: Robot, scene: Scene,
+                     trace: list[tuple[np.ndarray, Deformation | None]], step: float = 0.01,
+                     ) -> tuple[dict[str, ZoneDistance], dict[str, ZoneDistance]]:
+    """:func:`zone_and_other_distances` of what a simulated arm really did (its ``trace``:
+    the joints each movement was sent, a slip included, and the drift in force, a grown link
+    included): the motions under each drift in turn, a motion that starts under one and ends
+    under the next made by the next."""
+    pieces: list[tuple[Deformation | None, list[np.ndarray]]] = []
+    for q, d in trace:
+        if pieces and pieces[-1][0] is d:
+            pieces[-1][1].append(q)
+        else:
+            pieces.append((d, ([pieces[-1][1][-1]] if pieces else []) + [q]))
+    zones: dict[str, ZoneDistance] = {}
+    others: dict[str, ZoneDistance] = {}
+    for d, qs in pieces:
+        z, o = zone_and_other_distances(robot, scene, d, np.array(qs), step)
+        zones, others = merged(zones, z), merged(others, o)
+    return zones, others
+
+
+def merged(a: dict[str, ZoneDistance], b: dict[str, ZoneDistance]) -> dict[str, ZoneDistance]:
+    """Two audits of motions as one: per zone the closest of both, the violations and the
+    points checked of both."""
+    out = dict(a)
+    for k, v in b.items():
+        w = out.get(k)
+        out[k] = v if w is None else ZoneDistance(
+            min(w.min_distance_m, v.min_distance_m), max(w.margin_m, v.margin_m),
+            w.violations + v.violations, w.points + v.points, max(w.capped_at_m, v.capped_at_m))
+    return out
