@@ -9,6 +9,18 @@ from ..bounds import RISK_TASK
 from .certify_trials import KINDS, SoundnessTrial
 
 TIGHT_MEDIAN = 5.0  # target: the median position bound at most 5 x the true error
+#: what each kind of fault trial is, in the report's words
+KIND_TEXT = {
+    "outlier_random": "one reading 1-10 mm off at a random observation",
+    "outlier_leverage": "the same at one of the 8 highest-leverage theta readings",
+    "turn_random": "one reading's orientation turned by 1e-4 to 1e-2 rad at random",
+    "turn_leverage": "the same at a high-leverage theta reading",
+    "beyond_prior": "drifts 1.5-10x the prior",
+    "grow_after_probe": "link 2, 3 or 4 10-60 mm longer from a movement after the probe on",
+    "slip_last": "a joint slipping 0.5-2 deg on the last movement",
+    "slip_via": "the same from a via point on",
+    "tool_shift": "the tool point moved 0.3-1 mm after certification",
+}
 
 
 def tightness(rows: list[SoundnessTrial]) -> dict:
@@ -70,6 +82,7 @@ def _command(r: dict) -> str:
         where = f" --robot {r['robot_arg']} --scene {r['scene_arg']}"
     return ("safelearn bench certify" + (" --faults" if r["study"] == "faults" else "")
             + where
+            + (f" --kinds {','.join(r['kinds'])}" if r.get("kinds") else "")
             + (" --quick" if r.get("quick") else "") + f" --trials {r['trials_asked']}"
             + (f" --noise-mm {r['noise_mm']:g}" if r.get("noise_mm") else "")
             + (f" --noise-rad {r['noise_rad']:g}" if r.get("noise_rad") else "")
@@ -94,15 +107,19 @@ def markdown(r: dict) -> str:
                         f"{r.get('scene', 'station_rack')} ({r['plan_movements']} "
                       f"movements), then certifies and simulates the {r['tasks_per_trial']} "
                       "card tasks.")
+    elif r.get("kinds"):
+        lines[-1] += (f"{r['trials']} campaigns of {r.get('robot', 'puma560')} in scene "
+                      f"{r.get('scene', 'station_rack')} ({r['plan_movements']} movements "
+                      f"planned), in turn: {', '.join(KIND_TEXT[k] for k in r['kinds'])}. "
+                      "Every motion is checked on the true arm as it really moved; finished "
+                      "campaigns certify and simulate the card tasks.")
     else:
         lines[-1] += (f"{r['trials']} campaigns in scenes/station_rack.yaml "
                       f"({r['plan_movements']} movements planned) with what the prior does not "
-                      "cover: named beyond-prior drifts, one reading 1-10 mm off (at a random "
-                      "observation, or at one of the 8 highest-leverage theta readings), "
-                      "one reading's orientation turned by 1e-4 to 1e-2 rad (the same two "
-                      "ways), "
-                      "random drifts 1.5-10x the prior. Every motion is checked on the true "
-                      "arm; finished campaigns certify and simulate the card tasks.")
+                      f"cover: named beyond-prior drifts, then in turn "
+                      f"{', '.join(KIND_TEXT[k] for k in KINDS)}. Every motion is checked on "
+                      "the true arm as it really moved; finished campaigns certify and "
+                      "simulate the card tasks.")
     lines += ["", "| trials | finished | protective stops | outlier stops | readings measured "
               "again | motions inside a margin | tasks certified | succeeded in simulation | "
               "false certificates | coverage | nominal IK certified | worst lateral error mm | "
@@ -172,10 +189,12 @@ def _fault_lines(r: dict) -> list[str]:
                      f"{sum(x['measured_again'] for x in sub)} | "
                      f"{sum(x['violations'] for x in sub)} | "
                      f"{sum(x['false_certificates'] for x in sub)} | {closest} |")
-    lines += ["", "Named drifts: " + "; ".join(
+    named = [x for x in rows if x["kind"] == "named_drift"]
+    lines += [] if not named else ["", "Named drifts: " + "; ".join(
         f"{x['detail']}: {x['outcome']}" + (f" at command {x['stop_command']}"
                                              if x["stop_command"] is not None else "")
-        for x in rows if x["kind"] == "named_drift"), ""]
+        for x in named)]
+    lines += [""]
     shifted = [x for x in rows if x.get("shift_misses") is not None]
     if shifted:
         lines += [f"Tools moved 0.3-1 mm after certification ({len(shifted)} trials): "

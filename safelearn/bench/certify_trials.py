@@ -94,6 +94,9 @@ class SoundnessTrial(JsonResult):
         return (head + f"{self.certified}/{tasks} certified, {self.succeeded} succeeded, "
                 f"{self.false_certificates} false, nominal {self.nominal_certified}"
                 + (f", {self.measured_again} measured again" if self.measured_again else "")
+                + (f"; the moved tool: {self.shift_stopped} stopped, {self.shift_misses} "
+                   "outside a tolerance after their first waypoint"
+                   if self.shift_misses is not None else "")
                 + (f", {self.violations} motions inside a margin" if self.violations else ""))
 
 
