@@ -278,3 +278,56 @@ def test_a_journal_has_no_size_limit_and_may_be_empty(tmp_path, monkeypatch):
     path.write_text("")
     empty = read_lines(path)
     assert empty.lines == [] and not empty.torn
+
+
+def test_the_new_fault_kinds_are_drawn_as_they_say():
+    """grow_after_probe: link 2-4, 10-60 mm, from a movement after the probe's budget;
+    slip_last: the plan's last command; slip_via: a via command; tool_shift: 0.3-1 mm."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from safelearn.bench.certify_trials import fault_items, spec_of
+    from safelearn.probe import PROBE_BUDGET
+    from safelearn.safety.scene import load_scene
+
+    # what spec_of reads of a plan: its commands and which are observations (-1: via)
+    sample_of = np.where(np.arange(300) % 7 == 0, -1, np.arange(300))
+    plan = SimpleNamespace(commands=np.zeros((300, 6)), sample_of=sample_of)
+    scene = load_scene("station_rack")
+    kinds = ("grow_after_probe", "slip_last", "slip_via", "tool_shift")
+    items = fault_items(20, 3, named=0, kinds=kinds)
+    assert [x["kind"] for x in items[:4]] == list(kinds)
+    for item in items:
+        spec = spec_of(item, plan, scene)
+        if spec.kind == "tool_shift":
+            assert not spec.faults and 0.3e-3 <= np.linalg.norm(spec.shift) <= 1e-3
+            continue
+        (f,) = spec.faults
+        j = int(np.flatnonzero(f.value)[0])
+        if spec.kind == "grow_after_probe":
+            assert f.kind == "grow" and f.at >= PROBE_BUDGET and j in (1, 2, 3)
+            assert 0.010 <= f.value[j] <= 0.060
+        else:
+            assert f.kind == "slip" and 0.5 <= abs(np.degrees(f.value[j])) <= 2.0
+            if spec.kind == "slip_last":
+                assert f.at == len(plan.commands) - 1
+            else:
+                assert plan.sample_of[f.at] < 0 and f.at > 0
+
+
+def test_a_fault_study_of_chosen_kinds(tmp_path):
+    """--kinds slip_last,tool_shift: no named drift, the kinds in turn; the slip on the last
+    movement stops the campaign, the moved tool is stopped by the watch wherever it would
+    leave a tolerance; the report's files and its command name the kinds."""
+    assert main(["bench", "certify", "--faults", "--quick", "--kinds", "slip_last,tool_shift",
+                 "--trials", "2", "--workers", "1", "--out", str(tmp_path)]) == 0
+    stem = "certify_faults_slip_last_tool_shift_quick"
+    r = json.loads((tmp_path / f"{stem}.json").read_text())
+    assert [x["kind"] for x in r["rows"]] == ["slip_last", "tool_shift"]
+    slip, shift = r["rows"]
+    assert slip["outcome"] != "finished" and slip["violations"] == 0
+    assert shift["outcome"] == "finished" and shift["shift_misses"] == 0
+    md = (tmp_path / f"{stem}.md").read_text()
+    assert "--kinds slip_last,tool_shift" in md and "Tools moved 0.3-1 mm" in md
+    assert main(["bench", "certify", "--kinds", "slip_last", "--out", str(tmp_path)]) == 2

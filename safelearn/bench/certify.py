@@ -134,9 +134,12 @@ def trial(spec: TrialSpec, plan_path: Path | None, robot: Robot, scene: Scene,
     if row["outcome"] != "finished":
         return SoundnessTrial(**row)
     cert = app.certify(run_dir, scene)
+    # the arm the tasks meet: as it ended the campaign (a grown link, a slipped joint)
     grown = sum((f.value for f in spec.faults if f.kind == "grow"), np.zeros(6))
-    drift = replace(spec.drift, dd=np.asarray(spec.drift.dd, float) + grown, source=None) \
-        if np.any(grown) else spec.drift  # the arm the tasks meet: as it ended the campaign
+    slipped = sum((f.value for f in spec.faults if f.kind == "slip"), np.zeros(6))
+    drift = spec.drift if not (np.any(grown) or np.any(slipped)) else replace(
+        spec.drift, dd=np.asarray(spec.drift.dd, float) + grown, source=None,
+        joint_offsets=np.asarray(spec.drift.joint_offsets, float) + slipped)
     sim = app.simulate(run_dir, scene, drift, certification=cert)
     learned = {c.task: c for c in cert.of_model("learned")}
     ok = [learned[r.task].certified for r in sim.results]
