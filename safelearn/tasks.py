@@ -254,6 +254,10 @@ def task_collision_model(robot: Robot, scene: Scene, task: Guided, tool_bound: f
                           tool_frame=frame6)
 
 
+#: the most readings a task's watch averages at a waypoint (Watch.of_task)
+MAX_READS = 16
+
+
 @dataclass(frozen=True, eq=False)
 class Watch:
     """What the executor expects at each waypoint of a task: the ``predicted`` tool poses
@@ -266,6 +270,7 @@ class Watch:
     position_m: float
     orientation_rad: float
     why: str = ""  # what set the bounds, when it is not the certificate (said in a breach)
+    reads: int = 1  # readings averaged at each waypoint (their mean is what is watched)
 
     @classmethod
     def of_task(cls, predicted: np.ndarray, task: CardTask, bound_pos: float,
@@ -276,18 +281,29 @@ class Watch:
         leaves after that noise (``lateral_tol - noise_pos``, ``angular_tol -
         noise_ori``): a reading inside the watch then shows the tool within the tolerance
         (the true tool is at most its noise from the reading), so a tool off by more than
-        the tolerance is stopped whatever the certificate says. A noise that leaves no
-        room stops the task at its first reading."""
-        pos = min(bound_pos + noise_pos, max(task.lateral_tol - noise_pos, 0.0))
-        ori = min(bound_ori + noise_ori, max(task.angular_tol - noise_ori, 0.0))
+        the tolerance is stopped whatever the certificate says. Where one reading's noise
+        leaves less room than that (bound + 2 noise above the tolerance), the mean of
+        ``reads`` readings at each waypoint is watched, its noise noise / sqrt(reads), the
+        fewest that leave the room (at most MAX_READS); a noise that leaves no room even so
+        stops the task at its first waypoint."""
+        reads = 1
+        for tol, b, n in ((task.lateral_tol, bound_pos, noise_pos),
+                          (task.angular_tol, bound_ori, noise_ori)):
+            if n > 0 and b + 2 * n > tol:
+                need = MAX_READS if tol <= b else int(np.ceil((2 * n / (tol - b)) ** 2))
+                reads = max(reads, min(need, MAX_READS))
+        n_pos, n_ori = noise_pos / np.sqrt(reads), noise_ori / np.sqrt(reads)
+        pos = min(bound_pos + n_pos, max(task.lateral_tol - n_pos, 0.0))
+        ori = min(bound_ori + n_ori, max(task.angular_tol - n_ori, 0.0))
         why = []
-        if pos < bound_pos + noise_pos:
+        mean = f" (the mean of {reads} readings)" if reads > 1 else ""
+        if pos < bound_pos + n_pos:
             why.append(f"the {task.lateral_tol * 1e3:.2f} mm tolerance less the reading's "
-                       f"noise {noise_pos * 1e3:.3f} mm")
-        if ori < bound_ori + noise_ori:
+                       f"noise {n_pos * 1e3:.3f} mm{mean}")
+        if ori < bound_ori + n_ori:
             why.append(f"the {task.angular_tol:.2g} rad tolerance less the reading's noise "
-                       f"{noise_ori:.2g} rad")
-        return cls(predicted, pos, ori, "; ".join(why))
+                       f"{n_ori:.2g} rad{mean}")
+        return cls(predicted, pos, ori, "; ".join(why), reads)
 
     def breach(self, k: int, position: np.ndarray, rotation: np.ndarray, where: str = "",
                ) -> tuple[float, str] | None:

@@ -596,21 +596,33 @@ def test_the_api_gives_the_learned_forward_model_and_takes_pose_objects(run):
 def test_a_tasks_watch_never_allows_more_than_the_tolerance_leaves():
     """The watch allows the certificate's bound plus the reading's noise, and never more than
     the tolerance less that noise (a reading inside it shows the true tool, at most its
-    noise away, inside the tolerance); a noise that leaves no room stops at once."""
-    from safelearn.tasks import Watch
+    noise away, inside the tolerance); where one reading leaves too little room, the mean
+    of the fewest readings that leave it is watched; a bound at the tolerance leaves none."""
+    from safelearn.tasks import MAX_READS, Watch
 
     task = card_tasks(load_scene("station_rack"))[4]
+    tol = task.lateral_tol
     T = np.repeat(np.eye(4)[None], len(task.poses), axis=0)
     w = Watch.of_task(T, task, 0.06e-3, 1e-4, 0.05e-3)
-    assert np.isclose(w.position_m, 0.11e-3) and w.why == ""
-    w = Watch.of_task(T, task, 0.06e-3, 1e-4, 0.45e-3)
-    assert np.isclose(w.position_m, task.lateral_tol - 0.45e-3) and "tolerance" in w.why
-    assert w.breach(0, np.array([0.0, 0.06e-3, 0.0]), np.eye(3)) is not None
-    assert w.breach(0, np.array([0.0, 0.04e-3, 0.0]), np.eye(3)) is None
-    w = Watch.of_task(T, task, 0.06e-3, 1e-4, 0.52e-3)  # the declared 0.1 mm sensor's 3 sigma
+    assert np.isclose(w.position_m, 0.11e-3) and w.why == "" and w.reads == 1
+    w = Watch.of_task(T, task, 0.06e-3, 1e-4, 0.2e-3)  # 0.06 + 2 x 0.2 <= 0.5: one reading
+    assert w.reads == 1 and np.isclose(w.position_m, 0.26e-3)
+    w = Watch.of_task(T, task, 0.3e-3, 1e-4, 0.2e-3)  # 0.3 + 2 x 0.2 > 0.5: 4 readings
+    assert w.reads == 4 and np.isclose(w.position_m, tol - 0.1e-3)  # = 0.3 + 0.2 / 2
+    assert w.breach(0, np.array([0.0, tol - 0.09e-3, 0.0]), np.eye(3)) is not None
+    assert w.breach(0, np.array([0.0, tol - 0.11e-3, 0.0]), np.eye(3)) is None
+    # the declared 0.1 mm sensor at 3 sigma: 0.52 mm, more than the tolerance
+    w = Watch.of_task(T, task, 0.06e-3, 1e-4, 0.52e-3)
+    n = 0.52e-3 / np.sqrt(6)  # ceil((2 x 0.52 / 0.44)^2) = 6 readings
+    assert w.reads == 6 and np.isclose(w.position_m, min(0.06e-3 + n, tol - n))
+    assert w.position_m + n <= tol
+    w = Watch.of_task(T, task, tol, 1e-4, 0.52e-3)  # the bound at the tolerance: capped
+    assert w.reads == MAX_READS and w.position_m + 0.52e-3 / np.sqrt(MAX_READS) <= tol
+    assert "tolerance less the reading's noise" in w.why
+    w = Watch.of_task(T, task, 0.06e-3, 1e-4, 10 * tol)  # no room at all
     assert w.position_m == 0.0
     _, why = w.breach(0, np.zeros(3) + 1e-9, np.eye(3))
-    assert "0.50 mm tolerance less the reading's noise 0.520 mm" in why
+    assert f"the mean of {MAX_READS} readings" in why
 
 
 @pytest.mark.parametrize("shift_mm", [0.3, 0.6, 1.0])

@@ -156,7 +156,9 @@ def simulate(run_dir: str | Path, scene: Scene | str | Path, deformation: Deform
              tasks: list[str] | None = None,
              certification: CertificationResult | None = None,
              faults: list[Fault] | None = None,
-             progress: Progress | None = None) -> SimulationResult:
+             progress: Progress | None = None,
+             noise: tuple[float, float] | None = None, seed: int | None = None,
+             ) -> SimulationResult:
     """Run the learned joints of each task on the simulated drifted arm: exactly the joint
     paths of ``certification`` (refused when its digests are not those of the run, the
     scene and the robot given), or, without one, of certificates made now.
@@ -166,9 +168,21 @@ def simulate(run_dir: str | Path, scene: Scene | str | Path, deformation: Deform
     (bounds.watch_noise: the noise the campaign's readings showed), and never more than
     the task's tolerance leaves after that noise (tasks.Watch.of_task);
     one outside stops that task before its next waypoint. ``faults`` (faults.py; CMD
-    counts the waypoints sent, over the tasks in order) rehearse what that does."""
+    counts the waypoints sent, over the tasks in order) rehearse what that does. The
+    readings carry ``noise`` (std mm of the position per axis, rad of the rotation per
+    axis; default: the run's, RUN_DIR/summary.json: the sensor that read the campaign),
+    drawn from ``seed`` (default the run's)."""
     scene = as_scene(scene)
     model, validation = load_run(run_dir, scene)
+    ran = load_json_object(Path(run_dir) / SUMMARY) if (Path(run_dir) / SUMMARY).exists() \
+        else {}
+    noise = noise if noise is not None else (float(ran.get("noise_mm") or 0.0),
+                                             float(ran.get("noise_rad") or 0.0))
+    if not all(np.isfinite(x) and x >= 0 for x in noise):
+        raise SafelearnError(f"the readings' noise must be finite and >= 0, got {noise}")
+    # a stream of its own: the tasks' readings are not the campaign's
+    rng = np.random.default_rng([int(ran.get("seed") or 0) if seed is None else seed, 11])
+    sensor = (noise[0] * MM, noise[1])
     robot = scene.mission_robot(load_robot(model.robot.name))
     chosen = select_tasks(scene, tasks)
     if certification is not None:
@@ -182,12 +196,12 @@ def simulate(run_dir: str | Path, scene: Scene | str | Path, deformation: Deform
                              "certify those tasks first")
     results: list[_Simulated] = []
     sent = 0
-    noise = watch_noise(model, scene.prior)
+    watch_allows = watch_noise(model, scene.prior)
     with phase(progress, "running the tasks on the simulated drifted arm", len(chosen),
                "tasks") as tick:
         for t in chosen:
             results.append(_simulated(t, by_task[t.name], model, robot, scene, deformation,
-                                      faults, sent, noise))
+                                      faults, sent, watch_allows, sensor, rng))
             sent += results[-1].sent
             tick(len(results))
     source = None if deformation is None or deformation.source is None else \
@@ -204,7 +218,8 @@ class _Simulated:
 
 def _simulated(t: CardTask, cert: Certificate, model: DecomposedIK, robot: Robot,
                scene: Scene, deformation: Deformation | None, faults: list[Fault] | None,
-               sent: int, noise: float) -> _Simulated:
+               sent: int, noise: float, sensor: tuple[float, float],
+               rng: np.random.Generator) -> _Simulated:
     """One task of :func:`simulate`, watched; the waypoints it sent."""
     if len(cert.q) != len(t.poses):
         raise SafelearnError(f"the certificate of {t.name} holds {len(cert.q)} joint "
@@ -214,7 +229,7 @@ def _simulated(t: CardTask, cert: Certificate, model: DecomposedIK, robot: Robot
     if np.all(np.isfinite(cert.q)) and np.isfinite(b_pos) and np.isfinite(b_ori):
         watch = Watch.of_task(forward_pose(model, cert.q), t, b_pos * 1e-3, b_ori, noise)
     run = simulate_task(t, cert.q, robot, scene, deformation, faults=faults, start=sent,
-                        watch=watch)
+                        watch=watch, noise=sensor, rng=rng)
     # the waypoints sent: all, or up to the one the task stopped at (a stalled one was
     # sent too, it was not answered)
     return _Simulated(replace(run, certified=cert.certified),

@@ -62,7 +62,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     result = app.simulate(args.run_dir, load_scene(args.scene),
                           load_deformation(args.deformation), args.task, certification=cert,
                           faults=[parse_fault(f) for f in args.fault or []],
-                          progress=Progress())
+                          progress=Progress(),
+                          noise=None if args.noise_mm is None and args.noise_rad is None else
+                          (args.noise_mm or 0.0, args.noise_rad or 0.0))
     result.save(args.out)
     say(args, result.text(), result.to_json(), f"wrote {args.out}")
     return 0
@@ -142,8 +144,16 @@ def add(sub: argparse._SubParsersAction) -> None:
                 "drift, check the card and the arm against the rack with coal along the path, "
                 "and compare lateral and angular errors with the tolerances. Every waypoint's "
                 "reading is watched against the certified model's prediction (the "
-                "certificate's bound plus the reading's noise): one outside stops that task.",
+                "certificate's bound plus the reading's noise, never more than the task's "
+                "tolerance less that noise): one outside stops that task. The readings carry "
+                "the noise the run was learned with (its summary.json) unless told.",
                 (RUN_DIR, SCENE, REAL_ARM, SCRIPT))
+    p.add_argument("--noise-mm", type=float, metavar="MM",
+                   help="std of the readings' position noise per axis, mm (default: the "
+                        "run's)")
+    p.add_argument("--noise-rad", type=float, metavar="RAD",
+                   help="std of the readings' rotation noise per axis, rad (default: the "
+                        "run's)")
     p.add_argument("--tasks", "--task", dest="task", nargs="+",
                    help="task names (default: all), e.g. insert_slot3")
     p.add_argument("--cert", help="CERT.json from `safelearn certify`: run exactly its joint "

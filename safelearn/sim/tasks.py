@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..deformation import Deformation
 from ..robot import Robot
@@ -27,7 +28,8 @@ CAP_MM = 250.0  # what a clearance reads when nothing moved (the collision model
 def simulate_task(task: CardTask, q: np.ndarray, robot: Robot, scene: Scene,
                   deformation: Deformation | None, substeps: int = 4,
                   faults: list | None = None, start: int = 0,
-                  watch: Watch | None = None) -> TaskRun:
+                  watch: Watch | None = None, noise: tuple[float, float] = (0.0, 0.0),
+                  rng: np.random.Generator | None = None) -> TaskRun:
     """Run joint waypoints ``q`` (k, 6) on the simulated drifted arm.
 
     Returns the worst lateral and angular error of the card against the slot axis,
@@ -40,8 +42,11 @@ def simulate_task(task: CardTask, q: np.ndarray, robot: Robot, scene: Scene,
     the motions made count. ``faults`` (faults.Fault; ``at`` counts the waypoints sent,
     this task's first being ``start``): ``slip`` (the joint really sits off from then
     on), ``outlier`` (that reading is off), ``stall`` (the arm does not answer: the
-    task stops before that waypoint).
+    task stops before that waypoint). ``noise``: each watched reading's noise, std of the
+    position per axis (m) and of the rotation vector per axis (rad), drawn from ``rng``
+    (as the campaign's sensor reads: sim/arm.py).
     """
+    rng = np.random.default_rng(0) if rng is None else rng
     faults = faults or []
     real = robot if deformation is None else deformation.apply(robot)
     k_last, stop, reason = len(q) - 1, None, ""
@@ -58,8 +63,13 @@ def simulate_task(task: CardTask, q: np.ndarray, robot: Robot, scene: Scene,
         qr = q[w:w + 1] + slips[w]
         qr = qr if deformation is None else deformation.real_joints(qr)
         T = real.fk(qr)[0]
-        breach = watch.breach(w, T[:3, 3] + reading_offset(faults, g),
-                              reading_turn(faults, g) @ T[:3, :3], f" at waypoint {w}")
+        m = watch.reads  # the mean of m readings at the waypoint
+        X = T[:3, 3] + (rng.normal(0.0, noise[0], (m, 3)).mean(axis=0) if noise[0] > 0
+                        else 0.0)
+        R = (Rotation.from_rotvec(rng.normal(0.0, noise[1], (m, 3)).mean(axis=0)).as_matrix()
+             @ T[:3, :3] if noise[1] > 0 else T[:3, :3])
+        breach = watch.breach(w, X + reading_offset(faults, g), reading_turn(faults, g) @ R,
+                              f" at waypoint {w}")
         if breach is not None:
             k_last, stop, reason = w, w, breach[1]
             break
