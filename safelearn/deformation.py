@@ -133,26 +133,34 @@ def parameter_deformation(tool: np.ndarray, x: np.ndarray, free_a: tuple[int, ..
                        tool=np.asarray(tool, float) + x[k + 6:k + 9])
 
 
-def parameter_jacobian(robot: Robot, q: np.ndarray, step: float = 1e-7,
-                       ) -> tuple[np.ndarray, np.ndarray]:
+def parameter_jacobian(robot: Robot, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """How the tool pose of ``robot`` at joints ``q`` (n, 6) rad moves with the belief's
-    parameters around it (BELIEF_PARAMETERS, at 0): central differences.
+    parameters around it (BELIEF_PARAMETERS, at 0), to first order.
 
     -> (n, 3, P) m per unit of the tool point, (n, 3, P) rad per unit of the tool's
-    rotation vector (base frame: R(x) = exp([w]) R(0))."""
+    rotation vector (base frame: R(x) = exp([w]) R(0)). In closed form (standard DH, frame
+    i-1 to i: Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i)): a joint offset of joint i turns
+    everything after it about z_{i-1} through o_{i-1}; d_i moves it along z_{i-1}; a_i
+    along x_i; alpha_i turns it about x_i through o_i; the tool point moves along the
+    flange's axes (tests: against central differences of :meth:`Deformation.fk`)."""
     q = np.atleast_2d(np.asarray(q, dtype=float))
-    P = BELIEF_PARAMETERS
-    dX, dW = np.zeros((len(q), 3, P)), np.zeros((len(q), 3, P))
-    for k in range(P):
-        x = np.zeros(P)
-        x[k] = step
-        Tp = parameter_deformation(robot.tool, x).fk(robot, q)
-        Tm = parameter_deformation(robot.tool, -x).fk(robot, q)
-        dX[:, :, k] = (Tp[:, :3, 3] - Tm[:, :3, 3]) / (2 * step)
-        D = (Tp[:, :3, :3] - Tm[:, :3, :3]) / (2 * step)  # d R / dx = [w'] R
-        W = D @ np.swapaxes(Tp[:, :3, :3] + Tm[:, :3, :3], 1, 2) / 2
-        dW[:, :, k] = np.stack([W[:, 2, 1] - W[:, 1, 2], W[:, 0, 2] - W[:, 2, 0],
-                                W[:, 1, 0] - W[:, 0, 1]], axis=1) / 2
+    F = robot.frames(q)
+    p = F[:, N_JOINTS, :3, 3] + F[:, N_JOINTS, :3, :3] @ np.asarray(robot.tool, float)
+    dX, dW = np.zeros((len(q), 3, BELIEF_PARAMETERS)), np.zeros((len(q), 3, BELIEF_PARAMETERS))
+    z, o = F[:, :N_JOINTS, :3, 2], F[:, :N_JOINTS, :3, 3]  # joint i+1 about z_i through o_i
+    dW[:, :, :6] = np.swapaxes(z, 1, 2)
+    dX[:, :, :6] = np.swapaxes(np.cross(z, p[:, None] - o), 1, 2)
+    k = 6
+    for i in BELIEF_A:  # a_{i+1}: along x_{i+1}
+        dX[:, :, k] = F[:, i + 1, :3, 0]
+        k += 1
+    for i in BELIEF_D:  # d_{i+1}: along z_i
+        dX[:, :, k] = F[:, i, :3, 2]
+        k += 1
+    x, ox = F[:, 1:, :3, 0], F[:, 1:, :3, 3]  # alpha_{i+1}: about x_{i+1} through o_{i+1}
+    dW[:, :, k:k + 6] = np.swapaxes(x, 1, 2)
+    dX[:, :, k:k + 6] = np.swapaxes(np.cross(x, p[:, None] - ox), 1, 2)
+    dX[:, :, k + 6:k + 9] = F[:, N_JOINTS, :3, :3]
     return dX, dW
 
 

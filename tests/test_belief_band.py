@@ -38,21 +38,26 @@ def _readings(drift, robot, q, rng, noise_m):
         [Record("probe", i, q[i], T[i, :3, 3], T[i, :3, :3]) for i in range(len(q))]
 
 
-def test_the_parameter_jacobian_is_the_geometric_one(mission, rng):
-    """Joint offset j: the tool point moves by z_j x (p - o_j), the tool turns about z_j;
-    the tool point's parameters move it along the flange's axes and turn nothing."""
+def test_the_parameter_jacobian_is_the_drifts_derivative(mission, rng):
+    """The closed form of parameter_jacobian against central differences of the drifted
+    arm's forward kinematics (Deformation.fk of parameter_deformation) in every parameter."""
+    from safelearn.deformation import parameter_deformation
+
     robot, _ = mission
     q = _poses(robot, rng, 5)
     dX, dW = parameter_jacobian(robot, q)
     assert dX.shape == dW.shape == (5, 3, BELIEF_PARAMETERS)
-    F = robot.frames(q)
-    p = robot.fk(q)[:, :3, 3]
-    for j in range(6):
-        z, o = F[:, j, :3, 2], F[:, j, :3, 3]
-        np.testing.assert_allclose(dX[:, :, j], np.cross(z, p - o), atol=1e-7)
-        np.testing.assert_allclose(dW[:, :, j], z, atol=1e-7)
-    np.testing.assert_allclose(dX[:, :, -3:], F[:, 6, :3, :3], atol=1e-7)
-    np.testing.assert_allclose(dW[:, :, -3:], 0.0, atol=1e-7)
+    h = 1e-6
+    for k in range(BELIEF_PARAMETERS):
+        x = np.zeros(BELIEF_PARAMETERS)
+        x[k] = h
+        Tp = parameter_deformation(robot.tool, x).fk(robot, q)
+        Tm = parameter_deformation(robot.tool, -x).fk(robot, q)
+        np.testing.assert_allclose(dX[:, :, k], (Tp[:, :3, 3] - Tm[:, :3, 3]) / (2 * h),
+                                   atol=1e-8)
+        D = (Tp[:, :3, :3] - Tm[:, :3, :3]) / (2 * h) @ np.swapaxes(robot.fk(q)[:, :3, :3], 1, 2)
+        w = np.stack([D[:, 2, 1], D[:, 0, 2], D[:, 1, 0]], axis=1)  # [w] = dR R^T
+        np.testing.assert_allclose(dW[:, :, k], w, atol=1e-8)
 
 
 @pytest.mark.parametrize("noise_mm", [0.0, 0.05])

@@ -42,8 +42,8 @@ BAND_RISK, the gear error (not calibrated: a bounded amplitude, not a sigma) at 
 through each joint's real lever at q (z_j, o_j: the axis of joint j), and the wrist's noise
 its own plus the rotation noise over |t - w|. The calibration takes what its model cannot
 represent (the gear error it absorbed) as noise of the residuals' RMS; that is the band's
-one assumption beyond the prior's (tested on drifts drawn from the prior: the error stays
-below a third of the band). Each band is at most the bound the plan certified that body
+one assumption beyond the prior's (tests/test_belief_band.py: every reading of drifts drawn
+from the prior inside the band). Each band is at most the bound the plan certified a body
 with (``position_m``, ``wrist_m``): a reading inside it shows the tool point and the wrist
 where the plan's bodies were certified to be. Bodies on the links before the wrist are not
 seen by a reading of the tool; a change that moves them and leaves the tool and the wrist
