@@ -7,7 +7,9 @@ block differs from what the reports give (tests/test_readme.py runs the check).
 
 Generators: ``certify`` (the soundness studies' table: reports/certify_soundness*.json of
 the default robot and scene, one row per position noise, the worst case beside every
-median, a median above the tightness target marked **missed**).
+median, a median above the tightness target marked **missed**); ``changes`` (the fault
+studies of an arm that changes: a link grown after the probe, a joint slipped at the end
+or at a via point, a tool moved after certification; per study and kind).
 """
 
 from __future__ import annotations
@@ -69,7 +71,43 @@ def certify_table(reports: Path) -> str:
     return "\n".join(rows)
 
 
-GENERATORS: dict[str, Callable[[Path], str]] = {"certify": certify_table}
+#: the fault studies of the arm that changes (after the probe, at the end, after
+#: certification) in the README's table: (report stem, noise label)
+CHANGE_STUDIES = (("certify_faults_grow_after_probe_slip_last_slip_via_tool_shift", "0"),
+                  ("certify_faults_noise0.05mm_tool_shift", "0.05 mm"),
+                  ("certify_faults_noise0.1mm_tool_shift", "0.1 mm"))
+
+
+def changes_table(reports: Path) -> str:
+    """The fault studies of an arm that changes (CHANGE_STUDIES): per study and kind the
+    trials, how they ended, the motions inside a margin, the false certificates, a moved
+    tool's tasks stopped and outside a tolerance, the closest approach to the rack (the
+    worst case)."""
+    rows = ["| noise | kind | trials | stopped | motions inside a margin | false certificates | "
+            "moved tool: tasks stopped / outside a tolerance | closest to the rack mm |",
+            "|---|---|---|---|---|---|---|---|"]
+    for stem, label in CHANGE_STUDIES:
+        path = reports / f"{stem}.json"
+        if not path.exists():
+            continue
+        d = json.loads(path.read_text(encoding="utf-8"))
+        for kind in dict.fromkeys(r["kind"] for r in d["rows"]):
+            sub = [r for r in d["rows"] if r["kind"] == kind]
+            moved = [r for r in sub if r.get("shift_misses") is not None]
+            tool = (f"{sum(r['shift_stopped'] for r in moved)} / "
+                    f"{sum(r['shift_misses'] for r in moved)}") if moved else "-"
+            close = [r["closest_rack_mm"] for r in sub if r.get("closest_rack_mm") is not None]
+            closest = f"{min(close):.1f}" if close else "-"
+            rows.append(f"| {label} | {kind} | {len(sub)} | "
+                        f"{sum(r['outcome'] != 'finished' for r in sub)} | "
+                        f"{sum(r['violations'] for r in sub)} | "
+                        f"{sum(r.get('false_certificates', 0) for r in sub)} | {tool} | "
+                        f"{closest} |")
+    return "\n".join(rows)
+
+
+GENERATORS: dict[str, Callable[[Path], str]] = {"certify": certify_table,
+                                                "changes": changes_table}
 _BLOCK = re.compile(r"(<!-- figures:(\w+) -->\n)(.*?)(\n<!-- /figures:\2 -->)", re.S)
 
 
