@@ -97,3 +97,21 @@ def test_a_move_into_a_wall_is_never_advised_and_the_quick_reach_test_agrees():
         sol = ik.solve(T)
         full = bool(sol.ok.all()) and bool(mrobot.within_limits(sol.q).all())
         assert _reachable(mrobot, moved, ik) == full, dz
+
+
+def test_check_scene_for_scripts(tmp_path, capsys):
+    """--json: stdout is the result's JSON alone (the obstacles' listing goes to stderr);
+    --out also writes it to a file; --quiet: the summary line."""
+    import json
+
+    out = tmp_path / "check.json"
+    assert main(["check-scene", "station_rack", "--json", "--out", str(out)]) == 0
+    cap = capsys.readouterr()
+    doc = json.loads(cap.out)
+    assert doc == json.loads(out.read_text())
+    assert doc["home_ok"] and len(doc["tasks"]) == 16 and all(t["ok"] for t in doc["tasks"])
+    assert "obstacles of station_rack" in cap.err
+    assert main(["check-scene", "station_rack", "--quiet"]) == 0
+    assert capsys.readouterr().out.strip() == ("card tasks: 16/16 reachable inside the "
+                                               "workspace box, away from singularities and "
+                                               "collision-free")

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TextIO
 
 import numpy as np
 
@@ -169,11 +169,11 @@ GRIDS.add_argument("--residual", action="store_true",
                    help="learn only the deviations from the nominal kinematics")
 
 
-def show_obstacles(scene: Scene) -> None:
+def show_obstacles(scene: Scene, file: TextIO | None = None) -> None:
     """Print every obstacle of ``scene`` with its size and centre as read (a wrong unit
-    shows before anything is planned)."""
-    print(f"obstacles of {scene.name} (sizes as read: check the units):")
-    print("\n".join(f"  {o.text()}" for o in scene.obstacles))
+    shows before anything is planned), on stdout or ``file``."""
+    print(f"obstacles of {scene.name} (sizes as read: check the units):", file=file)
+    print("\n".join(f"  {o.text()}" for o in scene.obstacles), file=file)
 
 
 def out(p: argparse.ArgumentParser, what: str) -> None:

@@ -4,6 +4,8 @@
 from __future__ import annotations
 
 import argparse
+import json
+import sys
 from pathlib import Path
 
 from ..errors import SafelearnError
@@ -119,6 +121,7 @@ def _cmd_operate(args: argparse.Namespace) -> int:
 
 
 def _cmd_check_scene(args: argparse.Namespace) -> int:
+    from ..fileio import write_atomic
     from ..progress import Progress
     from ..robot import load_robot
     from ..safety.scene import load_scene
@@ -127,9 +130,15 @@ def _cmd_check_scene(args: argparse.Namespace) -> int:
     robot = load_robot(args.robot)
     robot.check_spherical_wrist()
     scene = load_scene(args.scene)
-    show_obstacles(scene)
+    scripted = args.json or args.quiet  # stdout is the result's alone
+    show_obstacles(scene, sys.stderr if scripted else None)
     result = check_scene(robot, scene, progress=Progress())
-    print(result.text())
+    if args.out:
+        write_atomic(args.out, json.dumps(result.to_json(), indent=2) + "\n")
+    if args.out or scripted:
+        say(args, result.text(), result.to_json(), f"wrote {args.out}")
+    else:
+        print(result.text())
     if not result.ok:
         raise SafelearnError(f"{robot.name} cannot do the work of scene {args.scene} "
                              f"({result.first_problem()})")
@@ -202,8 +211,10 @@ def add(sub: argparse._SubParsersAction) -> None:
                 "workspace box, away from the singularities and clear with the task margin? "
                 "Where a task fails, the smallest shift of the rack (50 mm steps, up to 400 "
                 "mm) that makes every task pass is given. Exit 2 when the work cannot be "
-                "done.", (ROBOT,))
+                "done.", (ROBOT, SCRIPT))
     p.add_argument("scene", help="the scene (a shipped name or a YAML)")
+    p.add_argument("--out", help="also write the result (JSON: each check and task, the "
+                                 "advice) to this file")
 
 
 def _add_certify(sub: argparse._SubParsersAction) -> None:
