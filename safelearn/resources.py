@@ -38,7 +38,7 @@ def data_path(kind: str, name: str) -> Path:
 #: the distributions whose versions a run records (their import names differ: pin is
 #: pinocchio, coal comes with it)
 LIBRARIES = ("numpy", "scipy", "pin", "coal", "ompl", "trimesh", "matplotlib", "plotly",
-             "pyyaml")
+             "pyyaml", "mujoco")
 
 
 def library_versions() -> dict[str, str]:

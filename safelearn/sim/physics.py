@@ -1,0 +1,176 @@
+"""The arm, its tool and card and the scene in MuJoCo, generated from the same files.
+
+The model (MJCF, made by :func:`scene_xml`, never written by hand) is the drifted robot of
+a robot file and a deformation, standing at the scene's ``base`` in the module: a body per
+DH link, each turning about its frame's z axis by a hinge, the fixed part of its link
+(``Tz(d) Tx(a) Rx(alpha)``, the drift's deltas applied) as the next body's placement, the
+joint offsets folded into the placement before each hinge; every collision shape of the
+robot file on the body of its DH frame, the scene's tool shapes (gripper, card) on the
+flange where the real tool point puts them (as the audit does: sim/audit.py), a site at
+the tool point; the scene's obstacles (the rack's boxes and guides among them) fixed in
+the world. A commanded joint vector is sent through the drift's joint map (offsets in the
+placements; the cyclic gear error turns the hinge by ``amplitude sin(q + phase)``).
+
+Meshes are left out of the contacts for now: MuJoCo collides a mesh by its convex hull,
+which is not the obstacle the collision model checks (a concave rack part would be
+filled). ``PhysicsWorld.distance`` answers for primitive pairs only.
+"""
+
+from __future__ import annotations
+
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from ..deformation import Deformation
+from ..errors import SafelearnError
+from ..robot import N_JOINTS, Robot
+from ..safety.scene import Scene
+from .audit import real_scene
+
+#: MuJoCo's name of each kind of primitive, and its size from the project's
+KINDS = {"box": "box", "cylinder": "cylinder", "capsule": "capsule", "sphere": "sphere"}
+
+
+def _mj_size(kind: str, size: tuple[float, ...]) -> list[float]:
+    """MuJoCo's size of a primitive: half extents (box), radius and half length."""
+    if kind == "box":
+        return [s / 2 for s in size]
+    if kind in ("cylinder", "capsule"):
+        return [size[0], size[1] / 2]
+    return [size[0]]
+
+
+def _pose_attrs(T: np.ndarray) -> str:
+    """``pos`` and ``quat`` (w x y z) of a homogeneous transform, for an MJCF element."""
+    x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
+    p = [float(v) for v in T[:3, 3]]
+    return (f'pos="{p[0]!r} {p[1]!r} {p[2]!r}" '
+            f'quat="{float(w)!r} {float(x)!r} {float(y)!r} {float(z)!r}"')
+
+
+def _fixed(robot: Robot, i: int) -> np.ndarray:
+    """The fixed part of DH link i (0-based): Tz(d) Tx(a) Rx(alpha). (4, 4)"""
+    ca, sa = np.cos(robot.alpha[i]), np.sin(robot.alpha[i])
+    return np.array([[1.0, 0.0, 0.0, robot.a[i]], [0.0, ca, -sa, 0.0], [0.0, sa, ca, robot.d[i]],
+                     [0.0, 0.0, 0.0, 1.0]])
+
+
+def _rz(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+
+
+def _geom(name: str, kind: str, size: tuple[float, ...], pose: np.ndarray, group: int) -> str:
+    if kind not in KINDS:
+        raise SafelearnError(f"{name}: a {kind} has no MuJoCo primitive here (meshes are "
+                             "left out of the physics model: sim/physics.py)")
+    sz = " ".join(repr(float(s)) for s in _mj_size(kind, size))
+    return (f'<geom name={quoteattr(name)} type="{KINDS[kind]}" size="{sz}" '
+            f'{_pose_attrs(pose)} group="{group}"/>')
+
+
+def scene_xml(robot: Robot, scene: Scene, deformation: Deformation | None = None) -> str:
+    """The MJCF of the module docstring: ``robot`` drifted by ``deformation`` (the real
+    arm) with its tool and card, in ``scene``. Geoms are named after the collision model's
+    bodies (a link shape by its name, a tool shape ``tool_<name>``) and the obstacles."""
+    real = robot if deformation is None else deformation.apply(robot)
+    offsets = np.zeros(N_JOINTS) if deformation is None else \
+        np.asarray(deformation.joint_offsets, float)
+    exact = real_scene(scene, deformation)  # the gripper and card at the real tool point
+    # a shape of DH frame f (1-5) rides on the body of link f (frame f-1 turned by hinge f),
+    # placed through link f's fixed part; frame 0's on the base, frame 6's on the flange
+    shapes: dict[int, list[str]] = {f: [] for f in range(N_JOINTS + 1)}
+    for sh in real.shapes:
+        pose = sh.pose if sh.frame in (0, N_JOINTS) else _fixed(real, sh.frame - 1) @ sh.pose
+        shapes[sh.frame].append(_geom(sh.name, sh.kind, sh.size, pose, 1))
+    for ts in exact.tool_shapes:
+        shapes[N_JOINTS].append(_geom(f"tool_{ts.name}", ts.kind, ts.size, ts.pose, 2))
+    tcp = [float(v) for v in real.tool]
+    body = ""  # built from the flange inwards
+    for i in reversed(range(N_JOINTS)):
+        inner = body if i < N_JOINTS - 1 else (
+            f'<body name="flange" {_pose_attrs(_fixed(real, i))}>'
+            + "".join(shapes[N_JOINTS])
+            + f'<site name="tool_point" pos="{tcp[0]!r} {tcp[1]!r} {tcp[2]!r}"/></body>')
+        place = (np.eye(4) if i == 0 else _fixed(real, i - 1)) @ _rz(
+            float(real.theta_offset[i] + offsets[i]))
+        geoms = "".join(shapes[i + 1]) if i < N_JOINTS - 1 else ""
+        body = (f'<body name="link{i + 1}" {_pose_attrs(place)}>'
+                f'<joint name="q{i + 1}" type="hinge" axis="0 0 1" limited="false"/>'
+                f'<inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>'
+                + geoms + inner + "</body>")
+    obstacles = "".join(_geom(o.name, o.kind, o.size, o.pose, 3)
+                        for o in exact.obstacles if o.mesh is None)
+    return (f'<mujoco model={quoteattr(f"{robot.name} in {scene.name}")}>'
+            '<compiler angle="radian" autolimits="true"/>'
+            '<option timestep="0.001" gravity="0 0 0"/>'
+            f'<worldbody>{obstacles}<body name="base" {_pose_attrs(scene.base)}>'
+            + "".join(shapes[0]) + body + "</body></worldbody></mujoco>")
+
+
+class PhysicsWorld:
+    """The MuJoCo model of :func:`scene_xml` and its data: the arm placed at commanded
+    joints (:meth:`place`), its DH frames and tool pose in the robot's base frame, the
+    distance between two geoms."""
+
+    def __init__(self, robot: Robot, scene: Scene, deformation: Deformation | None = None,
+                 ) -> None:
+        import mujoco
+
+        self._mj = mujoco
+        self.robot, self.scene, self.deformation = robot, scene, deformation
+        self.xml = scene_xml(robot, scene, deformation)
+        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        self.data = mujoco.MjData(self.model)
+        self._inv_base = np.linalg.inv(scene.base)
+        self._links = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, f"link{i + 1}")
+                       for i in range(N_JOINTS)]
+        self._flange = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "flange")
+        self._tool = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "tool_point")
+
+    def hinge_angles(self, q_cmd: np.ndarray) -> np.ndarray:
+        """The hinges' angles (6,) rad at commanded joints: the command and the cyclic gear
+        error (the joint offsets are in the placements)."""
+        q = np.asarray(q_cmd, float).reshape(N_JOINTS)
+        d = self.deformation
+        return q if d is None else q + d.amplitude * np.sin(q + d.phase)
+
+    def place(self, q_cmd: np.ndarray) -> None:
+        """Put the arm at commanded joints ``q_cmd`` (6,) rad (kinematics only)."""
+        self.data.qpos[:N_JOINTS] = self.hinge_angles(q_cmd)
+        self._mj.mj_kinematics(self.model, self.data)
+
+    def _pose(self, xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = np.asarray(xmat).reshape(3, 3), xpos
+        return self._inv_base @ T
+
+    def frames(self) -> np.ndarray:
+        """DH frames 0..6 in the robot's base frame (7, 4, 4): frame i (1-6) is the body
+        of link i (frame i-1 turned by hinge i) through link i's fixed part."""
+        out = np.empty((N_JOINTS + 1, 4, 4))
+        out[0] = np.eye(4)
+        real = self.robot if self.deformation is None else self.deformation.apply(self.robot)
+        for i, b in enumerate(self._links):
+            T = self._pose(self.data.xpos[b], self.data.xmat[b])
+            out[i + 1] = T @ _fixed(real, i)  # frame i+1 = link body (after the hinge) x fixed
+        return out
+
+    def tool_pose(self) -> np.ndarray:
+        """The tool point's pose in the robot's base frame (4, 4): the flange's rotation."""
+        T = self._pose(self.data.xpos[self._flange], self.data.xmat[self._flange])
+        T[:3, 3] = self._pose(self.data.site_xpos[self._tool], np.eye(3))[:3, 3]
+        return T
+
+    def distance(self, a: str, b: str, cap: float = 0.25) -> float:
+        """The distance (m) between geoms ``a`` and ``b`` as MuJoCo measures it (up to
+        ``cap``; negative: penetration)."""
+        mj = self._mj
+        ga = mj.mj_name2id(self.model, mj.mjtObj.mjOBJ_GEOM, a)
+        gb = mj.mj_name2id(self.model, mj.mjtObj.mjOBJ_GEOM, b)
+        if ga < 0 or gb < 0:
+            raise SafelearnError(f"no geom named {a if ga < 0 else b!r} in the physics model")
+        return float(mj.mj_geomDistance(self.model, self.data, ga, gb, cap, None))
+

@@ -1,0 +1,85 @@
+"""The MuJoCo model of a robot (with its drift), its tool and card and a scene
+(safelearn/sim/physics.py): generated from the same files, it places every frame where the
+project's forward kinematics does and measures the distances the collision model does."""
+
+import numpy as np
+import pytest
+
+from safelearn.deformation import load_deformation
+from safelearn.resources import data_path
+from safelearn.robot import load_robot
+from safelearn.safety.collision import CollisionModel
+from safelearn.safety.scene import load_scene
+from safelearn.sim.audit import real_scene
+from safelearn.sim.physics import PhysicsWorld, scene_xml
+
+pytest.importorskip("mujoco")
+DRIFT = load_deformation(data_path("drifts", "puma560_drift_transmission.yaml"))
+
+
+@pytest.fixture(scope="module")
+def station():
+    scene = load_scene("station_rack")
+    return scene.mission_robot(load_robot("puma560")), scene
+
+
+@pytest.mark.parametrize("drift", [None, DRIFT], ids=["nominal", "drifted"])
+def test_the_physics_model_places_the_frames_as_the_kinematics(station, drift):
+    """At 30 random commanded joints: every DH frame and the tool pose of the MuJoCo model
+    equal the drifted robot's forward kinematics (offsets, gear error, DH deltas, tool) to
+    1e-9 (m and rotation elements), in the robot's base frame."""
+    robot, scene = station
+    world = PhysicsWorld(robot, scene, drift)
+    real = robot if drift is None else drift.apply(robot)
+    rng = np.random.default_rng(31)
+    for q in rng.uniform(robot.lower, robot.upper, (30, 6)):
+        world.place(q)
+        qr = q if drift is None else drift.real_joints(q[None])[0]
+        np.testing.assert_allclose(world.frames(), real.frames(qr[None])[0], atol=1e-9)
+        np.testing.assert_allclose(world.tool_pose(), real.fk(qr[None])[0], atol=1e-9)
+
+
+def test_the_physics_model_measures_the_collision_models_distances(station):
+    """Every pair of a body (links, gripper, card) and an obstacle within 0.2 m, at random
+    joints of the drifted arm: MuJoCo's distance equals coal's (the collision model of the
+    real arm, no margin) to 1e-6 m where they are apart; where coal says they touch,
+    MuJoCo says they overlap (its negative distance is the penetration)."""
+    robot, scene = station
+    world = PhysicsWorld(robot, scene, DRIFT)
+    model = CollisionModel(DRIFT.apply(robot), real_scene(scene, DRIFT), self_collision=False)
+    engine = model._coal
+    rng = np.random.default_rng(32)
+    checked = touching = 0
+    for q in rng.uniform(robot.lower * 0.7, robot.upper * 0.7, (12, 6)):
+        world.place(q)
+        engine.place(DRIFT.real_joints(q[None])[0])
+        for c, (i, k, _) in enumerate(model.obstacle_pairs):
+            got = engine.distance(c)
+            if got > 0.2:
+                continue
+            mj = world.distance(model.bodies[i].name, model.obstacles[k].name)
+            if got > 0:
+                assert mj == pytest.approx(got, abs=1e-6), (model.bodies[i].name, c)
+                checked += 1
+            else:
+                assert mj <= 1e-9
+                touching += 1
+    assert checked > 20 and touching > 0
+
+
+def test_the_physics_model_is_generated_from_the_files(station):
+    """Every collision shape of the robot file and of the tool, and every primitive
+    obstacle, is a geom of the model under its collision-model name; a mesh obstacle is
+    left out (MuJoCo would collide its convex hull) and said so in the module."""
+    import mujoco
+
+    robot, scene = station
+    world = PhysicsWorld(robot, scene)
+    names = {mujoco.mj_id2name(world.model, mujoco.mjtObj.mjOBJ_GEOM, g)
+             for g in range(world.model.ngeom)}
+    want = {sh.name for sh in robot.shapes} | {f"tool_{t.name}" for t in scene.tool_shapes} \
+        | {o.name for o in scene.obstacles if o.mesh is None}
+    assert names == want
+    cad = load_scene("station_rack_cad")
+    meshes = {o.name for o in cad.obstacles if o.mesh is not None}
+    assert meshes and not any(f'name="{n}"' in scene_xml(robot, cad) for n in meshes)
