@@ -104,6 +104,49 @@ class TaskRun(JsonResult):
 
 
 @dataclass(frozen=True)
+class CardPhysics(JsonResult):
+    """One task played with physics: the depth the card's front edge reached and the depth
+    asked (mm), the peak and mean normal force on the slot's guides (N, the mean over the
+    steps with contact), the peak force and the number of steps of any other contact (the
+    arm, the gripper or the card against anything else), ``seated`` (an insert that reached
+    its depth without jamming), ``jammed``, and the time series (s, depth mm, guide N)."""
+
+    task: str
+    depth_mm: float
+    depth_goal_mm: float
+    peak_guide_force_n: float
+    mean_guide_force_n: float
+    peak_other_force_n: float
+    other_contact_steps: int
+    seated: bool
+    jammed: bool
+    series: list = field(default_factory=list, repr=False)
+
+    def text(self) -> str:
+        reached = abs(self.depth_mm - self.depth_goal_mm) <= 1.0
+        state = "JAMMED" if self.jammed else ("seated" if self.seated else
+                                              "out" if reached and self.depth_goal_mm <= 0
+                                              else "short")
+        return (f"{self.task:<16} {state:<7} depth {self.depth_mm:.2f} mm (asked "
+                f"{self.depth_goal_mm:.2f}), guides peak {self.peak_guide_force_n:.3g} N / "
+                f"mean {self.mean_guide_force_n:.3g} N, other contacts "
+                f"{self.other_contact_steps} steps (peak {self.peak_other_force_n:.3g} N)")
+
+    @classmethod
+    def from_json(cls, f: Fields) -> CardPhysics:
+        nums = {k: f.number(k) for k in ("depth_mm", "depth_goal_mm")}
+        nums.update({k: f.number(k, low=0) for k in ("peak_guide_force_n", "mean_guide_force_n",
+                                                    "peak_other_force_n")})
+        series = f.data.get("series", [])
+        if not isinstance(series, list) or not all(
+                isinstance(x, list) and len(x) == 3 for x in series):
+            raise f.error("series", "must be a list of [s, depth mm, guide N]")
+        return cls(task=f.string("task"), **nums,
+                   other_contact_steps=int(f.number("other_contact_steps", low=0)),
+                   seated=_flag(f, "seated"), jammed=_flag(f, "jammed"), series=series)
+
+
+@dataclass(frozen=True)
 class SimulationSummary(JsonResult):
     """Counts over the simulated tasks: a false certificate is certified yet failed with no
     injected fault acting on it (TaskRun.false_certificate); ``contacts`` and ``stopped``
@@ -127,22 +170,35 @@ class SimulationResult(JsonResult):
     deformation: str | None
     summary: SimulationSummary
     results: tuple[TaskRun, ...]
+    #: the certified tasks played with physics (``simulate --physics``: sim/card_physics.py)
+    physics: tuple[CardPhysics, ...] | None = field(default=None, metadata={"omit_none": True})
 
     @classmethod
     def of(cls, run_dir: str, scene: str, deformation: str | None,
-           results: list[TaskRun]) -> SimulationResult:
+           results: list[TaskRun], physics: list[CardPhysics] | None = None,
+           ) -> SimulationResult:
         summary = SimulationSummary(
             tasks=len(results), succeeded=sum(r.success for r in results),
             certified=sum(bool(r.certified) for r in results),
             false_certificates=sum(r.false_certificate for r in results),
             contacts=sum(r.touched for r in results if r.contact is not None),
             stopped=sum(r.stopped_at is not None for r in results))
-        return cls(run_dir, scene, deformation, summary, tuple(results))
+        return cls(run_dir, scene, deformation, summary, tuple(results),
+                   None if physics is None else tuple(physics))
 
     def text(self) -> str:
         s = self.summary
         worst = max((r.lateral_mm for r in self.results), default=float("nan"))
-        return "\n".join([r.text() for r in self.results] + [
+        lines = [r.text() for r in self.results]
+        if self.physics is not None:
+            inserts = [p for p in self.physics if p.depth_goal_mm > 0]
+            lines += ["with physics (MuJoCo):"] + [f"  {p.text()}" for p in self.physics] + [
+                f"physics: {sum(p.seated for p in inserts)}/{len(inserts)} cards seated, "
+                f"{sum(p.jammed for p in self.physics)} jammed, peak guide force "
+                f"{max((p.peak_guide_force_n for p in self.physics), default=0.0):.3g} N, "
+                f"{sum(p.other_contact_steps > 0 for p in self.physics)} tasks touched "
+                "something else"]
+        return "\n".join(lines + [
             f"{s.succeeded}/{s.tasks} tasks succeeded on the drifted arm (worst lateral error "
             f"{worst:.3g} mm); {s.false_certificates} false certificates"
             + (f"; {s.stopped} stopped by the watch" if s.stopped else "")
@@ -174,7 +230,9 @@ class SimulationResult(JsonResult):
         run_dir = f.data.get("run_dir", "")
         if not isinstance(run_dir, str):
             raise f.error("run_dir", "must be a string")
-        return cls.of(run_dir, f.string("scene"), deformation, results)
+        physics = None if f.data.get("physics") is None else [
+            CardPhysics.from_json(pf) for pf in f.mappings("physics", "tasks played with physics")]
+        return cls.of(run_dir, f.string("scene"), deformation, results, physics)
 
 
 def _flag(f: Fields, key: str) -> bool:

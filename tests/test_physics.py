@@ -2,6 +2,8 @@
 (safelearn/sim/physics.py): generated from the same files, it places every frame where the
 project's forward kinematics does and measures the distances the collision model does."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -83,3 +85,66 @@ def test_the_physics_model_is_generated_from_the_files(station):
     cad = load_scene("station_rack_cad")
     meshes = {o.name for o in cad.obstacles if o.mesh is not None}
     assert meshes and not any(f'name="{n}"' in scene_xml(robot, cad) for n in meshes)
+
+
+def _true_joints(drift, robot, T, q0):
+    """Joints (k, 6) at which the drifted arm's tool is exactly at ``T`` (k, 4, 4): Gauss-Newton
+    on its forward kinematics from ``q0`` (a stand-in for a perfectly learned IK)."""
+    def residual(q):
+        Y = drift.fk(robot, q)
+        R = np.einsum("nij,nkj->nik", Y[:, :3, :3], T[:, :3, :3])
+        w = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0],
+                      R[:, 1, 0] - R[:, 0, 1]], axis=1) / 2
+        return np.concatenate([Y[:, :3, 3] - T[:, :3, 3], w], axis=1)
+
+    q = np.array(q0, dtype=float)
+    for _ in range(20):
+        r = residual(q)
+        J = np.stack([(residual(q + 1e-7 * np.eye(6)[j]) - r) / 1e-7 for j in range(6)], axis=2)
+        q = q - np.linalg.solve(J, r[..., None])[..., 0]
+    assert np.abs(residual(q)).max() < 1e-10
+    return q
+
+
+def test_a_card_on_the_true_path_seats_and_the_nominal_ik_jams(station):
+    """Played with physics on the drifted arm: the insertion along joints that put the tool
+    exactly on the task's poses seats the card with no force on the guides and touches
+    nothing else; the nominal IK's joints (millimetres off on this arm) push the card into
+    a guide and jam it short of its depth; its extraction drags along the guides."""
+    from safelearn.learners.nominal import nominal_ik
+    from safelearn.sim.card_physics import JAM_FORCE_N, play_task
+    from safelearn.tasks import card_tasks
+
+    robot, scene = station
+    world = PhysicsWorld(robot, scene, DRIFT)
+    insert, extract = card_tasks(scene)[4:6]
+    nominal = nominal_ik(robot)
+    for task in (insert, extract):
+        q_nominal = nominal.solve(task.poses, q0=robot.home).q
+        good = play_task(world, task, _true_joints(DRIFT, robot, task.poses, q_nominal))
+        assert good.peak_guide_force_n == 0 and good.other_contact_steps == 0
+        assert abs(good.depth_mm - good.depth_goal_mm) < 0.05 and not good.jammed
+        bad = play_task(world, task, q_nominal)
+        assert bad.peak_guide_force_n > JAM_FORCE_N
+        if task.kind == "insert":
+            assert good.seated and bad.jammed and not bad.seated
+            assert bad.depth_mm < bad.depth_goal_mm - 1.0
+
+
+def test_simulate_plays_the_certified_tasks_with_physics(station_run, tmp_path, capsys):
+    """simulate --physics: every certified task played in MuJoCo after the kinematic run,
+    in SIM.json (read back as written) and in the text."""
+    from safelearn.cli import main
+    from safelearn.tasks import SimulationResult
+
+    out = tmp_path / "sim.json"
+    geometric = data_path("drifts", "puma560_drift_geometric.yaml")
+    assert main(["simulate", str(station_run), "--scene", "station_rack", "--deformation",
+                 str(geometric), "--task", "insert_slot2", "extract_slot2", "--physics",
+                 "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "physics: 1/1 cards seated, 0 jammed, peak guide force 0 N" in text
+    sim = SimulationResult.load(out)
+    assert [p.task for p in sim.physics] == ["insert_slot2", "extract_slot2"]
+    assert sim.physics[0].seated and sim.physics[0].series
+    assert sim.to_json() == json.loads(out.read_text())

@@ -30,7 +30,9 @@ from ..report.render import learned_scene, write_report
 from ..robot import DEG, MM, Robot, load_robot
 from ..rundir import JOURNAL, STOPPED, SUMMARY, probe_dir
 from ..safety.scene import Scene, as_scene, scene_differences
+from ..sim.card_physics import play_task
 from ..sim.faults import Fault
+from ..sim.physics import PhysicsWorld
 from ..sim.tasks import simulate_task
 from ..tasks import CardTask, SimulationResult, TaskRun, Watch, select_tasks
 
@@ -158,7 +160,7 @@ def simulate(run_dir: str | Path, scene: Scene | str | Path, deformation: Deform
              faults: list[Fault] | None = None,
              progress: Progress | None = None,
              noise: tuple[float, float] | None = None, seed: int | None = None,
-             ) -> SimulationResult:
+             physics: bool = False) -> SimulationResult:
     """Run the learned joints of each task on the simulated drifted arm: exactly the joint
     paths of ``certification`` (refused when its digests are not those of the run, the
     scene and the robot given), or, without one, of certificates made now.
@@ -171,7 +173,9 @@ def simulate(run_dir: str | Path, scene: Scene | str | Path, deformation: Deform
     counts the waypoints sent, over the tasks in order) rehearse what that does. The
     readings carry ``noise`` (std mm of the position per axis, rad of the rotation per
     axis; default: the run's, RUN_DIR/summary.json: the sensor that read the campaign),
-    drawn from ``seed`` (default the run's)."""
+    drawn from ``seed`` (default the run's). With ``physics`` every certified task's joint
+    path is played once more in MuJoCo (sim/card_physics.py: servos, the card rigidly held,
+    contact and friction with the guides; the faults are not rehearsed there)."""
     scene = as_scene(scene)
     model, validation = load_run(run_dir, scene)
     ran = load_json_object(Path(run_dir) / SUMMARY) if (Path(run_dir) / SUMMARY).exists() \
@@ -204,10 +208,20 @@ def simulate(run_dir: str | Path, scene: Scene | str | Path, deformation: Deform
                                       faults, sent, watch_allows, sensor, rng))
             sent += results[-1].sent
             tick(len(results))
+    played = None
+    if physics:
+        world = PhysicsWorld(robot, scene, deformation)
+        certified = [t for t in chosen if by_task[t.name].certified]
+        with phase(progress, "playing the certified tasks with physics (MuJoCo)",
+                   len(certified), "tasks") as tick:
+            played = []
+            for t in certified:
+                played.append(play_task(world, t, by_task[t.name].q))
+                tick(len(played))
     source = None if deformation is None or deformation.source is None else \
         str(deformation.source)
     return SimulationResult.of(str(run_dir), scene.name, source,
-                               [r.run for r in results])
+                               [r.run for r in results], played)
 
 
 @dataclass(frozen=True)

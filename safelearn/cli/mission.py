@@ -66,7 +66,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                           faults=[parse_fault(f) for f in args.fault or []],
                           progress=Progress(),
                           noise=None if args.noise_mm is None and args.noise_rad is None else
-                          (args.noise_mm or 0.0, args.noise_rad or 0.0))
+                          (args.noise_mm or 0.0, args.noise_rad or 0.0), physics=args.physics)
     result.save(args.out)
     say(args, result.text(), result.to_json(), f"wrote {args.out}")
     return 0
@@ -157,6 +157,10 @@ def add(sub: argparse._SubParsersAction) -> None:
                 "tolerance less that noise): one outside stops that task. The readings carry "
                 "the noise the run was learned with (its summary.json) unless told.",
                 (RUN_DIR, SCENE, REAL_ARM, SCRIPT))
+    p.add_argument("--physics", action="store_true",
+                   help="also play every certified task in MuJoCo: joint servos, the card "
+                        "held rigidly, contact and friction with the guides; per task the "
+                        "depth reached, the guide forces, jamming (SIM.json 'physics')")
     p.add_argument("--noise-mm", type=float, metavar="MM",
                    help="std of the readings' position noise per axis, mm (default: the "
                         "run's)")

@@ -31,6 +31,13 @@ from .audit import real_scene
 
 #: MuJoCo's name of each kind of primitive, and its size from the project's
 KINDS = {"box": "box", "cylinder": "cylinder", "capsule": "capsule", "sphere": "sphere"}
+TIMESTEP = 0.001  # s
+#: each joint's position servo: stiffness (N m/rad) and torque limit (N m); the robot file
+#: has no masses, so each link turns with LINK_INERTIA (kg m^2) about its hinge
+SERVO_KP = 2.0e4
+TORQUE_LIMIT = 300.0
+LINK_INERTIA = 0.5
+FRICTION = 0.3  # sliding friction between everything (aluminium on aluminium, dry: ~0.3)
 
 
 def _mj_size(kind: str, size: tuple[float, ...]) -> list[float]:
@@ -62,19 +69,24 @@ def _rz(angle: float) -> np.ndarray:
     return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
 
 
-def _geom(name: str, kind: str, size: tuple[float, ...], pose: np.ndarray, group: int) -> str:
+def _geom(name: str, kind: str, size: tuple[float, ...], pose: np.ndarray, group: int,
+          obstacle: bool = False) -> str:
     if kind not in KINDS:
         raise SafelearnError(f"{name}: a {kind} has no MuJoCo primitive here (meshes are "
                              "left out of the physics model: sim/physics.py)")
     sz = " ".join(repr(float(s)) for s in _mj_size(kind, size))
+    touch = ' contype="2" conaffinity="1"' if obstacle else ""
     return (f'<geom name={quoteattr(name)} type="{KINDS[kind]}" size="{sz}" '
-            f'{_pose_attrs(pose)} group="{group}"/>')
+            f'{_pose_attrs(pose)} group="{group}"{touch}/>')
 
 
 def scene_xml(robot: Robot, scene: Scene, deformation: Deformation | None = None) -> str:
     """The MJCF of the module docstring: ``robot`` drifted by ``deformation`` (the real
     arm) with its tool and card, in ``scene``. Geoms are named after the collision model's
-    bodies (a link shape by its name, a tool shape ``tool_<name>``) and the obstacles."""
+    bodies (a link shape by its name, a tool shape ``tool_<name>``) and the obstacles. The
+    arm's and tool's geoms touch the obstacles only (contype 1, conaffinity 2 against the
+    obstacles' 2 and 1); each hinge has a position servo (SERVO_KP, critically damped for
+    LINK_INERTIA, torques within TORQUE_LIMIT); no gravity (the station is in orbit)."""
     real = robot if deformation is None else deformation.apply(robot)
     offsets = np.zeros(N_JOINTS) if deformation is None else \
         np.asarray(deformation.joint_offsets, float)
@@ -99,15 +111,23 @@ def scene_xml(robot: Robot, scene: Scene, deformation: Deformation | None = None
         geoms = "".join(shapes[i + 1]) if i < N_JOINTS - 1 else ""
         body = (f'<body name="link{i + 1}" {_pose_attrs(place)}>'
                 f'<joint name="q{i + 1}" type="hinge" axis="0 0 1" limited="false"/>'
-                f'<inertial pos="0 0 0" mass="1" diaginertia="0.01 0.01 0.01"/>'
+                f'<inertial pos="0 0 0" mass="1" diaginertia="{LINK_INERTIA!r} '
+                f'{LINK_INERTIA!r} {LINK_INERTIA!r}"/>'
                 + geoms + inner + "</body>")
-    obstacles = "".join(_geom(o.name, o.kind, o.size, o.pose, 3)
+    obstacles = "".join(_geom(o.name, o.kind, o.size, o.pose, 3, obstacle=True)
                         for o in exact.obstacles if o.mesh is None)
+    kv = float(2.0 * np.sqrt(SERVO_KP * LINK_INERTIA))  # critical damping
+    servos = "".join(f'<position name="servo{i + 1}" joint="q{i + 1}" kp="{SERVO_KP!r}" '
+                     f'kv="{kv!r}" forcerange="{-TORQUE_LIMIT!r} {TORQUE_LIMIT!r}"/>'
+                     for i in range(N_JOINTS))
     return (f'<mujoco model={quoteattr(f"{robot.name} in {scene.name}")}>'
             '<compiler angle="radian" autolimits="true"/>'
-            '<option timestep="0.001" gravity="0 0 0"/>'
+            f'<option timestep="{TIMESTEP!r}" gravity="0 0 0" integrator="implicitfast"/>'
+            f'<default><geom contype="1" conaffinity="2" friction="{FRICTION!r} 0.005 '
+            '0.0001"/></default>'
             f'<worldbody>{obstacles}<body name="base" {_pose_attrs(scene.base)}>'
-            + "".join(shapes[0]) + body + "</body></worldbody></mujoco>")
+            + "".join(shapes[0]) + body + f"</body></worldbody><actuator>{servos}</actuator>"
+            "</mujoco>")
 
 
 class PhysicsWorld:
