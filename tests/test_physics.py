@@ -87,32 +87,13 @@ def test_the_physics_model_is_generated_from_the_files(station):
     assert meshes and not any(f'name="{n}"' in scene_xml(robot, cad) for n in meshes)
 
 
-def _true_joints(drift, robot, T, q0):
-    """Joints (k, 6) at which the drifted arm's tool is exactly at ``T`` (k, 4, 4): Gauss-Newton
-    on its forward kinematics from ``q0`` (a stand-in for a perfectly learned IK)."""
-    def residual(q):
-        Y = drift.fk(robot, q)
-        R = np.einsum("nij,nkj->nik", Y[:, :3, :3], T[:, :3, :3])
-        w = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0],
-                      R[:, 1, 0] - R[:, 0, 1]], axis=1) / 2
-        return np.concatenate([Y[:, :3, 3] - T[:, :3, 3], w], axis=1)
-
-    q = np.array(q0, dtype=float)
-    for _ in range(20):
-        r = residual(q)
-        J = np.stack([(residual(q + 1e-7 * np.eye(6)[j]) - r) / 1e-7 for j in range(6)], axis=2)
-        q = q - np.linalg.solve(J, r[..., None])[..., 0]
-    assert np.abs(residual(q)).max() < 1e-10
-    return q
-
-
 def test_a_card_on_the_true_path_seats_and_the_nominal_ik_jams(station):
     """Played with physics on the drifted arm: the insertion along joints that put the tool
     exactly on the task's poses seats the card with no force on the guides and touches
     nothing else; the nominal IK's joints (millimetres off on this arm) push the card into
     a guide and jam it short of its depth; its extraction drags along the guides."""
     from safelearn.learners.nominal import nominal_ik
-    from safelearn.sim.card_physics import JAM_FORCE_N, play_task
+    from safelearn.sim.card_physics import JAM_FORCE_N, exact_joints, play_task
     from safelearn.tasks import card_tasks
 
     robot, scene = station
@@ -121,7 +102,9 @@ def test_a_card_on_the_true_path_seats_and_the_nominal_ik_jams(station):
     nominal = nominal_ik(robot)
     for task in (insert, extract):
         q_nominal = nominal.solve(task.poses, q0=robot.home).q
-        good = play_task(world, task, _true_joints(DRIFT, robot, task.poses, q_nominal))
+        q_true = exact_joints(DRIFT, robot, task.poses, q_nominal)
+        np.testing.assert_allclose(DRIFT.fk(robot, q_true), task.poses, atol=1e-10)
+        good = play_task(world, task, q_true)
         assert good.peak_guide_force_n == 0 and good.other_contact_steps == 0
         assert abs(good.depth_mm - good.depth_goal_mm) < 0.05 and not good.jammed
         bad = play_task(world, task, q_nominal)

@@ -17,7 +17,7 @@ if TYPE_CHECKING:
 
 #: the benchmarks, each a module of safelearn.bench with ``run(out, say, quick, ...)``
 BENCHMARKS = ("paper", "compare", "campaign", "certify", "reliability", "workers", "workspace",
-              "operate", "plan")
+              "operate", "plan", "physics")
 
 
 def _study(args: argparse.Namespace) -> StudyOptions:
@@ -40,12 +40,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         workers,
         workspace,
     )
+    from ..bench import physics as physics_bench
     from ..bench import plan as plan_bench
 
     names: dict[str, Callable[..., dict]] = {
         "paper": paper.run, "compare": compare.run, "campaign": campaign.run,
         "certify": certify.run, "reliability": reliability.run, "workers": workers.run,
-        "workspace": workspace.run, "operate": operate.run, "plan": plan_bench.run}
+        "workspace": workspace.run, "operate": operate.run, "plan": plan_bench.run,
+        "physics": physics_bench.run}
     if args.name == "all":  # each in a process of its own, as its "Reproduce with" command
         import subprocess
 
@@ -90,7 +92,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             kwargs = {"study": study}
         elif name == "workers":
             kwargs = {"trials": args.trials, "workers": args.workers, "seed": args.seed}
-        elif name == "workspace":
+        elif name in ("workspace", "physics"):
             kwargs = {"seed": args.seed}
         elif name == "operate":
             kwargs = {"seed": args.seed, "study": _study(args)}
@@ -122,7 +124,9 @@ def add(sub: argparse._SubParsersAction) -> None:
                 "with on-line relearning: no change, a slip, a tool change, a creep (with and "
                 "without the update), false alarms under the noise model. plan: planning's "
                 "time and collision work per phase in four scenes, relearn's planning and the "
-                "demo's time (--baseline DIR: another code's plans beside). Studies run their "
+                "demo's time (--baseline DIR: another code's plans beside). physics: the demo's "
+                "card tasks played in MuJoCo, the learned and the nominal IK's, and where a "
+                "card seats beside the certified bounds. Studies run their "
                 "trials on Dask with --workers/--scheduler and resume with --resume.",
                 (NOISE,))
     p.add_argument("name", help=", ".join(BENCHMARKS) + ", or all")

@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..robot import N_JOINTS
+from ..deformation import Deformation
+from ..robot import N_JOINTS, Robot
 from ..tasks import CardPhysics, CardTask
 from .physics import TIMESTEP, PhysicsWorld
 
@@ -81,3 +82,30 @@ def play_task(world: PhysicsWorld, task: CardTask, q: np.ndarray) -> CardPhysics
                        peak_other_force_n=other_peak, other_contact_steps=other_steps,
                        seated=bool(task.kind == "insert" and not jammed and short <= JAM_SHORT),
                        jammed=jammed, series=series)
+
+
+def exact_joints(drift: Deformation | None, robot: Robot, T: np.ndarray, q0: np.ndarray,
+                 iterations: int = 20) -> np.ndarray:
+    """Commanded joints (k, 6) rad at which the drifted arm's tool is at ``T`` (k, 4, 4):
+    Gauss-Newton on its forward kinematics (Deformation.fk; central differences) from
+    ``q0`` (k, 6), the branch of ``q0``; simulation only (it knows the true drift). What a
+    perfect IK would command, and with ``T`` offset, an IK off by that offset."""
+    d = Deformation() if drift is None else drift
+
+    def residual(q: np.ndarray) -> np.ndarray:
+        Y = d.fk(robot, q)
+        R = np.einsum("nij,nkj->nik", Y[:, :3, :3], T[:, :3, :3])  # R_real R_goal^T
+        w = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0],
+                      R[:, 1, 0] - R[:, 0, 1]], axis=1) / 2
+        return np.concatenate([Y[:, :3, 3] - T[:, :3, 3], w], axis=1)
+
+    q = np.array(q0, dtype=float).reshape(-1, N_JOINTS)
+    h = 1e-7
+    for _ in range(iterations):
+        r = residual(q)
+        if np.abs(r).max() < 1e-12:
+            break
+        J = np.stack([(residual(q + h * e) - residual(q - h * e)) / (2 * h)
+                      for e in np.eye(N_JOINTS)], axis=2)
+        q = q - np.linalg.solve(J, r[..., None])[..., 0]
+    return q

@@ -38,6 +38,9 @@ SERVO_KP = 2.0e4
 TORQUE_LIMIT = 300.0
 LINK_INERTIA = 0.5
 FRICTION = 0.3  # sliding friction between everything (aluminium on aluminium, dry: ~0.3)
+#: the contacts' time constant (s): stiff metal parts (MuJoCo's default 0.02 s lets a card
+#: sink 0.2 mm into a guide's face and slide in; 2 timesteps is the stiffest it allows)
+CONTACT_TIME = 2 * TIMESTEP
 
 
 def _mj_size(kind: str, size: tuple[float, ...]) -> list[float]:
@@ -124,7 +127,7 @@ def scene_xml(robot: Robot, scene: Scene, deformation: Deformation | None = None
             '<compiler angle="radian" autolimits="true"/>'
             f'<option timestep="{TIMESTEP!r}" gravity="0 0 0" integrator="implicitfast"/>'
             f'<default><geom contype="1" conaffinity="2" friction="{FRICTION!r} 0.005 '
-            '0.0001"/></default>'
+            f'0.0001" solref="{CONTACT_TIME!r} 1" solimp="0.95 0.99 0.0001"/></default>'
             f'<worldbody>{obstacles}<body name="base" {_pose_attrs(scene.base)}>'
             + "".join(shapes[0]) + body + f"</body></worldbody><actuator>{servos}</actuator>"
             "</mujoco>")
