@@ -40,7 +40,14 @@ from ..resources import data_path
 from ..robot import load_robot
 from ..safety.scene import load_scene
 from ..sim.card_physics import exact_joints, play_task
-from ..sim.physics import PhysicsWorld
+from ..sim.physics import (
+    CONTACT_TIME,
+    FRICTION,
+    LINK_INERTIA,
+    SERVO_KP,
+    TORQUE_LIMIT,
+    PhysicsWorld,
+)
 from ..tasks import card_lever, card_tasks
 
 SLOTS = (2, 5)  # the slots whose seating region is swept
@@ -208,10 +215,15 @@ def markdown(r: dict) -> str:
              f"{r['nominal_struck']} of {len(r['tasks'])} tasks pushed on the rack.", "",
              f"Reproduce with `{cmd}` ({r['bench_s']:.0f} s here, {r['learn_s']:.0f} s of it "
              f"relearning and certifying; drift {r['drift']}). The arm's joints are position "
-             "servos (sim/physics.py: 2e4 N m/rad, 300 N m), the card is held rigidly by the "
-             "gripper, friction 0.3; the rack's clearance is "
+             f"servos (sim/physics.py: {SERVO_KP:.3g} N m/rad, critically damped for "
+             f"{LINK_INERTIA:g} kg m^2 a link, at most {TORQUE_LIMIT:g} N m), the card is held "
+             f"rigidly by the gripper, friction {FRICTION:g}, contacts stiff (time constant "
+             f"{CONTACT_TIME * 1e3:g} ms); the rack's clearance is "
              f"{r['clearance_mm']:.2f} mm a side, the card's front edge "
-             f"{r['card_lever_mm']:.0f} mm ahead of the tool point.", "",
+             f"{r['card_lever_mm']:.0f} mm ahead of the tool point. These dynamics are stand-ins "
+             "(the robot file has no masses, the card is rigid and unchamfered): forces of kN "
+             "are a strike or a wedge of a rigid card, not a load it would bear, and where the "
+             "seating region ends depends on them.", "",
              "| task | certified | bound mm / mrad | learned: depth mm, guides peak N | "
              "nominal IK: depth mm, guides peak N, state |", "|---|---|---|---|---|"]
     for p in r["tasks"]:

@@ -34,9 +34,9 @@ KINDS = {"box": "box", "cylinder": "cylinder", "capsule": "capsule", "sphere": "
 TIMESTEP = 0.001  # s
 #: each joint's position servo: stiffness (N m/rad) and torque limit (N m); the robot file
 #: has no masses, so each link turns with LINK_INERTIA (kg m^2) about its hinge
-SERVO_KP = 2.0e4
+SERVO_KP = 4.0e5
 TORQUE_LIMIT = 300.0
-LINK_INERTIA = 0.5
+LINK_INERTIA = 2.0
 FRICTION = 0.3  # sliding friction between everything (aluminium on aluminium, dry: ~0.3)
 #: the contacts' time constant (s): stiff metal parts (MuJoCo's default 0.02 s lets a card
 #: sink 0.2 mm into a guide's face and slide in; 2 timesteps is the stiffest it allows)
