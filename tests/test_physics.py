@@ -131,3 +131,21 @@ def test_simulate_plays_the_certified_tasks_with_physics(station_run, tmp_path, 
     assert [p.task for p in sim.physics] == ["insert_slot2", "extract_slot2"]
     assert sim.physics[0].seated and sim.physics[0].series
     assert sim.to_json() == json.loads(out.read_text())
+
+
+def test_bench_physics_quick(tmp_path):
+    """bench physics --quick: the demo's certified tasks seat with no force on the guides,
+    the sweep covers its grid, every offset inside the certified bound seats; JSON, Markdown
+    and the figure are written."""
+    from safelearn.cli import main
+
+    assert main(["bench", "physics", "--quick", "--out", str(tmp_path)]) == 0
+    r = json.loads((tmp_path / "physics.json").read_text())
+    assert r["certified"] == 16 and r["learned_seated"] == 8 and r["learned_jammed"] == 0
+    assert r["learned_peak_guide_n"] == 0 and r["learned_other_contacts"] == 0
+    (s,) = r["sweeps"]
+    assert len(s["grid"]) == 15 and s["inside_bound"] >= 1
+    assert s["inside_bound_seated"] == s["inside_bound"]
+    assert (tmp_path / "physics.png").stat().st_size > 10_000
+    md = (tmp_path / "physics.md").read_text()
+    assert "Reproduce with `safelearn bench physics --quick" in md
