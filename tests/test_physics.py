@@ -144,7 +144,7 @@ def test_bench_physics_quick(tmp_path):
     assert r["certified"] == 16 and r["learned_seated"] == 8 and r["learned_jammed"] == 0
     assert r["learned_peak_guide_n"] == 0 and r["learned_other_contacts"] == 0
     (s,) = r["sweeps"]
-    assert len(s["grid"]) == 15 and s["inside_bound"] >= 1
+    assert len(s["grid"]) == 15 and s["inside_bound"] >= 9  # its corners, sides, middle
     assert s["inside_bound_seated"] == s["inside_bound"]
     assert (tmp_path / "physics.png").stat().st_size > 10_000
     md = (tmp_path / "physics.md").read_text()

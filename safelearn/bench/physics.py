@@ -120,8 +120,17 @@ def run(out: Path, say: Callable[[str], None], quick: bool = False, seed: int = 
                              "seated": r.seated, "jammed": r.jammed,
                              "peak_guide_force_n": r.peak_guide_force_n})
         c = learned[task.name]
-        inside = [g for g in grid if abs(g["lateral_mm"]) <= c.figures.bound_pos_mm
-                  and abs(g["angle_mrad"]) <= c.figures.bound_ori_rad * 1e3]
+        b, o = c.figures.bound_pos_mm, c.figures.bound_ori_rad * 1e3
+        corners = []  # the certified bound's corners and the middle of its sides
+        if np.isfinite(b) and np.isfinite(o):
+            for lat, a in ((x * b, y * o) for x in (-1, 0, 1) for y in (-1, 0, 1)):
+                r = play_task(world, task, exact_joints(
+                    drift, mrobot, _offset(task.poses, lat * 1e-3, a * 1e-3), q0))
+                corners.append({"lateral_mm": float(lat), "angle_mrad": float(a),
+                                "seated": r.seated, "jammed": r.jammed,
+                                "peak_guide_force_n": r.peak_guide_force_n})
+        inside = corners + [g for g in grid if abs(g["lateral_mm"]) <= b
+                            and abs(g["angle_mrad"]) <= o]
         tol = [g for g in grid if abs(g["lateral_mm"]) <= task.lateral_tol * 1e3
                and abs(g["angle_mrad"]) <= task.angular_tol * 1e3
                and abs(g["lateral_mm"]) + lever * abs(g["angle_mrad"]) <= scene.rack.clearance
@@ -131,6 +140,7 @@ def run(out: Path, say: Callable[[str], None], quick: bool = False, seed: int = 
                        "bound_ori_mrad": c.figures.bound_ori_rad * 1e3,
                        "lateral_tol_mm": task.lateral_tol * 1e3,
                        "angular_tol_mrad": task.angular_tol * 1e3, "grid": grid,
+                       "bound_points": corners,
                        "inside_bound": len(inside),
                        "inside_bound_seated": sum(g["seated"] for g in inside),
                        "inside_tolerance": len(tol),
@@ -237,6 +247,16 @@ def markdown(r: dict) -> str:
             + f" | {old['depth_mm']:.2f}, {old['peak_guide_force_n']:.3g}, {state} |")
     lines += ["", "![seating regions](physics.png)", ""]
     for s in r["sweeps"]:
+        seated = {(g["lateral_mm"], g["angle_mrad"]): g["seated"] for g in s["grid"]}
+        odd = sum(v != seated.get((-a, -b), v) for (a, b), v in seated.items()) // 2
+        if odd:
+            lines += [f"{s['task']}'s seating region is not symmetric as the rack is: {odd} "
+                      "offsets seat where the opposite one does not (e.g. a card beyond the "
+                      "clearance pushed into its slot by a guide's edge on one side, stopped "
+                      "by the guide's face on the other); the arm's lag along its motion and "
+                      "MuJoCo's box-box contact at an edge are the likely causes, not yet "
+                      "pinned down.", ""]
+    for s in r["sweeps"]:
         seated = sum(g["seated"] for g in s["grid"])
         verdict = ("every offset inside the certified bound seats"
                    if s["inside_bound_seated"] == s["inside_bound"] else
@@ -252,6 +272,7 @@ def markdown(r: dict) -> str:
             f"{min(g['angle_mrad'] for g in s['grid']):g} to "
             f"{max(g['angle_mrad'] for g in s['grid']):g} mrad): {seated} of {len(s['grid'])} "
             f"offsets seat; the certified bound ({s['bound_pos_mm']:.3g} mm, "
-            f"{s['bound_ori_mrad']:.3g} mrad) holds {s['inside_bound']} grid points: "
+            f"{s['bound_ori_mrad']:.3g} mrad): its corners, the middles of its sides and "
+            f"the grid points inside it, {s['inside_bound']} offsets: "
             f"{verdict}.{tol}")
     return "\n".join(lines) + "\n"
