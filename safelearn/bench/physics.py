@@ -247,8 +247,8 @@ def markdown(r: dict) -> str:
             + f" | {old['depth_mm']:.2f}, {old['peak_guide_force_n']:.3g}, {state} |")
     lines += ["", "![seating regions](physics.png)", ""]
     for s in r["sweeps"]:
-        seated = {(g["lateral_mm"], g["angle_mrad"]): g["seated"] for g in s["grid"]}
-        odd = sum(v != seated.get((-a, -b), v) for (a, b), v in seated.items()) // 2
+        seats = {(g["lateral_mm"], g["angle_mrad"]): g["seated"] for g in s["grid"]}
+        odd = sum(v != seats.get((-a, -b), v) for (a, b), v in seats.items()) // 2
         if odd:
             lines += [f"{s['task']}'s seating region is not symmetric as the rack is: {odd} "
                       "offsets seat where the opposite one does not (e.g. a card beyond the "
