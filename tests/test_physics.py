@@ -131,6 +131,16 @@ def test_simulate_plays_the_certified_tasks_with_physics(station_run, tmp_path, 
     assert [p.task for p in sim.physics] == ["insert_slot2", "extract_slot2"]
     assert sim.physics[0].seated and sim.physics[0].series
     assert sim.to_json() == json.loads(out.read_text())
+    # the report of a run with it: the section, its table and the force-depth figure
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(station_run, run)
+    shutil.copy(out, run / "sim.json")
+    assert main(["report", str(run), "--out", str(tmp_path / "report")]) == 0
+    md = (tmp_path / "report" / "report.md").read_text()
+    assert "## Card tasks with physics (MuJoCo" in md and "| insert_slot2 | 8" in md
+    assert (tmp_path / "report" / "physics.png").stat().st_size > 10_000
 
 
 def test_bench_physics_quick(tmp_path):

@@ -159,3 +159,31 @@ def workspace_figure(maps: dict[str, tuple[list, np.ndarray]], offset_mm: float,
     fig.suptitle(f"the rack's workspace: each slot's insertion line, {offset_mm:g} mm off, "
                  f"{angle_deg:g} deg turned", fontsize=10)
     return png(fig)
+
+
+def physics_figure(played: list[dict]) -> bytes:
+    """The tasks played with physics (SIM.json ``physics``): the normal force on the slot's
+    guides against the card's depth (mm), one line per task, inserts on the left, extracts
+    on the right; a jammed task's line ends in a cross."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), squeeze=False)
+    for ax, insert in zip(axes[0], (True, False), strict=True):
+        mine = [p for p in played if (p["depth_goal_mm"] > 0) == insert]
+        for k, p in enumerate(mine):
+            s = np.array(p["series"], float).reshape(-1, 3)
+            style = ("-", "--", ":", "-.")[k % 4]  # told apart without colour
+            ax.plot(s[:, 1], s[:, 2], style, lw=1.2, label=p["task"])
+            if p["jammed"] and len(s):
+                ax.plot(s[-1, 1], s[-1, 2], "kx", ms=8)
+        ax.set_xlabel("card front edge inside the slot, mm")
+        ax.set_ylabel("normal force on the guides, N")
+        ax.set_title(("inserts" if insert else "extracts") + " played in MuJoCo")
+        ax.grid(alpha=0.3)
+        if mine:
+            ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    return png(fig)

@@ -41,7 +41,7 @@ from ..rundir import (
 from ..safety.scene import Scene, load_scene
 from ..safety.traversal import load_plan
 from ..tasks import SimulationResult
-from .figures import error_figure, scene_figure, workspace_figure
+from .figures import error_figure, physics_figure, scene_figure, workspace_figure
 from .interactive import scene_view, view_html, workspace_view
 
 #: the benchmark curves of the error figure, in words
@@ -165,6 +165,8 @@ def gather(run_dir: Path, scene: Scene | None = None,
         "certify_note": None if cert is None else cert.note,
         "simulation": None if sim is None else sim.summary.to_json(),
         "simulation_results": None if sim is None else [r.to_json() for r in sim.results],
+        "physics": None if sim is None or sim.physics is None else
+        [p.to_json() for p in sim.physics],
         "workspace": None if ws is None else {"fractions": ws.fractions,
                                               "offset_mm": ws.offset_mm,
                                               "angle_deg": ws.angle_deg},
@@ -178,6 +180,10 @@ def gather(run_dir: Path, scene: Scene | None = None,
             "error": error_figure(curves, (numbers["campaign"]["movements"],
                                            chk["pos_mean_mm"]),
                                   nominal["pos_mean_mm"] if nominal else float("nan"))}
+    if numbers["physics"]:
+        figs["physics"] = physics_figure(numbers["physics"])
+        for p in numbers["physics"]:
+            p.pop("series")  # drawn, not tabled
     if ws is not None:
         maps = {m: certified_map(ws, m) for m in ws.cells}
         figs["workspace"] = workspace_figure(maps, ws.offset_mm, ws.angle_deg)
@@ -377,6 +383,23 @@ def _simulation_md(n: dict, lines: list[str]) -> str:
             lines.append(f"| {r['task']} | {'yes' if r['success'] else 'no'} | "
                          f"{r['lateral_mm']:.3g} | {r['angular_rad']:.3g} | "
                          f"{r['card_to_guides_min_mm']:.3g} |")
+    if n.get("physics"):
+        ph = n["physics"]
+        inserts = [p for p in ph if p["depth_goal_mm"] > 0]
+        lines += ["", "## Card tasks with physics (MuJoCo, `simulate --physics`)", "",
+                  f"{sum(p['seated'] for p in inserts)}/{len(inserts)} cards seated, "
+                  f"{sum(p['jammed'] for p in ph)} jammed; peak force on the guides "
+                  f"{max(p['peak_guide_force_n'] for p in ph):.3g} N; "
+                  f"{sum(p['other_contact_steps'] > 0 for p in ph)} tasks touched something "
+                  "else. The servoed arm followed each certified joint path, the card held "
+                  "rigidly, with contact and friction (stand-in dynamics: sim/physics.py).", "",
+                  "| task | depth mm (asked) | guides peak N | guides mean N | other contacts "
+                  "(steps) | state |", "|---|---|---|---|---|---|"]
+        for p in ph:
+            state = "jammed" if p["jammed"] else ("seated" if p["seated"] else "-")
+            lines.append(f"| {p['task']} | {p['depth_mm']:.2f} ({p['depth_goal_mm']:.2f}) | "
+                         f"{p['peak_guide_force_n']:.3g} | {p['mean_guide_force_n']:.3g} | "
+                         f"{p['other_contact_steps']} | {state} |")
     return "\n".join(lines) + "\n"
 
 
