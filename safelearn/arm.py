@@ -1,12 +1,27 @@
-"""The ``Arm`` protocol (what a real driver implements) and observations.
+"""The ``Arm`` protocol (what a real driver implements), observations, and the arms found
+by name.
 
 The controller sees an arm only through this protocol; the simulated one is
-``sim.arm.SimulatedArm``."""
+``sim.arm.SimulatedArm``. Arms are plugged in through the Python entry-point group
+``safelearn.arms`` (ARMS_GROUP): a package declares, in its pyproject.toml,
+
+    [project.entry-points."safelearn.arms"]
+    my_arm = "my_package.driver:MyArm"
+
+and ``safelearn relearn --arm my_arm`` builds ``MyArm(robot, deformation, noise, rng=...,
+at=...)``: ``robot`` the nominal mission robot (its limits bound every command),
+``deformation`` and ``noise`` what a simulated arm stands for (a driver of real hardware
+ignores them), ``rng`` the run's random stream, ``at`` where the journal says the arm rests
+(None: unknown). It must implement :class:`Arm`: ``move`` (one movement: the commanded
+joints and the measured tool pose), ``read`` (where it rests, without moving) and
+``movements``; ``skip(n)`` and ``replay(q)`` when it can go on with an interrupted run's
+noise and count. Shipped: ``kinematic`` (the default) and ``mujoco``
+(sim/physics_arm.py)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -61,3 +76,29 @@ def check_command(robot: Robot, q: np.ndarray) -> np.ndarray:
         if not robot.lower[j] <= q[j] <= robot.upper[j]:
             raise OutsideJointLimits(j, float(q[j]), float(robot.lower[j]), float(robot.upper[j]))
     return q
+
+
+#: the entry-point group arms are found in (the module docstring)
+ARMS_GROUP = "safelearn.arms"
+
+
+def arm_names() -> list[str]:
+    """The names of the arms installed (ARMS_GROUP), sorted."""
+    from importlib.metadata import entry_points
+
+    return sorted({ep.name for ep in entry_points(group=ARMS_GROUP)})
+
+
+def arm_class(name: str) -> Any:
+    """The arm registered as ``name`` (ARMS_GROUP), loaded; an unknown name is an
+    InputError naming the arms installed."""
+    from importlib.metadata import entry_points
+
+    from .errors import InputError
+
+    found = [ep for ep in entry_points(group=ARMS_GROUP) if ep.name == name]
+    if not found:
+        raise InputError(None, "--arm", f"no arm named {name!r} is installed (arms: "
+                         f"{', '.join(arm_names()) or 'none'}; a package adds one through "
+                         f"the entry-point group {ARMS_GROUP!r})")
+    return found[0].load()

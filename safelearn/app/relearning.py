@@ -8,9 +8,11 @@ import time
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
+from ..arm import arm_class
 from ..campaign import Journal, execute_plan, read_journal
 from ..deformation import Deformation
 from ..errors import ProtectiveStop, SafelearnError, SafetyViolation
@@ -43,7 +45,8 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
             plan_path: str | Path | None = None,
             resume: bool = False, progress: Callable[[int, int], None] | None = None,
             n_check: int = 400, accept_changes: bool = False,
-            arm_at: str = "journal", faults: list[Fault] | None = None) -> RelearnSummary:
+            arm_at: str = "journal", faults: list[Fault] | None = None,
+            arm: str = "kinematic") -> RelearnSummary:
     """A relearning campaign on the simulated drifted arm: plan (or load ``plan_path``, or
     with ``resume`` RUN_DIR/plan.json), execute it with the journal, fit, save RUN_DIR
     (model.json + model.npz, plan.json, journal.jsonl, summary.json), and check the
@@ -57,7 +60,8 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     ``accept_changes``; the simulated arm rests where the journal left it (``arm_at``
     ``journal``) or at ``home`` (it was homed meanwhile), and is brought back onto the
     plan along a certified motion. ``faults`` (faults.py) are injected into the simulated
-    arm, to rehearse what the campaign does with them.
+    arm, to rehearse what the campaign does with them. ``arm``: the name of the arm the
+    campaign runs on (arm.py's entry points: ``kinematic``, ``mujoco``, or a plug-in's).
     """
     if arm_at not in ("journal", "home"):
         raise SafelearnError(f"arm_at must be 'journal' or 'home', got {arm_at!r}")
@@ -80,12 +84,14 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
         (pdir / JOURNAL).exists() else None
     run_info = {"deformation": None if deformation is None else deformation.digest(),
                 "noise_mm": options.noise_mm, "seed": options.seed,
-                **({"noise_rad": options.noise_rad} if options.noise_rad else {})}
+                **({"noise_rad": options.noise_rad} if options.noise_rad else {}),
+                **({"arm": arm} if arm != "kinematic" else {})}
+    arm_type = arm_class(arm)  # an unknown name: refused before anything moves
     if probing and accept_changes:
         _refuse_a_stale_belief(run_info, main_j, probe_j)
-    arm = _simulated_arm(mrobot, deformation, options, faults, arm_at, main_j, probe_j, plan,
-                         pplan)
-    camp = _Campaign(run_dir, robot, mrobot, scene, deformation, arm)
+    sim_arm = _simulated_arm(mrobot, deformation, options, faults, arm_at, main_j, probe_j,
+                             plan, pplan, arm_type)
+    camp = _Campaign(run_dir, robot, mrobot, scene, deformation, sim_arm)
     belief: Belief | None
     precords: list[Record]
     believed, bscene, belief, precords = mrobot, scene, None, []
@@ -99,7 +105,7 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     collision = CollisionModel(believed, bscene)
     try:
         with phase(progress, "campaign", len(plan.commands), "movements") as tick:
-            records = execute_plan(arm, plan, run_dir, resume=resume,
+            records = execute_plan(sim_arm, plan, run_dir, resume=resume,
                                    # tick(done, total): progress.phase types it tick(done)
                                    progress=tick,
                                    run_info=run_info, accept_changes=accept_changes,
@@ -170,9 +176,11 @@ def _probing(run_dir: Path, plan: TraversalPlan | None, scene: Scene,
 def _simulated_arm(mrobot: Robot, deformation: Deformation | None, options: RelearnOptions,
                    faults: list[Fault] | None, arm_at: str, main_j: Journal | None,
                    probe_j: Journal | None, plan: TraversalPlan | None,
-                   pplan: TraversalPlan | None) -> SimulatedArm | FaultyArm:
-    """The simulated drifted arm, resting where the journals left it (or at home) and with
-    the noise it drew already skipped: the run goes on as the uninterrupted one would."""
+                   pplan: TraversalPlan | None, arm_type: Any = SimulatedArm,
+                   ) -> SimulatedArm | FaultyArm:
+    """The simulated drifted arm (``arm_type``: its class, arm.py), resting where the
+    journals left it (or at home) and with the noise it drew already skipped: the run goes
+    on as the uninterrupted one would."""
     at, skip = None, 0  # where the simulated arm rests, and the noise it drew already
     if main_j is not None:
         assert plan is not None  # a journal without a plan was refused (_given_plan)
@@ -183,10 +191,11 @@ def _simulated_arm(mrobot: Robot, deformation: Deformation | None, options: Rele
         at, skip = probe_j.rest(pplan.commands), probe_j.last + 1
     if at is not None and arm_at == "home":
         at = mrobot.home
-    arm = SimulatedArm(mrobot, deformation, Noise(position_mm=options.noise_mm,
-                                                  orientation_rad=options.noise_rad),
-                       rng=np.random.default_rng(options.seed), at=at)
-    arm.skip(skip)  # the noise goes on as in the uninterrupted run
+    arm = arm_type(mrobot, deformation, Noise(position_mm=options.noise_mm,
+                                              orientation_rad=options.noise_rad),
+                   rng=np.random.default_rng(options.seed), at=at)
+    if skip and hasattr(arm, "skip"):
+        arm.skip(skip)  # the noise goes on as in the uninterrupted run
     return FaultyArm(arm, faults) if faults else arm
 
 

@@ -41,7 +41,7 @@ def _cmd_relearn(args: argparse.Namespace) -> int:
     summary = app.relearn(robot, drift, options, args.out, scene=scene, plan_path=args.plan,
                           resume=args.resume, progress=Progress(),
                           accept_changes=args.accept_changes, arm_at=args.arm_at,
-                          faults=[parse_fault(f) for f in args.fault or []])
+                          faults=[parse_fault(f) for f in args.fault or []], arm=args.arm)
     say(args, summary.text(), summary.to_json(), f"model, journal and summary in {args.out}/")
     return 0
 
@@ -98,6 +98,11 @@ def add(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--accept-changes", action="store_true",
                    help="with --resume: accept another drift, noise or seed than the journal's")
     faults(p, "the movements of the run from 0 (the probe's first)")
+    p.add_argument("--arm", default="kinematic", metavar="NAME",
+                   help="the arm the campaign runs on, found by name in the entry-point group "
+                        "safelearn.arms (safelearn/arm.py): kinematic (default: the "
+                        "simulated drifted arm), mujoco (its readings from MuJoCo after the "
+                        "servos settle), or an arm another package installs")
     p.add_argument("--arm-at", default="journal", choices=["journal", "home"],
                    help="with --resume (simulation): the arm rests where the journal left it "
                         "(default) or was homed meanwhile")

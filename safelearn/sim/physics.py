@@ -152,6 +152,24 @@ class PhysicsWorld:
                        for i in range(N_JOINTS)]
         self._flange = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "flange")
         self._tool = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "tool_point")
+        self._damp_servos()
+
+    def _damp_servos(self) -> None:
+        """Each servo critically damped for the largest inertia its joint carries (the arm
+        beyond it, over poses across the joint boxes), not the one link's LINK_INERTIA: a
+        first joint damped for its own link alone overshoots, and with its torque at the
+        limit it circles its target."""
+        mj = self._mj
+        rng = np.random.default_rng(0)
+        M = np.zeros((self.model.nv, self.model.nv))
+        most = np.zeros(N_JOINTS)
+        for q in rng.uniform(self.robot.lower, self.robot.upper, (16, N_JOINTS)):
+            self.data.qpos[:N_JOINTS] = q
+            mj.mj_forward(self.model, self.data)
+            mj.mj_fullM(self.model, self.data, M)
+            most = np.maximum(most, np.diag(M)[:N_JOINTS])
+        self.model.actuator_biasprm[:N_JOINTS, 2] = -2.0 * np.sqrt(SERVO_KP * most)
+        mj.mj_resetData(self.model, self.data)
 
     def hinge_angles(self, q_cmd: np.ndarray) -> np.ndarray:
         """The hinges' angles (6,) rad at commanded joints: the command and the cyclic gear
