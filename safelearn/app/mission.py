@@ -69,7 +69,8 @@ def clear_demo_dir(out: Path) -> None:
 
 def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
          progress: Progress | None = None,
-         scene: str | Path | None = None, robot: str = "puma560") -> DemoResult:
+         scene: str | Path | None = None, robot: str = "puma560", arm: str = "kinematic",
+         physics: bool | None = None) -> DemoResult:
     """The whole mission on the shipped default scenario.
 
     A drifted PUMA 560 (drifts/puma560_drift_transmission.yaml: encoder offsets, gear
@@ -81,8 +82,11 @@ def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
     default the robot's station, DEMO_SCENES); ``robot``: another robot (shipped or a
     file), whose drift is then drawn from the deformation prior with ``seed`` (and written
     to OUT/drift.yaml). OUT may be a previous demo's folder (replaced); a folder with other
-    files in it is refused (:func:`clear_demo_dir`).
+    files in it is refused (:func:`clear_demo_dir`). ``arm``: the arm the campaign runs on
+    (arm.py: ``kinematic``, ``mujoco``, or a plug-in's); ``physics``: the certified tasks
+    also played in MuJoCo (default: with the mujoco arm).
     """
+    physics = (arm == "mujoco") if physics is None else physics
     out = Path(out)
     arm_robot = load_robot(robot)
     if scene is None:
@@ -109,7 +113,7 @@ def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
     say(f"1/4 relearning {arm_robot.name} drifted by {drift.source.name} in scene "
         f"{station.name} (safe knots, certified motions) ...")
     summary = relearn(arm_robot, drift, RelearnOptions(seed=seed), out, scene=station,
-                      progress=progress)
+                      progress=progress, arm=arm)
     _say_relearned(summary, say)
     say("2/4 certifying the card tasks ...")
     cert = certify(out, station, progress=progress)
@@ -119,19 +123,24 @@ def demo(out: str | Path, seed: int = 0, say: Say = lambda _: None,
         f"{s.nominal_certified}/{s.tasks}")
     say("3/4 inserting and extracting a card in every slot of the simulated drifted arm ...")
     done = [c.task for c in cert.of_model("learned") if c.certified]
-    sim = simulate(out, station, drift, done, cert, progress=progress) if done else None
+    sim = simulate(out, station, drift, done, cert, progress=progress,
+                   physics=physics) if done else None
     if sim:
         sim.save(out / SIM)
         m = sim.summary
         worst = max(r.lateral_mm for r in sim.results)
         say(f"    {m.succeeded}/{m.tasks} certified tasks succeeded (worst lateral error "
             f"{worst:.3g} mm), {m.false_certificates} false certificates")
+        if sim.physics is not None:
+            say("    " + sim.text().splitlines()[-2])  # the physics line
     else:
         say("    no task certified: nothing is sent near the rack")
     say("4/4 writing the report ...")
     page = report(out, out / REPORT, progress=progress,
                   command=f"safelearn demo --out {out} --seed {seed} --robot "
-                          f"{arm_robot.name} --scene {station.name}")
+                          f"{arm_robot.name} --scene {station.name}"
+                          + (f" --arm {arm}" if arm != "kinematic" else "")
+                          + (" --physics" if physics and arm != "mujoco" else ""))
     say(f"results in {out}/ (model, plan, journal, summary, cert, sim); report: {page}")
     return DemoResult(summary, cert, sim, str(page))
 

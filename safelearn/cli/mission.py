@@ -95,7 +95,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from ..progress import Progress
 
     app.demo(Path(args.out), seed=args.seed, say=print, scene=args.scene, robot=args.robot,
-             progress=Progress())
+             progress=Progress(), arm=args.arm, physics=True if args.physics else None)
     return 0
 
 
@@ -199,6 +199,12 @@ def add(sub: argparse._SubParsersAction) -> None:
                 "drifted arm, and the report is written. OUT may be a previous demo's folder "
                 "(replaced); a folder holding anything else is refused.", (SEED,))
     p.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
+    p.add_argument("--arm", default="kinematic", metavar="NAME",
+                   help="the arm the campaign runs on (safelearn.arms entry points: "
+                        "kinematic, the default; mujoco: readings from MuJoCo, and the "
+                        "certified tasks played with physics)")
+    p.add_argument("--physics", action="store_true",
+                   help="also play the certified card tasks in MuJoCo (on with --arm mujoco)")
     p.add_argument("--robot", default="puma560",
                    help="the arm (default puma560; station_arm: a floor-mounted arm with "
                         "offsets, in its own station; another robot file needs --scene, and "
