@@ -64,6 +64,29 @@ def test_a_campaign_on_the_mujoco_arm(station_run, tmp_path):
     assert s["simulated_check"]["pos_max_mm"] < 1e-4
     header = json.loads((run / "journal.jsonl").read_text().splitlines()[0])
     assert header["run"]["arm"] == "mujoco"
+    # the engine's arm moved among the scene's obstacles and touched none of them
+    assert s["arm"] == "mujoco" and s["engine_contacts"] == []
+
+
+def test_the_mujoco_arm_reports_what_it_touches():
+    """Sent into an obstacle of the module, the engine's arm reports the contact (movement,
+    the two geoms, the force): what the campaign's audit on the engine counts."""
+    from safelearn.robot import load_robot
+    from safelearn.safety.collision import CollisionModel
+    from safelearn.safety.scene import load_scene
+    from safelearn.sim.audit import real_scene
+    from safelearn.sim.physics_arm import PhysicsArm
+
+    scene = load_scene("station_rack")
+    robot = scene.mission_robot(load_robot("puma560"))
+    model = CollisionModel(robot, real_scene(scene, None), self_collision=False)
+    rng = np.random.default_rng(5)
+    q = rng.uniform(robot.lower, robot.upper, (400, 6))
+    hit = q[np.argmax(model.clearance(q) <= 0)]
+    assert model.clearance(hit[None])[0] <= 0  # inside an obstacle
+    arm = PhysicsArm(robot, None, scene=scene, at=robot.home)
+    arm.move(hit)
+    assert arm.contacts and all(c[0] == 0 and c[3] > 0 for c in arm.contacts)
 
 
 def test_an_arm_from_another_package_runs_a_campaign(station_run, tmp_path, monkeypatch):

@@ -90,7 +90,7 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
     if probing and accept_changes:
         _refuse_a_stale_belief(run_info, main_j, probe_j)
     sim_arm = _simulated_arm(mrobot, deformation, options, faults, arm_at, main_j, probe_j,
-                             plan, pplan, arm_type)
+                             plan, pplan, arm_type, scene)
     camp = _Campaign(run_dir, robot, mrobot, scene, deformation, sim_arm)
     belief: Belief | None
     precords: list[Record]
@@ -177,10 +177,11 @@ def _simulated_arm(mrobot: Robot, deformation: Deformation | None, options: Rele
                    faults: list[Fault] | None, arm_at: str, main_j: Journal | None,
                    probe_j: Journal | None, plan: TraversalPlan | None,
                    pplan: TraversalPlan | None, arm_type: Any = SimulatedArm,
-                   ) -> SimulatedArm | FaultyArm:
-    """The simulated drifted arm (``arm_type``: its class, arm.py), resting where the
-    journals left it (or at home) and with the noise it drew already skipped: the run goes
-    on as the uninterrupted one would."""
+                   scene: Scene | None = None) -> SimulatedArm | FaultyArm:
+    """The simulated drifted arm (``arm_type``: its class, arm.py; given ``scene`` when it
+    takes one: an engine's arm moves among the obstacles), resting where the journals left
+    it (or at home) and with the noise it drew already skipped: the run goes on as the
+    uninterrupted one would."""
     at, skip = None, 0  # where the simulated arm rests, and the noise it drew already
     if main_j is not None:
         assert plan is not None  # a journal without a plan was refused (_given_plan)
@@ -191,9 +192,12 @@ def _simulated_arm(mrobot: Robot, deformation: Deformation | None, options: Rele
         at, skip = probe_j.rest(pplan.commands), probe_j.last + 1
     if at is not None and arm_at == "home":
         at = mrobot.home
+    import inspect
+
+    where = {"scene": scene} if "scene" in inspect.signature(arm_type).parameters else {}
     arm = arm_type(mrobot, deformation, Noise(position_mm=options.noise_mm,
                                               orientation_rad=options.noise_rad),
-                   rng=np.random.default_rng(options.seed), at=at)
+                   rng=np.random.default_rng(options.seed), at=at, **where)
     if skip and hasattr(arm, "skip"):
         arm.skip(skip)  # the noise goes on as in the uninterrupted run
     return FaultyArm(arm, faults) if faults else arm
@@ -234,6 +238,7 @@ def _summary(camp: _Campaign, plan: TraversalPlan, pplan: TraversalPlan | None,
     robot, mrobot, scene, arm = camp.robot, camp.mrobot, camp.scene, camp.arm
     # the true arm (a FaultyArm's faults are in its readings; its truth is its inner arm's)
     truth = arm.arm if isinstance(arm, FaultyArm) else arm
+    engine = getattr(truth, "contacts", None)
     cfg = model.config
     zones, others = camp.audit()
     checks = {}
@@ -262,13 +267,21 @@ def _summary(camp: _Campaign, plan: TraversalPlan, pplan: TraversalPlan | None,
         movement_costs=plan.meta.movements,
         probe=belief, risk_zones_true_arm=zones or None, others_true_arm=others, **checks,
         scene_file=None if scene.source is None else str(Path(scene.source).resolve()),
-        scene_digest=scene.digest, libraries=library_versions())
+        scene_digest=scene.digest, libraries=library_versions(),
+        # an engine's arm: its name and the contacts its engine reported
+        arm=None if engine is None else getattr(truth, "name", type(truth).__name__),
+        engine_contacts=None if engine is None else [list(c) for c in engine])
 
 
 def _refuse_unsafe(summary: RelearnSummary) -> None:
     """A campaign whose simulated real arm came within a margin was not safe: its summary
     is written, the run raises SafetyViolation (exit 3)."""
     said = violations(summary.risk_zones_true_arm, summary.others_true_arm)
+    if summary.engine_contacts:
+        first = summary.engine_contacts[0]
+        said = (f"{said}; " if said else "") + (
+            f"the {summary.arm} arm's engine reported {len(summary.engine_contacts)} contacts "
+            f"(the first at movement {first[0]}: {first[1]} with {first[2]})")
     if said:
         raise SafetyViolation(f"{said}: the campaign was not safe", summary)
 

@@ -72,6 +72,10 @@ class RelearnSummary(JsonResult):
     scene_digest: str | None = field(default=None, metadata={"omit_none": True})
     #: the versions of Python and the libraries the run was made with
     libraries: dict | None = field(default=None, metadata={"omit_none": True})
+    #: an engine's arm (``--arm mujoco``): the name of the arm, and every contact the engine
+    #: reported of the arm, its tool or card with an obstacle ([movement, geom, geom, N])
+    arm: str | None = field(default=None, metadata={"omit_none": True})
+    engine_contacts: list | None = field(default=None, metadata={"omit_none": True})
 
     def text(self) -> str:
         p = self.plan
@@ -94,6 +98,9 @@ class RelearnSummary(JsonResult):
         lines += [z.text(name) for name, z in (self.risk_zones_true_arm or {}).items()]
         lines += [z.text(name) for name, z in (self.others_true_arm or {}).items()
                   if z.violations]
+        if self.engine_contacts is not None:
+            lines.append(f"the {self.arm} arm's engine reported {len(self.engine_contacts)} "
+                         "contacts of the arm, its tool or card with anything")
         if self.simulated_check is not None:
             lines.append(f"check on {self.simulated_check.poses} simulated poses: "
                          f"{self.simulated_check.text()}")

@@ -34,15 +34,22 @@ class PhysicsArm(SimulatedArm):
     physics model of the drifted arm in its scene (default: the arm alone, no obstacles);
     ``settle_steps``: the engine's steps of the last movement."""
 
+    name = "mujoco"  # the name it is registered under (pyproject.toml, safelearn.arms)
     world: Any = None
+    #: the scene the engine's arm moves in (its obstacles touch the arm): default none
+    scene: Any = None
     settle_steps: int = field(default=0, init=False)
+    #: every contact the engine reported of the arm, its tool or card with an obstacle:
+    #: (movement, the two geoms' names, the largest normal force N over its steps)
+    contacts: list = field(default_factory=list, init=False)
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.world is None:
             from ..safety.scene import load_scene
 
-            self.world = PhysicsWorld(self.robot, load_scene("bare"), self.deformation)
+            self.world = PhysicsWorld(self.robot, self.scene if self.scene is not None
+                                      else load_scene("bare"), self.deformation)
         if self._q is not None:
             self._rest_at(self._q)
 
@@ -67,18 +74,22 @@ class PhysicsArm(SimulatedArm):
         # smooth step at most JOINT_SPEED fast, so that no torque saturates on the way
         start, goal = w.data.ctrl[:N_JOINTS].copy(), w.hinge_angles(q)
         n = max(1, int(np.ceil(np.abs(goal - start).max() / JOINT_SPEED / TIMESTEP * 1.5)))
+        touched: dict[tuple[str, str], float] = {}
         for k in range(1, n + 1):
             t = k / n
             w.data.ctrl[:N_JOINTS] = start + (3 * t * t - 2 * t ** 3) * (goal - start)
             mujoco.mj_step(w.model, w.data)
+            self._touching(touched)
         steps, most = n, n + int(SETTLE_MAX_S / TIMESTEP)
         while steps < most:
             mujoco.mj_step(w.model, w.data, STEP_CHUNK)
             steps += STEP_CHUNK
+            self._touching(touched)
             if np.abs(w.data.qvel[:N_JOINTS]).max() < SETTLED_RAD_S and np.abs(
                     w.data.qpos[:N_JOINTS] - w.data.ctrl[:N_JOINTS]).max() < 1e-9:
                 break
         self.settle_steps = steps
+        self.contacts += [(self._movements, a, b, f) for (a, b), f in sorted(touched.items())]
         T = w.tool_pose()
         position, rotation = T[:3, 3].copy(), T[:3, :3].copy()
         dpos, rotvec = self._draw_noise(self.rng if self._aside is None else self._aside)
@@ -92,6 +103,20 @@ class PhysicsArm(SimulatedArm):
         self._q = q.copy()
         self.trace.append((q.copy(), self.deformation))
         return obs
+
+    def _touching(self, touched: dict[tuple[str, str], float]) -> None:
+        """The engine's contacts now (the arm's geoms touch only obstacles): per pair of
+        geom names the largest normal force, into ``touched``."""
+        import mujoco
+
+        m, d = self.world.model, self.world.data
+        f6 = np.zeros(6)
+        for i in range(d.ncon):
+            c = d.contact[i]
+            mujoco.mj_contactForce(m, d, i, f6)
+            key = tuple(sorted((mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(c.geom1)),
+                                mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(c.geom2)))))
+            touched[key] = max(touched.get(key, 0.0), abs(float(f6[0])))
 
     def change_drift(self, deformation: Any) -> None:
         """The arm's drift changes (a grown link): the physics model is made anew for it."""
