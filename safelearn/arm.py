@@ -80,25 +80,36 @@ def check_command(robot: Robot, q: np.ndarray) -> np.ndarray:
 
 #: the entry-point group arms are found in (the module docstring)
 ARMS_GROUP = "safelearn.arms"
+#: the shipped arms (pyproject.toml declares them in ARMS_GROUP; these serve a source tree
+#: that is not installed)
+SHIPPED_ARMS = {"kinematic": "safelearn.sim.arm:SimulatedArm",
+                "mujoco": "safelearn.sim.physics_arm:PhysicsArm"}
+
+
+def _arms() -> dict[str, str]:
+    """Every arm's name -> its ``module:Class`` (the installed entry points over the
+    shipped table)."""
+    from importlib.metadata import entry_points
+
+    return {**SHIPPED_ARMS, **{ep.name: ep.value for ep in entry_points(group=ARMS_GROUP)}}
 
 
 def arm_names() -> list[str]:
-    """The names of the arms installed (ARMS_GROUP), sorted."""
-    from importlib.metadata import entry_points
-
-    return sorted({ep.name for ep in entry_points(group=ARMS_GROUP)})
+    """The names of the arms installed (ARMS_GROUP, and the shipped ones), sorted."""
+    return sorted(_arms())
 
 
 def arm_class(name: str) -> Any:
     """The arm registered as ``name`` (ARMS_GROUP), loaded; an unknown name is an
     InputError naming the arms installed."""
-    from importlib.metadata import entry_points
+    import importlib
 
     from .errors import InputError
 
-    found = [ep for ep in entry_points(group=ARMS_GROUP) if ep.name == name]
-    if not found:
+    where = _arms().get(name)
+    if where is None:
         raise InputError(None, "--arm", f"no arm named {name!r} is installed (arms: "
-                         f"{', '.join(arm_names()) or 'none'}; a package adds one through "
-                         f"the entry-point group {ARMS_GROUP!r})")
-    return found[0].load()
+                         f"{', '.join(arm_names())}; a package adds one through the "
+                         f"entry-point group {ARMS_GROUP!r})")
+    module, _, attr = where.partition(":")
+    return getattr(importlib.import_module(module), attr)

@@ -86,7 +86,8 @@ def relearn(robot: Robot, deformation: Deformation | None, options: RelearnOptio
                 "noise_mm": options.noise_mm, "seed": options.seed,
                 **({"noise_rad": options.noise_rad} if options.noise_rad else {}),
                 **({"arm": arm} if arm != "kinematic" else {})}
-    arm_type = arm_class(arm)  # an unknown name: refused before anything moves
+    # an unknown name: refused before anything moves (the default is this module's own)
+    arm_type = SimulatedArm if arm == "kinematic" else arm_class(arm)
     if probing and accept_changes:
         _refuse_a_stale_belief(run_info, main_j, probe_j)
     sim_arm = _simulated_arm(mrobot, deformation, options, faults, arm_at, main_j, probe_j,

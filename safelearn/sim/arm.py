@@ -80,7 +80,11 @@ class SimulatedArm:
     def move(self, q: np.ndarray) -> Observation:
         """Move to commanded joints ``q`` (6,) rad and observe the tool pose."""
         q = check_command(self.robot, q)
-        T = self.true_pose(q)[0]
+        return self._observed(q, self.true_pose(q)[0])
+
+    def _observed(self, q: np.ndarray, T: np.ndarray) -> Observation:
+        """The movement to ``q`` made, its tool pose ``T`` (4, 4) read with the sensor's
+        noise: counted, kept in the trace, the arm resting at ``q``."""
         position, rotation = T[:3, 3].copy(), T[:3, :3].copy()
         dpos, rotvec = self._draw_noise(self.rng if self._aside is None else self._aside)
         if dpos is not None:

@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..arm import Observation, check_command
 from ..robot import N_JOINTS
@@ -90,19 +89,7 @@ class PhysicsArm(SimulatedArm):
                 break
         self.settle_steps = steps
         self.contacts += [(self._movements, a, b, f) for (a, b), f in sorted(touched.items())]
-        T = w.tool_pose()
-        position, rotation = T[:3, 3].copy(), T[:3, :3].copy()
-        dpos, rotvec = self._draw_noise(self.rng if self._aside is None else self._aside)
-        if dpos is not None:
-            position = position + dpos
-        if rotvec is not None:
-            rotation = Rotation.from_rotvec(rotvec).as_matrix() @ rotation
-        obs = Observation(q=q.copy(), position=position, rotation=rotation,
-                          index=self._movements)
-        self._movements += 1
-        self._q = q.copy()
-        self.trace.append((q.copy(), self.deformation))
-        return obs
+        return self._observed(q, w.tool_pose())
 
     def _touching(self, touched: dict[tuple[str, str], float]) -> None:
         """The engine's contacts now (the arm's geoms touch only obstacles): per pair of
