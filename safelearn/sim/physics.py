@@ -9,7 +9,10 @@ robot file on the body of its DH frame, the scene's tool shapes (gripper, card) 
 flange where the real tool point puts them (as the audit does: sim/audit.py), a site at
 the tool point; the scene's obstacles (the rack's boxes and guides among them) fixed in
 the world. A commanded joint vector is sent through the drift's joint map (offsets in the
-placements; the cyclic gear error turns the hinge by ``amplitude sin(q + phase)``).
+placements; the cyclic gear error turns the hinge by ``amplitude sin(q + phase)``). Each
+hinge has a position servo (SERVO_KP, torques within TORQUE_LIMIT), critically damped for
+the largest inertia its joint carries; no gravity (the station is in orbit). These
+dynamics are stand-ins: the robot file has no masses.
 
 Meshes are left out of the contacts for now: MuJoCo collides a mesh by its convex hull,
 which is not the obstacle the collision model checks (a concave rack part would be
