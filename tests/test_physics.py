@@ -159,3 +159,19 @@ def test_bench_physics_quick(tmp_path):
     assert (tmp_path / "physics.png").stat().st_size > 10_000
     md = (tmp_path / "physics.md").read_text()
     assert "Reproduce with `safelearn bench physics --quick" in md
+
+
+def test_a_certify_study_trial_with_physics(station_run, tmp_path):
+    """bench certify --physics: a finished trial's certified tasks are played in MuJoCo too
+    and its row says how many inserts seated, jammed, and the peak guide force."""
+    from safelearn.bench.certify import study_stem, trial
+    from safelearn.bench.certify_trials import TrialSpec
+
+    geometric = load_deformation(data_path("drifts", "puma560_drift_geometric.yaml"))
+    spec = TrialSpec(0, "inside_prior", 0, geometric)
+    row = trial(spec, station_run.parent / "plan.json", load_robot("puma560"),
+                load_scene("station_rack"), 0.0, tmp_path, 0, physics=True)
+    assert row.certified == 16 and row.false_certificates == 0
+    assert row.physics_inserts == 8 and row.physics_seated == 8 and row.physics_jammed == 0
+    assert row.physics_peak_guide_n == 0 and row.physics_other_contacts == 0
+    assert study_stem(False, 0.0, 0.0, True, physics=True) == "certify_soundness_physics_quick"

@@ -96,12 +96,13 @@ from .study import Study, StudyOptions, check_journal, trial_seed
 
 def trial(spec: TrialSpec, plan_path: Path | None, robot: Robot, scene: Scene,
           noise_mm: float, work: Path, run_seed: int, noise_rad: float = 0.0,
-          ) -> SoundnessTrial:
+          physics: bool = False) -> SoundnessTrial:
     """Relearn ``spec.drift`` (with the plan, or for a drift the probe and a plan of its
     own) through the use case of ``safelearn relearn``
     (faults injected, readings measured again, the true arm audited); when it finishes,
     certify and simulate every card task as ``safelearn certify`` / ``simulate`` do.
-    ``run_seed`` seeds the run (its measurement noise)."""
+    ``run_seed`` seeds the run (its measurement noise); ``physics``: the certified tasks are
+    also played in MuJoCo (simulate --physics)."""
     run_dir = work / f"trial{spec.trial}"
     options = RelearnOptions(noise_mm=noise_mm, noise_rad=noise_rad, seed=run_seed)
     if spec.kind in PROBED:  # the probe, and a plan of its own
@@ -140,7 +141,15 @@ def trial(spec: TrialSpec, plan_path: Path | None, robot: Robot, scene: Scene,
     drift = spec.drift if not (np.any(grown) or np.any(slipped)) else replace(
         spec.drift, dd=np.asarray(spec.drift.dd, float) + grown, source=None,
         joint_offsets=np.asarray(spec.drift.joint_offsets, float) + slipped)
-    sim = app.simulate(run_dir, scene, drift, certification=cert)
+    sim = app.simulate(run_dir, scene, drift, certification=cert, physics=physics)
+    if sim.physics is not None:
+        inserts = [p for p in sim.physics if p.depth_goal_mm > 0]
+        row.update(physics_inserts=len(inserts),
+                   physics_seated=sum(p.seated for p in inserts),
+                   physics_jammed=sum(p.jammed for p in sim.physics),
+                   physics_peak_guide_n=max((p.peak_guide_force_n for p in sim.physics),
+                                            default=0.0),
+                   physics_other_contacts=sum(p.other_contact_steps > 0 for p in sim.physics))
     learned = {c.task: c for c in cert.of_model("learned")}
     ok = [learned[r.task].certified for r in sim.results]
     good = [r.success for r in sim.results]
@@ -197,7 +206,8 @@ def study_trial(shared: dict, item: dict) -> dict:
         plan_path.write_text(shared["plan"])
         run_seed = trial_seed(shared["seed"], STREAM_RUN, spec.trial)
         return trial(spec, plan_path, robot, scene, shared["noise_mm"], Path(tmp),
-                     run_seed, shared.get("noise_rad", 0.0)).to_json()
+                     run_seed, shared.get("noise_rad", 0.0),
+                     bool(shared.get("physics"))).to_json()
 
 
 #: the robot and the scene a study is of unless it is given others
@@ -206,7 +216,7 @@ ROBOT, SCENE = "puma560", "station_rack"
 
 def study_stem(faults: bool, noise_mm: float, noise_rad: float, quick: bool,
                robot: str = ROBOT, scene: str = SCENE, kinds: tuple[str, ...] | None = None,
-               ) -> str:
+               physics: bool = False) -> str:
     """The name of a study's files under ``out``: its kind, its noise, its robot and scene
     when they are not the default ones, the fault kinds when not all, and ``_quick`` for a
     reduced run (so that it never overwrites the full study's report)."""
@@ -215,19 +225,19 @@ def study_stem(faults: bool, noise_mm: float, noise_rad: float, quick: bool,
     where = "" if (robot, scene) == (ROBOT, SCENE) else f"_{robot}_{scene}"
     some = "" if not kinds or tuple(kinds) == KINDS else "_" + "_".join(kinds)
     return (("certify_faults" if faults else "certify_soundness") + noise + where + some
-            + ("_quick" if quick else ""))
+            + ("_physics" if physics else "") + ("_quick" if quick else ""))
 
 
 def run(out: Path, say: Callable[[str], None], quick: bool = False,
         trials: int | None = None, noise_mm: float = 0.0, faults: bool = False,
         noise_rad: float = 0.0, study: StudyOptions | None = None,
         robot_name: str = ROBOT, scene_name: str = SCENE,
-        kinds: tuple[str, ...] | None = None) -> dict:
+        kinds: tuple[str, ...] | None = None, physics: bool = False) -> dict:
     """The study (module docstring) of ``robot_name`` in ``scene_name`` (shipped names or
     files; a scene with card tasks): its trials, then REPORT.json and REPORT.md under
     ``out``; ``say`` receives the lines to show; ``kinds``: the fault study's trials cycle
-    through these kinds only (default all, KINDS), after the named drifts. -> the report's
-    figures."""
+    through these kinds only (default all, KINDS), after the named drifts; ``physics``: each
+    finished trial's certified tasks also played in MuJoCo. -> the report's figures."""
     study = study or StudyOptions()
     unknown = sorted(set(kinds or ()) - set(KINDS))
     if unknown or (kinds and not faults):
@@ -241,7 +251,8 @@ def run(out: Path, say: Callable[[str], None], quick: bool = False,
     require_scene(robot, scene)
     out.mkdir(parents=True, exist_ok=True)
     K = trials if trials is not None else (2 if quick else 100)
-    stem = study_stem(faults, noise_mm, noise_rad, quick, robot.name, scene.name, kinds)
+    stem = study_stem(faults, noise_mm, noise_rad, quick, robot.name, scene.name, kinds,
+                      physics)
     journal = out / f"{stem}.trials.jsonl"
     if study.resume:
         check_journal(journal, stem)
@@ -268,7 +279,8 @@ def run(out: Path, say: Callable[[str], None], quick: bool = False,
         shared = {"robot": str(robot_name), "scene": str(scene_name),
                   "scene_digest": scene.digest,
                   "plan": plan_text, "noise_mm": noise_mm, "seed": study.seed, "quick": quick,
-                  **({"noise_rad": noise_rad} if noise_rad else {})}
+                  **({"noise_rad": noise_rad} if noise_rad else {}),
+                  **({"physics": True} if physics else {})}
         assert scene.rack is not None  # a scene with tasks has its rack
         tasks = 2 * scene.rack.slots
         t_trials = time.perf_counter()
@@ -283,6 +295,7 @@ def run(out: Path, say: Callable[[str], None], quick: bool = False,
               "robot_arg": str(robot_name), "scene_arg": str(scene_name),
               "tasks_per_trial": tasks, "noise_mm": noise_mm, "noise_rad": noise_rad,
               "quick": quick, **({"kinds": list(kinds)} if kinds else {}),
+              **({"physics": True} if physics else {}),
               "finished": len(finished), "stopped": sum(r.outcome == "stopped" for r in rows),
               "outlier_stops": sum(r.outcome == "outlier" for r in rows),
               "measured_again": sum(r.measured_again for r in rows),

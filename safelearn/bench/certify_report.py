@@ -83,6 +83,7 @@ def _command(r: dict) -> str:
     return ("safelearn bench certify" + (" --faults" if r["study"] == "faults" else "")
             + where
             + (f" --kinds {','.join(r['kinds'])}" if r.get("kinds") else "")
+            + (" --physics" if r.get("physics") else "")
             + (" --quick" if r.get("quick") else "") + f" --trials {r['trials_asked']}"
             + (f" --noise-mm {r['noise_mm']:g}" if r.get("noise_mm") else "")
             + (f" --noise-rad {r['noise_rad']:g}" if r.get("noise_rad") else "")
@@ -129,6 +130,16 @@ def markdown(r: dict) -> str:
               f"{r['false_certificates']} | {cov} | {r['nominal_certified']} | {worst_lat:.3g} | "
               f"{worst_bound:.3g} |", ""]
     lines += _reread(r)
+    played = [x for x in rows if x.get("physics_inserts") is not None]
+    if played:
+        ins = sum(x["physics_inserts"] for x in played)
+        seated = sum(x["physics_seated"] for x in played)
+        lines += [f"With physics (MuJoCo, sim/card_physics.py): {seated}"
+                  f"/{ins} certified inserts seated, {sum(x['physics_jammed'] for x in played)} "
+                  "tasks jammed, peak force on the guides "
+                  f"{max(x['physics_peak_guide_n'] for x in played):.3g} N, "
+                  f"{sum(x['physics_other_contacts'] for x in played)} tasks touched something "
+                  "else.", ""]
     lines += _tightness_lines(r)
     lines += _fault_lines(r) if r["study"] == "faults" else _clean_targets(r)
     return "\n".join(lines)

@@ -84,6 +84,13 @@ class SoundnessTrial(JsonResult):
     #: at a waypoint after their first (what the watch is there to stop), and those stopped
     shift_misses: int | None = field(default=None, metadata={"omit_none": True})
     shift_stopped: int | None = field(default=None, metadata={"omit_none": True})
+    #: with physics (bench certify --physics): the certified inserts played, those seated,
+    #: the tasks jammed, the peak force on the guides (N), the tasks that touched anything else
+    physics_inserts: int | None = field(default=None, metadata={"omit_none": True})
+    physics_seated: int | None = field(default=None, metadata={"omit_none": True})
+    physics_jammed: int | None = field(default=None, metadata={"omit_none": True})
+    physics_peak_guide_n: float | None = field(default=None, metadata={"omit_none": True})
+    physics_other_contacts: int | None = field(default=None, metadata={"omit_none": True})
 
     def text(self, trials: int, tasks: int) -> str:
         detail = f", {self.detail}" if self.detail else ""

@@ -80,7 +80,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             kwargs = {"trials": args.trials, "noise_mm": args.noise_mm,
                       "noise_rad": args.noise_rad, "faults": args.faults,
                       "study": _study(args),
-                      "kinds": tuple(args.kinds.split(",")) if args.kinds else None}
+                      "kinds": tuple(args.kinds.split(",")) if args.kinds else None,
+                      "physics": args.physics}
             kwargs.update({k: v for k, v in (("robot_name", args.robot),
                                              ("scene_name", args.scene)) if v})
         elif name in ("campaign", "reliability"):
@@ -142,6 +143,9 @@ def add(sub: argparse._SubParsersAction) -> None:
                         "named drifts (outlier_random, outlier_leverage, turn_random, "
                         "turn_leverage, beyond_prior, grow_after_probe, slip_last, slip_via, "
                         "tool_shift); its report files name them")
+    p.add_argument("--physics", action="store_true",
+                   help="certify: each finished trial's certified tasks also played in MuJoCo "
+                        "(seated, jammed, guide forces); its report files end in _physics")
     p.add_argument("--seed", type=seed, default=0,
                    help="the study's master seed: every trial's draws follow from it "
                         "(default 0)")
