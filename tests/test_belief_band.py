@@ -121,6 +121,9 @@ def test_a_band_is_validated_where_it_is_read(mission):
     data["covariance"] = [[1.0]]
     with pytest.raises(InputError, match="22 x 22"):
         Band.from_json(Fields(data, None))
+    data["covariance"] = [[1.0, 2.0], [3.0], "x"]  # ragged: refused, not a traceback
+    with pytest.raises(InputError, match="22 x 22"):
+        Band.from_json(Fields(data, None))
     assert Band.from_prior(scene.prior) is None  # a prior has no band
 
 

@@ -97,8 +97,11 @@ class Band(JsonResult):
 
     @classmethod
     def from_json(cls, f: Fields) -> Band:
-        cov = np.asarray(f.data.get("covariance"), dtype=float) \
-            if isinstance(f.data.get("covariance"), list) else np.zeros(0)
+        try:
+            cov = np.asarray(f.data.get("covariance"), dtype=float) \
+                if isinstance(f.data.get("covariance"), list) else np.zeros(0)
+        except (TypeError, ValueError):  # ragged rows, or not numbers
+            cov = np.zeros(0)
         if cov.shape != (BELIEF_PARAMETERS, BELIEF_PARAMETERS) or \
                 not np.all(np.isfinite(cov)) or np.abs(cov - cov.T).max() > 1e-12 * max(
                     np.abs(cov).max(), 1e-300) or np.linalg.eigvalsh(cov).min() < -1e-12 * \
