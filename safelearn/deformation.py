@@ -133,7 +133,8 @@ def parameter_deformation(tool: np.ndarray, x: np.ndarray, free_a: tuple[int, ..
                        tool=np.asarray(tool, float) + x[k + 6:k + 9])
 
 
-def parameter_jacobian(robot: Robot, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def parameter_jacobian(robot: Robot, q: np.ndarray, frames: np.ndarray | None = None,
+                       ) -> tuple[np.ndarray, np.ndarray]:
     """How the tool pose of ``robot`` at joints ``q`` (n, 6) rad moves with the belief's
     parameters around it (BELIEF_PARAMETERS, at 0), to first order.
 
@@ -142,9 +143,10 @@ def parameter_jacobian(robot: Robot, q: np.ndarray) -> tuple[np.ndarray, np.ndar
     i-1 to i: Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i)): a joint offset of joint i turns
     everything after it about z_{i-1} through o_{i-1}; d_i moves it along z_{i-1}; a_i
     along x_i; alpha_i turns it about x_i through o_i; the tool point moves along the
-    flange's axes (tests: against central differences of :meth:`Deformation.fk`)."""
+    flange's axes (tests: against central differences of :meth:`Deformation.fk`).
+    ``frames``: the robot's DH frames at ``q`` (n, 7, 4, 4), when the caller has them."""
     q = np.atleast_2d(np.asarray(q, dtype=float))
-    F = robot.frames(q)
+    F = robot.frames(q) if frames is None else np.asarray(frames).reshape(len(q), -1, 4, 4)
     p = F[:, N_JOINTS, :3, 3] + F[:, N_JOINTS, :3, :3] @ np.asarray(robot.tool, float)
     dX, dW = np.zeros((len(q), 3, BELIEF_PARAMETERS)), np.zeros((len(q), 3, BELIEF_PARAMETERS))
     z, o = F[:, :N_JOINTS, :3, 2], F[:, :N_JOINTS, :3, 3]  # joint i+1 about z_i through o_i

@@ -12,10 +12,10 @@ edge stays inside the play of the slot.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -146,6 +146,17 @@ class CardPhysics(JsonResult):
                    seated=_flag(f, "seated"), jammed=_flag(f, "jammed"), series=series)
 
 
+def physics_counts(played: Sequence[CardPhysics]) -> dict[str, Any]:
+    """What tasks played with physics came to: the ``inserts`` among them, those
+    ``seated``, the tasks ``jammed``, the ``peak_guide_n`` (N) and the tasks that
+    ``touched`` anything but their guides."""
+    inserts = [p for p in played if p.depth_goal_mm > 0]
+    return {"inserts": len(inserts), "seated": sum(p.seated for p in inserts),
+            "jammed": sum(p.jammed for p in played),
+            "peak_guide_n": max((p.peak_guide_force_n for p in played), default=0.0),
+            "touched": sum(p.other_contact_steps > 0 for p in played)}
+
+
 @dataclass(frozen=True)
 class SimulationSummary(JsonResult):
     """Counts over the simulated tasks: a false certificate is certified yet failed with no
@@ -191,12 +202,10 @@ class SimulationResult(JsonResult):
         worst = max((r.lateral_mm for r in self.results), default=float("nan"))
         lines = [r.text() for r in self.results]
         if self.physics is not None:
-            inserts = [p for p in self.physics if p.depth_goal_mm > 0]
+            c = physics_counts(self.physics)
             lines += ["with physics (MuJoCo):"] + [f"  {p.text()}" for p in self.physics] + [
-                f"physics: {sum(p.seated for p in inserts)}/{len(inserts)} cards seated, "
-                f"{sum(p.jammed for p in self.physics)} jammed, peak guide force "
-                f"{max((p.peak_guide_force_n for p in self.physics), default=0.0):.3g} N, "
-                f"{sum(p.other_contact_steps > 0 for p in self.physics)} tasks touched "
+                f"physics: {c['seated']}/{c['inserts']} cards seated, {c['jammed']} jammed, "
+                f"peak guide force {c['peak_guide_n']:.3g} N, {c['touched']} tasks touched "
                 "something else"]
         return "\n".join(lines + [
             f"{s.succeeded}/{s.tasks} tasks succeeded on the drifted arm (worst lateral error "

@@ -78,7 +78,7 @@ from ..safety.scene import Scene, load_scene
 from ..safety.traversal import TraversalPlan, load_plan
 from ..scene_check import require_scene
 from ..sim.arm import SimulatedArm
-from ..tasks import card_tasks
+from ..tasks import card_tasks, physics_counts
 from .certify_report import markdown, missed, tightness
 from .certify_trials import (
     KINDS,
@@ -143,13 +143,10 @@ def trial(spec: TrialSpec, plan_path: Path | None, robot: Robot, scene: Scene,
         joint_offsets=np.asarray(spec.drift.joint_offsets, float) + slipped)
     sim = app.simulate(run_dir, scene, drift, certification=cert, physics=physics)
     if sim.physics is not None:
-        inserts = [p for p in sim.physics if p.depth_goal_mm > 0]
-        row.update(physics_inserts=len(inserts),
-                   physics_seated=sum(p.seated for p in inserts),
-                   physics_jammed=sum(p.jammed for p in sim.physics),
-                   physics_peak_guide_n=max((p.peak_guide_force_n for p in sim.physics),
-                                            default=0.0),
-                   physics_other_contacts=sum(p.other_contact_steps > 0 for p in sim.physics))
+        played = physics_counts(sim.physics)
+        row.update(physics_inserts=played["inserts"], physics_seated=played["seated"],
+                   physics_jammed=played["jammed"], physics_peak_guide_n=played["peak_guide_n"],
+                   physics_other_contacts=played["touched"])
     learned = {c.task: c for c in cert.of_model("learned")}
     ok = [learned[r.task].certified for r in sim.results]
     good = [r.success for r in sim.results]

@@ -32,12 +32,12 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .. import app
-from ..deformation import load_deformation
+from ..deformation import Deformation, load_deformation
 from ..learners import DecomposedConfig
 from ..learners.nominal import nominal_ik
 from ..planning import RelearnOptions, make_plan
 from ..resources import data_path
-from ..robot import load_robot
+from ..robot import Robot, load_robot
 from ..safety.scene import load_scene
 from ..sim.card_physics import exact_joints, play_task
 from ..sim.physics import (
@@ -48,7 +48,7 @@ from ..sim.physics import (
     TORQUE_LIMIT,
     PhysicsWorld,
 )
-from ..tasks import card_lever, card_tasks
+from ..tasks import CardPhysics, CardTask, card_lever, card_tasks, physics_counts
 
 SLOTS = (2, 5)  # the slots whose seating region is swept
 LATERAL_MM = np.linspace(-1.2, 1.2, 13)
@@ -96,39 +96,34 @@ def run(out: Path, say: Callable[[str], None], quick: bool = False, seed: int = 
     nominal = nominal_ik(mrobot)
     say("  playing every task with physics: the certified joints, the nominal IK's ...")
     played: list[dict[str, Any]] = []
+    mine_all, old_all = [], []
     for t in tasks:
         c = learned[t.name]
         mine = play_task(world, t, c.q) if c.certified else None
         old = play_task(world, t, nominal.solve(t.poses, q0=mrobot.home).q)
+        mine_all += [] if mine is None else [mine]
+        old_all.append(old)
         played.append({"task": t.name, "kind": t.kind, "certified": bool(c.certified),
                        "bound_pos_mm": c.figures.bound_pos_mm,
                        "bound_ori_rad": c.figures.bound_ori_rad,
                        "learned": None if mine is None else _row(mine),
                        "nominal": _row(old)})
+    mc, nc = physics_counts(mine_all), physics_counts(old_all)
     lever = card_lever(scene)
     sweeps: list[dict[str, Any]] = []
     for slot in slots:
         task = next(t for t in tasks if t.slot == slot and t.kind == "insert")
         say(f"  the seating region of slot {slot}: {len(lateral)} x {len(angle)} offsets ...")
         q0 = nominal.solve(task.poses, q0=mrobot.home).q
-        grid = []
-        for a in angle:
-            for lat in lateral:
-                T = _offset(task.poses, lat * 1e-3, a * 1e-3)
-                r = play_task(world, task, exact_joints(drift, mrobot, T, q0))
-                grid.append({"lateral_mm": float(lat), "angle_mrad": float(a),
-                             "seated": r.seated, "jammed": r.jammed,
-                             "peak_guide_force_n": r.peak_guide_force_n})
+
+        grid = [_played_offset(world, task, drift, mrobot, q0, lat, a)
+                for a in angle for lat in lateral]
         c = learned[task.name]
         b, o = c.figures.bound_pos_mm, c.figures.bound_ori_rad * 1e3
-        corners = []  # the certified bound's corners and the middle of its sides
-        if np.isfinite(b) and np.isfinite(o):
-            for lat, a in ((x * b, y * o) for x in (-1, 0, 1) for y in (-1, 0, 1)):
-                r = play_task(world, task, exact_joints(
-                    drift, mrobot, _offset(task.poses, lat * 1e-3, a * 1e-3), q0))
-                corners.append({"lateral_mm": float(lat), "angle_mrad": float(a),
-                                "seated": r.seated, "jammed": r.jammed,
-                                "peak_guide_force_n": r.peak_guide_force_n})
+        # the certified bound's corners and the middles of its sides
+        corners = [_played_offset(world, task, drift, mrobot, q0, x * b, y * o)
+                   for x in (-1, 0, 1) for y in (-1, 0, 1)] \
+            if np.isfinite(b) and np.isfinite(o) else []
         inside = corners + [g for g in grid if abs(g["lateral_mm"]) <= b
                             and abs(g["angle_mrad"]) <= o]
         tol = [g for g in grid if abs(g["lateral_mm"]) <= task.lateral_tol * 1e3
@@ -145,20 +140,14 @@ def run(out: Path, say: Callable[[str], None], quick: bool = False, seed: int = 
                        "inside_bound_seated": sum(g["seated"] for g in inside),
                        "inside_tolerance": len(tol),
                        "inside_tolerance_not_seated": sum(not g["seated"] for g in tol)})
-    inserts = [p for p in played if p["kind"] == "insert"]
     result = {
         "quick": quick, "seed": seed, "drift": name, "clearance_mm": (
             None if scene.rack is None else scene.rack.clearance * 1e3),
         "card_lever_mm": lever * 1e3, "tasks": played, "sweeps": sweeps,
         "certified": sum(p["certified"] for p in played),
-        "learned_seated": sum(bool(p["learned"] and p["learned"]["seated"]) for p in inserts),
-        "learned_jammed": sum(bool(p["learned"] and p["learned"]["jammed"]) for p in played),
-        "learned_peak_guide_n": max((p["learned"]["peak_guide_force_n"] for p in played
-                                     if p["learned"]), default=0.0),
-        "learned_other_contacts": sum(bool(p["learned"] and p["learned"]["other_contact_steps"])
-                                      for p in played),
-        "nominal_seated": sum(p["nominal"]["seated"] for p in inserts),
-        "nominal_jammed": sum(p["nominal"]["jammed"] for p in played),
+        "learned_seated": mc["seated"], "learned_jammed": mc["jammed"],
+        "learned_peak_guide_n": mc["peak_guide_n"], "learned_other_contacts": mc["touched"],
+        "nominal_seated": nc["seated"], "nominal_jammed": nc["jammed"],
         "nominal_struck": sum(p["nominal"]["peak_guide_force_n"] > 0
                               or p["nominal"]["other_contact_steps"] > 0 for p in played),
         "learn_s": t_learn, "bench_s": time.perf_counter() - t0}
@@ -169,10 +158,18 @@ def run(out: Path, say: Callable[[str], None], quick: bool = False, seed: int = 
     return result
 
 
-def _row(r: object) -> dict:
-    from ..tasks import CardPhysics
+def _played_offset(world: PhysicsWorld, task: CardTask, drift: Deformation, robot: Robot,
+                   q0: np.ndarray, lateral: float, angle: float) -> dict[str, Any]:
+    """The insertion ``task`` played along the drifted arm's exact joints (from ``q0``) for
+    its poses offset by ``lateral`` mm and ``angle`` mrad (:func:`_offset`)."""
+    q = exact_joints(drift, robot, _offset(task.poses, lateral * 1e-3, angle * 1e-3), q0)
+    r = play_task(world, task, q)
+    return {"lateral_mm": float(lateral), "angle_mrad": float(angle), "seated": r.seated,
+            "jammed": r.jammed, "peak_guide_force_n": r.peak_guide_force_n}
 
-    assert isinstance(r, CardPhysics)
+
+def _row(r: CardPhysics) -> dict:
+    """A task played with physics, for the report (its time series left out)."""
     return {k: v for k, v in r.to_json().items() if k != "series"}
 
 

@@ -40,7 +40,7 @@ from ..rundir import (
 )
 from ..safety.scene import Scene, load_scene
 from ..safety.traversal import load_plan
-from ..tasks import SimulationResult
+from ..tasks import SimulationResult, physics_counts
 from .figures import error_figure, physics_figure, scene_figure, workspace_figure
 from .interactive import scene_view, view_html, workspace_view
 
@@ -167,6 +167,8 @@ def gather(run_dir: Path, scene: Scene | None = None,
         "simulation_results": None if sim is None else [r.to_json() for r in sim.results],
         "physics": None if sim is None or sim.physics is None else
         [p.to_json() for p in sim.physics],
+        "physics_counts": None if sim is None or sim.physics is None else
+        physics_counts(sim.physics),
         "workspace": None if ws is None else {"fractions": ws.fractions,
                                               "offset_mm": ws.offset_mm,
                                               "angle_deg": ws.angle_deg},
@@ -384,15 +386,13 @@ def _simulation_md(n: dict, lines: list[str]) -> str:
                          f"{r['lateral_mm']:.3g} | {r['angular_rad']:.3g} | "
                          f"{r['card_to_guides_min_mm']:.3g} |")
     if n.get("physics"):
-        ph = n["physics"]
-        inserts = [p for p in ph if p["depth_goal_mm"] > 0]
+        ph, c = n["physics"], n["physics_counts"]
         lines += ["", "## Card tasks with physics (MuJoCo, `simulate --physics`)", "",
-                  f"{sum(p['seated'] for p in inserts)}/{len(inserts)} cards seated, "
-                  f"{sum(p['jammed'] for p in ph)} jammed; peak force on the guides "
-                  f"{max(p['peak_guide_force_n'] for p in ph):.3g} N; "
-                  f"{sum(p['other_contact_steps'] > 0 for p in ph)} tasks touched something "
-                  "else. The servoed arm followed each certified joint path, the card held "
-                  "rigidly, with contact and friction (stand-in dynamics: sim/physics.py).", "",
+                  f"{c['seated']}/{c['inserts']} cards seated, {c['jammed']} jammed; peak "
+                  f"force on the guides {c['peak_guide_n']:.3g} N; {c['touched']} tasks "
+                  "touched something else. The servoed arm followed each certified joint "
+                  "path, the card held rigidly, with contact and friction (stand-in "
+                  "dynamics: sim/physics.py).", "",
                   "| task | depth mm (asked) | guides peak N | guides mean N | other contacts "
                   "(steps) | state |", "|---|---|---|---|---|---|"]
         for p in ph:

@@ -124,7 +124,7 @@ class Band(JsonResult):
         """The band at joints ``q`` (6,) of the calibrated ``robot`` (its frames ``F``
         (7, 4, 4) there; ``lever`` |t - w| m) -> (tool point m, orientation rad, wrist
         seen from the reading m)."""
-        dX, dW = parameter_jacobian(robot, q)
+        dX, dW = parameter_jacobian(robot, q, F[None])
         dX, dW = dX[0], dW[0]
         R6, o6 = F[N_JOINTS, :3, :3], F[N_JOINTS, :3, 3]
         p = o6 + R6 @ np.asarray(robot.tool, float)

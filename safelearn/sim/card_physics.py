@@ -14,6 +14,7 @@ JAM_SHORT short of the depth asked with a guide force above JAM_FORCE_N.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..deformation import Deformation
 from ..robot import N_JOINTS, Robot
@@ -94,10 +95,8 @@ def exact_joints(drift: Deformation | None, robot: Robot, T: np.ndarray, q0: np.
 
     def residual(q: np.ndarray) -> np.ndarray:
         Y = d.fk(robot, q)
-        R = np.einsum("nij,nkj->nik", Y[:, :3, :3], T[:, :3, :3])  # R_real R_goal^T
-        w = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0],
-                      R[:, 1, 0] - R[:, 0, 1]], axis=1) / 2
-        return np.concatenate([Y[:, :3, 3] - T[:, :3, 3], w], axis=1)
+        turn = Rotation.from_matrix(Y[:, :3, :3] @ np.swapaxes(T[:, :3, :3], 1, 2))
+        return np.concatenate([Y[:, :3, 3] - T[:, :3, 3], turn.as_rotvec()], axis=1)
 
     q = np.array(q0, dtype=float).reshape(-1, N_JOINTS)
     h = 1e-7

@@ -147,6 +147,8 @@ class PhysicsWorld:
 
         self._mj = mujoco
         self.robot, self.scene, self.deformation = robot, scene, deformation
+        real = robot if deformation is None else deformation.apply(robot)
+        self._fixed = [_fixed(real, i) for i in range(N_JOINTS)]  # each link's fixed part
         self.xml = scene_xml(robot, scene, deformation)
         self.model = mujoco.MjModel.from_xml_string(self.xml)
         self.data = mujoco.MjData(self.model)
@@ -179,7 +181,7 @@ class PhysicsWorld:
         error (the joint offsets are in the placements)."""
         q = np.asarray(q_cmd, float).reshape(N_JOINTS)
         d = self.deformation
-        return q if d is None else q + d.amplitude * np.sin(q + d.phase)
+        return q if d is None else d.real_joints(q) - d.joint_offsets
 
     def place(self, q_cmd: np.ndarray) -> None:
         """Put the arm at commanded joints ``q_cmd`` (6,) rad (kinematics only)."""
@@ -196,10 +198,9 @@ class PhysicsWorld:
         of link i (frame i-1 turned by hinge i) through link i's fixed part."""
         out = np.empty((N_JOINTS + 1, 4, 4))
         out[0] = np.eye(4)
-        real = self.robot if self.deformation is None else self.deformation.apply(self.robot)
         for i, b in enumerate(self._links):
             T = self._pose(self.data.xpos[b], self.data.xmat[b])
-            out[i + 1] = T @ _fixed(real, i)  # frame i+1 = link body (after the hinge) x fixed
+            out[i + 1] = T @ self._fixed[i]  # frame i+1 = link body (after the hinge) x fixed
         return out
 
     def tool_pose(self) -> np.ndarray:
