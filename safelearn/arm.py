@@ -15,8 +15,10 @@ ignores them), ``rng`` the run's random stream, ``at`` where the journal says th
 (None: unknown). It must implement :class:`Arm`: ``move`` (one movement: the commanded
 joints and the measured tool pose), ``read`` (where it rests, without moving) and
 ``movements``; ``skip(n)`` and ``replay(q)`` when it can go on with an interrupted run's
-noise and count. Shipped: ``kinematic`` (the default) and ``mujoco``
-(sim/physics_arm.py)."""
+noise and count; ``measure()`` (one more reading where it rests, with its sensor's noise,
+no movement) for ``operate``, whose watch takes the mean of several readings at a
+waypoint where one reading's noise leaves too little of a task's tolerance. Shipped:
+``kinematic`` (the default) and ``mujoco`` (sim/physics_arm.py)."""
 
 from __future__ import annotations
 
@@ -24,6 +26,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from .errors import InvalidMotion, OutsideJointLimits
 from .robot import N_JOINTS, Robot
@@ -42,6 +45,17 @@ class Observation:
     position: np.ndarray
     rotation: np.ndarray
     index: int = 0
+
+
+def mean_observation(readings: list[Observation]) -> Observation:
+    """The mean of readings at one rest (the first one's joints and index): the mean
+    position (3,) m and the rotations' mean on SO(3) (scipy's chordal L2 mean)."""
+    first = readings[0]
+    if len(readings) == 1:
+        return first
+    position = np.mean([r.position for r in readings], axis=0)
+    rotation = Rotation.from_matrix(np.array([r.rotation for r in readings])).mean().as_matrix()
+    return Observation(first.q, position, rotation, first.index)
 
 
 @runtime_checkable

@@ -591,15 +591,18 @@ def error_bound(model: DecomposedIK, validation: list[Record], q: np.ndarray,
 RISK_WATCH = 1e-4
 
 
-def watch_noise(model: DecomposedIK, prior: DriftPrior) -> float:
+def watch_noise(model: DecomposedIK, prior: DriftPrior) -> tuple[float, float]:
     """What a reading's noise may add to its distance from the certified model's prediction
-    (m): the 3-D quantile at RISK_WATCH of the noise the campaign's readings showed (its
-    upper confidence limit, :func:`reading_noise`: the same sensor reads the tasks), so
-    that the watch stops a tool that is off by more than the certificate's bound plus that
-    noise, or than the task's tolerance less it (tasks.Watch.of_task); a model with no
-    residual to show its noise (not a trig fit): the scene's declared sensor noise at the
-    prior's sigmas."""
+    (m, rad): the 3-D quantiles at RISK_WATCH of the noise the campaign's readings showed
+    (its upper confidence limits, :func:`reading_noise`: the same sensor reads the tasks),
+    so that the watch stops a tool that is off by more than the certificate's bound plus
+    that noise, or than the task's tolerance less it (tasks.Watch.of_task); a model with
+    no residual to show its noise (not a trig fit): the scene's declared sensor noise at
+    the prior's sigmas."""
+    declared = (prior.reading_noise, prior.sigmas * np.sqrt(3.0) * prior.measurement_rad)
     noise = reading_noise(model)
-    if noise is None or not np.isfinite(noise.position_m):
-        return prior.reading_noise
-    return chi3(RISK_WATCH) * noise.position_m
+    if noise is None:
+        return declared
+    k = chi3(RISK_WATCH)
+    return (k * noise.position_m if np.isfinite(noise.position_m) else declared[0],
+            k * noise.rotation_rad if np.isfinite(noise.rotation_rad) else declared[1])

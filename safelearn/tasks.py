@@ -386,6 +386,7 @@ class Watch:
             return d / b if b > 0 else np.inf
 
         return (max(over(dpos, self.position_m), over(dori, self.orientation_rad)),
-                f"the reading{where} is {dpos * 1e3:.3f} mm / {dori:.2g} rad from the "
+                f"the {'reading' if self.reads == 1 else f'mean of {self.reads} readings'}"
+                f"{where} is {dpos * 1e3:.3f} mm / {dori:.2g} rad from the "
                 f"certified model's prediction (at most {self.position_m * 1e3:.3f} mm / "
                 f"{self.orientation_rad:.2g} rad{': ' + self.why if self.why else ''})")

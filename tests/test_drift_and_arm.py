@@ -159,6 +159,35 @@ def test_noise_has_the_stated_spread(puma):
     assert np.abs(dp.mean(axis=0)).max() < 5 * 1e-4 / np.sqrt(2000)
 
 
+def test_readings_at_rest_are_fresh_noisy_readings_of_the_pose(puma):
+    """measure(): no movement counted, the pose where the arm rests with a new draw of the
+    noise each time (their mean converges on the true pose at sigma / sqrt(n)); a faulty
+    arm's are of the joints it slipped to, reporting the commanded ones."""
+    from safelearn.arm import mean_observation
+    from safelearn.sim.faults import FaultyArm, parse_fault
+
+    arm = SimulatedArm(puma, noise=Noise(position_mm=0.1, orientation_rad=0.002),
+                       rng=np.random.default_rng(3), at=puma.home)
+    q = puma.home + 0.1
+    first = arm.move(q)
+    rest = [arm.measure() for _ in range(399)]
+    assert arm.movements == 1 and len(arm.trace) == 1
+    assert len({tuple(r.position) for r in [first, *rest]}) == 400  # each a new draw
+    T = arm.true_pose(q)[0]
+    mean = mean_observation([first, *rest])
+    # 4.4 standard errors of the mean per axis
+    assert np.abs(mean.position - T[:3, 3]).max() < 4.4 * 1e-4 / np.sqrt(400)
+    from scipy.spatial.transform import Rotation
+    turn = Rotation.from_matrix(mean.rotation @ T[:3, :3].T).magnitude()
+    assert turn < 4.4 * np.sqrt(3) * 0.002 / np.sqrt(400)
+    assert np.array_equal(mean.q, q) and mean_observation([first]) is first
+    slipped = FaultyArm(SimulatedArm(puma, at=puma.home), [parse_fault("slip:0:2:1.5")])
+    moved = slipped.move(q)
+    again = slipped.measure()
+    assert np.array_equal(again.q, q) and np.allclose(again.position, moved.position, atol=1e-12)
+    assert np.linalg.norm(again.position - puma.fk(q[None])[0][:3, 3]) > 1e-3
+
+
 def test_noise_is_reproducible_from_seed(puma):
     a = SimulatedArm(puma, noise=Noise(0.05, 0.001), rng=np.random.default_rng(9))
     b = SimulatedArm(puma, noise=Noise(0.05, 0.001), rng=np.random.default_rng(9))

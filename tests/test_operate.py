@@ -71,6 +71,10 @@ def test_work_without_a_change(run, scene, tmp_path):
     lines = (out / JOURNAL).read_text().splitlines()
     assert json.loads(lines[0])["format"] == "safelearn-operate"
     assert [json.loads(x)["m"] for x in lines[1:]] == list(range(s.movements))
+    # the declared sensor's noise (0.1 mm) leaves too little of the 0.5 mm tolerance for
+    # one reading: the waypoints were read several times at rest, every reading journaled
+    rest = [len(json.loads(x).get("rest", [])) for x in lines[1:]]
+    assert s.readings_at_rest == sum(rest) > 0 and max(rest) <= 15
     doc = json.loads((out / "summary.json").read_text())
     assert doc["movements"] == s.movements and len(doc["error_over_time"]) == 2
     assert (out / "operate.png").stat().st_size > 10_000
@@ -307,3 +311,42 @@ def test_a_certificate_kept_while_the_tracker_moves_grows_by_the_move():
     tight = Certificate("x", "learned", "certified", (), replace(figures, min_surplus_mm=0.01),
                         np.zeros((2, 6)))
     assert _kept(tight, REISSUE_M + 3e-5, 0.0) is None  # the path's clearance
+
+
+@pytest.mark.parametrize("noise_mm", [0.0, 0.05])
+def test_a_moved_tool_is_stopped_before_the_card_enters(run, scene, tmp_path, noise_mm):
+    """A tool moved 0.55 mm (beyond what the 0.5 mm tolerance leaves after a reading's
+    noise) from the start: the watch, capped by the tolerance and on the mean of readings
+    at rest, stops the first task at its first waypoint, before its card is in the slot
+    (the gate lets 5.5 sigma pass; the CUSUM took 11-13 readings, the card in by then)."""
+    from dataclasses import replace
+
+    d = load_deformation(GEOMETRIC)
+    tool = d.tool.copy()
+    tool[0] += 0.55e-3
+    opt = OperateOptions(cycles=1, seed=1, noise_mm=noise_mm,
+                         change=replace(d, tool=tool, source=None), at_cycle=0)
+    s = operate(run, scene, d, opt, tmp_path / "ops")
+    first = s.detections[0]
+    assert first.test == "watch" and first.movement == 0 and first.cause == "change"
+    assert "the mean of 7 readings is 0.5" in first.reason
+    assert s.failed_tasks == 0
+
+
+def test_a_journal_of_an_earlier_version_is_refused(run, scene, tmp_path):
+    out = tmp_path / "ops"
+    opt = OperateOptions(cycles=1, seed=1, faults=(parse_fault("stall:30"),))
+    with pytest.raises(ArmStalled):
+        operate(run, scene, load_deformation(GEOMETRIC), opt, out)
+    lines = (out / JOURNAL).read_text().splitlines()
+    head = json.loads(lines[0])
+    (out / JOURNAL).write_text("\n".join([json.dumps({**head, "version": 1}), *lines[1:]])
+                               + "\n")
+    with pytest.raises(InputError, match="version 1.*not resumed"):
+        operate(run, scene, load_deformation(GEOMETRIC), replace_faults(opt), out, resume=True)
+
+
+def replace_faults(opt: OperateOptions) -> OperateOptions:
+    from dataclasses import replace
+
+    return replace(opt, faults=())

@@ -232,7 +232,7 @@ class _Simulated:
 
 def _simulated(t: CardTask, cert: Certificate, model: DecomposedIK, robot: Robot,
                scene: Scene, deformation: Deformation | None, faults: list[Fault] | None,
-               sent: int, noise: float, sensor: tuple[float, float],
+               sent: int, noise: tuple[float, float], sensor: tuple[float, float],
                rng: np.random.Generator) -> _Simulated:
     """One task of :func:`simulate`, watched; the waypoints it sent."""
     if len(cert.q) != len(t.poses):
@@ -241,7 +241,7 @@ def _simulated(t: CardTask, cert: Certificate, model: DecomposedIK, robot: Robot
     b_pos, b_ori = cert.figures.bound_pos_mm, cert.figures.bound_ori_rad
     watch = None
     if np.all(np.isfinite(cert.q)) and np.isfinite(b_pos) and np.isfinite(b_ori):
-        watch = Watch.of_task(forward_pose(model, cert.q), t, b_pos * 1e-3, b_ori, noise)
+        watch = Watch.of_task(forward_pose(model, cert.q), t, b_pos * 1e-3, b_ori, *noise)
     run = simulate_task(t, cert.q, robot, scene, deformation, faults=faults, start=sent,
                         watch=watch, noise=sensor, rng=rng)
     # the waypoints sent: all, or up to the one the task stopped at (a stalled one was

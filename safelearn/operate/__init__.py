@@ -9,7 +9,12 @@ between tasks) is checked, in this order, before the next command:
 2. the innovation (the reading less the tracked model's prediction, whitened by the noise
    model) against the gate (online.GATE): beyond it, the reading is not absorbed;
 3. at a task's waypoint, against the certified prediction within the certificate's bound
-   plus the reading's noise (the watch of ``simulate``);
+   plus the reading's noise, never more than the task's tolerance leaves after that noise
+   (tasks.Watch.of_task, the watch of ``simulate``): the noise is the detector's noise
+   model's (at least the scene's declared sensor, at least what the campaign's readings
+   showed) at its false-alarm rate; where one reading's noise leaves too little of the
+   tolerance, the arm is read several times at rest there (no movement: a sensor sampled
+   again, each reading journaled) and the mean is what is checked, 2-4 alike;
 4. the CUSUM of the innovations against its calibrated threshold.
 
 A reading that passes updates the tracked correction (unless ``--no-update``). One that

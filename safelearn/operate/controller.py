@@ -53,8 +53,11 @@ class Operation(Recovery):
         corr = self.cert_corr[task.name]
         T = predict(self.model, corr, cert.q)
         f = cert.figures
-        watch = Watch(T, f.bound_pos_mm * 1e-3 + self.watch_noise,
-                      f.bound_ori_rad + self.watch_noise_rad)
+        # the certificate's bound plus the reading's noise, never above what the task's
+        # tolerance leaves after that noise (the mean of readings at rest where one
+        # reading's noise leaves too little): the watch of simulate
+        watch = Watch.of_task(T, task, f.bound_pos_mm * 1e-3, f.bound_ori_rad,
+                              self.watch_noise, self.watch_noise_rad)
         Q = np.vstack([np.array(via[:-1]).reshape(-1, 6), cert.q])
         n_via = len(Q) - len(cert.q)
         kinds = ["transit"] * n_via + ["work"] * len(cert.q)
@@ -135,6 +138,7 @@ class Operation(Recovery):
             correction=self.tracker.correction.to_json(), cusum_threshold=self.h,
             cusum_reference=CUSUM_K, gate=GATE, noise_model_mm=self.sigma * 1e3,
             design_false_alarms_per_1000=FALSE_ALARM_RATE * 1000,
+            readings_at_rest=self.count["at_rest"],
             options={"cycles": self.opt.cycles, "noise_mm": self.opt.noise_mm,
                      "seed": self.opt.seed, "at_cycle": self.opt.at_cycle,
                      "creep_deg_per_cycle": [[j + 1, r / DEG] for j, r in self.opt.creep],
@@ -153,7 +157,7 @@ def operate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
     model, validation = load_run(run_dir, scene)
     check_model(model)
     robot = scene.mission_robot(load_robot(model.robot.name))
-    header = {"format": FORMAT, "version": 1,
+    header = {"format": FORMAT, "version": 2,
               "model": run_digests(run_dir, scene, robot)["model"],
               "run": options.run(deformation)}
     sim = SimulatedArm(robot, deformation, Noise(position_mm=options.noise_mm,

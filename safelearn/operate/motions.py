@@ -65,12 +65,14 @@ class Motions(State):
         self.transits[key] = path
         return path
 
-    def _move(self, q: np.ndarray, kind: str) -> Observation:
-        """Command q; the reading against the prior's envelope (outside: a protective stop);
-        the real arm's clearance along the motion (simulation: contacts are counted)."""
+    def _move(self, q: np.ndarray, kind: str, reads: int = 1) -> Observation:
+        """Command q (``reads``: read that many times there, the mean returned); the
+        reading against the prior's envelope (outside: a protective stop); the real arm's
+        clearance along the motion (simulation: contacts are counted)."""
         start = self.q_now.copy()
         k = self.arm.movements
-        obs = self.arm.move(q)
+        obs = self.arm.move(q, reads)
+        self.count["at_rest"] += reads - 1
         self.q_now = np.asarray(q, float).copy()
         self.count["work" if kind in ("work", "transit") else "relearn"] += 1
         if kind != "work":  # a task's own path is simulated with the task (simulate_task)
@@ -140,16 +142,19 @@ class Motions(State):
         J0 = jacobian(self.model, corr0, Q)
         Pe = predict(self.model, self.cert_corr[task.name], Q)  # what the certificate says
         for i, q in enumerate(Q):
-            if watch is not None and i == first_watched and \
-                    np.abs(self.q_now - q).max() > SAME_Q:
+            watched = watch is not None and i >= first_watched
+            if watched and i == first_watched and np.abs(self.q_now - q).max() > SAME_Q:
                 # the motion onto the path's first waypoint: checked on the real arm as the
                 # motions between tasks are (the path itself with the task)
                 self._clearance(self.q_now, np.asarray(q, float), self.arm.movements)
-            obs = self._move(q, kinds[i])
+            # at a waypoint, the mean of the readings the watch needs (Watch.of_task), fed
+            # to the tracker as one reading of the noise model (its noise is less: the
+            # detector's statistics stay those of one reading per waypoint, conservatively)
+            obs = self._move(q, kinds[i], watch.reads if watched and watch is not None else 1)
             self.last_obs = obs
             self.dev_parts = _parts(obs, Pe[i])
             w = None
-            if watch is not None and i >= first_watched:
+            if watched:
                 w = watch
                 depth = task.depth[i - first_watched]
                 self.inside = (task, cert, i - first_watched) if depth > 0 else None

@@ -7,7 +7,7 @@ from typing import NoReturn
 
 import numpy as np
 
-from ..certificates import Certificate
+from ..certificates import TOOL_EXTENT, Certificate
 from ..online import fit_correction, fit_tracker, predict, residuals
 from ..safety.monitor import Stop
 from ..safety.traversal import PlanningFailed, plan_detour
@@ -98,7 +98,7 @@ class Recovery(Motions):
                 self._stuck(f"no motion home could be certified with the model {off * 1e3:.2f}"
                             " mm off")
         Pe = predict(self.model, self.cert_corr[task.name], np.array(path + leg))
-        limit = bound + self.watch_noise
+        limit = bound + self.watch_noise + TOOL_EXTENT * self.watch_noise_rad  # _deviation's
         for q, T in zip(path + leg, Pe, strict=True):
             obs = self._move(q, "retreat")
             if _deviation(obs, T) > limit:

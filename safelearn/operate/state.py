@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..arm import Observation
-from ..bounds import validation_test
+from ..bounds import chi3, reading_noise, validation_test
 from ..campaign import read_journal
 from ..certificates import TOOL_EXTENT, Certificate, certify_task
 from ..deformation import Deformation
@@ -19,6 +19,7 @@ from ..errors import ProtectiveStop, SafelearnError
 from ..learners import DecomposedIK
 from ..online import (
     CUSUM_K,
+    FALSE_ALARM_RATE,
     HIDE6,
     ORI_LEVER,
     WINDOW,
@@ -81,7 +82,16 @@ class State:
         self.scales = noise_scales(self.sigma)
         self.info0 = prior_information(scene.prior)
         self.envelope = Envelope.from_prior(robot, scene.prior)
-        self.watch_noise = scene.prior.reading_noise
+        # what a reading's noise may add to its distance from a prediction (m, rad), at the
+        # detector's false-alarm rate (split between position and turn): the noise model's
+        # sigma, at least the upper confidence limit of what the campaign's readings showed
+        k_watch = chi3(FALSE_ALARM_RATE / 2)
+        shown = reading_noise(model)
+        pos_sigma, rot_sigma = self.sigma, self.sigma / ORI_LEVER
+        if shown is not None:
+            pos_sigma = max(pos_sigma, np.nan_to_num(shown.position_m, posinf=0.0))
+            rot_sigma = max(rot_sigma, np.nan_to_num(shown.rotation_rad, posinf=0.0))
+        self.watch_noise, self.watch_noise_rad = k_watch * pos_sigma, k_watch * rot_sigma
         self.h = calibrate()
         self.cusum = Cusum(CUSUM_K, self.h)
         # what a certificate made with the tracked correction allows for: the executed
@@ -102,7 +112,6 @@ class State:
         self.away: deque[float] = deque(maxlen=AWAY)
         self.dev_parts = (0.0, 0.0)  # the last reading's deviation: position m, turn rad
         self.last_obs: Observation | None = None
-        self.watch_noise_rad = self.watch_noise / ORI_LEVER
         self.clear_other = float("inf")
         self._real_key: object = ()
         self._real_model: CollisionModel | None = None
@@ -130,7 +139,7 @@ class State:
         self.last: tuple[CardTask, Certificate] | None = None  # the last task run, for home
         self.count = {"executed": 0, "refused": 0, "stopped": 0, "withdrawn": 0,
                       "reissued": 0, "work": 0, "relearn": 0, "absorbed": 0,
-                      "contacts_other": 0}
+                      "contacts_other": 0, "at_rest": 0}
         for t in self.tasks:
             self._certify(t, base=True)
         work = [c.q for c in self.certs.values() if c.certified]

@@ -68,6 +68,9 @@ class OperateSummary(JsonResult):
     noise_model_mm: float
     design_false_alarms_per_1000: float
     options: dict = field(default_factory=dict)
+    #: the readings taken at rest after a waypoint's movement, where one reading's noise
+    #: left too little of the task's tolerance (the watch took their mean)
+    readings_at_rest: int = 0
 
     def text(self) -> str:
         d = self.detections
@@ -77,7 +80,7 @@ class OperateSummary(JsonResult):
         lines = [
             f"{self.cycles} work cycles in {self.scene}: {self.movements} movements "
             f"({self.work_movements} of work, {self.relearning_movements} retreating and "
-            f"relearning)",
+            f"relearning); {self.readings_at_rest} more readings at rest",
             f"tasks: {self.tasks_executed} executed, {self.tasks_refused} refused, "
             f"{self.tasks_stopped} stopped by a check, {self.failed_tasks} failed in simulation, "
             f"{self.tasks_on_withdrawn_certificates} on a withdrawn certificate; worst lateral "

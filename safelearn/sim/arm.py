@@ -85,12 +85,7 @@ class SimulatedArm:
     def _observed(self, q: np.ndarray, T: np.ndarray) -> Observation:
         """The movement to ``q`` made, its tool pose ``T`` (4, 4) read with the sensor's
         noise: counted, kept in the trace, the arm resting at ``q``."""
-        position, rotation = T[:3, 3].copy(), T[:3, :3].copy()
-        dpos, rotvec = self._draw_noise(self.rng if self._aside is None else self._aside)
-        if dpos is not None:
-            position = position + dpos
-        if rotvec is not None:
-            rotation = Rotation.from_rotvec(rotvec).as_matrix() @ rotation
+        position, rotation = self._noisy(T)
         obs = Observation(q=q.copy(), position=position, rotation=rotation, index=self._movements)
         self._movements += 1
         self._q = q.copy()
@@ -105,6 +100,32 @@ class SimulatedArm:
         T = self.true_pose(self._q)[0]
         return Observation(q=self._q.copy(), position=T[:3, 3].copy(),
                            rotation=T[:3, :3].copy(), index=self._movements)
+
+    def measure(self) -> Observation:
+        """One more reading where the arm rests, without moving it (no movement counted,
+        none traced): the sensor's noise drawn from the stream as a movement's reading
+        draws it, independent of the others (a real sensor sampled again at rest)."""
+        if self._q is None:
+            raise InvalidMotion("the simulated arm's position is unknown (no command yet)")
+        position, rotation = self._noisy(self._resting_pose())
+        return Observation(q=self._q.copy(), position=position, rotation=rotation,
+                           index=self._movements - 1)
+
+    def _resting_pose(self) -> np.ndarray:
+        """The true tool pose (4, 4) where the arm rests (it has been commanded)."""
+        assert self._q is not None
+        return self.true_pose(self._q)[0]
+
+    def _noisy(self, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The tool pose ``T`` (4, 4) as the sensor reads it: position (3,) m and rotation
+        (3, 3) with one draw of the noise stream (the aside one inside ``off_plan``)."""
+        position, rotation = T[:3, 3].copy(), T[:3, :3].copy()
+        dpos, rotvec = self._draw_noise(self.rng if self._aside is None else self._aside)
+        if dpos is not None:
+            position = position + dpos
+        if rotvec is not None:
+            rotation = Rotation.from_rotvec(rotvec).as_matrix() @ rotation
+        return position, rotation
 
     @contextmanager
     def off_plan(self) -> Iterator[None]:

@@ -170,3 +170,12 @@ class FaultyArm:
         q = obs.q if self._commanded is None else self._commanded.copy()  # before any
         # movement the arm rests where it was put, unslipped
         return Observation(q=q, position=obs.position, rotation=obs.rotation, index=obs.index)
+
+    def measure(self) -> Observation:
+        """One more reading where the arm rests (its sensor sampled again, with its noise):
+        the joints it was commanded to, the pose of the joints it really went to; a
+        reading fault is of a movement's reading, not of these."""
+        self._grow(max(self.arm.movements - 1, 0))
+        obs = self.arm.measure()
+        q = obs.q if self._commanded is None else self._commanded.copy()
+        return Observation(q=q, position=obs.position, rotation=obs.rotation, index=obs.index)

@@ -91,6 +91,10 @@ class PhysicsArm(SimulatedArm):
         self.contacts += [(self._movements, a, b, f) for (a, b), f in sorted(touched.items())]
         return self._observed(q, w.tool_pose())
 
+    def _resting_pose(self) -> np.ndarray:
+        """The engine's tool pose (4, 4) where the arm has settled."""
+        return self.world.tool_pose()
+
     def _touching(self, touched: dict[tuple[str, str], float]) -> None:
         """The engine's contacts now (the arm's geoms touch only obstacles): per pair of
         geom names the largest normal force, into ``touched``."""
