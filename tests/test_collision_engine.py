@@ -10,6 +10,7 @@ from scipy.optimize import minimize, minimize_scalar
 
 from safelearn.robot import load_robot
 from safelearn.safety import detours
+from safelearn.safety.coal_pairs import GJK_TOLERANCE
 from safelearn.safety.collision import CAP, CollisionModel, SegmentCheck
 from safelearn.safety.scene import load_scene
 
@@ -264,3 +265,28 @@ def test_the_closest_point_of_a_path_is_the_clearances_minimum():
         assert (d < 0.05).any()  # the count is exercised
     with pytest.raises(ValueError, match="require no clearance"):
         CollisionModel(robot, scene).closest(q, 0.01)
+
+
+def test_the_pairs_lower_bounds_are_the_plain_formulas_and_below_every_distance(model):
+    """The branch and bound's cheap bounds (computed a coordinate and a chunk at a time,
+    for some pairs only when asked): to the last bit those of the plain norm formulas (a
+    plan depends on them), and never above a pair's exact distance (to coal's tolerance)."""
+    q = _random(model, 700, 7)  # more than one chunk
+    P = model.body_poses(q)
+    oi, ok = model._obs_arrays[0], model._obs_arrays[1]
+    si, sj = model._self_arrays[0], model._self_arrays[1]
+    c = P[:, :, :3, 3]
+    d = np.abs(c[:, oi] - model._obs_center[ok]) - model._obs_half[ok]
+    plain = np.concatenate([
+        np.linalg.norm(np.maximum(d, 0.0), axis=2) - model._radii[oi],
+        np.linalg.norm(c[:, si] - c[:, sj], axis=2) - model._radii[si] - model._radii[sj]],
+        axis=1)
+    lower = model._lower(P)
+    assert np.array_equal(lower, plain)
+    some = np.flatnonzero(np.random.default_rng(1).random(lower.shape[1]) < 0.4)
+    assert np.array_equal(model._lower(P, some), plain[:, some])
+    engine = model._coal
+    for m in range(0, 700, 70):
+        engine.place(q[m])
+        exact = np.array([engine.distance(k) for k in range(lower.shape[1])])
+        assert np.all(lower[m] <= exact + 10 * GJK_TOLERANCE)  # coal's own tolerance

@@ -43,6 +43,7 @@ MEMO = 50_000  # segments a model remembers certifying (then it forgets them all
 #: the work of every collision model of this process (as each model's ``counts``)
 TOTALS = {"configurations": 0, "distances": 0, "segments": 0, "remembered": 0}
 SPLIT = 2048  # configurations: a larger batch is split over the model's pool, when it has one
+LOWER_CHUNK = 256  # configurations: the lower bounds of a batch are computed this many at a time
 
 
 class Pool(Protocol):
@@ -343,17 +344,42 @@ class CollisionModel:
             at_t, at_q = at_t + len(t), at_q + len(t) * len(n)
         return out
 
-    def _lower(self, P: np.ndarray) -> np.ndarray:
+    def _lower(self, P: np.ndarray, columns: np.ndarray | None = None) -> np.ndarray:
         """Lower bounds (n, columns) m of every pair's distance at the body poses ``P``
-        (n, B, 4, 4): a body's bounding sphere against an obstacle's box, two spheres."""
-        centers = P[:, :, :3, 3]
+        (n, B, 4, 4): a body's bounding sphere against an obstacle's box, two spheres;
+        only the pair ``columns`` (indices, in order) when given. Computed one coordinate
+        at a time on (configurations, pairs) arrays, LOWER_CHUNK configurations at a time
+        (a norm over a trailing axis of 3 and a large batch's temporaries cost seven times
+        as much as the arithmetic; the sums are in the same order, the values the same
+        to the last bit)."""
         oi, ok = self._obs_arrays[0], self._obs_arrays[1]
         si, sj = self._self_arrays[0], self._self_arrays[1]
-        d = np.abs(centers[:, oi] - self._obs_center[ok]) - self._obs_half[ok]
-        lower_o = np.linalg.norm(np.maximum(d, 0.0), axis=2) - self._radii[oi]  # (n, Po)
-        lower_s = (np.linalg.norm(centers[:, si] - centers[:, sj], axis=2)
-                   - self._radii[si] - self._radii[sj])  # (n, Ps)
-        return np.concatenate([lower_o, lower_s], axis=1)
+        n_obs = len(oi)
+        if columns is not None:
+            obs_c = columns[columns < n_obs]
+            self_c = columns[columns >= n_obs] - n_obs
+            oi, ok, si, sj = oi[obs_c], ok[obs_c], si[self_c], sj[self_c]
+        o_center, o_half = self._obs_center[ok].T, self._obs_half[ok].T  # (3, pairs)
+        r_obs, r_i, r_j = self._radii[oi], self._radii[si], self._radii[sj]
+        out = np.zeros((len(P), len(oi) + len(si)))
+        for at in range(0, len(P), LOWER_CHUNK):
+            part_o = out[at:at + LOWER_CHUNK, :len(oi)]
+            part_s = out[at:at + LOWER_CHUNK, len(oi):]
+            for k in range(3):
+                c = P[at:at + LOWER_CHUNK, :, k, 3]  # (chunk, B)
+                d = np.abs(c[:, oi] - o_center[k])
+                d -= o_half[k]
+                np.maximum(d, 0.0, out=d)
+                d *= d
+                part_o += d
+                e = c[:, si] - c[:, sj]
+                e *= e
+                part_s += e
+        np.sqrt(out, out=out)
+        out[:, :len(oi)] -= r_obs
+        out[:, len(oi):] -= r_i  # one radius, then the other: the values of a plain norm's
+        out[:, len(oi):] -= r_j  # bound to the last bit (a plan depends on them: clearance)
+        return out
 
     def closest(self, q: np.ndarray, below: float, chunk: int = 256) -> tuple[float, int]:
         """Over the configurations ``q`` (n, 6): the smallest ``clearance`` (m, capped at
@@ -418,17 +444,18 @@ class CollisionModel:
         centers = P[:, :, :3, 3]
         oi, ok, oreq = self._obs_arrays
         sreq = self._self_arrays[2]
-        lower = self._lower(P)
         req = np.concatenate([oreq, sreq]) + extra
-        bound = lower - req  # lower bound of each pair's surplus
-        if keep is not None:
-            bound[:, ~keep] = np.inf
+        kept = None if keep is None else np.flatnonzero(keep)
+        bound = self._lower(P, kept)
+        bound -= req if kept is None else req[kept]  # lower bound of each pair's surplus
         surplus = np.full(n, CAP) if ceiling is None else np.minimum(ceiling, CAP)
         clearance = np.full(n, CAP)
         rows, cols = np.nonzero(bound < (0.0 if decide else surplus[:, None]))
         if rows.size == 0:
             return surplus, clearance
         values = bound[rows, cols]
+        if kept is not None:  # the kept pairs' own column numbers
+            cols = kept[cols]
         order = np.lexsort((values, rows))
         rows, cols, values = rows[order], cols[order], values[order]
         firsts = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
