@@ -245,8 +245,24 @@ def markdown(result: dict) -> str:
     for r in rows:
         lines.append(_scenario_line(r))
     lines += _false_alarm_lines(rows)
+    lines += _rest_lines(rows)
     lines += _closing_lines(rows)
     return "\n".join(lines) + "\n"
+
+
+def _rest_lines(rows: list[dict]) -> list[str]:
+    """How many readings the watches took at rest (their mean checked at a waypoint where
+    one reading's noise leaves too little of the tolerance), per scenario (lines)."""
+    rest = [(r["name"], r["summary"].get("readings_at_rest", 0), r["summary"]["movements"])
+            for r in rows]
+    if not any(n for _, n, _ in rest):
+        return []
+    return ["", "Readings at rest (no movement): where one reading's noise (the noise model's "
+            "sigma at the detector's false-alarm rate) leaves too little of a task's "
+            "tolerance, the watch reads the arm again at the waypoint and checks the mean; "
+            "the detector takes that mean as one reading. "
+            + "; ".join(f"`{name}` {n:,} beside {m:,} movements" for name, n, m in rest)
+            + "."]
 
 
 def _intro(result: dict) -> list[str]:
