@@ -290,3 +290,44 @@ def test_the_pairs_lower_bounds_are_the_plain_formulas_and_below_every_distance(
         engine.place(q[m])
         exact = np.array([engine.distance(k) for k in range(lower.shape[1])])
         assert np.all(lower[m] <= exact + 10 * GJK_TOLERANCE)  # coal's own tolerance
+
+
+_PLAN_AFTER = """
+import sys, numpy as np
+from safelearn.robot import load_robot
+from safelearn.safety.scene import load_scene
+from safelearn.safety.collision import CollisionModel
+from safelearn.planning import campaign_plan
+from safelearn.relearn_options import RelearnOptions
+if sys.argv[1] == "after":  # coal's work on another model first, in this process
+    so = load_scene("open"); ro = so.mission_robot(load_robot("puma560"))
+    CollisionModel(ro, so).surplus(np.random.default_rng(0).uniform(ro.ws_lower, ro.ws_upper,
+                                                                     (3000, 6)))
+plan = campaign_plan(load_robot("station_arm"), load_scene("station_arm_rack"),
+                     RelearnOptions(), None)
+print(plan.digest())
+"""
+
+
+def test_a_plan_does_not_depend_on_what_the_process_computed_before():
+    """coal's distances differ in their last digits (about 1e-12 m) with what coal computed
+    before in the process: station_arm's plan, made after the open scene's queries, had 6
+    other knots. Distances floored to whole nanometres make the plan the same."""
+    import subprocess
+    import sys
+
+    runs = [subprocess.Popen([sys.executable, "-c", _PLAN_AFTER, mode], text=True,
+                             stdout=subprocess.PIPE) for mode in ("alone", "after")]
+    digests = [p.communicate(timeout=600)[0].strip() for p in runs]
+    assert all(p.returncode == 0 for p in runs) and len(digests[0]) == 64
+    assert digests[0] == digests[1]
+
+
+def test_distances_are_floored_to_whole_nanometres(model):
+    from safelearn.safety.coal_pairs import QUANTUM
+
+    engine = model._coal
+    for q in _random(model, 5, 3):
+        engine.place(q)
+        d = np.array([engine.distance(c) for c in range(len(engine._requests))])
+        assert np.all(np.abs(d * QUANTUM - np.round(d * QUANTUM)) < 1e-3)

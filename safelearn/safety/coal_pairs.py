@@ -8,13 +8,18 @@ pairs). One call places every body for a configuration (the forward kinematics i
 one call measures one pair: about 1.3 us and 1.5-2 us here, where a python-fcl query
 with its transforms built in Python cost about 10 us.
 
-Distances are coal's GJK/EPA with a tolerance of GJK_TOLERANCE (m); python-fcl's
+Distances are coal's GJK/EPA with a tolerance of GJK_TOLERANCE (m), floored to whole
+nanometres (QUANTUM): their last digits (about 1e-12 m) were found to depend on what coal
+had computed before in the same process (with any initial guess), and a plan made after
+another scene's queries had other knots; floored, they agree but for a distance within
+1e-12 m of a whole nanometre (1 of 4,000 surpluses in the case measured). python-fcl's
 capsule-cylinder distance was found up to 0.33 mm too large (tests/test_collision_engine.py
 checks coal against closed-form and numerical distances instead).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -46,6 +51,9 @@ class Body(Protocol):
     def tool(self) -> bool: ...
 
 GJK_TOLERANCE = 1e-9  # m: coal's default (1e-6) leaves distances up to 5e-7 m too large
+#: distances are floored to whole 1 / QUANTUM m: GJK's last digits (1e-12 m) depend on what
+#: coal computed before in the process, and a plan must not
+QUANTUM = 1e9
 
 
 def coal_geometry(kind: str, size: tuple[float, ...], mesh: Mesh | None = None) -> Any:
@@ -128,4 +136,4 @@ class CoalPairs:
         """Pair ``c``'s distance (m) at the last placement, 0 when the two overlap."""
         self._requests[c].cached_gjk_guess = self._guess
         d = self._compute(self.geometry, self.geometry_data, c).min_distance
-        return d if d > 0.0 else 0.0
+        return math.floor(d * QUANTUM) / QUANTUM if d > 0.0 else 0.0
