@@ -67,7 +67,9 @@ class Robot:
     Attributes are (6,) arrays unless stated: ``a``, ``d``, ``alpha``,
     ``theta_offset``; ``tool`` (3,) is the tool point in DH frame 6; ``lower`` /
     ``upper`` are the hardware limits; ``ws_lower`` / ``ws_upper`` the learning
-    workspace; ``home`` a safe rest configuration.
+    workspace; ``home`` a safe rest configuration; ``encoder_resolution`` (6,) rad or
+    None: one count of each joint's encoder, when the robot file declares it (the servo
+    holds a joint at the count nearest its command: :meth:`held_joints`).
     """
 
     name: str
@@ -85,6 +87,21 @@ class Robot:
     self_collision_ignore: tuple[tuple[int, int], ...] = ()
     source: Path | None = None
     description: str = ""
+    encoder_resolution: np.ndarray | None = None
+
+    def held_joints(self, q: np.ndarray) -> np.ndarray:
+        """The joints the servos hold for commands ``q`` (n, 6) rad: each at the count of
+        its encoder nearest the command (off by at most half a count), the command itself
+        without a declared resolution. -> (n, 6) rad (before any gear error)."""
+        q = np.asarray(q, dtype=float)
+        r = self.encoder_resolution
+        return q if r is None else np.round(q / r) * r
+
+    @property
+    def quantisation(self) -> np.ndarray:
+        """The most each held joint is off its command (rad, (6,)): half a count."""
+        return np.zeros(N_JOINTS) if self.encoder_resolution is None else \
+            self.encoder_resolution / 2.0
 
     # ------------------------------------------------------------------ FK
     def link_transforms(self, q: np.ndarray) -> np.ndarray:
@@ -174,6 +191,9 @@ class Robot:
         payload["shapes"] = [[sh.name, sh.frame, sh.kind, [float(f"{x:.12g}") for x in sh.size],
                               [float(f"{x:.12g}") for x in sh.pose.ravel()]]
                              for sh in self.shapes]
+        if self.encoder_resolution is not None:  # (a robot without one keeps its digest)
+            payload["encoder_resolution"] = [float(f"{x:.12g}")
+                                             for x in self.encoder_resolution]
         text = json.dumps(payload, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()
 
@@ -202,7 +222,8 @@ def load_robot(name_or_path: str | Path) -> Robot:
     path = resolve_robot_path(name_or_path)
     f = Fields(load_yaml_mapping(path), path)
     f.check_keys({"name", "description", "convention", "dh", "tool_mm", "limits_deg",
-                  "workspace_deg", "home_deg", "collision", "self_collision_ignore"})
+                  "workspace_deg", "home_deg", "collision", "self_collision_ignore",
+                  "encoder_resolution_deg"})
     convention = f.string("convention", "standard_dh")
     if convention != "standard_dh":
         raise f.error("convention", f"only 'standard_dh' is supported, got {convention!r}")
@@ -223,10 +244,16 @@ def load_robot(name_or_path: str | Path) -> Robot:
         raise f.error("home_deg", "home pose is outside limits_deg")
     shapes = _shapes(f, path)
     ignore = _ignore_pairs(f)
+    resolution = None
+    if f.has("encoder_resolution_deg"):  # one count per joint (a number: the same for all)
+        raw = f.data["encoder_resolution_deg"]
+        resolution = (np.full(6, f.number("encoder_resolution_deg", low=1e-9, high=1.0))
+                      if not isinstance(raw, list) else
+                      f.vector("encoder_resolution_deg", 6, low=1e-9, high=1.0)) * DEG
     robot = Robot(name=f.string("name"), a=a, d=d, alpha=alpha, theta_offset=theta_offset,
                   tool=tool, lower=lower, upper=upper, ws_lower=ws_lower, ws_upper=ws_upper,
                   home=home, shapes=shapes, self_collision_ignore=ignore, source=path,
-                  description=f.string("description", "-"))
+                  description=f.string("description", "-"), encoder_resolution=resolution)
     return robot
 
 

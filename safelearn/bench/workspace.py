@@ -133,7 +133,7 @@ def run(out: Path, say: Callable[[str], None], quick: bool = False, seed: int = 
         u = rng.uniform(c["lo"], c["hi"], (m, 6))
         T = r.poses(u)
         sol = model.solve(T)
-        true = drift.fk(mrobot, sol.q)
+        true = drift.fk(mrobot, mrobot.held_joints(sol.q))
         pos = np.linalg.norm(true[:, :3, 3] - T[:, :3, 3], axis=1) * 1e3
         ori = geodesic(true[:, :3, :3], T[:, :3, :3])
         over += int(np.sum((pos > c["bound_pos_mm"]) | (ori > c["bound_ori_rad"]) | ~sol.ok))

@@ -95,7 +95,7 @@ class Motions(State):
             self._real_key = key
         assert self._real_model is not None  # made at the first call: _real_key starts ()
         t = np.linspace(0.0, 1.0, 9)[:, None]
-        path = qa + t * (qb - qa) + slip(list(self.opt.faults), k)
+        path = self.robot.held_joints(qa + t * (qb - qa) + slip(list(self.opt.faults), k))
         qr = path if self.drift is None else self.drift.real_joints(path)
         d = float(self._real_model.clearance(qr).min())
         self.clear_other = min(self.clear_other, d)

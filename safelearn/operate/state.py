@@ -282,7 +282,7 @@ class State:
         slipped = slip(list(self.opt.faults), self.arm.movements)  # a rehearsed slip, since
 
         def err(q: np.ndarray) -> np.ndarray:
-            q_sent = q + slipped
+            q_sent = self.robot.held_joints(q + slipped)
             qr = q_sent if self.drift is None else self.drift.real_joints(q_sent)
             return np.linalg.norm(predict(self.model, corr, q)[:, :3, 3]
                                   - real.fk(qr)[:, :3, 3], axis=1) * 1e3

@@ -135,14 +135,17 @@ class Band(JsonResult):
         def spread(J: np.ndarray) -> float:
             return float(np.sqrt(max(np.linalg.eigvalsh(J @ C @ J.T)[-1], 0.0)))
 
-        def gear(point: np.ndarray) -> float:  # the gear error through each joint's lever
+        # each joint's angle may be off what the belief predicts by the gear error and, with
+        # a declared encoder resolution, half a count (Robot.held_joints)
+        off = self.transmission_rad + robot.quantisation
+
+        def gear(point: np.ndarray) -> float:  # those errors through each joint's lever
             z, o = F[:N_JOINTS, :3, 2], F[:N_JOINTS, :3, 3]
-            return self.transmission_rad * float(np.linalg.norm(np.cross(z, point - o),
-                                                                 axis=1).sum())
+            return float(off @ np.linalg.norm(np.cross(z, point - o), axis=1))
 
         k = self.quantile
         return (k * spread(dX) + gear(p) + self.noise_m,
-                k * spread(dW) + N_JOINTS * self.transmission_rad + self.noise_rad,
+                k * spread(dW) + float(off.sum()) + self.noise_rad,
                 k * spread(dS) + gear(F[WRIST_FRAME, :3, 3]) + self.noise_m
                 + lever * self.noise_rad)
 

@@ -74,7 +74,8 @@ class SimulatedArm:
     def true_pose(self, q_cmd: np.ndarray) -> np.ndarray:
         """Noise-free tool pose of the drifted arm (simulation only). (n, 6) -> (n, 4, 4)."""
         q_cmd = np.asarray(q_cmd, dtype=float).reshape(-1, N_JOINTS)
-        q_real = q_cmd if self.deformation is None else self.deformation.real_joints(q_cmd)
+        q_held = self.robot.held_joints(q_cmd)  # the encoders' counts nearest the command
+        q_real = q_held if self.deformation is None else self.deformation.real_joints(q_held)
         return self._real.fk(q_real)
 
     def move(self, q: np.ndarray) -> Observation:

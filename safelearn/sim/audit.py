@@ -72,7 +72,7 @@ def true_distances(robot: Robot, scene: Scene, deformation: Deformation | None,
     point."""
     real = robot if deformation is None else deformation.apply(robot)
     pieces = [commands] if isinstance(commands, np.ndarray) else list(commands)
-    path = np.vstack([executed_path(p, step) for p in pieces if len(p)])
+    path = robot.held_joints(np.vstack([executed_path(p, step) for p in pieces if len(p)]))
     q_real = path if deformation is None else deformation.real_joints(path)
     exact = real_scene(scene, deformation)
     zoned = {o for z in scene.risk_zones for o in z.obstacles}

@@ -179,7 +179,7 @@ class PhysicsWorld:
     def hinge_angles(self, q_cmd: np.ndarray) -> np.ndarray:
         """The hinges' angles (6,) rad at commanded joints: the command and the cyclic gear
         error (the joint offsets are in the placements)."""
-        q = np.asarray(q_cmd, float).reshape(N_JOINTS)
+        q = self.robot.held_joints(np.asarray(q_cmd, float).reshape(N_JOINTS))
         d = self.deformation
         return q if d is None else d.real_joints(q) - d.joint_offsets
 

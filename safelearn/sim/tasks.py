@@ -60,7 +60,7 @@ def simulate_task(task: CardTask, q: np.ndarray, robot: Robot, scene: Scene,
             break
         if watch is None:
             continue
-        qr = q[w:w + 1] + slips[w]
+        qr = robot.held_joints(q[w:w + 1] + slips[w])
         qr = qr if deformation is None else deformation.real_joints(qr)
         T = real.fk(qr)[0]
         m = watch.reads  # the mean of m readings at the waypoint
@@ -84,6 +84,7 @@ def simulate_task(task: CardTask, q: np.ndarray, robot: Robot, scene: Scene,
     qr = qs + sl  # where the joints really go (a slip moves them during the motion to it)
     path = np.vstack([a + t[:, None] * (b - a) for a, b in zip(qr[:-1], qr[1:], strict=True)]
                      + [qr[-1:]])
+    path = robot.held_joints(path)
     q_real = path if deformation is None else deformation.real_joints(path)
     exact = real_scene(scene, deformation)  # the real gripper and card at the real tool
     everything = CollisionModel(real, exact, exclude=frozenset(("tool_card", g)
