@@ -37,6 +37,8 @@ def save_model(model: DecomposedIK | StandardIK, run_dir: str | Path) -> tuple[P
     meta: dict[str, Any] = {"format": FORMAT, "version": VERSION,
                             "robot": {"name": model.robot.name, "digest": model.robot.digest(),
                                       "tool_m": [float(x) for x in model.robot.tool]}}
+    if model.robot.source is not None:  # the file it was read from (a robot of one's own)
+        meta["robot"]["file"] = str(Path(model.robot.source).resolve())
     arrays: dict[str, np.ndarray] = {}
     meta["method"] = model.method
     if isinstance(model, DecomposedIK):  # method "decomposed"
@@ -141,13 +143,28 @@ def load_model(run_dir: str | Path, robot: Robot | None = None) -> DecomposedIK 
 
 
 def _model_robot(f: Fields, json_path: Path, robot: Robot | None) -> Robot:
-    """The robot of model.json's ``robot`` (the shipped one by name unless ``robot`` is
-    given; with the model's tool point, m), refused when its name or digest differ."""
+    """The robot of model.json's ``robot``, with the model's tool point (m): ``robot``
+    when given, else the file the model recorded (``file``, a robot of one's own) where it
+    still holds that robot, else the shipped one by name; refused when its name or digest
+    differ."""
     rf = _section(f, "robot")
     name, digest = rf.string("name"), rf.string("digest")
-    robot = load_robot(name) if robot is None else robot
-    if rf.has("tool_m"):  # the mission's tool (the scene's tool point) is part of the model
-        robot = robot.replace(tool=rf.vector("tool_m", 3, low=-2, high=2))
+    tool = rf.vector("tool_m", 3, low=-2, high=2) if rf.has("tool_m") else None
+
+    def as_used(r: Robot) -> Robot:  # the mission's tool (the scene's) is part of the model
+        return r if tool is None else r.replace(tool=tool)
+
+    if robot is None:
+        file = rf.data.get("file")
+        if isinstance(file, str) and Path(file).is_file():
+            try:
+                own = as_used(load_robot(file))
+            except InputError:  # edited into something else since: the shipped one by name
+                own = None
+            if own is not None and own.name == name and own.digest() == digest:
+                return own
+        robot = load_robot(name)
+    robot = as_used(robot)
     if robot.name != name or robot.digest() != digest:
         raise InputError(json_path, "robot", f"model was made for robot {name!r} "
                          f"(digest {digest[:12]}), not for {robot.name!r} "

@@ -69,46 +69,40 @@ def test_the_quantisation_bound_holds_for_every_offset_within_half_a_count(rng):
 
 
 def test_a_campaign_on_held_joints_certifies_soundly(tmp_path):
-    """A campaign of a robot with coarse encoders (0.005 deg: up to 0.04 mm at the tool)
-    in the station: every certificate's bound carries the quantisation term, and every
-    certified task's true error on the held arm is within its bound."""
-    from safelearn.app import relearn
-    from safelearn.campaign import read_journal
-    from safelearn.certificates import certify_models
+    """A campaign of one's own robot file (the PUMA with coarse encoders, 0.005 deg: up to
+    0.1 mm at the tool) in the station: the model records the file and certify and simulate
+    use it (not the shipped robot of its name); every certificate's bound carries the
+    quantisation term, and every certified task's true error on the held arm is within its
+    bound. Without the file the run is refused (the shipped robot's digest differs)."""
+    from safelearn.app import certify, relearn, simulate
     from safelearn.deformation import load_deformation
     from safelearn.learners import DecomposedConfig
     from safelearn.model_io import load_model
     from safelearn.planning import RelearnOptions, make_plan
-    from safelearn.rundir import JOURNAL
     from safelearn.safety.scene import load_scene
-    from safelearn.sim.tasks import simulate_task
-    from safelearn.tasks import card_tasks
 
     scene = load_scene("station_rack")
-    robot = replace(load_robot("puma560"), encoder_resolution=np.full(6, 0.005 * DEG))
+    robot = load_robot(_robot_file(tmp_path, "encoder_resolution_deg: 0.005"))
     drift = load_deformation(ROOT / "drifts" / "puma560_drift_geometric.yaml")
     plan, _ = make_plan(robot, scene, DecomposedConfig(4, 4, "trig", 1), seed=1)
     plan.save(tmp_path / "plan.json")
     run = tmp_path / "run"
     relearn(robot, drift, RelearnOptions(basis="trig", degree=1, knots=4), run, scene=scene,
             plan_path=tmp_path / "plan.json", n_check=0)
-    model = load_model(run, robot=robot)
-    journal = read_journal(run / JOURNAL)
-    validation = ([r for r in journal.readings() if r.role == "validation"]
-                  + journal.via_readings())
-    mrobot = scene.mission_robot(robot)
-    tasks = card_tasks(scene)
-    result = certify_models({"learned": model}, mrobot, scene, tasks, validation)
+    assert np.allclose(load_model(run).robot.encoder_resolution, 0.005 * DEG)
+    result = certify(run, scene)
     certs = {c.task: c for c in result.of_model("learned")}
+    runs = {r.task: r for r in simulate(run, scene, drift, certification=result).results}
     certified = 0
-    for t in tasks:
-        c = certs[t.name]
+    for name, c in certs.items():
         terms = c.figures.bound_terms
         assert terms["quantisation_pos_m"] > 1e-5 and terms["quantisation_ori_rad"] > 1e-4
         if not c.certified:
             continue
         certified += 1
-        truth = simulate_task(t, c.q, mrobot, scene, drift)
-        assert truth.lateral_mm <= c.figures.bound_pos_mm
-        assert truth.angular_rad <= c.figures.bound_ori_rad
+        assert runs[name].lateral_mm <= c.figures.bound_pos_mm
+        assert runs[name].angular_rad <= c.figures.bound_ori_rad
     assert certified >= 12
+    (tmp_path / "puma_encoders.yaml").unlink()
+    with pytest.raises(InputError, match="digest"):
+        load_model(run)

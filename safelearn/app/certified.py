@@ -27,7 +27,7 @@ from ..records import Record
 from ..region_map import WorkspaceResult, member_certificate
 from ..region_map import certify_workspace as workspace_certificates
 from ..report.render import learned_scene, write_report
-from ..robot import DEG, MM, Robot, load_robot
+from ..robot import DEG, MM, Robot
 from ..rundir import JOURNAL, STOPPED, SUMMARY, probe_dir
 from ..safety.scene import Scene, as_scene, scene_differences
 from ..sim.card_physics import play_task
@@ -88,7 +88,7 @@ def certify(run_dir: str | Path, scene: Scene | str | Path, tasks: list[str] | N
     shipped name or a YAML path (as for every use case here)."""
     scene = as_scene(scene)
     model, validation = load_run(run_dir, scene)
-    robot = scene.mission_robot(load_robot(model.robot.name))
+    robot = scene.mission_robot(model.robot)
     chosen = select_tasks(scene, tasks)
     digests = run_digests(run_dir, scene, robot)
     membership = None
@@ -144,7 +144,7 @@ def certify_workspace(run_dir: str | Path, scene: Scene | str | Path, offset_mm:
         raise SafelearnError(f"--offset-mm must be within 0-{clearance:g} (the slot's "
                              "clearance) and --angle-deg within 0-5")
     model, validation = load_run(run_dir, scene)
-    robot = scene.mission_robot(load_robot(model.robot.name))
+    robot = scene.mission_robot(model.robot)
     with phase(progress, "certifying the workspace (learned and nominal IK)",
                2 * scene.rack.slots, "slot regions") as tick:
         return workspace_certificates({"learned": model, "nominal": nominal_ik(robot)},
@@ -187,7 +187,7 @@ def simulate(run_dir: str | Path, scene: Scene | str | Path, deformation: Deform
     # a stream of its own: the tasks' readings are not the campaign's
     rng = np.random.default_rng([int(ran.get("seed") or 0) if seed is None else seed, 11])
     sensor = (noise[0] * MM, noise[1])
-    robot = scene.mission_robot(load_robot(model.robot.name))
+    robot = scene.mission_robot(model.robot)
     chosen = select_tasks(scene, tasks)
     if certification is not None:
         certification.check_digests(run_digests(run_dir, scene, robot))

@@ -15,7 +15,7 @@ from ..deformation import Deformation
 from ..fileio import write_atomic
 from ..online import CUSUM_K, FALSE_ALARM_RATE, GATE, check_model, predict
 from ..progress import Progress, phase
-from ..robot import DEG, load_robot
+from ..robot import DEG
 from ..rundir import JOURNAL, OPERATE_PNG, REPORT_MD, SERIES, STOPPED, SUMMARY
 from ..safety.scene import Scene
 from ..sim.arm import Noise, SimulatedArm
@@ -156,7 +156,7 @@ def operate(run_dir: str | Path, scene: Scene, deformation: Deformation | None,
     run_dir, out = Path(run_dir), Path(out)
     model, validation = load_run(run_dir, scene)
     check_model(model)
-    robot = scene.mission_robot(load_robot(model.robot.name))
+    robot = scene.mission_robot(model.robot)
     header = {"format": FORMAT, "version": 2,
               "model": run_digests(run_dir, scene, robot)["model"],
               "run": options.run(deformation)}

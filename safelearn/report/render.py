@@ -25,7 +25,6 @@ from ..errors import InputError, SafelearnError
 from ..fileio import Fields, load_json_object, write_atomic
 from ..model_io import load_model
 from ..region_map import certified_map, load_workspace
-from ..robot import load_robot
 from ..rundir import (
     CERT,
     JOURNAL,
@@ -117,7 +116,7 @@ def gather(run_dir: Path, scene: Scene | None = None,
     scene = scene or learned_scene(run_dir, summary)
     model = load_model(run_dir)
     scene.check_tool(model.robot.tool, f"the model in {run_dir}")
-    robot = scene.mission_robot(load_robot(model.robot.name))
+    robot = scene.mission_robot(model.robot)
     cert = None
     if (run_dir / CERT).exists():
         cert = CertificationResult.load(run_dir / CERT)
