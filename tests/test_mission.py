@@ -168,6 +168,20 @@ def test_report_numbers_equal_the_json(run, tmp_path):
     assert v["go"] and v["inside_a_margin"] == [] and v["digests"] == json.loads(
         (run / "cert.json").read_text())["digests"]
     assert md.index("## Verdict") < md.index("## Campaign")
+    # each learned bound split into its terms: each the largest along the task's path, the
+    # bound the largest of their sum, so at most their sum (operate's correction: none here)
+    assert "term by term" in md
+    for cert in learned:
+        f, t = cert["figures"], cert["figures"]["bound_terms"]
+        pos = sum(t[k] for k in ("noise_and_reading_pos_m", "truncation_pos_m",
+                                 "offset_reading_pos_m", "orientation_lever_pos_m",
+                                 "path_pos_m", "quantisation_pos_m") if k in t)
+        assert f["bound_pos_mm"] <= pos * 1e3 * (1 + 1e-12) < 1.1 * f["bound_pos_mm"]
+        ori = sum(t[k] for k in ("noise_ori_rad", "undetected_reading_ori_rad",
+                                 "truncation_ori_rad", "path_ori_rad", "quantisation_ori_rad")
+                  if k in t)
+        assert f["bound_ori_rad"] <= ori * (1 + 1e-12) < 1.1 * f["bound_ori_rad"]
+        assert f"| {cert['task']} | {t['noise_and_reading_pos_m'] * 1e3:.3g} | " in md
     assert f"**GO**: the learned IK is certified for {v['certified']} of {v['tasks']}" in md
     assert all(d in md for d in v["digests"].values())
     page = (out / "report.html").read_text()

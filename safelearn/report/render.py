@@ -335,7 +335,47 @@ def markdown(n: dict) -> str:
         first = nominal[0]["reasons"][0] if nominal[0]["reasons"] else "-"
         lines.append(f"| all {len(nominal)} tasks | nominal | refused ({len(nominal)}) | "
                      f"{min(b):.3g} to {max(b):.3g} | - | - | - | - | - | e.g. {first} |")
+    lines += _terms_md(n["certificates"])
     return _simulation_md(n, lines)
+
+
+#: the terms of a learned certificate's bound (bounds.py, certificates.py), as the report
+#: names them: (key in the figures' bound_terms, column), position (m) then orientation (rad)
+POSITION_TERMS = (("noise_and_reading_pos_m", "noise and one bad reading"),
+                  ("truncation_pos_m", "truncation"),
+                  ("offset_reading_pos_m", "Delta-X's bad reading"),
+                  ("orientation_lever_pos_m", "orientation through the tool"),
+                  ("path_pos_m", "between waypoints"),
+                  ("quantisation_pos_m", "encoder counts"))
+ORIENTATION_TERMS = (("noise_ori_rad", "noise"),
+                     ("undetected_reading_ori_rad", "one bad reading"),
+                     ("truncation_ori_rad", "truncation"),
+                     ("path_ori_rad", "between waypoints"),
+                     ("quantisation_ori_rad", "encoder counts"))
+
+
+def _terms_md(certificates: list[dict]) -> list[str]:
+    """The learned model's bound at each task split into its terms (docs/certificates.md):
+    two tables, position (mm) and orientation (rad), a column per term some task has; each
+    term its largest along the path, the bound at most their sum."""
+    learned = [c for c in certificates if c["model"] == "learned"
+               and (c["figures"].get("bound_terms") or {})]
+    if not learned:
+        return []
+    out = ["", "The learned IK's bound at each task, term by term (each term's model and "
+           "assumption: docs/certificates.md): each term is its largest along the task's "
+           "path, the bound the largest of their sum, so at most the terms' sum:"]
+    for terms, unit, scale, key in ((POSITION_TERMS, "mm", 1e3, "bound_pos_mm"),
+                                    (ORIENTATION_TERMS, "rad", 1.0, "bound_ori_rad")):
+        cols = [(k, name) for k, name in terms
+                if any(k in c["figures"]["bound_terms"] for c in learned)]
+        out += ["", f"| task | {' | '.join(f'{name} {unit}' for _, name in cols)} | bound "
+                f"{unit} |", "|---|" + "---|" * (len(cols) + 1)]
+        for c in learned:
+            t = c["figures"]["bound_terms"]
+            cells = [f"{t[k] * scale:.3g}" if k in t else "-" for k, _ in cols]
+            out.append(f"| {c['task']} | {' | '.join(cells)} | {c['figures'][key]:.3g} |")
+    return out
 
 
 def _risk(cert: dict) -> str:
