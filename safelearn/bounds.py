@@ -88,6 +88,7 @@ from .learners import DecomposedIK
 from .learners.fitting import resolution, undetected_rotation_error
 from .learners.forward import forward_pose
 from .records import VIA, Record, stack
+from .robot import N_JOINTS, Robot
 from .rotation import geodesic, project_so3
 from .safety.scene import DriftPrior
 
@@ -508,6 +509,28 @@ class ValidationTest:
                 f"{self.allowed_ori_rad:.2g} rad: its bound does not hold; relearn")
 
 
+def quantisation_error(robot: Robot, q: np.ndarray, slack: float = 0.0,
+                       ) -> tuple[np.ndarray, float]:
+    """The most the tool can be off where the commands ``q`` (n, 6) rad put it when each
+    joint is held up to half an encoder count u_j off (``robot.quantisation``): position
+    sum_j u_j (|z_j x (p - o_j)| + ``slack`` + U |p - o_j|) m at each q (n,), each joint's
+    turn through its lever (the nominal robot's, ``slack`` m added for how far the real
+    arm's points may be from it, and U = sum u_k for the levers' change under the others'
+    turns), and orientation sum_j u_j rad (rotations compose to at most the sum of their
+    angles). Zero for a robot that declares no resolution."""
+    q = np.asarray(q, dtype=float).reshape(-1, N_JOINTS)
+    u = robot.quantisation
+    if not np.any(u):
+        return np.zeros(len(q)), 0.0
+    F = robot.frames(q)
+    p = robot.fk(q)[:, :3, 3]
+    z, o = F[:, :N_JOINTS, :3, 2], F[:, :N_JOINTS, :3, 3]
+    arm = p[:, None] - o
+    lever = np.linalg.norm(np.cross(z, arm), axis=2) + slack + u.sum() * np.linalg.norm(
+        arm, axis=2)
+    return lever @ u, float(u.sum())
+
+
 def validation_test(model: DecomposedIK, validation: list[Record]) -> ValidationTest:
     """Each validation pose's misfit against the bound there (its noise terms at
     RISK_VALIDATION over the poses) plus the noise of its readings' mean. Readings of role
@@ -533,8 +556,12 @@ def validation_test(model: DecomposedIK, validation: list[Record]) -> Validation
     k = chi3(RISK_VALIDATION / 4 / len(q))
     s = 0.0 if noise is None else noise.position_m
     sr = 0.0 if noise is None else noise.rotation_rad
-    allow_p = b["position"] + k * s / np.sqrt(m)
-    allow_o = b["orientation"] + k * sr / np.sqrt(m)
+    # a reading of an arm that declares its encoders' counts is of the held joints: what
+    # half a count does is allowed too (the nominal levers: a refusal, never a pass, is
+    # what their difference from the real arm's could cause)
+    held_p, held_o = quantisation_error(model.robot, q)
+    allow_p = b["position"] + k * s / np.sqrt(m) + held_p
+    allow_o = b["orientation"] + k * sr / np.sqrt(m) + held_o
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.maximum(np.where(mis_p > 0, mis_p / allow_p, 0.0),
                            np.where(mis_o > 0, mis_o / allow_o, 0.0))

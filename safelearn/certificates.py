@@ -34,12 +34,13 @@ from .bounds import (  # noqa: F401 - forward_pose: a name of this module's API
     error_bound,
     forward_pose,
     orientations_checked,
+    quantisation_error,
 )
 from .errors import SafelearnError
 from .fileio import Fields, JsonResult, as_vector, load_json_object, write_atomic
 from .learners import DecomposedIK
 from .records import VIA, Record
-from .robot import N_JOINTS, Robot
+from .robot import Robot
 from .rotation import geodesic
 from .rundir import JOURNAL, MODEL_JSON
 from .safety.monitor import Envelope
@@ -308,24 +309,6 @@ def path_deviation(T: np.ndarray, poses: np.ndarray, substeps: int = PATH_SUBSTE
             float(geodesic(R, T[:, :3, :3]).max()))
 
 
-def quantisation_error(robot: Robot, q: np.ndarray, slack: float) -> tuple[float, float]:
-    """The most the tool can be off where the commands ``q`` (n, 6) rad put it when each
-    joint is held up to half an encoder count u_j off (``robot.quantisation``): position
-    max over q of sum_j u_j (|z_j x (p - o_j)| + ``slack`` + U |p - o_j|) m, each joint's
-    turn through its lever (the nominal robot's, ``slack`` m added for how far the real
-    arm's points may be from it, and U = sum u_k for the levers' change under the others'
-    turns), and orientation sum_j u_j rad (rotations compose to at most the sum of their
-    angles)."""
-    u = robot.quantisation
-    F = robot.frames(q)
-    p = robot.fk(q)[:, :3, 3]
-    z, o = F[:, :N_JOINTS, :3, 2], F[:, :N_JOINTS, :3, 3]
-    arm = p[:, None] - o
-    lever = np.linalg.norm(np.cross(z, arm), axis=2) + slack + u.sum() * np.linalg.norm(
-        arm, axis=2)
-    return float((lever @ u).max(initial=0.0)), float(u.sum())
-
-
 def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, task: CardTask,
                  validation: list[Record], offset: np.ndarray | None = None,
                  extra: tuple[float, float, dict] | None = None,
@@ -366,7 +349,8 @@ def certify_task(model: DecomposedIK, name: str, robot: Robot, scene: Scene, tas
                        {**bound.terms, "path_pos_m": path_p, "path_ori_rad": path_o})
     if robot.encoder_resolution is not None:  # the servos hold the encoders' counts
         slack = Envelope.from_prior(robot, scene.prior).position_m
-        q_p, q_o = quantisation_error(robot, dense - shift, slack)
+        held_p, q_o = quantisation_error(robot, dense - shift, slack)
+        q_p = float(held_p.max(initial=0.0))
         bound = ErrorBound(bound.position + q_p, bound.orientation + q_o,
                            {**bound.terms, "quantisation_pos_m": q_p,
                             "quantisation_ori_rad": q_o})

@@ -1,6 +1,6 @@
 """Encoder quantisation declared in a robot file: the servos hold each joint at the count
 nearest its command, the simulated arm is that arm, and the certificates bound what the
-half count can do (certificates.quantisation_error; the monitor's band allows it too)."""
+half count can do (bounds.quantisation_error; the monitor's band allows it too)."""
 
 from dataclasses import replace
 
@@ -9,7 +9,7 @@ import pytest
 from conftest import ROOT
 from scipy.spatial.transform import Rotation
 
-from safelearn.certificates import quantisation_error
+from safelearn.bounds import quantisation_error
 from safelearn.errors import InputError
 from safelearn.robot import DEG, load_robot
 from safelearn.sim.arm import SimulatedArm
@@ -58,6 +58,7 @@ def test_the_quantisation_bound_holds_for_every_offset_within_half_a_count(rng):
     worst = 0.0
     for qi in q:
         b_p, b_o = quantisation_error(robot, qi[None], 0.0)
+        b_p = float(b_p[0])
         corners = rng.choice([-1.0, 1.0], (64, 6)) * u
         offsets = np.vstack([corners, rng.uniform(-u, u, (64, 6))])
         T0, T = robot.fk(qi[None])[0], robot.fk(qi + offsets)
