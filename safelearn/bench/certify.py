@@ -248,7 +248,11 @@ def run(out: Path, say: Callable[[str], None], quick: bool = False,
     require_scene(robot, scene)
     out.mkdir(parents=True, exist_ok=True)
     K = trials if trials is not None else (2 if quick else 100)
-    stem = study_stem(faults, noise_mm, noise_rad, quick, robot.name, scene.name, kinds,
+    # a robot file of one's own named as a shipped robot (its scene's home poses apply) is
+    # named by its file: its study does not overwrite the shipped robot's
+    label = robot.name if robot.source is None or robot.source.stem == robot.name \
+        else robot.source.stem
+    stem = study_stem(faults, noise_mm, noise_rad, quick, label, scene.name, kinds,
                       physics)
     journal = out / f"{stem}.trials.jsonl"
     if study.resume:
