@@ -350,3 +350,19 @@ def replace_faults(opt: OperateOptions) -> OperateOptions:
     from dataclasses import replace
 
     return replace(opt, faults=())
+
+
+def test_a_bad_reading_among_those_at_rest_is_caught_not_averaged_away(run, scene, tmp_path):
+    """A 1.2 mm outlier on a waypoint's reading: the mean of the 7 readings there would be
+    0.17 mm off, inside the watch and the gate; each reading is held to the others first,
+    and this one is a detection (a fault) at its movement; a 0.3 mm one is within what the
+    noise model's noise can do, and passes."""
+    opt = OperateOptions(cycles=1, seed=1, noise_mm=0.02,
+                         faults=(parse_fault("outlier:100:1.2,0,0"),))
+    s = operate(run, scene, load_deformation(GEOMETRIC), opt, tmp_path / "a")
+    first = s.detections[0]
+    assert (first.movement, first.test, first.cause) == (100, "gate", "fault")
+    assert "reading 1 of the 7 at this waypoint" in first.reason and s.failed_tasks == 0
+    small = OperateOptions(cycles=1, seed=1, noise_mm=0.02,
+                           faults=(parse_fault("outlier:100:0.3,0,0"),))
+    assert operate(run, scene, load_deformation(GEOMETRIC), small, tmp_path / "b").detections == ()

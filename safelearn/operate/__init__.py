@@ -14,7 +14,8 @@ between tasks) is checked, in this order, before the next command:
    model's (at least the scene's declared sensor, at least what the campaign's readings
    showed) at its false-alarm rate; where one reading's noise leaves too little of the
    tolerance, the arm is read several times at rest there (no movement: a sensor sampled
-   again, each reading journaled) and the mean is what is checked, 2-4 alike;
+   again, each reading journaled, each held to the others' mean first: one beyond what
+   noise can do is a detection) and the mean is what is checked, 2-4 alike;
 4. the CUSUM of the innovations against its calibrated threshold.
 
 A reading that passes updates the tracked correction (unless ``--no-update``). One that

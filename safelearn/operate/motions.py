@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..arm import Observation
+from ..arm import Observation, mean_observation
+from ..bounds import chi3
 from ..certificates import TOOL_EXTENT, Certificate
-from ..online import GATE, Correction, jacobian, predict, residuals
+from ..online import FALSE_ALARM_RATE, GATE, Correction, jacobian, predict, residuals
+from ..rotation import geodesic
 from ..safety.collision import CollisionModel
 from ..safety.monitor import Stop
 from ..safety.traversal import PlanningFailed, plan_detour
@@ -110,6 +112,9 @@ class Motions(State):
             self.tracker.c - c0)
         z = e / self.scales
         zn = float(np.linalg.norm(z))
+        odd = self._odd_reading()
+        if odd is not None:  # one reading at rest against the others, before their mean
+            return _Checked("gate", odd[0], zn, odd[1])
         if not np.isfinite(zn) or zn > GATE:
             return _Checked("gate", zn, zn, f"the reading is {zn:.1f} sigma from the tracked "
                             f"model's prediction (gate {GATE:.1f})")
@@ -125,6 +130,31 @@ class Motions(State):
             self.tracker.update(H, z)
             self.count["absorbed"] += 1
         return _Checked(None, stat, zn)
+
+    def _odd_reading(self) -> tuple[float, str] | None:
+        """The last movement's readings (its own and those at rest) each against their
+        mean: one off by more than its noise can put it (the noise model's sigma, the 3-D
+        quantile at half the detector's false-alarm rate over the m readings, times
+        sqrt(1 - 1/m), the std of a reading less the mean it is in) is a bad reading: ->
+        (its distance over that, why); None when they agree, or for a single reading."""
+        readings = self.arm.readings
+        m = len(readings)
+        if m < 2:
+            return None
+        mean = mean_observation(readings)
+        k = chi3(FALSE_ALARM_RATE / 4 / m) * np.sqrt(1.0 - 1.0 / m)  # position, turn: half
+        limit_p, limit_o = k * self.scales[0], k * self.scales[3]
+        dp = np.linalg.norm(np.array([r.position for r in readings]) - mean.position, axis=1)
+        do = geodesic(np.array([r.rotation for r in readings]),
+                      np.repeat(mean.rotation[None], m, axis=0))
+        over = np.maximum(dp / limit_p, do / limit_o)
+        i = int(np.argmax(over))
+        if over[i] <= 1.0:
+            return None
+        return (float(over[i]), f"reading {i + 1} of the {m} at this waypoint (the "
+                f"movement's, then {m - 1} at rest) is {dp[i] * 1e3:.3f} mm / "
+                f"{do[i]:.2g} rad from their mean (at most {limit_p * 1e3:.3f} mm / "
+                f"{limit_o:.2g} rad: its noise): a bad reading")
 
     def _run(self, Q: np.ndarray, kinds: list[str], cycle: int, task: CardTask,
              cert: Certificate, watch: Watch | None = None,

@@ -102,6 +102,9 @@ class ReplayArm:
     def __init__(self, sim: SimulatedArm, faults: list[Fault], journal: OpsJournal) -> None:
         self.sim, self.journal = sim, journal
         self.arm = FaultyArm(sim, faults) if faults else sim
+        #: the readings of the last movement (its own, then those at rest), each checked
+        #: against the others (operate.motions) before their mean is
+        self.readings: list[Observation] = []
 
     @property
     def movements(self) -> int:
@@ -121,10 +124,11 @@ class ReplayArm:
             self.sim.replay(q)
             self.sim.skip(reads - 1)  # the noise stream goes on as if read now
             q = np.asarray(q, float).copy()
-            readings = [Observation(q, rec["position"], rec["rotation"], k)] + [
+            self.readings = [Observation(q, rec["position"], rec["rotation"], k)] + [
                 Observation(q, r[:3], r[3:].reshape(3, 3), k) for r in rec["rest"]]
-            return mean_observation(readings)
+            return mean_observation(self.readings)
         obs = self.arm.move(q)
         rest = [self.arm.measure() for _ in range(reads - 1)]
         self.journal.append(k, obs, rest)
-        return mean_observation([obs, *rest])
+        self.readings = [obs, *rest]
+        return mean_observation(self.readings)
