@@ -343,13 +343,8 @@ def test_a_journal_of_an_earlier_version_is_refused(run, scene, tmp_path):
     (out / JOURNAL).write_text("\n".join([json.dumps({**head, "version": 1}), *lines[1:]])
                                + "\n")
     with pytest.raises(InputError, match="version 1.*not resumed"):
-        operate(run, scene, load_deformation(GEOMETRIC), replace_faults(opt), out, resume=True)
-
-
-def replace_faults(opt: OperateOptions) -> OperateOptions:
-    from dataclasses import replace
-
-    return replace(opt, faults=())
+        operate(run, scene, load_deformation(GEOMETRIC), OperateOptions(cycles=1, seed=1),
+                out, resume=True)
 
 
 def test_a_bad_reading_among_those_at_rest_is_caught_not_averaged_away(run, scene, tmp_path):

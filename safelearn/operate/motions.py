@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..arm import Observation, mean_observation
+from ..arm import Observation
 from ..bounds import chi3
 from ..certificates import TOOL_EXTENT, Certificate
 from ..online import FALSE_ALARM_RATE, GATE, Correction, jacobian, predict, residuals
@@ -112,7 +112,7 @@ class Motions(State):
             self.tracker.c - c0)
         z = e / self.scales
         zn = float(np.linalg.norm(z))
-        odd = self._odd_reading()
+        odd = self._odd_reading(obs)
         if odd is not None:  # one reading at rest against the others, before their mean
             return _Checked("gate", odd[0], zn, odd[1])
         if not np.isfinite(zn) or zn > GATE:
@@ -131,18 +131,18 @@ class Motions(State):
             self.count["absorbed"] += 1
         return _Checked(None, stat, zn)
 
-    def _odd_reading(self) -> tuple[float, str] | None:
+    def _odd_reading(self, mean: Observation) -> tuple[float, str] | None:
         """The last movement's readings (its own and those at rest) each against their
-        mean: one off by more than its noise can put it (the noise model's sigma, the 3-D
-        quantile at half the detector's false-alarm rate over the m readings, times
+        ``mean`` (the movement's observation): one off by more than its noise can put it
+        (the noise model's sigma, the 3-D quantile at a quarter of the detector's
+        false-alarm rate over the m readings, for position and for turn, times
         sqrt(1 - 1/m), the std of a reading less the mean it is in) is a bad reading: ->
         (its distance over that, why); None when they agree, or for a single reading."""
         readings = self.arm.readings
         m = len(readings)
         if m < 2:
             return None
-        mean = mean_observation(readings)
-        k = chi3(FALSE_ALARM_RATE / 4 / m) * np.sqrt(1.0 - 1.0 / m)  # position, turn: half
+        k = chi3(FALSE_ALARM_RATE / 4 / m) * np.sqrt(1.0 - 1.0 / m)
         limit_p, limit_o = k * self.scales[0], k * self.scales[3]
         dp = np.linalg.norm(np.array([r.position for r in readings]) - mean.position, axis=1)
         do = geodesic(np.array([r.rotation for r in readings]),
@@ -172,7 +172,8 @@ class Motions(State):
         J0 = jacobian(self.model, corr0, Q)
         Pe = predict(self.model, self.cert_corr[task.name], Q)  # what the certificate says
         for i, q in enumerate(Q):
-            watched = watch is not None and i >= first_watched
+            reads = watch.reads if watch is not None and i >= first_watched else 0
+            watched = reads > 0
             if watched and i == first_watched and np.abs(self.q_now - q).max() > SAME_Q:
                 # the motion onto the path's first waypoint: checked on the real arm as the
                 # motions between tasks are (the path itself with the task)
@@ -180,7 +181,7 @@ class Motions(State):
             # at a waypoint, the mean of the readings the watch needs (Watch.of_task), fed
             # to the tracker as one reading of the noise model (its noise is less: the
             # detector's statistics stay those of one reading per waypoint, conservatively)
-            obs = self._move(q, kinds[i], watch.reads if watched and watch is not None else 1)
+            obs = self._move(q, kinds[i], max(reads, 1))
             self.last_obs = obs
             self.dev_parts = _parts(obs, Pe[i])
             w = None

@@ -17,6 +17,7 @@ campaign's (without the probe, or with --plan, the command index of a fresh camp
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from dataclasses import replace as dc_replace
 from typing import TYPE_CHECKING, Any
@@ -165,17 +166,19 @@ class FaultyArm:
         """Where the arm rests, as a real arm whose joint slipped reports it: its encoders
         read the joints it was commanded to (the slip is what they do not see), the pose
         is the true one (no reading fault: those are of a movement's reading)."""
-        self._grow(max(self.arm.movements - 1, 0))  # as it is after the last movement
-        obs = self.arm.read()
-        q = obs.q if self._commanded is None else self._commanded.copy()  # before any
-        # movement the arm rests where it was put, unslipped
-        return Observation(q=q, position=obs.position, rotation=obs.rotation, index=obs.index)
+        return self._at_rest(self.arm.read)
 
     def measure(self) -> Observation:
-        """One more reading where the arm rests (its sensor sampled again, with its noise):
-        the joints it was commanded to, the pose of the joints it really went to; a
-        reading fault is of a movement's reading, not of these."""
+        """One more reading where the arm rests (its sensor sampled again, with its noise),
+        reported as :meth:`read` reports the rest: the joints commanded, the pose of the
+        joints it really went to, no reading fault."""
+        return self._at_rest(self.arm.measure)
+
+    def _at_rest(self, reading: Callable[[], Observation]) -> Observation:
+        """``reading`` of the arm as it is after the last movement (a grown link grown),
+        with the joints last commanded: before any movement the arm rests where it was
+        put, unslipped."""
         self._grow(max(self.arm.movements - 1, 0))
-        obs = self.arm.measure()
+        obs = reading()
         q = obs.q if self._commanded is None else self._commanded.copy()
         return Observation(q=q, position=obs.position, rotation=obs.rotation, index=obs.index)
